@@ -1,0 +1,1 @@
+"""fit: identification of stiffness and damping groups from recorded sway."""

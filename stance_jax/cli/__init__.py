@@ -1,0 +1,36 @@
+"""The ``stance`` command: one sub-command per module of this package.
+
+Every sub-command prints one JSON object with ``--json``; bad input exits with status 2
+and one line on standard error; a failed computation exits with status 1.
+"""
+
+import importlib
+import sys
+
+from ._common import CommandError, make_parser, setup_compilation_cache
+
+SUBCOMMANDS = {
+    "simulate": "Simulate the model from an initial lean (chapter 5).",
+}
+
+
+def main(argv=None) -> int:
+    parser, subparsers = make_parser()
+    modules = {}
+    for name, help_text in SUBCOMMANDS.items():
+        module = importlib.import_module(f"{__name__}.{name}")
+        module.add_arguments(subparsers.add_parser(name, help=help_text, description=help_text))
+        modules[name] = module
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    setup_compilation_cache()
+    try:
+        return modules[args.command].run(args)
+    except CommandError as error:
+        print(f"stance {args.command}: error: {error}", file=sys.stderr)
+        return error.status
+    except KeyboardInterrupt:
+        print(f"stance {args.command}: interrupted; no output written", file=sys.stderr)
+        return 130

@@ -1,0 +1,130 @@
+"""Shared pieces of the sub-commands: parser, errors, parameters, output folders."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import shutil
+import sys
+import tempfile
+from contextlib import contextmanager
+
+from ..conditions import CONDITIONS, condition
+from ..params import ParameterError, load, thesis_parameters
+
+
+class CommandError(Exception):
+    """Bad input (status 2) or a failed computation (status 1), reported on one line."""
+
+    def __init__(self, message: str, status: int = 2):
+        super().__init__(message)
+        self.status = status
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def make_parser():
+    parser = _Parser(prog="stance", description=__doc__)
+    subparsers = parser.add_subparsers(dest="command", parser_class=_Parser)
+    return parser, subparsers
+
+
+def setup_compilation_cache() -> None:
+    """Use JAX's persistent compilation cache (``$STANCE_JAX_CACHE`` or ~/.cache/stance_jax)."""
+    import jax
+
+    directory = os.environ.get("STANCE_JAX_CACHE") or str(pathlib.Path.home() / ".cache" / "stance_jax")
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not finite")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must not be negative")
+    return value
+
+
+def add_model_arguments(parser, *, scales: bool = True) -> None:
+    """``--condition``, ``--stiffness-scale``, ``--damping-scale``, ``--params``."""
+    parser.add_argument("--condition", choices=list(CONDITIONS), default="damped-100", metavar="NAME",
+                        help=f"mechanical condition, one of {', '.join(CONDITIONS)} (default damped-100)")
+    if scales:
+        parser.add_argument("--stiffness-scale", type=non_negative_float, default=1.0, metavar="X",
+                            help="multiply every tissue stiffness (on top of the condition)")
+        parser.add_argument("--damping-scale", type=non_negative_float, default=1.0, metavar="X",
+                            help="multiply every tissue damping (on top of the condition)")
+    parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
+                        help="parameter file (JSON, default: the thesis set in data/)")
+
+
+def add_output_arguments(parser) -> None:
+    parser.add_argument("--out", type=pathlib.Path, metavar="DIR", help="write files into DIR")
+    parser.add_argument("--overwrite", action="store_true", help="replace files already in --out")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def model_parameters(args):
+    """The parameter set the arguments ask for: file, then condition, then scales."""
+    try:
+        params = load(args.params) if args.params is not None else thesis_parameters()
+    except ParameterError as error:
+        raise CommandError(str(error)) from None
+    params = condition(args.condition).apply(params)
+    return params.scaled(getattr(args, "stiffness_scale", 1.0), getattr(args, "damping_scale", 1.0))
+
+
+def progress(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def emit(result: dict, args, summary: str) -> None:
+    print(json.dumps(result) if args.json else summary)
+
+
+@contextmanager
+def output_folder(args, names):
+    """Yield a temporary folder; on success move ``names`` into ``--out`` atomically.
+
+    Refuses (status 2) before any work if a file exists and ``--overwrite`` was not given;
+    on an error or interrupt nothing is written.
+    """
+    if args.out is None:
+        yield None
+        return
+    out = pathlib.Path(args.out)
+    clashes = [str(out / n) for n in names if (out / n).exists()]
+    if clashes and not args.overwrite:
+        raise CommandError(f"--out: {', '.join(clashes)} exist(s); pass --overwrite to replace")
+    out.mkdir(parents=True, exist_ok=True)
+    staging = pathlib.Path(tempfile.mkdtemp(prefix=".stance-", dir=out))
+    try:
+        yield staging
+        for name in names:
+            os.replace(staging / name, out / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

@@ -1,0 +1,44 @@
+"""Unit lengths and moment arms of the four units, (3.1)-(3.2), vectorised over units.
+
+For unit i the length is ``ybar_i(alpha)^2 = d_i^2 + r_i^2 - 2 d_i r_i cos(alpha + s_i alpha_i)``
+with ``s = (-1, +1, +1, +1)``: AB uses cos(alpha - alpha_1), the others cos(alpha + alpha_i).
+The elongation is ``y_i = ybar_i(alpha) - y0_i`` with the natural length ``y0_i`` taken at the
+unit's rest angle (zero in the thesis).
+"""
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .params import ANGLE_SIGN, Geometry
+
+
+def _phase(alpha, geometry: Geometry):
+    return alpha + ANGLE_SIGN * geometry.alpha
+
+
+def unit_lengths(alpha: Float[Array, "*batch 1"] | float, geometry: Geometry) -> Float[Array, "*batch 4"]:
+    """Unit lengths ybar_i(alpha) of (3.1)-(3.2)."""
+    d, r = geometry.d, geometry.r
+    return jnp.sqrt(d**2 + r**2 - 2 * d * r * jnp.cos(_phase(alpha, geometry)))
+
+
+def natural_lengths(geometry: Geometry) -> Float[Array, "4"]:
+    """Natural lengths y0_i: the unit lengths at the rest angle (alpha = 0 in the thesis)."""
+    return unit_lengths(geometry.rest_angle, geometry)
+
+
+def elongations(alpha, geometry: Geometry) -> Float[Array, "*batch 4"]:
+    """Unit elongations y_i = ybar_i(alpha) - y0_i."""
+    return unit_lengths(alpha, geometry) - natural_lengths(geometry)
+
+
+def moment_arms(alpha, geometry: Geometry) -> Float[Array, "*batch 4"]:
+    """dy_i/dalpha = d_i r_i sin(alpha + s_i alpha_i) / ybar_i (the t_i of Appendix A)."""
+    return geometry.d * geometry.r * jnp.sin(_phase(alpha, geometry)) / unit_lengths(alpha, geometry)
+
+
+def moment_arm_slopes(alpha, geometry: Geometry) -> Float[Array, "*batch 4"]:
+    """d^2 y_i/dalpha^2 = (d_i r_i cos(alpha + s_i alpha_i) - (dy_i/dalpha)^2) / ybar_i."""
+    dr = geometry.d * geometry.r
+    arm = moment_arms(alpha, geometry)
+    return (dr * jnp.cos(_phase(alpha, geometry)) - arm**2) / unit_lengths(alpha, geometry)
