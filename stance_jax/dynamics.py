@@ -130,6 +130,17 @@ def energy(z: Float[Array, "18"], params: Params) -> Float[Array, ""]:
     return kinetic + potential
 
 
+def dissipation(z: Float[Array, "18"], params: Params, friction: bool = False) -> Float[Array, ""]:
+    """Power dissipated, 2R: tissue dampers plus ankle friction; equals -dE/dt without input."""
+    alpha, x, alpha_dot, x_dot = split_state(z)
+    c = params.tissue.damping
+    y_dot = geo.moment_arms(alpha, params.geometry) * alpha_dot
+    power = jnp.sum(c[:, 0] * x_dot**2 + c[:, 1] * (y_dot - x_dot) ** 2 + c[:, 2] * y_dot**2)
+    if friction:
+        power = power + 2 * friction_torque(z, params) * alpha_dot
+    return power
+
+
 def tendon_balance(alpha, params: Params) -> Float[Array, "2 4"]:
     """Static tendon balance x = k_b / (k_a + k_b) y at angle alpha, both legs (section 5.3.1)."""
     k = params.tissue.stiffness

@@ -23,14 +23,16 @@ def static_residual(p: Float[Array, "9"], args) -> Float[Array, "9"]:
 
 
 def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0) -> Float[Array, "18"]:
-    """The equilibrium state (velocities zero) nearest ``alpha_guess``, by Newton's method.
+    """The equilibrium state (velocities zero) nearest ``alpha_guess``.
 
-    ``torque`` is a constant external torque about the left ankle (N m).  Raises if Newton's
-    method does not converge.
+    ``torque`` is a constant external torque about the left ankle (N m).  The static residual
+    is driven to zero by Levenberg-Marquardt (optimistix), which, unlike plain Newton, copes
+    with the 1e5 spread of scales between the angle and tendon equations.  Raises if it does
+    not converge.
     """
     p0 = dyn.initial_state(alpha_guess, params)[:9]
-    sol = optx.root_find(static_residual, optx.Newton(rtol=1e-13, atol=1e-15), p0,
-                         args=(params, jnp.asarray(torque, dtype=jnp.float64)), max_steps=100)
+    sol = optx.least_squares(static_residual, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14), p0,
+                             args=(params, jnp.asarray(torque, dtype=jnp.float64)), max_steps=200)
     return jnp.concatenate([sol.value, jnp.zeros(9)])
 
 

@@ -21,6 +21,7 @@ from jaxtyping import Array, Float, Int
 from . import dynamics as dyn
 from .inputs import ZeroTorque
 from .params import UNITS, Params
+from .rosenbrock import Rodas4, Rodas5
 
 
 class SolverError(RuntimeError):
@@ -31,7 +32,9 @@ class SolverSettings(eqx.Module):
     """Which diffrax solver to use and how tightly (all fields static under ``jit``).
 
     ``method`` is ``"kvaerno5"`` (L-stable ESDIRK with a Newton root finder; the default,
-    chosen by measurement in ``docs/model.md``), ``"kvaerno3"`` or ``"tsit5"`` (explicit).
+    chosen by measurement in ``docs/model.md``), ``"kvaerno3"``, ``"tsit5"`` (explicit), or the
+    Rosenbrock methods ``"rodas5"`` / ``"rodas4"`` of :mod:`stance_jax.rosenbrock` (one Jacobian
+    and one LU per step, no Newton iteration; measured in ``docs/benchmarks.md``).
     """
 
     method: str = eqx.field(static=True, default="kvaerno5")
@@ -45,6 +48,8 @@ class SolverSettings(eqx.Module):
             "kvaerno5": lambda: dfx.Kvaerno5(root_finder=newton),
             "kvaerno3": lambda: dfx.Kvaerno3(root_finder=newton),
             "tsit5": dfx.Tsit5,
+            "rodas5": Rodas5,
+            "rodas4": Rodas4,
         }
         if self.method not in solvers:
             raise ValueError(f"unknown solver method {self.method!r}; expected one of {sorted(solvers)}")

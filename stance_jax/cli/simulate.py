@@ -22,6 +22,8 @@ def add_arguments(parser) -> None:
                         help="output samples per second (default 100)")
     parser.add_argument("--friction", action="store_true", help="include ankle friction (5.1)-(5.3)")
     parser.add_argument("--rtol", type=positive_float, default=SolverSettings.rtol, help="solver rtol")
+    parser.add_argument("--max-steps", type=int, default=SolverSettings.max_steps, metavar="N",
+                        help="solver step limit; reaching it is an error (default %(default)s)")
     add_output_arguments(parser)
 
 
@@ -39,7 +41,7 @@ def _write_trajectory(solution, path) -> None:
 
 def run(args) -> int:
     params = model_parameters(args)
-    settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3)
+    settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
     with output_folder(args, FILES) as staging:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
                  f"({args.condition}, {settings.method}, rtol {settings.rtol:g}) ...")

@@ -1,0 +1,186 @@
+"""Force-plate tables: centre-of-mass sway by zero-point-to-zero-point double integration of
+the horizontal force (Zatsiorsky & King 1998), then the sway angle about the ankles."""
+
+from __future__ import annotations
+
+import pathlib
+import re
+import warnings
+
+import numpy as np
+import scipy.integrate
+from jaxtyping import Float
+
+from . import preprocess
+from .preprocess import MAX_ABS_ANGLE_RAD
+from .table import TraceError, read_table
+from .trace import Trace
+
+G = 9.81
+COM_FRACTION = 0.55
+"""Centre-of-mass height as a fraction of body height (standing adult)."""
+ANKLE_FRACTION = 0.039
+"""Ankle (lateral malleolus) height as a fraction of body height (Winter, *Biomechanics and
+Motor Control of Human Movement*, 4th ed., 2009, Fig. 4.1)."""
+MASS_RANGE_KG = (15.0, 300.0)
+HEIGHT_RANGE_M = (0.9, 2.5)
+HEIGHTS_FILE = "heights_m.tsv"
+_PLATE = re.compile(r"^(.*?)\s*Fap \(N\)$")
+
+
+def zero_point_com(time: Float[np.ndarray, "n"], acceleration: Float[np.ndarray, "n"],
+                   cop: Float[np.ndarray, "n"]):
+    """Horizontal CoM position by zero-point-to-zero-point integration.
+
+    Between consecutive instants ``t_i`` where the horizontal acceleration ``a = F / m``
+    crosses zero (found by linear interpolation; there the CoM lies above the CoP), integrate
+    twice, ``x(t) = cop(t_i) + v_i (t - t_i) + int_{t_i}^t int_{t_i}^s a``, with ``v_i`` chosen so
+    that ``x(t_{i+1}) = cop(t_{i+1})``. Returns ``(keep, x, zero_times)``: ``x`` on the samples
+    ``time[keep]`` between the first and last zero point (outside them nothing fixes the
+    constants), or raises ``TraceError`` with fewer than two zero points.
+    """
+    sign = np.sign(acceleration)
+    i = np.flatnonzero(sign[:-1] * sign[1:] < 0)
+    exact = np.flatnonzero(sign == 0)
+    with np.errstate(all="ignore"):
+        crossing = time[i] - acceleration[i] * (time[i + 1] - time[i]) / (acceleration[i + 1] - acceleration[i])
+    zeros = np.unique(np.concatenate([crossing, time[exact]]))
+    if zeros.size < 2:
+        raise TraceError(f"the horizontal force crosses zero {zeros.size} time(s); the zero-point-to-"
+                         "zero-point integration needs at least two crossings")
+    velocity = scipy.integrate.cumulative_trapezoid(acceleration, time, initial=0.0)
+    position = scipy.integrate.cumulative_trapezoid(velocity, time, initial=0.0)
+    v_zero, p_zero, cop_zero = (np.interp(zeros, time, y) for y in (velocity, position, cop))
+
+    def double_integral(t, k):  # int_{zeros[k]}^t int_{zeros[k]}^s a, from the running integrals
+        return np.interp(t, time, position) - p_zero[k] - v_zero[k] * (t - zeros[k])
+
+    segment = np.arange(zeros.size - 1)
+    v = (cop_zero[1:] - cop_zero[:-1] - double_integral(zeros[1:], segment)) / np.diff(zeros)
+    keep = (time >= zeros[0]) & (time <= zeros[-1])
+    t = time[keep]
+    k = np.clip(np.searchsorted(zeros, t, side="right") - 1, 0, zeros.size - 2)
+    return keep, cop_zero[k] + v[k] * (t - zeros[k]) + double_integral(t, k), zeros
+
+
+def height_from_file(path: pathlib.Path) -> float | None:
+    """Subject height from ``heights_m.tsv`` beside the recording (``<subject>\\t<metres>``
+    lines), the subject being the longest name ``s`` with ``stem == s`` or ``stem`` starting
+    with ``s + "_"``; None when there is no such file."""
+    heights = path.parent / HEIGHTS_FILE
+    if not heights.is_file():
+        return None
+    table = {}
+    for number, line in enumerate(heights.read_text().splitlines(), start=1):
+        fields = line.split()
+        if not fields or fields[0].startswith("#"):
+            continue
+        try:
+            table[fields[0]] = float(fields[1])
+        except (IndexError, ValueError):
+            raise TraceError(f"{heights}: line {number}: expected '<subject> <height in m>'") from None
+    matches = [s for s in table if path.stem == s or path.stem.startswith(s + "_")]
+    if not matches:
+        raise TraceError(f"{path}: no subject in {heights} matches the file name; pass height_m")
+    return table[max(matches, key=len)]
+
+
+def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | None = None,
+                    ankle_height_m: float | None = None, ankle_ap_m: float | None = None,
+                    com_fraction: float = COM_FRACTION, force_sign: float = -1.0, g: float = G,
+                    time_column: str = "time (s)", sample_rate: float | None = None,
+                    lowpass_hz: float | None = 10.0, detrend: str | None = None, max_gap_s: float = 0.0,
+                    max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD) -> Trace:
+    """Read a force-plate table (the format of ``shared/data/forceplate``: one ``<plate> Fap (N)``,
+    ``<plate> Fvert (N)``, ``<plate> CPap (m)`` triple per plate, e.g. ``dominant``/``non-dominant``)
+    as the sagittal sway angle of the centre of mass about the ankles.
+
+    1. Total AP force ``F = force_sign * sum(Fap)`` (the default -1: this format's Fap is the
+       shear the feet apply to the plates, so the force on the body is its negative), total
+       vertical force, total CoP ``sum(CPap * Fvert) / sum(Fvert)``.
+    2. Body mass ``mean(sum(Fvert)) / g`` (``mass_kg`` overrides it; a >10 % disagreement warns).
+    3. CoM by zero-point-to-zero-point double integration of ``F / m`` (:func:`zero_point_com`);
+       the trace is trimmed to the first and last zero crossing (recorded in ``metadata``).
+    4. ``angle = atan2(x_com - ankle_ap_m, h)``, ``h = com_fraction * height - ankle height``
+       (defaults 0.55 x height and 0.039 x height). Without ``ankle_ap_m`` (the ankle's position
+       on the plates' AP axis) the ankle is put under the mean CoM: the angle then has zero mean.
+       Height: ``height_m``, else ``heights_m.tsv`` beside the file, else ``TraceError``.
+
+    Defaults: ``lowpass_hz=10`` (4th-order zero-phase Butterworth on forces and CoPs before
+    integration), ``sample_rate=None`` (the file's rate), ``detrend=None``, ``max_gap_s=0``.
+    A warning is given when the force does not push the CoM towards the CoP
+    (``corr(F, x_com - cop) < 0``: ``force_sign`` is probably wrong).
+    """
+    path = pathlib.Path(path)
+    table = read_table(path)
+    plates = [m.group(1) for m in map(_PLATE.match, table.names) if m]
+    if not plates:
+        raise TraceError(f"{table.source}: no '<plate> Fap (N)' column; the header has {list(table.names)}")
+    names = [f"{p} {q}".strip() for p in plates for q in ("Fap (N)", "Fvert (N)", "CPap (m)")]
+    columns = table.require([time_column, *names])
+    time, signals = columns[:, 0], columns[:, 1:]
+    preprocess.check_time(time, table.where, time_column)
+    signals = preprocess.bridge_gaps(time, signals, names, table.where, max_gap_s)
+    if height_m is None:
+        height_m, height_source = height_from_file(path), HEIGHTS_FILE
+        if height_m is None:
+            raise TraceError(f"{table.source}: the subject's height is needed for the CoM height; "
+                             f"pass height_m (no {HEIGHTS_FILE} beside the file)")
+    else:
+        height_source = "height_m"
+    if not HEIGHT_RANGE_M[0] <= height_m <= HEIGHT_RANGE_M[1]:
+        raise TraceError(f"{table.source}: height {height_m!r} m ({height_source}) is outside "
+                         f"{HEIGHT_RANGE_M} m for a standing adult")
+    ankle_height = ANKLE_FRACTION * height_m if ankle_height_m is None else ankle_height_m
+    com_height = com_fraction * height_m - ankle_height
+    if not com_height > 0:
+        raise ValueError(f"CoM height above the ankle {com_height!r} m must be positive")
+
+    def integrate(t, filtered):
+        shear, vertical, pressure = (filtered.reshape(len(t), len(plates), 3)[..., j] for j in range(3))
+        load = vertical.sum(axis=1)
+        with np.errstate(all="ignore"):
+            light = np.flatnonzero(~(load > 0.2 * np.median(load)))
+            if light.size or not np.median(load) > 0:
+                i = light[0] if light.size else 0
+                raise TraceError(f"{table.source}: total vertical force {load[i]:.4g} N at t = {t[i]:.4g} s "
+                                 f"is below a fifth of its median {np.median(load):.4g} N (stepping off the plates?)")
+            cop = (pressure * vertical).sum(axis=1) / load
+            mass_force = float(np.mean(load) / g)
+            if not MASS_RANGE_KG[0] <= mass_force <= MASS_RANGE_KG[1]:
+                raise TraceError(f"{table.source}: mean vertical force {np.mean(load):.4g} N gives a body mass "
+                                 f"of {mass_force:.4g} kg, outside {MASS_RANGE_KG} kg")
+            mass = mass_force if mass_kg is None else float(mass_kg)
+            if abs(mass - mass_force) > 0.1 * mass_force:
+                warnings.warn(f"{table.source}: mass_kg={mass_kg} differs by more than 10 % from the "
+                              f"{mass_force:.4g} kg implied by the vertical force", stacklevel=4)
+            force = force_sign * shear.sum(axis=1)
+            try:
+                keep, com, zeros = zero_point_com(t, force / mass, cop)
+            except TraceError as error:
+                raise TraceError(f"{table.source}: columns {names[0::3]}: {error}") from None
+            if keep.sum() < preprocess.MIN_SAMPLES:
+                raise TraceError(f"{table.source}: only {keep.sum()} samples lie between the first and last "
+                                 f"zero crossing of the AP force; at least {preprocess.MIN_SAMPLES} are needed")
+            ankle = float(np.mean(com)) if ankle_ap_m is None else float(ankle_ap_m)
+            angle = np.arctan2(com - ankle, com_height)
+            agreement = float(np.corrcoef(force[keep], com - cop[keep])[0, 1])
+        if agreement < 0:
+            warnings.warn(f"{table.source}: the AP force pulls the CoM away from the CoP "
+                          f"(correlation {agreement:.2f}); is force_sign={force_sign} right?", stacklevel=4)
+        extra = dict(mass_kg=mass, mass_from_force_kg=mass_force, zero_points=int(zeros.size),
+                     trimmed_start_s=float(t[keep][0] - t[0]), trimmed_end_s=float(t[-1] - t[keep][-1]),
+                     ankle_ap_m=ankle, ankle_reference="ankle_ap_m" if ankle_ap_m is not None else "mean CoM",
+                     mean_cop_minus_com_m=float(np.mean(cop[keep] - com)),
+                     sd_com_m=float(np.std(com)), sd_cop_m=float(np.std(cop[keep])),
+                     force_cop_com_correlation=agreement if np.isfinite(agreement) else None)
+        return t[keep], angle, extra
+
+    time, angle, info = preprocess.condition(time, signals, table.where, sample_rate=sample_rate,
+                                             lowpass_hz=lowpass_hz, detrend_mode=detrend,
+                                             max_gap_s=max_gap_s, column=time_column,
+                                             before_resample=integrate)
+    metadata = {"format": "forceplate", "plates": plates, "height_m": float(height_m),
+                "height_source": height_source, "com_height_m": float(com_height),
+                "ankle_height_m": float(ankle_height), "force_sign": force_sign, **info}
+    return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)

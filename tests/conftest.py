@@ -1,0 +1,42 @@
+"""Shared fixtures.  Importing stance_jax enables float64; every test is checked not to
+change JAX's global configuration (x64, platform, debug flags) behind the others' backs."""
+
+import os
+import pathlib
+
+import jax
+import pytest
+
+import stance_jax
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SHARED_DATA = ROOT.parent / "shared" / "data"
+_WATCHED = ("jax_enable_x64", "jax_platforms", "jax_debug_nans", "jax_disable_jit", "jax_default_matmul_precision")
+
+jax.config.update("jax_compilation_cache_dir",
+                  os.environ.get("STANCE_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "stance_jax")))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+@pytest.fixture(autouse=True)
+def _no_config_leaks():
+    before = {name: getattr(jax.config, name) for name in _WATCHED}
+    yield
+    after = {name: getattr(jax.config, name) for name in _WATCHED}
+    changed = {k: (before[k], after[k]) for k in _WATCHED if before[k] != after[k]}
+    for name, (old, _) in changed.items():
+        jax.config.update(name, old)
+    assert not changed, f"test changed global JAX configuration: {changed}"
+
+
+@pytest.fixture(scope="session")
+def thesis():
+    return stance_jax.thesis_parameters()
+
+
+@pytest.fixture(scope="session")
+def shared_data():
+    """Path to ../shared/data (real recordings); skips where the folder is absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real recordings not present at {SHARED_DATA}")
+    return SHARED_DATA
