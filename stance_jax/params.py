@@ -245,16 +245,23 @@ def save(params: Params, path: str | pathlib.Path, *, overwrite: bool = False) -
     tmp.replace(path)
 
 
+def data_file(name: str) -> pathlib.Path:
+    """A file of the project's ``data/`` folder: installed as ``stance_jax.data``, or beside
+    the package in a source checkout that was not installed."""
+    try:
+        return pathlib.Path(str(resources.files("stance_jax.data") / name))
+    except ModuleNotFoundError:
+        return pathlib.Path(__file__).resolve().parents[1] / "data" / name
+
+
 def thesis_parameters() -> Params:
-    """The thesis parameter set (Appendix D = Table 4.4), loaded from the bundled data file."""
-    with resources.as_file(resources.files("stance_jax.data") / "thesis_parameters.json") as path:
-        return load(path)
+    """The thesis parameter set (Appendix D = Table 4.4), loaded from ``data/thesis_parameters.json``."""
+    return load(data_file("thesis_parameters.json"))
 
 
 def thesis_ranges() -> dict[str, tuple[float, float]]:
     """Table 3.3 literature ranges of the geometry, ``{name: (min, max)}`` in SI units."""
-    text = (resources.files("stance_jax.data") / "thesis_parameters.json").read_text()
-    ranges = json.loads(text)["ranges_table_3_3"]
+    ranges = json.loads(data_file("thesis_parameters.json").read_text())["ranges_table_3_3"]
     return {name: (r["min"] * _UNIT_FACTORS[r["unit"]], r["max"] * _UNIT_FACTORS[r["unit"]])
             for name, r in ranges.items()}
 

@@ -1,0 +1,109 @@
+"""``stance sweep``: simulate and linearise a grid of conditions and parameters in one vmap."""
+
+import pathlib
+import sys
+
+import numpy as np
+
+from ..conditions import CONDITIONS
+from ..params import PARAMETER_NAMES, ParameterError, load, thesis_parameters
+from ..sweep import PERTURBATIONS, SweepError, linspace_axis, points, sweep, validate_axes
+from ._common import CommandError, emit, finite_float, positive_float, progress
+
+JSON_METRICS = ("rms_sway_rad", "peak_internal_torque_Nm", "stable", "decay_rate_per_s")
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--stiffness-scale", metavar="START:STOP:N",
+                        help="sweep the scale of every tissue stiffness over N values")
+    parser.add_argument("--damping-scale", metavar="START:STOP:N",
+                        help="sweep the scale of every tissue damping over N values")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=START:STOP:N",
+                        help="sweep one named parameter in SI units (repeatable), e.g. k_b_CD=1e5:3e5:5")
+    parser.add_argument("--condition", nargs="+", action="extend", default=[], metavar="NAME",
+                        help=f"sweep these mechanical conditions ({', '.join(CONDITIONS)})")
+    parser.add_argument("--duration", type=positive_float, default=20.0, metavar="S",
+                        help="simulated time per point in seconds (default 20)")
+    parser.add_argument("--alpha0", type=finite_float, default=0.01, metavar="RAD",
+                        help="initial sway angle in radians (default 0.01)")
+    parser.add_argument("--perturbation", choices=PERTURBATIONS, default="none",
+                        help="torque input: none, thesis (chapter 7 v(t)) or noise (band-limited Gaussian)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="PRNG seed of the perturbation")
+    parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
+                        help="base parameter file (JSON, default: the thesis set)")
+    parser.add_argument("--chunk-size", type=int, default=64, metavar="N",
+                        help="points evaluated at once (bounded memory; default 64)")
+    parser.add_argument("--out", type=pathlib.Path, metavar="FILE",
+                        help="write the results to FILE (.nc NetCDF, or .csv with FILE.json metadata); "
+                             "an interrupted run resumes from FILE.partial/")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _axes(args) -> dict:
+    axes = {}
+    try:
+        if args.condition:
+            axes["condition"] = list(dict.fromkeys(args.condition))
+        if args.stiffness_scale is not None:
+            axes["stiffness_scale"] = linspace_axis(args.stiffness_scale, "--stiffness-scale")
+        if args.damping_scale is not None:
+            axes["damping_scale"] = linspace_axis(args.damping_scale, "--damping-scale")
+        for text in args.param:
+            name, sep, span = text.partition("=")
+            if not sep:
+                raise SweepError(f"--param {text!r}: expected NAME=START:STOP:N")
+            if name not in PARAMETER_NAMES:
+                raise SweepError(f"--param: unknown parameter {name!r}; expected one of: {', '.join(PARAMETER_NAMES)}")
+            if name in axes:
+                raise SweepError(f"--param: {name!r} given twice")
+            axes[name] = linspace_axis(span, f"--param {name}")
+    except SweepError as error:
+        raise CommandError(str(error)) from None
+    unknown = [c for c in args.condition if c not in CONDITIONS]
+    if unknown:
+        raise CommandError(f"--condition: unknown condition(s) {unknown}; expected names from: {', '.join(CONDITIONS)}")
+    if not axes:
+        raise CommandError("nothing to sweep: give --condition, --stiffness-scale, --damping-scale or --param")
+    return axes
+
+
+def run(args) -> int:
+    axes = _axes(args)
+    if not 0 <= args.seed < 2**32:
+        raise CommandError(f"--seed {args.seed}: expected an integer in [0, 2**32)")
+    if args.chunk_size < 1:
+        raise CommandError(f"--chunk-size {args.chunk_size}: expected an integer >= 1")
+    try:
+        base = load(args.params) if args.params is not None else thesis_parameters()
+    except ParameterError as error:
+        raise CommandError(str(error)) from None
+    try:
+        size = validate_axes(axes, base)
+    except (SweepError, ParameterError) as error:
+        raise CommandError(str(error)) from None
+    partial = None if args.out is None else args.out.with_name(args.out.name + ".partial")
+    if partial is not None and partial.exists() and not args.json:
+        progress(f"resuming from {partial}")
+    progress(f"sweeping {size} point(s) over {', '.join(axes)}: {args.duration:g} s each from alpha0 = "
+             f"{args.alpha0:g} rad, perturbation {args.perturbation} ...")
+    try:
+        dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0,
+                        perturbation=args.perturbation, seed=args.seed, chunk_size=args.chunk_size,
+                        path=args.out, overwrite=args.overwrite, progress=sys.stderr.isatty())
+    except (SweepError, ParameterError, FileExistsError) as error:
+        raise CommandError(str(error)) from None
+    coords = {name: dataset[name].values.tolist() for name in axes}
+    records = points(dataset)
+    failed = int(dataset.attrs["failed_points"])
+    result = {"n_points": size, "failed_points": failed, "coords": coords, "points": records,
+              "file": str(args.out) if args.out else None}
+    rms = np.asarray([r["rms_sway_rad"] for r in records], dtype=float)
+    summary = (f"{size} point(s), {failed} failed; RMS sway {np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
+               f"{sum(bool(r['stable']) for r in records)} linearly stable"
+               + (f"; written to {args.out}" if args.out else "")) if failed < size else f"all {size} point(s) failed"
+    emit(result, args, summary)
+    if failed:
+        print(f"stance sweep: error: {failed} of {size} point(s) failed (ok = false, metrics NaN)", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,118 @@
+"""Internal perturbation torques of chapter 7, reproducible from a JAX PRNG key.
+
+Both inputs are ``equinox.Module`` torques ``u(t) -> N m`` like those of
+:mod:`stance_jax.inputs`, so they are passed as ``torque=`` to :func:`stance_jax.simulate.solve`
+and batched with ``jax.vmap`` over keys (one perturbation per sweep point).
+
+**Where v enters.**  The thesis adds ``v = 0.01 sin(2 pi f_g t + w)`` (f_g = 0.3 Hz,
+w ~ N(0, 0.5)) "into the mass-spring-damper system" without saying where.  Here v is a torque
+in N m about the ankle: the external input u of (3.18), which :mod:`stance_jax.dynamics` adds
+to the generalised force of the shared sway angle alpha.  So it acts on the body directly,
+not on a tissue length, and it enters the same channel as the linear model's input B.
+
+**How often w is drawn.**  Drawing w once would make v a deterministic sine with a random
+phase; the thesis calls v "random noise", so w is redrawn once per period of the sine
+(every 1/f_g = 3.33 s) and held constant in between: the phase is piecewise constant and v
+jumps (by at most 2 x 0.01 N m) at the redraw times.  ``redraw_period`` changes this
+(``math.inf`` draws w once).  The phases are ``sqrt(variance) * normal(key, (n,))``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, PRNGKeyArray
+
+THESIS_AMPLITUDE = 0.01
+"""Amplitude of v, N m (section 7.2)."""
+THESIS_FREQUENCY = 0.3
+"""f_g, Hz (section 7.2)."""
+THESIS_PHASE_VARIANCE = 0.5
+"""Variance of the phase w, rad^2 (section 7.2)."""
+
+
+class PhaseNoiseTorque(eqx.Module):
+    """``v(t) = amplitude sin(2 pi frequency t + w_k)`` with ``w_k = phases[floor(t / period)]``.
+
+    The last phase is held after ``len(phases) * period``.
+    """
+
+    amplitude: Float[Array, ""]
+    frequency: Float[Array, ""]
+    period: Float[Array, ""]
+    phases: Float[Array, "n"]
+
+    def __call__(self, t) -> Float[Array, ""]:
+        t = jnp.asarray(t, dtype=jnp.float64)
+        k = jnp.clip(jnp.floor(t / self.period), 0, self.phases.shape[-1] - 1).astype(jnp.int32)
+        return self.amplitude * jnp.sin(2 * jnp.pi * self.frequency * t + self.phases[k])
+
+
+def thesis_perturbation(key: PRNGKeyArray, duration: float, *, amplitude: float = THESIS_AMPLITUDE,
+                        frequency: float = THESIS_FREQUENCY, variance: float = THESIS_PHASE_VARIANCE,
+                        redraw_period: float | None = None) -> PhaseNoiseTorque:
+    """The chapter 7 perturbation v over ``[0, duration]`` s (see the module docstring).
+
+    ``redraw_period`` defaults to one period of the sine, ``1 / frequency``; ``math.inf``
+    draws a single phase.  ``duration`` and ``redraw_period`` fix the number of phases, so
+    they must be Python numbers (vmap over ``key`` only).
+    """
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration!r} s; expected a positive finite number")
+    if not (math.isfinite(frequency) and frequency > 0):
+        raise ValueError(f"frequency = {frequency!r} Hz; expected a positive finite number")
+    if not (math.isfinite(variance) and variance >= 0):
+        raise ValueError(f"variance = {variance!r} rad^2; expected a non-negative number")
+    period = 1.0 / frequency if redraw_period is None else float(redraw_period)
+    if not period > 0:
+        raise ValueError(f"redraw_period = {redraw_period!r} s; expected a positive number")
+    n = 1 if math.isinf(period) else max(1, math.ceil(duration / period))
+    phases = math.sqrt(variance) * jax.random.normal(key, (n,), dtype=jnp.float64)
+    as_f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
+    return PhaseNoiseTorque(as_f64(amplitude), as_f64(frequency),
+                            as_f64(period if math.isfinite(period) else 2 * duration + 1.0), phases)
+
+
+class BandLimitedNoiseTorque(eqx.Module):
+    """A Gaussian noise torque sampled at ``times`` and linearly interpolated (N m)."""
+
+    times: Float[Array, "n"]
+    values: Float[Array, "n"]
+
+    def __call__(self, t) -> Float[Array, ""]:
+        return jnp.interp(t, self.times, self.values)
+
+
+def band_limited_noise(key: PRNGKeyArray, duration: float, *, std: float = THESIS_AMPLITUDE,
+                       cutoff_hz: float = 1.0, sample_rate: float = 20.0) -> BandLimitedNoiseTorque:
+    """Zero-mean Gaussian noise with a flat spectrum on ``(0, cutoff_hz]`` and none above.
+
+    White Gaussian samples at ``sample_rate`` over ``[0, duration]`` are transformed with
+    ``rfft``, every bin above ``cutoff_hz`` (and the mean) is zeroed, and the inverse is scaled
+    so that the expected variance is ``std**2`` (Parseval: K kept bins of n samples leave a
+    variance of 2K/n).  Being a linear map of Gaussians the result is Gaussian; the same key
+    always gives the same torque.  Between samples the torque is interpolated linearly, so
+    ``sample_rate`` should be several times ``cutoff_hz`` (checked: at least 2x).
+    """
+    for name, value in (("duration", duration), ("cutoff_hz", cutoff_hz), ("sample_rate", sample_rate)):
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} = {value!r}; expected a positive finite number")
+    if not (math.isfinite(std) and std >= 0):
+        raise ValueError(f"std = {std!r} N m; expected a non-negative number")
+    if sample_rate < 2 * cutoff_hz:
+        raise ValueError(f"sample_rate = {sample_rate!r} Hz must be at least twice cutoff_hz = {cutoff_hz!r} Hz")
+    n = int(round(duration * sample_rate)) + 1
+    frequencies = np.fft.rfftfreq(n, 1.0 / sample_rate)
+    keep = (frequencies > 0) & (frequencies <= cutoff_hz)
+    kept = int(np.sum(keep))
+    if kept == 0:
+        raise ValueError(f"cutoff_hz = {cutoff_hz!r} Hz is below the frequency resolution "
+                         f"1/duration = {1 / duration:.3g} Hz; nothing would be left")
+    white = jax.random.normal(key, (n,), dtype=jnp.float64)
+    spectrum = jnp.where(keep, jnp.fft.rfft(white), 0.0)
+    values = std * math.sqrt(n / (2 * kept)) * jnp.fft.irfft(spectrum, n)
+    return BandLimitedNoiseTorque(jnp.arange(n, dtype=jnp.float64) / sample_rate, values)
