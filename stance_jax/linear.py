@@ -2,12 +2,17 @@
 
 The input is a disturbance torque u about the left ankle and the output the left ankle
 angle, as in (3.18)-(3.19); A and B are Jacobians of :func:`stance_jax.dynamics.rhs` itself.
+
+Everything here is pure ``jnp`` (jit/vmap/grad friendly).  Eigenvalues use
+``jnp.linalg.eigvals``, whose JVP (``diag(V^-1 dA V)``, the left/right-eigenvector
+formula) JAX implements; note that JAX's nonsymmetric eigensolver runs on the CPU.
 """
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+import optimistix as optx
+from jaxtyping import Array, Complex, Float
 
 from . import dynamics as dyn
 from .equilibrium import equilibrium
@@ -38,3 +43,382 @@ def state_space(params: Params, z_eq: Float[Array, "18"] | None = None, *, frict
     B = jax.jacfwd(f, argnums=1)(z_eq, u0)[:, None]
     C = jnp.zeros((1, dyn.N_STATES)).at[0, 0].set(1.0)
     return StateSpace(A=A, B=B, C=C, D=jnp.zeros((1, 1)), z_eq=z_eq)
+
+
+# --------------------------------------------------------------------------------- modes
+
+
+class Modes(eqx.Module):
+    """Eigenvalues of A sorted by modulus (slowest first; of a pair, +imag first).
+
+    ``natural_frequency = |lambda|`` (rad/s), ``natural_frequency_hz = |lambda| / 2 pi`` and
+    ``damping_ratio = -Re(lambda) / |lambda|`` (1 or -1 for a real eigenvalue).
+    """
+
+    eigenvalues: Complex[Array, "*batch n"]
+    natural_frequency: Float[Array, "*batch n"]
+    natural_frequency_hz: Float[Array, "*batch n"]
+    damping_ratio: Float[Array, "*batch n"]
+
+
+def eigenvalues(ss: StateSpace) -> Complex[Array, "n"]:
+    """Eigenvalues of A, sorted by modulus, the member of a pair with imag > 0 first."""
+    lam = jnp.linalg.eigvals(ss.A)
+    order = jnp.lexsort((-lam.imag, jnp.abs(lam)))
+    return lam[order]
+
+
+def modes(ss: StateSpace) -> Modes:
+    """Natural frequency and damping ratio of every mode of ``ss`` (the table of section 5.6)."""
+    lam = eigenvalues(ss)
+    wn = jnp.abs(lam)
+    return Modes(eigenvalues=lam, natural_frequency=wn, natural_frequency_hz=wn / (2 * jnp.pi),
+                 damping_ratio=-lam.real / wn)
+
+
+def sway_mode(ss: StateSpace) -> Complex[Array, ""]:
+    """The sway eigenvalue: the slowest one (smallest |lambda|) with imag >= 0.
+
+    It is the upper member of the lightly damped sway pair while the stance is stable and
+    oscillatory; once the pair has split on the real axis it is the real root nearer zero.
+    """
+    lam = jnp.linalg.eigvals(ss.A)
+    key = jnp.where(lam.imag >= 0, jnp.abs(lam), jnp.inf)
+    return lam[jnp.argmin(key)]
+
+
+def max_real_part(ss: StateSpace) -> Float[Array, ""]:
+    """Largest real part of the eigenvalues of A (rad/s); negative means asymptotically stable."""
+    return jnp.max(jnp.linalg.eigvals(ss.A).real)
+
+
+def is_stable(ss: StateSpace) -> jax.Array:
+    """True where every eigenvalue of A has a negative real part."""
+    return max_real_part(ss) < 0
+
+
+def dc_gain(ss: StateSpace) -> Float[Array, ""]:
+    """Static gain ``D - C A^-1 B`` of alpha per left-ankle torque (rad / N m), by a linear solve."""
+    return (ss.D - ss.C @ jnp.linalg.solve(ss.A, ss.B))[0, 0]
+
+
+def static_stiffness(ss: StateSpace) -> Float[Array, ""]:
+    """Stiffness seen by a static torque about the left ankle, 1 / DC gain (N m / rad)."""
+    return 1.0 / dc_gain(ss)
+
+
+def _stability_margin(scale, params: Params):
+    return max_real_part(state_space(params.scaled(scale, 1.0)))
+
+
+def critical_stiffness_scale(params: Params, lower: float = 1e-3, upper: float = 1.0, *,
+                             tol: float = 1e-11, throw: bool = True) -> Float[Array, ""]:
+    """Stiffness scale below which the equilibrium of ``params`` is unstable (section 5.6).
+
+    The root in ``[lower, upper]`` of the largest real part of the eigenvalues of A(scale),
+    with every tissue stiffness multiplied by ``scale`` (damping unchanged), found by
+    bisection (optimistix).  Requires the equilibrium to be unstable at ``lower`` and stable
+    at ``upper``; otherwise raises (``throw=True``) or returns NaN.
+
+    Differentiable in ``params``: optimistix's implicit adjoint applies the implicit function
+    theorem, ``ds*/dp = -(d Re lambda/dp) / (d Re lambda/ds)``, and JAX differentiates the
+    eigenvalue by ``w^H dA v / w^H v`` (left and right eigenvectors).  At the root the
+    critical eigenvalue is real and simple (gravity overcomes the tissue stiffness), so that
+    derivative exists.
+    """
+    lower = jnp.asarray(lower, dtype=jnp.float64)
+    upper = jnp.asarray(upper, dtype=jnp.float64)
+    f_lower = _stability_margin(lower, params)
+    f_upper = _stability_margin(upper, params)
+    bracketed = (f_lower > 0) & (f_upper < 0)
+    solver = optx.Bisection(rtol=tol, atol=tol, flip=True)
+    sol = optx.root_find(lambda s, p: _stability_margin(s, p), solver, 0.5 * (lower + upper), args=params,
+                         options=dict(lower=lower, upper=upper), max_steps=200, throw=False)
+    ok = bracketed & (sol.result == optx.RESULTS.successful)
+    if throw:
+        value = eqx.error_if(sol.value, ~ok, "critical_stiffness_scale: no stability boundary found "
+                             "(the equilibrium must be unstable at `lower` and stable at `upper`)")
+        return value
+    return jnp.where(ok, sol.value, jnp.nan)
+
+
+# ------------------------------------------------------------------ frequency response
+
+
+class LinearSystem(eqx.Module):
+    """A state-space model ``(A, B, C, D)`` without an operating point (e.g. a reduced model)."""
+
+    A: Float[Array, "n n"]
+    B: Float[Array, "n 1"]
+    C: Float[Array, "1 n"]
+    D: Float[Array, "1 1"]
+
+
+def frequency_response(sys, omega: Float[Array, "k"]) -> Complex[Array, "k"]:
+    """``G(j omega) = C (j omega I - A)^-1 B + D`` by one linear solve per frequency.
+
+    ``sys`` is a :class:`StateSpace` or :class:`LinearSystem`.  Never evaluated from the
+    transfer-function polynomials, whose 18th-order coefficients span 50 decades.
+    """
+    n = sys.A.shape[0]
+    eye = jnp.eye(n, dtype=jnp.complex128)
+    B = sys.B.astype(jnp.complex128)
+
+    def one(w):
+        return (sys.C @ jnp.linalg.solve(1j * w * eye - sys.A, B) + sys.D)[0, 0]
+
+    return jax.vmap(one)(jnp.asarray(omega, dtype=jnp.float64))
+
+
+def bode(sys, omega: Float[Array, "k"]):
+    """``(magnitude_db, phase_deg)`` of :func:`frequency_response` (phase unwrapped)."""
+    g = frequency_response(sys, omega)
+    return 20 * jnp.log10(jnp.abs(g)), jnp.degrees(jnp.unwrap(jnp.angle(g)))
+
+
+def tf_coefficients(sys):
+    """``(num, den)`` of the transfer function, highest power first (a convenience, see below).
+
+    ``den = det(sI - A)`` and ``num = det(sI - A + BC) - det(sI - A) + D det(sI - A)``, from
+    the eigenvalues.  For the 18th-order model these coefficients are ill-conditioned (see
+    :func:`root_condition`); analyse it with :func:`frequency_response` or the eigenvalues.
+    """
+    den = jnp.poly(jnp.linalg.eigvals(sys.A)).real
+    closed = jnp.poly(jnp.linalg.eigvals(sys.A - sys.B @ sys.C)).real
+    num = closed - den + sys.D[0, 0] * den
+    return num[1:], den
+
+
+def root_condition(coefficients: Float[Array, "m"], root: Complex[Array, ""]) -> Float[Array, ""]:
+    """Relative condition number of a simple root of a polynomial to relative coefficient errors.
+
+    ``sum_i |a_i| |r|^i / (|r| |p'(r)|)``: the factor by which a relative rounding of every
+    coefficient is amplified in the relative error of ``r``.
+    """
+    powers = jnp.arange(coefficients.shape[0] - 1, -1, -1)
+    deriv = jnp.polyval(jnp.polyder(coefficients), root)
+    return jnp.sum(jnp.abs(coefficients) * jnp.abs(root) ** powers) / (jnp.abs(root) * jnp.abs(deriv))
+
+
+# ----------------------------------------------------------- (3.21) and stability margins
+
+
+class Margins(eqx.Module):
+    """Gain and phase margins as ``control.margin`` reports them (``inf`` where no crossing).
+
+    ``gain_margin`` is the ratio (the thesis' Table 5.3 prints this ratio under "dB");
+    ``phase_crossover`` is Wg (phase -180 deg), ``gain_crossover`` Wp (|G| = 1), rad/s.
+    """
+
+    gain_margin: Float[Array, "*batch"]
+    gain_margin_db: Float[Array, "*batch"]
+    phase_margin_deg: Float[Array, "*batch"]
+    phase_crossover: Float[Array, "*batch"]
+    gain_crossover: Float[Array, "*batch"]
+
+
+def pseudo_open_loop(sys, poles: Complex[Array, "n"], omega: Float[Array, "k"]) -> Complex[Array, "k"]:
+    """The thesis' pseudo-open-loop (3.21) ``Dbar = d / (D - d)`` at ``j omega``.
+
+    With ``d(s) = D(s) - prod_i (s - poles_i)`` (the thesis' construction: ``D - d`` has the
+    chosen stable roots) this is ``Dbar(s) = D(s) / prod(s - poles) - 1`` and
+    ``1 + Dbar = 0`` exactly at the poles of the system.  ``D(s) = det(sI - A)`` is evaluated by
+    an LU determinant, never by its coefficients.  Needs one pole per state.
+    """
+    n = sys.A.shape[0]
+    poles = jnp.asarray(poles, dtype=jnp.complex128)
+    if poles.shape != (n,):
+        raise ValueError(f"pseudo_open_loop: need {n} poles (one per state), got shape {poles.shape}")
+    eye = jnp.eye(n, dtype=jnp.complex128)
+
+    def one(w):
+        s = 1j * w
+        sign, logdet = jnp.linalg.slogdet(s * eye - sys.A)
+        return sign * jnp.exp(logdet - jnp.sum(jnp.log(s - poles))) - 1.0
+
+    return jax.vmap(one)(jnp.asarray(omega, dtype=jnp.float64))
+
+
+def pseudo_open_loop_tf(den: Float[Array, "m"], poles: Complex[Array, "n"]):
+    """``(num, den)`` of (3.21) from the system denominator: ``(D - P) / P``, ``P = prod(s - p)``.
+
+    Table 5.2 lists these for the reduced models with ``poles = (-1, -1)``.
+    """
+    p = jnp.poly(jnp.asarray(poles, dtype=jnp.complex128)).real
+    return (den - p)[1:], p
+
+
+def _bisect_crossings(fn, grid, values, max_crossings, iterations):
+    """Roots of the real function ``fn`` of log-frequency bracketed on ``grid`` (first few)."""
+    change = jnp.sign(values[:-1]) * jnp.sign(values[1:]) <= 0
+    (index,) = jnp.nonzero(change, size=max_crossings, fill_value=0)
+    valid = change[index]
+    lo, hi = grid[index], grid[index + 1]
+    f_lo = values[index]
+
+    def step(_, bounds):
+        lo, hi, f_lo = bounds
+        mid = 0.5 * (lo + hi)
+        f_mid = fn(mid)
+        left = jnp.sign(f_mid) * jnp.sign(f_lo) <= 0
+        return jnp.where(left, lo, mid), jnp.where(left, mid, hi), jnp.where(left, f_lo, f_mid)
+
+    lo, hi, _ = jax.lax.fori_loop(0, iterations, step, (lo, hi, f_lo))
+    return 0.5 * (lo + hi), valid
+
+
+def margins(response, omega_min: float = 1e-3, omega_max: float = 1e5, points: int = 4000,
+            max_crossings: int = 8, iterations: int = 60) -> Margins:
+    """Stability margins of a loop transfer function ``response(omega) -> L(j omega)``.
+
+    Crossings are bracketed on a log grid and refined by bisection; as ``control.margin``,
+    the gain margin is the one nearest 0 dB over the phase crossovers (where L is real and
+    negative) and the phase margin the smallest in magnitude over the gain crossovers.
+    """
+    grid = jnp.linspace(jnp.log(omega_min), jnp.log(omega_max), points)
+    g = response(jnp.exp(grid))
+
+    def imag(u):
+        return response(jnp.exp(u)).imag
+
+    def gain(u):
+        return jnp.log(jnp.abs(response(jnp.exp(u))))
+
+    u_p, ok_p = _bisect_crossings(imag, grid, g.imag, max_crossings, iterations)
+    g_p = response(jnp.exp(u_p))
+    ok_p = ok_p & (g_p.real < 0)
+    gm_all = jnp.where(ok_p, -1.0 / g_p.real, jnp.inf)
+    i = jnp.argmin(jnp.where(ok_p, jnp.abs(jnp.log(gm_all)), jnp.inf))
+    gm = jnp.where(ok_p[i], gm_all[i], jnp.inf)
+    wg = jnp.where(ok_p[i], jnp.exp(u_p[i]), jnp.nan)
+
+    u_g, ok_g = _bisect_crossings(gain, grid, jnp.log(jnp.abs(g)), max_crossings, iterations)
+    phase = jnp.degrees(jnp.angle(response(jnp.exp(u_g))))
+    pm_all = jnp.where(ok_g, jnp.remainder(phase + 360.0, 360.0) - 180.0, jnp.inf)
+    j = jnp.argmin(jnp.abs(pm_all))
+    pm = jnp.where(ok_g[j], pm_all[j], jnp.inf)
+    wp = jnp.where(ok_g[j], jnp.exp(u_g[j]), jnp.nan)
+    return Margins(gain_margin=gm, gain_margin_db=20 * jnp.log10(gm), phase_margin_deg=pm,
+                   phase_crossover=wg, gain_crossover=wp)
+
+
+# ------------------------------------------------------------------ balanced truncation
+
+
+def gramians(sys):
+    """Controllability and observability Gramians ``(P, Q)`` of a stable system.
+
+    ``A P + P A' + B B' = 0`` and ``A' Q + Q A + C' C = 0``, solved as one Kronecker-product
+    linear system each (324 unknowns for 18 states).
+    """
+    n = sys.A.shape[0]
+    eye = jnp.eye(n)
+    K = jnp.kron(sys.A, eye) + jnp.kron(eye, sys.A)
+    P = jnp.linalg.solve(K, -(sys.B @ sys.B.T).ravel()).reshape(n, n)
+    Q = jnp.linalg.solve(K.T, -(sys.C.T @ sys.C).ravel()).reshape(n, n)
+    return 0.5 * (P + P.T), 0.5 * (Q + Q.T)
+
+
+def _square_root(X):
+    w, U = jnp.linalg.eigh(X)
+    return U * jnp.sqrt(jnp.clip(w, 0.0))
+
+
+def _balancing(sys):
+    P, Q = gramians(sys)
+    Lc, Lo = _square_root(P), _square_root(Q)
+    U, s, Vt = jnp.linalg.svd(Lo.T @ Lc)
+    return Lc, Lo, U, s, Vt
+
+
+def hankel_singular_values(sys) -> Float[Array, "n"]:
+    """Hankel singular values ``sqrt(eig(P Q))``, largest first (Moore 1981; ``control.hsvd``)."""
+    return _balancing(sys)[3]
+
+
+def balanced_reduction(sys, order: int, method: str = "matchdc") -> LinearSystem:
+    """Balanced reduction to ``order`` states (Moore 1981; ``control.balred``, MATLAB ``balred``).
+
+    Square-root balanced truncation; ``method="matchdc"`` (MATLAB's default, used for (5.5))
+    residualises the discarded states instead, which keeps the static gain: it is the
+    truncation of the reciprocal system ``(A^-1, A^-1 B, -C A^-1, D - C A^-1 B)``, whose
+    Gramians equal those of ``sys``, mapped back.  ``sys`` must be stable.
+    """
+    if method not in ("matchdc", "truncate"):
+        raise ValueError(f"balanced_reduction: method {method!r}; expected 'matchdc' or 'truncate'")
+    Lc, Lo, U, s, Vt = _balancing(sys)
+    scale = 1.0 / jnp.sqrt(s[:order])
+    Tr = Lc @ Vt[:order].T * scale
+    Tl = Lo @ U[:, :order] * scale
+    if method == "truncate":
+        return LinearSystem(A=Tl.T @ sys.A @ Tr, B=Tl.T @ sys.B, C=sys.C @ Tr, D=sys.D)
+    Ai_Tr = jnp.linalg.solve(sys.A, Tr)
+    Ai_B = jnp.linalg.solve(sys.A, sys.B)
+    Ar_, Br_, Cr_ = Tl.T @ Ai_Tr, Tl.T @ Ai_B, -sys.C @ Ai_Tr
+    Dr_ = sys.D - sys.C @ Ai_B
+    Ar = jnp.linalg.inv(Ar_)
+    return LinearSystem(A=Ar, B=Ar @ Br_, C=-Cr_ @ Ar, D=Dr_ - Cr_ @ Ar @ Br_)
+
+
+# ----------------------------------------------------------------- Tables 5.2 and 5.3
+
+
+THESIS_SCALES = (1.0, 0.75, 0.5, 0.25)
+"""The stiffness scales of Tables 5.2-5.3 and Figure 5.11 (100, 75, 50, 25 % of K_o)."""
+THESIS_D_POLES = (-1.0, -1.0)
+"""The roots of ``D - d`` behind Table 5.2: its denominators are all ``s^2 + 2 s + 1``."""
+
+
+class StabilityTable(eqx.Module):
+    """Tables 5.2 (reduced and pseudo-open-loop transfer functions) and 5.3 (margins), batched."""
+
+    stiffness_scale: Float[Array, "k"]
+    sway_mode: Complex[Array, "k"]
+    reduced_num: Float[Array, "k m"]
+    reduced_den: Float[Array, "k m1"]
+    pseudo_num: Float[Array, "k m"]
+    pseudo_den: Float[Array, "k m1"]
+    margins: Margins
+
+
+def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, order: int = 2,
+                    linearise=state_space) -> StabilityTable:
+    """Tables 5.2 and 5.3 for several stiffness scales in one ``vmap``-ed call.
+
+    For each scale: linearise (``linearise(params) -> sys``), reduce to ``order`` states
+    (balanced, match-DC), build (3.21) with ``poles`` and take its margins.
+    """
+    poles = jnp.asarray(poles, dtype=jnp.complex128)
+
+    def one(scale):
+        sys = linearise(params.scaled(scale, 1.0))
+        reduced = balanced_reduction(sys, order)
+        num, den = tf_coefficients(reduced)
+        pnum, pden = pseudo_open_loop_tf(den, poles)
+        m = margins(lambda w: pseudo_open_loop(reduced, poles, w))
+        return StabilityTable(stiffness_scale=scale, sway_mode=sway_mode(sys), reduced_num=num,
+                              reduced_den=den, pseudo_num=pnum, pseudo_den=pden, margins=m)
+
+    return jax.vmap(one)(jnp.asarray(scales, dtype=jnp.float64))
+
+
+# ------------------------------------------------------------------ time responses
+
+
+def step_response(sys, duration: float, dt: float, torque: float = 1.0):
+    """``(t, y)``: output change after a step of ``torque`` (N m) at t = 0 from equilibrium.
+
+    Exact zero-order-hold discretisation on a uniform grid, ``x_{k+1} = Phi x_k + Gamma u`` with
+    ``Phi = e^{A dt}`` and ``Gamma = A^-1 (Phi - I) B``; no time-stepping error.
+    """
+    n = int(round(duration / dt))
+    phi = jax.scipy.linalg.expm(sys.A * dt)
+    gamma = jnp.linalg.solve(sys.A, (phi - jnp.eye(sys.A.shape[0])) @ sys.B) * torque
+
+    def step(x, _):
+        x = phi @ x + gamma
+        return x, (sys.C @ x + sys.D * torque)[0, 0]
+
+    _, y = jax.lax.scan(step, jnp.zeros((sys.A.shape[0], 1)), None, length=n)
+    t = dt * jnp.arange(n + 1)
+    return t, jnp.concatenate([(sys.D * torque)[0], y])

@@ -4,10 +4,14 @@ change JAX's global configuration (x64, platform, debug flags) behind the others
 import os
 import pathlib
 
-import jax
-import pytest
+# XLA's multi-threaded Eigen on CPU has been seen to hang vmapped programs on a loaded 2-core
+# machine; it must be switched off before jax is imported.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
-import stance_jax
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import stance_jax  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"

@@ -1,0 +1,178 @@
+"""``stance linearise``: jacfwd linearisation, modes, stability, reduction and margins (5.6-5.7)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import linear as lin
+from ..dynamics import N_STATES
+from ..params import ParameterError, load, thesis_parameters
+from ..conditions import condition
+from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, finite_float,
+                      model_parameters, output_folder, progress)
+
+FILES = ("bode.png", "nyquist.png", "poles.png")
+OMEGA = np.logspace(-2, 4, 1200)
+"""Frequencies of the figures (rad/s)."""
+
+
+def add_arguments(parser) -> None:
+    add_model_arguments(parser)
+    parser.add_argument("--order", type=int, default=2, metavar="N",
+                        help=f"order of the balanced reduced model, 1..{N_STATES - 1} (default 2, as (5.5))")
+    parser.add_argument("--d-pole", type=finite_float, default=-1.0, metavar="P",
+                        help="root (negative, rad/s) given to every factor of D - d in (3.21) "
+                             "(default -1: Table 5.2's s^2 + 2 s + 1)")
+    add_output_arguments(parser)
+
+
+@jax.jit
+def _full(params):
+    ss = lin.state_space(params)
+    return ss, lin.modes(ss), lin.sway_mode(ss), lin.static_stiffness(ss), lin.max_real_part(ss)
+
+
+@jax.jit
+def _critical(params):
+    return lin.critical_stiffness_scale(params, 1e-3, 10.0, throw=False)
+
+
+def _reduced(ss, order, poles):
+    reduced = lin.balanced_reduction(ss, order)
+    num, den = lin.tf_coefficients(reduced)
+    pseudo = lin.margins(lambda w: lin.pseudo_open_loop(reduced, poles, w))
+    return lin.hankel_singular_values(ss), reduced, num, den, pseudo
+
+
+_reduced_jit = jax.jit(_reduced, static_argnums=1)
+
+
+@jax.jit
+def _full_pseudo(ss, poles):
+    return lin.margins(lambda w: lin.pseudo_open_loop(ss, poles, w))
+
+
+@jax.jit
+def _plain(ss):
+    num, den = lin.tf_coefficients(ss)
+    lam = jnp.linalg.eigvals(ss.A)
+    conditions = jax.vmap(lambda r: lin.root_condition(den, r))(lam)
+    return (lin.margins(lambda w: lin.frequency_response(ss, w)), num, den,
+            lin.root_condition(den, lin.sway_mode(ss)), jnp.max(conditions))
+
+
+def _number(x):
+    """A JSON number, or None for inf/nan (JSON has neither)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _margins_dict(m) -> dict:
+    return {"gain_margin": _number(m.gain_margin), "gain_margin_db": _number(m.gain_margin_db),
+            "phase_margin_deg": _number(m.phase_margin_deg),
+            "phase_crossover_rad_s": _number(m.phase_crossover),
+            "gain_crossover_rad_s": _number(m.gain_crossover)}
+
+
+def _base_parameters(args):
+    """The parameter file with the damping (not the stiffness) of condition and scale applied."""
+    try:
+        base = load(args.params) if args.params is not None else thesis_parameters()
+    except ParameterError as error:
+        raise CommandError(str(error)) from None
+    return base.scaled(1.0, condition(args.condition).damping_scale * args.damping_scale)
+
+
+def _check_finite(name, *arrays):
+    for a in arrays:
+        if not np.all(np.isfinite(np.asarray(a))):
+            raise CommandError(f"{name} is not finite (linearisation failed)", status=1)
+
+
+def run(args) -> int:
+    if not 1 <= args.order < N_STATES:
+        raise CommandError(f"--order: {args.order} is out of range; expected 1..{N_STATES - 1}")
+    if not args.d_pole < 0:
+        raise CommandError(f"--d-pole: {args.d_pole:g} must be negative (a stable root of D - d)")
+    params = model_parameters(args)
+    with output_folder(args, FILES) as staging:
+        progress(f"linearising ({args.condition}, stiffness x{args.stiffness_scale:g}, "
+                 f"damping x{args.damping_scale:g}) ...")
+        try:
+            ss, modes, sway, k_static, max_re = _full(params)
+        except Exception as error:  # equilibrium (Newton) failure under jit
+            raise CommandError(f"no equilibrium found: {str(error).splitlines()[0]}", status=1) from None
+        _check_finite("the state space", ss.A, modes.eigenvalues)
+        stable = bool(max_re < 0)
+        progress("critical stiffness scale (bisection on the largest real part) ...")
+        s_crit = _critical(_base_parameters(args))
+        plain, full_num, full_den, root_cond, worst_cond = _plain(ss)
+        result = {
+            "condition": args.condition, "stiffness_scale": args.stiffness_scale,
+            "damping_scale": args.damping_scale,
+            "equilibrium_alpha_rad": float(ss.z_eq[0]),
+            "eigenvalues": [[float(z.real), float(z.imag)] for z in np.asarray(modes.eigenvalues)],
+            "natural_frequencies_hz": np.asarray(modes.natural_frequency_hz).tolist(),
+            "damping_ratios": np.asarray(modes.damping_ratio).tolist(),
+            "slowest_pair": [float(sway.real), float(sway.imag)],
+            "natural_frequency_hz": float(abs(sway) / (2 * np.pi)),
+            "damping_ratio": float(-sway.real / abs(sway)),
+            "static_stiffness_Nm_per_rad": float(k_static),
+            "stable": stable, "max_real_part": float(max_re),
+            "critical_stiffness_scale": _number(s_crit),
+            "critical_stiffness_scale_relative_to": "the parameter file's stiffness, at this damping",
+            "plain_margins": _margins_dict(plain),
+            "full_tf": {"num": np.asarray(full_num).tolist(), "den": np.asarray(full_den).tolist(),
+                        "note": "convenience only (5.4); analysis uses the state space",
+                        "sway_root_condition": float(root_cond),
+                        "worst_root_condition": float(worst_cond)},
+            "order": args.order,
+        }
+        poles = jnp.full(args.order, args.d_pole, dtype=jnp.complex128)
+        if stable:
+            progress(f"balanced reduction to order {args.order} and margins of (3.21) ...")
+            hsv, reduced, num, den, pseudo = _reduced_jit(ss, args.order, poles)
+            _check_finite("the reduced model", reduced.A, num, den)
+            result.update({
+                "hankel_singular_values": np.asarray(hsv).tolist(),
+                "reduced_tf": {"num": np.asarray(num).tolist(), "den": np.asarray(den).tolist()},
+                "margins_model": f"reduced order {args.order}",
+            })
+        else:
+            progress("unstable: no balanced reduction; margins of (3.21) on the full model ...")
+            reduced = None
+            poles = jnp.full(N_STATES, args.d_pole, dtype=jnp.complex128)
+            pseudo = _full_pseudo(ss, poles)
+            result.update({"hankel_singular_values": None, "reduced_tf": None,
+                           "margins_model": f"full order {N_STATES} (unstable: no balanced reduction)"})
+        result.update({"d_poles": [[float(p.real), float(p.imag)] for p in np.asarray(poles)],
+                       **{k: v for k, v in _margins_dict(pseudo).items()}})
+        if staging is not None:
+            _figures(staging, ss, reduced, poles, modes, sway, args.order)
+    result["files"] = [str(args.out / f) for f in FILES] if args.out else []
+    gm, pm, sc = result["gain_margin_db"], result["phase_margin_deg"], result["critical_stiffness_scale"]
+    summary = (f"sway mode {sway.real:.5f} {sway.imag:+.5f}i rad/s ({result['natural_frequency_hz']:.4f} Hz, "
+               f"damping ratio {result['damping_ratio']:.5f}); {'stable' if stable else 'UNSTABLE'}; "
+               f"static stiffness {k_static:.2f} N m/rad; critical stiffness scale "
+               f"{'none in [0.001, 10]' if sc is None else f'{sc:.5f}'}; (3.21) margins "
+               f"(d(s) poles {args.d_pole:g}): gain {'inf' if gm is None else f'{gm:.4f}'} dB, "
+               f"phase {'inf' if pm is None else f'{pm:.4f}'} deg")
+    emit(result, args, summary)
+    return 0
+
+
+def _figures(folder, ss, reduced, poles, modes, sway, order) -> None:
+    from ..plots_linear import bode_figure, nyquist_figure, pole_map_figure
+
+    responses = {"full (18 states)": lin.frequency_response(ss, OMEGA)}
+    nyquist = {}
+    if reduced is not None:
+        responses[f"balanced, order {order}"] = lin.frequency_response(reduced, OMEGA)
+        nyquist[f"(3.21), order {order}"] = lin.pseudo_open_loop(reduced, poles, OMEGA)
+    else:
+        nyquist["(3.21), full order"] = lin.pseudo_open_loop(ss, poles, OMEGA)
+    bode_figure(OMEGA, responses, folder / FILES[0])
+    nyquist_figure(nyquist, folder / FILES[1])
+    pole_map_figure(modes.eigenvalues, folder / FILES[2], highlight=sway)

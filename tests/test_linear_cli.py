@@ -1,0 +1,78 @@
+"""``stance linearise``: JSON keys and values, figures, refusal to overwrite, bad input; and
+notebook 02 run top to bottom."""
+
+import json
+
+import numpy as np
+import pytest
+
+from stance_jax.cli import main
+
+from notebooks import run_notebook
+
+
+@pytest.fixture(scope="module")
+def out_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("linearise")
+
+
+def test_linearise_json_and_figures(out_dir, capsys):
+    out = out_dir
+    assert main(["linearise", "--json", "--out", str(out)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    for key in ("eigenvalues", "slowest_pair", "natural_frequency_hz", "damping_ratio",
+                "static_stiffness_Nm_per_rad", "hankel_singular_values", "reduced_tf",
+                "critical_stiffness_scale", "stable", "gain_margin_db", "phase_margin_deg", "d_poles"):
+        assert key in result, key
+    assert len(result["eigenvalues"]) == 18
+    np.testing.assert_allclose(result["slowest_pair"], [-0.013727, 6.51395], atol=2e-5)
+    np.testing.assert_allclose(result["natural_frequency_hz"], 6.51396 / (2 * np.pi), rtol=1e-5)
+    np.testing.assert_allclose(result["static_stiffness_Nm_per_rad"], 2489.08, rtol=1e-5)
+    np.testing.assert_allclose(result["hankel_singular_values"][:2], [0.0478, 0.0476], atol=1e-4)
+    np.testing.assert_allclose(result["reduced_tf"]["den"], [1.0, 0.02745, 42.43], rtol=2e-4)
+    np.testing.assert_allclose(result["reduced_tf"]["num"][-1], 0.01705, rtol=2e-4)
+    np.testing.assert_allclose(result["critical_stiffness_scale"], 0.2046, atol=1e-4)
+    assert result["stable"] is True
+    # (3.21) with d(s) poles -1, -1: the same numbers as control.margin (tests/test_linear.py).
+    np.testing.assert_allclose(result["gain_margin_db"], 20 * np.log10(1.0139179), atol=1e-5)
+    np.testing.assert_allclose(result["phase_margin_deg"], 0.24731, atol=1e-4)
+    assert result["d_poles"] == [[-1.0, 0.0], [-1.0, 0.0]]
+    # The 18th-order coefficients of (5.4) are printed as a convenience, with their conditioning.
+    assert len(result["full_tf"]["den"]) == 19 and result["full_tf"]["den"][0] == 1.0
+    assert result["full_tf"]["worst_root_condition"] >= result["full_tf"]["sway_root_condition"] > 0
+    for name in ("bode.png", "nyquist.png", "poles.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_linearise_refuses_to_overwrite_and_rejects_bad_input(out_dir, capsys):
+    before = (out_dir / "bode.png").stat().st_mtime_ns
+    assert main(["linearise", "--out", str(out_dir)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert (out_dir / "bode.png").stat().st_mtime_ns == before
+    assert main(["linearise", "--order", "18"]) == 2
+    assert "--order" in capsys.readouterr().err
+    assert main(["linearise", "--d-pole", "0.5"]) == 2
+    assert "--d-pole" in capsys.readouterr().err
+
+
+def test_linearise_unstable_stiffness_is_reported_not_reduced(capsys):
+    assert main(["linearise", "--json", "--stiffness-scale", "0.2"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["stable"] is False
+    assert result["slowest_pair"][1] == 0.0 and result["max_real_part"] > 0
+    assert result["reduced_tf"] is None and result["hankel_singular_values"] is None
+    # The critical scale refers to the parameter file's stiffness, not to the scaled one.
+    np.testing.assert_allclose(result["critical_stiffness_scale"], 0.2046, atol=1e-4)
+    assert len(result["d_poles"]) == 18
+
+
+def test_linearise_condition_25_percent(capsys):
+    assert main(["linearise", "--json", "--condition", "damped-25"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["stable"] is True
+    np.testing.assert_allclose(result["natural_frequency_hz"], 0.248, atol=0.003)
+    np.testing.assert_allclose(result["static_stiffness_Nm_per_rad"], 0.25 * (2489.08 + 640.1) - 640.1, rtol=1e-3)
+
+
+def test_notebook_02_runs():
+    run_notebook("02_linear_stability.ipynb")
