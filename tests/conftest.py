@@ -4,9 +4,12 @@ change JAX's global configuration (x64, platform, debug flags) behind the others
 import os
 import pathlib
 
-# XLA's multi-threaded Eigen on CPU has been seen to hang vmapped programs on a loaded 2-core
-# machine; it must be switched off before jax is imported.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+# Vmapped eigenvalue problems (LAPACK from scipy's OpenBLAS, called from XLA's thread pool) have
+# been seen to deadlock on a loaded 2-core machine.  One OpenBLAS thread and single-threaded
+# Eigen avoid it; both must be set before numpy and jax are imported (kernels inherit them).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+if "--xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -11,14 +11,22 @@ from ._common import CommandError, make_parser, setup_compilation_cache
 
 SUBCOMMANDS = {
     "simulate": "Simulate the model from an initial lean (chapter 5).",
+    "linearise": "Linearise (jax.jacfwd): modes, stability, reduction and margins (5.6-5.7).",
+    "sweep": "Simulate and linearise a grid of conditions and parameters (vmap, sharded).",
+    "sensitivity": "Elasticities of sway and stability metrics w.r.t. every parameter (gradients).",
+    "fit": "Fit stiffness and damping groups to a recorded sway trace (issue 5).",
 }
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     parser, subparsers = make_parser()
+    # Import only the sub-command asked for: start-up time is part of what users wait for.
+    chosen = next((a for a in argv if not a.startswith("-")), None)
     modules = {}
-    for name, help_text in SUBCOMMANDS.items():
+    for name in [chosen] if chosen in SUBCOMMANDS else SUBCOMMANDS:
         module = importlib.import_module(f"{__name__}.{name}")
+        help_text = SUBCOMMANDS[name]
         module.add_arguments(subparsers.add_parser(name, help=help_text, description=help_text))
         modules[name] = module
     args = parser.parse_args(argv)

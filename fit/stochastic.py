@@ -1,0 +1,199 @@
+"""Objective 3b: a noise torque drives the linearised dynamics; maximum likelihood by Kalman filter.
+
+Model.  About the upright equilibrium the linearisation (3.18)-(3.19) ``z' = A z + B w`` is
+driven by a white torque ``w`` about the left ankle with intensity ``sigma_w``
+(``E w(t) w(s) = sigma_w^2 delta(t - s)``, ``sigma_w`` in N m s^1/2) and observed as
+``y_k = alpha(t_k) + v_k`` with white measurement noise of standard deviation ``sigma_v`` (rad).
+
+Reduction.  The 16 tendon states relax at 550-4700 rad/s, 2-3 orders of magnitude above the
+sway pair (~6.5 rad/s) and above the Nyquist rate of any sway recording.  We keep the two
+slowest modes exactly (modal truncation): their right and left invariant subspaces come from
+a few steps of inverse subspace iteration (``A^-1`` amplifies the slow pair by
+|lambda_fast / lambda_slow| > 80 per step), which is differentiable plain linear algebra, and
+the 2-state model is written in the physical coordinates (alpha, alpha_dot).  Its eigenvalues
+are exactly the sway pair of the full model, stable or not; what is dropped is the fast modes'
+quasi-static share of the output, below 1e-3 of the static gain.  This keeps the matrix
+exponential and the Van Loan noise integral well conditioned (|lambda dt| ~ 0.07 at 100 Hz,
+where the full A has |lambda dt| ~ 47) and the filter 2-dimensional.
+
+Likelihood.  The Kalman filter under ``jax.lax.scan`` gives the exact Gaussian likelihood for
+stable *and* unstable A (an unstable upright equilibrium, stiffness below the gravitational
+stiffness, is a legitimate point of the parameter space, not an error).  The filter starts
+from a broad, parameter-independent prior on (alpha, alpha_dot) built from the data's spread;
+the first ``burn_in`` innovations, which mostly measure that prior, are left out.  The Whittle
+likelihood of the periodogram would be cheaper but needs a stationary process, i.e. a stable
+model, and is not used.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+from jaxtyping import Array, Float
+
+from stance_jax.linear import state_space
+
+
+class StochasticData(eqx.Module):
+    """A sway trace for the likelihood: angles ``y`` (n,) about their mean, sample interval ``dt``."""
+
+    y: Float[Array, "n"]
+    dt: Float[Array, ""]
+    weight: Float[Array, "n"]
+
+
+class SwayModel(eqx.Module):
+    """The 2-state sway model ``x' = A x + B w``, ``x = (alpha, alpha_dot)``."""
+
+    A: Float[Array, "2 2"]
+    B: Float[Array, "2 1"]
+
+
+def sway_model(params, iterations: int = 6) -> SwayModel:
+    """Modal truncation of the linearisation to the two slowest modes (module docstring)."""
+    ss = state_space(params, jnp.zeros(18))
+    A, B = ss.A, ss.B
+    n = A.shape[0]
+    lu = jsl.lu_factor(A)
+    start = jnp.eye(n)[:, [0, 9]]
+
+    def iterate(trans):
+        def step(V, _):
+            V = jsl.lu_solve(lu, V, trans=trans)
+            return jnp.linalg.qr(V)[0], None
+        return jax.lax.scan(step, start, None, length=iterations)[0]
+
+    V, W = iterate(0), iterate(1)             # right and left slow invariant subspaces
+    Ar = jnp.linalg.solve(W.T @ V, W.T @ A @ V)
+    Br = jnp.linalg.solve(W.T @ V, W.T @ B)
+    T = V[jnp.array([0, 9]), :]               # (alpha, alpha_dot) = T x_r
+    A2 = T @ Ar @ jnp.linalg.inv(T)
+    return SwayModel(A=A2, B=T @ Br)
+
+
+def expm_small(M, squarings: int = 10, order: int = 10):
+    """``expm(M)`` by scaling and squaring with a fixed Taylor order (matmuls only: cheap to
+    compile and to differentiate); accurate to rounding for ``|M| < 2^squarings / 10``."""
+    X = M / 2.0**squarings
+    term, E = jnp.eye(M.shape[0]), jnp.eye(M.shape[0])
+    for k in range(1, order + 1):
+        term = term @ X / k
+        E = E + term
+    for _ in range(squarings):
+        E = E @ E
+    return E
+
+
+def discretise(model: SwayModel, noise, dt):
+    """Exact sampling: ``Ad = expm(A dt)``, ``Qd = int_0^dt e^{As} B sigma^2 B' e^{A's} ds`` (Van Loan)."""
+    A, Q = model.A, noise**2 * (model.B @ model.B.T)
+    M = jnp.block([[-A, Q], [jnp.zeros((2, 2)), A.T]]) * dt
+    E = expm_small(M)
+    Ad = E[2:, 2:].T
+    Qd = Ad @ E[:2, 2:]
+    return Ad, 0.5 * (Qd + Qd.T)
+
+
+def innovations(model: SwayModel, noise, meas, data: StochasticData):
+    """Kalman-filter innovations ``e_k`` and their variances ``S_k`` of ``data.y`` (lax.scan).
+
+    The filter starts from a broad prior on (alpha, alpha_dot) set by the data's spread,
+    not by the parameters, so it serves stable and unstable models alike.
+    """
+    Ad, Qd = discretise(model, noise, data.dt)
+    R = meas**2
+    spread = jnp.var(data.y)
+    rate = jnp.var(jnp.diff(data.y)) / data.dt**2
+    P0 = 100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))
+    x0 = jnp.array([data.y[0], 0.0])
+
+    def step(carry, y):
+        x, P = carry
+        S = P[0, 0] + R
+        e = y - x[0]
+        K = P[:, 0] / S
+        x = Ad @ (x + K * e)
+        P = P - jnp.outer(K, P[0, :])
+        P = Ad @ (0.5 * (P + P.T)) @ Ad.T + Qd
+        return (x, P), (e, S)
+
+    _, (e, S) = jax.lax.scan(step, (x0, P0), data.y)
+    return e, S
+
+
+def innovation_weights(data: StochasticData, burn_in: int = 2):
+    return data.weight * (jnp.arange(data.y.shape[0]) >= burn_in)
+
+
+def kalman_nll(model: SwayModel, noise, meas, data: StochasticData, burn_in: int = 2):
+    """Negative log-likelihood ``sum_k w_k (log(2 pi S_k) + e_k^2 / S_k) / 2`` of the innovations;
+    samples with zero ``weight`` (padding) and the first ``burn_in`` are left out."""
+    e, S = innovations(model, noise, meas, data)
+    return 0.5 * jnp.sum(innovation_weights(data, burn_in) * (jnp.log(2 * jnp.pi * S) + e**2 / S))
+
+
+def nll_and_fisher(innov_fn, u, data: StochasticData, burn_in: int = 2):
+    """NLL, its gradient and the expected (Fisher) information from forward-mode derivatives
+    of the innovations (one pass with p tangents; no second derivatives):
+    ``F = sum_k w_k [de' de / S + (dS' dS) / (2 S^2)]``."""
+    (de, dS), (e, S) = jax.jacfwd(lambda x: (lambda es: (es, es))(innov_fn(x)), has_aux=True)(u)
+    w = innovation_weights(data, burn_in)
+    value = 0.5 * jnp.sum(w * (jnp.log(2 * jnp.pi * S) + e**2 / S))
+    grad = jnp.sum((w * e / S)[:, None] * de + (w * 0.5 * (1 / S - e**2 / S**2))[:, None] * dS, axis=0)
+    info = (de * (w / S)[:, None]).T @ de + (dS * (w * 0.5 / S**2)[:, None]).T @ dS
+    return value, grad, info
+
+
+def simulate_noise_driven(params, noise, meas, dt, n, key, *, substeps: int = 12):
+    """A synthetic noise-driven trace from the *full* 18-state linearisation (test oracle).
+
+    Exact sampling of the full model: ``Ad = expm(A dt)`` and the noise covariance by 2^substeps
+    doublings ``Q(2h) = Q(h) + e^{Ah} Q(h) e^{A'h}`` from a second-order start at
+    ``h = dt / 2^substeps``; no modal truncation.  Starts from rest at the upright equilibrium
+    and discards a burn-in of 20 s (so use a stable parameter set).
+    """
+    ss = state_space(params, jnp.zeros(18))
+    A, Bq = ss.A, ss.B * noise
+    h = dt / 2**substeps
+    Qc = Bq @ Bq.T
+    Q = h * Qc + 0.5 * h**2 * (A @ Qc + Qc @ A.T) + h**3 / 6 * (A @ A @ Qc + 2 * A @ Qc @ A.T + Qc @ A.T @ A.T)
+    E = jsl.expm(A * h)
+    for _ in range(substeps):
+        Q = Q + E @ Q @ E.T
+        E = E @ E
+    Q = 0.5 * (Q + Q.T)
+    lam, vec = jnp.linalg.eigh(Q)
+    L = vec * jnp.sqrt(jnp.clip(lam, 0.0))
+    burn = int(round(20.0 / dt))
+    kw, kv = jax.random.split(key)
+    shocks = jax.random.normal(kw, (n + burn, 18)) @ L.T
+
+    def step(z, s):
+        z = E @ z + s
+        return z, z[0]
+
+    _, alpha = jax.lax.scan(step, jnp.zeros(18), shocks)
+    return alpha[burn:] + meas * jax.random.normal(kv, (n,))
+
+
+def model_spectrum(model: SwayModel, noise, meas, dt, freqs: Float[Array, "f"]):
+    """One-sided PSD (rad^2/Hz) of the sampled output: 2 sigma_w^2 |G(i 2 pi f)|^2 + 2 sigma_v^2 dt."""
+    s = 2j * jnp.pi * freqs
+
+    def gain(si):
+        return jnp.linalg.solve(si * jnp.eye(2) - model.A, model.B[:, 0])[0]
+
+    G = jax.vmap(gain)(s)
+    return 2 * noise**2 * jnp.abs(G) ** 2 + 2 * meas**2 * dt
+
+
+def welch_spectrum(y, dt, segment_s: float = 20.0):
+    """Welch PSD (one-sided, rad^2/Hz) of the measured trace: frequencies and density."""
+    from scipy.signal import welch
+
+    nper = int(min(len(y), round(segment_s / float(dt))))
+    f, p = welch(np.asarray(y), fs=1.0 / float(dt), nperseg=nper, detrend="constant")
+    return f[1:], p[1:]

@@ -1,0 +1,131 @@
+"""``stance fit``: identify stiffness and damping groups from a recorded sway trace (issue 5)."""
+
+import argparse
+import sys
+
+from ..io import FORMATS, TraceError, read_trace
+from ._common import CommandError, add_model_arguments, add_output_arguments, emit, model_parameters, \
+    output_folder, positive_float
+
+FILES = ("fit.json", "fit.png")
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME[,NAME...]")
+    return names
+
+
+def _assignment(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        number = None
+    if not sep or not name or number is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE, e.g. stiffness_scale=0.8")
+    return name.strip(), number
+
+
+def _bound(text: str) -> tuple[str, tuple[float, float]]:
+    name, sep, rng = text.partition("=")
+    lo, colon, hi = rng.partition(":")
+    try:
+        bounds = (float(lo), float(hi))
+    except ValueError:
+        bounds = None
+    if not sep or not colon or not name or bounds is None:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=LO:HI, e.g. measurement_noise=1e-6:1e-3")
+    return name.strip(), bounds
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must not be negative")
+    return value
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("trace", metavar="TRACE", help="recording to fit (csv, mocap, forceplate or c3d)")
+    parser.add_argument("--format", choices=list(FORMATS), help="file format (default: from the header)")
+    parser.add_argument("--objective", choices=["trajectory", "stochastic"], default="trajectory",
+                        help="trajectory: release/perturbation response (3a); stochastic: spontaneous "
+                             "sway, noise-driven linear model by Kalman likelihood (3b)")
+    parser.add_argument("--free", type=_names, default=["stiffness_scale", "damping_scale"], metavar="NAME,...",
+                        help="free groups (default stiffness_scale,damping_scale); see docs/fitting.md")
+    parser.add_argument("--height", type=positive_float, metavar="M", help="subject height (force plates)")
+    parser.add_argument("--mass", type=positive_float, metavar="KG", help="subject mass (force plates)")
+    parser.add_argument("--sample-rate", type=positive_float, metavar="HZ",
+                        help="resample the trace (anti-aliased) before fitting, e.g. 20 for sway spectra")
+    parser.add_argument("--start", type=_assignment, nargs="+", default=[], metavar="NAME=VALUE",
+                        help="start values of free groups")
+    parser.add_argument("--bounds", type=_bound, nargs="+", default=[], metavar="NAME=LO:HI",
+                        help="bounds of free groups (e.g. measurement_noise=1e-6:1e-3 for low-passed traces)")
+    parser.add_argument("--initial", choices=["estimated", "first-sample", "free"], default="estimated",
+                        help="trajectory fits: release from rest in tendon balance at a fitted alpha0 "
+                             "(estimated, default), at the first sample, or with alpha0 and alpha_dot0 free")
+    parser.add_argument("--seed", type=_seed, default=0, metavar="N", help="PRNG seed of the restarts")
+    parser.add_argument("--restarts", type=int, default=1, metavar="N", help="optimisations from N starts")
+    add_model_arguments(parser, scales=False)
+    add_output_arguments(parser)
+
+
+def _progress():
+    from tqdm import tqdm
+
+    bar = tqdm(file=sys.stderr, unit="it", desc="fitting", disable=None, leave=False)
+
+    def update(label, iterations, value):
+        bar.set_description(label)
+        bar.set_postfix_str(f"objective {value:.6g}")
+        bar.n = iterations
+        bar.refresh()
+
+    return bar, update
+
+
+def _public(result) -> dict:
+    """The JSON object printed: the report without the sampled curves (they are in fit.json)."""
+    from fit.result import _finite
+
+    return _finite({k: v for k, v in result.to_dict().items() if k != "curves"})
+
+
+def run(args) -> int:
+    from fit import FitError, fit_trace  # keeps `stance --help` light
+    from fit.plots import fit_figure
+
+    if args.restarts < 1:
+        raise CommandError(f"--restarts {args.restarts}: must be at least 1")
+    try:
+        trace = read_trace(args.trace, args.format, height_m=args.height, mass_kg=args.mass,
+                           sample_rate=args.sample_rate)
+    except FileNotFoundError:
+        raise CommandError(f"{args.trace}: no such file") from None
+    except (TraceError, ValueError) as error:
+        raise CommandError(str(error)) from None
+    params = model_parameters(args)
+    with output_folder(args, FILES) as staging:
+        bar, update = _progress()
+        try:
+            result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
+                               restarts=args.restarts, bounds=dict(args.bounds), progress=update,
+                               **({"initial": args.initial} if args.objective == "trajectory" else {}))
+        except FitError as error:
+            raise CommandError(str(error)) from None
+        finally:
+            bar.close()
+        if not result.converged:
+            emit(_public(result) | {"files": []}, args, result.summary())
+            raise CommandError(f"fit did not converge: {result.message}; no files written", status=1)
+        if staging is not None:
+            result.save(staging / FILES[0])
+            fit_figure(result, staging / FILES[1])
+    out = _public(result) | {"files": [str(args.out / f) for f in FILES] if args.out else []}
+    emit(out, args, result.summary())
+    return 0
