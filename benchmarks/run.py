@@ -1,0 +1,719 @@
+"""Speed of stance_jax against scipy and CasADi/SUNDIALS, measured in one run (issue 7).
+
+    python benchmarks/run.py [--quick] [--json] [--cases sim,sweep,grad,fit,startup,memory]
+
+Every case runs JAX and its peers interleaved in the same process (round-robin repeats,
+medians), so the ratios hold on a shared, noisy machine even where absolute times do not.
+Every peer's trajectory is checked against the JAX one before it is timed.  The full run writes
+``benchmarks/results.json`` and the generated section of ``docs/benchmarks.md``; ``--quick``
+(shorter lists, fewer repeats) writes ``benchmarks/results_quick.json`` only.  The last line on
+stdout is one JSON object with the headline ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+HERE = pathlib.Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+import casadi  # noqa: E402
+import diffrax as dfx  # noqa: E402
+import equinox as eqx  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import scipy  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+import peers  # noqa: E402
+import stance_jax  # noqa: E402
+from stance_jax import dynamics as dyn  # noqa: E402
+from stance_jax import quasistatic as qs  # noqa: E402
+from stance_jax.params import Tissue, thesis_parameters  # noqa: E402
+from stance_jax.rosenbrock import Rodas5  # noqa: E402
+from stance_jax.simulate import SolverSettings, sample_times, solve  # noqa: E402
+
+TARGET_ERRORS = (1e-5, 1e-8)
+ALPHA0 = 0.01
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - start, out
+
+
+def interleaved(tasks: dict, repeats: int, slow_after_s: float = 5.0) -> dict:
+    """Median wall time of each task; every round runs every task once, in rotating order.
+
+    Tasks whose first timing exceeds ``slow_after_s`` are not repeated.
+    """
+    names = list(tasks)
+    times = {n: [] for n in names}
+    for r in range(repeats):
+        order = names[r % len(names):] + names[:r % len(names)]
+        for n in order:
+            if times[n] and times[n][0] > slow_after_s:
+                continue
+            times[n].append(timed(tasks[n])[0])
+    return {n: float(np.median(t)) for n, t in times.items()}
+
+
+def block(x):
+    return jax.block_until_ready(x)
+
+
+# --------------------------------------------------------------------------------------------
+# The model in each tool
+# --------------------------------------------------------------------------------------------
+
+def jax_alpha_function(method: str, rtol: float, ts):
+    """Jitted ``params -> (alpha, steps, ok)``: ``stance_jax.simulate.solve`` with ``method``, or
+    a variant of Rodas5 (same diffeqsolve call as ``solve``): ``"rodas5-filtered"`` (Shampine's
+    error filter) or ``"rodas5-lu"`` (dense LU instead of the arrow solve)."""
+    variants = {"rodas5-filtered": Rodas5(linear_solver="arrow", filter_error=True), "rodas5-lu": Rodas5()}
+    settings = SolverSettings(method="rodas5" if method in variants else method, rtol=rtol, atol=rtol * 1e-3,
+                              max_steps=400_000)
+    if method in variants:
+        term = dfx.ODETerm(lambda t, z, a: dyn.rhs(t, z, a))
+
+        @jax.jit
+        def run(params):
+            sol = dfx.diffeqsolve(term, variants[method], ts[0], ts[-1], 1e-4,
+                                  dyn.initial_state(ALPHA0, params), args=params, saveat=dfx.SaveAt(ts=ts),
+                                  stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
+                                  max_steps=settings.max_steps, throw=False)
+            return sol.ys[:, 0], sol.stats["num_steps"], sol.result == dfx.RESULTS.successful
+
+        return run
+
+    @jax.jit
+    def run(params):
+        sol = solve(params, dyn.initial_state(ALPHA0, params), ts, settings=settings)
+        return sol.alpha, sol.num_steps, sol.ok
+
+    return run
+
+
+def qs_alpha_function(rtol: float, ts, method: str = "tsit5"):
+    settings = SolverSettings(method=method, rtol=rtol, atol=rtol * 1e-3, max_steps=400_000)
+
+    @jax.jit
+    def run(params):
+        sol = qs.solve(params, ALPHA0, ts, settings=settings)
+        return sol.alpha, sol.num_steps, sol.ok
+
+    return run
+
+
+def make_runner(kind: str, rtol: float, params, ts):
+    """A zero-argument callable returning alpha (n,) as NumPy, and a label of the solver."""
+    z0 = np.asarray(dyn.initial_state(ALPHA0, params))
+    if kind.startswith("jax-qs"):
+        f = qs_alpha_function(rtol, ts)
+        block(f(params))
+        return lambda: np.asarray(block(f(params))[0])
+    if kind.startswith("jax-"):
+        f = jax_alpha_function(kind[4:], rtol, ts)
+        out = block(f(params))
+        if not bool(out[2]):
+            raise RuntimeError(f"{kind} at rtol {rtol} failed")
+        return lambda: np.asarray(block(f(params))[0])
+    if kind == "cvodes":
+        F = peers.casadi_integrator(params, ts, rtol, rtol * 1e-3)
+        pv = peers.tissue_vector(params)
+        return lambda: peers.casadi_solve(F, z0, pv)[:, 0]
+    method = kind.split("-")[1]
+    return lambda: peers.scipy_solve(params, z0, ts, method, rtol, rtol * 1e-3)[0][:, 0]
+
+
+SOLVER_LABELS = {
+    "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (SolverSettings(method='rodas5'))",
+    "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU",
+    "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
+    "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (current default)",
+    "jax-qs": "JAX quasi-static 2-state model, Tsit5",
+    "scipy-BDF": "scipy solve_ivp BDF",
+    "scipy-LSODA": "scipy solve_ivp LSODA",
+    "scipy-Radau": "scipy solve_ivp Radau",
+    "cvodes": "CasADi 3.8 + SUNDIALS CVODES (BDF, Newton, exact Jacobian)",
+}
+
+
+def at_error(points, target):
+    """Time at ``target`` error by log-log interpolation of (error, time) points.
+
+    Returns (time, how) where how is "interpolated", "extrapolated" (beyond the tightest point,
+    from the last two) or "upper bound" (even the loosest point is more accurate).
+    """
+    pts = sorted((e, t) for e, t in points if e > 0 and np.isfinite(e))
+    if not pts:
+        return None, "no data"
+    errors = np.log([p[0] for p in pts])
+    times = np.log([p[1] for p in pts])
+    lt = math.log(target)
+    if lt >= errors[-1]:
+        return float(np.exp(times[-1])), "upper bound"
+    for i in range(len(pts) - 1):
+        if errors[i] <= lt <= errors[i + 1]:
+            w = (lt - errors[i]) / (errors[i + 1] - errors[i]) if errors[i + 1] > errors[i] else 0.0
+            return float(np.exp(times[i] + w * (times[i + 1] - times[i]))), "interpolated"
+    if len(pts) >= 2 and errors[1] > errors[0]:
+        slope = (times[1] - times[0]) / (errors[1] - errors[0])
+        return float(np.exp(times[0] + slope * (lt - errors[0]))), "extrapolated"
+    return None, "not reached"
+
+
+# --------------------------------------------------------------------------------------------
+# Cases
+# --------------------------------------------------------------------------------------------
+
+def case_sim(quick: bool) -> dict:
+    params = thesis_parameters()
+    ts = np.asarray(sample_times(100.0, 100.0))
+    log("sim: reference CVODES rtol 1e-12 ...")
+    ref_time, reference = timed(make_runner("cvodes", 1e-12, params, ts))
+    check = make_runner("jax-rodas5", 1e-8, params, ts)()
+    ref_vs_jax = float(np.abs(check - reference).max())
+    if ref_vs_jax > 1e-8:
+        raise RuntimeError(f"reference and JAX Rodas5 at rtol 1e-8 differ by {ref_vs_jax:.2e} rad")
+    if quick:
+        lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-kvaerno5": [1e-5, 1e-6], "jax-qs": [1e-6, 1e-9],
+                 "cvodes": [1e-5, 1e-6, 1e-9, 1e-10], "scipy-BDF": [1e-5, 1e-6, 1e-8, 1e-9]}
+        repeats = 3
+    else:
+        lists = {"jax-rodas5": [1e-3, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7],
+                 "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-lu": [1e-4, 1e-6],
+                 "jax-kvaerno5": [1e-4, 1e-5, 1e-6, 1e-7],
+                 "jax-qs": [1e-4, 1e-6, 1e-8, 1e-9],
+                 "cvodes": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
+                 "scipy-BDF": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9],
+                 "scipy-LSODA": [1e-4, 1e-5, 1e-6],
+                 "scipy-Radau": [1e-4]}
+        repeats = 3
+    runners, errors, agreement = {}, {}, {}
+    jax_tight = check
+    for kind, rtols in lists.items():
+        for rtol in rtols:
+            log(f"sim: preparing and checking {kind} rtol {rtol:g} ...")
+            run = make_runner(kind, rtol, params, ts)
+            alpha = run()
+            errors[kind, rtol] = float(np.abs(alpha - reference).max())
+            agreement[kind, rtol] = float(np.abs(alpha - jax_tight).max())
+            if agreement[kind, rtol] > 10 * errors[kind, rtol] + 1e-6:
+                raise RuntimeError(f"{kind} rtol {rtol:g} disagrees with JAX by {agreement[kind, rtol]:.2e} rad")
+            runners[kind, rtol] = run
+    log(f"sim: timing {len(runners)} solver settings interleaved, {repeats} rounds ...")
+    times = interleaved(runners, repeats)
+    rows = [dict(solver=k, rtol=r, max_alpha_error_rad=errors[k, r], vs_jax_rad=agreement[k, r],
+                 time_s=times[k, r]) for (k, r) in runners]
+    at = {}
+    for kind in lists:
+        pts = [(errors[kind, r], times[kind, r]) for r in lists[kind]]
+        at[kind] = {f"{e:g}": dict(zip(("time_s", "how"), at_error(pts, e))) for e in TARGET_ERRORS}
+    return dict(duration_s=100.0, alpha0_rad=ALPHA0, sample_rate_hz=100.0, atol_over_rtol=1e-3,
+                reference="CasADi CVODES rtol 1e-12 atol 1e-15", reference_time_s=ref_time,
+                reference_vs_jax_rodas5_rad=ref_vs_jax, rows=rows, at_error=at, repeats=repeats)
+
+
+def _choose_rtol(sim: dict, kind: str, target: float = 1e-5):
+    """The loosest tolerance of ``kind`` whose sim-case error is at most ``target``."""
+    ok = [r["rtol"] for r in sim["rows"] if r["solver"] == kind and r["max_alpha_error_rad"] <= target]
+    return max(ok) if ok else min(r["rtol"] for r in sim["rows"] if r["solver"] == kind)
+
+
+def case_sweep(quick: bool, sim: dict) -> dict:
+    params = thesis_parameters()
+    n_points = 64 if quick else 256
+    scales = np.linspace(0.6, 1.4, n_points)
+    ts = np.asarray(sample_times(100.0, 100.0))
+    rtol = {k: _choose_rtol(sim, k) for k in ("jax-rodas5", "jax-qs", "cvodes", "scipy-BDF")}
+
+    def batch_solver(kind):
+        if kind == "jax-qs":
+            settings = SolverSettings(method="tsit5", rtol=rtol[kind], atol=rtol[kind] * 1e-3, max_steps=400_000)
+            one = lambda s: qs.solve(params.scaled(s, 1.0), ALPHA0, ts, settings=settings)  # noqa: E731
+        else:
+            settings = SolverSettings(method="rodas5", rtol=rtol[kind], atol=rtol[kind] * 1e-3, max_steps=400_000)
+
+            def one(s):
+                p = params.scaled(s, 1.0)
+                return solve(p, dyn.initial_state(ALPHA0, p), ts, settings=settings)
+        f = jax.jit(jax.vmap(lambda s: (lambda sol: (sol.alpha, sol.ok))(one(s))))
+        return lambda: block(f(jnp.asarray(scales)))
+
+    log("sweep: compiling the vmapped solves ...")
+    jax_runs = {k: batch_solver(k) for k in ("jax-rodas5", "jax-qs")}
+    compile_s = {k: timed(run)[0] for k, run in jax_runs.items()}
+    alphas = {k: np.asarray(run()[0]) for k, run in jax_runs.items()}
+    oks = {k: bool(np.all(run()[1])) for k, run in jax_runs.items()}
+    n_bdf = 4 if quick else 16
+    n_cv = 32 if quick else n_points
+    bdf_idx = np.linspace(0, n_points - 1, n_bdf).round().astype(int)
+    cv_idx = np.linspace(0, n_points - 1, n_cv).round().astype(int)
+    cv = {i: make_runner("cvodes", rtol["cvodes"], params.scaled(scales[i], 1.0), ts) for i in cv_idx}
+    bdf = {i: make_runner("scipy-BDF", rtol["scipy-BDF"], params.scaled(scales[i], 1.0), ts) for i in bdf_idx}
+    log("sweep: checking peers against JAX ...")
+    diff_cv = max(float(np.abs(cv[i]() - alphas["jax-rodas5"][i]).max()) for i in cv_idx)
+    diff_bdf = max(float(np.abs(bdf[i]() - alphas["jax-rodas5"][i]).max()) for i in bdf_idx)
+    diff_qs = float(np.abs(alphas["jax-qs"] - alphas["jax-rodas5"]).max())
+    if max(diff_cv, diff_bdf) > 1e-4:
+        raise RuntimeError(f"sweep peers disagree with JAX: CVODES {diff_cv:.2e}, BDF {diff_bdf:.2e} rad")
+    tasks = dict(jax_runs)
+    tasks["cvodes"] = lambda: [cv[i]() for i in cv_idx]
+    tasks["scipy-BDF"] = lambda: [bdf[i]() for i in bdf_idx]
+    log("sweep: timing interleaved ...")
+    times = interleaved(tasks, 2 if quick else 3, slow_after_s=1.0)
+    counts = {"jax-rodas5": n_points, "jax-qs": n_points, "cvodes": n_cv, "scipy-BDF": n_bdf}
+    throughput = {k: counts[k] / times[k] for k in times}
+    return dict(points=n_points, stiffness_scale=[float(scales[0]), float(scales[-1])], duration_s=100.0,
+                rtol=rtol, points_timed=counts, time_s=times, throughput_points_per_s=throughput,
+                jax_compile_s=compile_s, all_ok=oks, max_diff_vs_jax_rad=dict(cvodes=diff_cv, bdf=diff_bdf,
+                                                                             quasistatic=diff_qs))
+
+
+def _tissue_vector(p):
+    t = p.tissue
+    return jnp.concatenate([t.mass.ravel(), t.stiffness.ravel(), t.damping.ravel()])
+
+
+def _with_tissue(p, v):
+    v = jnp.asarray(v)
+    tissue = Tissue(v[:12].reshape(4, 3), v[12:24].reshape(4, 3), v[24:].reshape(4, 3))
+    return eqx.tree_at(lambda q: q.tissue, p, tissue)
+
+
+def case_grad(quick: bool) -> dict:
+    params = thesis_parameters()
+    duration = 5.0 if quick else 20.0
+    ts = sample_times(duration, 100.0)
+    rtol = 1e-7
+    settings = SolverSettings(method="rodas5", rtol=rtol, atol=rtol * 1e-3, max_steps=50_000)
+    truth = params.scaled(1.05, 0.9)
+    target = solve(truth, dyn.initial_state(ALPHA0, truth), ts, settings=settings).alpha
+    v0 = _tissue_vector(params)
+
+    def alpha_of(v, adjoint=None):
+        p = _with_tissue(params, v)
+        z0 = dyn.initial_state(ALPHA0, p)
+        if adjoint is None:
+            return solve(p, z0, ts, settings=settings).alpha
+        term = dfx.ODETerm(lambda t, z, a: dyn.rhs(t, z, a))
+        sol = dfx.diffeqsolve(term, settings.solver(), ts[0], ts[-1], 1e-4, z0, args=p,
+                              saveat=dfx.SaveAt(ts=ts), adjoint=adjoint,
+                              stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
+                              max_steps=settings.max_steps)
+        return sol.ys[:, 0]
+
+    def loss(v):
+        return jnp.mean((alpha_of(v)[1:] - target[1:]) ** 2)
+
+    def loss_const_jacobian(v):
+        # Rodas5 with the step Jacobian held constant under autodiff (no second derivatives).
+        p = _with_tissue(params, v)
+        term = dfx.ODETerm(lambda t, z, a: dyn.rhs(t, z, a))
+        sol = dfx.diffeqsolve(term, Rodas5(differentiate_jacobian=False), ts[0], ts[-1], 1e-4,
+                              dyn.initial_state(ALPHA0, p), args=p, saveat=dfx.SaveAt(ts=ts),
+                              stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
+                              max_steps=settings.max_steps)
+        return jnp.mean((sol.ys[1:, 0] - target[1:]) ** 2)
+
+    forward = jax.jit(loss)
+    reverse = jax.jit(jax.grad(loss))
+    const_jacobian_grad = jax.jit(jax.grad(loss_const_jacobian))
+
+    scale_kind = np.concatenate([np.full(12, 0.05), np.full(12, 1e5), np.full(12, 50.0)])
+    vn = np.asarray(v0)
+    h = np.where(vn != 0, 1e-5 * np.abs(vn), 1e-5 * scale_kind)
+    eye = np.eye(36)
+
+    def fd():
+        return np.array([(float(forward(vn + h[i] * eye[i])) - float(forward(vn - h[i] * eye[i]))) / (2 * h[i])
+                         for i in range(36)])
+
+    log("grad: compiling ...")
+    jitted = {"forward": forward, "reverse": reverse}
+    if not quick:  # the variant with the step Jacobian held constant (reported, not used)
+        jitted["reverse_const_jacobian"] = const_jacobian_grad
+    compile_s = {name: timed(lambda f=f: block(f(v0)))[0] for name, f in jitted.items()}
+    g_rev = np.asarray(reverse(v0))
+    g_fd = fd()
+    cas = peers.casadi_gradient_function(params, ALPHA0, np.asarray(ts), 1e-9, 1e-12)
+    loss_cas, g_cas = cas(np.asarray(v0), np.asarray(target))
+    scale = np.abs(g_rev).max()
+    agree = dict(reverse_vs_fd=float(np.abs(g_rev - g_fd).max() / scale),
+                 reverse_vs_casadi=float(np.abs(g_rev - g_cas).max() / scale),
+                 loss_jax=float(forward(v0)), loss_casadi=loss_cas)
+    if not quick:
+        agree["const_jacobian_vs_casadi"] = float(np.abs(np.asarray(const_jacobian_grad(v0)) - g_cas).max() / scale)
+    if agree["reverse_vs_casadi"] > 1e-3:
+        raise RuntimeError(f"gradients disagree: {agree}")
+    tasks = {"jax_forward_solve": lambda: block(forward(v0)), "jax_grad_reverse": lambda: block(reverse(v0)),
+             "central_fd_jax": fd, "casadi_cvodes_fsens": lambda: cas(np.asarray(v0), np.asarray(target))}
+    if not quick:
+        tasks["jax_grad_reverse_const_jacobian"] = lambda: block(const_jacobian_grad(v0))
+    log("grad: timing interleaved ...")
+    times = interleaved(tasks, 3, slow_after_s=2.0)
+    best = times["jax_grad_reverse"]  # the exact gradient; the const-Jacobian one is reported only
+    extra = {} if quick else dict(
+        const_jacobian_grad_over_forward=times["jax_grad_reverse_const_jacobian"] / times["jax_forward_solve"])
+    return dict(**extra,duration_s=duration, parameters=36, loss="mean (alpha - alpha_target)^2, target at stiffness x1.05, "
+                "damping x0.9", jax_solver=f"rodas5 rtol {rtol:g}", casadi="CVODES rtol 1e-9, forward sensitivities",
+                fd_step="1e-5 relative, central (72 solves)", compile_s=compile_s, time_s=times, agreement=agree,
+                grad_over_forward=best / times["jax_forward_solve"],
+                speedup_vs_fd=times["central_fd_jax"] / best,
+                speedup_vs_casadi_fsens=times["casadi_cvodes_fsens"] / best)
+
+
+def case_fit(quick: bool) -> dict:
+    import fit
+    from stance_jax.io.trace import Trace
+
+    params = thesis_parameters()
+    duration = 5.0 if quick else 10.0
+    ts = sample_times(duration, 100.0)
+    truth = (0.8, 1.3)
+    p_true = params.scaled(*truth)
+    clean = solve(p_true, dyn.initial_state(ALPHA0, p_true), ts,
+                  settings=SolverSettings(method="rodas5", rtol=1e-9, atol=1e-12)).alpha
+    noise = 1e-4 * np.random.default_rng(7).standard_normal(len(ts))
+    data = np.asarray(clean) + noise
+    trace = Trace(np.asarray(ts), data, "synthetic release (benchmarks/run.py)", {})
+
+    def jax_fit():
+        return fit.fit_trace(trace, free=("stiffness_scale", "damping_scale"))
+
+    z0 = np.asarray(dyn.initial_state(float(data[0]), params))
+
+    def scipy_fit(kind, rtol):
+        def residual(log_u):
+            u = np.exp(log_u)
+            p = params.scaled(u[0], u[1])
+            if kind == "cvodes":
+                F = peers.casadi_integrator(p, np.asarray(ts), rtol, rtol * 1e-3)
+                a = peers.casadi_solve(F, z0, peers.tissue_vector(p))[:, 0]
+            else:
+                a = peers.scipy_solve(p, z0, np.asarray(ts), "BDF", rtol, rtol * 1e-3)[0][:, 0]
+            return a - data
+
+        sol = least_squares(residual, x0=[0.0, 0.0], diff_step=1e-3, bounds=([-3, -3], [3, 3]),
+                            xtol=1e-6, ftol=1e-10, gtol=1e-10, max_nfev=100)
+        sol.x = np.exp(sol.x)
+        return sol
+
+    log("fit: JAX fit (first call compiles) ...")
+    first_s, result = timed(jax_fit)
+    est = (result.estimates["stiffness_scale"], result.estimates["damping_scale"])
+    tasks = {"jax_fit_trace": jax_fit, "least_squares_scipy_bdf": lambda: scipy_fit("bdf", 1e-8),
+             "least_squares_cvodes": lambda: scipy_fit("cvodes", 1e-10)}
+    outs = {k: f() for k, f in tasks.items()}
+    estimates = {"jax_fit_trace": list(map(float, est)),
+                 "least_squares_scipy_bdf": list(map(float, outs["least_squares_scipy_bdf"].x)),
+                 "least_squares_cvodes": list(map(float, outs["least_squares_cvodes"].x))}
+    nfev = {k: int(outs[k].nfev) for k in ("least_squares_scipy_bdf", "least_squares_cvodes")}
+    log("fit: timing interleaved ...")
+    times = interleaved(tasks, 1 if quick else 3, slow_after_s=1.0)
+    return dict(duration_s=duration, truth=list(truth), noise_std_rad=1e-4, free=["stiffness_scale", "damping_scale"],
+                jax="fit.fit_trace (Gauss-Newton, forward-mode sensitivities)", jax_first_call_s=first_s,
+                jax_converged=bool(result.converged), jax_std_errors=dict(result.std_errors),
+                least_squares="scipy.optimize.least_squares (trf, log scales, 2-point FD Jacobian, step 1e-3)"
+                              "; model by scipy BDF rtol 1e-8 or CVODES rtol 1e-10", nfev=nfev,
+                least_squares_status={k: int(outs[k].status) for k in nfev},
+                estimates=estimates, time_s=times,
+                speedup_vs_least_squares_bdf=times["least_squares_scipy_bdf"] / times["jax_fit_trace"],
+                speedup_vs_least_squares_cvodes=times["least_squares_cvodes"] / times["jax_fit_trace"])
+
+
+def _stance_command():
+    exe = pathlib.Path(sys.executable).with_name("stance")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax.cli"]
+
+
+def case_startup(quick: bool) -> dict:
+    cold, warm = [], []
+    for _ in range(1 if quick else 3):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, STANCE_JAX_CACHE=cache)
+            cmd = _stance_command() + ["simulate", "--json"]
+            for bucket in (cold, warm, warm):
+                t, proc = timed(lambda: subprocess.run(cmd, env=env, capture_output=True, text=True))
+                if proc.returncode != 0:
+                    raise RuntimeError(f"stance simulate failed: {proc.stderr[-500:]}")
+                bucket.append(t)
+            out = json.loads(proc.stdout.strip().splitlines()[-1])
+    return dict(command="stance simulate --json (100 s, thesis parameters, default solver)",
+                cold_s=float(np.median(cold)), warm_s=float(np.median(warm)), cold_all=cold, warm_all=warm,
+                solver=out.get("solver"))
+
+
+PEAK_RSS = r"""
+def peak_rss_mb():
+    # VmHWM of this process; ru_maxrss would include the forked parent's peak on Linux.
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+"""
+
+MEMORY_SCRIPT = PEAK_RSS + r"""
+import json, sys, time
+import numpy as np, jax, jax.numpy as jnp
+import stance_jax
+from stance_jax import dynamics as dyn
+from stance_jax.params import thesis_parameters
+from stance_jax.simulate import SolverSettings, sample_times, solve
+kind, n, duration, chunk = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+params = thesis_parameters()
+settings = SolverSettings(method="rodas5", rtol=3e-5, atol=3e-8, max_steps=400_000)
+t0 = time.perf_counter()
+if kind == "vmap":
+    ts = sample_times(duration, 100.0)
+    def one(s):
+        p = params.scaled(s, 1.0)
+        sol = solve(p, dyn.initial_state(0.01, p), ts, settings=settings)
+        return sol.alpha, sol.ok
+    a, ok = jax.block_until_ready(jax.jit(jax.vmap(one))(jnp.linspace(0.6, 1.4, n)))
+    ok = bool(np.all(ok))
+else:
+    from stance_jax import sweep
+    ds = sweep.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, chunk_size=chunk,
+                     settings=settings, progress=False)
+    ok = int(ds.attrs.get("failed_points", 0)) == 0 if hasattr(ds, "attrs") else None
+print(json.dumps({"peak_rss_mb": peak_rss_mb(),
+                  "wall_s": time.perf_counter() - t0, "ok": ok}))
+"""
+
+
+def case_memory(quick: bool) -> dict:
+    n = 64 if quick else 256
+    runs = {f"sweep_{n}_vmap": ("vmap", n, 100.0, n),
+            "sweep_10000_chunked": ("chunked", 10_000, 2.0, 500) if not quick else ("chunked", 500, 2.0, 250)}
+    out = {}
+    for name, (kind, n, duration, chunk) in runs.items():
+        name = name if kind == "vmap" or n == 10_000 else f"sweep_{n}_chunked"
+        log(f"memory: {name} ({n} points x {duration:g} s) ...")
+        proc = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, kind, str(n), str(duration), str(chunk)],
+                              capture_output=True, text=True, cwd=ROOT)
+        if proc.returncode != 0:
+            out[name] = dict(error=proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed")
+            continue
+        out[name] = dict(points=n, duration_s=duration, chunk=chunk, how=kind,
+                         **json.loads(proc.stdout.strip().splitlines()[-1]))
+    baseline = subprocess.run([sys.executable, "-c", PEAK_RSS + "import stance_jax, diffrax\nprint(peak_rss_mb())"],
+                              capture_output=True, text=True)
+    out["import_only_peak_rss_mb"] = float(baseline.stdout.strip() or "nan")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Report
+# --------------------------------------------------------------------------------------------
+
+def machine() -> dict:
+    return dict(platform=platform.platform(), processor=platform.processor() or platform.machine(),
+                cpus=os.cpu_count(), python=platform.python_version(), jax=jax.__version__,
+                diffrax=dfx.__version__, scipy=scipy.__version__, casadi=casadi.__version__,
+                numpy=np.__version__, stance_jax=stance_jax.__version__, jax_backend=jax.default_backend(),
+                load_average_start=os.getloadavg())
+
+
+def headline(results: dict) -> dict:
+    h = {}
+    sim = results.get("sim")
+    if sim:
+        at = sim["at_error"]
+        for e in ("1e-05", "1e-08"):
+            j = at["jax-rodas5"][e]["time_s"]
+            if j:
+                h[f"sim_speedup_vs_scipy_bdf_{e}"] = at["scipy-BDF"][e]["time_s"] / j
+                h[f"sim_ratio_vs_casadi_{e}"] = j / at["cvodes"][e]["time_s"]
+                h[f"sim_speedup_default_kvaerno5_vs_scipy_bdf_{e}"] = (
+                    at["scipy-BDF"][e]["time_s"] / at["jax-kvaerno5"][e]["time_s"]
+                    if at["jax-kvaerno5"][e]["time_s"] else None)
+        h["sim_speedup_vs_scipy_bdf"] = h.get("sim_speedup_vs_scipy_bdf_1e-05")
+        h["sim_ratio_vs_casadi"] = h.get("sim_ratio_vs_casadi_1e-05")
+    sw = results.get("sweep")
+    if sw:
+        tp = sw["throughput_points_per_s"]
+        h["sweep_speedup_vs_scipy"] = tp["jax-rodas5"] / tp["scipy-BDF"]
+        h["sweep_speedup_vs_casadi"] = tp["jax-rodas5"] / tp["cvodes"]
+        h["sweep_quasistatic_speedup_vs_casadi"] = tp["jax-qs"] / tp["cvodes"]
+    g = results.get("grad")
+    if g:
+        h["grad_over_forward"] = g["grad_over_forward"]
+        h["grad_speedup_vs_fd"] = g["speedup_vs_fd"]
+        h["grad_speedup_vs_casadi_fsens"] = g["speedup_vs_casadi_fsens"]
+    f = results.get("fit")
+    if f:
+        h["fit_speedup_vs_least_squares"] = f["speedup_vs_least_squares_bdf"]
+        h["fit_speedup_vs_least_squares_cvodes"] = f["speedup_vs_least_squares_cvodes"]
+    s = results.get("startup")
+    if s:
+        h["cold_cli_s"] = s["cold_s"]
+        h["warm_cli_s"] = s["warm_s"]
+    m = results.get("memory")
+    if m:
+        for k, v in m.items():
+            if isinstance(v, dict) and "peak_rss_mb" in v:
+                h[f"peak_rss_mb_{k}"] = v["peak_rss_mb"]
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in h.items()}
+
+
+def _fmt(x, digits=3):
+    if x is None:
+        return "–"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def markdown(results: dict) -> str:
+    m = results["machine"]
+    lines = ["<!-- generated by benchmarks/run.py: do not edit by hand -->", "",
+             f"Run {results['finished']} on {m['platform']}, {m['cpus']} CPUs (shared: load average "
+             f"{m['load_average_start'][0]:.1f} at start, {results['load_average_end'][0]:.1f} at end), "
+             f"jax {m['jax']}, diffrax {m['diffrax']}, scipy {m['scipy']}, casadi {m['casadi']}, "
+             f"numpy {m['numpy']}. Medians of interleaved repeats; ratios are the meaningful numbers.", ""]
+    h = results["headline"]
+    lines += ["| headline | value |", "|---|---|"] + [f"| `{k}` | {_fmt(v)} |" for k, v in h.items()] + [""]
+    sim = results.get("sim")
+    if sim:
+        lines += ["### Simulation: work-precision (100 s from 0.01 rad, 100 Hz output)", "",
+                  f"Reference: {sim['reference']} (agrees with JAX Rodas5 at rtol 1e-8 to "
+                  f"{sim['reference_vs_jax_rodas5_rad']:.1e} rad). atol = 1e-3 rtol everywhere.", "",
+                  "| solver | rtol | max alpha error (rad) | time (s) |", "|---|---|---|---|"]
+        for r in sim["rows"]:
+            lines.append(f"| {r['solver']} | {r['rtol']:g} | {r['max_alpha_error_rad']:.2e} | {r['time_s']:.4f} |")
+        lines += ["", "Time to reach a given maximum error (log-log interpolation of the rows above):", "",
+                  "| solver | at 1e-5 rad (s) | at 1e-8 rad (s) |", "|---|---|---|"]
+        for k, v in sim["at_error"].items():
+            cells = [f"{_fmt(v[e]['time_s'])} ({v[e]['how']})" for e in ("1e-05", "1e-08")]
+            lines.append(f"| {SOLVER_LABELS.get(k, k)} | {cells[0]} | {cells[1]} |")
+        lines.append("")
+    sw = results.get("sweep")
+    if sw:
+        lines += [f"### Sweep: {sw['points']} stiffness levels {sw['stiffness_scale'][0]}–{sw['stiffness_scale'][1]}"
+                  f" x 100 s", "", "Each solver at its loosest tolerance with error <= 1e-5 rad in the simulation "
+                  "case. Peers run serially on a subset of the points (counted).", "",
+                  "| solver | rtol | points timed | time (s) | points / s |", "|---|---|---|---|---|"]
+        for k, t in sw["time_s"].items():
+            lines.append(f"| {k} | {sw['rtol'].get(k, ''):g} | {sw['points_timed'][k]} | {t:.3f} | "
+                         f"{sw['throughput_points_per_s'][k]:.1f} |")
+        lines += ["", f"Peers vs JAX (max over checked points): {json.dumps(sw['max_diff_vs_jax_rad'])} rad; "
+                  f"compile: {json.dumps({k: round(v, 1) for k, v in sw['jax_compile_s'].items()})} s.", ""]
+    g = results.get("grad")
+    if g:
+        lines += [f"### Gradient of a trajectory loss w.r.t. the 36 tissue parameters ({g['duration_s']:g} s)", "",
+                  f"Loss: {g['loss']}. JAX: {g['jax_solver']}; CasADi: {g['casadi']}; FD: {g['fd_step']}.", "",
+                  "| task | time (s) |", "|---|---|"] + [f"| {k} | {v:.4f} |" for k, v in g["time_s"].items()]
+        lines += ["", f"Agreement (max abs difference / max |gradient|): {json.dumps(g['agreement'])}; "
+                  f"compile {json.dumps({k: round(v, 1) for k, v in g['compile_s'].items()})} s.", ""]
+    f = results.get("fit")
+    if f:
+        lines += [f"### Release fit of stiffness and damping scales ({f['duration_s']:g} s, truth {f['truth']}, "
+                  f"noise {f['noise_std_rad']:g} rad)", "", "| fit | time (s) | estimates |", "|---|---|---|"]
+        for k, t in f["time_s"].items():
+            lines.append(f"| {k} | {t:.3f} | {', '.join(f'{x:.5f}' for x in f['estimates'][k])} |")
+        lines += ["", f"JAX first call (compiling) {f['jax_first_call_s']:.1f} s; least_squares function "
+                  f"evaluations {json.dumps(f['nfev'])}.", ""]
+    s = results.get("startup")
+    if s:
+        lines += ["### Start-up", "", f"`{s['command']}`: cold cache {s['cold_s']:.1f} s, warm "
+                  f"{s['warm_s']:.1f} s (all: cold {[round(x, 1) for x in s['cold_all']]}, "
+                  f"warm {[round(x, 1) for x in s['warm_all']]}).", ""]
+    mem = results.get("memory")
+    if mem:
+        lines += ["### Peak resident memory", "", "| run | points | duration (s) | peak RSS (MB) | wall (s) |",
+                  "|---|---|---|---|---|"]
+        for k, v in mem.items():
+            if isinstance(v, dict) and "peak_rss_mb" in v:
+                lines.append(f"| {k} ({v['how']}) | {v['points']} | {v['duration_s']:g} | {v['peak_rss_mb']:.0f} | "
+                             f"{v['wall_s']:.1f} |")
+        lines += ["", f"Import only: {mem.get('import_only_peak_rss_mb', float('nan')):.0f} MB.", ""]
+    return "\n".join(lines)
+
+
+def write_doc(text: str, path: pathlib.Path) -> None:
+    start, end = "<!-- results:start -->", "<!-- results:end -->"
+    doc = path.read_text() if path.exists() else f"# Benchmarks\n\n{start}\n{end}\n"
+    if start not in doc or end not in doc:
+        doc += f"\n{start}\n{end}\n"
+    head, rest = doc.split(start, 1)
+    _, tail = rest.split(end, 1)
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(f"{head}{start}\n{text}\n{end}{tail}")
+    tmp.replace(path)
+
+
+CASES = ("sim", "sweep", "grad", "fit", "startup", "memory")
+
+
+def _jsonable(x):
+    return x.tolist() if hasattr(x, "tolist") else float(x)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter lists and fewer repeats (a few minutes)")
+    parser.add_argument("--json", action="store_true", help="print the headline JSON object as the last line")
+    parser.add_argument("--cases", default=",".join(CASES), help=f"comma-separated subset of {','.join(CASES)}")
+    parser.add_argument("--out", type=pathlib.Path, default=None, help="results JSON (default benchmarks/results.json,"
+                        " or results_quick.json with --quick)")
+    args = parser.parse_args(argv)
+    cases = [c for c in args.cases.split(",") if c]
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        parser.exit(2, f"run.py: error: unknown case(s) {unknown}; expected some of {list(CASES)}\n")
+    if "sweep" in cases and "sim" not in cases:
+        parser.exit(2, "run.py: error: the sweep case needs the sim case (it picks tolerances from it)\n")
+    results = {"machine": machine(), "quick": args.quick, "cases": cases}
+    out = args.out or HERE / ("results_quick.json" if args.quick else "results.json")
+    partial = out.with_name(out.stem + ".partial.json")
+    t_start = time.perf_counter()
+    for case in cases:
+        log(f"== {case} ==")
+        t0 = time.perf_counter()
+        if case == "sim":
+            results["sim"] = case_sim(args.quick)
+        elif case == "sweep":
+            results["sweep"] = case_sweep(args.quick, results["sim"])
+        else:
+            results[case] = globals()[f"case_{case}"](args.quick)
+        log(f"== {case} done in {time.perf_counter() - t0:.0f} s ==")
+        partial.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
+    partial.unlink(missing_ok=True)
+    results["total_s"] = time.perf_counter() - t_start
+    results["load_average_end"] = os.getloadavg()
+    results["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    results["headline"] = headline(results)
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
+    tmp.replace(out)
+    if not args.quick and set(cases) == set(CASES):
+        write_doc(markdown(results), ROOT / "docs" / "benchmarks.md")
+    else:
+        (out.with_suffix(".md")).write_text(markdown(results) + "\n")
+    if args.json:
+        print(json.dumps(results["headline"]))
+    else:
+        print(markdown(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

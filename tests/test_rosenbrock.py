@@ -1,0 +1,85 @@
+"""Rodas4/Rodas5 (stance_jax.rosenbrock): convergence order, dense output, the stiff model."""
+
+import diffrax as dfx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stance_jax.params import thesis_parameters
+from stance_jax.rosenbrock import Rodas4, Rodas5
+from stance_jax.simulate import SolverSettings, simulate
+
+
+def _forced_oscillator(t, y, args):
+    return jnp.array([y[1], -y[0] - 0.1 * y[1] + jnp.sin(t)])
+
+
+def _exact(t):
+    # y'' + 0.1 y' + y = sin t, y(0) = 1, y'(0) = 0: particular -10 cos t plus the homogeneous part.
+    w = np.sqrt(1 - 0.05**2)
+    a = 11.0
+    b = (0.05 * a) / w
+    hom = np.exp(-0.05 * t) * (a * np.cos(w * t) + b * np.sin(w * t))
+    return hom - 10 * np.cos(t)
+
+
+@pytest.mark.parametrize("solver, order", [(Rodas4(), 4), (Rodas5(), 5)])
+def test_convergence_order_and_dense_output(solver, order):
+    ts = jnp.linspace(0.0, 2.0, 23)  # mostly between steps: exercises the dense output
+    errors, dense = [], []
+    for n in (20, 40):
+        sol = dfx.diffeqsolve(dfx.ODETerm(_forced_oscillator), solver, 0.0, 2.0, 2.0 / n, jnp.array([1.0, 0.0]),
+                              saveat=dfx.SaveAt(ts=ts))
+        error = np.abs(np.asarray(sol.ys[:, 0]) - _exact(np.asarray(ts)))
+        errors.append(error[-1])
+        dense.append(error.max())
+    assert np.log2(errors[0] / errors[1]) == pytest.approx(order, abs=0.35)
+    assert dense[1] < 1e-7 and dense[1] < dense[0] / 7
+
+
+def test_stiff_linear_decay_is_l_stable():
+    # y' = -1e6 (y - cos t): one step of h = 0.1 lands on the slow manifold (L-stability).
+    term = dfx.ODETerm(lambda t, y, a: -1e6 * (y - jnp.cos(t)))
+    sol = dfx.diffeqsolve(term, Rodas5(), 0.0, 1.0, 0.1, jnp.array([2.0]), stepsize_controller=dfx.ConstantStepSize())
+    assert float(sol.ys[-1, 0]) == pytest.approx(np.cos(1.0) + 1e-6 * np.sin(1.0), abs=1e-7)
+
+
+def test_thesis_sway_agrees_with_kvaerno5():
+    p = thesis_parameters()
+    rodas = simulate(p, 0.01, 10.0, settings=SolverSettings(method="rodas5", rtol=1e-8, atol=1e-11))
+    kvaerno = simulate(p, 0.01, 10.0, settings=SolverSettings(method="kvaerno5", rtol=1e-8, atol=1e-11))
+    assert float(jnp.max(jnp.abs(rodas.alpha - kvaerno.alpha))) < 1e-8
+
+
+def test_arrow_solver_matches_dense_solve_on_the_model():
+    import jax
+    from stance_jax import dynamics as dyn
+    from stance_jax.rosenbrock import arrow_factor, arrow_pattern, arrow_solve
+
+    p = thesis_parameters()
+    z = dyn.initial_state(0.02, p).at[9].set(0.05).at[12].set(1e-3)
+    J = jax.jacfwd(lambda z: dyn.rhs(0.0, z, p, friction=True))(z)
+    # The reduced dynamics have the arrow structure the solver relies on ...
+    assert float(jnp.max(jnp.abs(jnp.where(arrow_pattern(18), 0.0, J)))) == 0.0
+    b = jnp.linspace(-1.0, 2.0, 18)
+    for c in (10.0, 1e3, 1e5):
+        k = arrow_solve(arrow_factor(J, c), b)
+        np.testing.assert_allclose(np.asarray(k), np.asarray(jnp.linalg.solve(c * jnp.eye(18) - J, b)), rtol=1e-9,
+                                   atol=1e-12 * float(jnp.abs(k).max()))
+
+
+def test_arrow_solver_refuses_other_structures():
+    # ... and a system without it is reported as a failure, not solved wrongly.
+    A = jnp.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-2.0, 1.0, 0.0, 0.0], [1.0, -2.0, 0.0, 0.0]])
+    B = A.at[0, 1].set(0.5)  # q1' depends on q2: not q' = v
+    term = dfx.ODETerm(lambda t, y, a: a @ y)
+    y0 = jnp.array([1.0, 0.0, 0.0, 0.0])
+    good = dfx.diffeqsolve(term, Rodas5(linear_solver="arrow"), 0.0, 1.0, 0.01, y0, args=A, throw=False,
+                           stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10))
+    bad = dfx.diffeqsolve(term, Rodas5(linear_solver="arrow"), 0.0, 1.0, 0.01, y0, args=B, throw=False,
+                          stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10))
+    assert good.result == dfx.RESULTS.successful
+    assert bad.result != dfx.RESULTS.successful
+    exact = dfx.diffeqsolve(term, dfx.Tsit5(), 0.0, 1.0, 0.01, y0, args=A,
+                            stepsize_controller=dfx.PIDController(rtol=1e-12, atol=1e-14))
+    np.testing.assert_allclose(np.asarray(good.ys), np.asarray(exact.ys), atol=1e-7)
