@@ -22,18 +22,23 @@ def static_residual(p: Float[Array, "9"], args) -> Float[Array, "9"]:
     return jnp.concatenate([alpha_ddot[None], x_ddot.ravel()])
 
 
-def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0) -> Float[Array, "18"]:
+def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0, *,
+                throw: bool = True) -> Float[Array, "18"]:
     """The equilibrium state (velocities zero) nearest ``alpha_guess``.
 
     ``torque`` is a constant external torque about the left ankle (N m).  The static residual
     is driven to zero by Levenberg-Marquardt (optimistix), which, unlike plain Newton, copes
     with the 1e5 spread of scales between the angle and tendon equations.  Raises if it does
-    not converge.
+    not converge; with ``throw=False`` it returns NaN instead, which keeps error callbacks out
+    of ``vmap``-ed programs (under ``vmap`` they run for every point, and callbacks inside
+    batched loops have been seen to deadlock JAX's CPU runtime).
     """
     p0 = dyn.initial_state(alpha_guess, params)[:9]
     sol = optx.least_squares(static_residual, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14), p0,
-                             args=(params, jnp.asarray(torque, dtype=jnp.float64)), max_steps=200)
-    return jnp.concatenate([sol.value, jnp.zeros(9)])
+                             args=(params, jnp.asarray(torque, dtype=jnp.float64)), max_steps=200,
+                             throw=throw)
+    value = sol.value if throw else jnp.where(sol.result == optx.RESULTS.successful, sol.value, jnp.nan)
+    return jnp.concatenate([value, jnp.zeros(9)])
 
 
 def thesis_angle_residual(alpha, params: Params):

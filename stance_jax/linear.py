@@ -30,10 +30,15 @@ class StateSpace(eqx.Module):
     z_eq: Float[Array, "18"]
 
 
-def state_space(params: Params, z_eq: Float[Array, "18"] | None = None, *, friction: bool = False) -> StateSpace:
-    """Jacobians of the right-hand side at ``z_eq`` (default: the static equilibrium)."""
+def state_space(params: Params, z_eq: Float[Array, "18"] | None = None, *, friction: bool = False,
+                throw: bool = True) -> StateSpace:
+    """Jacobians of the right-hand side at ``z_eq`` (default: the static equilibrium).
+
+    ``throw=False``: an equilibrium that cannot be found gives NaN matrices instead of an
+    error (use it inside ``vmap``; see :func:`stance_jax.equilibrium.equilibrium`).
+    """
     if z_eq is None:
-        z_eq = equilibrium(params)
+        z_eq = equilibrium(params, throw=throw)
 
     def f(z, u):
         return dyn.rhs(0.0, z, params, ConstantTorque(u), friction)
@@ -108,7 +113,7 @@ def static_stiffness(ss: StateSpace) -> Float[Array, ""]:
 
 
 def _stability_margin(scale, params: Params):
-    return max_real_part(state_space(params.scaled(scale, 1.0)))
+    return max_real_part(state_space(params.scaled(scale, 1.0), throw=False))
 
 
 def critical_stiffness_scale(params: Params, lower: float = 1e-3, upper: float = 1.0, *,
@@ -381,11 +386,16 @@ class StabilityTable(eqx.Module):
     margins: Margins
 
 
-def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, order: int = 2,
-                    linearise=state_space) -> StabilityTable:
-    """Tables 5.2 and 5.3 for several stiffness scales in one ``vmap``-ed call.
+def _state_space_no_throw(params: Params) -> StateSpace:
+    return state_space(params, throw=False)
 
-    For each scale: linearise (``linearise(params) -> sys``), reduce to ``order`` states
+
+def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, order: int = 2,
+                    linearise=_state_space_no_throw) -> StabilityTable:
+    """Tables 5.2 and 5.3 for several stiffness scales in one compiled call.
+
+    For each scale: linearise (``linearise(params) -> sys``; by default without error
+    callbacks, so a failed equilibrium gives NaN rows), reduce to ``order`` states
     (balanced, match-DC), build (3.21) with ``poles`` and take its margins.
     """
     poles = jnp.asarray(poles, dtype=jnp.complex128)
@@ -399,7 +409,9 @@ def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, 
         return StabilityTable(stiffness_scale=scale, sway_mode=sway_mode(sys), reduced_num=num,
                               reduced_den=den, pseudo_num=pnum, pseudo_den=pden, margins=m)
 
-    return jax.vmap(one)(jnp.asarray(scales, dtype=jnp.float64))
+    # lax.map, not vmap: the batched form of this program (eigenvalues and margins inside
+    # loops) has deadlocked XLA's CPU runtime on a loaded machine; a few rows cost nothing.
+    return jax.lax.map(one, jnp.asarray(scales, dtype=jnp.float64))
 
 
 # ------------------------------------------------------------------ time responses

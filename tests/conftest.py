@@ -23,6 +23,9 @@ _WATCHED = ("jax_enable_x64", "jax_platforms", "jax_debug_nans", "jax_disable_ji
 jax.config.update("jax_compilation_cache_dir",
                   os.environ.get("STANCE_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "stance_jax")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+# Run CPU computations inline: asynchronous dispatch plus callbacks in batched loops is a known
+# way to deadlock JAX's CPU runtime (jax-ml/jax#25861); set once for the session.
+jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
 @pytest.fixture(autouse=True)
