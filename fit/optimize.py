@@ -65,7 +65,7 @@ def status_code(trace: RunState, gtol, maxiter):
 def init(fun, v0, maxiter: int) -> RunState:
     value, grad = jax.value_and_grad(fun)(v0)
     opt_state = optimizer().init(v0)
-    return RunState(v0, opt_state, value, otu.tree_l2_norm(grad), jnp.asarray(0), jnp.asarray(0),
+    return RunState(v0, opt_state, value, otu.tree_norm(grad), jnp.asarray(0), jnp.asarray(0),
                  jnp.full((maxiter,), jnp.nan))
 
 
@@ -82,7 +82,7 @@ def advance(fun, trace: RunState, steps, maxiter, gtol, ftol) -> RunState:
         new_value = otu.tree_get(opt_state, "value")
         new_grad = otu.tree_get(opt_state, "grad")
         small = jnp.abs(new_value - value) <= ftol * (1.0 + jnp.abs(value))
-        return RunState(v, opt_state, new_value, otu.tree_l2_norm(new_grad), tr.iterations + 1,
+        return RunState(v, opt_state, new_value, otu.tree_norm(new_grad), tr.iterations + 1,
                      jnp.where(small, tr.stalled + 1, 0), tr.history.at[tr.iterations].set(new_value))
 
     def cond(tr: RunState):
