@@ -30,7 +30,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def make_parser():
-    parser = _Parser(prog="stance", description=__doc__)
+    parser = _Parser(prog="stance", description="Simulate, linearise, sweep, fit and analyse the quiet-stance ankle model.")
     subparsers = parser.add_subparsers(dest="command", parser_class=_Parser)
     return parser, subparsers
 
