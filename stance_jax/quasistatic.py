@@ -28,7 +28,6 @@ with the full 18-entry state can be returned.  Error and speed against the full 
 
 from __future__ import annotations
 
-import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -38,7 +37,7 @@ from . import dynamics as dyn
 from . import geometry as geo
 from .inputs import ZeroTorque
 from .params import Params
-from .simulate import Solution, SolverSettings
+from .simulate import Solution, SolverSettings, integrate
 
 N_STATES = 2
 DEFAULT_SETTINGS = SolverSettings(method="tsit5", rtol=1e-8, atol=1e-11)
@@ -126,13 +125,8 @@ def solve(params: Params, alpha0, ts: Float[Array, "n"], torque=ZeroTorque(), *,
     """Integrate the quasi-static model from rest at ``alpha0``; pure (jit/vmap/grad), like
     :func:`stance_jax.simulate.solve`, and returns the same :class:`Solution` (full-state layout)."""
     w0 = jnp.stack([jnp.asarray(alpha0, dtype=jnp.float64), jnp.asarray(0.0)])
-    term = dfx.ODETerm(lambda t, w, args: rhs(t, w, args[0], args[1], friction))
-    sol = dfx.diffeqsolve(
-        term, settings.solver(), ts[0], ts[-1], 1e-3, w0, args=(params, torque),
-        saveat=dfx.SaveAt(ts=ts),
-        stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-        max_steps=settings.max_steps, throw=False,
-    )
+    sol = integrate(lambda t, w, args: rhs(t, w, args[0], args[1], friction), w0, ts,
+                    (params, torque), settings, dt0=1e-3)
     ws = sol.ys
     units = jax.vmap(lambda t, w: unit_torques(t, w, params, torque, friction))(ts, ws)
     return Solution(

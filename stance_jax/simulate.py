@@ -119,19 +119,25 @@ class Solution(eqx.Module):
         return self
 
 
+def integrate(vector_field, y0, ts: Float[Array, "n"], args, settings: SolverSettings, dt0: float = 1e-4):
+    """diffrax solve of ``vector_field(t, y, args)`` from ``y0`` at ``ts[0]``, sampled at ``ts``;
+    failures are reported in the result, not raised."""
+    return dfx.diffeqsolve(
+        dfx.ODETerm(vector_field), settings.solver(), ts[0], ts[-1], dt0, y0, args=args,
+        saveat=dfx.SaveAt(ts=ts),
+        stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
+        max_steps=settings.max_steps, throw=False,
+    )
+
+
 def solve(params: Params, z0: Float[Array, "18"], ts: Float[Array, "n"], torque=ZeroTorque(), *,
           friction: bool = False, settings: SolverSettings = SolverSettings()) -> Solution:
     """Integrate from ``z0`` at ``ts[0]`` and sample at ``ts``; pure and traceable.
 
     Failures are not raised here (so this composes with ``vmap``); check ``Solution.ok``.
     """
-    term = dfx.ODETerm(lambda t, z, args: dyn.rhs(t, z, args[0], args[1], friction))
-    sol = dfx.diffeqsolve(
-        term, settings.solver(), ts[0], ts[-1], 1e-4, z0, args=(params, torque),
-        saveat=dfx.SaveAt(ts=ts),
-        stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-        max_steps=settings.max_steps, throw=False,
-    )
+    sol = integrate(lambda t, z, args: dyn.rhs(t, z, args[0], args[1], friction), z0, ts,
+                    (params, torque), settings)
     states = sol.ys
     units = jax.vmap(lambda t, z: dyn.unit_torques(t, z, params, torque, friction))(ts, states)
     return Solution(

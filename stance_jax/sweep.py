@@ -41,7 +41,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 import xarray as xr
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
@@ -51,7 +50,7 @@ from . import __version__
 from . import dynamics as dyn
 from . import metrics as mx
 from .conditions import CONDITIONS
-from .equilibrium import static_residual
+from .equilibrium import equilibrium, static_residual
 from .inputs import ZeroTorque
 from .linear import StateSpace, state_space
 from .params import (ANGLE_SIGN, PARAMETER_NAMES, UNITS, ParameterError, Params, _split,
@@ -243,15 +242,10 @@ def point_torques(kind: str, seeds, duration: float, *, noise_std: float, noise_
 def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, "n"], *, friction: bool,
                    settings: SolverSettings):
     """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps)."""
-    # as equilibrium.equilibrium (Levenberg-Marquardt), but reporting failure instead of raising
-    p0 = dyn.initial_state(0.0, params)[:9]
-    args = (params, jnp.asarray(0.0))
-    root = optx.least_squares(static_residual, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14), p0,
-                              args=args, max_steps=200, throw=False)
-    z_eq = jnp.concatenate([root.value, jnp.zeros(9)])
+    z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
     ss = state_space(params, z_eq, friction=friction)
-    at_rest = jnp.max(jnp.abs(static_residual(root.value, args))) < EQUILIBRIUM_TOLERANCE
-    linear_ok = (root.result == optx.RESULTS.successful) & at_rest & jnp.all(jnp.isfinite(ss.A))
+    residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
+    linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
     solution = solve(params, dyn.initial_state(alpha0, params), ts, torque, friction=friction, settings=settings)
     out = mx.trajectory_metrics(solution, z_eq[0])
     out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps,
