@@ -86,8 +86,9 @@ def block(x):
 def jax_alpha_function(method: str, rtol: float, ts):
     """Jitted ``params -> (alpha, steps, ok)``: ``stance_jax.simulate.solve`` with ``method``, or
     a variant of Rodas5 (same diffeqsolve call as ``solve``): ``"rodas5-filtered"`` (Shampine's
-    error filter) or ``"rodas5-lu"`` (dense LU instead of the arrow solve)."""
-    variants = {"rodas5-filtered": Rodas5(linear_solver="arrow", filter_error=True), "rodas5-lu": Rodas5()}
+    error filter) or ``"rodas5-arrow"`` (the arrow linear solve instead of dense LU)."""
+    variants = {"rodas5-filtered": Rodas5(linear_solver="arrow", filter_error=True),
+                "rodas5-arrow": Rodas5(linear_solver="arrow")}
     settings = SolverSettings(method="rodas5" if method in variants else method, rtol=rtol, atol=rtol * 1e-3,
                               max_steps=400_000)
     if method in variants:
@@ -144,10 +145,10 @@ def make_runner(kind: str, rtol: float, params, ts):
 
 
 SOLVER_LABELS = {
-    "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (SolverSettings(method='rodas5'))",
-    "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU",
+    "jax-rodas5": "JAX diffrax + Rodas5, dense LU (the default, SolverSettings())",
+    "jax-rodas5-arrow": "JAX diffrax + Rodas5, arrow linear solve",
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
-    "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (current default)",
+    "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
     "scipy-BDF": "scipy solve_ivp BDF",
     "scipy-LSODA": "scipy solve_ivp LSODA",
@@ -194,12 +195,13 @@ def case_sim(quick: bool) -> dict:
     if ref_vs_jax > 1e-8:
         raise RuntimeError(f"reference and JAX Rodas5 at rtol 1e-8 differ by {ref_vs_jax:.2e} rad")
     if quick:
-        lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-kvaerno5": [1e-5, 1e-6], "jax-qs": [1e-6, 1e-9],
+        lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-rodas5-arrow": [3e-5], "jax-kvaerno5": [1e-5, 1e-6],
+                 "jax-qs": [1e-6, 1e-9],
                  "cvodes": [1e-5, 1e-6, 1e-9, 1e-10], "scipy-BDF": [1e-5, 1e-6, 1e-8, 1e-9]}
         repeats = 3
     else:
         lists = {"jax-rodas5": [1e-3, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7],
-                 "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-lu": [1e-4, 1e-6],
+                 "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-arrow": [1e-4, 3e-5, 1e-6],
                  "jax-kvaerno5": [1e-4, 1e-5, 1e-6, 1e-7],
                  "jax-qs": [1e-4, 1e-6, 1e-8, 1e-9],
                  "cvodes": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
@@ -243,23 +245,16 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     n_points = 64 if quick else 256
     scales = np.linspace(0.6, 1.4, n_points)
     ts = np.asarray(sample_times(100.0, 100.0))
-    rtol = {k: _choose_rtol(sim, k) for k in ("jax-rodas5", "jax-qs", "cvodes", "scipy-BDF")}
+    jax_kinds = ("jax-rodas5", "jax-rodas5-arrow", "jax-qs")
+    rtol = {k: _choose_rtol(sim, k) for k in jax_kinds + ("cvodes", "scipy-BDF")}
 
     def batch_solver(kind):
-        if kind == "jax-qs":
-            settings = SolverSettings(method="tsit5", rtol=rtol[kind], atol=rtol[kind] * 1e-3, max_steps=400_000)
-            one = lambda s: qs.solve(params.scaled(s, 1.0), ALPHA0, ts, settings=settings)  # noqa: E731
-        else:
-            settings = SolverSettings(method="rodas5", rtol=rtol[kind], atol=rtol[kind] * 1e-3, max_steps=400_000)
-
-            def one(s):
-                p = params.scaled(s, 1.0)
-                return solve(p, dyn.initial_state(ALPHA0, p), ts, settings=settings)
-        f = jax.jit(jax.vmap(lambda s: (lambda sol: (sol.alpha, sol.ok))(one(s))))
+        one = qs_alpha_function(rtol[kind], ts) if kind == "jax-qs" else jax_alpha_function(kind[4:], rtol[kind], ts)
+        f = jax.jit(jax.vmap(lambda s: (lambda alpha, steps, ok: (alpha, ok))(*one(params.scaled(s, 1.0)))))
         return lambda: block(f(jnp.asarray(scales)))
 
     log("sweep: compiling the vmapped solves ...")
-    jax_runs = {k: batch_solver(k) for k in ("jax-rodas5", "jax-qs")}
+    jax_runs = {k: batch_solver(k) for k in jax_kinds}
     compile_s = {k: timed(run)[0] for k, run in jax_runs.items()}
     alphas = {k: np.asarray(run()[0]) for k, run in jax_runs.items()}
     oks = {k: bool(np.all(run()[1])) for k, run in jax_runs.items()}
@@ -273,6 +268,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     diff_cv = max(float(np.abs(cv[i]() - alphas["jax-rodas5"][i]).max()) for i in cv_idx)
     diff_bdf = max(float(np.abs(bdf[i]() - alphas["jax-rodas5"][i]).max()) for i in bdf_idx)
     diff_qs = float(np.abs(alphas["jax-qs"] - alphas["jax-rodas5"]).max())
+    diff_arrow = float(np.abs(alphas["jax-rodas5-arrow"] - alphas["jax-rodas5"]).max())
     if max(diff_cv, diff_bdf) > 1e-4:
         raise RuntimeError(f"sweep peers disagree with JAX: CVODES {diff_cv:.2e}, BDF {diff_bdf:.2e} rad")
     tasks = dict(jax_runs)
@@ -280,12 +276,12 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     tasks["scipy-BDF"] = lambda: [bdf[i]() for i in bdf_idx]
     log("sweep: timing interleaved ...")
     times = interleaved(tasks, 2 if quick else 3, slow_after_s=1.0)
-    counts = {"jax-rodas5": n_points, "jax-qs": n_points, "cvodes": n_cv, "scipy-BDF": n_bdf}
+    counts = {**{k: n_points for k in jax_kinds}, "cvodes": n_cv, "scipy-BDF": n_bdf}
     throughput = {k: counts[k] / times[k] for k in times}
     return dict(points=n_points, stiffness_scale=[float(scales[0]), float(scales[-1])], duration_s=100.0,
                 rtol=rtol, points_timed=counts, time_s=times, throughput_points_per_s=throughput,
                 jax_compile_s=compile_s, all_ok=oks, max_diff_vs_jax_rad=dict(cvodes=diff_cv, bdf=diff_bdf,
-                                                                             quasistatic=diff_qs))
+                                                                             quasistatic=diff_qs, arrow=diff_arrow))
 
 
 def _tissue_vector(p):
@@ -550,8 +546,10 @@ def headline(results: dict) -> dict:
     sw = results.get("sweep")
     if sw:
         tp = sw["throughput_points_per_s"]
-        h["sweep_speedup_vs_scipy"] = tp["jax-rodas5"] / tp["scipy-BDF"]
-        h["sweep_speedup_vs_casadi"] = tp["jax-rodas5"] / tp["cvodes"]
+        full = max(("jax-rodas5", "jax-rodas5-arrow"), key=tp.get)  # the faster full-model variant
+        h["sweep_full_model_solver"] = full
+        h["sweep_speedup_vs_scipy"] = tp[full] / tp["scipy-BDF"]
+        h["sweep_speedup_vs_casadi"] = tp[full] / tp["cvodes"]
         h["sweep_quasistatic_speedup_vs_casadi"] = tp["jax-qs"] / tp["cvodes"]
     g = results.get("grad")
     if g:

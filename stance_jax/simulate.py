@@ -31,16 +31,23 @@ class SolverError(RuntimeError):
 class SolverSettings(eqx.Module):
     """Which diffrax solver to use and how tightly (all fields static under ``jit``).
 
-    ``method`` is ``"kvaerno5"`` (L-stable ESDIRK with a Newton root finder; the default,
-    chosen by measurement in ``docs/model.md``), ``"kvaerno3"``, ``"tsit5"`` (explicit), or the
-    Rosenbrock methods ``"rodas5"`` / ``"rodas4"`` of :mod:`stance_jax.rosenbrock` (one Jacobian
-    and one LU per step, no Newton iteration; measured in ``docs/benchmarks.md``).
+    ``method`` is ``"rodas5"`` (the default) or ``"rodas4"``, the Rosenbrock methods of
+    :mod:`stance_jax.rosenbrock` (one Jacobian and one LU per step, no Newton iteration),
+    ``"kvaerno5"`` / ``"kvaerno3"`` (L-stable ESDIRK with an optimistix Newton root finder) or
+    ``"tsit5"`` (explicit).  The default, Rodas5 at rtol 1e-7, atol 1e-10, reproduces Kvaerno5 at
+    rtol 1e-8 to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; the
+    measurements are in ``docs/model.md`` and ``docs/benchmarks.md``.
+
+    ``adjoint`` is how gradients go through the solve: ``"reverse"`` (diffrax's
+    ``RecursiveCheckpointAdjoint``, for ``jax.grad`` and ``jax.jacrev``) or ``"forward"``
+    (``diffrax.ForwardMode``, for ``jax.jvp`` and ``jax.jacfwd``: cheaper for a few parameters).
     """
 
-    method: str = eqx.field(static=True, default="kvaerno5")
-    rtol: float = eqx.field(static=True, default=1e-8)
-    atol: float = eqx.field(static=True, default=1e-11)
+    method: str = eqx.field(static=True, default="rodas5")
+    rtol: float = eqx.field(static=True, default=1e-7)
+    atol: float = eqx.field(static=True, default=1e-10)
     max_steps: int = eqx.field(static=True, default=100_000)
+    adjoint: str = eqx.field(static=True, default="reverse")
 
     def solver(self) -> dfx.AbstractSolver:
         newton = optx.Newton(rtol=self.rtol, atol=self.atol)
@@ -54,6 +61,12 @@ class SolverSettings(eqx.Module):
         if self.method not in solvers:
             raise ValueError(f"unknown solver method {self.method!r}; expected one of {sorted(solvers)}")
         return solvers[self.method]()
+
+    def adjoint_method(self) -> dfx.AbstractAdjoint:
+        adjoints = {"reverse": dfx.RecursiveCheckpointAdjoint, "forward": dfx.ForwardMode}
+        if self.adjoint not in adjoints:
+            raise ValueError(f"unknown adjoint {self.adjoint!r}; expected one of {sorted(adjoints)}")
+        return adjoints[self.adjoint]()
 
     def describe(self) -> dict:
         return {"name": self.method, "rtol": self.rtol, "atol": self.atol}
@@ -126,7 +139,7 @@ def integrate(vector_field, y0, ts: Float[Array, "n"], args, settings: SolverSet
         dfx.ODETerm(vector_field), settings.solver(), ts[0], ts[-1], dt0, y0, args=args,
         saveat=dfx.SaveAt(ts=ts),
         stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-        max_steps=settings.max_steps, throw=False,
+        max_steps=settings.max_steps, adjoint=settings.adjoint_method(), throw=False,
     )
 
 

@@ -83,3 +83,29 @@ def test_arrow_solver_refuses_other_structures():
     exact = dfx.diffeqsolve(term, dfx.Tsit5(), 0.0, 1.0, 0.01, y0, args=A,
                             stepsize_controller=dfx.PIDController(rtol=1e-12, atol=1e-14))
     np.testing.assert_allclose(np.asarray(good.ys), np.asarray(exact.ys), atol=1e-7)
+
+
+def test_default_solver_gradients_match_finite_differences():
+    # Reverse and forward mode through the default solver (Rodas5, dense LU) differentiate the
+    # same discrete solution, so they agree to round-off; central differences of a tighter solve
+    # check them against the true derivative of a release loss w.r.t. the stiffness/damping scales.
+    import jax
+    from stance_jax import dynamics as dyn
+    from stance_jax.simulate import sample_times, solve
+
+    p = thesis_parameters()
+    ts = sample_times(2.0, 50.0)
+    assert SolverSettings().method == "rodas5"
+
+    def loss(scales, settings=SolverSettings()):
+        q = p.scaled(scales[0], scales[1])
+        return jnp.sum(solve(q, dyn.initial_state(0.01, q), ts, settings=settings).alpha ** 2)
+
+    x = jnp.array([0.9, 1.2])
+    reverse = np.asarray(jax.jit(jax.grad(loss))(x))
+    forward = np.asarray(jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(adjoint="forward"))))(x))
+    tight = jax.jit(lambda s: loss(s, SolverSettings(rtol=1e-10, atol=1e-13)))
+    h = 1e-5  # truncation ~1e-9 relative; the rtol 1e-10 solve keeps step-choice noise below it
+    fd = np.array([(float(tight(x + h * e)) - float(tight(x - h * e))) / (2 * h) for e in np.eye(2)])
+    np.testing.assert_allclose(forward, reverse, rtol=1e-9)
+    np.testing.assert_allclose(reverse, fd, rtol=1e-6)  # measured 3e-9

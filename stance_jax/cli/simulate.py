@@ -4,7 +4,6 @@ import numpy as np
 
 from ..dynamics import STATE_NAMES
 from ..params import UNITS
-from ..plots import simulation_figure
 from ..simulate import SolverError, SolverSettings, simulate
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, finite_float,
                       model_parameters, output_folder, positive_float, progress)
@@ -51,6 +50,8 @@ def run(args) -> int:
         except SolverError as error:
             raise CommandError(str(error), status=1) from None
         if staging is not None:
+            from ..plots import simulation_figure  # matplotlib only when a figure is asked for
+
             _write_trajectory(solution, staging / FILES[0])
             simulation_figure(solution, staging / FILES[1])
     result = {
