@@ -2,12 +2,18 @@
 
 Every sub-command prints one JSON object with ``--json``; bad input exits with status 2
 and one line on standard error; a failed computation exits with status 1.
+
+The console script (:func:`console`) sets ``EQX_ON_ERROR=nan``, unless it is set already,
+before equinox is imported: equinox's run-time checks otherwise embed host callbacks, and JAX
+never writes programs with host callbacks to its persistent compilation cache, so every solve
+would be compiled again on every run.  A failed check then yields NaNs, which every command
+reports as a failure (non-finite states are never returned as results).  :func:`main` (the same
+command, e.g. from tests) leaves the process's configuration alone.
 """
 
 import importlib
+import os
 import sys
-
-from ._common import CommandError, make_parser, setup_compilation_cache
 
 SUBCOMMANDS = {
     "simulate": "Simulate the model from an initial lean (chapter 5).",
@@ -18,7 +24,16 @@ SUBCOMMANDS = {
 }
 
 
+def console() -> int:
+    """Entry point of the ``stance`` script and of ``python -m stance_jax``."""
+    if "equinox" not in sys.modules:
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
+    return main()
+
+
 def main(argv=None) -> int:
+    from ._common import CommandError, make_parser, setup_compilation_cache
+
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, subparsers = make_parser()
     # Import only the sub-command asked for: start-up time is part of what users wait for.

@@ -35,12 +35,16 @@ def make_parser():
     return parser, subparsers
 
 
+def cache_directory() -> pathlib.Path:
+    """``$STANCE_JAX_CACHE`` or ~/.cache/stance_jax."""
+    return pathlib.Path(os.environ.get("STANCE_JAX_CACHE") or pathlib.Path.home() / ".cache" / "stance_jax")
+
+
 def setup_compilation_cache() -> None:
-    """Use JAX's persistent compilation cache (``$STANCE_JAX_CACHE`` or ~/.cache/stance_jax)."""
+    """Use JAX's persistent compilation cache in :func:`cache_directory`."""
     import jax
 
-    directory = os.environ.get("STANCE_JAX_CACHE") or str(pathlib.Path.home() / ".cache" / "stance_jax")
-    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_compilation_cache_dir", str(cache_directory()))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 

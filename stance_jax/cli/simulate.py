@@ -1,12 +1,16 @@
 """``stance simulate``: integrate from an initial lean and report angle and torques."""
 
+import diffrax as dfx
+import jax
 import numpy as np
 
+from .. import dynamics as dyn
 from ..dynamics import STATE_NAMES
 from ..params import UNITS
-from ..simulate import SolverError, SolverSettings, simulate
-from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, finite_float,
-                      model_parameters, output_folder, positive_float, progress)
+from ..simulate import Solution, SolverError, SolverSettings, sample_times, solve
+from . import _exported
+from ._common import (CommandError, add_model_arguments, add_output_arguments, cache_directory, emit,
+                      finite_float, model_parameters, output_folder, positive_float, progress)
 
 FILES = ("trajectory.csv", "simulation.png")
 
@@ -38,6 +42,23 @@ def _write_trajectory(solution, path) -> None:
     np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="", fmt="%.12g")
 
 
+def _solve_arrays(params, z0, ts, *, friction: bool, settings: SolverSettings) -> dict:
+    solution = solve(params, z0, ts, friction=friction, settings=settings)
+    return {"state": solution.state, "unit_torque": solution.unit_torque, "gravity_torque": solution.gravity_torque,
+            "num_steps": solution.num_steps, "result": jax.tree_util.tree_leaves(solution.result)[0]}
+
+
+def _simulate(params, args, settings: SolverSettings) -> Solution:
+    """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing)."""
+    ts = sample_times(args.duration, args.sample_rate)
+    out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, dyn.initial_state(args.alpha0, params), ts),
+                         friction=args.friction, settings=settings)
+    result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out["result"]])
+    return Solution(t=ts, state=out["state"], unit_torque=out["unit_torque"],
+                    internal_torque=out["unit_torque"].sum(axis=-1), gravity_torque=out["gravity_torque"],
+                    num_steps=out["num_steps"], result=result, settings=settings).check()
+
+
 def run(args) -> int:
     params = model_parameters(args)
     settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
@@ -45,8 +66,7 @@ def run(args) -> int:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
                  f"({args.condition}, {settings.method}, rtol {settings.rtol:g}) ...")
         try:
-            solution = simulate(params, args.alpha0, args.duration, sample_rate=args.sample_rate,
-                                friction=args.friction, settings=settings)
+            solution = _simulate(params, args, settings)
         except SolverError as error:
             raise CommandError(str(error), status=1) from None
         if staging is not None:
