@@ -392,8 +392,8 @@ def case_fit(quick: bool) -> dict:
     data = np.asarray(clean) + noise
     trace = Trace(np.asarray(ts), data, "synthetic release (benchmarks/run.py)", {})
 
-    def jax_fit():
-        return fit.fit_trace(trace, free=("stiffness_scale", "damping_scale"))
+    def jax_fit(model="full"):
+        return fit.fit_trace(trace, free=("stiffness_scale", "damping_scale"), model=model)
 
     z0 = np.asarray(dyn.initial_state(float(data[0]), params))
 
@@ -413,26 +413,31 @@ def case_fit(quick: bool) -> dict:
         sol.x = np.exp(sol.x)
         return sol
 
-    log("fit: JAX fit (first call compiles) ...")
+    log("fit: JAX fits (first calls compile) ...")
     first_s, result = timed(jax_fit)
-    est = (result.estimates["stiffness_scale"], result.estimates["damping_scale"])
-    tasks = {"jax_fit_trace": jax_fit, "least_squares_scipy_bdf": lambda: scipy_fit("bdf", 1e-8),
+    first_auto_s, auto = timed(lambda: jax_fit("auto"))
+    tasks = {"jax_fit_trace": jax_fit, "jax_fit_trace_auto": lambda: jax_fit("auto"),
+             "least_squares_scipy_bdf": lambda: scipy_fit("bdf", 1e-8),
              "least_squares_cvodes": lambda: scipy_fit("cvodes", 1e-10)}
     outs = {k: f() for k, f in tasks.items()}
-    estimates = {"jax_fit_trace": list(map(float, est)),
-                 "least_squares_scipy_bdf": list(map(float, outs["least_squares_scipy_bdf"].x)),
-                 "least_squares_cvodes": list(map(float, outs["least_squares_cvodes"].x))}
+    estimates = {k: [float(outs[k].estimates[n]) for n in ("stiffness_scale", "damping_scale")]
+                 for k in ("jax_fit_trace", "jax_fit_trace_auto")}
+    estimates |= {k: list(map(float, outs[k].x)) for k in ("least_squares_scipy_bdf", "least_squares_cvodes")}
     nfev = {k: int(outs[k].nfev) for k in ("least_squares_scipy_bdf", "least_squares_cvodes")}
     log("fit: timing interleaved ...")
     times = interleaved(tasks, 1 if quick else 3, slow_after_s=1.0)
     return dict(duration_s=duration, truth=list(truth), noise_std_rad=1e-4, free=["stiffness_scale", "damping_scale"],
-                jax="fit.fit_trace (Gauss-Newton, forward-mode sensitivities)", jax_first_call_s=first_s,
+                jax="fit.fit_trace (Gauss-Newton, forward-mode sensitivities): model='full', and the default "
+                    "model='auto' (quasi-static model, checked against the full model at the estimate)",
+                jax_first_call_s=first_s, jax_auto_first_call_s=first_auto_s,
                 jax_converged=bool(result.converged), jax_std_errors=dict(result.std_errors),
+                jax_auto_model=auto.options["model"], jax_auto_std_errors=dict(auto.std_errors),
                 least_squares="scipy.optimize.least_squares (trf, log scales, 2-point FD Jacobian, step 1e-3)"
                               "; model by scipy BDF rtol 1e-8 or CVODES rtol 1e-10", nfev=nfev,
                 least_squares_status={k: int(outs[k].status) for k in nfev},
                 estimates=estimates, time_s=times,
                 speedup_vs_least_squares_bdf=times["least_squares_scipy_bdf"] / times["jax_fit_trace"],
+                auto_speedup_vs_least_squares_bdf=times["least_squares_scipy_bdf"] / times["jax_fit_trace_auto"],
                 speedup_vs_least_squares_cvodes=times["least_squares_cvodes"] / times["jax_fit_trace"])
 
 
@@ -488,17 +493,18 @@ if kind == "vmap":
 else:
     from stance_jax import sweep
     ds = sweep.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, chunk_size=chunk,
-                     settings=settings, progress=False)
-    ok = int(ds.attrs.get("failed_points", 0)) == 0 if hasattr(ds, "attrs") else None
+                     progress=False)  # default model="auto": the quasi-static model for large sweeps
+    ok = bool(ds["ok"].all())
+    model = {"model": ds.attrs["model"], "model_check_max_abs_diff_rad": ds.attrs.get("model_check_max_abs_diff_rad")}
 print(json.dumps({"peak_rss_mb": peak_rss_mb(),
-                  "wall_s": time.perf_counter() - t0, "ok": ok}))
+                  "wall_s": time.perf_counter() - t0, "ok": ok, **(model if kind != "vmap" else {})}))
 """
 
 
 def case_memory(quick: bool) -> dict:
     n = 64 if quick else 256
     runs = {f"sweep_{n}_vmap": ("vmap", n, 100.0, n),
-            "sweep_10000_chunked": ("chunked", 10_000, 2.0, 500) if not quick else ("chunked", 500, 2.0, 250)}
+            "sweep_10000_chunked": ("chunked", 10_000, 100.0, 500) if not quick else ("chunked", 500, 20.0, 250)}
     out = {}
     for name, (kind, n, duration, chunk) in runs.items():
         name = name if kind == "vmap" or n == 10_000 else f"sweep_{n}_chunked"
@@ -560,6 +566,7 @@ def headline(results: dict) -> dict:
     if f:
         h["fit_speedup_vs_least_squares"] = f["speedup_vs_least_squares_bdf"]
         h["fit_speedup_vs_least_squares_cvodes"] = f["speedup_vs_least_squares_cvodes"]
+        h["fit_auto_speedup_vs_least_squares"] = f["auto_speedup_vs_least_squares_bdf"]
     s = results.get("startup")
     if s:
         h["cold_cli_s"] = s["cold_s"]
@@ -627,8 +634,9 @@ def markdown(results: dict) -> str:
                   f"noise {f['noise_std_rad']:g} rad)", "", "| fit | time (s) | estimates |", "|---|---|---|"]
         for k, t in f["time_s"].items():
             lines.append(f"| {k} | {t:.3f} | {', '.join(f'{x:.5f}' for x in f['estimates'][k])} |")
-        lines += ["", f"JAX first call (compiling) {f['jax_first_call_s']:.1f} s; least_squares function "
-                  f"evaluations {json.dumps(f['nfev'])}.", ""]
+        lines += ["", f"JAX first calls (compiling) {f['jax_first_call_s']:.1f} s (full), "
+                  f"{f['jax_auto_first_call_s']:.1f} s (auto); auto used {json.dumps(f['jax_auto_model'])}; "
+                  f"least_squares function evaluations {json.dumps(f['nfev'])}.", ""]
     s = results.get("startup")
     if s:
         lines += ["### Start-up", "", f"`{s['command']}`: cold cache {s['cold_s']:.1f} s, warm "
@@ -636,12 +644,15 @@ def markdown(results: dict) -> str:
                   f"warm {[round(x, 1) for x in s['warm_all']]}).", ""]
     mem = results.get("memory")
     if mem:
-        lines += ["### Peak resident memory", "", "| run | points | duration (s) | peak RSS (MB) | wall (s) |",
-                  "|---|---|---|---|---|"]
+        lines += ["### Peak resident memory", "",
+                  "| run | points | duration (s) | model | peak RSS (MB) | wall (s) |", "|---|---|---|---|---|---|"]
         for k, v in mem.items():
             if isinstance(v, dict) and "peak_rss_mb" in v:
-                lines.append(f"| {k} ({v['how']}) | {v['points']} | {v['duration_s']:g} | {v['peak_rss_mb']:.0f} | "
-                             f"{v['wall_s']:.1f} |")
+                model = v.get("model", "full (Rodas5 rtol 3e-5)")
+                if v.get("model_check_max_abs_diff_rad") is not None:
+                    model += f", check {v['model_check_max_abs_diff_rad']:.1e} rad"
+                lines.append(f"| {k} ({v['how']}) | {v['points']} | {v['duration_s']:g} | {model} | "
+                             f"{v['peak_rss_mb']:.0f} | {v['wall_s']:.1f} |")
         lines += ["", f"Import only: {mem.get('import_only_peak_rss_mb', float('nan')):.0f} MB.", ""]
     return "\n".join(lines)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 
 import jax
@@ -32,6 +33,10 @@ from .uncertainty import summarise
 
 OBJECTIVES = ("trajectory", "stochastic")
 METHODS = ("fisher-scoring", "lbfgs")
+MODELS = ("auto", "full", "quasistatic")
+CHECK_FRACTION = 0.1
+"""A quasi-static trajectory fit is kept when the full model at its estimate differs from it by at
+most this fraction of the residual SD; otherwise ``model="auto"`` refits with the full model."""
 STOCHASTIC_NUISANCES = ("noise_torque", "measurement_noise")
 
 
@@ -50,17 +55,22 @@ jax.tree_util.register_pytree_node(_Pair, lambda p: (tuple(p), None), lambda _, 
 
 
 # ----------------------------------------------------------------------------- objectives
-@functools.lru_cache(maxsize=None)
-def _trajectory_objective(groups, segments, settings):
-    """Compiled pieces of objective 3a for one choice of free groups (cached)."""
-    space = ParameterSpace(groups)
-    p = len(space)
-
+def _trajectory_residual_fn(space, segments, settings, model):
     def residual_fn(u, data):
         traj, base = data
         if segments > 1:
-            return tr.segment_residuals(space, base, u, traj, segments, settings)
-        return tr.residuals(space, base, u, traj, settings)
+            return tr.segment_residuals(space, base, u, traj, segments, settings, model)
+        return tr.residuals(space, base, u, traj, settings, model)
+
+    return residual_fn
+
+
+@functools.lru_cache(maxsize=None)
+def _trajectory_objective(groups, segments, settings, model="full"):
+    """Compiled pieces of objective 3a for one choice of free groups and model (cached)."""
+    space = ParameterSpace(groups)
+    p = len(space)
+    residual_fn = _trajectory_residual_fn(space, segments, settings, model)
 
     def neg_prior(u):
         return -space.log_prior(space.to_values(u[:p]))
@@ -83,6 +93,12 @@ def _trajectory_objective(groups, segments, settings):
         return nll(u_ref + L @ v, pair)
 
     return space, jax.jit(value_info), preconditioned
+
+
+@functools.lru_cache(maxsize=None)
+def _trajectory_residuals(groups, segments, settings, model):
+    """Jitted residuals and success flag of objective 3a (no Jacobian: the model check)."""
+    return jax.jit(_trajectory_residual_fn(ParameterSpace(groups), segments, settings, model))
 
 
 @functools.lru_cache(maxsize=None)
@@ -215,7 +231,7 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
               base: P.Params | None = None, bounds: Mapping | None = None, priors: Mapping | None = None,
               torque=None, segments: int = 1, maxiter: int = 50, tol: float = 1e-3,
               first_horizon: float = 2.0, method: str = "fisher-scoring", initial: str = "estimated",
-              progress=None) -> FitResult:
+              model: str = "auto", progress=None) -> FitResult:
     """Fit the free groups to one trace (``stance_jax.io.trace.Trace`` or anything with
     ``time_s``, ``angle_rad`` and ``source``) and return a :class:`FitResult`.
 
@@ -231,16 +247,27 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
     it drawn with PRNG ``seed``; the best is kept (same seed, same result).  ``tol`` is the
     convergence threshold on the Newton decrement (standard errors).  ``progress(label,
     iterations, value)`` is called after every iteration.
+
+    ``model`` picks the model of trajectory fits: ``"full"`` (3.15), ``"quasistatic"``
+    (:mod:`stance_jax.quasistatic`, 2 states, 4-30x faster) or ``"auto"`` (default): fit with the
+    quasi-static model, simulate the full model at its estimate, and refit with the full model
+    from there if the two differ by more than ``CHECK_FRACTION`` of the residual SD.  Which model
+    produced the estimates, and the check, are in ``result.options["model"]``.
     """
     if objective not in OBJECTIVES:
         raise FitError(f"objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
     if method not in METHODS:
         raise FitError(f"method {method!r}; expected one of {', '.join(METHODS)}")
+    if model not in MODELS:
+        raise FitError(f"model {model!r}; expected one of {', '.join(MODELS)}")
     base = P.thesis_parameters() if base is None else base
     free = list(dict.fromkeys(free))
     if objective == "stochastic":
         if torque is not None or segments != 1:
             raise FitError("torque and segments apply to trajectory fits only")
+        if model != "auto":
+            raise FitError(f"model {model!r} applies to trajectory fits; the stochastic objective always uses "
+                           "its 2-mode linear model")
         return _fit_stochastic([trace], free, start, seed, restarts, base, bounds, priors, maxiter, tol, method,
                                progress)[0]
     initials = {"estimated": ["alpha0"], "first-sample": [], "free": ["alpha0", "alpha_dot0"]}
@@ -248,51 +275,102 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
         raise FitError(f"initial {initial!r}; expected one of {', '.join(initials)}")
     free = free + [n for n in initials[initial] if n not in free]
     return _fit_trajectory(trace, free, start, seed, restarts, base, bounds, priors, torque, segments, maxiter,
-                           tol, first_horizon, method, progress)
+                           tol, first_horizon, method, progress, model)
 
 
 def _fit_trajectory(trace, free, start, seed, restarts, base, bounds, priors, torque, segments, maxiter, tol,
-                    first_horizon, method, progress):
+                    first_horizon, method, progress, model):
     t, y = _as_arrays(trace)
     bad = [n for n in free if n in STOCHASTIC_NUISANCES]
     if bad:
         raise FitError(f"{bad} belong to the stochastic objective, not to trajectory fits")
     if segments < 1 or (segments > 1 and (len(t) - 1) // segments < 10):
         raise FitError(f"segments = {segments}: need >= 1 and >= 10 samples per segment")
-    space, value_info, preconditioned = _trajectory_objective(
-        tuple(ParameterSpace.from_names(free, bounds, priors).groups), segments, tr.FIT_SETTINGS)
+    groups = tuple(ParameterSpace.from_names(free, bounds, priors).groups)
+    space = ParameterSpace(groups)
     values = _start_values(space, base, start, {"alpha0": float(y[0])} if "alpha0" in free else None)
-    p = len(space)
     length = (len(t) - 1) // segments
     seg_states = np.array([[y[k * length], tr.velocity_estimate(t, y, k * length)]
                            for k in range(1, segments)]).ravel() if segments > 1 else np.zeros(0)
     trajectory = tr.TrajectoryData(jnp.asarray(t), jnp.asarray(y), jnp.ones(len(t)), jnp.asarray(t[-1]),
                                    _torque(torque))
     horizons = [float(t[-1])] if segments > 1 else _horizons(float(t[-1]), first_horizon)
+    U0 = [np.concatenate([u, seg_states]) for u in _starts(space, values, restarts, seed)]
+    stage = functools.partial(_trajectory_fit, groups, segments, trajectory, base, maxiter=maxiter, tol=tol,
+                              method=method, progress=progress)
+    options = {"segments": segments, "horizons_s": horizons, "method": method,
+               "initial_condition": ("tendon balance at " + ("fitted alpha0" if "alpha0" in free else "first sample")
+                                     + (", fitted alpha_dot0" if "alpha_dot0" in free else ", at rest"))}
+
+    def result(fit, choice):
+        return _result("trajectory", trace, fit["space"], fit["stats"], fit["values_all"], fit["best"],
+                       fit["iterations"], fit["status"], fit["history"], fit["goodness"], fit["curves"], seed,
+                       restarts, values, options | {"model": choice,
+                                                    "solver": tr.MODELS[choice["used"]].settings.describe()})
+
+    if model == "full":
+        fit = stage("full", U0, horizons)
+        return result(fit, {"requested": "full", "used": "full", "check_max_abs_diff_rad": None,
+                            "residual_sd_rad": fit["goodness"]["residual_sd_rad"], "threshold_rad": None,
+                            "reason": "full model requested"})
+    fit = stage("quasistatic", U0, horizons)
+    diff = _full_model_check(groups, segments, trajectory, base, fit)
+    sd = fit["goodness"]["residual_sd_rad"]
+    check = {"requested": model, "used": "quasistatic", "check_max_abs_diff_rad": diff, "residual_sd_rad": sd,
+             "threshold_rad": CHECK_FRACTION * sd}
+    within = diff <= CHECK_FRACTION * sd
+    reason = (f"full-model check at the quasi-static estimate: max |alpha_full - alpha_quasistatic| = {diff:.3g} "
+              f"rad {'<=' if within else '>'} {CHECK_FRACTION:g} x residual SD {sd:.3g} rad")
+    quasistatic = result(fit, check | {"reason": reason})
+    if not quasistatic.converged:
+        reason = f"quasi-static fit did not converge ({quasistatic.message})"
+    if model == "quasistatic" or (within and quasistatic.converged):
+        if not within and quasistatic.converged:
+            reason += "; quasi-static model requested, estimates kept"
+            warnings.warn(f"{quasistatic.source}: {reason}", stacklevel=3)
+        quasistatic.options["model"]["reason"] = reason
+        return quasistatic
+    if quasistatic.converged:
+        fit = stage("full", [fit["u"]], [float(t[-1])], label="full-model refit")
+        reason += "; refitted with the full model from the quasi-static estimate"
+    else:
+        fit = stage("full", U0, horizons)
+        reason += "; fitted with the full model from the start values"
+    summary = {k: getattr(quasistatic, k) for k in ("estimates", "std_errors", "converged", "message", "iterations",
+                                                    "objective_value")}
+    return result(fit, check | {"used": "full", "reason": reason, "quasistatic_fit": summary})
+
+
+def _trajectory_fit(groups, segments, trajectory, base, model, U0, horizons, *, maxiter, tol, method, progress,
+                    label="start"):
+    """Optimise objective 3a with ``model`` from each start in ``U0`` over the growing ``horizons``;
+    the best run's estimates, uncertainty, goodness and curves (a dict)."""
+    space, value_info, preconditioned = _trajectory_objective(groups, segments, tr.MODELS[model].settings, model)
+    p = len(space)
     runs = []
-    for k, u_start in enumerate(_starts(space, values, restarts, seed)):
-        u = np.concatenate([u_start, seg_states])
+    for k, u in enumerate(U0):
         history, iterations, status = [], 0, 0
         for stage, horizon in enumerate(horizons):
             pair = _Pair(_with_horizon(trajectory, horizon), base)
-            label = f"start {k + 1}/{max(restarts, 1)}, horizon {horizon:.1f} s"
+            text = f"{label} {k + 1}/{len(U0)}, {model} model, horizon {horizon:.1f} s"
             stage_tol = tol if stage == len(horizons) - 1 else 0.1
             if method == "fisher-scoring":
                 def batch(U, pair=pair):
                     value, grad, info, _, _, ok = value_info(jnp.asarray(U[0]), pair)
                     return value[None], grad[None], info[None], ok[None]
 
-                U, its, statuses, hists = fisher_scoring(batch, u[None], maxiter=maxiter, tol=stage_tol,
-                                                         progress=progress, label=label)
+                U, its, statuses, hists = fisher_scoring(batch, np.asarray(u)[None], maxiter=maxiter, tol=stage_tol,
+                                                         progress=progress, label=text)
                 u, it, status, hist = U[0], int(its[0]), int(statuses[0]), hists[0]
             else:
                 u, it, status, hist = _lbfgs(value_info(jnp.asarray(u), pair)[2], preconditioned, u, pair,
-                                             maxiter, progress, label)
+                                             maxiter, progress, text)
             iterations += it
             history.extend(hist)
             if status == 3:
                 break
         runs.append((u, iterations, status, history))
+    t, y = np.asarray(trajectory.t), np.asarray(trajectory.y)
     full = _Pair(_with_horizon(trajectory, t[-1]), base)
     evaluated = [value_info(jnp.asarray(u), full) for u, *_ in runs]
     values_all = [float(e[0]) if bool(e[5]) and s != 3 else math.inf for e, (_, _, s, _) in zip(evaluated, runs)]
@@ -307,24 +385,32 @@ def _fit_trajectory(trace, free, start, seed, restarts, base, bounds, priors, to
     F = J.T @ J / sigma2 + np.asarray(jax.hessian(neg_prior)(jnp.asarray(u)))
     grad = J.T @ r / sigma2 + np.asarray(jax.grad(neg_prior)(jnp.asarray(u)))
     names = list(space.names) + [f"segment{k}_{q}" for k in range(1, segments) for q in ("alpha", "alpha_dot")]
-    n = len(t)
-    model = y + (r[:n] if segments == 1 else _segment_model(r, n, segments))
-    resid = model - y
+    model_rad = y + _sample_residuals(r, len(t), segments)
+    resid = model_rad - y
     goodness = {"rmse_rad": float(np.sqrt(np.mean(resid**2))),
                 "r2": float(1 - np.sum(resid**2) / np.sum((y - y.mean()) ** 2)),
                 "residual_sd_rad": math.sqrt(sigma2)}
     stats = summarise(space, u, F, grad, p, names)
-    return _result("trajectory", trace, space, stats, values_all, best, iterations, status, history, goodness,
-                   {"time_s": t.tolist(), "measured_rad": y.tolist(), "model_rad": model.tolist()},
-                   seed, restarts, values,
-                   {"segments": segments, "horizons_s": horizons, "method": method,
-                    "initial_condition": ("tendon balance at " + ("fitted alpha0" if "alpha0" in free else "first sample")
-                                          + (", fitted alpha_dot0" if "alpha_dot0" in free else ", at rest")),
-                    "solver": tr.FIT_SETTINGS.describe()})
+    return {"space": space, "u": np.asarray(u), "stats": stats, "values_all": values_all, "best": best,
+            "iterations": int(iterations), "status": status, "history": history, "goodness": goodness,
+            "curves": {"time_s": t.tolist(), "measured_rad": y.tolist(), "model_rad": model_rad.tolist()},
+            "estimates": stats["estimates"], "std_errors": stats["std_errors"],
+            "objective_value": float(values_all[best])}
 
 
-def _segment_model(r, n, segments):
-    """Residuals of the samples (dropping the continuity defects) in sample order."""
+def _full_model_check(groups, segments, trajectory, base, fit) -> float:
+    """max |alpha_full - alpha_quasistatic| over the trace at the quasi-static estimate (rad)."""
+    residual = _trajectory_residuals(groups, segments, tr.FIT_SETTINGS, "full")
+    n = trajectory.t.shape[0]
+    r, ok = residual(jnp.asarray(fit["u"]), _Pair(_with_horizon(trajectory, trajectory.t[-1]), base))
+    if not bool(ok):
+        return math.inf
+    alpha_full = np.asarray(trajectory.y) + _sample_residuals(np.asarray(r), n, segments)
+    return float(np.max(np.abs(alpha_full - np.asarray(fit["curves"]["model_rad"]))))
+
+
+def _sample_residuals(r, n, segments):
+    """Residuals of the samples in sample order (dropping multiple shooting's continuity defects)."""
     length = (n - 1) // segments
     body = r[: segments * length + 1]
     return np.pad(body, (0, n - len(body)))
@@ -430,7 +516,8 @@ def _fit_stochastic(traces, free, start, seed, restarts, base, bounds, priors, m
                                hists[i], goodness, curves, seed, restarts, starts[i],
                                {"samples": int(datas[i].y.shape[0]), "sample_interval_s": dt, "burn_in": 2,
                                 "method": method, "detrend": "mean removed",
-                                "model": "linearised about upright, 2 slowest modes (modal truncation)"}))
+                                "model": {"used": "stochastic-linear",
+                                          "reason": "linearised about upright, 2 slowest modes (modal truncation)"}}))
     return results
 
 
@@ -457,4 +544,4 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
             for x in traces]
 
 
-__all__ = ["METHODS", "OBJECTIVES", "fit_batch", "fit_trace"]
+__all__ = ["CHECK_FRACTION", "METHODS", "MODELS", "OBJECTIVES", "fit_batch", "fit_trace"]

@@ -22,7 +22,8 @@ class FitResult:
     and nuisances in SI); ``correlation`` is ordered as ``free``; ``identifiability`` lists the
     eigen-directions of the Fisher information (log units), least determined first;
     ``goodness`` holds RMSE and R^2 (trajectory) or the spectrum misfit (stochastic) and
-    ``curves`` the measured and model trace or spectrum.  ``converged`` is False, and
+    ``curves`` the measured and model trace or spectrum; ``options["model"]`` says which model
+    produced the estimates and why (``docs/fitting.md``).  ``converged`` is False, and
     ``message`` says why, whenever the optimiser did not reach a stationary point.
     """
 
@@ -116,6 +117,9 @@ class FitResult:
         else:
             lines.append(f"  spectrum misfit (rms log10 ratio) {self.goodness['spectrum_log10_rms_ratio']:.2f}; "
                          f"upright {'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}")
+        model = self.options.get("model")
+        if isinstance(model, dict):
+            lines.append(f"  model: {model['used']} ({model['reason']})")
         weak = [d for d in self.identifiability if not d["determined"] or (d["sd_log_units"] or 0) > 1]
         if weak:
             top = max(weak[0]["direction"].items(), key=lambda kv: abs(kv[1]))[0]

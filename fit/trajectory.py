@@ -1,7 +1,9 @@
 """Objective 3a: least squares between the simulated angle and a release/perturbation trace.
 
-The nonlinear model (3.15) is integrated by diffrax from the thesis initial condition
-(static tendon balance at alpha(0), zero velocities; section 5.3) or from a free
+The angle comes from the nonlinear model (3.15) (``model="full"``, 18 states, stiff: Rodas5) or
+from the quasi-static tendon model of :mod:`stance_jax.quasistatic` (``model="quasistatic"``,
+2 states, non-stiff: Tsit5), integrated by diffrax from the thesis initial condition (static
+tendon balance at alpha(0), zero velocities; section 5.3) or from a free
 ``alpha0``/``alpha_dot0``, with an optional known input torque u(t).  Gradients go through the
 solver in forward mode (``diffrax.ForwardMode``): a fit has few free groups, so one solve
 carrying p tangents is cheaper than a reverse (adjoint) pass.  The negative log-likelihood
@@ -14,6 +16,9 @@ previous segment by continuity residuals weighted like one sample each.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -21,11 +26,15 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from stance_jax import dynamics as dyn
+from stance_jax import quasistatic as qs
 from stance_jax.inputs import ZeroTorque
-from stance_jax.simulate import SolverSettings
+from stance_jax.simulate import SolverSettings, integrate
 
-FIT_SETTINGS = SolverSettings(method="kvaerno5", rtol=1e-6, atol=1e-9, max_steps=20_000)
-"""Solver settings of release fits: solver error ~1e-8 rad, below sensor noise (>= 1e-5 rad)."""
+FIT_SETTINGS = SolverSettings(method="rodas5", rtol=1e-6, atol=1e-9, max_steps=20_000)
+"""Full-model solver of release fits: solver error ~1e-8 rad, below sensor noise (>= 1e-5 rad)."""
+
+QUASISTATIC_FIT_SETTINGS = SolverSettings(method="tsit5", rtol=1e-6, atol=1e-9, max_steps=20_000)
+"""Quasi-static-model solver of release fits (measured in ``docs/fitting.md``)."""
 
 
 class TrajectoryData(eqx.Module):
@@ -48,37 +57,62 @@ def start_state(alpha0, alpha_dot0, params) -> Float[Array, "18"]:
     return dyn.join_state(alpha0, x, alpha_dot0, x_dot)
 
 
-def simulate_angle(params, z0, t, t_end, torque=ZeroTorque(), settings: SolverSettings = FIT_SETTINGS):
-    """alpha at the times ``min(t, t_end)`` from ``z0`` at ``t[0]``; also the solver's result."""
-    term = dfx.ODETerm(lambda s, z, args: dyn.rhs(s, z, args[0], args[1]))
-    ts = jnp.minimum(t, t_end)
-    sol = dfx.diffeqsolve(
-        term, settings.solver(), t[0], t_end, 1e-3, z0, args=(params, torque),
-        saveat=dfx.SaveAt(ts=ts), stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-        max_steps=settings.max_steps, throw=False, adjoint=dfx.ForwardMode())
+@dataclasses.dataclass(frozen=True)
+class Model:
+    """What a fit integrates: ``rhs(t, state, params, torque)``, the state at (alpha, alpha'),
+    the index of alpha' in it (alpha is entry 0 of both) and the solver settings of fits."""
+
+    name: str
+    rhs: Callable
+    start: Callable
+    rate_index: int
+    settings: SolverSettings
+
+
+MODELS = {
+    "full": Model("full", dyn.rhs, start_state, 9, FIT_SETTINGS),
+    "quasistatic": Model("quasistatic", qs.rhs, lambda a, a_dot, params: jnp.stack([a, a_dot]), 1,
+                         QUASISTATIC_FIT_SETTINGS),
+}
+"""The models of a trajectory fit by name (the full model (3.15); :mod:`stance_jax.quasistatic`)."""
+
+
+def _integrate(model: Model, params, z0, ts: Float[Array, "n"], torque, settings: SolverSettings):
+    """States at ``ts`` from ``z0`` at ``ts[0]`` (forward-mode differentiable) and a success flag."""
+    sol = integrate(lambda s, z, args: model.rhs(s, z, args[0], args[1]), z0, ts, (params, torque),
+                    dataclasses.replace(settings, adjoint="forward"), dt0=1e-3)
     ok = (sol.result == dfx.RESULTS.successful) & jnp.all(jnp.isfinite(sol.ys))
-    return sol.ys[:, 0], ok
+    return sol.ys, ok
 
 
-def residuals(space, base, u, data: TrajectoryData, settings: SolverSettings = FIT_SETTINGS):
+def simulate_angle(params, z0, t, t_end, torque=ZeroTorque(), settings: SolverSettings = FIT_SETTINGS,
+                   model: str = "full"):
+    """alpha at the times ``min(t, t_end)`` from ``z0`` at ``t[0]``; also the solver's result."""
+    zs, ok = _integrate(MODELS[model], params, z0, jnp.minimum(t, t_end), torque, settings)
+    return zs[:, 0], ok
+
+
+def residuals(space, base, u, data: TrajectoryData, settings: SolverSettings = FIT_SETTINGS,
+              model: str = "full"):
     """Weighted residuals ``w (alpha_model - y)`` (n,) and the solver success flag."""
     v = space.to_values(u)
     params = space.apply(base, v)
     alpha0 = space.value(v, "alpha0", data.y[0])
     alpha_dot0 = space.value(v, "alpha_dot0", jnp.zeros(()))
-    alpha, ok = simulate_angle(params, start_state(alpha0, alpha_dot0, params), data.t, data.t_end,
-                               data.torque, settings)
+    alpha, ok = simulate_angle(params, MODELS[model].start(alpha0, alpha_dot0, params), data.t, data.t_end,
+                               data.torque, settings, model)
     w = data.weight * (data.t <= data.t_end)
     return w * (alpha - data.y), ok
 
 
 def segment_residuals(space, base, u, data: TrajectoryData, segments: int,
-                      settings: SolverSettings = FIT_SETTINGS):
+                      settings: SolverSettings = FIT_SETTINGS, model: str = "full"):
     """Multiple shooting: ``segments`` vmapped solves plus 2 (segments - 1) continuity residuals.
 
     ``u`` ends with the 2 (segments - 1) free segment states (alpha, alpha_dot) after the
     groups of ``space``; the first segment starts as :func:`residuals` does.
     """
+    m = MODELS[model]
     p = len(space)
     v = space.to_values(u[:p])
     params = space.apply(base, v)
@@ -89,14 +123,8 @@ def segment_residuals(space, base, u, data: TrajectoryData, segments: int,
     starts = jnp.concatenate([first[None], u[p:].reshape(segments - 1, 2)], axis=0)
 
     def one(start, t):
-        z0 = start_state(start[0], start[1], params)
-        term = dfx.ODETerm(lambda s, z, args: dyn.rhs(s, z, args[0], args[1]))
-        sol = dfx.diffeqsolve(
-            term, settings.solver(), t[0], t[-1], 1e-3, z0, args=(params, data.torque),
-            saveat=dfx.SaveAt(ts=t), stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-            max_steps=settings.max_steps, throw=False, adjoint=dfx.ForwardMode())
-        ok = (sol.result == dfx.RESULTS.successful) & jnp.all(jnp.isfinite(sol.ys))
-        return sol.ys[:, 0], sol.ys[-1, 9], ok
+        zs, ok = _integrate(m, params, m.start(start[0], start[1], params), t, data.torque, settings)
+        return zs[:, 0], zs[-1, m.rate_index], ok
 
     alpha, end_rate, ok = jax.vmap(one)(starts, data.t[idx])
     fit = (data.weight[idx] * (alpha - data.y[idx]))[:, :-1].ravel()

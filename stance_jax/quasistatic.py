@@ -23,7 +23,10 @@ the sway frequency is ~1e-8.  The muscle and ligament masses move with y as in (
 tendon coordinates are reconstructed from the same expansion,
 ``x = (k_b / K_ab) y + ((c_b K_ab - k_b C_ab) / K_ab^2) y'``, so a :class:`~stance_jax.simulate.Solution`
 with the full 18-entry state can be returned.  Error and speed against the full model:
-``docs/benchmarks.md``; use it where that error is below the data's noise (fits, large sweeps).
+``docs/benchmarks.md``.  It is used where that error is below the data's noise, always checked
+against the full model and saying so in the output: trajectory fits (``fit.fit_trace(model=...)``,
+``docs/fitting.md``) and sweeps of >= 256 points (``stance_jax.sweep.sweep(model=...)``,
+``docs/sweeps.md``).
 """
 
 from __future__ import annotations

@@ -12,7 +12,11 @@ A sweep is a grid (outer product) of named axes, in the order given:
 
 Every point is evaluated by the same pure function (equilibrium, ``jax.jacfwd`` state space,
 diffrax solve from the thesis initial condition, :mod:`stance_jax.metrics`), ``vmap``-ed over a
-chunk of points.  Each chunk is padded to a multiple of the device count and sharded over the
+chunk of points.  The trajectory metrics come from the full model (3.15) or, with
+``model="quasistatic"`` (the default for sweeps of at least :data:`QUASISTATIC_MIN_POINTS` points),
+from the quasi-static tendon model of :mod:`stance_jax.quasistatic`, checked against the full
+model at a few points before sweeping (:data:`CHECK_TOLERANCE`); the linearisation always uses
+the full model.  Each chunk is padded to a multiple of the device count and sharded over the
 local devices along a 1-D mesh axis ``"points"`` (``jax.sharding.NamedSharding``); every
 device runs the same jitted program on its shard (see :func:`_evaluate_chunk`), so the same
 call uses one CPU or every GPU of a machine and the numbers do not depend on the device count.  Eigenvalues are taken on the CPU (JAX's
@@ -28,6 +32,7 @@ and NaN metrics; they are counted in ``attrs["failed_points"]``, never dropped.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -35,6 +40,7 @@ import os
 import pathlib
 import shutil
 import sys
+import warnings
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
@@ -49,6 +55,7 @@ from tqdm.auto import tqdm
 from . import __version__
 from . import dynamics as dyn
 from . import metrics as mx
+from . import quasistatic as qs
 from .conditions import CONDITIONS
 from .equilibrium import equilibrium, static_residual
 from .inputs import ZeroTorque
@@ -63,6 +70,13 @@ SCALE_AXES = ("stiffness_scale", "damping_scale")
 CONDITION_AXIS = "condition"
 SEED_AXIS = "seed"
 PERTURBATIONS = ("none", "thesis", "noise")
+MODELS = ("auto", "full", "quasistatic")
+QUASISTATIC_MIN_POINTS = 256
+"""``model="auto"`` simulates sweeps of at least this many points with the quasi-static model."""
+CHECK_TOLERANCE = 1e-6
+"""Largest max |alpha_full - alpha_quasistatic| (rad) at the checked points that keeps the
+quasi-static model: 1 % of the smallest marker / force-plate angle noise (>= 1e-4 rad)."""
+CHECK_POINTS = 4
 POINT_AXIS = "points"
 """Name of the 1-D device-mesh axis the points are sharded over."""
 
@@ -77,6 +91,10 @@ FLAGS = {"ok": "solve and equilibrium succeeded and every value is finite",
 
 class SweepError(ValueError):
     """A sweep specification is invalid; raised before anything is compiled."""
+
+
+class ModelCheckWarning(UserWarning):
+    """An explicitly requested quasi-static sweep failed its full-model check."""
 
 
 # ----------------------------------------------------------------------------- the grid
@@ -239,14 +257,26 @@ def point_torques(kind: str, seeds, duration: float, *, noise_std: float, noise_
     return jax.vmap(lambda k: ZeroTorque())(keys)
 
 
+def simulate_point(params: Params, torque, alpha0, ts: Float[Array, "n"], *, friction: bool,
+                   settings: SolverSettings, model: str = "full"):
+    """The :class:`~stance_jax.simulate.Solution` of one point from rest at ``alpha0`` (tendon
+    balance), by the full model or by :func:`stance_jax.quasistatic.solve`."""
+    if model == "quasistatic":
+        return qs.solve(params, alpha0, ts, torque, friction=friction, settings=settings)
+    return solve(params, dyn.initial_state(alpha0, params), ts, torque, friction=friction, settings=settings)
+
+
 def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, "n"], *, friction: bool,
-                   settings: SolverSettings):
-    """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps)."""
+                   settings: SolverSettings, model: str = "full"):
+    """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
+
+    ``model`` simulates the trajectory; the equilibrium and state space are the full model's.
+    """
     z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
     ss = state_space(params, z_eq, friction=friction)
     residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
     linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
-    solution = solve(params, dyn.initial_state(alpha0, params), ts, torque, friction=friction, settings=settings)
+    solution = simulate_point(params, torque, alpha0, ts, friction=friction, settings=settings, model=model)
     out = mx.trajectory_metrics(solution, z_eq[0])
     out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps,
                A=ss.A, B=ss.B, z_eq=z_eq)
@@ -258,12 +288,12 @@ _point_torques = eqx.filter_jit(point_torques)
 
 
 @eqx.filter_jit
-def _evaluate_local(params, torques, alpha0, ts, friction, settings):
-    return jax.vmap(lambda p, u: evaluate_point(p, u, alpha0, ts, friction=friction, settings=settings))(
-        params, torques)
+def _evaluate_local(params, torques, alpha0, ts, friction, settings, model):
+    return jax.vmap(lambda p, u: evaluate_point(p, u, alpha0, ts, friction=friction, settings=settings,
+                                                model=model))(params, torques)
 
 
-def _evaluate_chunk(params, torques, alpha0, ts, friction, settings):
+def _evaluate_chunk(params, torques, alpha0, ts, friction, settings, model):
     """Evaluate a chunk sharded over the mesh ``"points"`` axis, one local program per device.
 
     Each addressable shard is ``vmap``-ed by the same jitted program on its own device; the
@@ -281,7 +311,7 @@ def _evaluate_chunk(params, torques, alpha0, ts, friction, settings):
         return jax.tree.map(lambda x: next(s.data for s in x.addressable_shards if s.device == device), tree)
 
     outputs = [_evaluate_local(local(params, d), local(torques, d), jax.device_put(alpha0, d),
-                               jax.device_put(ts, d), friction, settings) for d in devices]
+                               jax.device_put(ts, d), friction, settings, model) for d in devices]
     n = leaves[0].shape[0]
     return jax.tree.map(lambda *xs: jax.make_array_from_single_device_arrays(
         (n,) + xs[0].shape[1:], sharding, list(xs)), *outputs)
@@ -327,7 +357,7 @@ def _write_atomic(path: pathlib.Path, write) -> None:
 def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration: float = 20.0,
           alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: str = "none", seed: int = 0,
           noise_std: float = 0.01, noise_cutoff_hz: float = 1.0, friction: bool = False,
-          settings: SolverSettings = SolverSettings(), chunk_size: int = 64, devices=None,
+          model: str = "auto", settings: SolverSettings | None = None, chunk_size: int = 64, devices=None,
           path: str | os.PathLike | None = None, overwrite: bool = False, progress: bool = True,
           process_index: int | None = None, process_count: int | None = None,
           max_chunks: int | None = None) -> xr.Dataset | None:
@@ -340,6 +370,15 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
     (:func:`~stance_jax.perturbation.thesis_perturbation`) or ``"noise"``
     (:func:`~stance_jax.perturbation.band_limited_noise` with ``noise_std`` N m and
     ``noise_cutoff_hz``), keyed per point by ``seed`` or the ``"seed"`` axis.
+
+    ``model`` simulates the trajectories: ``"full"`` (3.15), ``"quasistatic"``
+    (:mod:`stance_jax.quasistatic`) or ``"auto"`` (quasi-static from :data:`QUASISTATIC_MIN_POINTS`
+    points on).  A quasi-static sweep is first checked: up to :data:`CHECK_POINTS` points (first,
+    last, smallest and largest damping and stiffness scale, then parameter values) are simulated
+    by both models; above :data:`CHECK_TOLERANCE` ``"auto"`` falls back to the full model and an
+    explicit ``"quasistatic"`` warns (:class:`ModelCheckWarning`).  The model and the check are in
+    ``attrs["model"]``, ``attrs["model_check_max_abs_diff_rad"]`` and ``metadata(ds)["model_check"]``.
+    ``settings`` default to ``SolverSettings()`` (full) or ``quasistatic.DEFAULT_SETTINGS``.
 
     Chunks of ``chunk_size`` points (rounded up to a multiple of the device count) are sharded
     over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
@@ -354,6 +393,8 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
     base = thesis_parameters() if base is None else base
     if perturbation not in PERTURBATIONS:
         raise SweepError(f"perturbation {perturbation!r}; expected one of {', '.join(PERTURBATIONS)}")
+    if model not in MODELS:
+        raise SweepError(f"model {model!r}; expected one of {', '.join(MODELS)}")
     for name, value in (("duration", duration), ("sample_rate", sample_rate)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise SweepError(f"{name} = {value!r}; expected a positive finite number")
@@ -378,6 +419,12 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
     elif process_count > 1:
         raise SweepError("a sweep over several processes needs `path` on a shared file system")
 
+    ts = sample_times(duration, sample_rate)
+    torques_of = functools.partial(_point_torques, perturbation, duration=duration, noise_std=noise_std,
+                                   noise_cutoff_hz=noise_cutoff_hz)
+    check = _choose_model(model, plan, base, torques_of, alpha0, ts, friction, settings)
+    used = check["used"]
+    settings = _DEFAULT_SETTINGS[used] if settings is None else settings
     sharding = _mesh(devices)
     n_devices = sharding.mesh.size
     chunk = min(chunk_size, plan.size)
@@ -386,7 +433,7 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
     options = {"duration_s": float(duration), "alpha0_rad": float(alpha0), "sample_rate_hz": float(sample_rate),
                "perturbation": perturbation, "seed": int(seed), "friction": bool(friction),
                "noise_std_Nm": float(noise_std), "noise_cutoff_hz": float(noise_cutoff_hz),
-               "solver": settings.describe() | {"max_steps": settings.max_steps},
+               "model": used, "solver": settings.describe() | {"max_steps": settings.max_steps},
                "base_parameters": base.to_dict(), "chunk_points": chunk}
     spec = _spec(plan, options)
     partial = None if path is None else path.with_name(path.name + ".partial")
@@ -394,7 +441,6 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
         shutil.rmtree(partial)                  # asked to replace: stale chunks of another sweep go too
     done = _open_partial(partial, spec) if partial is not None else {}
 
-    ts = sample_times(duration, sample_rate)
     results: dict[str, np.ndarray] = {}
     todo = [i for i in range(n_chunks) if i % process_count == process_index and i not in done]
     bar = tqdm(total=plan.size, disable=not progress, unit="pt", desc="sweep", file=sys.stderr)
@@ -404,8 +450,8 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
             if max_chunks is not None and count >= max_chunks:
                 break
             start, stop = i * chunk, min((i + 1) * chunk, plan.size)
-            done[i] = _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, duration, perturbation,
-                                 noise_std, noise_cutoff_hz, friction, settings)
+            done[i] = _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, torques_of, friction,
+                                 settings, used)
             if partial is not None:
                 _write_atomic(partial / f"chunk_{i:06d}.npz", lambda p, r=done[i]: _savez(p, r))
             bar.update(stop - start)
@@ -417,12 +463,72 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
         return None
     for name in done[0]:
         results[name] = np.concatenate([done[i][name] for i in range(n_chunks)], axis=0)
-    dataset = _dataset(plan, results, spec)
+    dataset = _dataset(plan, results, spec | {"model_check": check})
     dataset.attrs["devices"] = n_devices
+    dataset.attrs["model"] = used
+    if check["max_abs_diff_rad"] is not None:
+        dataset.attrs["model_check_max_abs_diff_rad"] = check["max_abs_diff_rad"]
     if path is not None:
         save(dataset, path, overwrite=overwrite)
         shutil.rmtree(partial, ignore_errors=True)
     return dataset
+
+
+_DEFAULT_SETTINGS = {"full": SolverSettings(), "quasistatic": qs.DEFAULT_SETTINGS}
+
+
+def check_points(plan: _Plan, count: int = CHECK_POINTS) -> list[int]:
+    """Flat indices of the points a quasi-static sweep is checked at: the first and last point, then
+    those with the smallest and largest damping scale, stiffness scale and swept parameter values."""
+    picks = [0, plan.size - 1]
+    for column in (plan.damping, plan.stiffness, *plan.values.T):
+        picks += [int(np.argmin(column)), int(np.argmax(column))]
+    return list(dict.fromkeys(picks))[:count]
+
+
+@eqx.filter_jit
+def _model_differences(params, torques, alpha0, ts, friction, full_settings, qs_settings):
+    """max |alpha_full - alpha_quasistatic| per point (NaN where either solve failed)."""
+    def one(p, u):
+        full = simulate_point(p, u, alpha0, ts, friction=friction, settings=full_settings)
+        reduced = simulate_point(p, u, alpha0, ts, friction=friction, settings=qs_settings, model="quasistatic")
+        return jnp.where(full.ok & reduced.ok, jnp.max(jnp.abs(full.alpha - reduced.alpha)), jnp.nan)
+    return jax.vmap(one)(params, torques)
+
+
+def _choose_model(model, plan, base, torques_of, alpha0, ts, friction, settings) -> dict:
+    """Which model simulates the sweep, and the full-model check behind a quasi-static choice."""
+    record = {"requested": model, "used": "full", "points": [], "max_abs_diff_rad": None,
+              "tolerance_rad": CHECK_TOLERANCE}
+    if model == "full" or (model == "auto" and plan.size < QUASISTATIC_MIN_POINTS):
+        reason = "full model requested" if model == "full" else (
+            f"{plan.size} points < {QUASISTATIC_MIN_POINTS}: full model")
+        return record | {"reason": reason}
+    index = np.asarray(check_points(plan))
+    diffs = np.asarray(_model_differences(_plan_parameters(plan, base, index), torques_of(plan.seeds[index]),
+                                          jnp.asarray(alpha0, dtype=jnp.float64), ts, friction,
+                                          _DEFAULT_SETTINGS["full"],
+                                          _DEFAULT_SETTINGS["quasistatic"] if settings is None else settings))
+    worst = float(np.max(diffs)) if np.all(np.isfinite(diffs)) else math.inf
+    labels = [{name: _plain(values[np.unravel_index(i, plan.shape)[k]]) for k, (name, values) in
+               enumerate(plan.axes.items())} | {"max_abs_diff_rad": _plain(d)} for i, d in zip(index, diffs)]
+    within = worst <= CHECK_TOLERANCE
+    reason = (f"checked {len(index)} point(s) against the full model: max |alpha_full - alpha_quasistatic| = "
+              f"{worst:.3g} rad {'<=' if within else '>'} {CHECK_TOLERANCE:g} rad")
+    record |= {"points": labels, "max_abs_diff_rad": worst}
+    if within:
+        return record | {"used": "quasistatic", "reason": reason}
+    if model == "auto":
+        return record | {"reason": reason + "; falling back to the full model"}
+    reason += "; quasi-static model requested, kept"
+    warnings.warn(f"quasi-static sweep: {reason}", ModelCheckWarning, stacklevel=3)
+    return record | {"used": "quasistatic", "reason": reason}
+
+
+def _plain(value):
+    """A JSON-ready Python scalar (NaN and inf as strings)."""
+    value = value.item() if isinstance(value, np.generic) else value
+    return value if not isinstance(value, float) or math.isfinite(value) else str(value)
 
 
 def _savez(path: pathlib.Path, arrays: dict[str, np.ndarray]) -> None:
@@ -453,15 +559,16 @@ def _open_partial(partial: pathlib.Path, spec: dict) -> dict[int, dict[str, np.n
     return done
 
 
-def _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, duration, perturbation,
-               noise_std, noise_cutoff_hz, friction, settings) -> dict[str, np.ndarray]:
+def _plan_parameters(plan: _Plan, base: Params, index: np.ndarray) -> Params:
+    return _point_parameters(base, plan.names, jnp.asarray(plan.values[index]), jnp.asarray(plan.stiffness[index]),
+                             jnp.asarray(plan.damping[index]))
+
+
+def _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, torques_of, friction, settings,
+               model) -> dict[str, np.ndarray]:
     index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
-    params = _point_parameters(base, plan.names, jnp.asarray(plan.values[index]),
-                              jnp.asarray(plan.stiffness[index]), jnp.asarray(plan.damping[index]))
-    torques = _point_torques(perturbation, plan.seeds[index], duration, noise_std=noise_std,
-                            noise_cutoff_hz=noise_cutoff_hz)
-    params, torques = jax.device_put((params, torques), sharding)
-    out = _evaluate_chunk(params, torques, jnp.asarray(alpha0, dtype=jnp.float64), ts, friction, settings)
+    params, torques = jax.device_put((_plan_parameters(plan, base, index), torques_of(plan.seeds[index])), sharding)
+    out = _evaluate_chunk(params, torques, jnp.asarray(alpha0, dtype=jnp.float64), ts, friction, settings, model)
     cpu = jax.devices("cpu")[0]
     linear_out = _linear_chunk(*jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu))
     out.update(linear_out)
@@ -575,5 +682,6 @@ def points(dataset: xr.Dataset) -> list[dict]:
     return [{k: clean(v) for k, v in r.items()} for r in records]
 
 
-__all__ = ["SweepError", "validate_axes", "linspace_axis", "load", "metadata", "point_parameters", "point_torques", "points",
+__all__ = ["CHECK_TOLERANCE", "MODELS", "QUASISTATIC_MIN_POINTS", "ModelCheckWarning", "SweepError", "check_points",
+           "simulate_point", "validate_axes", "linspace_axis", "load", "metadata", "point_parameters", "point_torques", "points",
            "save", "sweep", "to_table", "evaluate_point"]

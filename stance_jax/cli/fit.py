@@ -69,6 +69,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--initial", choices=["estimated", "first-sample", "free"], default="estimated",
                         help="trajectory fits: release from rest in tendon balance at a fitted alpha0 "
                              "(estimated, default), at the first sample, or with alpha0 and alpha_dot0 free")
+    parser.add_argument("--model", choices=["auto", "full", "quasistatic"], default="auto",
+                        help="trajectory fits: the quasi-static tendon model, checked against the full model at "
+                             "its estimate and refitted with the full model when they differ by more than 0.1 "
+                             "residual SD (auto, default), or one model only; see docs/fitting.md")
     parser.add_argument("--seed", type=_seed, default=0, metavar="N", help="PRNG seed of the restarts")
     parser.add_argument("--restarts", type=int, default=1, metavar="N", help="optimisations from N starts")
     add_model_arguments(parser, scales=False)
@@ -114,7 +118,7 @@ def run(args) -> int:
         bar, update = _progress()
         try:
             result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
-                               restarts=args.restarts, bounds=dict(args.bounds), progress=update,
+                               restarts=args.restarts, bounds=dict(args.bounds), model=args.model, progress=update,
                                **({"initial": args.initial} if args.objective == "trajectory" else {}))
         except FitError as error:
             raise CommandError(str(error)) from None

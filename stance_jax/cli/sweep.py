@@ -2,12 +2,14 @@
 
 import pathlib
 import sys
+import warnings
 
 import numpy as np
 
 from ..conditions import CONDITIONS
 from ..params import PARAMETER_NAMES, ParameterError, load, thesis_parameters
-from ..sweep import PERTURBATIONS, SweepError, linspace_axis, points, sweep, validate_axes
+from ..sweep import (MODELS, PERTURBATIONS, QUASISTATIC_MIN_POINTS, ModelCheckWarning, SweepError, linspace_axis,
+                     metadata, points, sweep, validate_axes)
 from ._common import CommandError, emit, finite_float, positive_float, progress
 
 JSON_METRICS = ("rms_sway_rad", "peak_internal_torque_Nm", "stable", "decay_rate_per_s")
@@ -29,6 +31,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--perturbation", choices=PERTURBATIONS, default="none",
                         help="torque input: none, thesis (chapter 7 v(t)) or noise (band-limited Gaussian)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="PRNG seed of the perturbation")
+    parser.add_argument("--model", choices=MODELS, default="auto",
+                        help=f"model of the simulated metrics: the quasi-static tendon model from "
+                             f"{QUASISTATIC_MIN_POINTS} points on, checked against the full model at 4 points "
+                             f"(auto, default), or one model; see docs/sweeps.md")
     parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
                         help="base parameter file (JSON, default: the thesis set)")
     parser.add_argument("--chunk-size", type=int, default=64, metavar="N",
@@ -88,16 +94,21 @@ def run(args) -> int:
     progress(f"sweeping {size} point(s) over {', '.join(axes)}: {args.duration:g} s each from alpha0 = "
              f"{args.alpha0:g} rad, perturbation {args.perturbation} ...")
     try:
-        dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0,
-                        perturbation=args.perturbation, seed=args.seed, chunk_size=args.chunk_size,
-                        path=args.out, overwrite=args.overwrite, progress=sys.stderr.isatty())
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ModelCheckWarning)     # its reason is printed below
+            dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0,
+                            perturbation=args.perturbation, seed=args.seed, model=args.model,
+                            chunk_size=args.chunk_size, path=args.out, overwrite=args.overwrite,
+                            progress=sys.stderr.isatty())
     except (SweepError, ParameterError, FileExistsError) as error:
         raise CommandError(str(error)) from None
+    check = metadata(dataset)["model_check"]
+    progress(f"model: {check['used']} ({check['reason']})")
     coords = {name: dataset[name].values.tolist() for name in axes}
     records = points(dataset)
     failed = int(dataset.attrs["failed_points"])
     result = {"n_points": size, "failed_points": failed, "coords": coords, "points": records,
-              "file": str(args.out) if args.out else None}
+              "model": check, "file": str(args.out) if args.out else None}
     rms = np.asarray([r["rms_sway_rad"] for r in records], dtype=float)
     summary = (f"{size} point(s), {failed} failed; RMS sway {np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
                f"{sum(bool(r['stable']) for r in records)} linearly stable"
