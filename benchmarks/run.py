@@ -85,10 +85,9 @@ def block(x):
 
 def jax_alpha_function(method: str, rtol: float, ts):
     """Jitted ``params -> (alpha, steps, ok)``: ``stance_jax.simulate.solve`` with ``method``, or
-    a variant of Rodas5 (same diffeqsolve call as ``solve``): ``"rodas5-filtered"`` (Shampine's
-    error filter) or ``"rodas5-arrow"`` (the arrow linear solve instead of dense LU)."""
-    variants = {"rodas5-filtered": Rodas5(linear_solver="arrow", filter_error=True),
-                "rodas5-arrow": Rodas5(linear_solver="arrow")}
+    the variant ``"rodas5-filtered"`` of Rodas5 (Shampine's error filter; same diffeqsolve call as
+    ``solve``)."""
+    variants = {"rodas5-filtered": Rodas5(linear_solver="arrow", filter_error=True)}
     settings = SolverSettings(method="rodas5" if method in variants else method, rtol=rtol, atol=rtol * 1e-3,
                               max_steps=400_000)
     if method in variants:
@@ -145,8 +144,8 @@ def make_runner(kind: str, rtol: float, params, ts):
 
 
 SOLVER_LABELS = {
-    "jax-rodas5": "JAX diffrax + Rodas5, dense LU (the default, SolverSettings())",
-    "jax-rodas5-arrow": "JAX diffrax + Rodas5, arrow linear solve",
+    "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (the default, SolverSettings())",
+    "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU (SolverSettings(method='rodas5-lu'))",
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
     "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
@@ -195,13 +194,13 @@ def case_sim(quick: bool) -> dict:
     if ref_vs_jax > 1e-8:
         raise RuntimeError(f"reference and JAX Rodas5 at rtol 1e-8 differ by {ref_vs_jax:.2e} rad")
     if quick:
-        lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-rodas5-arrow": [3e-5], "jax-kvaerno5": [1e-5, 1e-6],
+        lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-rodas5-lu": [3e-5], "jax-kvaerno5": [1e-5, 1e-6],
                  "jax-qs": [1e-6, 1e-9],
                  "cvodes": [1e-5, 1e-6, 1e-9, 1e-10], "scipy-BDF": [1e-5, 1e-6, 1e-8, 1e-9]}
         repeats = 3
     else:
         lists = {"jax-rodas5": [1e-3, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7],
-                 "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-arrow": [1e-4, 3e-5, 1e-6],
+                 "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-lu": [1e-4, 3e-5, 1e-6],
                  "jax-kvaerno5": [1e-4, 1e-5, 1e-6, 1e-7],
                  "jax-qs": [1e-4, 1e-6, 1e-8, 1e-9],
                  "cvodes": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
@@ -245,7 +244,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     n_points = 64 if quick else 256
     scales = np.linspace(0.6, 1.4, n_points)
     ts = np.asarray(sample_times(100.0, 100.0))
-    jax_kinds = ("jax-rodas5", "jax-rodas5-arrow", "jax-qs")
+    jax_kinds = ("jax-rodas5", "jax-rodas5-lu", "jax-qs")
     rtol = {k: _choose_rtol(sim, k) for k in jax_kinds + ("cvodes", "scipy-BDF")}
 
     def batch_solver(kind):
@@ -268,7 +267,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     diff_cv = max(float(np.abs(cv[i]() - alphas["jax-rodas5"][i]).max()) for i in cv_idx)
     diff_bdf = max(float(np.abs(bdf[i]() - alphas["jax-rodas5"][i]).max()) for i in bdf_idx)
     diff_qs = float(np.abs(alphas["jax-qs"] - alphas["jax-rodas5"]).max())
-    diff_arrow = float(np.abs(alphas["jax-rodas5-arrow"] - alphas["jax-rodas5"]).max())
+    diff_lu = float(np.abs(alphas["jax-rodas5-lu"] - alphas["jax-rodas5"]).max())
     if max(diff_cv, diff_bdf) > 1e-4:
         raise RuntimeError(f"sweep peers disagree with JAX: CVODES {diff_cv:.2e}, BDF {diff_bdf:.2e} rad")
     tasks = dict(jax_runs)
@@ -281,7 +280,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     return dict(points=n_points, stiffness_scale=[float(scales[0]), float(scales[-1])], duration_s=100.0,
                 rtol=rtol, points_timed=counts, time_s=times, throughput_points_per_s=throughput,
                 jax_compile_s=compile_s, all_ok=oks, max_diff_vs_jax_rad=dict(cvodes=diff_cv, bdf=diff_bdf,
-                                                                             quasistatic=diff_qs, arrow=diff_arrow))
+                                                                             quasistatic=diff_qs, dense_lu=diff_lu))
 
 
 def _tissue_vector(p):
@@ -305,17 +304,9 @@ def case_grad(quick: bool) -> dict:
     target = solve(truth, dyn.initial_state(ALPHA0, truth), ts, settings=settings).alpha
     v0 = _tissue_vector(params)
 
-    def alpha_of(v, adjoint=None):
+    def alpha_of(v):
         p = _with_tissue(params, v)
-        z0 = dyn.initial_state(ALPHA0, p)
-        if adjoint is None:
-            return solve(p, z0, ts, settings=settings).alpha
-        term = dfx.ODETerm(lambda t, z, a: dyn.rhs(t, z, a))
-        sol = dfx.diffeqsolve(term, settings.solver(), ts[0], ts[-1], 1e-4, z0, args=p,
-                              saveat=dfx.SaveAt(ts=ts), adjoint=adjoint,
-                              stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-                              max_steps=settings.max_steps)
-        return sol.ys[:, 0]
+        return solve(p, dyn.initial_state(ALPHA0, p), ts, settings=settings).alpha
 
     def loss(v):
         return jnp.mean((alpha_of(v)[1:] - target[1:]) ** 2)
@@ -327,7 +318,7 @@ def case_grad(quick: bool) -> dict:
         sol = dfx.diffeqsolve(term, Rodas5(differentiate_jacobian=False), ts[0], ts[-1], 1e-4,
                               dyn.initial_state(ALPHA0, p), args=p, saveat=dfx.SaveAt(ts=ts),
                               stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-                              max_steps=settings.max_steps)
+                              max_steps=settings.max_steps, adjoint=settings.adjoint_method())
         return jnp.mean((sol.ys[1:, 0] - target[1:]) ** 2)
 
     forward = jax.jit(loss)
@@ -552,7 +543,7 @@ def headline(results: dict) -> dict:
     sw = results.get("sweep")
     if sw:
         tp = sw["throughput_points_per_s"]
-        full = max(("jax-rodas5", "jax-rodas5-arrow"), key=tp.get)  # the faster full-model variant
+        full = max(("jax-rodas5", "jax-rodas5-lu"), key=tp.get)  # the faster full-model variant
         h["sweep_full_model_solver"] = full
         h["sweep_speedup_vs_scipy"] = tp[full] / tp["scipy-BDF"]
         h["sweep_speedup_vs_casadi"] = tp[full] / tp["cvodes"]

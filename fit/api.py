@@ -382,8 +382,9 @@ def _trajectory_fit(groups, segments, trajectory, base, model, U0, horizons, *, 
     r, J = np.asarray(r), np.asarray(J)
     sigma2 = float(np.sum(r**2)) / max(r.shape[0] - len(u), 1)
     neg_prior = lambda x: -space.log_prior(space.to_values(x[:p]))  # noqa: E731
-    F = J.T @ J / sigma2 + np.asarray(jax.hessian(neg_prior)(jnp.asarray(u)))
-    grad = J.T @ r / sigma2 + np.asarray(jax.grad(neg_prior)(jnp.asarray(u)))
+    with np.errstate(invalid="ignore", over="ignore"):  # a failed solve: non-finite r, J, status 3 says so
+        F = J.T @ J / sigma2 + np.asarray(jax.hessian(neg_prior)(jnp.asarray(u)))
+        grad = J.T @ r / sigma2 + np.asarray(jax.grad(neg_prior)(jnp.asarray(u)))
     names = list(space.names) + [f"segment{k}_{q}" for k in range(1, segments) for q in ("alpha", "alpha_dot")]
     model_rad = y + _sample_residuals(r, len(t), segments)
     resid = model_rad - y

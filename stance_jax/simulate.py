@@ -31,16 +31,20 @@ class SolverError(RuntimeError):
 class SolverSettings(eqx.Module):
     """Which diffrax solver to use and how tightly (all fields static under ``jit``).
 
-    ``method`` is ``"rodas5"`` (the default) or ``"rodas4"``, the Rosenbrock methods of
-    :mod:`stance_jax.rosenbrock` (one Jacobian and one LU per step, no Newton iteration),
-    ``"kvaerno5"`` / ``"kvaerno3"`` (L-stable ESDIRK with an optimistix Newton root finder) or
-    ``"tsit5"`` (explicit).  The default, Rodas5 at rtol 1e-7, atol 1e-10, reproduces Kvaerno5 at
-    rtol 1e-8 to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; the
-    measurements are in ``docs/model.md`` and ``docs/benchmarks.md``.
+    ``method`` is ``"rodas5"`` (the default), ``"rodas5-lu"`` or ``"rodas4"``, the Rosenbrock
+    methods of :mod:`stance_jax.rosenbrock` (one Jacobian and one factorisation per step, no
+    Newton iteration), ``"kvaerno5"`` / ``"kvaerno3"`` (L-stable ESDIRK with an optimistix Newton
+    root finder) or ``"tsit5"`` (explicit).  ``"rodas5"`` solves its linear systems with the arrow
+    structure of the model's Jacobian (:func:`~stance_jax.rosenbrock.arrow_factor`; a system
+    without it is refused as ``RESULTS.singular``), ``"rodas5-lu"`` and ``"rodas4"`` by dense LU
+    (any system).  The default, Rodas5 at rtol 1e-7, atol 1e-10, reproduces Kvaerno5 at rtol 1e-8
+    to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; the measurements are in
+    ``docs/model.md`` and ``docs/benchmarks.md``.
 
-    ``adjoint`` is how gradients go through the solve: ``"reverse"`` (diffrax's
-    ``RecursiveCheckpointAdjoint``, for ``jax.grad`` and ``jax.jacrev``) or ``"forward"``
-    (``diffrax.ForwardMode``, for ``jax.jvp`` and ``jax.jacfwd``: cheaper for a few parameters).
+    ``adjoint`` is how gradients go through the solve: ``"reverse"`` (for ``jax.grad`` and
+    ``jax.jacrev``: diffrax's ``RecursiveCheckpointAdjoint`` with one checkpoint per step, see
+    :meth:`adjoint_method`) or ``"forward"`` (``diffrax.ForwardMode``, for ``jax.jvp`` and
+    ``jax.jacfwd``: cheaper for a few parameters).
     """
 
     method: str = eqx.field(static=True, default="rodas5")
@@ -55,7 +59,8 @@ class SolverSettings(eqx.Module):
             "kvaerno5": lambda: dfx.Kvaerno5(root_finder=newton),
             "kvaerno3": lambda: dfx.Kvaerno3(root_finder=newton),
             "tsit5": dfx.Tsit5,
-            "rodas5": Rodas5,
+            "rodas5": lambda: Rodas5(linear_solver="arrow"),
+            "rodas5-lu": Rodas5,
             "rodas4": Rodas4,
         }
         if self.method not in solvers:
@@ -63,10 +68,20 @@ class SolverSettings(eqx.Module):
         return solvers[self.method]()
 
     def adjoint_method(self) -> dfx.AbstractAdjoint:
-        adjoints = {"reverse": dfx.RecursiveCheckpointAdjoint, "forward": dfx.ForwardMode}
-        if self.adjoint not in adjoints:
-            raise ValueError(f"unknown adjoint {self.adjoint!r}; expected one of {sorted(adjoints)}")
-        return adjoints[self.adjoint]()
+        """The diffrax adjoint of ``adjoint``.
+
+        Reverse mode keeps a checkpoint per step (``max_steps`` of them) rather than diffrax's
+        default ~log(max_steps): with fewer, the backward pass recomputes steps, XLA compiles that
+        recomputation separately, and on this stiff system its round-off can accept a step the
+        forward pass rejected (or choose another step size), so the gradient belongs to another
+        trajectory.  Measured over 20 s: 4-84 % off CVODES' forward sensitivities with the default,
+        1e-7 with a checkpoint per step (``docs/benchmarks.md``, ``tests/test_rosenbrock.py``).
+        """
+        if self.adjoint == "reverse":
+            return dfx.RecursiveCheckpointAdjoint(checkpoints=self.max_steps)
+        if self.adjoint == "forward":
+            return dfx.ForwardMode()
+        raise ValueError(f"unknown adjoint {self.adjoint!r}; expected 'reverse' or 'forward'")
 
     def describe(self) -> dict:
         return {"name": self.method, "rtol": self.rtol, "atol": self.atol}

@@ -86,7 +86,7 @@ def test_arrow_solver_refuses_other_structures():
 
 
 def test_default_solver_gradients_match_finite_differences():
-    # Reverse and forward mode through the default solver (Rodas5, dense LU) differentiate the
+    # Reverse and forward mode through the default solver (Rodas5, arrow solve) differentiate the
     # same discrete solution, so they agree to round-off; central differences of a tighter solve
     # check them against the true derivative of a release loss w.r.t. the stiffness/damping scales.
     import jax
@@ -109,3 +109,27 @@ def test_default_solver_gradients_match_finite_differences():
     fd = np.array([(float(tight(x + h * e)) - float(tight(x - h * e))) / (2 * h) for e in np.eye(2)])
     np.testing.assert_allclose(forward, reverse, rtol=1e-9)
     np.testing.assert_allclose(reverse, fd, rtol=1e-6)  # measured 3e-9
+
+
+@pytest.mark.parametrize("method", ["rodas5", "rodas5-lu"])
+def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
+    # With diffrax's default ~log(max_steps) checkpoints the backward pass recomputes steps whose
+    # round-off differs from the forward pass, and over 20 s of this stiff solve the gradient came
+    # out 4-84 % wrong; SolverSettings keeps a checkpoint per step (see its adjoint_method).
+    import jax
+    from stance_jax import dynamics as dyn
+    from stance_jax.simulate import sample_times, solve
+
+    p = thesis_parameters()
+    ts = sample_times(20.0, 50.0)
+    truth = p.scaled(1.05, 0.9)
+    target = solve(truth, dyn.initial_state(0.01, truth), ts).alpha
+
+    def loss(scales, settings):
+        q = p.scaled(scales[0], scales[1])
+        return jnp.mean((solve(q, dyn.initial_state(0.01, q), ts, settings=settings).alpha - target) ** 2)
+
+    x = jnp.array([1.0, 1.0])
+    reverse = jax.jit(jax.grad(lambda s: loss(s, SolverSettings(method, rtol=1e-6, atol=1e-9))))(x)
+    forward = jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(method, 1e-6, 1e-9, adjoint="forward"))))(x)
+    np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-7)

@@ -88,7 +88,7 @@ def _base_parameters(args):
 def _check_finite(name, *arrays):
     for a in arrays:
         if not np.all(np.isfinite(np.asarray(a))):
-            raise CommandError(f"{name} is not finite (linearisation failed)", status=1)
+            raise CommandError(f"{name} is not finite", status=1)
 
 
 def run(args) -> int:
@@ -104,7 +104,8 @@ def run(args) -> int:
             ss, modes, sway, k_static, max_re = _full(params)
         except Exception as error:  # equilibrium (Newton) failure under jit
             raise CommandError(f"no equilibrium found: {str(error).splitlines()[0]}", status=1) from None
-        _check_finite("the state space", ss.A, modes.eigenvalues)
+        # Under the console script (EQX_ON_ERROR=nan) a failed equilibrium arrives as NaNs.
+        _check_finite("the state space (no equilibrium found, or the linearisation failed)", ss.A, modes.eigenvalues)
         stable = bool(max_re < 0)
         progress("critical stiffness scale (bisection on the largest real part) ...")
         s_crit = _critical(_base_parameters(args))

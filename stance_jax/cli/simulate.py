@@ -51,7 +51,8 @@ def _solve_arrays(params, z0, ts, *, friction: bool, settings: SolverSettings) -
 def _simulate(params, args, settings: SolverSettings) -> Solution:
     """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing)."""
     ts = sample_times(args.duration, args.sample_rate)
-    out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, dyn.initial_state(args.alpha0, params), ts),
+    z0 = dyn.initial_state(args.alpha0, params)
+    out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, z0, ts),
                          friction=args.friction, settings=settings)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out["result"]])
     return Solution(t=ts, state=out["state"], unit_torque=out["unit_torque"],
