@@ -3,7 +3,7 @@
     python benchmarks/step_cost.py
 
 Why the gradient case of ``docs/benchmarks.md`` costs ~10 forward solves: every piece of a step
-(right-hand side, its ``jacfwd``, LU and stage solves) is timed alone, forward and under
+(right-hand side, its ``jacfwd``, the arrow factorisation and a stage solve) is timed alone, forward and under
 ``jax.grad`` w.r.t. the state and the 36 tissue parameters, in ``lax.scan`` loops of 200
 steps (no diffrax machinery, no checkpointing: what remains is XLA's cost of the backward ops).
 """
@@ -17,16 +17,16 @@ import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.scipy.linalg as jsl
 
 import stance_jax
 from stance_jax import dynamics as dyn
 from stance_jax.params import Tissue
-from stance_jax.rosenbrock import Rodas5
+from stance_jax.rosenbrock import Rodas5, arrow_factor, arrow_solve
 
 STEPS = 200
 PARAMS = stance_jax.thesis_parameters()
 TERM = dfx.ODETerm(lambda t, z, p: dyn.rhs(t, z, p))
+JACOBIAN = jax.jacfwd(lambda z: dyn.rhs(0.0, z, PARAMS))(dyn.initial_state(0.01, PARAMS))
 
 
 def with_tissue(v):
@@ -35,15 +35,15 @@ def with_tissue(v):
 
 
 def rodas_step(z, p):
-    y1, _, dense, _, _ = Rodas5().step(TERM, 0.0, 1e-3, z, p, None, False)
+    y1, _, dense, _, _ = Rodas5(linear_solver="arrow").step(TERM, 0.0, 1e-3, z, p, None, False)
     return y1 + 1e-9 * dense["q"].sum(axis=0)
 
 
 PIECES = {
-    "Rodas5 step (h = 1 ms)": rodas_step,
+    "Rodas5 step (h = 1 ms)": rodas_step,  # the default solver: arrow linear solve
     "right-hand side": lambda z, p: dyn.rhs(0.0, z, p),
     "its jacfwd (18 x 18)": lambda z, p: jax.jacfwd(lambda y: dyn.rhs(0.0, y, p))(z).sum(axis=1),
-    "LU of W and one solve": lambda z, p: jsl.lu_solve(jsl.lu_factor(1e3 * jnp.eye(18) - jnp.diag(z)), z),
+    "arrow factor + one solve": lambda z, p: arrow_solve(arrow_factor(JACOBIAN + jnp.diag(z), 1e3), z),
 }
 
 
