@@ -42,10 +42,14 @@ def _write_trajectory(solution, path) -> None:
     np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="", fmt="%.12g")
 
 
+ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "num_steps")
+
+
 def _solve_arrays(params, z0, ts, *, friction: bool, settings: SolverSettings) -> dict:
+    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict)."""
     solution = solve(params, z0, ts, friction=friction, settings=settings)
-    return {"state": solution.state, "unit_torque": solution.unit_torque, "gravity_torque": solution.gravity_torque,
-            "num_steps": solution.num_steps, "result": jax.tree_util.tree_leaves(solution.result)[0]}
+    return {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
+        "result": jax.tree_util.tree_leaves(solution.result)[0]}
 
 
 def _simulate(params, args, settings: SolverSettings) -> Solution:
@@ -54,10 +58,8 @@ def _simulate(params, args, settings: SolverSettings) -> Solution:
     z0 = dyn.initial_state(args.alpha0, params)
     out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, z0, ts),
                          friction=args.friction, settings=settings)
-    result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out["result"]])
-    return Solution(t=ts, state=out["state"], unit_torque=out["unit_torque"],
-                    internal_torque=out["unit_torque"].sum(axis=-1), gravity_torque=out["gravity_torque"],
-                    num_steps=out["num_steps"], result=result, settings=settings).check()
+    result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
+    return Solution(t=ts, result=result, settings=settings, **out).check()
 
 
 def run(args) -> int:
