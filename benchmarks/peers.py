@@ -1,5 +1,5 @@
 """The same 18-state model for the peers: a vectorised NumPy right-hand side (scipy) and a
-CasADi expression (SUNDIALS CVODES), both written from ``stance_jax/dynamics.py`` (3.15).
+CasADi expression (SUNDIALS CVODES), both written from ``stance_jax/model/full.py`` (3.15).
 
 Neither is used by stance_jax itself; ``benchmarks/run.py`` checks each against the JAX
 trajectory before timing it.
@@ -11,7 +11,7 @@ import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from stance_jax.params import ANGLE_SIGN, Params
+from stance_jax.model.params import ANGLE_SIGN, Params
 
 
 def constants(params: Params) -> dict:

@@ -39,10 +39,10 @@ from scipy.optimize import least_squares  # noqa: E402
 
 import peers  # noqa: E402
 import stance_jax  # noqa: E402
-from stance_jax import dynamics as dyn  # noqa: E402
-from stance_jax import quasistatic as qs  # noqa: E402
-from stance_jax.params import Tissue, thesis_parameters  # noqa: E402
-from stance_jax.rosenbrock import Rodas5  # noqa: E402
+from stance_jax.model import full as dyn  # noqa: E402
+from stance_jax.model import quasistatic as qs  # noqa: E402
+from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
+from stance_jax.solver.rosenbrock import Rodas5  # noqa: E402
 from stance_jax.simulate import SolverSettings, sample_times, solve  # noqa: E402
 
 TARGET_ERRORS = (1e-5, 1e-8)
@@ -466,8 +466,8 @@ MEMORY_SCRIPT = PEAK_RSS + r"""
 import json, sys, time
 import numpy as np, jax, jax.numpy as jnp
 import stance_jax
-from stance_jax import dynamics as dyn
-from stance_jax.params import thesis_parameters
+from stance_jax.model import full as dyn
+from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import SolverSettings, sample_times, solve
 kind, n, duration, chunk = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 params = thesis_parameters()

@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 
 import stance_jax
-from stance_jax import dynamics as dyn
-from stance_jax.params import Tissue
-from stance_jax.rosenbrock import Rodas5, arrow_factor, arrow_solve
+from stance_jax.model import full as dyn
+from stance_jax.model.params import Tissue
+from stance_jax.solver.rosenbrock import Rodas5, arrow_factor, arrow_solve
 
 STEPS = 200
 PARAMS = stance_jax.thesis_parameters()

@@ -21,8 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stance_jax import params as P
-from stance_jax.inputs import TabulatedTorque, ZeroTorque
+from stance_jax.model import params as P
+from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
 
 from . import stochastic as st
 from . import trajectory as tr
@@ -249,7 +249,7 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
     iterations, value)`` is called after every iteration.
 
     ``model`` picks the model of trajectory fits: ``"full"`` (3.15), ``"quasistatic"``
-    (:mod:`stance_jax.quasistatic`, 2 states, 4-30x faster) or ``"auto"`` (default): fit with the
+    (:mod:`stance_jax.model.quasistatic`, 2 states, 4-30x faster) or ``"auto"`` (default): fit with the
     quasi-static model, simulate the full model at its estimate, and refit with the full model
     from there if the two differ by more than ``CHECK_FRACTION`` of the residual SD.  Which model
     produced the estimates, and the check, are in ``result.options["model"]``.

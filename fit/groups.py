@@ -8,7 +8,7 @@ user file).  Groups are
 * ``stiffness_scale_<tissue>``, ``damping_scale_<tissue>`` with tissue ``tendon``/``a``,
   ``muscle``/``b``, ``ligament``/``c``: one sub-unit column of every unit;
 * ``stiffness_scale_<unit>``, ``damping_scale_<unit>`` with unit AB, CD, EF, GH: one unit row;
-* any single parameter of :data:`stance_jax.params.PARAMETER_NAMES` (its SI value);
+* any single parameter of :data:`stance_jax.model.params.PARAMETER_NAMES` (its SI value);
 * nuisances of an objective: ``alpha0`` (rad), ``alpha_dot0`` (rad/s) for release fits and
   ``noise_torque`` (N m s^1/2), ``measurement_noise`` (rad) for the stochastic model.
 
@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from stance_jax import params as P
+from stance_jax.model import params as P
 
 TISSUES = {"tendon": 0, "muscle": 1, "ligament": 2, "a": 0, "b": 1, "c": 2}
 NUISANCES = {

@@ -1,7 +1,7 @@
 """Objective 3a: least squares between the simulated angle and a release/perturbation trace.
 
 The angle comes from the nonlinear model (3.15) (``model="full"``, 18 states, stiff: Rodas5) or
-from the quasi-static tendon model of :mod:`stance_jax.quasistatic` (``model="quasistatic"``,
+from the quasi-static tendon model of :mod:`stance_jax.model.quasistatic` (``model="quasistatic"``,
 2 states, non-stiff: Tsit5), integrated by diffrax from the thesis initial condition (static
 tendon balance at alpha(0), zero velocities; section 5.3) or from a free
 ``alpha0``/``alpha_dot0``, with an optional known input torque u(t).  Gradients go through the
@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from stance_jax import dynamics as dyn
-from stance_jax import quasistatic as qs
-from stance_jax.inputs import ZeroTorque
+from stance_jax.model import full as dyn
+from stance_jax.model import quasistatic as qs
+from stance_jax.model.inputs import ZeroTorque
 from stance_jax.simulate import SolverSettings, integrate
 
 FIT_SETTINGS = SolverSettings(method="rodas5", rtol=1e-6, atol=1e-9, max_steps=20_000)
@@ -74,7 +74,7 @@ MODELS = {
     "quasistatic": Model("quasistatic", qs.rhs, lambda a, a_dot, params: jnp.stack([a, a_dot]), 1,
                          QUASISTATIC_FIT_SETTINGS),
 }
-"""The models of a trajectory fit by name (the full model (3.15); :mod:`stance_jax.quasistatic`)."""
+"""The models of a trajectory fit by name (the full model (3.15); :mod:`stance_jax.model.quasistatic`)."""
 
 
 def _integrate(model: Model, params, z0, ts: Float[Array, "n"], torque, settings: SolverSettings):

@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 
 def __getattr__(name: str):
     if name in _FROM_PARAMS:
-        return getattr(importlib.import_module(".params", __name__), name)
-    if name in ("dynamics", "geometry", "params"):
-        return importlib.import_module(f".{name}", __name__)
+        return getattr(importlib.import_module(".model.params", __name__), name)
+    if name in ("geometry", "params"):
+        return importlib.import_module(f".model.{name}", __name__)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

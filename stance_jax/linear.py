@@ -1,7 +1,7 @@
 """Linearisation of the simulated right-hand side with ``jax.jacfwd`` (section 3.5).
 
 The input is a disturbance torque u about the left ankle and the output the left ankle
-angle, as in (3.18)-(3.19); A and B are Jacobians of :func:`stance_jax.dynamics.rhs` itself.
+angle, as in (3.18)-(3.19); A and B are Jacobians of :func:`stance_jax.model.full.rhs` itself.
 
 Everything here is pure ``jnp`` (jit/vmap/grad friendly).  Eigenvalues use
 ``jnp.linalg.eigvals``, whose JVP (``diag(V^-1 dA V)``, the left/right-eigenvector
@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Complex, Float
 
-from . import dynamics as dyn
-from .equilibrium import equilibrium
-from .inputs import ConstantTorque
-from .params import Params
+from .model import full as dyn
+from .model.equilibrium import equilibrium
+from .model.inputs import ConstantTorque
+from .model.params import Params
 
 
 class StateSpace(eqx.Module):
@@ -35,7 +35,7 @@ def state_space(params: Params, z_eq: Float[Array, "18"] | None = None, *, frict
     """Jacobians of the right-hand side at ``z_eq`` (default: the static equilibrium).
 
     ``throw=False``: an equilibrium that cannot be found gives NaN matrices instead of an
-    error (use it inside ``vmap``; see :func:`stance_jax.equilibrium.equilibrium`).
+    error (use it inside ``vmap``; see :func:`stance_jax.model.equilibrium.equilibrium`).
     """
     if z_eq is None:
         z_eq = equilibrium(params, throw=throw)

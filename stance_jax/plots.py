@@ -7,7 +7,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .params import UNITS  # noqa: E402
+from .model.params import UNITS  # noqa: E402
 
 
 def simulation_figure(solution, path) -> None:

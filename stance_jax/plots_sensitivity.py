@@ -7,7 +7,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .params import UNITS  # noqa: E402
+from .model.params import UNITS  # noqa: E402
 from .sensitivity import describe_parameter  # noqa: E402
 
 GROUP_COLOURS = {"body": "0.35", "AB": "tab:blue", "CD": "tab:red", "EF": "tab:green", "GH": "tab:purple"}

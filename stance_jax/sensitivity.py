@@ -46,11 +46,11 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, Int
 
-from . import dynamics as dyn
+from .model import full as dyn
 from . import linear
-from .equilibrium import equilibrium
-from .params import PARAMETER_NAMES, TISSUE_NAMES, UNITS, Params, get, thesis_parameters
-from .perturbation import thesis_perturbation
+from .model.equilibrium import equilibrium
+from .model.params import PARAMETER_NAMES, TISSUE_NAMES, UNITS, Params, get, thesis_parameters
+from .model.perturbation import thesis_perturbation
 from .simulate import SolverSettings, sample_times, simulate, solve
 
 PARAMETERS = (

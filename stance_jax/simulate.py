@@ -18,10 +18,10 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
-from . import dynamics as dyn
-from .inputs import ZeroTorque
-from .params import UNITS, Params
-from .rosenbrock import Rodas4, Rodas5
+from .model import full as dyn
+from .model.inputs import ZeroTorque
+from .model.params import UNITS, Params
+from .solver.rosenbrock import Rodas4, Rodas5
 
 
 class SolverError(RuntimeError):
@@ -32,10 +32,10 @@ class SolverSettings(eqx.Module):
     """Which diffrax solver to use and how tightly (all fields static under ``jit``).
 
     ``method`` is ``"rodas5"`` (the default), ``"rodas5-lu"`` or ``"rodas4"``, the Rosenbrock
-    methods of :mod:`stance_jax.rosenbrock` (one Jacobian and one factorisation per step, no
+    methods of :mod:`stance_jax.solver.rosenbrock` (one Jacobian and one factorisation per step, no
     Newton iteration), ``"kvaerno5"`` / ``"kvaerno3"`` (L-stable ESDIRK with an optimistix Newton
     root finder) or ``"tsit5"`` (explicit).  ``"rodas5"`` solves its linear systems with the arrow
-    structure of the model's Jacobian (:func:`~stance_jax.rosenbrock.arrow_factor`; a system
+    structure of the model's Jacobian (:func:`~stance_jax.solver.rosenbrock.arrow_factor`; a system
     without it is refused as ``RESULTS.singular``), ``"rodas5-lu"`` and ``"rodas4"`` by dense LU
     (any system).  The default, Rodas5 at rtol 1e-7, atol 1e-10, reproduces Kvaerno5 at rtol 1e-8
     to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; the measurements are in

@@ -3,9 +3,9 @@
 A sweep is a grid (outer product) of named axes, in the order given:
 
 * ``"stiffness_scale"``, ``"damping_scale"``: multiply every tissue stiffness / damping;
-* ``"condition"``: names of :data:`stance_jax.conditions.CONDITIONS` (their scales multiply
+* ``"condition"``: names of :data:`stance_jax.model.conditions.CONDITIONS` (their scales multiply
   the two above);
-* any name of :data:`stance_jax.params.PARAMETER_NAMES` (``"k_b_CD"``, ``"m"``, ``"d_AB"``, ...):
+* any name of :data:`stance_jax.model.params.PARAMETER_NAMES` (``"k_b_CD"``, ``"m"``, ``"d_AB"``, ...):
   the value replaces the base value, *before* the scales (so ``k_b_CD`` = 1e5 at stiffness
   scale 0.5 simulates 5e4);
 * ``"seed"``: integer seeds of the perturbation torque (``jax.random.PRNGKey(seed)``).
@@ -14,7 +14,7 @@ Every point is evaluated by the same pure function (equilibrium, ``jax.jacfwd`` 
 diffrax solve from the thesis initial condition, :mod:`stance_jax.metrics`), ``vmap``-ed over a
 chunk of points.  The trajectory metrics come from the full model (3.15) or, with
 ``model="quasistatic"`` (the default for sweeps of at least :data:`QUASISTATIC_MIN_POINTS` points),
-from the quasi-static tendon model of :mod:`stance_jax.quasistatic`, checked against the full
+from the quasi-static tendon model of :mod:`stance_jax.model.quasistatic`, checked against the full
 model at a few points before sweeping (:data:`CHECK_TOLERANCE`); the linearisation always uses
 the full model.  Each chunk is padded to a multiple of the device count and sharded over the
 local devices along a 1-D mesh axis ``"points"`` (``jax.sharding.NamedSharding``); every
@@ -53,17 +53,17 @@ from jaxtyping import Array, Float
 from tqdm.auto import tqdm
 
 from . import __version__
-from . import dynamics as dyn
+from .model import full as dyn
 from . import metrics as mx
-from . import quasistatic as qs
-from .conditions import CONDITIONS
-from .equilibrium import equilibrium, static_residual
-from .inputs import ZeroTorque
+from .model import quasistatic as qs
+from .model.conditions import CONDITIONS
+from .model.equilibrium import equilibrium, static_residual
+from .model.inputs import ZeroTorque
 from .linear import StateSpace, state_space
-from .params import (ANGLE_SIGN, PARAMETER_NAMES, UNITS, ParameterError, Params, _split,
+from .model.params import (ANGLE_SIGN, PARAMETER_NAMES, UNITS, ParameterError, Params, _split,
                      thesis_parameters)
-from .params import set as set_parameter
-from .perturbation import band_limited_noise, thesis_perturbation
+from .model.params import set as set_parameter
+from .model.perturbation import band_limited_noise, thesis_perturbation
 from .simulate import SolverSettings, sample_times, solve
 
 SCALE_AXES = ("stiffness_scale", "damping_scale")
@@ -260,7 +260,7 @@ def point_torques(kind: str, seeds, duration: float, *, noise_std: float, noise_
 def simulate_point(params: Params, torque, alpha0, ts: Float[Array, "n"], *, friction: bool,
                    settings: SolverSettings, model: str = "full"):
     """The :class:`~stance_jax.simulate.Solution` of one point from rest at ``alpha0`` (tendon
-    balance), by the full model or by :func:`stance_jax.quasistatic.solve`."""
+    balance), by the full model or by :func:`stance_jax.model.quasistatic.solve`."""
     if model == "quasistatic":
         return qs.solve(params, alpha0, ts, torque, friction=friction, settings=settings)
     return solve(params, dyn.initial_state(alpha0, params), ts, torque, friction=friction, settings=settings)
@@ -367,12 +367,12 @@ def sweep(axes: Mapping[str, Sequence], *, base: Params | None = None, duration:
     ``peak_unit_torque_Nm``; variables are the metrics of :mod:`stance_jax.metrics` and the flags
     ``ok``, ``solve_ok``, ``linear_ok``, ``stable`` and ``num_steps``; ``attrs["metadata"]``
     holds the sweep specification as JSON.  ``perturbation`` is ``"none"``, ``"thesis"``
-    (:func:`~stance_jax.perturbation.thesis_perturbation`) or ``"noise"``
-    (:func:`~stance_jax.perturbation.band_limited_noise` with ``noise_std`` N m and
+    (:func:`~stance_jax.model.perturbation.thesis_perturbation`) or ``"noise"``
+    (:func:`~stance_jax.model.perturbation.band_limited_noise` with ``noise_std`` N m and
     ``noise_cutoff_hz``), keyed per point by ``seed`` or the ``"seed"`` axis.
 
     ``model`` simulates the trajectories: ``"full"`` (3.15), ``"quasistatic"``
-    (:mod:`stance_jax.quasistatic`) or ``"auto"`` (quasi-static from :data:`QUASISTATIC_MIN_POINTS`
+    (:mod:`stance_jax.model.quasistatic`) or ``"auto"`` (quasi-static from :data:`QUASISTATIC_MIN_POINTS`
     points on).  A quasi-static sweep is first checked: up to :data:`CHECK_POINTS` points (first,
     last, smallest and largest damping and stiffness scale, then parameter values) are simulated
     by both models; above :data:`CHECK_TOLERANCE` ``"auto"`` falls back to the full model and an

@@ -8,7 +8,7 @@ case (noise torque, a step limit) is a second program, shared with the two-devic
 
 import functools
 
-from stance_jax.conditions import CONDITIONS
+from stance_jax.model.conditions import CONDITIONS
 from stance_jax.simulate import SolverSettings
 from stance_jax.sweep import sweep
 

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax import geometry as geo
-from stance_jax import params as P
+from stance_jax.model import geometry as geo
+from stance_jax.model import params as P
 from stance_jax.simulate import simulate
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stance_jax.cli import main
-from stance_jax.params import save
+from stance_jax.model.params import save
 
 
 def _json(capsys, argv):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from stance_jax.cli import _exported
-from stance_jax.params import thesis_parameters
+from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import simulate
 
 

@@ -7,12 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax import constrained as cf
-from stance_jax import dynamics as dyn
-from stance_jax import equilibrium as eq
-from stance_jax import geometry as geo
-from stance_jax import params as P
-from stance_jax.inputs import ConstantTorque
+from stance_jax.verification import constrained as cf
+from stance_jax.model import full as dyn
+from stance_jax.model import equilibrium as eq
+from stance_jax.model import geometry as geo
+from stance_jax.model import params as P
+from stance_jax.model.inputs import ConstantTorque
 from stance_jax.linear import state_space
 from stance_jax.simulate import SolverSettings, simulate
 

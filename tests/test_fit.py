@@ -14,7 +14,7 @@ import pytest
 from fit import FitError, FitResult, ParameterSpace, fit_trace
 from fit import trajectory as tr
 from fit.api import _Pair, _trajectory_objective
-from stance_jax import params as P
+from stance_jax.model import params as P
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
 from stance_jax.simulate import simulate

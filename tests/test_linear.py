@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit, fsolve
 
-from stance_jax import dynamics as dyn
+from stance_jax.model import full as dyn
 from stance_jax import linear as lin
-from stance_jax import params as P
-from stance_jax.equilibrium import static_residual
+from stance_jax.model import params as P
+from stance_jax.model.equilibrium import static_residual
 from stance_jax.simulate import SolverSettings, simulate
 
 OMEGA = np.logspace(-2, 4, 300)
@@ -51,7 +51,7 @@ def test_jacobian_matches_central_differences(thesis, ss):
     A_fd = columns.T
     scale = jnp.max(jnp.abs(ss.A), axis=1, keepdims=True)
     assert float(jnp.max(jnp.abs(A_fd - ss.A) / scale)) < 1e-6
-    from stance_jax.inputs import ConstantTorque
+    from stance_jax.model.inputs import ConstantTorque
     B_fd = (dyn.rhs(0.0, z_eq, thesis, ConstantTorque(1e-3)) - dyn.rhs(0.0, z_eq, thesis, ConstantTorque(-1e-3))) / 2e-3
     np.testing.assert_allclose(np.asarray(ss.B[:, 0]), np.asarray(B_fd), rtol=1e-8, atol=1e-14)
     # The input enters only the alpha equation, 1 / M11(0).

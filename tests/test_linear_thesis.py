@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from stance_jax import linear as lin
-from stance_jax import thesis_appendix_c as tc
+from stance_jax.verification import thesis_appendix_c as tc
 
 THESIS_W2_REDUCED = 63.42          # (5.5): s^2 + 0.02718 s + 63.42
 THESIS_TABLE_5_2_CONSTANT = (62.42, 49.29, 36.17)   # numerators -1.973 s + c, 100/75/50 %

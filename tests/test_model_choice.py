@@ -3,7 +3,7 @@
 Facts used: the synthetic releases are made by the core simulator (full model) at stiffness 0.7,
 damping 4 with seeded noise, so the truth and the noise level are known; the full model is
 simulated independently by ``stance_jax.simulate.solve`` and the quasi-static one by
-``stance_jax.quasistatic.solve``.
+``stance_jax.model.quasistatic.solve``.
 """
 
 import json
@@ -16,13 +16,13 @@ import pytest
 from fit import FitError, FitResult, ParameterSpace, fit_trace
 from fit import trajectory as tr
 from fit.api import _Pair, _trajectory_objective
-from stance_jax import dynamics as dyn
-from stance_jax import quasistatic as qs
+from stance_jax.model import full as dyn
+from stance_jax.model import quasistatic as qs
 from stance_jax import sweep as sw
 from stance_jax.cli import main
-from stance_jax.inputs import TabulatedTorque
+from stance_jax.model.inputs import TabulatedTorque
 from stance_jax.io.trace import Trace
-from stance_jax.perturbation import thesis_perturbation
+from stance_jax.model.perturbation import thesis_perturbation
 from stance_jax.simulate import sample_times, simulate, solve
 
 TRUE = {"stiffness_scale": 0.7, "damping_scale": 4.0}

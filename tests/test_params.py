@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax import params as P
+from stance_jax.model import params as P
 
 
 def test_thesis_values_match_table_4_4(thesis):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sweep_cases import CHAPTER7, conditions_sweep
 
-from stance_jax.perturbation import band_limited_noise, thesis_perturbation
+from stance_jax.model.perturbation import band_limited_noise, thesis_perturbation
 
 
 def test_thesis_perturbation_is_the_thesis_sine_with_a_phase_redrawn_every_period():

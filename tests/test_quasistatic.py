@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax import geometry as geo
+from stance_jax.model import geometry as geo
 from stance_jax import linear
-from stance_jax import quasistatic as qs
-from stance_jax.params import thesis_parameters
+from stance_jax.model import quasistatic as qs
+from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import SolverSettings, sample_times, simulate
 
 SWAY = -0.013727 + 6.51395j  # thesis parameters, full model (verified fact of the core)

@@ -1,12 +1,12 @@
-"""Rodas4/Rodas5 (stance_jax.rosenbrock): convergence order, dense output, the stiff model."""
+"""Rodas4/Rodas5 (stance_jax.solver.rosenbrock): convergence order, dense output, the stiff model."""
 
 import diffrax as dfx
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax.params import thesis_parameters
-from stance_jax.rosenbrock import Rodas4, Rodas5
+from stance_jax.model.params import thesis_parameters
+from stance_jax.solver.rosenbrock import Rodas4, Rodas5
 from stance_jax.simulate import SolverSettings, simulate
 
 
@@ -53,8 +53,8 @@ def test_thesis_sway_agrees_with_kvaerno5():
 
 def test_arrow_solver_matches_dense_solve_on_the_model():
     import jax
-    from stance_jax import dynamics as dyn
-    from stance_jax.rosenbrock import arrow_factor, arrow_pattern, arrow_solve
+    from stance_jax.model import full as dyn
+    from stance_jax.solver.rosenbrock import arrow_factor, arrow_pattern, arrow_solve
 
     p = thesis_parameters()
     z = dyn.initial_state(0.02, p).at[9].set(0.05).at[12].set(1e-3)
@@ -90,7 +90,7 @@ def test_default_solver_gradients_match_finite_differences():
     # same discrete solution, so they agree to round-off; central differences of a tighter solve
     # check them against the true derivative of a release loss w.r.t. the stiffness/damping scales.
     import jax
-    from stance_jax import dynamics as dyn
+    from stance_jax.model import full as dyn
     from stance_jax.simulate import sample_times, solve
 
     p = thesis_parameters()
@@ -117,7 +117,7 @@ def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
     # round-off differs from the forward pass, and over 20 s of this stiff solve the gradient came
     # out 4-84 % wrong; SolverSettings keeps a checkpoint per step (see its adjoint_method).
     import jax
-    from stance_jax import dynamics as dyn
+    from stance_jax.model import full as dyn
     from stance_jax.simulate import sample_times, solve
 
     p = thesis_parameters()

@@ -11,10 +11,10 @@ from sweep_cases import CHAPTER7, STIFFNESS_LEVELS, conditions_sweep, failing_sw
 
 import stance_jax
 from stance_jax import linear, metrics
-from stance_jax import params as P
+from stance_jax.model import params as P
 from stance_jax import sweep as sw
 from stance_jax.cli import main
-from stance_jax.conditions import CONDITIONS
+from stance_jax.model.conditions import CONDITIONS
 
 
 

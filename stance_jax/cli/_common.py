@@ -12,8 +12,8 @@ import sys
 import tempfile
 from contextlib import contextmanager
 
-from ..conditions import CONDITIONS, condition
-from ..params import ParameterError, load, thesis_parameters
+from ..model.conditions import CONDITIONS, condition
+from ..model.params import ParameterError, load, thesis_parameters
 
 
 class CommandError(Exception):

@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import linear as lin
-from ..dynamics import N_STATES
-from ..params import ParameterError, load, thesis_parameters
-from ..conditions import condition
+from ..model.full import N_STATES
+from ..model.params import ParameterError, load, thesis_parameters
+from ..model.conditions import condition
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, finite_float,
                       model_parameters, output_folder, progress)
 

@@ -4,7 +4,7 @@ import json
 import math
 import pathlib
 
-from ..params import ParameterError, validate
+from ..model.params import ParameterError, validate
 from ..sensitivity import (METRICS, REPORT_FILES, SensitivityError, make_experiment, save_report,
                            sensitivities)
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, model_parameters,

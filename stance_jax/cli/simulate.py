@@ -4,9 +4,9 @@ import diffrax as dfx
 import jax
 import numpy as np
 
-from .. import dynamics as dyn
-from ..dynamics import STATE_NAMES
-from ..params import UNITS
+from ..model import full as dyn
+from ..model.full import STATE_NAMES
+from ..model.params import UNITS
 from ..simulate import Solution, SolverError, SolverSettings, sample_times, solve
 from . import _exported
 from ._common import (CommandError, add_model_arguments, add_output_arguments, cache_directory, emit,

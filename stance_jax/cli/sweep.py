@@ -6,8 +6,8 @@ import warnings
 
 import numpy as np
 
-from ..conditions import CONDITIONS
-from ..params import PARAMETER_NAMES, ParameterError, load, thesis_parameters
+from ..model.conditions import CONDITIONS
+from ..model.params import PARAMETER_NAMES, ParameterError, load, thesis_parameters
 from ..sweep import (MODELS, PERTURBATIONS, QUASISTATIC_MIN_POINTS, ModelCheckWarning, SweepError, linspace_axis,
                      metadata, points, sweep, validate_axes)
 from ._common import CommandError, emit, finite_float, positive_float, progress

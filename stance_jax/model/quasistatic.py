@@ -36,11 +36,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import dynamics as dyn
+from . import full as dyn
 from . import geometry as geo
 from .inputs import ZeroTorque
 from .params import Params
-from .simulate import Solution, SolverSettings, integrate
+from ..simulate import Solution, SolverSettings, integrate
 
 N_STATES = 2
 DEFAULT_SETTINGS = SolverSettings(method="tsit5", rtol=1e-8, atol=1e-11)
@@ -100,7 +100,7 @@ def rhs(t, w: Float[Array, "2"], params: Params, torque=ZeroTorque(), friction: 
 
 
 def full_state(w: Float[Array, "2"], params: Params) -> Float[Array, "18"]:
-    """The 18-entry state of :mod:`stance_jax.dynamics` with x, x' from the low-frequency expansion."""
+    """The 18-entry state of :mod:`stance_jax.model.full` with x, x' from the low-frequency expansion."""
     alpha, alpha_dot = w[0], w[1]
     k, c = params.tissue.stiffness, params.tissue.damping
     kab, cab = k[:, 0] + k[:, 1], c[:, 0] + c[:, 1]

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from . import dynamics as dyn
+from . import full as dyn
 from . import geometry as geo
 from .inputs import ConstantTorque
 from .params import ANGLE_SIGN, Params

@@ -12,8 +12,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import geometry as geo
-from .params import ANGLE_SIGN, Params
+from ..model import geometry as geo
+from ..model.params import ANGLE_SIGN, Params
 
 
 def _blocks(table: Float[Array, "4 3"]) -> Float[Array, "8 8"]:

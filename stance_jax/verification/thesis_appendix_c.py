@@ -36,7 +36,7 @@ pair has omega^2 = 62.56 s^-2 (lengths at 0.01 rad as in the script's workspace)
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .params import ANGLE_SIGN, Params
+from ..model.params import ANGLE_SIGN, Params
 
 APPENDIX_D_ALPHA = 0.01
 """The global script's ``alpha`` (rad), at which it computes the ``ybr_i`` reused in ``Q1``."""
@@ -111,7 +111,7 @@ def appendix_c_state_space(params: Params, *, literal: bool = True, length_angle
     """``(A, B, CC, D)`` of the Appendix D script: first-order form of (3.18)-(3.19).
 
     The state is ``[p, p_dot]`` with ``p = [alpha, x_l(4), x_r(4)]``, the same layout as
-    :mod:`stance_jax.dynamics`, so the result compares entry by entry with
+    :mod:`stance_jax.model.full`, so the result compares entry by entry with
     :func:`stance_jax.linear.state_space`.
     """
     Mb, Cb, Gb = appendix_c_matrices(params, literal=literal, length_angle=length_angle)

@@ -251,7 +251,7 @@ def data_file(name: str) -> pathlib.Path:
     try:
         return pathlib.Path(str(resources.files("stance_jax.data") / name))
     except ModuleNotFoundError:
-        return pathlib.Path(__file__).resolve().parents[1] / "data" / name
+        return pathlib.Path(__file__).resolve().parents[2] / "data" / name
 
 
 def thesis_parameters() -> Params:

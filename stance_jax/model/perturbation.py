@@ -1,12 +1,12 @@
 """Internal perturbation torques of chapter 7, reproducible from a JAX PRNG key.
 
 Both inputs are ``equinox.Module`` torques ``u(t) -> N m`` like those of
-:mod:`stance_jax.inputs`, so they are passed as ``torque=`` to :func:`stance_jax.simulate.solve`
+:mod:`stance_jax.model.inputs`, so they are passed as ``torque=`` to :func:`stance_jax.simulate.solve`
 and batched with ``jax.vmap`` over keys (one perturbation per sweep point).
 
 **Where v enters.**  The thesis adds ``v = 0.01 sin(2 pi f_g t + w)`` (f_g = 0.3 Hz,
 w ~ N(0, 0.5)) "into the mass-spring-damper system" without saying where.  Here v is a torque
-in N m about the ankle: the external input u of (3.18), which :mod:`stance_jax.dynamics` adds
+in N m about the ankle: the external input u of (3.18), which :mod:`stance_jax.model.full` adds
 to the generalised force of the shared sway angle alpha.  So it acts on the body directly,
 not on a tissue length, and it enters the same channel as the linear model's input B.
 
