@@ -13,6 +13,7 @@ stdout is one JSON object with the headline ratios.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -39,11 +40,12 @@ from scipy.optimize import least_squares  # noqa: E402
 
 import peers  # noqa: E402
 import stance_jax  # noqa: E402
-from stance_jax.model import full as dyn  # noqa: E402
-from stance_jax.model import quasistatic as qs  # noqa: E402
+from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
-from stance_jax.solver.rosenbrock import Rodas5  # noqa: E402
-from stance_jax.simulate import SolverSettings, sample_times, solve  # noqa: E402
+from stance_jax.simulate import sample_times, solve  # noqa: E402
+from stance_jax.solver import ArrowSolve, Rodas5, SolverSettings, solver_settings  # noqa: E402
+
+FULL, QUASISTATIC = FullModel(), QuasiStaticModel()
 
 TARGET_ERRORS = (1e-5, 1e-8)
 ALPHA0 = 0.01
@@ -87,36 +89,26 @@ def jax_alpha_function(method: str, rtol: float, ts):
     """Jitted ``params -> (alpha, steps, ok)``: ``stance_jax.simulate.solve`` with ``method``, or
     the variant ``"rodas5-filtered"`` of Rodas5 (Shampine's error filter; same diffeqsolve call as
     ``solve``)."""
-    variants = {"rodas5-filtered": Rodas5(linear_solver="arrow", filter_error=True)}
-    settings = SolverSettings(method="rodas5" if method in variants else method, rtol=rtol, atol=rtol * 1e-3,
-                              max_steps=400_000)
-    if method in variants:
-        term = dfx.ODETerm(lambda t, z, a: dyn.rhs(t, z, a))
-
-        @jax.jit
-        def run(params):
-            sol = dfx.diffeqsolve(term, variants[method], ts[0], ts[-1], 1e-4,
-                                  dyn.initial_state(ALPHA0, params), args=params, saveat=dfx.SaveAt(ts=ts),
-                                  stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-                                  max_steps=settings.max_steps, throw=False)
-            return sol.ys[:, 0], sol.stats["num_steps"], sol.result == dfx.RESULTS.successful
-
-        return run
+    options = dict(rtol=rtol, atol=rtol * 1e-3, max_steps=400_000)
+    if method == "rodas5-filtered":
+        settings = SolverSettings(solver=Rodas5(linear_solve=ArrowSolve(), filter_error=True), **options)
+    else:
+        settings = solver_settings(method, **options)
 
     @jax.jit
     def run(params):
-        sol = solve(params, dyn.initial_state(ALPHA0, params), ts, settings=settings)
+        sol = solve(FULL, params, FULL.initial_state(ALPHA0, params), ts, settings=settings)
         return sol.alpha, sol.num_steps, sol.ok
 
     return run
 
 
 def qs_alpha_function(rtol: float, ts, method: str = "tsit5"):
-    settings = SolverSettings(method=method, rtol=rtol, atol=rtol * 1e-3, max_steps=400_000)
+    settings = solver_settings(method, rtol=rtol, atol=rtol * 1e-3, max_steps=400_000)
 
     @jax.jit
     def run(params):
-        sol = qs.solve(params, ALPHA0, ts, settings=settings)
+        sol = solve(QUASISTATIC, params, QUASISTATIC.initial_state(ALPHA0, params), ts, settings=settings)
         return sol.alpha, sol.num_steps, sol.ok
 
     return run
@@ -124,7 +116,7 @@ def qs_alpha_function(rtol: float, ts, method: str = "tsit5"):
 
 def make_runner(kind: str, rtol: float, params, ts):
     """A zero-argument callable returning alpha (n,) as NumPy, and a label of the solver."""
-    z0 = np.asarray(dyn.initial_state(ALPHA0, params))
+    z0 = np.asarray(FULL.initial_state(ALPHA0, params))
     if kind.startswith("jax-qs"):
         f = qs_alpha_function(rtol, ts)
         block(f(params))
@@ -145,7 +137,7 @@ def make_runner(kind: str, rtol: float, params, ts):
 
 SOLVER_LABELS = {
     "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (the default, SolverSettings())",
-    "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU (SolverSettings(method='rodas5-lu'))",
+    "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU (solver_settings('rodas5-lu'))",
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
     "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
@@ -299,14 +291,14 @@ def case_grad(quick: bool) -> dict:
     duration = 5.0 if quick else 20.0
     ts = sample_times(duration, 100.0)
     rtol = 1e-7
-    settings = SolverSettings(method="rodas5", rtol=rtol, atol=rtol * 1e-3, max_steps=50_000)
+    settings = SolverSettings(rtol=rtol, atol=rtol * 1e-3, max_steps=50_000)
     truth = params.scaled(1.05, 0.9)
-    target = solve(truth, dyn.initial_state(ALPHA0, truth), ts, settings=settings).alpha
+    target = solve(FULL, truth, FULL.initial_state(ALPHA0, truth), ts, settings=settings).alpha
     v0 = _tissue_vector(params)
 
     def alpha_of(v):
         p = _with_tissue(params, v)
-        return solve(p, dyn.initial_state(ALPHA0, p), ts, settings=settings).alpha
+        return solve(FULL, p, FULL.initial_state(ALPHA0, p), ts, settings=settings).alpha
 
     def loss(v):
         return jnp.mean((alpha_of(v)[1:] - target[1:]) ** 2)
@@ -314,12 +306,9 @@ def case_grad(quick: bool) -> dict:
     def loss_const_jacobian(v):
         # Rodas5 with the step Jacobian held constant under autodiff (no second derivatives).
         p = _with_tissue(params, v)
-        term = dfx.ODETerm(lambda t, z, a: dyn.rhs(t, z, a))
-        sol = dfx.diffeqsolve(term, Rodas5(differentiate_jacobian=False), ts[0], ts[-1], 1e-4,
-                              dyn.initial_state(ALPHA0, p), args=p, saveat=dfx.SaveAt(ts=ts),
-                              stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
-                              max_steps=settings.max_steps, adjoint=settings.adjoint_method())
-        return jnp.mean((sol.ys[1:, 0] - target[1:]) ** 2)
+        constant = dataclasses.replace(settings, solver=Rodas5(differentiate_jacobian=False))
+        alpha = solve(FULL, p, FULL.initial_state(ALPHA0, p), ts, settings=constant).alpha
+        return jnp.mean((alpha[1:] - target[1:]) ** 2)
 
     forward = jax.jit(loss)
     reverse = jax.jit(jax.grad(loss))
@@ -371,22 +360,23 @@ def case_grad(quick: bool) -> dict:
 def case_fit(quick: bool) -> dict:
     import fit
     from stance_jax.io.trace import Trace
+    from stance_jax.model import Auto
 
     params = thesis_parameters()
     duration = 5.0 if quick else 10.0
     ts = sample_times(duration, 100.0)
     truth = (0.8, 1.3)
     p_true = params.scaled(*truth)
-    clean = solve(p_true, dyn.initial_state(ALPHA0, p_true), ts,
-                  settings=SolverSettings(method="rodas5", rtol=1e-9, atol=1e-12)).alpha
+    clean = solve(FULL, p_true, FULL.initial_state(ALPHA0, p_true), ts,
+                  settings=SolverSettings(rtol=1e-9, atol=1e-12)).alpha
     noise = 1e-4 * np.random.default_rng(7).standard_normal(len(ts))
     data = np.asarray(clean) + noise
     trace = Trace(np.asarray(ts), data, "synthetic release (benchmarks/run.py)", {})
 
-    def jax_fit(model="full"):
+    def jax_fit(model=FULL):
         return fit.fit_trace(trace, free=("stiffness_scale", "damping_scale"), model=model)
 
-    z0 = np.asarray(dyn.initial_state(float(data[0]), params))
+    z0 = np.asarray(FULL.initial_state(float(data[0]), params))
 
     def scipy_fit(kind, rtol):
         def residual(log_u):
@@ -406,8 +396,8 @@ def case_fit(quick: bool) -> dict:
 
     log("fit: JAX fits (first calls compile) ...")
     first_s, result = timed(jax_fit)
-    first_auto_s, auto = timed(lambda: jax_fit("auto"))
-    tasks = {"jax_fit_trace": jax_fit, "jax_fit_trace_auto": lambda: jax_fit("auto"),
+    first_auto_s, auto = timed(lambda: jax_fit(Auto()))
+    tasks = {"jax_fit_trace": jax_fit, "jax_fit_trace_auto": lambda: jax_fit(Auto()),
              "least_squares_scipy_bdf": lambda: scipy_fit("bdf", 1e-8),
              "least_squares_cvodes": lambda: scipy_fit("cvodes", 1e-10)}
     outs = {k: f() for k, f in tasks.items()}
@@ -466,25 +456,26 @@ MEMORY_SCRIPT = PEAK_RSS + r"""
 import json, sys, time
 import numpy as np, jax, jax.numpy as jnp
 import stance_jax
-from stance_jax.model import full as dyn
+from stance_jax.model import FullModel
 from stance_jax.model.params import thesis_parameters
-from stance_jax.simulate import SolverSettings, sample_times, solve
+from stance_jax.simulate import sample_times, solve
+from stance_jax.solver import SolverSettings
 kind, n, duration, chunk = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 params = thesis_parameters()
-settings = SolverSettings(method="rodas5", rtol=3e-5, atol=3e-8, max_steps=400_000)
+settings = SolverSettings(rtol=3e-5, atol=3e-8, max_steps=400_000)
 t0 = time.perf_counter()
 if kind == "vmap":
     ts = sample_times(duration, 100.0)
     def one(s):
         p = params.scaled(s, 1.0)
-        sol = solve(p, dyn.initial_state(0.01, p), ts, settings=settings)
+        sol = solve(FullModel(), p, FullModel().initial_state(0.01, p), ts, settings=settings)
         return sol.alpha, sol.ok
     a, ok = jax.block_until_ready(jax.jit(jax.vmap(one))(jnp.linspace(0.6, 1.4, n)))
     ok = bool(np.all(ok))
 else:
     from stance_jax import sweep
     ds = sweep.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, chunk_size=chunk,
-                     progress=False)  # default model="auto": the quasi-static model for large sweeps
+                     progress=False)  # default model=Auto(): the quasi-static model for large sweeps
     ok = bool(ds["ok"].all())
     model = {"model": ds.attrs["model"], "model_check_max_abs_diff_rad": ds.attrs.get("model_check_max_abs_diff_rad")}
 print(json.dumps({"peak_rss_mb": peak_rss_mb(),

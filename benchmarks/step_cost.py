@@ -19,14 +19,14 @@ import jax
 import jax.numpy as jnp
 
 import stance_jax
-from stance_jax.model import full as dyn
+from stance_jax.model import FullModel
 from stance_jax.model.params import Tissue
-from stance_jax.solver.rosenbrock import Rodas5, arrow_factor, arrow_solve
+from stance_jax.solver import ArrowSolve, Rodas5
 
 STEPS = 200
 PARAMS = stance_jax.thesis_parameters()
-TERM = dfx.ODETerm(lambda t, z, p: dyn.rhs(t, z, p))
-JACOBIAN = jax.jacfwd(lambda z: dyn.rhs(0.0, z, PARAMS))(dyn.initial_state(0.01, PARAMS))
+TERM = dfx.ODETerm(lambda t, z, p: FullModel().rhs(t, z, p))
+JACOBIAN = jax.jacfwd(lambda z: FullModel().rhs(0.0, z, PARAMS))(FullModel().initial_state(0.01, PARAMS))
 
 
 def with_tissue(v):
@@ -35,15 +35,15 @@ def with_tissue(v):
 
 
 def rodas_step(z, p):
-    y1, _, dense, _, _ = Rodas5(linear_solver="arrow").step(TERM, 0.0, 1e-3, z, p, None, False)
+    y1, _, dense, _, _ = Rodas5(linear_solve=ArrowSolve()).step(TERM, 0.0, 1e-3, z, p, None, False)
     return y1 + 1e-9 * dense["q"].sum(axis=0)
 
 
 PIECES = {
     "Rodas5 step (h = 1 ms)": rodas_step,  # the default solver: arrow linear solve
-    "right-hand side": lambda z, p: dyn.rhs(0.0, z, p),
-    "its jacfwd (18 x 18)": lambda z, p: jax.jacfwd(lambda y: dyn.rhs(0.0, y, p))(z).sum(axis=1),
-    "arrow factor + one solve": lambda z, p: arrow_solve(arrow_factor(JACOBIAN + jnp.diag(z), 1e3), z),
+    "right-hand side": lambda z, p: FullModel().rhs(0.0, z, p),
+    "its jacfwd (18 x 18)": lambda z, p: jax.jacfwd(lambda y: FullModel().rhs(0.0, y, p))(z).sum(axis=1),
+    "arrow factor + one solve": lambda z, p: ArrowSolve().solve(ArrowSolve().factor(JACOBIAN + jnp.diag(z), 1e3)[0], z),
 }
 
 
@@ -70,7 +70,7 @@ def best_time(fn, *args, repeats=7):
 
 
 def main() -> None:
-    z0 = dyn.initial_state(0.01, PARAMS)
+    z0 = FullModel().initial_state(0.01, PARAMS)
     t = PARAMS.tissue
     v0 = jnp.concatenate([t.mass.ravel(), t.stiffness.ravel(), t.damping.ravel()])
     rows = {}

@@ -17,7 +17,8 @@ import pathlib
 import numpy as np
 
 import stance_jax
-from stance_jax.simulate import SolverSettings, simulate
+from stance_jax.simulate import simulate
+from stance_jax.solver import SolverSettings
 
 STIFFNESS_SCALE = 0.8
 DAMPING_SCALE = 3.0

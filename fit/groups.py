@@ -159,6 +159,12 @@ class ParameterSpace:
     def __len__(self) -> int:
         return len(self.groups)
 
+    def __eq__(self, other) -> bool:  # a static field of the objectives: equal groups, one compilation
+        return isinstance(other, ParameterSpace) and other.groups == self.groups
+
+    def __hash__(self) -> int:
+        return hash(self.groups)
+
     def index(self, name: str) -> int:
         return self.names.index(name)
 

@@ -1,18 +1,18 @@
-"""Figures of a fit: measured vs model (trace or spectrum) and the convergence history."""
+"""Figures of a fit: measured vs model (trace or spectrum) and the convergence history.
 
-import matplotlib
+Built on ``matplotlib.figure.Figure`` directly (no pyplot), so no backend is chosen or changed.
+"""
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 
-def fit_figure(result, path) -> None:
+def fit_figure(result, path=None) -> Figure:
     """Trajectory fits: trace, model and residuals; stochastic fits: Welch and model spectra.
-    The last panel is the objective per iteration."""
+    The last panel is the objective per iteration.  Saved to ``path`` when given."""
     c = result.curves
-    fig, axes = plt.subplots(3, 1, figsize=(8, 9))
+    fig = Figure(figsize=(8, 9))
+    axes = fig.subplots(3, 1)
     if result.objective == "trajectory":
         t = np.asarray(c["time_s"])
         measured, model = np.asarray(c["measured_rad"]), np.asarray(c["model_rad"])
@@ -45,5 +45,6 @@ def fit_figure(result, path) -> None:
     text = ", ".join(f"{n} = {result.estimates[n]:.4g} ± {result.std_errors[n]:.2g}" for n in result.free)
     fig.suptitle(f"{result.objective} fit: {text}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig

@@ -5,7 +5,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import pathlib
+from typing import NamedTuple
+
+import numpy as np
+
+from stance_jax.io.files import json_ready, read_json, restore_nonfinite, write_text_atomic
+
+from .solvers import STATUS
 
 FORMAT = "stance_jax.fit/1"
 
@@ -73,34 +79,24 @@ class FitResult:
         return out
 
     def to_json(self) -> str:
-        return json.dumps(_finite(self.to_dict()))
+        return json.dumps(json_ready(self.to_dict(), nonfinite="string"))
 
     def save(self, path, *, overwrite: bool = False) -> None:
         """Write the JSON report (atomically; refuses to replace a file unless ``overwrite``)."""
-        path = pathlib.Path(path)
-        if path.exists() and not overwrite:
-            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-        tmp = path.with_name(path.name + ".partial")
-        tmp.write_text(json.dumps(_finite(self.to_dict()), indent=1) + "\n")
-        tmp.replace(path)
+        text = json.dumps(json_ready(self.to_dict(), nonfinite="string"), indent=1) + "\n"
+        write_text_atomic(path, text, overwrite=overwrite)
 
     @classmethod
     def load(cls, path) -> FitResult:
         """Read a report written by :meth:`save`."""
-        path = pathlib.Path(path)
-        try:
-            document = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"{path}: no such fit report") from None
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{path}: not valid JSON ({error})") from None
+        document = read_json(path, "fit report")
         if not isinstance(document, dict) or document.get("format") != FORMAT:
             raise ValueError(f"{path}: not a fit report (expected format {FORMAT!r})")
         fields = {f.name for f in dataclasses.fields(cls)}
         missing = sorted(fields - set(document))
         if missing:
             raise ValueError(f"{path}: fit report lacks {missing}")
-        return cls(**{k: _restore(document[k]) for k in fields})
+        return cls(**{k: restore_nonfinite(document[k]) for k in fields})
 
     def summary(self) -> str:
         """A short human summary: one line per group, then the goodness of fit."""
@@ -128,22 +124,47 @@ class FitResult:
         return "\n".join(lines)
 
 
-def _finite(x):
-    """JSON has no inf/nan: encode them as strings."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    return x
+class Outcome(NamedTuple):
+    """How the optimisation of one trace ended: objective of every restart, the best one, its
+    accepted steps, :data:`~fit.solvers.STATUS` code and objective history."""
+
+    values: list
+    best: int
+    iterations: int
+    status: int
+    history: list
 
 
-def _restore(x):
-    if x in ("nan", "inf", "-inf"):
-        return float(x)
-    if isinstance(x, dict):
-        return {k: _restore(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_restore(v) for v in x]
-    return x
+def fit_result(objective: str, trace, space, stats: dict, outcome: Outcome, goodness: dict, curves: dict, *,
+               seed: int, restarts: int, start: dict, options: dict) -> FitResult:
+    """The :class:`FitResult` of a finished fit: converged only at a finite stationary point whose
+    Newton decrement is below 0.05 standard errors, with no group run off by more than 1e5."""
+    values, status = outcome.values, outcome.status
+    estimates, decrement = stats["estimates"], stats["newton_decrement"]
+    finite = bool(np.all(np.isfinite(list(estimates.values())))) and np.isfinite(values[outcome.best])
+    decrement_ok = decrement < 0.05
+    runaway = [g.name for g in space.groups if g.positive and g.bounds is None and start.get(g.name)
+               and not 1e-5 < estimates[g.name] / start[g.name] < 1e5]
+    converged = bool(finite and status in (0, 1) and decrement_ok and not runaway)
+    message = STATUS[status]
+    if status in (0, 1) and not decrement_ok:
+        message = (f"optimiser stopped ({STATUS[status]}) but the optimum is still "
+                   f"{decrement:.3g} standard errors away (Newton decrement > 0.05)")
+    at_bound = [g.name for i, g in enumerate(space.groups) if g.bounds is not None and abs(stats["internal"][i]) > 9]
+    if at_bound and converged:
+        message = (f"converged, with {', '.join(at_bound)} at a bound (within 0.02 % of the bound's "
+                   "log-range): the data push it outside; its standard error is not meaningful")
+    if runaway:
+        message = (f"{', '.join(runaway)} ran off by more than 1e5 from the start (the likelihood keeps "
+                   "improving towards 0 or infinity): the data do not bound it; fix it, or give it "
+                   "bounds or a prior")
+    return FitResult(
+        objective=objective, source=str(getattr(trace, "source", "trace")), free=list(space.names),
+        estimates=estimates, std_errors=stats["std_errors"], correlation=stats["correlation"],
+        covariance_log=stats["covariance_internal"], identifiability=stats["identifiability"],
+        converged=converged, message=message, iterations=int(outcome.iterations),
+        objective_value=float(values[outcome.best]), restart_values=[float(v) for v in values],
+        best_restart=int(outcome.best), history=[float(h) for h in outcome.history], goodness=goodness,
+        curves=curves, seed=int(seed), restarts=int(restarts), start={k: float(v) for k, v in start.items()},
+        options=options, groups=space.describe(), newton_decrement=float(decrement),
+    )

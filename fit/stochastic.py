@@ -35,14 +35,19 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from stance_jax.linear import state_space
+from stance_jax.model.params import Params
+
+from .groups import ParameterSpace
+from .trajectory import Linearisation
 
 
 class StochasticData(eqx.Module):
-    """A sway trace for the likelihood: angles ``y`` (n,) about their mean, sample interval ``dt``."""
+    """A sway trace for the likelihood: angles ``y`` (n,) about their mean, sample interval ``dt``
+    (a batch of traces carries a leading axis on each)."""
 
-    y: Float[Array, "n"]
-    dt: Float[Array, ""]
-    weight: Float[Array, "n"]
+    y: Float[Array, "*batch n"]
+    dt: Float[Array, "*batch"]
+    weight: Float[Array, "*batch n"]
 
 
 class SwayModel(eqx.Module):
@@ -74,24 +79,11 @@ def sway_model(params, iterations: int = 6) -> SwayModel:
     return SwayModel(A=A2, B=T @ Br)
 
 
-def expm_small(M, squarings: int = 10, order: int = 10):
-    """``expm(M)`` by scaling and squaring with a fixed Taylor order (matmuls only: cheap to
-    compile and to differentiate); accurate to rounding for ``|M| < 2^squarings / 10``."""
-    X = M / 2.0**squarings
-    term, E = jnp.eye(M.shape[0]), jnp.eye(M.shape[0])
-    for k in range(1, order + 1):
-        term = term @ X / k
-        E = E + term
-    for _ in range(squarings):
-        E = E @ E
-    return E
-
-
 def discretise(model: SwayModel, noise, dt):
     """Exact sampling: ``Ad = expm(A dt)``, ``Qd = int_0^dt e^{As} B sigma^2 B' e^{A's} ds`` (Van Loan)."""
     A, Q = model.A, noise**2 * (model.B @ model.B.T)
     M = jnp.block([[-A, Q], [jnp.zeros((2, 2)), A.T]]) * dt
-    E = expm_small(M)
+    E = jsl.expm(M)
     Ad = E[2:, 2:].T
     Qd = Ad @ E[:2, 2:]
     return Ad, 0.5 * (Qd + Qd.T)
@@ -124,59 +116,54 @@ def innovations(model: SwayModel, noise, meas, data: StochasticData):
     return e, S
 
 
-def innovation_weights(data: StochasticData, burn_in: int = 2):
-    return data.weight * (jnp.arange(data.y.shape[0]) >= burn_in)
-
-
-def kalman_nll(model: SwayModel, noise, meas, data: StochasticData, burn_in: int = 2):
-    """Negative log-likelihood ``sum_k w_k (log(2 pi S_k) + e_k^2 / S_k) / 2`` of the innovations;
-    samples with zero ``weight`` (padding) and the first ``burn_in`` are left out."""
-    e, S = innovations(model, noise, meas, data)
-    return 0.5 * jnp.sum(innovation_weights(data, burn_in) * (jnp.log(2 * jnp.pi * S) + e**2 / S))
-
-
-def nll_and_fisher(innov_fn, u, data: StochasticData, burn_in: int = 2):
-    """NLL, its gradient and the expected (Fisher) information from forward-mode derivatives
-    of the innovations (one pass with p tangents; no second derivatives):
-    ``F = sum_k w_k [de' de / S + (dS' dS) / (2 S^2)]``."""
-    (de, dS), (e, S) = jax.jacfwd(lambda x: (lambda es: (es, es))(innov_fn(x)), has_aux=True)(u)
-    w = innovation_weights(data, burn_in)
-    value = 0.5 * jnp.sum(w * (jnp.log(2 * jnp.pi * S) + e**2 / S))
-    grad = jnp.sum((w * e / S)[:, None] * de + (w * 0.5 * (1 / S - e**2 / S**2))[:, None] * dS, axis=0)
-    info = (de * (w / S)[:, None]).T @ de + (dS * (w * 0.5 / S**2)[:, None]).T @ dS
-    return value, grad, info
-
-
-def simulate_noise_driven(params, noise, meas, dt, n, key, *, substeps: int = 12):
-    """A synthetic noise-driven trace from the *full* 18-state linearisation (test oracle).
-
-    Exact sampling of the full model: ``Ad = expm(A dt)`` and the noise covariance by 2^substeps
-    doublings ``Q(2h) = Q(h) + e^{Ah} Q(h) e^{A'h}`` from a second-order start at
-    ``h = dt / 2^substeps``; no modal truncation.  Starts from rest at the upright equilibrium
-    and discards a burn-in of 20 s (so use a stable parameter set).
+class StochasticObjective(eqx.Module):
+    """Objective 3b for the free groups ``space`` (``noise_torque`` and ``measurement_noise``
+    among them): the Kalman-filter NLL ``sum_k w_k (log(2 pi S_k) + e_k^2 / S_k) / 2`` of the
+    innovations, minus the log prior; samples with zero ``weight`` (padding) and the first
+    ``burn_in`` are left out.  ``linearise`` gives the value, its gradient and the expected
+    (Fisher) information from forward-mode derivatives of the innovations (one pass with p
+    tangents, no second derivatives): ``F = sum_k w_k [de' de / S + (dS' dS) / (2 S^2)]``.
     """
-    ss = state_space(params, jnp.zeros(18))
-    A, Bq = ss.A, ss.B * noise
-    h = dt / 2**substeps
-    Qc = Bq @ Bq.T
-    Q = h * Qc + 0.5 * h**2 * (A @ Qc + Qc @ A.T) + h**3 / 6 * (A @ A @ Qc + 2 * A @ Qc @ A.T + Qc @ A.T @ A.T)
-    E = jsl.expm(A * h)
-    for _ in range(substeps):
-        Q = Q + E @ Q @ E.T
-        E = E @ E
-    Q = 0.5 * (Q + Q.T)
-    lam, vec = jnp.linalg.eigh(Q)
-    L = vec * jnp.sqrt(jnp.clip(lam, 0.0))
-    burn = int(round(20.0 / dt))
-    kw, kv = jax.random.split(key)
-    shocks = jax.random.normal(kw, (n + burn, 18)) @ L.T
 
-    def step(z, s):
-        z = E @ z + s
-        return z, z[0]
+    space: ParameterSpace = eqx.field(static=True)
+    base: Params
+    data: StochasticData
+    burn_in: int = eqx.field(static=True, default=2)
+    name = "stochastic"
 
-    _, alpha = jax.lax.scan(step, jnp.zeros(18), shocks)
-    return alpha[burn:] + meas * jax.random.normal(kv, (n,))
+    def sway_model(self, v: Float[Array, " p"]) -> SwayModel:
+        return sway_model(self.space.apply(self.base, v))
+
+    def innovations(self, u: Float[Array, " p"]):
+        v = self.space.to_values(u)
+        noise, meas = v[self.space.index("noise_torque")], v[self.space.index("measurement_noise")]
+        return innovations(self.sway_model(v), noise, meas, self.data)
+
+    def weights(self) -> Float[Array, " n"]:
+        return self.data.weight * (jnp.arange(self.data.y.shape[0]) >= self.burn_in)
+
+    def neg_log_prior(self, u: Float[Array, " p"]) -> Float[Array, ""]:
+        return -self.space.log_prior(self.space.to_values(u))
+
+    def value(self, u: Float[Array, " p"]) -> Float[Array, ""]:
+        e, S = self.innovations(u)
+        value = 0.5 * jnp.sum(self.weights() * (jnp.log(2 * jnp.pi * S) + e**2 / S)) + self.neg_log_prior(u)
+        return jnp.where(jnp.isfinite(value), value, jnp.inf)
+
+    def information(self, u: Float[Array, " p"]) -> Float[Array, "p p"]:
+        return self.linearise(u).information
+
+    @eqx.filter_jit
+    def linearise(self, u: Float[Array, " p"]) -> Linearisation:
+        (de, dS), (e, S) = jax.jacfwd(lambda x: (lambda es: (es, es))(self.innovations(x)), has_aux=True)(u)
+        w = self.weights()
+        value = 0.5 * jnp.sum(w * (jnp.log(2 * jnp.pi * S) + e**2 / S)) + self.neg_log_prior(u)
+        grad = jnp.sum((w * e / S)[:, None] * de + (w * 0.5 * (1 / S - e**2 / S**2))[:, None] * dS, axis=0)
+        grad = grad + jax.grad(self.neg_log_prior)(u)
+        info = (de * (w / S)[:, None]).T @ de + (dS * (w * 0.5 / S**2)[:, None]).T @ dS
+        info = info + jax.hessian(self.neg_log_prior)(u)
+        ok = jnp.isfinite(value) & jnp.all(jnp.isfinite(grad)) & jnp.all(jnp.isfinite(info))
+        return Linearisation(jnp.where(ok, value, jnp.inf), grad, info, ok)
 
 
 def model_spectrum(model: SwayModel, noise, meas, dt, freqs: Float[Array, "f"]):

@@ -12,6 +12,7 @@ combinations of groups the data determine: a direction with eigenvalue lambda is
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 UNDETERMINED = 1e-10
@@ -31,8 +32,8 @@ def summarise(space, u, F, grad, p: int, names) -> dict:
     # directions not determined make every group they touch undetermined
     touched = np.any((np.abs(Q[:, ~determined]) > 1e-3), axis=1) if np.any(~determined) else np.zeros(len(u), bool)
     se_u = np.where(touched, np.inf, se_u)
-    v = np.asarray(space.to_values(u[:p]))
-    dv = np.asarray(jax.jacfwd(space.to_values)(u[:p])).diagonal()
+    v = np.asarray(space.to_values(jnp.asarray(u[:p])))
+    dv = np.asarray(jax.jacfwd(space.to_values)(jnp.asarray(u[:p]))).diagonal()
     deriv = np.concatenate([dv, np.ones(len(u) - p)])
     values = np.concatenate([v, u[p:]])
     se_v = np.abs(deriv) * se_u

@@ -1,7 +1,8 @@
 """Linearisation of the simulated right-hand side with ``jax.jacfwd`` (section 3.5).
 
-The input is a disturbance torque u about the left ankle and the output the left ankle
-angle, as in (3.18)-(3.19); A and B are Jacobians of :func:`stance_jax.model.full.rhs` itself.
+The input is a disturbance torque u about the ankles and the output the ankle angle, as in
+(3.18)-(3.19); A and B are Jacobians of the model's own right-hand side (``model.rhs``, the
+one the simulator integrates), of the full model (3.15) unless another model is given.
 
 Everything here is pure ``jnp`` (jit/vmap/grad friendly).  Eigenvalues use
 ``jnp.linalg.eigvals``, whose JVP (``diag(V^-1 dA V)``, the left/right-eigenvector
@@ -12,41 +13,52 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
-from jaxtyping import Array, Complex, Float
+from jaxtyping import Array, ArrayLike, Complex, Float
 
-from .model import full as dyn
+from .model.base import AbstractAnkleModel
 from .model.equilibrium import equilibrium
+from .model.full import FullModel
 from .model.inputs import ConstantTorque
 from .model.params import Params
+
+
+class LinearSystem(eqx.Module):
+    """A state-space model ``(A, B, C, D)`` without an operating point (e.g. a reduced model)."""
+
+    A: Float[Array, "n n"]
+    B: Float[Array, "n 1"]
+    C: Float[Array, "1 n"]
+    D: Float[Array, "1 1"]
 
 
 class StateSpace(eqx.Module):
     """``dz = A z + B u``, ``y = C z + D u`` about an equilibrium ``z_eq`` (names as python-control)."""
 
-    A: Float[Array, "18 18"]
-    B: Float[Array, "18 1"]
-    C: Float[Array, "1 18"]
+    A: Float[Array, "n n"]
+    B: Float[Array, "n 1"]
+    C: Float[Array, "1 n"]
     D: Float[Array, "1 1"]
-    z_eq: Float[Array, "18"]
+    z_eq: Float[Array, " n"]
 
 
-def state_space(params: Params, z_eq: Float[Array, "18"] | None = None, *, friction: bool = False,
-                throw: bool = True) -> StateSpace:
-    """Jacobians of the right-hand side at ``z_eq`` (default: the static equilibrium).
+def state_space(params: Params, z_eq: Float[Array, " n"] | None = None, *,
+                model: AbstractAnkleModel = FullModel(), throw: bool = True) -> StateSpace:
+    """Jacobians of ``model.rhs`` at ``z_eq`` (default: the static equilibrium of (3.15)).
 
     ``throw=False``: an equilibrium that cannot be found gives NaN matrices instead of an
     error (use it inside ``vmap``; see :func:`stance_jax.model.equilibrium.equilibrium`).
     """
     if z_eq is None:
         z_eq = equilibrium(params, throw=throw)
+        z_eq = z_eq if model.n_states == z_eq.shape[0] else model.state_from_sway(z_eq[0], jnp.zeros(()), params)
 
     def f(z, u):
-        return dyn.rhs(0.0, z, params, ConstantTorque(u), friction)
+        return model.rhs(0.0, z, params, ConstantTorque(u))
 
     u0 = jnp.asarray(0.0)
     A = jax.jacfwd(f, argnums=0)(z_eq, u0)
     B = jax.jacfwd(f, argnums=1)(z_eq, u0)[:, None]
-    C = jnp.zeros((1, dyn.N_STATES)).at[0, 0].set(1.0)
+    C = jnp.zeros((1, model.n_states)).at[0, 0].set(1.0)
     return StateSpace(A=A, B=B, C=C, D=jnp.zeros((1, 1)), z_eq=z_eq)
 
 
@@ -66,14 +78,14 @@ class Modes(eqx.Module):
     damping_ratio: Float[Array, "*batch n"]
 
 
-def eigenvalues(ss: StateSpace) -> Complex[Array, "n"]:
+def eigenvalues(ss: StateSpace | LinearSystem) -> Complex[Array, "n"]:
     """Eigenvalues of A, sorted by modulus, the member of a pair with imag > 0 first."""
     lam = jnp.linalg.eigvals(ss.A)
     order = jnp.lexsort((-lam.imag, jnp.abs(lam)))
     return lam[order]
 
 
-def modes(ss: StateSpace) -> Modes:
+def modes(ss: StateSpace | LinearSystem) -> Modes:
     """Natural frequency and damping ratio of every mode of ``ss`` (the table of section 5.6)."""
     lam = eigenvalues(ss)
     wn = jnp.abs(lam)
@@ -81,7 +93,7 @@ def modes(ss: StateSpace) -> Modes:
                  damping_ratio=-lam.real / wn)
 
 
-def sway_mode(ss: StateSpace) -> Complex[Array, ""]:
+def sway_mode(ss: StateSpace | LinearSystem) -> Complex[Array, ""]:
     """The sway eigenvalue: the slowest one (smallest |lambda|) with imag >= 0.
 
     It is the upper member of the lightly damped sway pair while the stance is stable and
@@ -92,22 +104,22 @@ def sway_mode(ss: StateSpace) -> Complex[Array, ""]:
     return lam[jnp.argmin(key)]
 
 
-def max_real_part(ss: StateSpace) -> Float[Array, ""]:
+def max_real_part(ss: StateSpace | LinearSystem) -> Float[Array, ""]:
     """Largest real part of the eigenvalues of A (rad/s); negative means asymptotically stable."""
     return jnp.max(jnp.linalg.eigvals(ss.A).real)
 
 
-def is_stable(ss: StateSpace) -> jax.Array:
+def is_stable(ss: StateSpace | LinearSystem) -> jax.Array:
     """True where every eigenvalue of A has a negative real part."""
     return max_real_part(ss) < 0
 
 
-def dc_gain(ss: StateSpace) -> Float[Array, ""]:
+def dc_gain(ss: StateSpace | LinearSystem) -> Float[Array, ""]:
     """Static gain ``D - C A^-1 B`` of alpha per left-ankle torque (rad / N m), by a linear solve."""
     return (ss.D - ss.C @ jnp.linalg.solve(ss.A, ss.B))[0, 0]
 
 
-def static_stiffness(ss: StateSpace) -> Float[Array, ""]:
+def static_stiffness(ss: StateSpace | LinearSystem) -> Float[Array, ""]:
     """Stiffness seen by a static torque about the left ankle, 1 / DC gain (N m / rad)."""
     return 1.0 / dc_gain(ss)
 
@@ -150,16 +162,7 @@ def critical_stiffness_scale(params: Params, lower: float = 1e-3, upper: float =
 # ------------------------------------------------------------------ frequency response
 
 
-class LinearSystem(eqx.Module):
-    """A state-space model ``(A, B, C, D)`` without an operating point (e.g. a reduced model)."""
-
-    A: Float[Array, "n n"]
-    B: Float[Array, "n 1"]
-    C: Float[Array, "1 n"]
-    D: Float[Array, "1 1"]
-
-
-def frequency_response(sys, omega: Float[Array, "k"]) -> Complex[Array, "k"]:
+def frequency_response(sys, omega: Float[ArrayLike, " k"]) -> Complex[Array, "k"]:
     """``G(j omega) = C (j omega I - A)^-1 B + D`` by one linear solve per frequency.
 
     ``sys`` is a :class:`StateSpace` or :class:`LinearSystem`.  Never evaluated from the
@@ -175,7 +178,7 @@ def frequency_response(sys, omega: Float[Array, "k"]) -> Complex[Array, "k"]:
     return jax.vmap(one)(jnp.asarray(omega, dtype=jnp.float64))
 
 
-def bode(sys, omega: Float[Array, "k"]):
+def bode(sys, omega: Float[ArrayLike, " k"]):
     """``(magnitude_db, phase_deg)`` of :func:`frequency_response` (phase unwrapped)."""
     g = frequency_response(sys, omega)
     return 20 * jnp.log10(jnp.abs(g)), jnp.degrees(jnp.unwrap(jnp.angle(g)))
@@ -222,7 +225,7 @@ class Margins(eqx.Module):
     gain_crossover: Float[Array, "*batch"]
 
 
-def pseudo_open_loop(sys, poles: Complex[Array, "n"], omega: Float[Array, "k"]) -> Complex[Array, "k"]:
+def pseudo_open_loop(sys, poles: Complex[Array, "n"], omega: Float[ArrayLike, " k"]) -> Complex[Array, "k"]:
     """The thesis' pseudo-open-loop (3.21) ``Dbar = d / (D - d)`` at ``j omega``.
 
     With ``d(s) = D(s) - prod_i (s - poles_i)`` (the thesis' construction: ``D - d`` has the
@@ -377,12 +380,12 @@ THESIS_D_POLES = (-1.0, -1.0)
 class StabilityTable(eqx.Module):
     """Tables 5.2 (reduced and pseudo-open-loop transfer functions) and 5.3 (margins), batched."""
 
-    stiffness_scale: Float[Array, "k"]
-    sway_mode: Complex[Array, "k"]
-    reduced_num: Float[Array, "k m"]
-    reduced_den: Float[Array, "k m1"]
-    pseudo_num: Float[Array, "k m"]
-    pseudo_den: Float[Array, "k m1"]
+    stiffness_scale: Float[Array, "*k"]
+    sway_mode: Complex[Array, "*k"]
+    reduced_num: Float[Array, "*k m"]
+    reduced_den: Float[Array, "*k m1"]
+    pseudo_num: Float[Array, "*k m"]
+    pseudo_den: Float[Array, "*k m1"]
     margins: Margins
 
 

@@ -1,9 +1,11 @@
-"""Integrate the reduced dynamics (3.15) with diffrax and return time, states and torques.
+"""Integrate an ankle model with diffrax and return time, states and torques.
 
 :func:`solve` is pure (``jit``, ``vmap`` and ``grad`` apply) and reports solver failure in
 ``Solution.result``; :func:`simulate` validates its inputs, runs :func:`solve` compiled and
-raises :class:`SolverError` rather than returning a failed or non-finite solution.
-The solver choice is documented, with its measurements, in ``docs/model.md``.
+raises :class:`SolverError` rather than returning a failed or non-finite solution.  The model
+(:class:`~stance_jax.model.FullModel`, :class:`~stance_jax.model.QuasiStaticModel`) and the
+solver settings (:class:`~stance_jax.solver.SolverSettings`) are values; the solver choice is
+documented, with its measurements, in ``docs/model.md``.
 """
 
 from __future__ import annotations
@@ -15,76 +17,18 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, Float, Int
 
-from .model import full as dyn
+from .model.base import AbstractAnkleModel
+from .model.full import FullModel, gravity_torque
 from .model.inputs import ZeroTorque
-from .model.params import UNITS, Params
-from .solver.rosenbrock import Rodas4, Rodas5
+from .model.names import UNITS
+from .model.params import Params
+from .solver.settings import SolverSettings
 
 
 class SolverError(RuntimeError):
     """The solver failed (step limit, step-size collapse) or produced non-finite values."""
-
-
-class SolverSettings(eqx.Module):
-    """Which diffrax solver to use and how tightly (all fields static under ``jit``).
-
-    ``method`` is ``"rodas5"`` (the default), ``"rodas5-lu"`` or ``"rodas4"``, the Rosenbrock
-    methods of :mod:`stance_jax.solver.rosenbrock` (one Jacobian and one factorisation per step, no
-    Newton iteration), ``"kvaerno5"`` / ``"kvaerno3"`` (L-stable ESDIRK with an optimistix Newton
-    root finder) or ``"tsit5"`` (explicit).  ``"rodas5"`` solves its linear systems with the arrow
-    structure of the model's Jacobian (:func:`~stance_jax.solver.rosenbrock.arrow_factor`; a system
-    without it is refused as ``RESULTS.singular``), ``"rodas5-lu"`` and ``"rodas4"`` by dense LU
-    (any system).  The default, Rodas5 at rtol 1e-7, atol 1e-10, reproduces Kvaerno5 at rtol 1e-8
-    to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; the measurements are in
-    ``docs/model.md`` and ``docs/benchmarks.md``.
-
-    ``adjoint`` is how gradients go through the solve: ``"reverse"`` (for ``jax.grad`` and
-    ``jax.jacrev``: diffrax's ``RecursiveCheckpointAdjoint`` with one checkpoint per step, see
-    :meth:`adjoint_method`) or ``"forward"`` (``diffrax.ForwardMode``, for ``jax.jvp`` and
-    ``jax.jacfwd``: cheaper for a few parameters).
-    """
-
-    method: str = eqx.field(static=True, default="rodas5")
-    rtol: float = eqx.field(static=True, default=1e-7)
-    atol: float = eqx.field(static=True, default=1e-10)
-    max_steps: int = eqx.field(static=True, default=100_000)
-    adjoint: str = eqx.field(static=True, default="reverse")
-
-    def solver(self) -> dfx.AbstractSolver:
-        newton = optx.Newton(rtol=self.rtol, atol=self.atol)
-        solvers = {
-            "kvaerno5": lambda: dfx.Kvaerno5(root_finder=newton),
-            "kvaerno3": lambda: dfx.Kvaerno3(root_finder=newton),
-            "tsit5": dfx.Tsit5,
-            "rodas5": lambda: Rodas5(linear_solver="arrow"),
-            "rodas5-lu": Rodas5,
-            "rodas4": Rodas4,
-        }
-        if self.method not in solvers:
-            raise ValueError(f"unknown solver method {self.method!r}; expected one of {sorted(solvers)}")
-        return solvers[self.method]()
-
-    def adjoint_method(self) -> dfx.AbstractAdjoint:
-        """The diffrax adjoint of ``adjoint``.
-
-        Reverse mode keeps a checkpoint per step (``max_steps`` of them) rather than diffrax's
-        default ~log(max_steps): with fewer, the backward pass recomputes steps, XLA compiles that
-        recomputation separately, and on this stiff system its round-off can accept a step the
-        forward pass rejected (or choose another step size), so the gradient belongs to another
-        trajectory.  Measured over 20 s: 4-84 % off CVODES' forward sensitivities with the default,
-        1e-7 with a checkpoint per step (``docs/benchmarks.md``, ``tests/test_rosenbrock.py``).
-        """
-        if self.adjoint == "reverse":
-            return dfx.RecursiveCheckpointAdjoint(checkpoints=self.max_steps)
-        if self.adjoint == "forward":
-            return dfx.ForwardMode()
-        raise ValueError(f"unknown adjoint {self.adjoint!r}; expected 'reverse' or 'forward'")
-
-    def describe(self) -> dict:
-        return {"name": self.method, "rtol": self.rtol, "atol": self.atol}
 
 
 class Solution(eqx.Module):
@@ -140,37 +84,40 @@ class Solution(eqx.Module):
         """Return ``self``, or raise :class:`SolverError` saying what went wrong."""
         if not bool(jnp.all(self.result == dfx.RESULTS.successful)):
             raise SolverError(
-                f"solver {self.settings.method} failed after {int(jnp.max(self.num_steps))} steps "
+                f"solver {self.settings.name} failed after {int(jnp.max(self.num_steps))} steps "
                 f"(max_steps={self.settings.max_steps}): {dfx.RESULTS[self.result]}")
         if not bool(jnp.all(jnp.isfinite(self.state))):
-            raise SolverError(f"solver {self.settings.method} produced non-finite states")
+            raise SolverError(f"solver {self.settings.name} produced non-finite states")
         return self
 
 
-def integrate(vector_field, y0, ts: Float[Array, "n"], args, settings: SolverSettings, dt0: float = 1e-4):
-    """diffrax solve of ``vector_field(t, y, args)`` from ``y0`` at ``ts[0]``, sampled at ``ts``;
-    failures are reported in the result, not raised."""
+def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
+              torque=ZeroTorque(), settings: SolverSettings | None = None) -> dfx.Solution:
+    """diffrax solve of ``model.rhs`` from ``z0`` at ``ts[0]``, sampled at ``ts``, in the model's own
+    state layout; failures are reported in the result, not raised."""
+    settings = model.default_settings if settings is None else settings
     return dfx.diffeqsolve(
-        dfx.ODETerm(vector_field), settings.solver(), ts[0], ts[-1], dt0, y0, args=args,
-        saveat=dfx.SaveAt(ts=ts),
-        stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
+        dfx.ODETerm(lambda t, z, args: model.rhs(t, z, args[0], args[1])), settings.solver, ts[0], ts[-1],
+        model.initial_step if settings.dt0 is None else settings.dt0, z0, args=(params, torque),
+        saveat=dfx.SaveAt(ts=ts), stepsize_controller=settings.stepsize_controller(),
         max_steps=settings.max_steps, adjoint=settings.adjoint_method(), throw=False,
     )
 
 
-def solve(params: Params, z0: Float[Array, "18"], ts: Float[Array, "n"], torque=ZeroTorque(), *,
-          friction: bool = False, settings: SolverSettings = SolverSettings()) -> Solution:
-    """Integrate from ``z0`` at ``ts[0]`` and sample at ``ts``; pure and traceable.
+def solve(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
+          torque=ZeroTorque(), *, settings: SolverSettings | None = None) -> Solution:
+    """Integrate ``model`` from ``z0`` at ``ts[0]`` and sample at ``ts``; pure and traceable.
 
-    Failures are not raised here (so this composes with ``vmap``); check ``Solution.ok``.
+    Failures are not raised here (so this composes with ``vmap``); check ``Solution.ok``.  The
+    returned states are the full model's 18 (``model.full_state``).
     """
-    sol = integrate(lambda t, z, args: dyn.rhs(t, z, args[0], args[1], friction), z0, ts,
-                    (params, torque), settings)
-    states = sol.ys
-    units = jax.vmap(lambda t, z: dyn.unit_torques(t, z, params, torque, friction))(ts, states)
+    settings = model.default_settings if settings is None else settings
+    sol = integrate(model, params, z0, ts, torque, settings)
+    units = jax.vmap(lambda t, z: model.unit_torques(t, z, params, torque))(ts, sol.ys)
+    states = jax.vmap(lambda z: model.full_state(z, params))(sol.ys)
     return Solution(
         t=ts, state=states, unit_torque=units, internal_torque=units.sum(axis=-1),
-        gravity_torque=jax.vmap(lambda z: dyn.gravity_torque(z, params))(states),
+        gravity_torque=jax.vmap(lambda z: gravity_torque(z, params))(states),
         num_steps=sol.stats["num_steps"], result=sol.result, settings=settings,
     )
 
@@ -178,16 +125,16 @@ def solve(params: Params, z0: Float[Array, "18"], ts: Float[Array, "n"], torque=
 _solve_jit = eqx.filter_jit(solve)
 
 
-def sample_times(duration: float, sample_rate: float = 100.0) -> Float[Array, "n"]:
+def sample_times(duration: float | int, sample_rate: float | int = 100.0) -> Float[Array, " n"]:
     """Uniform sample times ``0, 1/sample_rate, ..., duration``."""
     n = int(round(duration * sample_rate)) + 1
     return jnp.linspace(0.0, duration, n)
 
 
-def simulate(params: Params, alpha0: float = 0.01, duration: float = 100.0, *, sample_rate: float = 100.0,
-             torque=ZeroTorque(), friction: bool = False,
-             settings: SolverSettings = SolverSettings()) -> Solution:
-    """Simulate from the thesis initial condition (tendon balance at ``alpha0``, at rest).
+def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int = 100.0, *,
+             model: AbstractAnkleModel = FullModel(), sample_rate: float | int = 100.0, torque=ZeroTorque(),
+             settings: SolverSettings | None = None) -> Solution:
+    """Simulate ``model`` from the thesis initial condition (tendon balance at ``alpha0``, at rest).
 
     Raises ``ValueError`` for a non-positive or non-finite duration or sample rate or a
     non-finite ``alpha0``, and :class:`SolverError` if the solve fails.
@@ -198,6 +145,5 @@ def simulate(params: Params, alpha0: float = 0.01, duration: float = 100.0, *, s
         raise ValueError(f"sample_rate = {sample_rate!r} Hz; expected a positive finite number")
     if not math.isfinite(float(alpha0)):
         raise ValueError(f"alpha0 = {alpha0!r} rad; expected a finite number")
-    z0 = dyn.initial_state(alpha0, params)
-    return _solve_jit(params, z0, sample_times(duration, sample_rate), torque,
-                      friction=friction, settings=settings).check()
+    z0 = model.initial_state(alpha0, params)
+    return _solve_jit(model, params, z0, sample_times(duration, sample_rate), torque, settings=settings).check()

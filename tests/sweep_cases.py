@@ -9,10 +9,11 @@ case (noise torque, a step limit) is a second program, shared with the two-devic
 import functools
 
 from stance_jax.model.conditions import CONDITIONS
-from stance_jax.simulate import SolverSettings
+from stance_jax.model.perturbation import NoisePerturbation, ThesisPerturbation
+from stance_jax.solver import SolverSettings
 from stance_jax.sweep import sweep
 
-CHAPTER7 = dict(duration=20.0, alpha0=2e-4, perturbation="thesis", seed=7, chunk_size=2, progress=False)
+CHAPTER7 = dict(duration=20.0, alpha0=2e-4, perturbation=ThesisPerturbation(), seed=7, chunk_size=2, progress=False)
 STIFFNESS_LEVELS = [1.0, 0.75, 0.5, 0.25]
 """Table 5.2: 100, 75, 50 and 25 % of K_o (with damping)."""
 
@@ -28,7 +29,7 @@ def stiffness_sweep():
 
 
 FAILING_CONDITIONS = ["damped-100", "stiffness-only", "damped-75", "damped-50"]
-FAILING = dict(CHAPTER7, perturbation="noise", settings=SolverSettings(max_steps=2000))
+FAILING = dict(CHAPTER7, perturbation=NoisePerturbation(), settings=SolverSettings(max_steps=2000))
 """Band-limited noise (0.01 N m, 1 Hz) and at most 2,000 steps: the damped conditions need
 1,100-1,400 steps for 20 s, stiffness-only (undamped tendon modes) over 4,000, so it fails."""
 

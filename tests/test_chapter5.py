@@ -9,6 +9,7 @@ import pytest
 
 from stance_jax.model import geometry as geo
 from stance_jax.model import params as P
+from stance_jax.model import FullModel
 from stance_jax.simulate import simulate
 
 
@@ -68,7 +69,7 @@ def test_figures_5_4_to_5_6_ligament_free_units(thesis, unit, reduction):
 def test_figure_5_7_friction_is_a_small_extra_damping(thesis):
     """Friction (5.1)-(5.2) adds damping 2 k_f l to the sway; first order: alpha_f = alpha e^(-dt)."""
     plain = simulate(thesis, 0.01, 20.0)
-    rubbing = simulate(thesis, 0.01, 20.0, friction=True)
+    rubbing = simulate(thesis, 0.01, 20.0, model=FullModel(friction=True))
     mu = thesis.tissue.mass[:, 1] + thesis.tissue.mass[:, 2]
     inertia = 2 * thesis.body.inertia + 2 * jnp.sum(mu * geo.moment_arms(0.0, thesis.geometry) ** 2)
     rate = float(thesis.friction.k_f * thesis.friction.lever / inertia)

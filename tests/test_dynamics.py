@@ -14,13 +14,21 @@ from stance_jax.model import geometry as geo
 from stance_jax.model import params as P
 from stance_jax.model.inputs import ConstantTorque
 from stance_jax.linear import state_space
-from stance_jax.simulate import SolverSettings, simulate
+from stance_jax.model import FullModel
+from stance_jax.simulate import simulate
+from stance_jax.solver import solver_settings
+
+
+def _accelerations(z, params, torque):
+    """``(alpha'', x'' (2, 4))`` of the full model under a constant torque."""
+    rate = FullModel().rhs(0.0, z, params, ConstantTorque(torque))
+    return rate[9], rate[10:].reshape(2, 4)
 
 
 def _random_states(params, n, seed=0):
     rng = np.random.default_rng(seed)
     alpha = rng.uniform(-0.05, 0.05, n)
-    z = jax.vmap(lambda a: dyn.initial_state(a, params))(jnp.asarray(alpha))
+    z = jax.vmap(lambda a: FullModel().initial_state(a, params))(jnp.asarray(alpha))
     scale = np.concatenate([[0.0], np.full(8, 2e-5), [0.05], np.full(8, 2e-3)])
     return z + jnp.asarray(rng.normal(size=(n, 18)) * scale)
 
@@ -38,7 +46,7 @@ def test_reduced_accelerations_satisfy_constrained_form(thesis):
     torque = 0.7
     for z in _random_states(thesis, 4):
         red = cf.reduce(z, thesis, torque)
-        alpha_ddot, x_ddot = dyn.accelerations(0.0, z, thesis, ConstantTorque(torque))
+        alpha_ddot, x_ddot = _accelerations(z, thesis, torque)
         np.testing.assert_allclose(red.p_ddot, jnp.concatenate([alpha_ddot[None], x_ddot.ravel()]),
                                    rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(x_ddot))))
         # M q'' + C q' + G(q) = F' lambda with lambda from (3.16)
@@ -49,7 +57,7 @@ def test_reduced_accelerations_satisfy_constrained_form(thesis):
         scale = float(jnp.max(jnp.abs(F.T @ red.lam)))
         np.testing.assert_allclose(lhs, F.T @ red.lam, atol=1e-7 * scale)
         # Appendix D's per-unit torque -d r s lambda_r equals the mean of the legs' unit torques
-        units = dyn.unit_torques(0.0, z, thesis, ConstantTorque(torque))
+        units = FullModel().unit_torques(0.0, z, thesis, ConstantTorque(torque))
         np.testing.assert_allclose(cf.unit_torques_from_multipliers(z, red.lam, thesis), units.mean(axis=0),
                                    rtol=1e-6)
 
@@ -58,8 +66,8 @@ def test_unit_torques_balance_the_shank_equation(thesis):
     """Sum over shanks of I alpha'' = g-bar sin(alpha) + unit torques + u (the (3.10) alpha rows)."""
     torque = -0.4
     for z in _random_states(thesis, 3, seed=1):
-        alpha_ddot, _ = dyn.accelerations(0.0, z, thesis, ConstantTorque(torque))
-        units = dyn.unit_torques(0.0, z, thesis, ConstantTorque(torque))
+        alpha_ddot, _ = _accelerations(z, thesis, torque)
+        units = FullModel().unit_torques(0.0, z, thesis, ConstantTorque(torque))
         lhs = 2 * thesis.body.inertia * alpha_ddot
         rhs = 2 * dyn.gravity_torque(z, thesis) + units.sum() + torque
         assert float(lhs) == pytest.approx(float(rhs), rel=1e-10)
@@ -67,10 +75,10 @@ def test_unit_torques_balance_the_shank_equation(thesis):
 
 def _augmented_solve(params, z0, duration, friction, settings):
     def f(t, y, args):
-        return jnp.concatenate([dyn.rhs(t, y[:18], params, friction=friction),
+        return jnp.concatenate([FullModel(friction=friction).rhs(t, y[:18], params),
                                 dyn.dissipation(y[:18], params, friction)[None]])
     ts = jnp.linspace(0.0, duration, 201)
-    sol = dfx.diffeqsolve(dfx.ODETerm(f), settings.solver(), 0.0, duration, 1e-5,
+    sol = dfx.diffeqsolve(dfx.ODETerm(f), settings.solver, 0.0, duration, 1e-5,
                           jnp.concatenate([z0, jnp.zeros(1)]), saveat=dfx.SaveAt(ts=ts),
                           stepsize_controller=dfx.PIDController(rtol=settings.rtol, atol=settings.atol),
                           max_steps=settings.max_steps)
@@ -79,7 +87,7 @@ def _augmented_solve(params, z0, duration, friction, settings):
 
 def test_energy_is_conserved_without_damping(thesis):
     params = thesis.scaled(1.0, 0.0)
-    solution = simulate(params, 0.01, 10.0, settings=SolverSettings("tsit5", 1e-10, 1e-13, 1_000_000))
+    solution = simulate(params, 0.01, 10.0, settings=solver_settings("tsit5", rtol=1e-10, atol=1e-13, max_steps=1_000_000))
     energy = jax.vmap(lambda z: dyn.energy(z, params))(solution.state)
     drift = float(jnp.max(jnp.abs(energy - energy[0])))
     exchanged = float(jnp.max(energy) - dyn.energy(jnp.zeros(18), params) + 2 * params.body.gravity_coefficient * (1 - jnp.cos(0.01)))
@@ -91,8 +99,8 @@ def test_energy_is_conserved_without_damping(thesis):
 @pytest.mark.parametrize("friction", [False, True])
 def test_energy_lost_equals_dissipation(thesis, friction):
     params = thesis if not friction else eqx_replace_friction(thesis, 50.0)
-    z0 = dyn.initial_state(0.01, params)
-    ys = _augmented_solve(params, z0, 2.0, friction, SolverSettings("kvaerno5", 1e-9, 1e-12, 100_000))
+    z0 = FullModel().initial_state(0.01, params)
+    ys = _augmented_solve(params, z0, 2.0, friction, solver_settings("kvaerno5", rtol=1e-9, atol=1e-12, max_steps=100_000))
     energy = jax.vmap(lambda z: dyn.energy(z, params))(ys[:, :18])
     lost = energy[0] - energy
     assert float(lost[-1]) > 0
@@ -140,7 +148,7 @@ def test_constant_torque_equilibrium_matches_static_stiffness(thesis):
 
 def test_friction_adds_its_damping_to_the_sway_mode(thesis):
     def sway(friction):
-        ev = np.linalg.eigvals(np.asarray(state_space(thesis, friction=friction).A))
+        ev = np.linalg.eigvals(np.asarray(state_space(thesis, model=FullModel(friction=friction)).A))
         return ev[np.argmin(np.abs(ev))]
     inertia = 2 * float(thesis.body.inertia) + 2 * float(jnp.sum(
         (thesis.tissue.mass[:, 1] + thesis.tissue.mass[:, 2]) * geo.moment_arms(0.0, thesis.geometry) ** 2))

@@ -11,9 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import FitError, FitResult, ParameterSpace, fit_trace
+import optimistix as optx
+
+from fit import FitError, FitResult, ParameterSpace, TrajectoryData, TrajectoryObjective, fit_trace
 from fit import trajectory as tr
-from fit.api import _Pair, _trajectory_objective
+from stance_jax.model import FullModel
 from stance_jax.model import params as P
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
@@ -69,22 +71,27 @@ def test_iteration_cap_is_reported_not_converged(release):
 
 def test_objective_gradient_matches_finite_differences(release, thesis):
     """Item 6c for 3a: J (forward mode through diffrax) and the NLL gradient vs central differences."""
-    space, value_info, _ = _trajectory_objective(
-        tuple(ParameterSpace.from_names(["stiffness_scale", "damping_scale", "alpha0"]).groups), 1, tr.FIT_SETTINGS)
-    data = _Pair(tr.TrajectoryData(jnp.asarray(release.time_s), jnp.asarray(release.angle_rad),
-                                   jnp.ones(len(release.time_s)), jnp.asarray(2.0)), thesis)
+    objective = TrajectoryObjective(
+        ParameterSpace.from_names(["stiffness_scale", "damping_scale", "alpha0"]), thesis,
+        TrajectoryData(jnp.asarray(release.time_s), jnp.asarray(release.angle_rad), jnp.ones(len(release.time_s)),
+                       jnp.asarray(2.0)), FullModel(), tr.FIT_SETTINGS)
+
+    def value_info(u):
+        lin = objective.linearise(u)
+        return lin.value, lin.grad, lin.information, lin.residuals, lin.jacobian, lin.ok
+
     u = jnp.log(jnp.array([0.75, 3.6]))
     u = jnp.concatenate([u, jnp.array([0.0101])])
-    value, grad, info, r, J, ok = value_info(u, data)
+    value, grad, info, r, J, ok = value_info(u)
     assert bool(ok)
     # steps large enough that the adaptive solver's ~1e-9 rad jitter (~1e-8 rad) stays well below the tolerance
     for i, h in enumerate([1e-3, 1e-3, 1e-4]):
         e = jnp.zeros(3).at[i].set(h)
-        plus, minus = value_info(u + e, data), value_info(u - e, data)
+        plus, minus = value_info(u + e), value_info(u - e)
         fd_j = (plus[3] - minus[3]) / (2 * h)
         np.testing.assert_allclose(J[:, i], fd_j, atol=1e-3 * float(jnp.max(jnp.abs(J[:, i]))))
         # the NLL is strongly curved: Richardson-extrapolate the central difference (error O(h^4))
-        plus2, minus2 = value_info(u + 2 * e, data), value_info(u - 2 * e, data)
+        plus2, minus2 = value_info(u + 2 * e), value_info(u - 2 * e)
         fd_g = (8 * (plus[0] - minus[0]) - (plus2[0] - minus2[0])) / (12 * h)
         assert float(grad[i]) == pytest.approx(float(fd_g), rel=2e-3)
 
@@ -154,9 +161,9 @@ def test_cli_fit_csv_release(release, tmp_path, capsys):
     assert main(["fit", str(tmp_path / "missing.csv")]) == 2
 
 
-def test_optax_lbfgs_reaches_the_same_fit(release, release_fit):
-    """The optax L-BFGS path (method="lbfgs") agrees with the default Fisher scoring."""
+def test_lbfgs_reaches_the_same_fit(release, release_fit):
+    """optimistix L-BFGS (``method=optx.LBFGS(...)``) agrees with the default Fisher scoring."""
     r = fit_trace(release, ["stiffness_scale", "damping_scale"], "trajectory", start=START,
-                  method="lbfgs", maxiter=200).check()
+                  method=optx.LBFGS(rtol=1e-8, atol=1e-3), maxiter=200).check()
     for name in TRUE:
         assert abs(r.estimates[name] - release_fit.estimates[name]) < release_fit.std_errors[name]

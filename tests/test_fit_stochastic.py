@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import ParameterSpace, fit_batch, fit_trace
+from fit import ParameterSpace, StochasticObjective, fit_batch, fit_trace
 from fit import stochastic as st
-from fit.api import _stochastic_objective
 from stance_jax.io.trace import Trace
 from stance_jax.linear import state_space
+from stance_jax.verification.noise_driven import simulate_noise_driven
 
 TRUE = {"stiffness_scale": 1.0, "damping_scale": 10.0, "noise_torque": 1.0}
 MEAS = 2e-4
@@ -27,7 +27,7 @@ FREE = ["stiffness_scale", "damping_scale"]
 def traces(thesis):
     params = thesis.scaled(TRUE["stiffness_scale"], TRUE["damping_scale"])
     keys = jax.random.split(jax.random.PRNGKey(2026), SEEDS)
-    ys = jax.jit(jax.vmap(lambda k: st.simulate_noise_driven(params, TRUE["noise_torque"], MEAS, DT, N, k)))(keys)
+    ys = jax.jit(jax.vmap(lambda k: simulate_noise_driven(params, TRUE["noise_torque"], MEAS, DT, N, k)))(keys)
     t = np.arange(N) * DT
     return [Trace(t, np.asarray(y), f"noise-driven seed {i}") for i, y in enumerate(ys)]
 
@@ -73,20 +73,20 @@ def test_sway_model_keeps_the_slow_pair_exactly(thesis):
 def test_likelihood_gradient_and_unstable_parameters(traces, thesis):
     """6c for 3b: forward-mode and reverse-mode gradients vs central differences, at a stable
     and at an unstable parameter set (stiffness scale 0.2: upright equilibrium unstable)."""
-    space, value_info, _ = _stochastic_objective(
-        tuple(ParameterSpace.from_names(FREE + ["noise_torque", "measurement_noise"]).groups))
+    space = ParameterSpace.from_names(FREE + ["noise_torque", "measurement_noise"])
     y = traces[0].angle_rad
     data = st.StochasticData(jnp.asarray(y - y.mean()), jnp.asarray(DT), jnp.ones(N))
-    bases = jax.tree.map(lambda x: x[None], thesis)
-    batched = jax.tree.map(lambda x: x[None], data)
+    objective = StochasticObjective(space, thesis, data)
 
-    def nll(u):
+    def nll(u):  # the Kalman NLL written out: innovations of the filter, the first 2 left out
         v = space.to_values(u)
-        return st.kalman_nll(st.sway_model(space.apply(thesis, v)), v[2], v[3], data)
+        e, S = st.innovations(st.sway_model(space.apply(thesis, v)), v[2], v[3], data)
+        return 0.5 * jnp.sum((jnp.log(2 * jnp.pi * S) + e**2 / S)[2:])
 
     for scales in ((1.1, 8.0), (0.2, 1.0)):
         u = jnp.log(jnp.array([*scales, 1.2, 3e-4]))
-        value, grad, info, ok = (x[0] for x in value_info(u[None], (batched, bases)))
+        lin = objective.linearise(u)
+        value, grad, info, ok = lin.value, lin.grad, lin.information, lin.ok
         assert bool(ok) and np.isfinite(float(value))
         assert float(value) == pytest.approx(float(nll(u)), rel=1e-12)
         fd = np.array([(nll(u + e) - nll(u - e)) / 2e-6 for e in 1e-6 * jnp.eye(4)])

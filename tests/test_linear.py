@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit, fsolve
 
-from stance_jax.model import full as dyn
 from stance_jax import linear as lin
 from stance_jax.model import params as P
 from stance_jax.model.equilibrium import static_residual
-from stance_jax.simulate import SolverSettings, simulate
+from stance_jax.model import FullModel
+from stance_jax.simulate import simulate
+from stance_jax.solver import solver_settings
 
 OMEGA = np.logspace(-2, 4, 300)
 
@@ -45,14 +46,14 @@ def test_jacobian_matches_central_differences(thesis, ss):
     h = jnp.where(jnp.arange(18) % 9 == 0, 1e-6, 1e-9)
 
     def f(z):
-        return dyn.rhs(0.0, z, thesis)
+        return FullModel().rhs(0.0, z, thesis)
 
     columns = jax.vmap(lambda e, hk: (f(z_eq + hk * e) - f(z_eq - hk * e)) / (2 * hk))(jnp.eye(18), h)
     A_fd = columns.T
     scale = jnp.max(jnp.abs(ss.A), axis=1, keepdims=True)
     assert float(jnp.max(jnp.abs(A_fd - ss.A) / scale)) < 1e-6
     from stance_jax.model.inputs import ConstantTorque
-    B_fd = (dyn.rhs(0.0, z_eq, thesis, ConstantTorque(1e-3)) - dyn.rhs(0.0, z_eq, thesis, ConstantTorque(-1e-3))) / 2e-3
+    B_fd = (FullModel().rhs(0.0, z_eq, thesis, ConstantTorque(1e-3)) - FullModel().rhs(0.0, z_eq, thesis, ConstantTorque(-1e-3))) / 2e-3
     np.testing.assert_allclose(np.asarray(ss.B[:, 0]), np.asarray(B_fd), rtol=1e-8, atol=1e-14)
     # The input enters only the alpha equation, 1 / M11(0).
     assert np.count_nonzero(np.asarray(ss.B)) == 1
@@ -208,7 +209,7 @@ def test_stability_table_is_vectorised_and_matches_the_scalar_path(thesis, table
 
 
 def test_sway_mode_matches_a_long_nonlinear_simulation(thesis, ss):
-    settings = SolverSettings(method="kvaerno5", rtol=1e-7, atol=1e-10)
+    settings = solver_settings("kvaerno5", rtol=1e-7, atol=1e-10)
     sol = simulate(thesis, 0.002, 40.0, sample_rate=50, settings=settings)
     t, a = np.asarray(sol.t), np.asarray(sol.alpha)
     keep = t > 1.0  # after the tendon transients (they decay at > 550 s^-1)

@@ -13,12 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import FitError, FitResult, ParameterSpace, fit_trace
+from fit import FitError, FitResult, ParameterSpace, TrajectoryData, TrajectoryObjective, fit_trace
 from fit import trajectory as tr
-from fit.api import _Pair, _trajectory_objective
-from stance_jax.model import full as dyn
-from stance_jax.model import quasistatic as qs
 from stance_jax import sweep as sw
+from stance_jax.model import Auto, FullModel, QuasiStaticModel
+from stance_jax.model.perturbation import ThesisPerturbation
 from stance_jax.cli import main
 from stance_jax.model.inputs import TabulatedTorque
 from stance_jax.io.trace import Trace
@@ -29,7 +28,7 @@ TRUE = {"stiffness_scale": 0.7, "damping_scale": 4.0}
 START = {"stiffness_scale": 0.91, "damping_scale": 2.8}
 FREE = ["stiffness_scale", "damping_scale"]
 GRID = {"stiffness_scale": [0.5, 1.0], "damping_scale": [1.0, 4.0]}
-SWEEP = {"duration": 5.0, "alpha0": 0.01, "perturbation": "thesis", "seed": 7, "progress": False}
+SWEEP = {"duration": 5.0, "alpha0": 0.01, "perturbation": ThesisPerturbation(), "seed": 7, "progress": False}
 
 
 def _release(thesis, noise, torque=None, duration=6.0):
@@ -46,7 +45,8 @@ def release(thesis):
 
 @pytest.fixture(scope="module")
 def fits(release):
-    return {m: fit_trace(release, FREE, start=START, model=m).check() for m in ("quasistatic", "full", "auto")}
+    models = {"quasistatic": QuasiStaticModel(), "full": FullModel(), "auto": Auto()}
+    return {m: fit_trace(release, FREE, start=START, model=model).check() for m, model in models.items()}
 
 
 # ----------------------------------------------------------------------------------- fits
@@ -74,7 +74,7 @@ def test_recorded_check_is_the_full_model_at_the_estimate(fits, release, thesis)
     e = q.estimates
     params = thesis.scaled(e["stiffness_scale"], e["damping_scale"])
     t = jnp.asarray(release.time_s)
-    full = solve(params, dyn.initial_state(e["alpha0"], params), t)                 # independent full solve
+    full = solve(FullModel(), params, FullModel().initial_state(e["alpha0"], params), t)  # independent full solve
     independent = float(np.max(np.abs(np.asarray(full.alpha) - np.asarray(q.curves["model_rad"]))))
     assert check["check_max_abs_diff_rad"] == pytest.approx(independent, rel=0.1)
     assert 1e-9 < check["check_max_abs_diff_rad"] < 1e-7                             # measured 2.4e-8 rad
@@ -100,7 +100,7 @@ def test_auto_refits_with_the_full_model_when_the_check_fails(thesis):
     assert "model: full (full-model check" in r.summary()
     # an explicit quasi-static fit keeps its estimates and warns
     with pytest.warns(UserWarning, match="quasi-static model requested, estimates kept"):
-        kept = fit_trace(trace, FREE, start=START, model="quasistatic")
+        kept = fit_trace(trace, FREE, start=START, model=QuasiStaticModel())
     assert kept.estimates == biased["estimates"] and kept.options["model"]["used"] == "quasistatic"
 
 
@@ -117,7 +117,7 @@ def test_multiple_shooting_with_a_known_torque_on_the_quasistatic_model(thesis):
     times = np.linspace(0.0, 6.0, 61)
     torque = TabulatedTorque(jnp.asarray(times), jnp.asarray(0.5 * np.sin(2 * np.pi * 0.4 * times)))
     trace = _release(thesis, 1e-5, torque)
-    r = fit_trace(trace, FREE, start=START, torque=torque, segments=2, model="quasistatic").check()
+    r = fit_trace(trace, FREE, start=START, torque=torque, segments=2, model=QuasiStaticModel()).check()
     for name, value in TRUE.items():
         assert abs(r.estimates[name] - value) < 3 * r.std_errors[name], name
     model = r.options["model"]
@@ -127,16 +127,17 @@ def test_multiple_shooting_with_a_known_torque_on_the_quasistatic_model(thesis):
 
 
 def test_quasistatic_objective_jacobian_matches_finite_differences(release, thesis):
-    space, value_info, _ = _trajectory_objective(
-        tuple(ParameterSpace.from_names(FREE + ["alpha0"]).groups), 1, tr.QUASISTATIC_FIT_SETTINGS, "quasistatic")
-    data = _Pair(tr.TrajectoryData(jnp.asarray(release.time_s), jnp.asarray(release.angle_rad),
-                                   jnp.ones(len(release.time_s)), jnp.asarray(2.0)), thesis)
+    objective = TrajectoryObjective(
+        ParameterSpace.from_names(FREE + ["alpha0"]), thesis,
+        TrajectoryData(jnp.asarray(release.time_s), jnp.asarray(release.angle_rad), jnp.ones(len(release.time_s)),
+                       jnp.asarray(2.0)), QuasiStaticModel(), tr.QUASISTATIC_FIT_SETTINGS)
     u = jnp.array([np.log(0.75), np.log(3.6), 0.0101])
-    _, _, _, _, J, ok = value_info(u, data)
+    lin = objective.linearise(u)
+    J, ok = lin.jacobian, lin.ok
     assert bool(ok)
     for i, h in enumerate([1e-3, 1e-3, 1e-4]):
         e = jnp.zeros(3).at[i].set(h)
-        fd = (value_info(u + e, data)[3] - value_info(u - e, data)[3]) / (2 * h)
+        fd = (objective.linearise(u + e).residuals - objective.linearise(u - e).residuals) / (2 * h)
         np.testing.assert_allclose(J[:, i], fd, atol=1e-3 * float(jnp.max(jnp.abs(J[:, i]))))
 
 
@@ -144,8 +145,8 @@ def test_bad_model_values_are_refused(release):
     with pytest.raises(FitError, match="model 'reduced'; expected one of auto, full, quasistatic"):
         fit_trace(release, FREE, model="reduced")
     with pytest.raises(FitError, match="model 'full' applies to trajectory fits"):
-        fit_trace(release, FREE, objective="stochastic", model="full")
-    with pytest.raises(sw.SweepError, match="model 'reduced'; expected one of auto, full, quasistatic"):
+        fit_trace(release, FREE, objective="stochastic", model=FullModel())
+    with pytest.raises(sw.SweepError, match=r"model 'reduced'; expected Auto\(\), FullModel\(\) or QuasiStaticModel\(\)"):
         sw.sweep(GRID, model="reduced", **SWEEP)
 
 
@@ -154,7 +155,7 @@ def test_bad_model_values_are_refused(release):
 
 @pytest.fixture(scope="module")
 def sweeps():
-    return {m: sw.sweep(GRID, model=m, **SWEEP) for m in ("quasistatic", "full")}
+    return {m.name: sw.sweep(GRID, model=m, **SWEEP) for m in (QuasiStaticModel(), FullModel())}
 
 
 def test_quasistatic_sweep_metrics_match_the_full_sweep(sweeps):
@@ -178,41 +179,40 @@ def test_quasistatic_sweep_records_an_independent_check(sweeps, thesis):
     corners = [{"stiffness_scale": s, "damping_scale": d} for s, d in [(0.5, 1.0), (1.0, 4.0), (0.5, 4.0), (1.0, 1.0)]]
     assert [{k: p[k] for k in GRID} for p in check["points"]] == corners
     assert check["max_abs_diff_rad"] == max(p["max_abs_diff_rad"] for p in check["points"])
-    assert check["max_abs_diff_rad"] == sweeps["quasistatic"].attrs["model_check_max_abs_diff_rad"] < sw.CHECK_TOLERANCE
+    assert check["max_abs_diff_rad"] == sweeps["quasistatic"].attrs["model_check_max_abs_diff_rad"] < Auto().tolerance
     # the first point, simulated here by both models one at a time (vmapped and single adaptive
     # solves differ at the full solver's ~1e-9 rad error)
     p = thesis.scaled(0.5, 1.0)
     ts = sample_times(5.0, 100.0)
     u = thesis_perturbation(jax.random.PRNGKey(7), 5.0)
-    full = solve(p, dyn.initial_state(0.01, p), ts, u)
-    reduced = qs.solve(p, 0.01, ts, u)
+    full = solve(FullModel(), p, FullModel().initial_state(0.01, p), ts, u)
+    reduced = solve(QuasiStaticModel(), p, QuasiStaticModel().initial_state(0.01, p), ts, u)
     assert check["points"][0]["max_abs_diff_rad"] == pytest.approx(float(jnp.max(jnp.abs(full.alpha - reduced.alpha))),
                                                                    abs=2e-9)
 
 
 def test_auto_threshold_and_fallback(sweeps, monkeypatch):
     assert sw.sweep(GRID, **SWEEP).attrs["model"] == "full"                       # 4 points < 256
-    monkeypatch.setattr(sw, "QUASISTATIC_MIN_POINTS", 4)
-    auto = sw.sweep(GRID, **SWEEP)
+    auto = sw.sweep(GRID, model=Auto(min_points=4), **SWEEP)
     assert auto.attrs["model"] == "quasistatic"
     np.testing.assert_array_equal(auto.rms_sway_rad, sweeps["quasistatic"].rms_sway_rad)
-    monkeypatch.setattr(sw, "CHECK_TOLERANCE", 1e-12)                             # a check that must fail
-    fallback = sw.sweep(GRID, **SWEEP)
+    fallback = sw.sweep(GRID, model=Auto(min_points=4, tolerance=1e-12), **SWEEP)      # a check that must fail
     check = sw.metadata(fallback)["model_check"]
     assert fallback.attrs["model"] == "full" and "falling back to the full model" in check["reason"]
     assert check["max_abs_diff_rad"] > 1e-12
     np.testing.assert_array_equal(fallback.rms_sway_rad, sweeps["full"].rms_sway_rad)
+    monkeypatch.setattr(sw.run, "QUASISTATIC_CHECK", Auto(tolerance=1e-12))
     with pytest.warns(sw.ModelCheckWarning, match="quasi-static model requested, kept"):
-        kept = sw.sweep(GRID, model="quasistatic", **SWEEP)
+        kept = sw.sweep(GRID, model=QuasiStaticModel(), **SWEEP)
     assert kept.attrs["model"] == "quasistatic"
 
 
 def test_resume_does_not_mix_models(sweeps, tmp_path):
     path = tmp_path / "grid.nc"
-    assert sw.sweep(GRID, model="quasistatic", chunk_size=2, path=path, max_chunks=1, **SWEEP) is None
+    assert sw.sweep(GRID, model=QuasiStaticModel(), chunk_size=2, path=path, max_chunks=1, **SWEEP) is None
     with pytest.raises(sw.SweepError, match="different sweep"):
-        sw.sweep(GRID, model="full", chunk_size=2, path=path, **SWEEP)
-    done = sw.sweep(GRID, model="quasistatic", chunk_size=2, path=path, **SWEEP)
+        sw.sweep(GRID, model=FullModel(), chunk_size=2, path=path, **SWEEP)
+    done = sw.sweep(GRID, model=QuasiStaticModel(), chunk_size=2, path=path, **SWEEP)
     np.testing.assert_array_equal(done.rms_sway_rad, sweeps["quasistatic"].rms_sway_rad)
     back = sw.load(path)
     assert back.attrs["model"] == "quasistatic" and sw.metadata(back)["model"] == "quasistatic"

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from stance_jax.model import params as P
+from stance_jax.model.names import split_name
 
 
 def test_thesis_values_match_table_4_4(thesis):
@@ -57,7 +58,7 @@ def test_save_load_round_trip(thesis, tmp_path):
 
 
 def _document(thesis):
-    return {"parameters": {n: {"value": v, "unit": P._SI_UNITS[P._split(n)[0]]}
+    return {"parameters": {n: {"value": v, "unit": P._SI_UNITS[split_name(n)[0]]}
                            for n, v in thesis.to_dict().items()}}
 
 

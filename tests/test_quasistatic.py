@@ -9,7 +9,9 @@ from stance_jax.model import geometry as geo
 from stance_jax import linear
 from stance_jax.model import quasistatic as qs
 from stance_jax.model.params import thesis_parameters
-from stance_jax.simulate import SolverSettings, sample_times, simulate
+from stance_jax.model import QuasiStaticModel
+from stance_jax.simulate import sample_times, simulate, solve
+from stance_jax.solver import solver_settings
 
 SWAY = -0.013727 + 6.51395j  # thesis parameters, full model (verified fact of the core)
 
@@ -21,11 +23,12 @@ def params():
 
 @pytest.fixture(scope="module")
 def solve_qs():
-    return jax.jit(lambda p, ts: qs.solve(p, 0.01, ts))
+    model = QuasiStaticModel()
+    return jax.jit(lambda p, ts: solve(model, p, model.initial_state(0.01, p), ts))
 
 
 def test_sway_eigenvalue_within_half_a_percent(params):
-    ev = np.linalg.eigvals(np.asarray(qs.jacobian(params)))
+    ev = np.linalg.eigvals(np.asarray(linear.state_space(params, model=QuasiStaticModel()).A))
     ev = ev[np.argmax(ev.imag)]
     assert abs(ev - SWAY) / abs(SWAY) < 5e-3
     # In fact it agrees with the full model's jacfwd linearisation to far better than that.
@@ -59,7 +62,7 @@ def test_impedance_matches_the_unit_transfer_function(params):
 
 
 def test_trajectory_over_100_s_matches_full_model(params, solve_qs):
-    full = simulate(params, 0.01, 100.0, settings=SolverSettings(method="rodas5", rtol=1e-7, atol=1e-10))
+    full = simulate(params, 0.01, 100.0, settings=solver_settings("rodas5", rtol=1e-7, atol=1e-10))
     reduced = solve_qs(params, sample_times(100.0, 100.0))
     assert bool(reduced.ok)
     assert float(jnp.max(jnp.abs(reduced.alpha - full.alpha))) < 1e-7          # rad; amplitude 1e-2
@@ -74,7 +77,7 @@ def test_softer_condition_and_gradient(params, solve_qs):
     # gradient with respect to a tissue stiffness agrees with a central finite difference.
     soft = params.scaled(0.5, 2.0)
     ts = sample_times(10.0, 100.0)
-    full = simulate(soft, 0.01, 10.0, settings=SolverSettings(method="rodas5", rtol=1e-8, atol=1e-11))
+    full = simulate(soft, 0.01, 10.0, settings=solver_settings("rodas5", rtol=1e-8, atol=1e-11))
     reduced = solve_qs(soft, ts)
     assert float(jnp.max(jnp.abs(reduced.alpha - full.alpha))) < 1e-7
 

@@ -7,7 +7,9 @@ import pytest
 
 from stance_jax.model.params import thesis_parameters
 from stance_jax.solver.rosenbrock import Rodas4, Rodas5
-from stance_jax.simulate import SolverSettings, simulate
+from stance_jax.model import FullModel
+from stance_jax.simulate import simulate
+from stance_jax.solver import ArrowSolve, SolverSettings, solver_settings
 
 
 def _forced_oscillator(t, y, args):
@@ -46,24 +48,25 @@ def test_stiff_linear_decay_is_l_stable():
 
 def test_thesis_sway_agrees_with_kvaerno5():
     p = thesis_parameters()
-    rodas = simulate(p, 0.01, 10.0, settings=SolverSettings(method="rodas5", rtol=1e-8, atol=1e-11))
-    kvaerno = simulate(p, 0.01, 10.0, settings=SolverSettings(method="kvaerno5", rtol=1e-8, atol=1e-11))
+    rodas = simulate(p, 0.01, 10.0, settings=solver_settings("rodas5", rtol=1e-8, atol=1e-11))
+    kvaerno = simulate(p, 0.01, 10.0, settings=solver_settings("kvaerno5", rtol=1e-8, atol=1e-11))
     assert float(jnp.max(jnp.abs(rodas.alpha - kvaerno.alpha))) < 1e-8
 
 
 def test_arrow_solver_matches_dense_solve_on_the_model():
     import jax
-    from stance_jax.model import full as dyn
-    from stance_jax.solver.rosenbrock import arrow_factor, arrow_pattern, arrow_solve
+    from stance_jax.solver.rosenbrock import arrow_pattern
 
     p = thesis_parameters()
-    z = dyn.initial_state(0.02, p).at[9].set(0.05).at[12].set(1e-3)
-    J = jax.jacfwd(lambda z: dyn.rhs(0.0, z, p, friction=True))(z)
+    z = FullModel().initial_state(0.02, p).at[9].set(0.05).at[12].set(1e-3)
+    J = jax.jacfwd(lambda z: FullModel(friction=True).rhs(0.0, z, p))(z)
     # The reduced dynamics have the arrow structure the solver relies on ...
     assert float(jnp.max(jnp.abs(jnp.where(arrow_pattern(18), 0.0, J)))) == 0.0
     b = jnp.linspace(-1.0, 2.0, 18)
     for c in (10.0, 1e3, 1e5):
-        k = arrow_solve(arrow_factor(J, c), b)
+        factor, result = ArrowSolve().factor(J, c)
+        assert result == dfx.RESULTS.successful
+        k = ArrowSolve().solve(factor, b)
         np.testing.assert_allclose(np.asarray(k), np.asarray(jnp.linalg.solve(c * jnp.eye(18) - J, b)), rtol=1e-9,
                                    atol=1e-12 * float(jnp.abs(k).max()))
 
@@ -74,9 +77,9 @@ def test_arrow_solver_refuses_other_structures():
     B = A.at[0, 1].set(0.5)  # q1' depends on q2: not q' = v
     term = dfx.ODETerm(lambda t, y, a: a @ y)
     y0 = jnp.array([1.0, 0.0, 0.0, 0.0])
-    good = dfx.diffeqsolve(term, Rodas5(linear_solver="arrow"), 0.0, 1.0, 0.01, y0, args=A, throw=False,
+    good = dfx.diffeqsolve(term, Rodas5(linear_solve=ArrowSolve()), 0.0, 1.0, 0.01, y0, args=A, throw=False,
                            stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10))
-    bad = dfx.diffeqsolve(term, Rodas5(linear_solver="arrow"), 0.0, 1.0, 0.01, y0, args=B, throw=False,
+    bad = dfx.diffeqsolve(term, Rodas5(linear_solve=ArrowSolve()), 0.0, 1.0, 0.01, y0, args=B, throw=False,
                           stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10))
     assert good.result == dfx.RESULTS.successful
     assert bad.result != dfx.RESULTS.successful
@@ -90,20 +93,19 @@ def test_default_solver_gradients_match_finite_differences():
     # same discrete solution, so they agree to round-off; central differences of a tighter solve
     # check them against the true derivative of a release loss w.r.t. the stiffness/damping scales.
     import jax
-    from stance_jax.model import full as dyn
     from stance_jax.simulate import sample_times, solve
 
     p = thesis_parameters()
     ts = sample_times(2.0, 50.0)
-    assert SolverSettings().method == "rodas5"
+    assert SolverSettings().name == "rodas5"
 
     def loss(scales, settings=SolverSettings()):
         q = p.scaled(scales[0], scales[1])
-        return jnp.sum(solve(q, dyn.initial_state(0.01, q), ts, settings=settings).alpha ** 2)
+        return jnp.sum(solve(FullModel(), q, FullModel().initial_state(0.01, q), ts, settings=settings).alpha ** 2)
 
     x = jnp.array([0.9, 1.2])
     reverse = np.asarray(jax.jit(jax.grad(loss))(x))
-    forward = np.asarray(jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(adjoint="forward"))))(x))
+    forward = np.asarray(jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(adjoint=dfx.ForwardMode()))))(x))
     tight = jax.jit(lambda s: loss(s, SolverSettings(rtol=1e-10, atol=1e-13)))
     h = 1e-5  # truncation ~1e-9 relative; the rtol 1e-10 solve keeps step-choice noise below it
     fd = np.array([(float(tight(x + h * e)) - float(tight(x - h * e))) / (2 * h) for e in np.eye(2)])
@@ -117,19 +119,18 @@ def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
     # round-off differs from the forward pass, and over 20 s of this stiff solve the gradient came
     # out 4-84 % wrong; SolverSettings keeps a checkpoint per step (see its adjoint_method).
     import jax
-    from stance_jax.model import full as dyn
     from stance_jax.simulate import sample_times, solve
 
     p = thesis_parameters()
     ts = sample_times(20.0, 50.0)
     truth = p.scaled(1.05, 0.9)
-    target = solve(truth, dyn.initial_state(0.01, truth), ts).alpha
+    target = solve(FullModel(), truth, FullModel().initial_state(0.01, truth), ts).alpha
 
     def loss(scales, settings):
         q = p.scaled(scales[0], scales[1])
-        return jnp.mean((solve(q, dyn.initial_state(0.01, q), ts, settings=settings).alpha - target) ** 2)
+        return jnp.mean((solve(FullModel(), q, FullModel().initial_state(0.01, q), ts, settings=settings).alpha - target) ** 2)
 
     x = jnp.array([1.0, 1.0])
-    reverse = jax.jit(jax.grad(lambda s: loss(s, SolverSettings(method, rtol=1e-6, atol=1e-9))))(x)
-    forward = jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(method, 1e-6, 1e-9, adjoint="forward"))))(x)
+    reverse = jax.jit(jax.grad(lambda s: loss(s, solver_settings(method, rtol=1e-6, atol=1e-9))))(x)
+    forward = jax.jit(jax.jacfwd(lambda s: loss(s, solver_settings(method, rtol=1e-6, atol=1e-9, adjoint=dfx.ForwardMode()))))(x)
     np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-7)

@@ -6,9 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from stance_jax.model import geometry, sensitivity as S
+from stance_jax import sensitivity as S
 from stance_jax.cli import main
-from stance_jax.model.params import UNITS
+from stance_jax.model import geometry
+from stance_jax.model.names import UNITS
 
 DURATION = 4.0
 """Seconds of the simulated experiments in these tests (compile time dominates; keep short)."""

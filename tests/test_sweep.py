@@ -15,7 +15,7 @@ from stance_jax.model import params as P
 from stance_jax import sweep as sw
 from stance_jax.cli import main
 from stance_jax.model.conditions import CONDITIONS
-
+from stance_jax.model.perturbation import NoisePerturbation
 
 
 def _assert_same(a: xr.Dataset, b: xr.Dataset, rtol=1e-10, atol=1e-12):
@@ -113,8 +113,8 @@ def test_chunks_are_checkpointed_and_a_rerun_resumes(tmp_path, monkeypatch):
     with pytest.raises(sw.SweepError, match="different sweep"):
         sw.sweep(axes, **(CHAPTER7 | {"seed": 8}), path=path)
     calls = []
-    original = sw._run_chunk
-    monkeypatch.setattr(sw, "_run_chunk", lambda plan, base, start, *a: calls.append(start) or original(plan, base, start, *a))
+    original = sw.run._run_chunk
+    monkeypatch.setattr(sw.run, "_run_chunk", lambda plan, base, start, *a: calls.append(start) or original(plan, base, start, *a))
     ds = sw.sweep(axes, **CHAPTER7, path=path)
     assert calls == [2]                                                      # only the missing chunk ran
     _assert_same(ds, stiffness_sweep(), rtol=0, atol=0)
@@ -158,9 +158,21 @@ def test_save_and_load_round_trip(tmp_path, suffix):
     ({"r_GH": [0.05837], "alpha_GH": [0.96, 0.2]}, P.ParameterError, "unit GH .* no real positive length"),
 ])
 def test_bad_input_is_refused_before_compiling(monkeypatch, axes, error, message):
-    monkeypatch.setattr(sw, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep"))
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep"))
     with pytest.raises(error, match=message):
         sw.sweep(axes, **CHAPTER7)
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"model": "reduced"}, r"model 'reduced'; expected Auto\(\), FullModel\(\) or QuasiStaticModel\(\)"),
+    ({"perturbation": "thesis"}, r"perturbation 'thesis'; expected None, ThesisPerturbation\(\) or NoisePerturbation"),
+    ({"settings": "rodas5"}, r"settings 'rodas5'; expected None or a stance_jax.solver.SolverSettings"),
+    ({"perturbation": NoisePerturbation(cutoff_hz=0.01)}, "below the frequency resolution"),
+])
+def test_options_that_are_not_values_of_the_right_type_are_refused_before_compiling(monkeypatch, options, message):
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep"))
+    with pytest.raises(sw.SweepError, match=message):
+        sw.sweep({"stiffness_scale": STIFFNESS_LEVELS}, **(CHAPTER7 | options))
 
 
 @pytest.mark.parametrize("text, message", [
@@ -184,7 +196,7 @@ def test_ranges_are_checked(text, message):
     ([], "nothing to sweep"),
 ])
 def test_cli_bad_input_exits_2_with_one_line(capsys, monkeypatch, argv, message):
-    monkeypatch.setattr(sw, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep"))
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep"))
     assert main(["sweep", *argv, "--json"]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""

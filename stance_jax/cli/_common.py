@@ -12,8 +12,15 @@ import sys
 import tempfile
 from contextlib import contextmanager
 
+from ..io.files import json_ready
+from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.conditions import CONDITIONS, condition
-from ..model.params import ParameterError, load, thesis_parameters
+from ..model.names import ParameterError
+from ..model.params import load, thesis_parameters
+
+
+MODELS = {"auto": Auto(), "full": FullModel(), "quasistatic": QuasiStaticModel()}
+"""The command line's ``--model`` names and the model values they stand for."""
 
 
 class CommandError(Exception):
@@ -107,7 +114,8 @@ def progress(message: str) -> None:
 
 
 def emit(result: dict, args, summary: str) -> None:
-    print(json.dumps(result) if args.json else summary)
+    """Print ``result`` as one JSON object (non-finite numbers as ``null``) with ``--json``, else ``summary``."""
+    print(json.dumps(json_ready(result, "null")) if args.json else summary)
 
 
 @contextmanager

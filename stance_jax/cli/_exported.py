@@ -19,6 +19,8 @@ import pathlib
 import jax
 import jax.numpy as jnp
 
+from ..io.files import write_atomic
+
 PACKAGE = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -57,7 +59,5 @@ def call(directory: str | os.PathLike, name: str, fn, args: tuple, **static) -> 
     except (ValueError, ImportError, NotImplementedError):
         return jax.jit(flat)(*leaves)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.name + f".{os.getpid()}.partial")
-    partial.write_bytes(data)
-    partial.replace(path)
+    write_atomic(path, lambda tmp: tmp.write_bytes(data), overwrite=True)
     return exported.call(*leaves)

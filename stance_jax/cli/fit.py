@@ -4,7 +4,8 @@ import argparse
 import sys
 
 from ..io import FORMATS, TraceError, read_trace
-from ._common import CommandError, add_model_arguments, add_output_arguments, emit, model_parameters, \
+from ..io.files import json_ready
+from ._common import MODELS, CommandError, add_model_arguments, add_output_arguments, emit, model_parameters, \
     output_folder, positive_float
 
 FILES = ("fit.json", "fit.png")
@@ -69,7 +70,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--initial", choices=["estimated", "first-sample", "free"], default="estimated",
                         help="trajectory fits: release from rest in tendon balance at a fitted alpha0 "
                              "(estimated, default), at the first sample, or with alpha0 and alpha_dot0 free")
-    parser.add_argument("--model", choices=["auto", "full", "quasistatic"], default="auto",
+    parser.add_argument("--model", choices=list(MODELS), default="auto",
                         help="trajectory fits: the quasi-static tendon model, checked against the full model at "
                              "its estimate and refitted with the full model when they differ by more than 0.1 "
                              "residual SD (auto, default), or one model only; see docs/fitting.md")
@@ -95,9 +96,7 @@ def _progress():
 
 def _public(result) -> dict:
     """The JSON object printed: the report without the sampled curves (they are in fit.json)."""
-    from fit.result import _finite
-
-    return _finite({k: v for k, v in result.to_dict().items() if k != "curves"})
+    return json_ready({k: v for k, v in result.to_dict().items() if k != "curves"}, nonfinite="string")
 
 
 def run(args) -> int:
@@ -118,7 +117,7 @@ def run(args) -> int:
         bar, update = _progress()
         try:
             result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
-                               restarts=args.restarts, bounds=dict(args.bounds), model=args.model, progress=update,
+                               restarts=args.restarts, bounds=dict(args.bounds), model=MODELS[args.model], progress=update,
                                **({"initial": args.initial} if args.objective == "trajectory" else {}))
         except FitError as error:
             raise CommandError(str(error)) from None

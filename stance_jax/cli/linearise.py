@@ -1,15 +1,15 @@
 """``stance linearise``: jacfwd linearisation, modes, stability, reduction and margins (5.6-5.7)."""
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import linear as lin
-from ..model.full import N_STATES
-from ..model.params import ParameterError, load, thesis_parameters
+from ..io.files import json_ready
 from ..model.conditions import condition
+from ..model.full import N_STATES
+from ..model.names import ParameterError
+from ..model.params import load, thesis_parameters
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, finite_float,
                       model_parameters, output_folder, progress)
 
@@ -63,17 +63,10 @@ def _plain(ss):
             lin.root_condition(den, lin.sway_mode(ss)), jnp.max(conditions))
 
 
-def _number(x):
-    """A JSON number, or None for inf/nan (JSON has neither)."""
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
 def _margins_dict(m) -> dict:
-    return {"gain_margin": _number(m.gain_margin), "gain_margin_db": _number(m.gain_margin_db),
-            "phase_margin_deg": _number(m.phase_margin_deg),
-            "phase_crossover_rad_s": _number(m.phase_crossover),
-            "gain_crossover_rad_s": _number(m.gain_crossover)}
+    return {"gain_margin": float(m.gain_margin), "gain_margin_db": float(m.gain_margin_db),
+            "phase_margin_deg": float(m.phase_margin_deg), "phase_crossover_rad_s": float(m.phase_crossover),
+            "gain_crossover_rad_s": float(m.gain_crossover)}
 
 
 def _base_parameters(args):
@@ -122,7 +115,7 @@ def run(args) -> int:
             "damping_ratio": float(-sway.real / abs(sway)),
             "static_stiffness_Nm_per_rad": float(k_static),
             "stable": stable, "max_real_part": float(max_re),
-            "critical_stiffness_scale": _number(s_crit),
+            "critical_stiffness_scale": float(s_crit),
             "critical_stiffness_scale_relative_to": "the parameter file's stiffness, at this damping",
             "plain_margins": _margins_dict(plain),
             "full_tf": {"num": np.asarray(full_num).tolist(), "den": np.asarray(full_den).tolist(),
@@ -153,6 +146,7 @@ def run(args) -> int:
         if staging is not None:
             _figures(staging, ss, reduced, poles, modes, sway, args.order)
     result["files"] = [str(args.out / f) for f in FILES] if args.out else []
+    result = json_ready(result, "null")  # JSON has no inf or nan: an absent margin or scale is null
     gm, pm, sc = result["gain_margin_db"], result["phase_margin_deg"], result["critical_stiffness_scale"]
     summary = (f"sway mode {sway.real:.5f} {sway.imag:+.5f}i rad/s ({result['natural_frequency_hz']:.4f} Hz, "
                f"damping ratio {result['damping_ratio']:.5f}); {'stable' if stable else 'UNSTABLE'}; "
@@ -165,7 +159,7 @@ def run(args) -> int:
 
 
 def _figures(folder, ss, reduced, poles, modes, sway, order) -> None:
-    from ..plots_linear import bode_figure, nyquist_figure, pole_map_figure
+    from ..plots import bode_figure, nyquist_figure, pole_map_figure  # matplotlib only when figures are written
 
     responses = {"full (18 states)": lin.frequency_response(ss, OMEGA)}
     nyquist = {}

@@ -1,10 +1,11 @@
 """``stance sensitivity``: elasticities of sway and stability metrics w.r.t. every parameter."""
 
-import json
 import math
 import pathlib
 
-from ..model.params import ParameterError, validate
+from ..io.files import read_json
+from ..model.names import ParameterError
+from ..model.params import validate
 from ..sensitivity import (METRICS, REPORT_FILES, SensitivityError, make_experiment, save_report,
                            sensitivities)
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, model_parameters,
@@ -29,11 +30,9 @@ def add_arguments(parser) -> None:
 def fit_estimates(path: pathlib.Path) -> dict:
     """The saved fit report at ``path``: a JSON object with ``estimates`` {name: value}."""
     try:
-        report = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CommandError(f"--from-fit: {path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise CommandError(f"--from-fit: {path}: not valid JSON ({error})") from None
+        report = read_json(path, "fit report")
+    except ValueError as error:
+        raise CommandError(f"--from-fit: {error}") from None
     estimates = report.get("estimates") if isinstance(report, dict) else None
     if not isinstance(estimates, dict) or not estimates:
         raise CommandError(f"--from-fit: {path}: expected an object with a non-empty 'estimates' {{name: value}}")

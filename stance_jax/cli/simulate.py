@@ -4,10 +4,10 @@ import diffrax as dfx
 import jax
 import numpy as np
 
-from ..model import full as dyn
-from ..model.full import STATE_NAMES
-from ..model.params import UNITS
-from ..simulate import Solution, SolverError, SolverSettings, sample_times, solve
+from ..model import FullModel
+from ..model.names import STATE_NAMES, UNITS
+from ..simulate import Solution, SolverError, sample_times, solve
+from ..solver import DEFAULT, SolverSettings
 from . import _exported
 from ._common import (CommandError, add_model_arguments, add_output_arguments, cache_directory, emit,
                       finite_float, model_parameters, output_folder, positive_float, progress)
@@ -24,8 +24,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sample-rate", type=positive_float, default=100.0, metavar="HZ",
                         help="output samples per second (default 100)")
     parser.add_argument("--friction", action="store_true", help="include ankle friction (5.1)-(5.3)")
-    parser.add_argument("--rtol", type=positive_float, default=SolverSettings.rtol, help="solver rtol")
-    parser.add_argument("--max-steps", type=int, default=SolverSettings.max_steps, metavar="N",
+    parser.add_argument("--rtol", type=positive_float, default=DEFAULT.rtol, help="solver rtol")
+    parser.add_argument("--max-steps", type=int, default=DEFAULT.max_steps, metavar="N",
                         help="solver step limit; reaching it is an error (default %(default)s)")
     add_output_arguments(parser)
 
@@ -45,9 +45,9 @@ def _write_trajectory(solution, path) -> None:
 ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "num_steps")
 
 
-def _solve_arrays(params, z0, ts, *, friction: bool, settings: SolverSettings) -> dict:
+def _solve_arrays(params, z0, ts, *, model: FullModel, settings: SolverSettings) -> dict:
     """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict)."""
-    solution = solve(params, z0, ts, friction=friction, settings=settings)
+    solution = solve(model, params, z0, ts, settings=settings)
     return {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
         "result": jax.tree_util.tree_leaves(solution.result)[0]}
 
@@ -55,9 +55,9 @@ def _solve_arrays(params, z0, ts, *, friction: bool, settings: SolverSettings) -
 def _simulate(params, args, settings: SolverSettings) -> Solution:
     """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing)."""
     ts = sample_times(args.duration, args.sample_rate)
-    z0 = dyn.initial_state(args.alpha0, params)
-    out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, z0, ts),
-                         friction=args.friction, settings=settings)
+    model = FullModel(friction=args.friction)
+    out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, model.initial_state(args.alpha0, params), ts),
+                         model=model, settings=settings)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
     return Solution(t=ts, result=result, settings=settings, **out).check()
 
@@ -67,7 +67,7 @@ def run(args) -> int:
     settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
     with output_folder(args, FILES) as staging:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
-                 f"({args.condition}, {settings.method}, rtol {settings.rtol:g}) ...")
+                 f"({args.condition}, {settings.name}, rtol {settings.rtol:g}) ...")
         try:
             solution = _simulate(params, args, settings)
         except SolverError as error:

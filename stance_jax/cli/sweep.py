@@ -6,13 +6,14 @@ import warnings
 
 import numpy as np
 
-from ..model.conditions import CONDITIONS
-from ..model.params import PARAMETER_NAMES, ParameterError, load, thesis_parameters
-from ..sweep import (MODELS, PERTURBATIONS, QUASISTATIC_MIN_POINTS, ModelCheckWarning, SweepError, linspace_axis,
-                     metadata, points, sweep, validate_axes)
-from ._common import CommandError, emit, finite_float, positive_float, progress
+from ..model import CONDITIONS, PARAMETER_NAMES, ParameterError, load, thesis_parameters
+from ..model.perturbation import NoisePerturbation, ThesisPerturbation
+from ..sweep import ModelCheckWarning, SweepError, linspace_axis, metadata, points, sweep, validate_axes
+from ._common import MODELS, CommandError, emit, finite_float, positive_float, progress
 
 JSON_METRICS = ("rms_sway_rad", "peak_internal_torque_Nm", "stable", "decay_rate_per_s")
+PERTURBATIONS = {"none": None, "thesis": ThesisPerturbation(), "noise": NoisePerturbation()}
+"""The command line's perturbation names and the values they stand for."""
 
 
 def add_arguments(parser) -> None:
@@ -28,12 +29,12 @@ def add_arguments(parser) -> None:
                         help="simulated time per point in seconds (default 20)")
     parser.add_argument("--alpha0", type=finite_float, default=0.01, metavar="RAD",
                         help="initial sway angle in radians (default 0.01)")
-    parser.add_argument("--perturbation", choices=PERTURBATIONS, default="none",
+    parser.add_argument("--perturbation", choices=tuple(PERTURBATIONS), default="none",
                         help="torque input: none, thesis (chapter 7 v(t)) or noise (band-limited Gaussian)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="PRNG seed of the perturbation")
-    parser.add_argument("--model", choices=MODELS, default="auto",
+    parser.add_argument("--model", choices=tuple(MODELS), default="auto",
                         help=f"model of the simulated metrics: the quasi-static tendon model from "
-                             f"{QUASISTATIC_MIN_POINTS} points on, checked against the full model at 4 points "
+                             f"{MODELS['auto'].min_points} points on, checked against the full model at 4 points "
                              f"(auto, default), or one model; see docs/sweeps.md")
     parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
                         help="base parameter file (JSON, default: the thesis set)")
@@ -66,9 +67,6 @@ def _axes(args) -> dict:
             axes[name] = linspace_axis(span, f"--param {name}")
     except SweepError as error:
         raise CommandError(str(error)) from None
-    unknown = [c for c in args.condition if c not in CONDITIONS]
-    if unknown:
-        raise CommandError(f"--condition: unknown condition(s) {unknown}; expected names from: {', '.join(CONDITIONS)}")
     if not axes:
         raise CommandError("nothing to sweep: give --condition, --stiffness-scale, --damping-scale or --param")
     return axes
@@ -97,7 +95,8 @@ def run(args) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ModelCheckWarning)     # its reason is printed below
             dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0,
-                            perturbation=args.perturbation, seed=args.seed, model=args.model,
+                            perturbation=PERTURBATIONS[args.perturbation], seed=args.seed,
+                            model=MODELS[args.model],
                             chunk_size=args.chunk_size, path=args.out, overwrite=args.overwrite,
                             progress=sys.stderr.isatty())
     except (SweepError, ParameterError, FileExistsError) as error:

@@ -55,7 +55,7 @@ def read_json(path: str | os.PathLike, what: str, error: type[Exception] = Value
     except IsADirectoryError:
         raise error(f"{path}: is a folder, expected a {what} (JSON file)") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise error(f"{path}: not a valid {what} (not JSON: {exc})") from None
+        raise error(f"{path}: not valid JSON, expected a {what} ({exc})") from None
 
 
 def json_ready(value, nonfinite: str = "null"):

@@ -20,7 +20,7 @@ class Where:
     rows: np.ndarray
     row_word: str = "line"
 
-    def at(self, i: int) -> str:
+    def at(self, i: int | np.integer) -> str:
         return f"{self.row_word} {int(self.rows[i])}"
 
 

@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from . import full as dyn
 from . import geometry as geo
 from .inputs import ConstantTorque
+from .full import FullModel
 from .params import ANGLE_SIGN, Params
 
 
@@ -18,8 +18,7 @@ def static_residual(p: Float[Array, "9"], args) -> Float[Array, "9"]:
     """Accelerations at configuration ``p = (alpha, x_l, x_r)`` at rest under a constant torque."""
     params, torque = args
     z = jnp.concatenate([p, jnp.zeros(9)])
-    alpha_ddot, x_ddot = dyn.accelerations(0.0, z, params, ConstantTorque(torque))
-    return jnp.concatenate([alpha_ddot[None], x_ddot.ravel()])
+    return FullModel().rhs(0.0, z, params, ConstantTorque(torque))[9:]
 
 
 def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0, *,
@@ -33,7 +32,7 @@ def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0, *
     of ``vmap``-ed programs (under ``vmap`` they run for every point, and callbacks inside
     batched loops have been seen to deadlock JAX's CPU runtime).
     """
-    p0 = dyn.initial_state(alpha_guess, params)[:9]
+    p0 = FullModel().initial_state(alpha_guess, params)[:9]
     sol = optx.least_squares(static_residual, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14), p0,
                              args=(params, jnp.asarray(torque, dtype=jnp.float64)), max_steps=200,
                              throw=throw)

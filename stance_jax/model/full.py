@@ -13,21 +13,22 @@ The equations are Lagrange's with generalised coordinates ``p = (alpha, x_l, x_r
 (I-bar and g-bar of (3.8)), which reproduce (3.5)-(3.6) for each unit and M1, C1, G1 of
 Appendix A for alpha, including the Coriolis term of the angle-dependent inertia
 ``M11(alpha) = 2 I + 2 sum_i (m_b,i + m_c,i) (dy_i/dalpha)^2``.  Ankle friction (5.1)-(5.3)
-and an external torque u(t) about the left ankle enter the alpha equation.
+and an external torque u(t) enter the alpha equation (:func:`~stance_jax.model.base.sway_acceleration`).
 """
 
+from typing import ClassVar
+
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import geometry as geo
-from .inputs import ZeroTorque
+from .base import AbstractAnkleModel, friction_torque
+from ..solver.settings import DEFAULT
 from .params import Params
 
 N_STATES = 18
-STATE_NAMES = (
-    ("alpha",) + tuple(f"x_{leg}_{u}" for leg in "lr" for u in ("AB", "CD", "EF", "GH"))
-)
-STATE_NAMES = STATE_NAMES + tuple(f"{name}_dot" for name in STATE_NAMES)
 
 
 def split_state(z: Float[Array, "18"]):
@@ -58,57 +59,54 @@ def tissue_forces(z: Float[Array, "18"], params: Params) -> Float[Array, "2 4"]:
     return (k[:, 1] + k[:, 2]) * y - k[:, 1] * x + (c[:, 1] + c[:, 2]) * y_dot - c[:, 1] * x_dot
 
 
-def friction_torque(z: Float[Array, "18"], params: Params) -> Float[Array, ""]:
-    """Friction torque opposing the sway on each shank, tau_f = k_f l cos(alpha) alpha' (5.1)-(5.2)."""
-    alpha, _, alpha_dot, _ = split_state(z)
-    return params.friction.k_f * params.friction.lever * jnp.cos(alpha) * alpha_dot
+def tendon_balance(alpha, params: Params) -> Float[Array, "2 4"]:
+    """Static tendon balance x = k_b / (k_a + k_b) y at angle alpha, both legs (section 5.3.1)."""
+    k = params.tissue.stiffness
+    y = geo.elongations(alpha, params.geometry)
+    return jnp.broadcast_to(k[:, 1] / (k[:, 0] + k[:, 1]) * y, (2, 4))
 
 
-def accelerations(t, z: Float[Array, "18"], params: Params, torque=ZeroTorque(), friction: bool = False):
-    """``(alpha'', x'' (2, 4))`` of the free dynamics (3.15) with input u(t) and friction (5.3)."""
-    alpha, x, alpha_dot, x_dot = split_state(z)
-    g, tissue = params.geometry, params.tissue
-    arm = geo.moment_arms(alpha, g)
-    slope = geo.moment_arm_slopes(alpha, g)
-    y = geo.elongations(alpha, g)
-    mu = _mu(params)
-    inertia = 2 * params.body.inertia + 2 * jnp.sum(mu * arm**2)
-    coriolis = 2 * jnp.sum(mu * arm * slope) * alpha_dot**2
-    generalised_force = (
-        torque(t)
-        + 2 * params.body.gravity_coefficient * jnp.sin(alpha)
-        - jnp.sum(arm * tissue_forces(z, params))
-    )
-    if friction:
-        generalised_force = generalised_force - 2 * friction_torque(z, params)
-    alpha_ddot = (generalised_force - coriolis) / inertia
-    k, c, m = tissue.stiffness, tissue.damping, tissue.mass
-    x_ddot = (
-        -(c[:, 0] + c[:, 1]) * x_dot - (k[:, 0] + k[:, 1]) * x
-        + c[:, 1] * arm * alpha_dot + k[:, 1] * y
-    ) / m[:, 0]
-    return alpha_ddot, x_ddot
+class FullModel(AbstractAnkleModel):
+    """The reduced free dynamics (3.15): 18 states ``[alpha, x_l, x_r, d/dt of the same]``."""
 
+    friction: bool = eqx.field(static=True, default=False)
+    name: ClassVar[str] = "full"
+    n_states: ClassVar[int] = N_STATES
+    initial_step: ClassVar[float] = 1e-4
 
-def rhs(t, z: Float[Array, "18"], params: Params, torque=ZeroTorque(), friction: bool = False) -> Float[Array, "18"]:
-    """dz/dt of the 18 first-order states (the right-hand side the solvers integrate)."""
-    _, _, alpha_dot, x_dot = split_state(z)
-    alpha_ddot, x_ddot = accelerations(t, z, params, torque, friction)
-    return join_state(alpha_dot, x_dot, alpha_ddot, x_ddot)
+    def sway(self, z):
+        return z[0], z[9]
 
+    def state_from_sway(self, alpha, alpha_dot, params: Params) -> Float[Array, "18"]:
+        """Tendon balance at ``alpha``; tendon velocities follow the balance at ``alpha_dot``."""
+        x, x_dot = jax.jvp(lambda a: tendon_balance(a, params), (alpha,), (alpha_dot,))
+        return join_state(alpha, x, alpha_dot, x_dot)
 
-def unit_torques(t, z: Float[Array, "18"], params: Params, torque=ZeroTorque(), friction: bool = False) -> Float[Array, "2 4"]:
-    """Torque each unit applies to its shank about the ankle (N m, positive towards +alpha).
+    def full_state(self, z, params: Params) -> Float[Array, "18"]:
+        return z
 
-    The constraint force on a unit's length coordinate is its tissue force plus the inertia
-    of the muscle and ligament masses, ``(F' lambda)_y = N + (m_b + m_c) y''``; its torque on
-    the shank is ``(F' lambda)_alpha = -(dy/dalpha) (F' lambda)_y``.
-    """
-    alpha, _, alpha_dot, _ = split_state(z)
-    alpha_ddot, _ = accelerations(t, z, params, torque, friction)
-    arm = geo.moment_arms(alpha, params.geometry)
-    y_ddot = geo.moment_arm_slopes(alpha, params.geometry) * alpha_dot**2 + arm * alpha_ddot
-    return -arm * (tissue_forces(z, params) + _mu(params) * y_ddot)
+    def unit_forces(self, z, params: Params) -> Float[Array, "2 4"]:
+        return tissue_forces(z, params)
+
+    def moving_mass(self, params: Params) -> Float[Array, "4"]:
+        return _mu(params)
+
+    def state_rate(self, z, params: Params, alpha_ddot) -> Float[Array, "18"]:
+        """Tendon equations (3.5): ``m_a x'' = -(c_a + c_b) x' - (k_a + k_b) x + c_b y' + k_b y``."""
+        alpha, x, alpha_dot, x_dot = split_state(z)
+        k, c, m = params.tissue.stiffness, params.tissue.damping, params.tissue.mass
+        arm = geo.moment_arms(alpha, params.geometry)
+        y = geo.elongations(alpha, params.geometry)
+        x_ddot = (
+            -(c[:, 0] + c[:, 1]) * x_dot - (k[:, 0] + k[:, 1]) * x
+            + c[:, 1] * arm * alpha_dot + k[:, 1] * y
+        ) / m[:, 0]
+        return join_state(alpha_dot, x_dot, alpha_ddot, x_ddot)
+
+    @property
+    def default_settings(self):
+        """Rodas5 with the arrow-structured linear solve (``docs/model.md``)."""
+        return DEFAULT
 
 
 def gravity_torque(z: Float[Array, "18"], params: Params) -> Float[Array, ""]:
@@ -137,18 +135,5 @@ def dissipation(z: Float[Array, "18"], params: Params, friction: bool = False) -
     y_dot = geo.moment_arms(alpha, params.geometry) * alpha_dot
     power = jnp.sum(c[:, 0] * x_dot**2 + c[:, 1] * (y_dot - x_dot) ** 2 + c[:, 2] * y_dot**2)
     if friction:
-        power = power + 2 * friction_torque(z, params) * alpha_dot
+        power = power + 2 * friction_torque(alpha, alpha_dot, params) * alpha_dot
     return power
-
-
-def tendon_balance(alpha, params: Params) -> Float[Array, "2 4"]:
-    """Static tendon balance x = k_b / (k_a + k_b) y at angle alpha, both legs (section 5.3.1)."""
-    k = params.tissue.stiffness
-    y = geo.elongations(alpha, params.geometry)
-    return jnp.broadcast_to(k[:, 1] / (k[:, 0] + k[:, 1]) * y, (2, 4))
-
-
-def initial_state(alpha0, params: Params) -> Float[Array, "18"]:
-    """The thesis initial condition: alpha(0), static tendon balance, all velocities zero."""
-    alpha0 = jnp.asarray(alpha0, dtype=jnp.float64)
-    return join_state(alpha0, tendon_balance(alpha0, params), 0.0, jnp.zeros((2, 4)))

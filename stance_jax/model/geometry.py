@@ -3,11 +3,12 @@
 For unit i the length is ``ybar_i(alpha)^2 = d_i^2 + r_i^2 - 2 d_i r_i cos(alpha + s_i alpha_i)``
 with ``s = (-1, +1, +1, +1)``: AB uses cos(alpha - alpha_1), the others cos(alpha + alpha_i).
 The elongation is ``y_i = ybar_i(alpha) - y0_i`` with the natural length ``y0_i`` taken at the
-unit's rest angle (zero in the thesis).
+unit's rest angle (zero in the thesis).  ``alpha`` broadcasts against the four units: a scalar
+gives (4,), an array of shape (n, 1) gives (n, 4), four angles give one value per unit.
 """
 
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from .params import ANGLE_SIGN, Geometry
 
@@ -16,7 +17,7 @@ def _phase(alpha, geometry: Geometry):
     return alpha + ANGLE_SIGN * geometry.alpha
 
 
-def unit_lengths(alpha: Float[Array, "*batch 1"] | float, geometry: Geometry) -> Float[Array, "*batch 4"]:
+def unit_lengths(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Array, "..."]:
     """Unit lengths ybar_i(alpha) of (3.1)-(3.2)."""
     d, r = geometry.d, geometry.r
     return jnp.sqrt(d**2 + r**2 - 2 * d * r * jnp.cos(_phase(alpha, geometry)))
@@ -27,17 +28,17 @@ def natural_lengths(geometry: Geometry) -> Float[Array, "4"]:
     return unit_lengths(geometry.rest_angle, geometry)
 
 
-def elongations(alpha, geometry: Geometry) -> Float[Array, "*batch 4"]:
+def elongations(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Array, "..."]:
     """Unit elongations y_i = ybar_i(alpha) - y0_i."""
     return unit_lengths(alpha, geometry) - natural_lengths(geometry)
 
 
-def moment_arms(alpha, geometry: Geometry) -> Float[Array, "*batch 4"]:
+def moment_arms(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Array, "..."]:
     """dy_i/dalpha = d_i r_i sin(alpha + s_i alpha_i) / ybar_i (the t_i of Appendix A)."""
     return geometry.d * geometry.r * jnp.sin(_phase(alpha, geometry)) / unit_lengths(alpha, geometry)
 
 
-def moment_arm_slopes(alpha, geometry: Geometry) -> Float[Array, "*batch 4"]:
+def moment_arm_slopes(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Array, "..."]:
     """d^2 y_i/dalpha^2 = (d_i r_i cos(alpha + s_i alpha_i) - (dy_i/dalpha)^2) / ybar_i."""
     dr = geometry.d * geometry.r
     arm = moment_arms(alpha, geometry)

@@ -6,7 +6,7 @@ jitted, vmapped and differentiated like the parameters.
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 
 class ZeroTorque(eqx.Module):
@@ -19,7 +19,7 @@ class ZeroTorque(eqx.Module):
 class ConstantTorque(eqx.Module):
     """A constant torque ``value`` (N m)."""
 
-    value: Float[Array, ""]
+    value: Float[ArrayLike, ""]
 
     def __call__(self, t) -> Float[Array, ""]:
         return self.value + jnp.zeros_like(jnp.asarray(t, dtype=jnp.float64))

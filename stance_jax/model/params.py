@@ -20,25 +20,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-UNITS = ("AB", "CD", "EF", "GH")
-SUBUNITS = ("a", "b", "c")
-"""Sub-units of each unit: a tendon, b muscle, c ligament (Figure 3.5)."""
-TISSUE_NAMES = {"a": "tendon", "b": "muscle", "c": "ligament"}
+from ..io.files import read_json, write_text_atomic
+from .names import (BODY_NAMES, GEOMETRY_STEMS, PARAMETER_NAMES, SUBUNITS, TISSUE_STEMS, UNITS,
+                    ParameterError, split_name)
 
 ANGLE_SIGN = np.array([-1.0, 1.0, 1.0, 1.0])
 """Unit AB uses cos(alpha - alpha_1) (3.1); CD, EF and GH use cos(alpha + alpha_i) (3.2)."""
-
-BODY_NAMES = ("m", "h", "I_zz", "g", "foot_height")
-GEOMETRY_STEMS = ("d", "r", "alpha", "rest_angle")
-TISSUE_STEMS = tuple(f"{q}_{s}" for q in ("m", "k", "c") for s in SUBUNITS)
-FRICTION_NAMES = ("k_f", "friction_lever")
-PARAMETER_NAMES = (
-    BODY_NAMES
-    + tuple(f"{stem}_{u}" for stem in GEOMETRY_STEMS for u in UNITS)
-    + tuple(f"{stem}_{u}" for stem in TISSUE_STEMS for u in UNITS)
-    + FRICTION_NAMES
-)
-"""Every parameter, as the parameter file spells it."""
 
 _UNIT_FACTORS = {
     "kg": 1.0, "m": 1.0, "mm": 1e-3, "kg m^2": 1.0, "m/s^2": 1.0, "N/m": 1.0,
@@ -53,10 +40,6 @@ _EXPECTED_UNITS = {
 }
 _SI_UNITS = {stem: units[0] if units[0] not in ("mm", "deg") else {"mm": "m", "deg": "rad"}[units[0]]
              for stem, units in _EXPECTED_UNITS.items()}
-
-
-class ParameterError(ValueError):
-    """A parameter value, name or file is invalid; the message says which and why."""
 
 
 class Body(eqx.Module):
@@ -126,19 +109,9 @@ class Params(eqx.Module):
         return {name: float(get(self, name)) for name in PARAMETER_NAMES}
 
 
-def _split(name: str) -> tuple[str, int | None]:
-    if name in BODY_NAMES or name in FRICTION_NAMES:
-        return name, None
-    stem, _, unit = name.rpartition("_")
-    if unit in UNITS and (stem in GEOMETRY_STEMS or stem in TISSUE_STEMS):
-        return stem, UNITS.index(unit)
-    raise ParameterError(
-        f"unknown parameter name {name!r}; expected one of: {', '.join(PARAMETER_NAMES)}")
-
-
 def _locate(params: Params, name: str):
     """Return (getter of the leaf holding ``name``, index into it or None)."""
-    stem, unit = _split(name)
+    stem, unit = split_name(name)
     if stem in BODY_NAMES:
         return (lambda p: getattr(p.body, stem)), None
     if stem == "k_f":
@@ -192,7 +165,7 @@ def from_dict(values: Mapping[str, float]) -> Params:
 
 
 def _parse_entry(source: str, name: str, entry) -> float:
-    stem, _ = _split(name)
+    stem, _ = split_name(name)
     if isinstance(entry, Mapping):
         if "value" not in entry or "unit" not in entry:
             raise ParameterError(f"{source}: parameter {name!r} needs 'value' and 'unit'")
@@ -210,13 +183,7 @@ def _parse_entry(source: str, name: str, entry) -> float:
 
 def load(path: str | pathlib.Path) -> Params:
     """Read and validate a parameter file (JSON, see the module docstring)."""
-    path = pathlib.Path(path)
-    try:
-        document = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: no such parameter file") from None
-    except json.JSONDecodeError as error:
-        raise ParameterError(f"{path}: not valid JSON ({error})") from None
+    document = read_json(path, "parameter file", ParameterError)
     entries = document.get("parameters") if isinstance(document, Mapping) else None
     if not isinstance(entries, Mapping):
         raise ParameterError(f"{path}: expected a top-level object with a 'parameters' object")
@@ -233,16 +200,11 @@ def load(path: str | pathlib.Path) -> Params:
 
 def save(params: Params, path: str | pathlib.Path, *, overwrite: bool = False) -> None:
     """Write ``params`` as a parameter file in SI units (refuses to overwrite unless asked)."""
-    path = pathlib.Path(path)
-    if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
     entries = {}
     for name, value in params.to_dict().items():
-        stem, _ = _split(name)
+        stem, _ = split_name(name)
         entries[name] = {"value": value, "unit": _SI_UNITS[stem]}
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps({"parameters": entries}, indent=2) + "\n")
-    tmp.replace(path)
+    write_text_atomic(path, json.dumps({"parameters": entries}, indent=2) + "\n", overwrite=overwrite)
 
 
 def data_file(name: str) -> pathlib.Path:
@@ -279,7 +241,7 @@ def validate(params: Params, *, angle_range: tuple[float, float] = (-0.5, 0.5),
         if not values[name] > 0:
             raise ParameterError(f"{source}: {name} = {values[name]!r} must be positive")
     for name, value in values.items():
-        stem, _ = _split(name)
+        stem, _ = split_name(name)
         if stem in ("d", "r", "m_a") and not value > 0:
             raise ParameterError(f"{source}: {name} = {value!r} must be positive")
         if stem in TISSUE_STEMS + ("k_f", "friction_lever", "foot_height") and value < 0:

@@ -15,11 +15,17 @@ phase; the thesis calls v "random noise", so w is redrawn once per period of the
 (every 1/f_g = 3.33 s) and held constant in between: the phase is piecewise constant and v
 jumps (by at most 2 x 0.01 N m) at the redraw times.  ``redraw_period`` changes this
 (``math.inf`` draws w once).  The phases are ``sqrt(variance) * normal(key, (n,))``.
+
+**As a sweep option.**  A sweep draws one torque per point from that point's key; the kind of
+perturbation is a value, :class:`ThesisPerturbation` or :class:`NoisePerturbation` (an
+:class:`AbstractPerturbation`), whose :meth:`~AbstractPerturbation.torque` makes the torque Module.
 """
 
 from __future__ import annotations
 
+import abc
 import math
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -116,3 +122,49 @@ def band_limited_noise(key: PRNGKeyArray, duration: float, *, std: float = THESI
     spectrum = jnp.where(keep, jnp.fft.rfft(white), 0.0)
     values = std * math.sqrt(n / (2 * kept)) * jnp.fft.irfft(spectrum, n)
     return BandLimitedNoiseTorque(jnp.arange(n, dtype=jnp.float64) / sample_rate, values)
+
+
+class AbstractPerturbation(eqx.Module):
+    """A random input torque, drawn afresh for every sweep point from its PRNG key."""
+
+    name: eqx.AbstractClassVar[str]
+
+    @abc.abstractmethod
+    def torque(self, key: PRNGKeyArray, duration: float) -> eqx.Module:
+        """The torque ``u(t)`` (N m, about both ankles) over ``[0, duration]`` s drawn from ``key``."""
+
+    def describe(self) -> dict:
+        """The options as JSON (a sweep's metadata; a subclass with options adds them)."""
+        return {"perturbation": self.name}
+
+
+class ThesisPerturbation(AbstractPerturbation):
+    """The chapter 7 perturbation v of :func:`thesis_perturbation`, with the thesis' amplitude,
+    frequency and phase variance."""
+
+    name: ClassVar[str] = "thesis"
+
+    def torque(self, key: PRNGKeyArray, duration: float) -> PhaseNoiseTorque:
+        return thesis_perturbation(key, duration)
+
+
+class NoisePerturbation(AbstractPerturbation):
+    """Band-limited Gaussian noise of ``std`` N m on ``(0, cutoff_hz]`` (:func:`band_limited_noise`),
+    sampled at ten times the cutoff and at least 20 Hz."""
+
+    std: float = eqx.field(static=True, default=THESIS_AMPLITUDE)
+    cutoff_hz: float = eqx.field(static=True, default=1.0)
+    name: ClassVar[str] = "noise"
+
+    def __check_init__(self):
+        if not (isinstance(self.std, (int, float)) and math.isfinite(self.std) and self.std >= 0):
+            raise ValueError(f"std = {self.std!r} N m; expected a non-negative number")
+        if not (isinstance(self.cutoff_hz, (int, float)) and math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+            raise ValueError(f"cutoff_hz = {self.cutoff_hz!r} Hz; expected a positive finite number")
+
+    def torque(self, key: PRNGKeyArray, duration: float) -> BandLimitedNoiseTorque:
+        return band_limited_noise(key, duration, std=self.std, cutoff_hz=self.cutoff_hz,
+                                  sample_rate=max(20.0, 10 * self.cutoff_hz))
+
+    def describe(self) -> dict:
+        return {"perturbation": self.name, "noise_std_Nm": float(self.std), "noise_cutoff_hz": float(self.cutoff_hz)}

@@ -22,29 +22,28 @@ stiffness are those of the full model; the neglected terms are O((s C_ab / K_ab)
 the sway frequency is ~1e-8.  The muscle and ligament masses move with y as in (3.15).  The
 tendon coordinates are reconstructed from the same expansion,
 ``x = (k_b / K_ab) y + ((c_b K_ab - k_b C_ab) / K_ab^2) y'``, so a :class:`~stance_jax.simulate.Solution`
-with the full 18-entry state can be returned.  Error and speed against the full model:
+with the full 18-entry state can be returned.  The sway-angle equation is the full model's
+(:func:`~stance_jax.model.base.sway_acceleration`).  Error and speed against the full model:
 ``docs/benchmarks.md``.  It is used where that error is below the data's noise, always checked
-against the full model and saying so in the output: trajectory fits (``fit.fit_trace(model=...)``,
-``docs/fitting.md``) and sweeps of >= 256 points (``stance_jax.sweep.sweep(model=...)``,
-``docs/sweeps.md``).
+against the full model and saying so in the output: trajectory fits and sweeps of >= 256 points
+choose it through :class:`~stance_jax.model.base.Auto` (``docs/fitting.md``, ``docs/sweeps.md``).
 """
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import full as dyn
+from ..solver.settings import QUASISTATIC
+from . import full
 from . import geometry as geo
-from .inputs import ZeroTorque
+from .base import AbstractAnkleModel
 from .params import Params
-from ..simulate import Solution, SolverSettings, integrate
 
 N_STATES = 2
-DEFAULT_SETTINGS = SolverSettings(method="tsit5", rtol=1e-8, atol=1e-11)
-"""The reduced model is not stiff: an explicit solver is the right tool."""
 
 
 class UnitImpedance(eqx.Module):
@@ -67,80 +66,48 @@ def unit_impedance(params: Params) -> UnitImpedance:
     return UnitImpedance(stiffness, damping, mass)
 
 
-def _moving_mass(params: Params, impedance: UnitImpedance) -> Float[Array, "4"]:
-    """Mass moving with the unit length: muscle + ligament (3.15) plus the impedance term M."""
-    return params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + impedance.mass
+class QuasiStaticModel(AbstractAnkleModel):
+    """The quasi-static tendon model: 2 states ``w = (alpha, alpha')``, not stiff."""
 
+    friction: bool = eqx.field(static=True, default=False)
+    name: ClassVar[str] = "quasistatic"
+    n_states: ClassVar[int] = N_STATES
+    initial_step: ClassVar[float] = 1e-3
 
-def _forces(alpha, alpha_dot, params: Params, impedance: UnitImpedance):
-    g = params.geometry
-    arm = geo.moment_arms(alpha, g)
-    force = impedance.stiffness * geo.elongations(alpha, g) + impedance.damping * arm * alpha_dot
-    return arm, force
+    def sway(self, w):
+        return w[0], w[1]
 
+    def state_from_sway(self, alpha, alpha_dot, params: Params) -> Float[Array, "2"]:
+        return jnp.stack([jnp.asarray(alpha, dtype=jnp.float64), jnp.asarray(alpha_dot, dtype=jnp.float64)])
 
-def acceleration(t, w: Float[Array, "2"], params: Params, torque=ZeroTorque(), friction: bool = False):
-    """alpha'' of the quasi-static model (both legs alike, external torque about the left ankle)."""
-    alpha, alpha_dot = w[0], w[1]
-    impedance = unit_impedance(params)
-    arm, force = _forces(alpha, alpha_dot, params, impedance)
-    slope = geo.moment_arm_slopes(alpha, params.geometry)
-    mu = _moving_mass(params, impedance)
-    inertia = 2 * params.body.inertia + 2 * jnp.sum(mu * arm**2)
-    coriolis = 2 * jnp.sum(mu * arm * slope) * alpha_dot**2
-    generalised = torque(t) + 2 * params.body.gravity_coefficient * jnp.sin(alpha) - 2 * jnp.sum(arm * force)
-    if friction:
-        generalised = generalised - 2 * params.friction.k_f * params.friction.lever * jnp.cos(alpha) * alpha_dot
-    return (generalised - coriolis) / inertia
+    def full_state(self, w, params: Params) -> Float[Array, "18"]:
+        """The 18-entry state with x, x' from the low-frequency expansion (module docstring)."""
+        alpha, alpha_dot = w[0], w[1]
+        k, c = params.tissue.stiffness, params.tissue.damping
+        kab, cab = k[:, 0] + k[:, 1], c[:, 0] + c[:, 1]
+        g = params.geometry
+        y = geo.elongations(alpha, g)
+        y_dot = geo.moment_arms(alpha, g) * alpha_dot
+        x = k[:, 1] / kab * y + (c[:, 1] * kab - k[:, 1] * cab) / kab**2 * y_dot
+        x_dot = k[:, 1] / kab * y_dot
+        return full.join_state(alpha, jnp.broadcast_to(x, (2, 4)), alpha_dot, jnp.broadcast_to(x_dot, (2, 4)))
 
+    def unit_forces(self, w, params: Params) -> Float[Array, "2 4"]:
+        """``N = K y + C y'`` of each unit, both legs alike."""
+        impedance = unit_impedance(params)
+        alpha, alpha_dot = w[0], w[1]
+        g = params.geometry
+        force = impedance.stiffness * geo.elongations(alpha, g) + impedance.damping * geo.moment_arms(alpha, g) * alpha_dot
+        return jnp.broadcast_to(force, (2, 4))
 
-def rhs(t, w: Float[Array, "2"], params: Params, torque=ZeroTorque(), friction: bool = False) -> Float[Array, "2"]:
-    """d/dt of ``w = (alpha, alpha')``."""
-    return jnp.stack([w[1], acceleration(t, w, params, torque, friction)])
+    def moving_mass(self, params: Params) -> Float[Array, "4"]:
+        """Muscle + ligament (3.15) plus the impedance term M."""
+        return params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + unit_impedance(params).mass
 
+    def state_rate(self, w, params: Params, alpha_ddot) -> Float[Array, "2"]:
+        return jnp.stack([w[1], alpha_ddot])
 
-def full_state(w: Float[Array, "2"], params: Params) -> Float[Array, "18"]:
-    """The 18-entry state of :mod:`stance_jax.model.full` with x, x' from the low-frequency expansion."""
-    alpha, alpha_dot = w[0], w[1]
-    k, c = params.tissue.stiffness, params.tissue.damping
-    kab, cab = k[:, 0] + k[:, 1], c[:, 0] + c[:, 1]
-    g = params.geometry
-    y = geo.elongations(alpha, g)
-    y_dot = geo.moment_arms(alpha, g) * alpha_dot
-    x = k[:, 1] / kab * y + (c[:, 1] * kab - k[:, 1] * cab) / kab**2 * y_dot
-    x_dot = k[:, 1] / kab * y_dot
-    return dyn.join_state(alpha, jnp.broadcast_to(x, (2, 4)), alpha_dot, jnp.broadcast_to(x_dot, (2, 4)))
-
-
-def unit_torques(t, w: Float[Array, "2"], params: Params, torque=ZeroTorque(), friction: bool = False):
-    """Torque of each unit on each shank (N m, positive towards +alpha), (2, 4), as in the full model."""
-    impedance = unit_impedance(params)
-    alpha, alpha_dot = w[0], w[1]
-    arm, force = _forces(alpha, alpha_dot, params, impedance)
-    alpha_ddot = acceleration(t, w, params, torque, friction)
-    y_ddot = geo.moment_arm_slopes(alpha, params.geometry) * alpha_dot**2 + arm * alpha_ddot
-    per_unit = -arm * (force + _moving_mass(params, impedance) * y_ddot)
-    return jnp.broadcast_to(per_unit, (2, 4))
-
-
-def solve(params: Params, alpha0, ts: Float[Array, "n"], torque=ZeroTorque(), *, friction: bool = False,
-          settings: SolverSettings = DEFAULT_SETTINGS) -> Solution:
-    """Integrate the quasi-static model from rest at ``alpha0``; pure (jit/vmap/grad), like
-    :func:`stance_jax.simulate.solve`, and returns the same :class:`Solution` (full-state layout)."""
-    w0 = jnp.stack([jnp.asarray(alpha0, dtype=jnp.float64), jnp.asarray(0.0)])
-    sol = integrate(lambda t, w, args: rhs(t, w, args[0], args[1], friction), w0, ts,
-                    (params, torque), settings, dt0=1e-3)
-    ws = sol.ys
-    units = jax.vmap(lambda t, w: unit_torques(t, w, params, torque, friction))(ts, ws)
-    return Solution(
-        t=ts, state=jax.vmap(lambda w: full_state(w, params))(ws), unit_torque=units,
-        internal_torque=units.sum(axis=-1),
-        gravity_torque=params.body.gravity_coefficient * jnp.sin(ws[:, 0]),
-        num_steps=sol.stats["num_steps"], result=sol.result, settings=settings,
-    )
-
-
-def jacobian(params: Params, alpha_eq: float = 0.0) -> Float[Array, "2 2"]:
-    """State matrix of the quasi-static model at rest at ``alpha_eq`` (``jax.jacfwd`` of :func:`rhs`)."""
-    w = jnp.stack([jnp.asarray(alpha_eq, dtype=jnp.float64), jnp.asarray(0.0)])
-    return jax.jacfwd(lambda w: rhs(0.0, w, params))(w)
+    @property
+    def default_settings(self):
+        """Tsit5: the reduced model is not stiff, an explicit solver is the right tool."""
+        return QUASISTATIC

@@ -1,0 +1,12 @@
+"""Solvers and solver settings: the Rosenbrock methods for diffrax and how a model is integrated."""
+
+from .rosenbrock import ArrowSolve as ArrowSolve
+from .rosenbrock import LUSolve as LUSolve
+from .rosenbrock import Rodas4 as Rodas4
+from .rosenbrock import Rodas5 as Rodas5
+from .settings import DEFAULT as DEFAULT
+from .settings import FORWARD as FORWARD
+from .settings import QUASISTATIC as QUASISTATIC
+from .settings import SOLVER_NAMES as SOLVER_NAMES
+from .settings import SolverSettings as SolverSettings
+from .settings import solver_settings as solver_settings

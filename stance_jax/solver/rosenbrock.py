@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 from diffrax._misc import linear_rescale
+from jaxtyping import Array, ArrayLike, Float
 
 
 class RodasTableau:
@@ -112,11 +113,11 @@ RODAS5 = RodasTableau(
 class RodasInterpolation(dfx.AbstractLocalInterpolation):
     """The continuous extension of a Rodas step (see the module docstring)."""
 
-    t0: float
-    t1: float
-    y0: jax.Array
-    y1: jax.Array
-    q: jax.Array  # (r, *y) dense-output combinations of the stages
+    t0: Float[ArrayLike, ""]
+    t1: Float[ArrayLike, ""]
+    y0: Float[Array, " n"]
+    y1: Float[Array, " n"]
+    q: Float[Array, "r n"]  # dense-output combinations of the stages
 
     def evaluate(self, t0, t1=None, left=True):
         del left
@@ -129,24 +130,41 @@ class RodasInterpolation(dfx.AbstractLocalInterpolation):
         return (1 - theta) * self.y0 + theta * (self.y1 + (1 - theta) * inner)
 
 
-def arrow_factor(jac, c):
-    """Factor ``W = c I - J`` for ``J = [[0, I], [A_q, A_v]]`` with arrow-shaped ``A_q``, ``A_v``.
+class ArrowSolve(eqx.Module):
+    """Solve ``W = c I - J`` with the arrow structure of second-order systems ``z = (q, v)``, ``q' = v``.
 
+    The acceleration Jacobians ``A_q``, ``A_v`` must couple the first coordinate to all others and
+    every other coordinate only to itself and the first, as the reduced dynamics (3.15) do.
     Eliminating ``k_v = c k_q - r_q`` leaves ``M k_q = r_v + (c I - A_v) r_q`` with
-    ``M = c^2 I - c A_v - A_q``, again an arrow matrix, solved through the Schur complement of
-    its diagonal part.  Off-arrow entries of the Jacobian are ignored (they must be zero).
+    ``M = c^2 I - c A_v - A_q``, again an arrow matrix, solved through the Schur complement of its
+    diagonal part: no pivoting, no LAPACK calls, elementwise under ``vmap``.  A Jacobian with
+    entries off the arrow is refused (``RESULTS.singular``), never silently mis-solved.
     """
-    n = jac.shape[0] // 2
-    a_q, a_v = jac[n:, :n], jac[n:, n:]
-    m = c**2 * jnp.eye(n, dtype=jac.dtype) - c * a_v - a_q
-    diag = jnp.diagonal(m)[1:]
-    row, col = m[0, 1:], m[1:, 0]
-    schur = m[0, 0] - jnp.sum(row * col / diag)
-    return c, a_v, row, col, diag, schur
+
+    def factor(self, jac, c):
+        n = jac.shape[0] // 2
+        a_q, a_v = jac[n:, :n], jac[n:, n:]
+        m = c**2 * jnp.eye(n, dtype=jac.dtype) - c * a_v - a_q
+        diag = jnp.diagonal(m)[1:]
+        row, col = m[0, 1:], m[1:, 0]
+        schur = m[0, 0] - jnp.sum(row * col / diag)
+        off_pattern = jnp.any(jnp.where(arrow_pattern(jac.shape[0]), 0.0, jac) != 0)
+        return (c, a_v, row, col, diag, schur), dfx.RESULTS.where(off_pattern, dfx.RESULTS.singular,
+                                                                  dfx.RESULTS.successful)
+
+    def solve(self, factor, b):
+        c, a_v, row, col, diag, schur = factor
+        n = a_v.shape[0]
+        b_q, b_v = b[:n], b[n:]
+        r = b_v + c * b_q - a_v @ b_q
+        k0 = (r[0] - jnp.sum(row * r[1:] / diag)) / schur
+        k_rest = (r[1:] - col * k0) / diag
+        k_q = jnp.concatenate([k0[None], k_rest])
+        return jnp.concatenate([k_q, c * k_q - b_q])
 
 
 def arrow_pattern(n: int) -> np.ndarray:
-    """Boolean mask of the entries of an (n, n) Jacobian that :func:`arrow_factor` may use."""
+    """Boolean mask of the entries of an (n, n) Jacobian that :class:`ArrowSolve` may use."""
     m = n // 2
     arrow = np.eye(m, dtype=bool)
     arrow[0, :] = arrow[:, 0] = True
@@ -156,16 +174,14 @@ def arrow_pattern(n: int) -> np.ndarray:
     return mask
 
 
-def arrow_solve(factor, b):
-    """Solve ``W k = b`` with the factor of :func:`arrow_factor`."""
-    c, a_v, row, col, diag, schur = factor
-    n = a_v.shape[0]
-    b_q, b_v = b[:n], b[n:]
-    r = b_v + c * b_q - a_v @ b_q
-    k0 = (r[0] - jnp.sum(row * r[1:] / diag)) / schur
-    k_rest = (r[1:] - col * k0) / diag
-    k_q = jnp.concatenate([k0[None], k_rest])
-    return jnp.concatenate([k_q, c * k_q - b_q])
+class LUSolve(eqx.Module):
+    """Solve ``W = c I - J`` by dense LU with partial pivoting (any system)."""
+
+    def factor(self, jac, c):
+        return jsl.lu_factor(c * jnp.eye(jac.shape[0], dtype=jac.dtype) - jac), dfx.RESULTS.successful
+
+    def solve(self, factor, b):
+        return jsl.lu_solve(factor, b)
 
 
 class AbstractRodas(dfx.AbstractAdaptiveSolver):
@@ -177,10 +193,8 @@ class AbstractRodas(dfx.AbstractAdaptiveSolver):
     ``differentiate_jacobian=False`` treats the step's Jacobian as a constant under autodiff
     (it only sets the linear solves; gradients then differ from the exact derivative of the
     discrete solution by a truncation-size amount, and reverse mode skips second derivatives).
-    ``linear_solver`` is ``"lu"`` (dense LU, any system) or ``"arrow"`` (:func:`arrow_factor`:
-    second-order systems ``z = (q, v)``, ``q' = v``, whose acceleration Jacobians couple the first
-    coordinate to all others and every other coordinate only to itself and the first, as the
-    reduced dynamics (3.15) do: no pivoting, no LAPACK calls, elementwise under ``vmap``).
+    ``linear_solve`` factors and solves ``W``: :class:`LUSolve` (any system, the default) or
+    :class:`ArrowSolve` (the structure of the reduced dynamics (3.15)).
     """
 
     term_structure: ClassVar = dfx.AbstractTerm
@@ -188,7 +202,7 @@ class AbstractRodas(dfx.AbstractAdaptiveSolver):
     tableau: ClassVar[RodasTableau]
     filter_error: bool = eqx.field(static=True, default=False)
     differentiate_jacobian: bool = eqx.field(static=True, default=True)
-    linear_solver: str = eqx.field(static=True, default="lu")
+    linear_solve: ArrowSolve | LUSolve = LUSolve()
 
     def order(self, terms):
         return self.tableau.order
@@ -215,19 +229,11 @@ class AbstractRodas(dfx.AbstractAdaptiveSolver):
         jac = jax.jacfwd(lambda y: f(t0, y))(flat0)
         if not self.differentiate_jacobian:
             jac = jax.lax.stop_gradient(jac)
-        n = flat0.shape[0]
-        result = dfx.RESULTS.successful
-        if self.linear_solver == "arrow":
-            # Refuse (never silently mis-solve) a system without the arrow structure.
-            off_pattern = jnp.any(jnp.where(arrow_pattern(n), 0.0, jac) != 0)
-            result = dfx.RESULTS.where(off_pattern, dfx.RESULTS.singular, result)
-            factor = arrow_factor(jac, 1 / (h * tab.gamma))
-            solve = lambda b: arrow_solve(factor, b)  # noqa: E731
-        elif self.linear_solver == "lu":
-            lu = jsl.lu_factor(jnp.eye(n, dtype=flat0.dtype) / (h * tab.gamma) - jac)
-            solve = lambda b: jsl.lu_solve(lu, b)  # noqa: E731
-        else:
-            raise ValueError(f"linear_solver {self.linear_solver!r}; expected 'lu' or 'arrow'")
+        factor, result = self.linear_solve.factor(jac, 1 / (h * tab.gamma))
+
+        def solve(b):
+            return self.linear_solve.solve(factor, b)
+
         ks = []
         for i in range(tab.num_stages):
             if i == 0:

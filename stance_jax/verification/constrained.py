@@ -1,4 +1,4 @@
-"""The 18-coordinate constrained form (3.10)-(3.12), used to cross-check ``dynamics.py``.
+"""The 18-coordinate constrained form (3.10)-(3.12), used to cross-check ``model/full.py``.
 
 Coordinates (3.9): ``q = [alpha_l, x_l1, y_l1, ..., x_l4, y_l4, alpha_r, x_r1, y_r1, ...]``.
 The reduction of section 3.4 is carried out numerically: ``p = (alpha_l, x_l, x_r, f(q))``,

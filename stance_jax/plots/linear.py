@@ -1,17 +1,21 @@
-"""Figures of the linear analysis (section 5.6-5.7): Bode, Nyquist (3.21), pole map, Figure 5.10."""
+"""Figures of the linear analysis (section 5.6-5.7): Bode, Nyquist (3.21), pole map, Figure 5.10.
 
-import matplotlib
+Each function returns the figure and writes it to ``path`` when one is given.
+"""
 
-matplotlib.use("Agg")
+from __future__ import annotations
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
+
+from ._save import PathLike, save
 
 
-def bode_figure(omega, responses: dict, path) -> None:
+def bode_figure(omega, responses: dict, path: PathLike | None = None) -> Figure:
     """Magnitude (dB) and unwrapped phase (deg) of each ``{label: G(j omega)}`` against Hz."""
     f = np.asarray(omega) / (2 * np.pi)
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    ax_m, ax_p = fig.subplots(2, 1, sharex=True)
     for label, g in responses.items():
         g = np.asarray(g)
         ax_m.semilogx(f, 20 * np.log10(np.abs(g)), label=label)
@@ -23,13 +27,15 @@ def bode_figure(omega, responses: dict, path) -> None:
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=120)
+    return fig
 
 
-def nyquist_figure(curves: dict, path, title: str = "pseudo-open-loop (3.21)") -> None:
+def nyquist_figure(curves: dict, path: PathLike | None = None, title: str = "pseudo-open-loop (3.21)") -> Figure:
     """Nyquist plots ``{label: L(j omega)}`` (positive and mirrored negative frequencies), with -1."""
-    fig, (ax_full, ax_zoom) = plt.subplots(1, 2, figsize=(11, 5))
+    fig = Figure(figsize=(11, 5))
+    ax_full, ax_zoom = fig.subplots(1, 2)
     for label, g in curves.items():
         g = np.asarray(g)
         for ax in (ax_full, ax_zoom):
@@ -46,14 +52,16 @@ def nyquist_figure(curves: dict, path, title: str = "pseudo-open-loop (3.21)") -
     ax_full.set_title(title)
     ax_full.legend(loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=120)
+    return fig
 
 
-def pole_map_figure(eigenvalues, path, highlight=None) -> None:
+def pole_map_figure(eigenvalues, path: PathLike | None = None, highlight=None) -> Figure:
     """Eigenvalues of A in the complex plane (symmetric-log real axis); ``highlight`` the sway pair."""
     lam = np.asarray(eigenvalues)
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig = Figure(figsize=(7, 5))
+    ax = fig.subplots()
     ax.plot(lam.real, lam.imag, "x", label="eigenvalues of A")
     if highlight is not None:
         h = np.atleast_1d(np.asarray(highlight))
@@ -70,16 +78,19 @@ def pole_map_figure(eigenvalues, path, highlight=None) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=120)
+    return fig
 
 
-def response_comparison_figure(t, responses: dict, path, title: str = "step response") -> None:
+def response_comparison_figure(t, responses: dict, path: PathLike | None = None,
+                               title: str = "step response") -> Figure:
     """Figure 5.10: the same response from several models ``{label: alpha(t)}`` and their differences."""
     t = np.asarray(t)
     labels = list(responses)
     ref = np.asarray(responses[labels[0]])
-    fig, (ax, ax_err) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig = Figure(figsize=(8, 6))
+    ax, ax_err = fig.subplots(2, 1, sharex=True)
     for label in labels:
         ax.plot(t, np.asarray(responses[label]), label=label)
     for label in labels[1:]:
@@ -91,5 +102,6 @@ def response_comparison_figure(t, responses: dict, path, title: str = "step resp
     ax_err.set_xlabel("time (s)")
     ax_err.legend(loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=120)
+    return fig

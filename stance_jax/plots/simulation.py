@@ -1,19 +1,20 @@
-"""Matplotlib figures (written to files; the Agg backend needs no display)."""
+"""Figure of a simulation: sway angle, torques and unit torques over time."""
 
-import matplotlib
+from __future__ import annotations
 
-matplotlib.use("Agg")
+import numpy as np
+from matplotlib.figure import Figure
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .model.params import UNITS  # noqa: E402
+from ..model.names import UNITS
+from ._save import PathLike, save
 
 
-def simulation_figure(solution, path) -> None:
-    """Angle, internal and gravitational torque, and unit torques (left shank) over time."""
+def simulation_figure(solution, path: PathLike | None = None) -> Figure:
+    """Angle, internal and gravitational torque, and unit torques (left shank) of a ``Solution``
+    over time; written to ``path`` when given."""
     t = np.asarray(solution.t)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig = Figure(figsize=(8, 8))
+    axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(t, np.asarray(solution.alpha))
     axes[0].set_ylabel("sway angle alpha (rad)")
     axes[1].plot(t, np.asarray(solution.internal_torque[:, 0]), label="internal")
@@ -26,5 +27,6 @@ def simulation_figure(solution, path) -> None:
     axes[2].set_xlabel("time (s)")
     axes[2].legend(loc="upper right", ncol=4)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=120)
+    return fig

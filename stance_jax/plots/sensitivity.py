@@ -1,14 +1,14 @@
-"""Figures of a sensitivity report: ranked bars and a parameter x metric heat map (Agg backend)."""
+"""Figures of a sensitivity report (``stance_jax.sensitivity.Sensitivities``): ranked bars and a
+parameter x metric heat map.  Each function returns the figure and writes it to ``path`` when given."""
 
-import matplotlib
+from __future__ import annotations
 
-matplotlib.use("Agg")
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .model.params import UNITS  # noqa: E402
-from .sensitivity import describe_parameter  # noqa: E402
+from ..model.names import UNITS, describe_parameter
+from ._save import PathLike, save
 
 GROUP_COLOURS = {"body": "0.35", "AB": "tab:blue", "CD": "tab:red", "EF": "tab:green", "GH": "tab:purple"}
 _KIND_ORDER = ("m", "h", "I_zz", "d", "r", "alpha")
@@ -30,14 +30,15 @@ def grouped_order(parameters) -> list[int]:
     return sorted(range(len(parameters)), key=key)
 
 
-def bar_chart(result, path, top: int = 12) -> None:
+def bar_chart(result, path: PathLike | None = None, top: int = 12) -> Figure:
     """One panel per defined metric: its ``top`` largest elasticities, coloured by unit."""
     metrics = [m for m in result.metrics if m not in result.undefined]
     if not metrics:
         metrics = list(result.metrics)
     cols = min(3, len(metrics))
     rows = -(-len(metrics) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 0.28 * top * rows + 1.2 * rows), squeeze=False)
+    fig = Figure(figsize=(4.6 * cols, 0.28 * top * rows + 1.2 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for ax, metric in zip(axes.ravel(), metrics):
         ranked = result.ranked(metric)[:top] if metric not in result.undefined else []
         names = [p for p, _ in ranked][::-1]
@@ -50,22 +51,24 @@ def bar_chart(result, path, top: int = 12) -> None:
         ax.tick_params(axis="x", labelsize=7)
     for ax in axes.ravel()[len(metrics):]:
         ax.axis("off")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in GROUP_COLOURS.values()]
+    handles = [Rectangle((0, 0), 1, 1, color=c) for c in GROUP_COLOURS.values()]
     fig.legend(handles, list(GROUP_COLOURS), loc="lower center", ncol=5, fontsize=8)
     fig.suptitle("largest elasticities d ln metric / d ln parameter", fontsize=10)
     fig.tight_layout(rect=(0, 0.04, 1, 0.97))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=110)
+    return fig
 
 
-def heat_map(result, path) -> None:
+def heat_map(result, path: PathLike | None = None) -> Figure:
     """Parameters (rows, grouped by unit and tissue type) x metrics (columns), symmetric colours."""
     order = grouped_order(result.parameters)
     data = result.elasticity[:, order].T
     names = [result.parameters[i] for i in order]
     finite = np.abs(data[np.isfinite(data)])
     limit = float(finite.max()) if finite.size and finite.max() > 0 else 1.0
-    fig, ax = plt.subplots(figsize=(1.6 + 0.55 * len(result.metrics), 0.19 * len(names) + 2.2))
+    fig = Figure(figsize=(1.6 + 0.55 * len(result.metrics), 0.19 * len(names) + 2.2))
+    ax = fig.subplots()
     ax.set_facecolor("0.55")  # undefined (NaN) entries
     image = ax.imshow(np.ma.masked_invalid(data), cmap="RdBu_r", vmin=-limit, vmax=limit, aspect="auto")
     ax.set_yticks(range(len(names)), names, fontsize=6)
@@ -79,5 +82,6 @@ def heat_map(result, path) -> None:
     fig.colorbar(image, ax=ax, label="elasticity", shrink=0.6)
     ax.set_title("elasticities (dark grey: undefined)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if path is not None:
+        save(fig, path, dpi=110)
+    return fig

@@ -1,0 +1,139 @@
+"""The interface every ankle model implements, and the sway-angle terms they share.
+
+A model is a value (an ``equinox.Module``): what varies between models is the state and how the
+units' tissue forces follow from it; the sway-angle equation of (3.15) — inertia, Coriolis,
+gravity, ankle friction (5.1)-(5.3) and the input torque — is written once, in
+:func:`sway_acceleration`, and used by both.  Parameters (:class:`~stance_jax.model.params.Params`)
+and the input torque ``u(t)`` are arguments, so ``jit``, ``vmap`` and ``grad`` apply to them.
+
+A controller plugs in at the input: ``rhs(t, z, params, torque)`` adds ``torque(t)`` to the
+generalised force of alpha, so a closed loop is a model that wraps another one, appends its own
+states and passes ``torque(t) + u_control`` (``docs/architecture.md``).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import geometry as geo
+from .inputs import ZeroTorque
+from .params import Params
+
+
+def sway_acceleration(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params, *,
+                      moving_mass: Float[Array, "4"], tissue_torque: Float[Array, ""],
+                      input_torque: Float[Array, ""], friction: bool) -> Float[Array, ""]:
+    """alpha'' of (3.15): ``M11(alpha) alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction``.
+
+    ``moving_mass`` (4,) moves with each unit length in both legs, so
+    ``M11 = 2 I-bar + 2 sum_i mu_i (dy_i/dalpha)^2`` and the Coriolis term is
+    ``2 sum_i mu_i (dy_i/dalpha)(d^2 y_i/dalpha^2) alpha'^2``; ``tissue_torque`` is
+    ``sum_{legs, units} (dy/dalpha) N`` of the units' forces N on their lengths; with ``friction``
+    each shank adds ``k_f l cos(alpha) alpha'`` (5.1)-(5.2).
+    """
+    arm = geo.moment_arms(alpha, params.geometry)
+    slope = geo.moment_arm_slopes(alpha, params.geometry)
+    inertia = 2 * params.body.inertia + 2 * jnp.sum(moving_mass * arm**2)
+    coriolis = 2 * jnp.sum(moving_mass * arm * slope) * alpha_dot**2
+    generalised = input_torque + 2 * params.body.gravity_coefficient * jnp.sin(alpha) - tissue_torque
+    if friction:
+        generalised = generalised - 2 * friction_torque(alpha, alpha_dot, params)
+    return (generalised - coriolis) / inertia
+
+
+def friction_torque(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params) -> Float[Array, ""]:
+    """Friction torque opposing the sway on each shank, tau_f = k_f l cos(alpha) alpha' (5.1)-(5.2)."""
+    return params.friction.k_f * params.friction.lever * jnp.cos(alpha) * alpha_dot
+
+
+class AbstractAnkleModel(eqx.Module):
+    """An ankle model: its state, right-hand side and unit torques (both legs move alike).
+
+    Implementations give the state layout (:meth:`sway`, :meth:`state_from_sway`,
+    :meth:`full_state`), the units' forces on their lengths (:meth:`unit_forces`), the mass moving
+    with each unit length (:meth:`moving_mass`) and the rates of their other states
+    (:meth:`state_rate`); the sway angle's equation is shared (:func:`sway_acceleration`).
+    """
+
+    friction: eqx.AbstractVar[bool]
+    name: ClassVar[str]
+    n_states: ClassVar[int]
+    initial_step: ClassVar[float]
+    """The first step the solver tries (s), unless the settings give ``dt0``."""
+
+    @abc.abstractmethod
+    def sway(self, z: Float[Array, " n"]) -> tuple[Float[Array, ""], Float[Array, ""]]:
+        """``(alpha, alpha')`` of the state."""
+
+    @abc.abstractmethod
+    def state_from_sway(self, alpha, alpha_dot, params: Params) -> Float[Array, " n"]:
+        """The state at sway angle ``alpha`` and rate ``alpha_dot`` with the tendons in static balance."""
+
+    @abc.abstractmethod
+    def full_state(self, z: Float[Array, " n"], params: Params) -> Float[Array, "18"]:
+        """The 18-entry state of the full model (3.15) that this state stands for."""
+
+    @abc.abstractmethod
+    def unit_forces(self, z: Float[Array, " n"], params: Params) -> Float[Array, "2 4"]:
+        """Spring and damper force of each unit on its length coordinate y (tension positive)."""
+
+    @abc.abstractmethod
+    def moving_mass(self, params: Params) -> Float[Array, "4"]:
+        """Mass moving with each unit length (muscle plus ligament, and what the model folds in)."""
+
+    @abc.abstractmethod
+    def state_rate(self, z: Float[Array, " n"], params: Params, alpha_ddot: Float[Array, ""]) -> Float[Array, " n"]:
+        """dz/dt given the sway acceleration."""
+
+    @property
+    @abc.abstractmethod
+    def default_settings(self):
+        """The :class:`~stance_jax.solver.SolverSettings` this model is integrated with by default."""
+
+    def initial_state(self, alpha0, params: Params) -> Float[Array, " n"]:
+        """The thesis initial condition: alpha(0) = ``alpha0``, static tendon balance, at rest."""
+        return self.state_from_sway(jnp.asarray(alpha0, dtype=jnp.float64), jnp.zeros(()), params)
+
+    def acceleration(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, ""]:
+        """alpha'' under the input torque ``torque(t)`` (N m, about both ankles together)."""
+        alpha, alpha_dot = self.sway(z)
+        arm = geo.moment_arms(alpha, params.geometry)
+        return sway_acceleration(alpha, alpha_dot, params, moving_mass=self.moving_mass(params),
+                                 tissue_torque=jnp.sum(arm * self.unit_forces(z, params)),
+                                 input_torque=torque(t), friction=self.friction)
+
+    def rhs(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, " n"]:
+        """dz/dt: the right-hand side the solvers integrate."""
+        return self.state_rate(z, params, self.acceleration(t, z, params, torque))
+
+    def unit_torques(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, "2 4"]:
+        """Torque each unit applies to its shank about the ankle (N m, positive towards +alpha).
+
+        The constraint force on a unit's length is its tissue force plus the inertia of the mass
+        moving with it, ``(F' lambda)_y = N + mu y''``; its torque on the shank is
+        ``-(dy/dalpha) (F' lambda)_y``.
+        """
+        alpha, alpha_dot = self.sway(z)
+        arm = geo.moment_arms(alpha, params.geometry)
+        alpha_ddot = self.acceleration(t, z, params, torque)
+        y_ddot = geo.moment_arm_slopes(alpha, params.geometry) * alpha_dot**2 + arm * alpha_ddot
+        return -arm * (self.unit_forces(z, params) + self.moving_mass(params) * y_ddot)
+
+
+class Auto(eqx.Module):
+    """The automatic model choice: the quasi-static model where it is checked to be good enough.
+
+    Sweeps of at least ``min_points`` points use it after checking a few grid corners against the
+    full model to ``tolerance`` rad; fits use it when the full model, simulated at the estimate,
+    differs from it by at most ``residual_fraction`` of the residual standard deviation.
+    """
+
+    min_points: int = eqx.field(static=True, default=256)
+    tolerance: float = eqx.field(static=True, default=1e-6)
+    residual_fraction: float = eqx.field(static=True, default=0.1)
+    friction: bool = eqx.field(static=True, default=False)

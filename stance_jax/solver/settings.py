@@ -1,0 +1,89 @@
+"""How a model is integrated: a diffrax solver, tolerances, a step limit and an adjoint, as values.
+
+The presets are measured choices (``docs/model.md``, ``docs/benchmarks.md``): :data:`DEFAULT`
+(Rodas5 with the arrow-structured linear solve, rtol 1e-7, atol 1e-10) reproduces Kvaerno5 at
+rtol 1e-8 to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; :data:`QUASISTATIC`
+(Tsit5) integrates the non-stiff quasi-static model.  :func:`solver_settings` is the one map
+from the command line's solver names to these objects.
+"""
+
+from __future__ import annotations
+
+import diffrax as dfx
+import equinox as eqx
+import optimistix as optx
+
+from .rosenbrock import ArrowSolve, LUSolve, Rodas4, Rodas5
+
+
+class SolverSettings(eqx.Module):
+    """A diffrax ``solver`` with a PID step-size controller at ``rtol``/``atol`` (all static under ``jit``).
+
+    ``adjoint`` is how gradients go through the solve: ``None`` (the default) is exact reverse mode
+    for ``jax.grad`` and ``jax.jacrev``, diffrax's ``RecursiveCheckpointAdjoint`` with one checkpoint
+    per step; ``diffrax.ForwardMode()`` serves ``jax.jvp`` and ``jax.jacfwd`` (cheaper for a few
+    parameters); any other diffrax adjoint is used as given.  One checkpoint per step, because
+    with diffrax's default ~log(max_steps) the backward pass recomputes steps, XLA compiles that
+    recomputation separately, and on this stiff system its round-off can accept a step the forward
+    pass rejected, so the gradient belongs to another trajectory: measured over 20 s, 4-84 % off
+    CVODES' forward sensitivities, against 1e-7 with a checkpoint per step (``docs/benchmarks.md``,
+    ``tests/test_rosenbrock.py``).  ``dt0`` is the first step tried (``None``: the model's
+    ``initial_step``).
+    """
+
+    solver: dfx.AbstractSolver = eqx.field(static=True, default=Rodas5(linear_solve=ArrowSolve()))
+    rtol: float = eqx.field(static=True, default=1e-7)
+    atol: float = eqx.field(static=True, default=1e-10)
+    max_steps: int = eqx.field(static=True, default=100_000)
+    adjoint: dfx.AbstractAdjoint | None = eqx.field(static=True, default=None)
+    dt0: float | None = eqx.field(static=True, default=None)
+
+    def stepsize_controller(self) -> dfx.PIDController:
+        return dfx.PIDController(rtol=self.rtol, atol=self.atol)
+
+    def adjoint_method(self) -> dfx.AbstractAdjoint:
+        """The diffrax adjoint (see the class docstring)."""
+        return dfx.RecursiveCheckpointAdjoint(checkpoints=self.max_steps) if self.adjoint is None else self.adjoint
+
+    @property
+    def name(self) -> str:
+        """The solver's name on the command line and in JSON output (``"rodas5"``, ``"tsit5"``, ...)."""
+        return next((name for name, make in _SOLVERS.items() if make(self.rtol, self.atol) == self.solver),
+                    type(self.solver).__name__)
+
+    def describe(self) -> dict:
+        return {"name": self.name, "rtol": self.rtol, "atol": self.atol}
+
+
+def _newton(rtol: float, atol: float) -> optx.Newton:
+    return optx.Newton(rtol=rtol, atol=atol)
+
+
+_SOLVERS = {
+    "rodas5": lambda rtol, atol: Rodas5(linear_solve=ArrowSolve()),
+    "rodas5-lu": lambda rtol, atol: Rodas5(linear_solve=LUSolve()),
+    "rodas4": lambda rtol, atol: Rodas4(linear_solve=LUSolve()),
+    "kvaerno5": lambda rtol, atol: dfx.Kvaerno5(root_finder=_newton(rtol, atol)),
+    "kvaerno3": lambda rtol, atol: dfx.Kvaerno3(root_finder=_newton(rtol, atol)),
+    "tsit5": lambda rtol, atol: dfx.Tsit5(),
+}
+"""Solver names and how each is built (the ESDIRKs' Newton iterations use the step tolerances)."""
+SOLVER_NAMES = tuple(_SOLVERS)
+
+
+def solver_settings(name: str, **options) -> SolverSettings:
+    """The :class:`SolverSettings` of a named solver (``"rodas5"``, ``"rodas5-lu"``, ``"rodas4"``,
+    ``"kvaerno5"``, ``"kvaerno3"``, ``"tsit5"``) with ``rtol``, ``atol``, ``max_steps``, ``adjoint``."""
+    if name not in _SOLVERS:
+        raise ValueError(f"unknown solver {name!r}; expected one of {', '.join(SOLVER_NAMES)}")
+    defaults = SolverSettings()
+    rtol, atol = options.get("rtol", defaults.rtol), options.get("atol", defaults.atol)
+    return SolverSettings(solver=_SOLVERS[name](rtol, atol), **options)
+
+
+DEFAULT = SolverSettings()
+"""Rodas5, arrow-structured linear solves, rtol 1e-7, atol 1e-10: the full model's default."""
+FORWARD = SolverSettings(adjoint=dfx.ForwardMode())
+""":data:`DEFAULT` for ``jax.jvp`` / ``jax.jacfwd`` through the solve."""
+QUASISTATIC = solver_settings("tsit5", rtol=1e-8, atol=1e-11)
+"""Tsit5 at rtol 1e-8, atol 1e-11: the quasi-static model is not stiff."""

@@ -1,0 +1,197 @@
+"""The grid of a sweep: its axes checked and flattened to per-point parameters.
+
+A sweep is the outer product of named axes, in the order given (row-major):
+
+* ``"stiffness_scale"``, ``"damping_scale"``: multiply every tissue stiffness / damping;
+* ``"condition"``: names of :data:`stance_jax.model.conditions.CONDITIONS` (their scales multiply
+  the two above);
+* any name of :data:`stance_jax.model.names.PARAMETER_NAMES` (``"k_b_CD"``, ``"m"``, ``"d_AB"``, ...):
+  the value replaces the base value, *before* the scales (so ``k_b_CD`` = 1e5 at stiffness
+  scale 0.5 simulates 5e4);
+* ``"seed"``: integer seeds of the perturbation torque (``jax.random.PRNGKey(seed)``).
+
+Everything here runs on the host, before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from ..model.conditions import CONDITIONS
+from ..model.names import PARAMETER_NAMES, UNITS, ParameterError, split_name
+from ..model.params import ANGLE_SIGN, Params, thesis_parameters
+from ..model.params import set as set_parameter
+
+SCALE_AXES = ("stiffness_scale", "damping_scale")
+CONDITION_AXIS = "condition"
+SEED_AXIS = "seed"
+
+
+class SweepError(ValueError):
+    """A sweep specification is invalid; raised before anything is compiled."""
+
+
+def _axis_values(name: str, values) -> np.ndarray:
+    if isinstance(values, (str, bytes)) or not isinstance(values, (Sequence, np.ndarray)):
+        raise SweepError(f"axis {name!r}: expected a sequence of values, got {values!r}")
+    if len(values) == 0:
+        raise SweepError(f"axis {name!r}: no values (an empty range)")
+    if name == CONDITION_AXIS:
+        unknown = [v for v in values if v not in CONDITIONS]
+        if unknown:
+            raise SweepError(f"axis 'condition': unknown condition(s) {unknown}; "
+                             f"expected names from: {', '.join(CONDITIONS)}")
+        array = np.asarray(list(values), dtype=object).astype(str)
+    elif name == SEED_AXIS:
+        array = np.asarray(values)
+        if array.dtype.kind not in "iu" or np.any(array < 0) or np.any(array >= 2**32):
+            raise SweepError(f"axis 'seed': expected integers in [0, 2**32), got {list(values)}")
+        array = array.astype(np.int64)
+    elif name in SCALE_AXES or name in PARAMETER_NAMES:
+        try:
+            array = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise SweepError(f"axis {name!r}: expected numbers, got {list(values)!r}") from None
+        if array.ndim != 1 or not np.all(np.isfinite(array)):
+            raise SweepError(f"axis {name!r}: expected finite numbers, got {list(values)!r}")
+        if name in SCALE_AXES and np.any(array < 0):
+            raise SweepError(f"axis {name!r}: scales must not be negative, got {list(values)!r}")
+    else:
+        raise SweepError(f"unknown sweep axis {name!r}; expected 'stiffness_scale', 'damping_scale', "
+                         f"'condition', 'seed' or a parameter name ({', '.join(PARAMETER_NAMES)})")
+    if len(np.unique(array)) != len(array):
+        raise SweepError(f"axis {name!r}: repeated values in {list(values)!r}")
+    return array
+
+
+def linspace_axis(text: str, name: str = "range") -> np.ndarray:
+    """Parse ``"START:STOP:N"`` (N >= 1 points, START <= STOP; N = 1 needs START == STOP)."""
+    parts = text.split(":")
+    if len(parts) != 3:
+        raise SweepError(f"{name}: {text!r} is not START:STOP:N")
+    try:
+        start, stop = float(parts[0]), float(parts[1])
+        n = int(parts[2])
+    except ValueError:
+        raise SweepError(f"{name}: {text!r} is not START:STOP:N with numbers START, STOP and an integer N") from None
+    if not (math.isfinite(start) and math.isfinite(stop)):
+        raise SweepError(f"{name}: {text!r} has a non-finite bound")
+    if n < 1:
+        raise SweepError(f"{name}: {text!r} asks for N = {n} points; expected N >= 1")
+    if stop < start:
+        raise SweepError(f"{name}: {text!r} is reversed (STOP < START)")
+    if n > 1 and stop == start:
+        raise SweepError(f"{name}: {text!r} is an empty range (START == STOP) with N = {n} > 1")
+    if n == 1 and stop != start:
+        raise SweepError(f"{name}: {text!r} has N = 1 but START != STOP; give START:START:1")
+    return np.linspace(start, stop, n)
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """The validated grid flattened to per-point numbers (host numpy arrays, row-major order)."""
+
+    axes: dict                # name -> checked values, in the order given
+    names: tuple              # the swept parameter names
+    values: np.ndarray        # (points, len(names)) parameter values, SI
+    stiffness: np.ndarray     # (points,) stiffness scale, conditions included
+    damping: np.ndarray       # (points,) damping scale, conditions included
+    seeds: np.ndarray         # (points,)
+
+    @classmethod
+    def from_axes(cls, axes: Mapping[str, Sequence | np.ndarray], base: Params, seed: int) -> Plan:
+        """Check ``axes`` and every point of their grid (see :func:`validate_axes`)."""
+        if not isinstance(axes, Mapping) or not axes:
+            raise SweepError("a sweep needs at least one axis, e.g. {'stiffness_scale': [0.25, 0.5]}")
+        axes = {name: _axis_values(name, values) for name, values in axes.items()}
+        index = np.meshgrid(*(np.arange(len(v)) for v in axes.values()), indexing="ij")
+        flat = {name: values[i.ravel()] for (name, values), i in zip(axes.items(), index)}
+        n = index[0].size
+        stiffness = flat.get("stiffness_scale", np.ones(n))
+        damping = flat.get("damping_scale", np.ones(n))
+        if CONDITION_AXIS in flat:
+            stiffness = stiffness * np.array([CONDITIONS[c].stiffness_scale for c in flat[CONDITION_AXIS]])
+            damping = damping * np.array([CONDITIONS[c].damping_scale for c in flat[CONDITION_AXIS]])
+        names = tuple(name for name in axes if name in PARAMETER_NAMES)
+        values = np.stack([flat[name] for name in names], axis=1) if names else np.zeros((n, 0))
+        seeds = flat[SEED_AXIS] if SEED_AXIS in flat else np.full(n, seed, dtype=np.int64)
+        _validate_points(base, names, values)
+        return cls(axes, names, values, stiffness, damping, seeds)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.axes.values())
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def label(self, index: int) -> dict:
+        """``{axis: value}`` of the point at flat ``index`` (Python scalars)."""
+        position = np.unravel_index(index, self.shape)
+        return {name: values[k].item() for (name, values), k in zip(self.axes.items(), position)}
+
+    def parameters(self, base: Params, index: np.ndarray) -> Params:
+        """The batch of ``Params`` of the points at the flat indices ``index``."""
+        return _point_parameters(base, self.names, jnp.asarray(self.values[index]),
+                                 jnp.asarray(self.stiffness[index]), jnp.asarray(self.damping[index]))
+
+
+def validate_axes(axes: Mapping[str, Sequence | np.ndarray], base: Params | None = None) -> int:
+    """Check a grid as :func:`~stance_jax.sweep.sweep` does (names, values, every point's geometry);
+    return its size."""
+    return Plan.from_axes(axes, thesis_parameters() if base is None else base, 0).size
+
+
+def _validate_points(base: Params, names: tuple[str, ...], values: np.ndarray,
+                     angle_range=(-0.5, 0.5)) -> None:
+    """``params.validate`` for every point, vectorised: signs per value, unit lengths per point."""
+    for j, name in enumerate(names):
+        stem, _ = split_name(name)
+        column = values[:, j]
+        if stem in ("m", "h", "I_zz", "g", "d", "r", "m_a") and np.any(column <= 0):
+            raise ParameterError(f"sweep axis {name!r}: value {float(column[column <= 0][0])!r} must be positive")
+        if stem not in ("alpha", "rest_angle") and np.any(column < 0):
+            raise ParameterError(f"sweep axis {name!r}: value {float(column[column < 0][0])!r} must not be negative")
+    geometry = {stem: np.broadcast_to(np.asarray(getattr(base.geometry, stem)), (len(values), 4)).copy()
+                for stem in ("d", "r", "alpha", "rest_angle")}
+    for j, name in enumerate(names):
+        stem, unit = split_name(name)
+        if stem in geometry:
+            geometry[stem][:, unit] = values[:, j]
+    d, r = geometry["d"], geometry["r"]
+    angles = np.concatenate([np.broadcast_to(np.linspace(*angle_range, 201)[:, None, None], (201,) + d.shape),
+                             geometry["rest_angle"][None]], axis=0)
+    squared = d**2 + r**2 - 2 * d * r * np.cos(angles + ANGLE_SIGN * geometry["alpha"])
+    bad = ~np.all(squared > 1e-12, axis=0)
+    if np.any(bad):
+        point, unit = np.argwhere(bad)[0]
+        swept = {n: float(v) for n, v in zip(names, values[point])}
+        raise ParameterError(
+            f"sweep point {swept}: unit {UNITS[unit]} (d={float(d[point, unit])!r} m, r={float(r[point, unit])!r} m, "
+            f"alpha={float(geometry['alpha'][point, unit])!r} rad) has no real positive length for sway angles "
+            f"in {angle_range} rad")
+
+
+def point_parameters(base: Params, names: tuple[str, ...], values: Float[Array, "points k"],
+                     stiffness: Float[Array, " points"], damping: Float[Array, " points"]) -> Params:
+    """A batch of ``Params`` (leading axis = points): names set to ``values``, then scaled."""
+
+    def one(v, s, c):
+        p = base
+        for j, name in enumerate(names):
+            p = set_parameter(p, name, v[j])
+        return p.scaled(s, c)
+
+    return jax.vmap(one)(values, stiffness, damping)
+
+
+_point_parameters = eqx.filter_jit(point_parameters)

@@ -1,0 +1,340 @@
+"""Running a sweep: the point function, chunks sharded over devices, and the model choice.
+
+Every point is evaluated by the same pure function (equilibrium, ``jax.jacfwd`` state space,
+diffrax solve from the thesis initial condition, :mod:`stance_jax.metrics`), ``vmap``-ed over a
+chunk of points.  The trajectory metrics come from the model given as a value —
+:class:`~stance_jax.model.FullModel` (3.15), :class:`~stance_jax.model.QuasiStaticModel`, or
+:class:`~stance_jax.model.Auto` (quasi-static from ``min_points`` points on, checked against the
+full model at a few grid corners to ``tolerance`` rad); the linearisation always uses the full
+model.  Each chunk is padded to a multiple of the device count and sharded over the local devices
+along a 1-D mesh axis ``"points"``; every device runs the same jitted program on its shard (see
+:func:`_evaluate_chunk`), so the numbers do not depend on the device count.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import pathlib
+import shutil
+import sys
+import typing
+import warnings
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jaxtyping import Array, Float
+from tqdm.auto import tqdm
+
+from .. import metrics as mx
+from ..io.files import json_ready
+from ..linear import StateSpace, state_space
+from ..model import Auto, FullModel, QuasiStaticModel
+from ..model.base import AbstractAnkleModel
+from ..model.equilibrium import equilibrium, static_residual
+from ..model.inputs import ZeroTorque
+from ..model.params import Params, thesis_parameters
+from ..model.perturbation import AbstractPerturbation, NoisePerturbation
+from ..simulate import sample_times, solve
+from ..solver import SolverSettings
+from . import store
+from .grid import Plan, SweepError
+
+CHECK_POINTS = 4
+"""How many grid points a quasi-static sweep is checked at (:func:`check_points`)."""
+QUASISTATIC_CHECK = Auto()
+"""The check an explicitly requested ``QuasiStaticModel()`` is held to (``tolerance`` rad); above it
+the sweep warns (:class:`ModelCheckWarning`) and keeps the quasi-static model."""
+POINT_AXIS = "points"
+"""Name of the 1-D device-mesh axis the points are sharded over."""
+EQUILIBRIUM_TOLERANCE = 1e-8
+"""Largest static acceleration (rad/s^2, m/s^2) accepted at a found equilibrium."""
+
+
+class ModelCheckWarning(UserWarning):
+    """An explicitly requested quasi-static sweep failed its full-model check."""
+
+
+# ------------------------------------------------------------------------- the point function
+
+
+def point_torques(perturbation: AbstractPerturbation | None, seeds, duration: float):
+    """A batch of torque inputs, one per point, from ``jax.random.PRNGKey(seed)``."""
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, dtype=jnp.uint32))
+    if perturbation is None:
+        return jax.vmap(lambda k: ZeroTorque())(keys)
+    return jax.vmap(lambda k: perturbation.torque(k, duration))(keys)
+
+
+def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, model: AbstractAnkleModel,
+                   settings: SolverSettings) -> dict[str, Array]:
+    """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
+
+    ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance); the equilibrium
+    and state space are the full model's.
+    """
+    z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
+    ss = state_space(params, z_eq, model=FullModel(friction=model.friction))
+    residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
+    linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
+    solution = solve(model, params, model.initial_state(alpha0, params), ts, torque, settings=settings)
+    out = mx.trajectory_metrics(solution, z_eq[0])
+    out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps,
+               A=ss.A, B=ss.B, z_eq=z_eq)
+    return out
+
+
+_point_torques = eqx.filter_jit(point_torques)
+
+
+@eqx.filter_jit
+def _evaluate_local(params, torques, alpha0, ts, model, settings):
+    return jax.vmap(lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings))(params, torques)
+
+
+def _evaluate_chunk(params, torques, alpha0, ts, model, settings):
+    """Evaluate a chunk sharded over the mesh ``"points"`` axis, one local program per device.
+
+    Each addressable shard is ``vmap``-ed by the same jitted program on its own device; the
+    calls are dispatched asynchronously, so the devices run concurrently, and the outputs are
+    reassembled into arrays with the inputs' ``NamedSharding``.  Unlike one SPMD-partitioned
+    ``jit`` (whose adaptive solver took different steps, 995 against 1006, and so differed at
+    the solver tolerance) this gives a device the program of a one-device run with the same
+    per-device batch: the numbers do not depend on the device count.
+    """
+    leaves = jax.tree.leaves((params, torques))
+    sharding = leaves[0].sharding
+    devices = [shard.device for shard in leaves[0].addressable_shards]
+
+    def local(tree, device):
+        return jax.tree.map(lambda x: next(s.data for s in x.addressable_shards if s.device == device), tree)
+
+    outputs = [_evaluate_local(local(params, d), local(torques, d), jax.device_put(alpha0, d),
+                               jax.device_put(ts, d), model, settings) for d in devices]
+    n = leaves[0].shape[0]
+    return jax.tree.map(lambda *xs: jax.make_array_from_single_device_arrays(
+        (n,) + xs[0].shape[1:], sharding, list(xs)), *outputs)
+
+
+@jax.jit
+def _linear_chunk(A, B, z_eq, linear_ok):
+    def one(a, b, z, good):
+        ss = StateSpace(A=jnp.where(good, a, -jnp.eye(a.shape[0])), B=b,
+                        C=jnp.zeros((1, a.shape[0])).at[0, 0].set(1.0), D=jnp.zeros((1, 1)), z_eq=z)
+        values = mx.linear_metrics(ss)
+        return {k: jnp.where(good, v, jnp.nan if k != "stable" else False) for k, v in values.items()}
+    return jax.vmap(one)(A, B, z_eq, linear_ok)
+
+
+def _mesh(devices) -> NamedSharding:
+    devices = list(jax.local_devices() if devices is None else devices)
+    return NamedSharding(Mesh(np.asarray(devices), (POINT_AXIS,)), PartitionSpec(POINT_AXIS))
+
+
+def _run_chunk(plan: Plan, base: Params, start: int, stop: int, chunk: int, sharding, ts, alpha0, torques_of,
+               model, settings) -> dict[str, np.ndarray]:
+    index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
+    params, torques = jax.device_put((plan.parameters(base, index), torques_of(plan.seeds[index])), sharding)
+    out = _evaluate_chunk(params, torques, jnp.asarray(alpha0, dtype=jnp.float64), ts, model, settings)
+    cpu = jax.devices("cpu")[0]
+    linear_out = _linear_chunk(*jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu))
+    out.update(linear_out)
+    out = {k: np.asarray(v)[: stop - start] for k, v in out.items()}
+    out["ok"] = out["solve_ok"] & out["linear_ok"]
+    return out
+
+
+# ------------------------------------------------------------------------------ the model choice
+
+
+def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
+    """Flat indices of the points a quasi-static sweep is checked at: the first and last point, then
+    those with the smallest and largest damping scale, stiffness scale and swept parameter values."""
+    picks = [0, plan.size - 1]
+    for column in (plan.damping, plan.stiffness, *plan.values.T):
+        picks += [int(np.argmin(column)), int(np.argmax(column))]
+    return list(dict.fromkeys(picks))[:count]
+
+
+@eqx.filter_jit
+def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settings):
+    """max |alpha_full - alpha_quasistatic| per point (NaN where either solve failed)."""
+    def one(p, u):
+        a = solve(full, p, full.initial_state(alpha0, p), ts, u)
+        b = solve(quasistatic, p, quasistatic.initial_state(alpha0, p), ts, u, settings=qs_settings)
+        return jnp.where(a.ok & b.ok, jnp.max(jnp.abs(a.alpha - b.alpha)), jnp.nan)
+    return jax.vmap(one)(params, torques)
+
+
+def _choose_model(model, plan: Plan, base: Params, torques_of, alpha0, ts,
+                  settings) -> tuple[AbstractAnkleModel, dict]:
+    """Which model simulates the sweep, and the record of the full-model check behind a quasi-static choice."""
+    auto = model if isinstance(model, Auto) else QUASISTATIC_CHECK
+    full, quasistatic = FullModel(friction=model.friction), QuasiStaticModel(friction=model.friction)
+    record = {"requested": "auto" if isinstance(model, Auto) else model.name, "used": "full", "points": [],
+              "max_abs_diff_rad": None, "tolerance_rad": auto.tolerance}
+    if isinstance(model, FullModel):
+        return full, record | {"reason": "full model requested"}
+    if isinstance(model, Auto) and plan.size < model.min_points:
+        return full, record | {"reason": f"{plan.size} points < {model.min_points}: full model"}
+    index = np.asarray(check_points(plan))
+    diffs = np.asarray(_model_differences(plan.parameters(base, index), torques_of(plan.seeds[index]),
+                                          jnp.asarray(alpha0, dtype=jnp.float64), ts, full, quasistatic,
+                                          quasistatic.default_settings if settings is None else settings))
+    worst = float(np.max(diffs)) if np.all(np.isfinite(diffs)) else math.inf
+    labels = [json_ready(plan.label(int(i)) | {"max_abs_diff_rad": d}, "string") for i, d in zip(index, diffs)]
+    within = worst <= auto.tolerance
+    reason = (f"checked {len(index)} point(s) against the full model: max |alpha_full - alpha_quasistatic| = "
+              f"{worst:.3g} rad {'<=' if within else '>'} {auto.tolerance:g} rad")
+    record |= {"points": labels, "max_abs_diff_rad": worst}
+    if within:
+        return quasistatic, record | {"used": "quasistatic", "reason": reason}
+    if isinstance(model, Auto):
+        return full, record | {"reason": reason + "; falling back to the full model"}
+    reason += "; quasi-static model requested, kept"
+    warnings.warn(f"quasi-static sweep: {reason}", ModelCheckWarning, stacklevel=3)
+    return quasistatic, record | {"used": "quasistatic", "reason": reason}
+
+
+# -------------------------------------------------------------------------------- sweeping
+
+
+def _check_options(model, perturbation, settings, duration, sample_rate, alpha0, chunk_size, seed) -> None:
+    """Refuse wrong types and values with :class:`SweepError`, before anything is compiled."""
+    if not isinstance(model, (Auto, FullModel, QuasiStaticModel)):
+        raise SweepError(f"model {model!r}; expected Auto(), FullModel() or QuasiStaticModel() "
+                         f"(stance_jax.model)")
+    if not (perturbation is None or isinstance(perturbation, AbstractPerturbation)):
+        raise SweepError(f"perturbation {perturbation!r}; expected None, ThesisPerturbation() or "
+                         f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)")
+    if not (settings is None or isinstance(settings, SolverSettings)):
+        raise SweepError(f"settings {settings!r}; expected None or a stance_jax.solver.SolverSettings")
+    for name, value in (("duration", duration), ("sample_rate", sample_rate)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise SweepError(f"{name} = {value!r}; expected a positive finite number")
+    if not math.isfinite(float(alpha0)):
+        raise SweepError(f"alpha0 = {alpha0!r} rad; expected a finite number")
+    if not (isinstance(chunk_size, int) and chunk_size >= 1):
+        raise SweepError(f"chunk_size = {chunk_size!r}; expected an integer >= 1")
+    if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**32):
+        raise SweepError(f"seed = {seed!r}; expected an integer in [0, 2**32)")
+    if perturbation is not None:
+        try:
+            perturbation.torque(jax.random.PRNGKey(0), float(duration))      # checks its options against the duration
+        except ValueError as error:
+            raise SweepError(f"perturbation {perturbation!r}: {error}") from None
+
+
+def _options(perturbation, model, settings, base, duration, alpha0, sample_rate, seed, chunk) -> dict:
+    """The specification's options, as before perturbations and models were values: the noise
+    options are recorded (at :class:`NoisePerturbation`'s defaults) for every perturbation."""
+    noise = NoisePerturbation().describe() | ({} if perturbation is None else perturbation.describe())
+    return {"duration_s": float(duration), "alpha0_rad": float(alpha0), "sample_rate_hz": float(sample_rate),
+            "perturbation": "none" if perturbation is None else perturbation.name, "seed": int(seed),
+            "friction": bool(model.friction), "noise_std_Nm": noise["noise_std_Nm"],
+            "noise_cutoff_hz": noise["noise_cutoff_hz"], "model": model.name,
+            "solver": settings.describe() | {"max_steps": settings.max_steps},
+            "base_parameters": base.to_dict(), "chunk_points": chunk}
+
+
+@typing.no_type_check  # its options are checked by _check_options, whose SweepError names what was expected
+def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = None, duration: float = 20.0,
+          alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: AbstractPerturbation | None = None,
+          seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: SolverSettings | None = None,
+          chunk_size: int = 64, devices=None, path: str | os.PathLike | None = None, overwrite: bool = False,
+          progress: bool = True, process_index: int | None = None, process_count: int | None = None,
+          max_chunks: int | None = None) -> xr.Dataset | None:
+    """Simulate and linearise every point of the grid ``axes``; return an ``xarray.Dataset``.
+
+    Dimensions are the axis names (coordinates: the swept values) plus ``unit`` for
+    ``peak_unit_torque_Nm``; variables are the metrics of :mod:`stance_jax.metrics` and the flags
+    ``ok``, ``solve_ok``, ``linear_ok``, ``stable`` and ``num_steps``; ``attrs["metadata"]``
+    holds the sweep specification as JSON.  ``perturbation`` is ``None`` (no input torque),
+    :class:`~stance_jax.model.perturbation.ThesisPerturbation` or
+    :class:`~stance_jax.model.perturbation.NoisePerturbation`, drawn per point from ``seed`` or
+    the ``"seed"`` axis.
+
+    ``model`` simulates the trajectories: ``FullModel()`` (3.15), ``QuasiStaticModel()`` or
+    ``Auto(min_points, tolerance)`` (the default: quasi-static from ``min_points`` = 256 points on);
+    ankle friction is the model's ``friction``.  A quasi-static sweep is first checked: up to
+    :data:`CHECK_POINTS` points (:func:`check_points`) are simulated by both models; above the
+    tolerance ``Auto`` falls back to the full model and an explicit ``QuasiStaticModel()`` warns
+    (:class:`ModelCheckWarning`, tolerance of :data:`QUASISTATIC_CHECK`).  The model and the check
+    are in ``attrs["model"]``, ``attrs["model_check_max_abs_diff_rad"]`` and
+    ``metadata(ds)["model_check"]``.  ``settings`` default to the used model's ``default_settings``.
+
+    Chunks of ``chunk_size`` points (rounded up to a multiple of the device count) are sharded
+    over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
+    result is also saved there, chunks are checkpointed in ``<path>.partial/`` and a rerun
+    resumes; an existing ``path`` is refused unless ``overwrite``.  ``process_index`` /
+    ``process_count`` (default ``jax.process_index()`` / ``jax.process_count()``) split the
+    chunks between hosts; a host returns ``None`` while other hosts' chunks are missing.
+    ``max_chunks`` stops after evaluating that many chunks (returns ``None`` if unfinished).
+
+    Raises :class:`SweepError` / ``ParameterError`` for bad input before anything is compiled.
+    """
+    base = thesis_parameters() if base is None else base
+    _check_options(model, perturbation, settings, duration, sample_rate, alpha0, chunk_size, seed)
+    duration, sample_rate = float(duration), float(sample_rate)
+    plan = Plan.from_axes(axes, base, int(seed))
+    process_index = jax.process_index() if process_index is None else process_index
+    process_count = jax.process_count() if process_count is None else process_count
+    path = None if path is None else pathlib.Path(path)
+    if path is not None:
+        if path.suffix not in (".nc", ".csv"):
+            raise SweepError(f"output {path}: expected a .nc (NetCDF) or .csv file name")
+        if path.exists() and not overwrite:
+            raise SweepError(f"output {path} exists; pass overwrite=True (--overwrite) to replace it")
+    elif process_count > 1:
+        raise SweepError("a sweep over several processes needs `path` on a shared file system")
+
+    ts = sample_times(duration, sample_rate)
+    torques_of = functools.partial(_point_torques, perturbation, duration=duration)
+    used, check = _choose_model(model, plan, base, torques_of, alpha0, ts, settings)
+    settings = used.default_settings if settings is None else settings
+    sharding = _mesh(devices)
+    n_devices = sharding.mesh.size
+    chunk = min(chunk_size, plan.size)
+    chunk = n_devices * math.ceil(chunk / n_devices)
+    n_chunks = math.ceil(plan.size / chunk)
+    spec = store.specification(plan, _options(perturbation, used, settings, base, duration, alpha0, sample_rate,
+                                              seed, chunk))
+    partial = None if path is None else store.partial_folder(path)
+    if partial is not None and overwrite and partial.exists() and not store.same_sweep(partial, spec):
+        shutil.rmtree(partial)                  # asked to replace: stale chunks of another sweep go too
+    done = store.open_partial(partial, spec) if partial is not None else {}
+
+    todo = [i for i in range(n_chunks) if i % process_count == process_index and i not in done]
+    bar = tqdm(total=plan.size, disable=not progress, unit="pt", desc="sweep", file=sys.stderr)
+    bar.update(sum(min(chunk, plan.size - i * chunk) for i in done))
+    try:
+        for count, i in enumerate(todo):
+            if max_chunks is not None and count >= max_chunks:
+                break
+            start, stop = i * chunk, min((i + 1) * chunk, plan.size)
+            done[i] = _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, torques_of, used, settings)
+            if partial is not None:
+                store.write_chunk(partial, i, done[i])
+            bar.update(stop - start)
+    finally:
+        bar.close()
+    if partial is not None:
+        done.update(store.open_partial(partial, spec))
+    if len(done) < n_chunks:
+        return None
+    results = {name: np.concatenate([done[i][name] for i in range(n_chunks)], axis=0) for name in done[0]}
+    dataset = store.dataset(plan, results, spec | {"model_check": check})
+    dataset.attrs["devices"] = n_devices
+    dataset.attrs["model"] = used.name
+    if check["max_abs_diff_rad"] is not None:
+        dataset.attrs["model_check_max_abs_diff_rad"] = check["max_abs_diff_rad"]
+    if path is not None:
+        store.save(dataset, path, overwrite=overwrite)
+        shutil.rmtree(partial, ignore_errors=True)
+    return dataset

@@ -1,0 +1,177 @@
+"""Storing a sweep: the Dataset, its checkpointed chunks, and its files.
+
+Results are an ``xarray.Dataset`` whose dimensions are the axis names (coordinates: the swept
+values) plus ``unit``; ``attrs["metadata"]`` holds the sweep's specification as JSON.  While a
+sweep runs with a ``path``, every finished chunk is written atomically to ``<path>.partial/``
+beside a manifest of the specification's digest, so a rerun of the same sweep resumes and a
+different one (another model, seed, grid, ...) is refused instead of mixed in.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pathlib
+
+import numpy as np
+import xarray as xr
+
+from .. import __version__
+from .. import metrics as mx
+from ..io.files import json_ready, write_atomic, write_text_atomic
+from ..model.names import UNITS
+from .grid import Plan, SweepError
+
+FLAGS = {"ok": "solve and equilibrium succeeded and every value is finite",
+         "solve_ok": "diffrax reported success and the states are finite",
+         "linear_ok": "the equilibrium solve converged (static accelerations < 1e-8) and A is finite",
+         "stable": "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN"}
+
+
+# ------------------------------------------------------------------------ chunks and resuming
+
+
+def specification(plan: Plan, options: dict) -> dict:
+    """The sweep's specification: its axes and options (JSON-ready)."""
+    return {"axes": {name: values.tolist() for name, values in plan.axes.items()}, **options}
+
+
+def _digest(spec: dict) -> str:
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
+
+
+def partial_folder(path: pathlib.Path) -> pathlib.Path:
+    """Where the chunks of a sweep saved to ``path`` are checkpointed."""
+    return path.with_name(path.name + ".partial")
+
+
+def same_sweep(partial: pathlib.Path, spec: dict) -> bool:
+    """Whether ``partial`` holds chunks of the sweep ``spec``."""
+    manifest = partial / "sweep.json"
+    return manifest.exists() and json.loads(manifest.read_text()).get("digest") == _digest(spec)
+
+
+def open_partial(partial: pathlib.Path, spec: dict) -> dict[int, dict[str, np.ndarray]]:
+    """Finished chunks of an earlier run of the same sweep; a different sweep there is an error."""
+    manifest = partial / "sweep.json"
+    if manifest.exists():
+        if not same_sweep(partial, spec):
+            raise SweepError(f"{partial} holds chunks of a different sweep; delete it, use another output "
+                             f"name or pass overwrite=True (--overwrite)")
+    else:
+        partial.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(manifest, json.dumps({"digest": _digest(spec), "spec": spec}))
+    done = {}
+    for file in sorted(partial.glob("chunk_*.npz")):
+        with np.load(file) as data:
+            done[int(file.stem.split("_")[1])] = {k: data[k] for k in data.files}
+    return done
+
+
+def write_chunk(partial: pathlib.Path, index: int, arrays: dict[str, np.ndarray]) -> None:
+    """Checkpoint chunk ``index`` (atomically, ``chunk_<index>.npz``)."""
+
+    def savez(path: pathlib.Path) -> None:
+        with path.open("wb") as file:
+            np.savez(file, **arrays)
+
+    write_atomic(partial / f"chunk_{index:06d}.npz", savez, overwrite=True)
+
+
+# ----------------------------------------------------------------------------- the Dataset
+
+
+def dataset(plan: Plan, results: dict[str, np.ndarray], spec: dict) -> xr.Dataset:
+    """The labelled Dataset of per-point ``results``; metrics of failed points are NaN."""
+    dims = tuple(plan.axes)
+    shape = plan.shape
+    ok = results["ok"]
+    data = {}
+    descriptions = mx.TRAJECTORY_METRICS | mx.LINEAR_METRICS | mx.UNIT_METRICS | FLAGS
+    for name, values in results.items():
+        if name in mx.UNIT_METRICS:
+            data[name] = (dims + ("unit",), np.where(ok[:, None], values, np.nan).reshape(shape + (4,)))
+        elif values.dtype == bool or name == "num_steps":
+            data[name] = (dims, values.reshape(shape))
+        else:
+            data[name] = (dims, np.where(ok, values, np.nan).reshape(shape))
+        data[name] += ({"description": descriptions.get(name, "solver steps")},)
+    coords = {name: values for name, values in plan.axes.items()} | {"unit": list(UNITS)}
+    failed = int(np.sum(~ok))
+    return xr.Dataset(data, coords=coords, attrs={
+        "metadata": json.dumps(spec), "failed_points": failed, "points": plan.size,
+        "stance_jax_version": __version__})
+
+
+def metadata(dataset: xr.Dataset) -> dict:
+    """The sweep specification stored in ``dataset.attrs["metadata"]``."""
+    return json.loads(dataset.attrs["metadata"])
+
+
+def to_table(dataset: xr.Dataset):
+    """A tidy ``pandas.DataFrame``: one row per point, the swept values then every variable."""
+    frame = dataset.drop_dims("unit").to_dataframe()
+    for name in (v for v in dataset.data_vars if "unit" in dataset[v].dims):
+        for unit in dataset.unit.values:
+            frame[f"{name.removesuffix('_Nm')}_{unit}_Nm"] = dataset[name].sel(unit=unit).to_dataframe()[name]
+    return frame.reset_index()
+
+
+def points(dataset: xr.Dataset) -> list[dict]:
+    """One ``{axis: value, metric: value}`` dict per point (JSON-ready; NaN becomes None)."""
+    return [json_ready(record, "null") for record in to_table(dataset).to_dict(orient="records")]
+
+
+# --------------------------------------------------------------------------- save and load
+
+
+def save(dataset: xr.Dataset, path: str | os.PathLike, *, overwrite: bool = False) -> None:
+    """Write a sweep as NetCDF (``.nc``, h5netcdf) or as CSV plus ``<path>.json`` metadata; atomic."""
+    path = pathlib.Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+    if path.suffix == ".nc":
+        write_atomic(path, lambda p: dataset.to_netcdf(p, engine="h5netcdf"), overwrite=True)
+    elif path.suffix == ".csv":
+        sidecar = {"attrs": dict(dataset.attrs),
+                   "dims": [d for d in dataset.dims if d != "unit"],
+                   "coords": {d: dataset[d].values.tolist() for d in dataset.dims if d != "unit"},
+                   "variables": {v: {"dims": list(dataset[v].dims), "dtype": str(dataset[v].dtype),
+                                     **dataset[v].attrs} for v in dataset.data_vars}}
+        write_text_atomic(path.with_name(path.name + ".json"), json.dumps(sidecar, indent=1), overwrite=True)
+        write_atomic(path, lambda p: to_table(dataset).to_csv(p, index=False, float_format="%.17g"), overwrite=True)
+    else:
+        raise SweepError(f"output {path}: expected a .nc or .csv file name")
+
+
+def load(path: str | os.PathLike) -> xr.Dataset:
+    """Read a sweep written by :func:`save` (NetCDF, or CSV with its ``.json`` metadata)."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such sweep file")
+    if path.suffix == ".nc":
+        return xr.load_dataset(path, engine="h5netcdf")
+    if path.suffix != ".csv":
+        raise SweepError(f"{path}: expected a .nc or .csv sweep file")
+    import pandas as pd
+
+    sidecar_path = path.with_name(path.name + ".json")
+    if not sidecar_path.exists():
+        raise FileNotFoundError(f"{path}: its metadata file {sidecar_path} is missing")
+    sidecar = json.loads(sidecar_path.read_text())
+    frame = pd.read_csv(path)
+    dims, coords = sidecar["dims"], sidecar["coords"]
+    shape = tuple(len(coords[d]) for d in dims)
+    if len(frame) != int(np.prod(shape)):
+        raise SweepError(f"{path}: {len(frame)} rows; its metadata describes {int(np.prod(shape))} points")
+    data = {}
+    for name, info in sidecar["variables"].items():
+        attrs = {k: v for k, v in info.items() if k not in ("dims", "dtype")}
+        if "unit" in info["dims"]:
+            columns = [f"{name.removesuffix('_Nm')}_{u}_Nm" for u in UNITS]
+            values = frame[columns].to_numpy().reshape(shape + (len(UNITS),))
+        else:
+            values = frame[name].to_numpy().astype(info["dtype"]).reshape(shape)
+        data[name] = (tuple(info["dims"]), values, attrs)
+    return xr.Dataset(data, coords={d: coords[d] for d in dims} | {"unit": list(UNITS)}, attrs=sidecar["attrs"])
