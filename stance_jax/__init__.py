@@ -24,7 +24,7 @@ _PUBLIC = {
     "Params": "model.params", "load": "model.params", "save": "model.params",
     "thesis_parameters": "model.params", "ParameterError": "model.names",
     "AbstractAnkleModel": "model.base", "FullModel": "model.full", "QuasiStaticModel": "model.quasistatic",
-    "Auto": "model.base", "CONDITIONS": "model.conditions", "condition": "model.conditions",
+    "Auto": "model.base", "ClosedLoop": "model.control", "DelayedPD": "model.control", "Passive": "model.control", "CONDITIONS": "model.conditions", "condition": "model.conditions",
     "equilibrium": "model.equilibrium", "ZeroTorque": "model.inputs", "ConstantTorque": "model.inputs",
     "TabulatedTorque": "model.inputs", "ThesisPerturbation": "model.perturbation",
     "NoisePerturbation": "model.perturbation", "thesis_perturbation": "model.perturbation",
@@ -53,6 +53,9 @@ if TYPE_CHECKING:
     from .model import CONDITIONS as CONDITIONS
     from .model import AbstractAnkleModel as AbstractAnkleModel
     from .model import Auto as Auto
+    from .model import ClosedLoop as ClosedLoop
+    from .model import DelayedPD as DelayedPD
+    from .model import Passive as Passive
     from .model import ConstantTorque as ConstantTorque
     from .model import FullModel as FullModel
     from .model import ParameterError as ParameterError

@@ -99,7 +99,7 @@ def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"],
     return dfx.diffeqsolve(
         dfx.ODETerm(lambda t, z, args: model.rhs(t, z, args[0], args[1])), settings.solver, ts[0], ts[-1],
         model.initial_step if settings.dt0 is None else settings.dt0, z0, args=(params, torque),
-        saveat=dfx.SaveAt(ts=ts), stepsize_controller=settings.stepsize_controller(),
+        saveat=dfx.SaveAt(ts=ts), stepsize_controller=settings.stepsize_controller,
         max_steps=settings.max_steps, adjoint=settings.adjoint_method(), throw=False,
     )
 

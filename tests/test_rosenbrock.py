@@ -134,3 +134,19 @@ def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
     reverse = jax.jit(jax.grad(lambda s: loss(s, solver_settings(method, rtol=1e-6, atol=1e-9))))(x)
     forward = jax.jit(jax.jacfwd(lambda s: loss(s, solver_settings(method, rtol=1e-6, atol=1e-9, adjoint=dfx.ForwardMode()))))(x)
     np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-7)
+
+
+def test_solver_names_map_to_settings_and_back():
+    from stance_jax.solver import SOLVER_NAMES
+
+    for name in SOLVER_NAMES:
+        settings = solver_settings(name, rtol=1e-6, atol=1e-9, max_steps=1234)
+        assert settings.describe() == {"name": name, "rtol": 1e-6, "atol": 1e-9}
+        assert settings.max_steps == 1234 and isinstance(settings.stepsize_controller, dfx.PIDController)
+    assert SolverSettings() == solver_settings("rodas5")
+    with pytest.raises(ValueError, match="unknown solver 'rk4'"):
+        solver_settings("rk4")
+    with pytest.raises(ValueError, match="not both"):
+        SolverSettings(rtol=1e-6, stepsize_controller=dfx.ConstantStepSize())
+    fixed = SolverSettings(dfx.Tsit5(), stepsize_controller=dfx.ConstantStepSize(), dt0=0.01)
+    assert fixed.describe() == {"name": "tsit5", "rtol": None, "atol": None}

@@ -2,12 +2,17 @@
 
 Models are values with one interface (:class:`AbstractAnkleModel`): :class:`FullModel` (the
 18-state reduced dynamics (3.15)) and :class:`QuasiStaticModel` (tendon modes folded into each
-unit, 2 states); :class:`Auto` lets sweeps and fits choose between them after a check.
+unit, 2 states); :class:`Auto` lets sweeps and fits choose between them after a check;
+:class:`ClosedLoop` puts a controller (:class:`Passive`, :class:`DelayedPD`) around either.
 """
 
 from .base import AbstractAnkleModel as AbstractAnkleModel
 from .base import Auto as Auto
 from .conditions import CONDITIONS as CONDITIONS
+from .control import AbstractController as AbstractController
+from .control import ClosedLoop as ClosedLoop
+from .control import DelayedPD as DelayedPD
+from .control import Passive as Passive
 from .conditions import Condition as Condition
 from .conditions import condition as condition
 from .full import FullModel as FullModel

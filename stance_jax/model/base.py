@@ -25,8 +25,8 @@ from .inputs import ZeroTorque
 from .params import Params
 
 
-def sway_acceleration(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params, *,
-                      moving_mass: Float[Array, "4"], tissue_torque: Float[Array, ""],
+def sway_acceleration(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params,
+                      kin: geo.UnitKinematics, *, moving_mass: Float[Array, "4"], tissue_torque: Float[Array, ""],
                       input_torque: Float[Array, ""], friction: bool) -> Float[Array, ""]:
     """alpha'' of (3.15): ``M11(alpha) alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction``.
 
@@ -34,12 +34,10 @@ def sway_acceleration(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], para
     ``M11 = 2 I-bar + 2 sum_i mu_i (dy_i/dalpha)^2`` and the Coriolis term is
     ``2 sum_i mu_i (dy_i/dalpha)(d^2 y_i/dalpha^2) alpha'^2``; ``tissue_torque`` is
     ``sum_{legs, units} (dy/dalpha) N`` of the units' forces N on their lengths; with ``friction``
-    each shank adds ``k_f l cos(alpha) alpha'`` (5.1)-(5.2).
+    each shank adds ``k_f l cos(alpha) alpha'`` (5.1)-(5.2); ``kin`` holds the units' kinematics at alpha.
     """
-    arm = geo.moment_arms(alpha, params.geometry)
-    slope = geo.moment_arm_slopes(alpha, params.geometry)
-    inertia = 2 * params.body.inertia + 2 * jnp.sum(moving_mass * arm**2)
-    coriolis = 2 * jnp.sum(moving_mass * arm * slope) * alpha_dot**2
+    inertia = 2 * params.body.inertia + 2 * jnp.sum(moving_mass * kin.arm**2)
+    coriolis = 2 * jnp.sum(moving_mass * kin.arm * kin.slope) * alpha_dot**2
     generalised = input_torque + 2 * params.body.gravity_coefficient * jnp.sin(alpha) - tissue_torque
     if friction:
         generalised = generalised - 2 * friction_torque(alpha, alpha_dot, params)
@@ -55,12 +53,13 @@ class AbstractAnkleModel(eqx.Module):
     """An ankle model: its state, right-hand side and unit torques (both legs move alike).
 
     Implementations give the state layout (:meth:`sway`, :meth:`state_from_sway`,
-    :meth:`full_state`), the units' forces on their lengths (:meth:`unit_forces`), the mass moving
-    with each unit length (:meth:`moving_mass`) and the rates of their other states
-    (:meth:`state_rate`); the sway angle's equation is shared (:func:`sway_acceleration`).
+    :meth:`full_state`), the units' forces on their lengths and the mass moving with each unit
+    length (:meth:`unit_loads`) and the rates of their other states
+    (:meth:`state_rate`); the sway angle's equation is shared (:func:`sway_acceleration`).  Every
+    model has a boolean ``friction`` (ankle friction (5.1)-(5.3) on or off): a static field of the
+    two ankle models, the plant's for a closed loop.
     """
 
-    friction: eqx.AbstractVar[bool]
     name: ClassVar[str]
     n_states: ClassVar[int]
     initial_step: ClassVar[float]
@@ -79,15 +78,15 @@ class AbstractAnkleModel(eqx.Module):
         """The 18-entry state of the full model (3.15) that this state stands for."""
 
     @abc.abstractmethod
-    def unit_forces(self, z: Float[Array, " n"], params: Params) -> Float[Array, "2 4"]:
-        """Spring and damper force of each unit on its length coordinate y (tension positive)."""
+    def unit_loads(self, z: Float[Array, " n"], params: Params,
+                   kin: geo.UnitKinematics) -> tuple[Float[Array, "2 4"], Float[Array, "4"]]:
+        """``(forces, moving_mass)``: the spring and damper force of each unit on its length coordinate y
+        (tension positive) and the mass moving with each unit length (muscle plus ligament, and what
+        the model folds in)."""
 
     @abc.abstractmethod
-    def moving_mass(self, params: Params) -> Float[Array, "4"]:
-        """Mass moving with each unit length (muscle plus ligament, and what the model folds in)."""
-
-    @abc.abstractmethod
-    def state_rate(self, z: Float[Array, " n"], params: Params, alpha_ddot: Float[Array, ""]) -> Float[Array, " n"]:
+    def state_rate(self, z: Float[Array, " n"], params: Params, alpha_ddot: Float[Array, ""],
+                   kin: geo.UnitKinematics) -> Float[Array, " n"]:
         """dz/dt given the sway acceleration."""
 
     @property
@@ -99,17 +98,24 @@ class AbstractAnkleModel(eqx.Module):
         """The thesis initial condition: alpha(0) = ``alpha0``, static tendon balance, at rest."""
         return self.state_from_sway(jnp.asarray(alpha0, dtype=jnp.float64), jnp.zeros(()), params)
 
-    def acceleration(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, ""]:
+    def kinematics(self, z: Float[Array, " n"], params: Params) -> geo.UnitKinematics:
+        """The units' elongations, moment arms and their slopes at the state's sway angle."""
+        return geo.kinematics(self.sway(z)[0], params.geometry)
+
+    def acceleration(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque(),
+                     kin: geo.UnitKinematics | None = None) -> Float[Array, ""]:
         """alpha'' under the input torque ``torque(t)`` (N m, about both ankles together)."""
+        kin = self.kinematics(z, params) if kin is None else kin
         alpha, alpha_dot = self.sway(z)
-        arm = geo.moment_arms(alpha, params.geometry)
-        return sway_acceleration(alpha, alpha_dot, params, moving_mass=self.moving_mass(params),
-                                 tissue_torque=jnp.sum(arm * self.unit_forces(z, params)),
-                                 input_torque=torque(t), friction=self.friction)
+        forces, moving_mass = self.unit_loads(z, params, kin)
+        return sway_acceleration(alpha, alpha_dot, params, kin, moving_mass=moving_mass,
+                                 tissue_torque=jnp.sum(kin.arm * forces), input_torque=torque(t),
+                                 friction=self.friction)
 
     def rhs(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, " n"]:
         """dz/dt: the right-hand side the solvers integrate."""
-        return self.state_rate(z, params, self.acceleration(t, z, params, torque))
+        kin = self.kinematics(z, params)
+        return self.state_rate(z, params, self.acceleration(t, z, params, torque, kin), kin)
 
     def unit_torques(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, "2 4"]:
         """Torque each unit applies to its shank about the ankle (N m, positive towards +alpha).
@@ -118,11 +124,12 @@ class AbstractAnkleModel(eqx.Module):
         moving with it, ``(F' lambda)_y = N + mu y''``; its torque on the shank is
         ``-(dy/dalpha) (F' lambda)_y``.
         """
-        alpha, alpha_dot = self.sway(z)
-        arm = geo.moment_arms(alpha, params.geometry)
-        alpha_ddot = self.acceleration(t, z, params, torque)
-        y_ddot = geo.moment_arm_slopes(alpha, params.geometry) * alpha_dot**2 + arm * alpha_ddot
-        return -arm * (self.unit_forces(z, params) + self.moving_mass(params) * y_ddot)
+        _, alpha_dot = self.sway(z)
+        kin = self.kinematics(z, params)
+        alpha_ddot = self.acceleration(t, z, params, torque, kin)
+        y_ddot = kin.slope * alpha_dot**2 + kin.arm * alpha_ddot
+        forces, moving_mass = self.unit_loads(z, params, kin)
+        return -kin.arm * (forces + moving_mass * y_ddot)
 
 
 class Auto(eqx.Module):

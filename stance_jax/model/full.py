@@ -47,18 +47,6 @@ def _mu(params: Params) -> Float[Array, "4"]:
     return params.tissue.mass[:, 1] + params.tissue.mass[:, 2]
 
 
-def tissue_forces(z: Float[Array, "18"], params: Params) -> Float[Array, "2 4"]:
-    """Spring and damper force on each unit's length coordinate y (tension positive), (3.6).
-
-    ``(k_b + k_c) y - k_b x + (c_b + c_c) y' - c_b x'`` per leg and unit.
-    """
-    alpha, x, alpha_dot, x_dot = split_state(z)
-    k, c = params.tissue.stiffness, params.tissue.damping
-    y = geo.elongations(alpha, params.geometry)
-    y_dot = geo.moment_arms(alpha, params.geometry) * alpha_dot
-    return (k[:, 1] + k[:, 2]) * y - k[:, 1] * x + (c[:, 1] + c[:, 2]) * y_dot - c[:, 1] * x_dot
-
-
 def tendon_balance(alpha, params: Params) -> Float[Array, "2 4"]:
     """Static tendon balance x = k_b / (k_a + k_b) y at angle alpha, both legs (section 5.3.1)."""
     k = params.tissue.stiffness
@@ -85,21 +73,21 @@ class FullModel(AbstractAnkleModel):
     def full_state(self, z, params: Params) -> Float[Array, "18"]:
         return z
 
-    def unit_forces(self, z, params: Params) -> Float[Array, "2 4"]:
-        return tissue_forces(z, params)
+    def unit_loads(self, z, params: Params, kin: geo.UnitKinematics):
+        """Forces (3.6), ``(k_b + k_c) y - k_b x + (c_b + c_c) y' - c_b x'`` per leg and unit, and m_b + m_c."""
+        _, x, alpha_dot, x_dot = split_state(z)
+        k, c = params.tissue.stiffness, params.tissue.damping
+        y_dot = kin.arm * alpha_dot
+        forces = (k[:, 1] + k[:, 2]) * kin.elongation - k[:, 1] * x + (c[:, 1] + c[:, 2]) * y_dot - c[:, 1] * x_dot
+        return forces, _mu(params)
 
-    def moving_mass(self, params: Params) -> Float[Array, "4"]:
-        return _mu(params)
-
-    def state_rate(self, z, params: Params, alpha_ddot) -> Float[Array, "18"]:
+    def state_rate(self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics) -> Float[Array, "18"]:
         """Tendon equations (3.5): ``m_a x'' = -(c_a + c_b) x' - (k_a + k_b) x + c_b y' + k_b y``."""
-        alpha, x, alpha_dot, x_dot = split_state(z)
+        _, x, alpha_dot, x_dot = split_state(z)
         k, c, m = params.tissue.stiffness, params.tissue.damping, params.tissue.mass
-        arm = geo.moment_arms(alpha, params.geometry)
-        y = geo.elongations(alpha, params.geometry)
         x_ddot = (
             -(c[:, 0] + c[:, 1]) * x_dot - (k[:, 0] + k[:, 1]) * x
-            + c[:, 1] * arm * alpha_dot + k[:, 1] * y
+            + c[:, 1] * kin.arm * alpha_dot + k[:, 1] * kin.elongation
         ) / m[:, 0]
         return join_state(alpha_dot, x_dot, alpha_ddot, x_ddot)
 

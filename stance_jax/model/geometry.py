@@ -7,6 +7,7 @@ unit's rest angle (zero in the thesis).  ``alpha`` broadcasts against the four u
 gives (4,), an array of shape (n, 1) gives (n, 4), four angles give one value per unit.
 """
 
+import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -43,3 +44,22 @@ def moment_arm_slopes(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Flo
     dr = geometry.d * geometry.r
     arm = moment_arms(alpha, geometry)
     return (dr * jnp.cos(_phase(alpha, geometry)) - arm**2) / unit_lengths(alpha, geometry)
+
+
+class UnitKinematics(eqx.Module):
+    """Elongation ``y``, moment arm ``dy/dalpha`` and its slope ``d^2 y/dalpha^2`` of each unit at one angle."""
+
+    elongation: Float[Array, "4"]
+    arm: Float[Array, "4"]
+    slope: Float[Array, "4"]
+
+
+def kinematics(alpha: Float[ArrayLike, ""], geometry: Geometry) -> UnitKinematics:
+    """:func:`elongations`, :func:`moment_arms` and :func:`moment_arm_slopes` at once (one cosine,
+    one sine and one square root per unit: the right-hand sides evaluate them once per call)."""
+    phase = _phase(alpha, geometry)
+    dr = geometry.d * geometry.r
+    cos = jnp.cos(phase)
+    length = jnp.sqrt(geometry.d**2 + geometry.r**2 - 2 * dr * cos)
+    arm = dr * jnp.sin(phase) / length
+    return UnitKinematics(elongation=length - natural_lengths(geometry), arm=arm, slope=(dr * cos - arm**2) / length)

@@ -92,19 +92,14 @@ class QuasiStaticModel(AbstractAnkleModel):
         x_dot = k[:, 1] / kab * y_dot
         return full.join_state(alpha, jnp.broadcast_to(x, (2, 4)), alpha_dot, jnp.broadcast_to(x_dot, (2, 4)))
 
-    def unit_forces(self, w, params: Params) -> Float[Array, "2 4"]:
-        """``N = K y + C y'`` of each unit, both legs alike."""
+    def unit_loads(self, w, params: Params, kin: geo.UnitKinematics):
+        """``N = K y + C y'`` of each unit (both legs alike) and muscle + ligament (3.15) plus the impedance term M."""
         impedance = unit_impedance(params)
-        alpha, alpha_dot = w[0], w[1]
-        g = params.geometry
-        force = impedance.stiffness * geo.elongations(alpha, g) + impedance.damping * geo.moment_arms(alpha, g) * alpha_dot
-        return jnp.broadcast_to(force, (2, 4))
+        force = impedance.stiffness * kin.elongation + impedance.damping * kin.arm * w[1]
+        mass = params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + impedance.mass
+        return jnp.broadcast_to(force, (2, 4)), mass
 
-    def moving_mass(self, params: Params) -> Float[Array, "4"]:
-        """Muscle + ligament (3.15) plus the impedance term M."""
-        return params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + unit_impedance(params).mass
-
-    def state_rate(self, w, params: Params, alpha_ddot) -> Float[Array, "2"]:
+    def state_rate(self, w, params: Params, alpha_ddot, kin: geo.UnitKinematics) -> Float[Array, "2"]:
         return jnp.stack([w[1], alpha_ddot])
 
     @property

@@ -17,7 +17,11 @@ from .rosenbrock import ArrowSolve, LUSolve, Rodas4, Rodas5
 
 
 class SolverSettings(eqx.Module):
-    """A diffrax ``solver`` with a PID step-size controller at ``rtol``/``atol`` (all static under ``jit``).
+    """A diffrax ``solver``, a ``stepsize_controller``, a step limit and an ``adjoint`` (all static under ``jit``).
+
+    ``SolverSettings(rtol=..., atol=...)`` is shorthand for a ``diffrax.PIDController`` at those
+    tolerances (the default, rtol 1e-7, atol 1e-10); pass ``stepsize_controller`` for any other
+    diffrax controller instead (not both).
 
     ``adjoint`` is how gradients go through the solve: ``None`` (the default) is exact reverse mode
     for ``jax.grad`` and ``jax.jacrev``, diffrax's ``RecursiveCheckpointAdjoint`` with one checkpoint
@@ -31,15 +35,35 @@ class SolverSettings(eqx.Module):
     ``initial_step``).
     """
 
-    solver: dfx.AbstractSolver = eqx.field(static=True, default=Rodas5(linear_solve=ArrowSolve()))
-    rtol: float = eqx.field(static=True, default=1e-7)
-    atol: float = eqx.field(static=True, default=1e-10)
-    max_steps: int = eqx.field(static=True, default=100_000)
-    adjoint: dfx.AbstractAdjoint | None = eqx.field(static=True, default=None)
-    dt0: float | None = eqx.field(static=True, default=None)
+    solver: dfx.AbstractSolver = eqx.field(static=True)
+    stepsize_controller: dfx.AbstractStepSizeController = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+    adjoint: dfx.AbstractAdjoint | None = eqx.field(static=True)
+    dt0: float | None = eqx.field(static=True)
 
-    def stepsize_controller(self) -> dfx.PIDController:
-        return dfx.PIDController(rtol=self.rtol, atol=self.atol)
+    def __init__(self, solver: dfx.AbstractSolver = Rodas5(linear_solve=ArrowSolve()), rtol: float | None = None,
+                 atol: float | None = None, *, stepsize_controller: dfx.AbstractStepSizeController | None = None,
+                 max_steps: int = 100_000, adjoint: dfx.AbstractAdjoint | None = None, dt0: float | None = None):
+        if stepsize_controller is None:
+            stepsize_controller = dfx.PIDController(rtol=1e-7 if rtol is None else rtol,
+                                                    atol=1e-10 if atol is None else atol)
+        elif rtol is not None or atol is not None:
+            raise ValueError("give rtol/atol or a stepsize_controller, not both")
+        self.solver = solver
+        self.stepsize_controller = stepsize_controller
+        self.max_steps = max_steps
+        self.adjoint = adjoint
+        self.dt0 = dt0
+
+    @property
+    def rtol(self) -> float | None:
+        """The controller's relative tolerance (None for a controller without one)."""
+        return getattr(self.stepsize_controller, "rtol", None)
+
+    @property
+    def atol(self) -> float | None:
+        """The controller's absolute tolerance (None for a controller without one)."""
+        return getattr(self.stepsize_controller, "atol", None)
 
     def adjoint_method(self) -> dfx.AbstractAdjoint:
         """The diffrax adjoint (see the class docstring)."""
@@ -48,7 +72,8 @@ class SolverSettings(eqx.Module):
     @property
     def name(self) -> str:
         """The solver's name on the command line and in JSON output (``"rodas5"``, ``"tsit5"``, ...)."""
-        return next((name for name, make in _SOLVERS.items() if make(self.rtol, self.atol) == self.solver),
+        rtol, atol = self.rtol or 0.0, self.atol or 0.0
+        return next((name for name, make in _SOLVERS.items() if make(rtol, atol) == self.solver),
                     type(self.solver).__name__)
 
     def describe(self) -> dict:
@@ -76,9 +101,8 @@ def solver_settings(name: str, **options) -> SolverSettings:
     ``"kvaerno5"``, ``"kvaerno3"``, ``"tsit5"``) with ``rtol``, ``atol``, ``max_steps``, ``adjoint``."""
     if name not in _SOLVERS:
         raise ValueError(f"unknown solver {name!r}; expected one of {', '.join(SOLVER_NAMES)}")
-    defaults = SolverSettings()
-    rtol, atol = options.get("rtol", defaults.rtol), options.get("atol", defaults.atol)
-    return SolverSettings(solver=_SOLVERS[name](rtol, atol), **options)
+    rtol, atol = options.get("rtol", DEFAULT.rtol), options.get("atol", DEFAULT.atol)
+    return SolverSettings(_SOLVERS[name](rtol, atol), **options)
 
 
 DEFAULT = SolverSettings()

@@ -1,0 +1,236 @@
+"""Neural feedback as a value: delayed controllers and the closed loop around either ankle model.
+
+The thesis writes the active torque as tau in (8.1) and leaves it to future work (sections 7.4,
+8.3).  Here it is the delayed proportional-derivative-integral feedback on the sway angle of the
+posture-control literature (Peterka 2002; Maurer & Peterka 2005):
+
+    u(t) = -(K_p alpha(t - tau) + K_d alpha'(t - tau) + K_i int_0^t alpha),
+
+a torque about both ankles together (N m), entering the sway equation through the same channel
+as the input torque, so ``K_p`` compares with m g h = 2 g-bar (640 N m/rad for the thesis set) and
+with the passive elastic stiffness.
+
+The delay is a Pade approximation of order ``pade_order`` applied to the fed-back signal
+``s = K_p alpha + K_d alpha'`` (a delay commutes with the gains):
+``exp(-s tau) ~ N(s tau) / D(s tau)``, ``D(p) = sum_k c_k p^k``, ``N(p) = D(-p)``,
+``c_k = (2n - k)! n! / ((2n)! k! (n - k)!)``, realised in controllable canonical form after the
+frequency scaling ``p = beta q`` with ``beta = (c_0 / c_n)^(1/n)`` (so the companion entries stay
+of order one).  The same finite-dimensional closed loop is integrated by diffrax, linearised by
+``jax.jacfwd`` and used by the likelihood, so all three agree by construction; the error against
+the exact delay is measured in ``tests/test_control.py`` and ``docs/model.md``.
+
+:class:`ClosedLoop` wraps any :class:`~stance_jax.model.base.AbstractAnkleModel`: its state is
+the plant's followed by the controller's, and everything that takes a model (``solve``,
+``simulate``, ``state_space``, sweeps) takes a closed loop too.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import math
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from . import geometry as geo
+from ..solver.rosenbrock import ArrowSolve, LUSolve
+from .base import AbstractAnkleModel
+from .inputs import ZeroTorque
+from .params import Params
+
+
+def pade_coefficients(order: int) -> list[float]:
+    """``c_0 .. c_n`` of the diagonal Pade approximant of ``exp(-p)`` (``D(p) = sum c_k p^k``)."""
+    n = order
+    return [math.factorial(2 * n - k) * math.factorial(n)
+            / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k)) for k in range(n + 1)]
+
+
+def pade_realisation(delay: Float[ArrayLike, ""], order: int):
+    """``(A, B, C, D)`` of the order-``order`` Pade approximation of ``exp(-s delay)``: ``x' = A x + B s``,
+    delayed signal ``~ C x + D s`` (module docstring; differentiable in ``delay``)."""
+    c = pade_coefficients(order)
+    beta = (c[0] / c[-1]) ** (1.0 / order)
+    a = [c[k] * beta**k / (c[-1] * beta**order) for k in range(order)]   # monic denominator in q
+    sign = (-1.0) ** order
+    companion = jnp.diag(jnp.ones(order - 1), 1).at[-1, :].set(-jnp.asarray(a))
+    B = jnp.zeros((order, 1)).at[-1, 0].set(1.0)
+    C = jnp.asarray([[((-1.0) ** k - sign) * a[k] for k in range(order)]])
+    scale = beta / jnp.asarray(delay, dtype=jnp.float64)
+    return companion * scale, B * scale, C, jnp.asarray([[sign]])
+
+
+class AbstractController(eqx.Module):
+    """Feedback from the sway ``(alpha, alpha')`` to a torque about both ankles, with internal states."""
+
+    name: ClassVar[str]
+
+    @property
+    @abc.abstractmethod
+    def n_states(self) -> int:
+        """How many states the controller adds to the plant's."""
+
+    @abc.abstractmethod
+    def steady_state(self, alpha, alpha_dot) -> Float[Array, " c"]:
+        """The controller state after a long hold at ``(alpha, alpha_dot)`` (a release's history)."""
+
+    @abc.abstractmethod
+    def torque(self, x: Float[Array, " c"], alpha, alpha_dot) -> Float[Array, ""]:
+        """The control torque u (N m, total about both ankles)."""
+
+    @abc.abstractmethod
+    def state_rate(self, x: Float[Array, " c"], alpha, alpha_dot) -> Float[Array, " c"]:
+        """dx/dt of the controller's states."""
+
+    @abc.abstractmethod
+    def describe(self) -> dict:
+        """The controller and its parameters in SI units, for reports and JSON."""
+
+
+class Passive(AbstractController):
+    """No neural feedback: the passive model (the default)."""
+
+    name: ClassVar[str] = "passive"
+
+    @property
+    def n_states(self) -> int:
+        return 0
+
+    def steady_state(self, alpha, alpha_dot):
+        return jnp.zeros(0)
+
+    def torque(self, x, alpha, alpha_dot):
+        return jnp.zeros(())
+
+    def state_rate(self, x, alpha, alpha_dot):
+        return jnp.zeros(0)
+
+    def describe(self) -> dict:
+        return {"name": self.name}
+
+
+class DelayedPD(AbstractController):
+    """``u = -(K_p alpha(t - tau) + K_d alpha'(t - tau) + K_i int alpha)`` with a Pade delay (module docstring).
+
+    ``stiffness`` K_p (N m/rad), ``damping`` K_d (N m s/rad), ``delay`` tau (s), ``integral`` K_i
+    (N m/(rad s)) or None for none; states: the ``pade_order`` delay states, then ``int alpha`` when
+    there is an integral term (without one, no integrator state: it would add an eigenvalue at 0).
+    """
+
+    stiffness: Float[ArrayLike, ""]
+    damping: Float[ArrayLike, ""]
+    delay: Float[ArrayLike, ""]
+    integral: Float[ArrayLike, ""] | None = None
+    pade_order: int = eqx.field(static=True, default=4)
+    name: ClassVar[str] = "pd"
+
+    def __check_init__(self):
+        if not isinstance(self.pade_order, int) or self.pade_order < 1:
+            raise ValueError(f"pade_order = {self.pade_order!r}; expected a positive integer")
+
+    @property
+    def n_states(self) -> int:
+        return self.pade_order + (self.integral is not None)
+
+    def _signal(self, alpha, alpha_dot):
+        return self.stiffness * alpha + self.damping * alpha_dot
+
+    def steady_state(self, alpha, alpha_dot):
+        A, B, _, _ = pade_realisation(self.delay, self.pade_order)
+        held = -jnp.linalg.solve(A, B[:, 0] * self._signal(alpha, alpha_dot))
+        return held if self.integral is None else jnp.concatenate([held, jnp.zeros(1)])
+
+    def torque(self, x, alpha, alpha_dot):
+        _, _, C, D = pade_realisation(self.delay, self.pade_order)
+        delayed = (C @ x[: self.pade_order])[0] + D[0, 0] * self._signal(alpha, alpha_dot)
+        return -delayed if self.integral is None else -(delayed + self.integral * x[-1])
+
+    def state_rate(self, x, alpha, alpha_dot):
+        A, B, _, _ = pade_realisation(self.delay, self.pade_order)
+        rate = A @ x[: self.pade_order] + B[:, 0] * self._signal(alpha, alpha_dot)
+        return rate if self.integral is None else jnp.concatenate([rate, jnp.reshape(alpha, (1,))])
+
+    def describe(self) -> dict:
+        return {"name": self.name, "control_stiffness_Nm_per_rad": float(self.stiffness),
+                "control_damping_Nms_per_rad": float(self.damping), "control_delay_s": float(self.delay),
+                "control_integral_Nm_per_rad_s": None if self.integral is None else float(self.integral),
+                "pade_order": self.pade_order}
+
+
+class _WithControl(eqx.Module):
+    """The input torque plus the control torque, as a torque input of the plant."""
+
+    torque: eqx.Module
+    control: Float[Array, ""]
+
+    def __call__(self, t) -> Float[Array, ""]:
+        return self.torque(t) + self.control
+
+
+class ClosedLoop(AbstractAnkleModel):
+    """An ankle model under feedback: state ``[plant state, controller state]``."""
+
+    plant: AbstractAnkleModel
+    controller: AbstractController
+
+    @property
+    def friction(self) -> bool:
+        return self.plant.friction
+
+    @property
+    def name(self) -> str:
+        return self.plant.name
+
+    @property
+    def n_states(self) -> int:
+        return self.plant.n_states + self.controller.n_states
+
+    @property
+    def initial_step(self) -> float:
+        return self.plant.initial_step
+
+    @property
+    def default_settings(self):
+        """The plant's settings, with dense LU where the plant uses the arrow solve: the controller's
+        states couple to alpha and its rate, which breaks the arrow structure."""
+        settings = self.plant.default_settings
+        solver = settings.solver
+        if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
+            settings = dataclasses.replace(settings, solver=dataclasses.replace(solver, linear_solve=LUSolve()))
+        return settings
+
+    def _split(self, z):
+        return z[: self.plant.n_states], z[self.plant.n_states:]
+
+    def sway(self, z):
+        return self.plant.sway(self._split(z)[0])
+
+    def state_from_sway(self, alpha, alpha_dot, params: Params):
+        return jnp.concatenate([self.plant.state_from_sway(alpha, alpha_dot, params),
+                                self.controller.steady_state(alpha, alpha_dot)])
+
+    def full_state(self, z, params: Params):
+        return self.plant.full_state(self._split(z)[0], params)
+
+    def kinematics(self, z, params: Params) -> geo.UnitKinematics:
+        return self.plant.kinematics(self._split(z)[0], params)
+
+    def unit_loads(self, z, params: Params, kin: geo.UnitKinematics):
+        return self.plant.unit_loads(self._split(z)[0], params, kin)
+
+    def control_torque(self, z) -> Float[Array, ""]:
+        """The controller's torque u at state ``z`` (N m, about both ankles)."""
+        plant, controller = self._split(z)
+        return self.controller.torque(controller, *self.plant.sway(plant))
+
+    def acceleration(self, t, z, params: Params, torque=ZeroTorque(), kin: geo.UnitKinematics | None = None):
+        return self.plant.acceleration(t, self._split(z)[0], params, _WithControl(torque, self.control_torque(z)), kin)
+
+    def state_rate(self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics):
+        plant, controller = self._split(z)
+        alpha, alpha_dot = self.plant.sway(plant)
+        return jnp.concatenate([self.plant.state_rate(plant, params, alpha_ddot, kin),
+                                self.controller.state_rate(controller, alpha, alpha_dot)])
