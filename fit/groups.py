@@ -10,7 +10,12 @@ user file).  Groups are
 * ``stiffness_scale_<unit>``, ``damping_scale_<unit>`` with unit AB, CD, EF, GH: one unit row;
 * any single parameter of :data:`stance_jax.model.params.PARAMETER_NAMES` (its SI value);
 * nuisances of an objective: ``alpha0`` (rad), ``alpha_dot0`` (rad/s) for release fits and
-  ``noise_torque`` (N m s^1/2), ``measurement_noise`` (rad) for the stochastic model.
+  ``noise_torque`` (N m s^1/2), ``measurement_noise`` (rad) for the stochastic model;
+* neural control (stochastic fits with a delayed controller, :mod:`fit.closed_loop`):
+  ``control_stiffness`` K_p (N m/rad), ``control_damping`` K_d (N m s/rad), ``control_delay``
+  tau (s), ``control_integral`` K_i (N m/(rad s)) and ``noise_corner_hz`` (the corner of
+  first-order low-pass torque noise).  They carry physiological default starts and bounds
+  (:data:`CONTROL`), so a fit of a recording needs no user bounds.
 
 Positive quantities are optimised as ``u = log(value)``; with bounds ``(lo, hi)`` as
 ``log value = log lo + (log hi - log lo) sigmoid(u)``.  Signed ones (``alpha0``,
@@ -29,6 +34,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from stance_jax.model import params as P
+from stance_jax.model.names import split_name
 
 TISSUES = {"tendon": 0, "muscle": 1, "ligament": 2, "a": 0, "b": 1, "c": 2}
 NUISANCES = {
@@ -36,6 +42,16 @@ NUISANCES = {
     "noise_torque": ("N m s^0.5", True, 1.0), "measurement_noise": ("rad", True, 1e-4),
 }
 """Objective nuisances: unit, positive?, default value."""
+CONTROL = {
+    "control_stiffness": ("N m/rad", 600.0, (20.0, 5000.0)),
+    "control_damping": ("N m s/rad", 200.0, (1.0, 3000.0)),
+    "control_delay": ("s", 0.15, (0.02, 0.4)),
+    "control_integral": ("N m/(rad s)", 10.0, (0.01, 2000.0)),
+    "noise_corner_hz": ("Hz", 1.0, (0.01, 20.0)),
+}
+"""Control groups: unit, default start and default bounds for a 75 kg adult (m g h ~ 640 N m/rad):
+total stiffness 1.2-1.7 m g h with passive 0.1-0.9 m g h (Peterka 2002; Loram & Lakie 2002), K_d
+a few hundred N m s/rad, tau 0.1-0.2 s (Pasma et al. 2017); the bounds are wide around them."""
 _SIGNED_STEMS = ("rest_angle",)
 
 
@@ -105,6 +121,9 @@ def make_group(name: str, *, bounds=None, prior=None) -> Group:
     if name in NUISANCES:
         unit, positive, _ = NUISANCES[name]
         group = Group(name, "nuisance", unit, positive, **common)
+    elif name in CONTROL:
+        unit, _, default_bounds = CONTROL[name]
+        group = Group(name, "control", unit, True, bounds=default_bounds if bounds is None else bounds, prior=prior)
     elif name in ("stiffness_scale", "damping_scale"):
         group = Group(name, "scale", "1", True, field=name.split("_")[0], mask=_mask(), **common)
     elif name.startswith(("stiffness_scale_", "damping_scale_")):
@@ -118,13 +137,13 @@ def make_group(name: str, *, bounds=None, prior=None) -> Group:
                            f"({', '.join(TISSUES)}) or a unit ({', '.join(P.UNITS)})")
         group = Group(name, "scale", "1", True, field=field, mask=mask, **common)
     elif name in P.PARAMETER_NAMES:
-        stem = name.rpartition("_")[0] if name not in P.BODY_NAMES + P.FRICTION_NAMES else name
+        stem = split_name(name)[0]
         group = Group(name, "parameter", "SI", stem not in _SIGNED_STEMS, **common)
     else:
         raise FitError(
             f"unknown free group {name!r}; expected stiffness_scale, damping_scale, "
             f"stiffness_scale_<tendon|muscle|ligament|AB|CD|EF|GH>, damping_scale_<...>, "
-            f"{', '.join(NUISANCES)} or a parameter name such as k_b_CD")
+            f"{', '.join(NUISANCES)}, {', '.join(CONTROL)} or a parameter name such as k_b_CD")
     if bounds is not None and group.positive and not bounds[0] > 0:
         raise FitError(f"bounds of {name}: lower bound {bounds[0]!r} must be positive (log scale)")
     return group
@@ -175,6 +194,8 @@ class ParameterSpace:
                 return 1.0
             if g.kind == "parameter":
                 return float(P.get(base, g.name))
+            if g.kind == "control":
+                return CONTROL[g.name][1]
             return NUISANCES[g.name][2]
         out = {g.name: value(g) for g in self.groups}
         for g in self.groups:  # a bounded group starts inside its bounds

@@ -119,3 +119,14 @@ def test_the_public_api_resolves_and_imports_lazily():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert int(proc.stdout) > 30
+
+
+def test_every_package_is_installed():
+    """A sub-package missing from pyproject's list is absent from a non-editable install (the
+    notebooks, which import the installed copy, would fail)."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for package in PACKAGES
+             for p in (ROOT / package).rglob("__init__.py")}
+    assert found - listed == set()

@@ -124,7 +124,8 @@ def test_full_transfer_function_coefficients_match_python_control(ss, oracle):
     np.testing.assert_allclose(den, tf.den[0][0], rtol=1e-6)
     ref = tf.num[0][0]
     np.testing.assert_allclose(num[-ref.size:], ref, rtol=1e-5)
-    assert np.all(num[:-ref.size] == 0) or abs(num[0]) < 1e-12  # relative degree 2
+    # relative degree 2: the s^17 coefficient cancels, to round-off of the trace it is the difference of
+    assert np.all(num[:-ref.size] == 0) or abs(num[0]) < 1e-15 * abs(den[1])
 
 
 def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
