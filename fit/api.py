@@ -14,14 +14,18 @@ from collections.abc import Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from stance_jax.model import AbstractAnkleModel, Auto
 from stance_jax.model import params as P
 from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
 
-from .groups import FitError, ParameterSpace
+from stance_jax.model.control import DelayedPD, Passive
+
+from .closed_loop import CONTROL_FIELDS, ClosedLoopSpec
+from .groups import CONTROL, FitError, ParameterSpace
 from .release import ReleaseProblem, fit_release
-from .result import FitResult
+from .result import FitResult, attach_comparison
 from .solvers import FisherScoring, describe
 from .spontaneous import NUISANCES, fit_spontaneous
 from .trajectory import TrajectoryData
@@ -29,13 +33,23 @@ from .trajectory import TrajectoryData
 OBJECTIVES = ("trajectory", "stochastic")
 INITIAL = {"estimated": ["alpha0"], "first-sample": [], "free": ["alpha0", "alpha_dot0"]}
 """Release start conditions and the nuisances each one fits."""
+ACTIVE_RATE_HZ = 5.0
+"""Likelihood sample rate of active fits and comparisons (the readers' 10 Hz low-pass; docs/fitting.md)."""
+ACTIVE_STIFFNESS_START = 0.15
+"""stiffness_scale start of active fits: passive elastic stiffness ~0.7 m g h (Loram & Lakie 2002)."""
+DELAY_RESTARTS = (0.08, 0.25)
+ACTIVE_MAXITER = 200
+"""Iteration cap of active fits (quasi-Newton, optx.BFGS, by default)."""
+"""Extra starts of the delay (s) in active fits, besides the controller's own."""
 
 
 def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"), objective: str = "trajectory",
               start: Mapping[str, float] | None = None, seed: int = 0, *, model=Auto(), method=None,
               restarts: int = 1, base: P.Params | None = None, bounds: Mapping | None = None,
-              priors: Mapping | None = None, torque=None, segments: int = 1, maxiter: int = 50,
-              first_horizon: float = 2.0, initial: str = "estimated", progress=None) -> FitResult:
+              priors: Mapping | None = None, torque=None, segments: int = 1, maxiter: int | None = None,
+              first_horizon: float = 2.0, initial: str = "estimated", progress=None, controller=None,
+              compare: bool = False, sample_rate: float | None | str = "auto",
+              noise_corner_hz: float | None = None) -> FitResult:
     """Fit the free groups to one trace (anything with ``time_s``, ``angle_rad`` and ``source``).
 
     ``objective="trajectory"`` (3a: release/perturbation responses; known input ``torque`` as a
@@ -48,6 +62,16 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
     objective's default).  ``start``, ``bounds`` and ``priors`` map groups to start values,
     ``(lo, hi)`` and ``(mean, sd)``; ``restarts`` runs also start from 30 % log-scale perturbations
     drawn with PRNG ``seed``, the best kept.  ``progress(label, iterations, value)`` reports.
+
+    Stochastic fits under neural feedback (:mod:`fit.closed_loop`): ``controller`` is a
+    ``DelayedPD`` (its fields are the start values, or the fixed values of control groups that
+    are not free) or None; free control groups (``control_stiffness``, ``control_damping``,
+    ``control_delay``, ``control_integral``, ``noise_corner_hz``) without a controller close the
+    loop with ``DelayedPD`` at the default starts of :data:`fit.groups.CONTROL`.  ``sample_rate``
+    (Hz) subsamples the trace for the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active
+    fits and comparisons, every sample for passive ones; ``None``: every sample); ``compare=True``
+    also fits the passive model to the same samples and fills ``comparison``.  The torque noise
+    is white unless ``noise_corner_hz`` is free or given (a fixed corner, Hz: low-pass noise).
     """
     if objective not in OBJECTIVES:
         raise FitError(f"objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
@@ -63,20 +87,26 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
             raise FitError(f"model {model.name!r} applies to trajectory fits; the stochastic objective always "
                            "uses its 2-mode linear model")
         return fit_batch([trace], free, "stochastic", start, seed, restarts=restarts, base=base, bounds=bounds,
-                         priors=priors, maxiter=maxiter, method=method, progress=progress)[0]
+                         priors=priors, maxiter=maxiter, method=method, progress=progress, controller=controller,
+                         compare=compare, sample_rate=sample_rate, noise_corner_hz=noise_corner_hz)[0]
+    if controller is not None or compare or sample_rate != "auto" or noise_corner_hz is not None:
+        raise FitError("controller, compare and sample_rate apply to stochastic fits only")
     if initial not in INITIAL:
         raise FitError(f"initial {initial!r}; expected one of {', '.join(INITIAL)}")
     free = free + [n for n in INITIAL[initial] if n not in free]
     problem = _release_problem(trace, free, start, seed, restarts, base, bounds, priors, torque, segments,
-                               maxiter, first_horizon, FisherScoring() if method is None else method, progress)
+                               50 if maxiter is None else maxiter, first_horizon,
+                               FisherScoring() if method is None else method, progress)
     return fit_release(problem, model)
 
 
 def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
               objective: str = "stochastic", start: Mapping[str, float] | None = None, seed: int = 0, *,
               restarts: int = 1, base: P.Params | None = None, bounds: Mapping | None = None,
-              priors: Mapping | None = None, maxiter: int = 50, method=None, progress=None,
-              **trajectory_options) -> list[FitResult]:
+              priors: Mapping | None = None, maxiter: int | None = None, method=None, progress=None,
+              controller=None,
+              compare: bool = False, sample_rate: float | None | str = "auto",
+              noise_corner_hz: float | None = None, **trajectory_options) -> list[FitResult]:
     """One :class:`FitResult` per trace.  Stochastic fits of all traces run as one vmapped
     optimisation (traces of unequal length are padded with zero-weight samples); trajectory fits
     run in turn, sharing one compiled solver."""
@@ -84,20 +114,105 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
         raise FitError("fit_batch needs at least one trace")
     base = P.thesis_parameters() if base is None else base
     if objective != "stochastic":
+        maxiter = 50 if maxiter is None else maxiter
+        if controller is not None or compare or sample_rate != "auto":
+            raise FitError("controller, compare and sample_rate apply to stochastic fits only")
         return [fit_trace(x, free, objective, start, seed, restarts=restarts, base=base, bounds=bounds,
                           priors=priors, maxiter=maxiter, method=method, progress=progress, **trajectory_options)
                 for x in traces]
     if trajectory_options:
         raise FitError(f"options {sorted(trajectory_options)} apply to trajectory fits only")
-    arrays = [_as_arrays(x) for x in traces]
+    free = list(dict.fromkeys(free))
+    spec, control_start = closed_loop_spec(free, controller, noise_corner_hz)
+    rate = (ACTIVE_RATE_HZ if spec is not None or compare else None) if sample_rate == "auto" else sample_rate
+    arrays = [_subsample(*_as_arrays(x), rate, getattr(x, "source", "trace")) for x in traces]
+    user_method, user_maxiter = method, maxiter
+    if method is None:  # the closed loop's information is near-singular (docs/fitting.md): quasi-Newton copes
+        method = FisherScoring() if spec is None else optx.BFGS(rtol=1e-8, atol=1e-3)
+    if maxiter is None:
+        maxiter = 50 if spec is None else ACTIVE_MAXITER
 
-    def starts(space, base, guess):
-        values = _start_values(space, base, start, guess)
-        return values, _starts(space, values, restarts, seed)
+    def run(free, spec, control_start):
+        def starts(space, base, guess):
+            extra = dict(guess)
+            if spec is not None:
+                extra |= {k: v for k, v in control_start.items() if k in space.names}
+                if "stiffness_scale" in space.names:
+                    extra["stiffness_scale"] = ACTIVE_STIFFNESS_START
+            values = _start_values(space, base, start, extra)
+            U = _starts(space, values, restarts, seed)
+            if spec is not None and "control_delay" in space.names:  # the delay's likelihood can be multimodal
+                U = np.concatenate([U] + [_starts(space, values | {"control_delay": d}, 1, seed)
+                                          for d in DELAY_RESTARTS], axis=0)
+            return values, U
 
-    return fit_spontaneous(list(traces), [t for t, _ in arrays], [y for _, y in arrays], list(dict.fromkeys(free)),
-                           base=base, bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter,
-                           method=FisherScoring() if method is None else method, progress=progress)
+        return fit_spontaneous(list(traces), [t for t, _ in arrays], [y for _, y in arrays], free, base=base,
+                               bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter,
+                               method=method, progress=progress, closed_loop=spec,
+                               sample_rate=rate)   # passive: white torque noise, the model of today
+
+    results = run(free, spec, control_start)
+    if compare:
+        if spec is None:
+            raise FitError("compare=True compares a passive fit with an active one: give a controller or free "
+                           "control groups")
+        passive_free = [n for n in free if n not in CONTROL]
+        passive_bounds = {k: v for k, v in (bounds or {}).items() if k not in CONTROL}
+        passive_priors = {k: v for k, v in (priors or {}).items() if k not in CONTROL}
+        passive_start = {k: v for k, v in (start or {}).items() if k not in CONTROL}
+        passive = fit_batch(traces, passive_free, "stochastic", passive_start, seed, restarts=restarts, base=base,
+                            bounds=passive_bounds, priors=passive_priors, maxiter=user_maxiter, method=user_method,
+                            sample_rate=rate)   # passive: white torque noise, the model of today
+        results = [attach_comparison(a, p) for a, p in zip(results, passive)]
+    return results
+
+
+def closed_loop_spec(free, controller, noise_corner_hz=None):
+    """The :class:`ClosedLoopSpec` of a stochastic fit and the control start values (None, {}: passive)."""
+    control_free = [n for n in free if n in CONTROL]
+    if noise_corner_hz is not None and not (np.isfinite(float(noise_corner_hz)) and float(noise_corner_hz) > 0):
+        raise FitError(f"noise_corner_hz = {noise_corner_hz!r}: expected a positive finite frequency (Hz)")
+    if noise_corner_hz is not None and controller is None and not control_free:
+        raise FitError("noise_corner_hz applies to fits under neural feedback: give a controller")
+    if controller is None and not control_free:
+        return None, {}
+    if isinstance(controller, Passive):
+        if control_free:
+            raise FitError(f"{control_free} are free but the controller is Passive(): use DelayedPD(...)")
+        return None, {}
+    if controller is None:
+        controller = DelayedPD(CONTROL["control_stiffness"][1], CONTROL["control_damping"][1],
+                               CONTROL["control_delay"][1],
+                               CONTROL["control_integral"][1] if "control_integral" in control_free else None)
+    if not isinstance(controller, DelayedPD):
+        raise FitError(f"controller {controller!r}; expected DelayedPD(...), Passive() or None")
+    if "control_integral" in control_free and controller.integral is None:
+        controller = DelayedPD(controller.stiffness, controller.damping, controller.delay,
+                               CONTROL["control_integral"][1], pade_order=controller.pade_order)
+    values = [controller.stiffness, controller.damping, controller.delay,
+              0.0 if controller.integral is None else controller.integral,
+              CONTROL["noise_corner_hz"][1] if noise_corner_hz is None else float(noise_corner_hz)]
+    for name, value in zip(CONTROL_FIELDS, values):
+        if not np.isfinite(float(value)) or float(value) < 0 or (name == "control_delay" and not float(value) > 0):
+            raise FitError(f"controller {name} = {float(value)!r}: expected a finite "
+                           + ("positive" if name == "control_delay" else "non-negative") + " number")
+    spec = ClosedLoopSpec(jnp.asarray([float(x) for x in values]), "pd", controller.pade_order,
+                          controller.integral is not None, "noise_corner_hz" in free or noise_corner_hz is not None)
+    return spec, {n: float(x) for n, x in zip(CONTROL_FIELDS, values) if n != "noise_corner_hz"}
+
+
+def _subsample(t, y, rate, source):
+    """Every k-th sample, ``k = round(fs / rate)`` (the likelihood's sample rate; module of docs/fitting.md)."""
+    if rate is None:
+        return t, y
+    rate = float(rate)
+    fs = 1.0 / (t[1] - t[0])
+    if not (np.isfinite(rate) and rate > 0):
+        raise FitError(f"sample_rate = {rate!r} Hz; expected a positive number or None")
+    k = max(1, int(round(fs / rate)))
+    if len(y[::k]) < 20:
+        raise FitError(f"{source}: {len(y[::k])} samples at {fs / k:.3g} Hz; a fit needs at least 20")
+    return t[::k], y[::k]
 
 
 def _release_problem(trace, free, start, seed, restarts, base, bounds, priors, torque, segments, maxiter,

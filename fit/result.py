@@ -31,6 +31,9 @@ class FitResult:
     ``curves`` the measured and model trace or spectrum; ``options["model"]`` says which model
     produced the estimates and why (``docs/fitting.md``).  ``converged`` is False, and
     ``message`` says why, whenever the optimiser did not reach a stationary point.
+    Stochastic fits carry ``log_likelihood`` (at the estimate, without priors), ``aic = 2 k - 2 log L``
+    and ``bic = k log n - 2 log L`` (k free groups, nuisances included; n samples in the likelihood);
+    ``comparison`` holds a passive-vs-active comparison (:func:`compare`) where one was made.
     """
 
     objective: str
@@ -56,6 +59,10 @@ class FitResult:
     options: dict
     groups: list
     newton_decrement: float
+    log_likelihood: float | None = None
+    aic: float | None = None
+    bic: float | None = None
+    comparison: dict | None = None
 
     def check(self) -> FitResult:
         """Return ``self`` if converged, else raise :class:`NotConvergedError` with the reason."""
@@ -93,10 +100,11 @@ class FitResult:
         if not isinstance(document, dict) or document.get("format") != FORMAT:
             raise ValueError(f"{path}: not a fit report (expected format {FORMAT!r})")
         fields = {f.name for f in dataclasses.fields(cls)}
-        missing = sorted(fields - set(document))
+        optional = {f.name for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+        missing = sorted(fields - optional - set(document))
         if missing:
             raise ValueError(f"{path}: fit report lacks {missing}")
-        return cls(**{k: restore_nonfinite(document[k]) for k in fields})
+        return cls(**{k: restore_nonfinite(document[k]) for k in fields if k in document})
 
     def summary(self) -> str:
         """A short human summary: one line per group, then the goodness of fit."""
@@ -113,6 +121,13 @@ class FitResult:
         else:
             lines.append(f"  spectrum misfit (rms log10 ratio) {self.goodness['spectrum_log10_rms_ratio']:.2f}; "
                          f"upright {'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}")
+            if self.log_likelihood is not None:
+                lines.append(f"  log-likelihood {self.log_likelihood:.6g}, AIC {self.aic:.6g}, BIC {self.bic:.6g}")
+            if self.comparison:
+                p, a = self.comparison["passive"], self.comparison["active"]
+                lines.append(f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC {a['bic'] - p['bic']:.4g}")
+        if "warning" in self.options:
+            lines.append(f"  WARNING: {self.options['warning']}")
         model = self.options.get("model")
         if isinstance(model, dict):
             lines.append(f"  model: {model['used']} ({model['reason']})")
@@ -168,3 +183,32 @@ def fit_result(objective: str, trace, space, stats: dict, outcome: Outcome, good
         curves=curves, seed=int(seed), restarts=int(restarts), start={k: float(v) for k, v in start.items()},
         options=options, groups=space.describe(), newton_decrement=float(decrement),
     )
+
+
+def _comparison_entry(result: FitResult) -> dict:
+    return {"log_likelihood": result.log_likelihood, "aic": result.aic, "bic": result.bic,
+            "spectrum_log10_rms_ratio_below_1Hz": result.goodness["spectrum_log10_rms_ratio_below_1Hz"],
+            "converged": result.converged, "upright_stable": result.goodness["upright_stable"],
+            "free": list(result.free)}
+
+
+def compare(passive: FitResult, active: FitResult) -> dict:
+    """``{passive: {...}, active: {...}, delta_aic, delta_bic, preferred}`` of two stochastic fits of the same
+    samples (``delta`` = active - passive: negative favours the active model)."""
+    for r in (passive, active):
+        if r.log_likelihood is None:
+            raise ValueError(f"fit of {r.source} has no likelihood (a {r.objective} fit): compare stochastic fits")
+    rates = [r.options.get("likelihood_sample_rate_Hz") for r in (passive, active)]
+    samples = [r.options.get("samples") for r in (passive, active)]
+    if samples[0] != samples[1] or rates[0] != rates[1]:
+        raise ValueError(f"the fits used different samples ({samples} samples at {rates} Hz): their likelihoods "
+                         "do not compare")
+    d_aic, d_bic = active.aic - passive.aic, active.bic - passive.bic
+    return {"passive": _comparison_entry(passive), "active": _comparison_entry(active),
+            "delta_aic": d_aic, "delta_bic": d_bic, "preferred_by_aic": "active" if d_aic < 0 else "passive"}
+
+
+def attach_comparison(active: FitResult, passive: FitResult) -> FitResult:
+    """``active`` with ``comparison`` filled from :func:`compare`."""
+    active.comparison = compare(passive, active)
+    return active

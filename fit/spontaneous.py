@@ -15,14 +15,15 @@ import numpy as np
 from .groups import FitError, ParameterSpace
 from .result import FitResult, Outcome, fit_result
 from .solvers import describe, optimise
-from .stochastic import StochasticData, StochasticObjective, model_spectrum, sway_model, welch_spectrum
+from .closed_loop import LinearSDE, closed_loop_sde, closed_loop_spectrum
+from .stochastic import StochasticData, StochasticObjective, SwayModel, model_spectrum, sway_model, welch_spectrum
 from .uncertainty import summarise
 
 NUISANCES = ("noise_torque", "measurement_noise")
 
 
 def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts, method, maxiter,
-                    progress, seed) -> list[FitResult]:
+                    progress, seed, closed_loop=None, sample_rate=None) -> list[FitResult]:
     """One :class:`FitResult` per trace; ``starts(space, base, guess)`` gives the (restarts, p)
     starts of a trace from its variance-matched nuisance ``guess``."""
     names = list(free) + [n for n in NUISANCES if n not in free]
@@ -37,13 +38,16 @@ def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts
                            jnp.stack([d.dt for d in datas]),
                            jnp.stack([jnp.pad(d.weight, (0, n_max - d.y.shape[0])) for d in datas]))
     bases = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(datas),) + x.shape), base)
-    objective = StochasticObjective(space, bases, batch)
+    spec = None if closed_loop is None else jax.tree.map(
+        lambda x: jnp.broadcast_to(x, (len(datas),) + x.shape), closed_loop)
+    objective = StochasticObjective(space, bases, batch, closed_loop=spec)
     start_values, U0 = [], []
     for d in datas:
         var, dt = float(jnp.var(d.y)), float(d.dt)
-        default = space.apply(base, jnp.asarray([space.default_start(base)[n] for n in space.names]))
-        guess = {"noise_torque": _noise_for_variance(var, default, dt),
-                 "measurement_noise": max(0.05 * math.sqrt(var), 1e-8)}
+        guess = {"noise_torque": 1.0, "measurement_noise": max(0.05 * math.sqrt(var), 1e-8)}
+        first, _ = starts(space, base, guess)
+        v0 = jnp.asarray([(first if closed_loop is not None else space.default_start(base))[n] for n in space.names])
+        guess["noise_torque"] = _noise_for_variance(var, sde_of(space, base, v0, closed_loop), dt)
         values, U = starts(space, base, guess)
         start_values.append(values)
         U0.append(U)
@@ -54,8 +58,17 @@ def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts
     values = np.array([[float(v) if bool(o) else np.inf for v, o in zip(f.value, f.ok)] for f in finals])
     best = np.argmin(values, axis=0)
     return [_result(trace, space, base, datas[i], runs[b], finals[b], i, values[:, i].tolist(), int(b),
-                    start_values[i], U0.shape[0], method, seed)
+                    start_values[i], U0.shape[0], method, seed, closed_loop, sample_rate)
             for i, (trace, b) in enumerate(zip(traces, best))]
+
+
+def sde_of(space, base, v, closed_loop) -> LinearSDE:
+    """The fitted linear SDE: the passive 2-mode model, or the closed loop of :mod:`fit.closed_loop`."""
+    params = space.apply(base, v)
+    if closed_loop is None:
+        model = sway_model(params)
+        return LinearSDE(model.A, model.B)
+    return closed_loop_sde(params, closed_loop, space, v)
 
 
 @jax.jit
@@ -63,18 +76,23 @@ def _linearise(objective, U):
     return jax.vmap(lambda obj, u: obj.linearise(u))(objective, U)
 
 
-def _result(trace, space, base, data, run, final, i, values, best, start, restarts, method, seed) -> FitResult:
+def _result(trace, space, base, data, run, final, i, values, best, start, restarts, method, seed, closed_loop,
+            sample_rate) -> FitResult:
     grad, info, ok = (np.asarray(x)[i] for x in (final.grad, final.information, final.ok))
     status = int(run.status[i]) if bool(ok) else 3
     u = run.u[i]
     stats = summarise(space, u, info, grad, len(space), list(space.names))
     v = space.to_values(jnp.asarray(u))
-    model = sway_model(space.apply(base, v))
+    model = sde_of(space, base, v, closed_loop)
     dt = float(data.dt)
     f, pxx = welch_spectrum(np.asarray(data.y), dt)
-    psd = np.asarray(model_spectrum(model, v[space.index("noise_torque")], v[space.index("measurement_noise")], dt,
-                                    jnp.asarray(f)))
+    psd = np.asarray(_spectrum(model, v[space.index("noise_torque")], v[space.index("measurement_noise")], dt,
+                               jnp.asarray(f)))
     eig = np.linalg.eigvals(np.asarray(model.A))
+    n_used = int(data.y.shape[0]) - 2
+    k = len(space)
+    nll = float(values[best]) + float(-space.log_prior(v))
+    log_likelihood = -nll
     ratio = np.log10(pxx / psd)
     goodness = {
         "spectrum_log10_rms_ratio": float(np.sqrt(np.mean(ratio**2))),
@@ -84,6 +102,7 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
         "model_peak_Hz": float(f[np.argmax(psd)]),
         "sway_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "upright_stable": bool(np.all(eig.real < 0)),
+        "closed_loop_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "measured_sd_rad": float(np.std(np.asarray(data.y))),
     }
     curves = {"frequency_Hz": f.tolist(), "measured_psd": pxx.tolist(), "model_psd": psd.tolist()}
@@ -91,14 +110,32 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
                "detrend": "mean removed",
                "model": {"used": "stochastic-linear",
                          "reason": "linearised about upright, 2 slowest modes (modal truncation)"}}
+    if closed_loop is not None:
+        options["model"] = {"used": "stochastic-closed-loop",
+                            "reason": "quasi-static ankle model under delayed PD feedback (Pade delay), linearised "
+                                      "about upright"}
+        options["controller"] = closed_loop.describe(space, v)
+        if not goodness["upright_stable"]:
+            options["warning"] = "the closed loop is UNSTABLE at the estimate (an eigenvalue with Re >= 0)"
+    options["likelihood_sample_rate_Hz"] = 1.0 / dt if sample_rate is not None else None
     outcome = Outcome(values, best, int(run.iterations[i]), status, run.history[i])
-    return fit_result("stochastic", trace, space, stats, outcome, goodness, curves, seed=seed, restarts=restarts,
-                      start=start, options=options)
+    result = fit_result("stochastic", trace, space, stats, outcome, goodness, curves, seed=seed, restarts=restarts,
+                        start=start, options=options)
+    result.log_likelihood = log_likelihood
+    result.aic = 2 * k - 2 * log_likelihood
+    result.bic = k * math.log(n_used) - 2 * log_likelihood
+    return result
 
 
-def _noise_for_variance(var, base, dt):
-    """The noise intensity that gives the thesis model the trace's variance (a start value)."""
+def _noise_for_variance(var, model, dt):
+    """The noise intensity that gives the start model the trace's variance (a start value)."""
     f = jnp.linspace(0.005, 0.5 / dt, 4000)
-    psd = np.asarray(model_spectrum(sway_model(base), 1.0, 0.0, dt, f))
+    psd = np.asarray(_spectrum(model, 1.0, 0.0, dt, f))
     unit = float(np.trapezoid(psd, np.asarray(f)))
     return math.sqrt(var / unit) if unit > 0 and math.isfinite(unit) else 1.0
+
+
+def _spectrum(model: LinearSDE, noise, meas, dt, f):
+    if model.A.shape[0] == 2:  # the passive 2-mode model: the formula of fit.stochastic (same numbers as before)
+        return model_spectrum(SwayModel(model.A, model.B), noise, meas, dt, f)
+    return closed_loop_spectrum(model, noise, meas, dt, f)

@@ -37,6 +37,7 @@ from jaxtyping import Array, Float
 from stance_jax.linear import state_space
 from stance_jax.model.params import Params
 
+from .closed_loop import ClosedLoopSpec, closed_loop_innovations
 from .groups import ParameterSpace
 from .trajectory import Linearisation
 
@@ -129,6 +130,8 @@ class StochasticObjective(eqx.Module):
     base: Params
     data: StochasticData
     burn_in: int = eqx.field(static=True, default=2)
+    closed_loop: ClosedLoopSpec | None = None
+    """None: the passive 2-mode model above; else the closed loop of :mod:`fit.closed_loop`."""
     name = "stochastic"
 
     def sway_model(self, v: Float[Array, " p"]) -> SwayModel:
@@ -136,6 +139,8 @@ class StochasticObjective(eqx.Module):
 
     def innovations(self, u: Float[Array, " p"]):
         v = self.space.to_values(u)
+        if self.closed_loop is not None:
+            return closed_loop_innovations(self.space.apply(self.base, v), self.closed_loop, self.space, v, self.data)
         noise, meas = v[self.space.index("noise_torque")], v[self.space.index("measurement_noise")]
         return innovations(self.sway_model(v), noise, meas, self.data)
 

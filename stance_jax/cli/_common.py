@@ -140,3 +140,61 @@ def output_folder(args, names):
             os.replace(staging / name, out / name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+# ------------------------------------------------------------------ active control (issue 11)
+
+CONTROLLERS = ("passive", "pd")
+"""The command line's ``--controller`` names."""
+
+PD_DEFAULTS = {"control_stiffness": 640.0, "control_damping": 250.0, "control_delay": 0.15}
+"""SI values of ``--controller pd`` options not given: K_p = 640 N m/rad (m g h of the thesis set),
+K_d = 250 N m s/rad, tau = 0.15 s (Peterka 2002's range); a command may read them as starts."""
+
+_CONTROL_OPTIONS = ("control_stiffness", "control_damping", "control_delay", "control_integral")
+
+
+def add_controller_arguments(parser) -> None:
+    """``--controller``, ``--control-stiffness``, ``--control-damping``, ``--control-delay``,
+    ``--control-integral``, ``--pade-order`` (read back by :func:`controller_from_args`)."""
+    group = parser.add_argument_group("active control (delayed feedback on the sway angle)")
+    group.add_argument("--controller", choices=CONTROLLERS, default="passive", metavar="NAME",
+                       help="passive (no feedback, the default) or pd: u = -(K_p alpha(t - tau) + "
+                            "K_d alpha'(t - tau) + K_i int alpha), a torque about both ankles")
+    group.add_argument("--control-stiffness", type=finite_float, metavar="NM_PER_RAD",
+                       help=f"K_p in N m/rad (default {PD_DEFAULTS['control_stiffness']:g})")
+    group.add_argument("--control-damping", type=finite_float, metavar="NMS_PER_RAD",
+                       help=f"K_d in N m s/rad (default {PD_DEFAULTS['control_damping']:g})")
+    group.add_argument("--control-delay", type=finite_float, metavar="S",
+                       help=f"feedback delay tau in s, positive (default {PD_DEFAULTS['control_delay']:g})")
+    group.add_argument("--control-integral", type=finite_float, metavar="X",
+                       help="K_i in N m/(rad s) (default: no integral term)")
+    group.add_argument("--pade-order", type=int, metavar="N",
+                       help="order of the Pade approximation of the delay (default 4)")
+
+
+def controller_from_args(args, defaults=None):
+    """The controller value the arguments ask for: :class:`~stance_jax.model.control.Passive` or
+    :class:`~stance_jax.model.control.DelayedPD` (bad values: :class:`CommandError`, status 2).
+
+    ``defaults`` (keys as :data:`PD_DEFAULTS`) replaces :data:`PD_DEFAULTS` for options not given,
+    e.g. a fit's start values."""
+    defaults = PD_DEFAULTS if defaults is None else defaults
+    from ..model.control import DelayedPD, Passive
+
+    given = [name for name in _CONTROL_OPTIONS + ("pade_order",) if getattr(args, name, None) is not None]
+    if args.controller == "passive":
+        if given:
+            options = ", ".join("--" + name.replace("_", "-") for name in given)
+            raise CommandError(f"{options} need(s) --controller pd (the controller is passive)")
+        return Passive()
+    values = {name: getattr(args, name) if getattr(args, name) is not None else defaults.get(name)
+              for name in _CONTROL_OPTIONS}
+    if not values["control_delay"] > 0:
+        raise CommandError(f"--control-delay = {values['control_delay']!r} s; expected a positive delay")
+    try:
+        return DelayedPD(stiffness=values["control_stiffness"], damping=values["control_damping"],
+                         delay=values["control_delay"], integral=values["control_integral"],
+                         **({} if args.pade_order is None else {"pade_order": args.pade_order}))
+    except ValueError as error:
+        raise CommandError(f"--controller pd: {error}") from None

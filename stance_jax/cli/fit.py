@@ -5,8 +5,13 @@ import sys
 
 from ..io import FORMATS, TraceError, read_trace
 from ..io.files import json_ready
-from ._common import MODELS, CommandError, add_model_arguments, add_output_arguments, emit, model_parameters, \
-    output_folder, positive_float
+from ._common import MODELS, CommandError, add_model_arguments, add_output_arguments, emit, finite_float, \
+    model_parameters, output_folder, positive_float
+
+try:  # the shared controller options (another module of issue 11); a local fallback until they exist
+    from ._common import add_controller_arguments, controller_from_args
+except ImportError:
+    add_controller_arguments = controller_from_args = None
 
 FILES = ("fit.json", "fit.png")
 
@@ -76,8 +81,59 @@ def add_arguments(parser) -> None:
                              "residual SD (auto, default), or one model only; see docs/fitting.md")
     parser.add_argument("--seed", type=_seed, default=0, metavar="N", help="PRNG seed of the restarts")
     parser.add_argument("--restarts", type=int, default=1, metavar="N", help="optimisations from N starts")
+    if add_controller_arguments is not None:
+        add_controller_arguments(parser)
+    else:
+        _add_controller_arguments(parser)
+    parser.add_argument("--compare", action="store_true",
+                        help="stochastic fits with a controller: also fit the passive model to the same samples "
+                             "and report log-likelihood, AIC, BIC and spectral misfit of both")
+    parser.add_argument("--likelihood-rate", type=positive_float, metavar="HZ",
+                        help="stochastic fits: sample rate of the likelihood (default: 5 Hz for active fits and "
+                             "comparisons, every sample for passive fits; docs/fitting.md)")
     add_model_arguments(parser, scales=False)
     add_output_arguments(parser)
+
+
+def _add_controller_arguments(parser) -> None:
+    parser.add_argument("--controller", default="passive", metavar="NAME",
+                        help="neural feedback: passive (default) or pd (delayed PD on the sway angle)")
+    parser.add_argument("--control-stiffness", type=finite_float, metavar="NM_PER_RAD",
+                        help="K_p of the pd controller (N m/rad; the start value when fitted)")
+    parser.add_argument("--control-damping", type=finite_float, metavar="NMS_PER_RAD",
+                        help="K_d of the pd controller (N m s/rad)")
+    parser.add_argument("--control-delay", type=finite_float, metavar="S", help="feedback delay tau (s)")
+    parser.add_argument("--control-integral", type=finite_float, metavar="NM_PER_RAD_S",
+                        help="K_i of the pd controller (N m/(rad s)); none by default")
+
+
+def _controller(args):
+    """The controller of the options (None: passive), or CommandError (status 2) for bad values."""
+    from stance_jax.model.control import DelayedPD, Passive
+
+    from fit.groups import CONTROL
+
+    if controller_from_args is not None:  # the fit's default starts stand in for options not given
+        defaults = {k: CONTROL[k][1] for k in ("control_stiffness", "control_damping", "control_delay")}
+        controller = controller_from_args(args, defaults | {"control_integral": None})
+        return None if isinstance(controller, Passive) else controller
+
+    if args.controller not in ("passive", "pd"):
+        raise CommandError(f"--controller {args.controller!r}: expected passive or pd")
+    values = {"stiffness": args.control_stiffness, "damping": args.control_damping, "delay": args.control_delay,
+              "integral": args.control_integral}
+    if args.controller == "passive":
+        given = [k for k, v in values.items() if v is not None]
+        if given:
+            raise CommandError(f"--control-{given[0]} needs --controller pd")
+        return None
+    for name, value in values.items():
+        if value is not None and (value < 0 or (name == "delay" and value == 0)):
+            raise CommandError(f"--control-{name} {value!r}: must be " + ("positive" if name == "delay" else
+                                                                         "non-negative"))
+    default = {k: CONTROL[f"control_{k}"][1] for k in ("stiffness", "damping", "delay")}
+    return DelayedPD(*(values[k] if values[k] is not None else default[k] for k in ("stiffness", "damping", "delay")),
+                     values["integral"])
 
 
 def _progress():
@@ -113,12 +169,19 @@ def run(args) -> int:
     except (TraceError, ValueError) as error:
         raise CommandError(str(error)) from None
     params = model_parameters(args)
+    controller = _controller(args)
+    stochastic = {}
+    if args.objective == "stochastic":
+        stochastic = {"controller": controller, "compare": args.compare,
+                      "sample_rate": args.likelihood_rate if args.likelihood_rate else "auto"}
+    elif controller is not None or args.compare or args.likelihood_rate:
+        raise CommandError("--controller pd, --compare and --likelihood-rate apply to --objective stochastic")
     with output_folder(args, FILES) as staging:
         bar, update = _progress()
         try:
             result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
                                restarts=args.restarts, bounds=dict(args.bounds), model=MODELS[args.model], progress=update,
-                               **({"initial": args.initial} if args.objective == "trajectory" else {}))
+                               **({"initial": args.initial} if args.objective == "trajectory" else stochastic))
         except FitError as error:
             raise CommandError(str(error)) from None
         finally:
@@ -130,5 +193,8 @@ def run(args) -> int:
             result.save(staging / FILES[0])
             fit_figure(result, staging / FILES[1])
     out = _public(result) | {"files": [str(args.out / f) for f in FILES] if args.out else []}
+    if "warning" in result.options:
+        out["warning"] = result.options["warning"]
+        print(f"stance fit: warning: {result.options['warning']}", file=sys.stderr)
     emit(out, args, result.summary())
     return 0

@@ -1,16 +1,31 @@
-"""``stance simulate``: integrate from an initial lean and report angle and torques."""
+"""``stance simulate``: integrate from an initial lean and report angle and torques.
+
+With ``--controller pd`` the full model runs under the delayed feedback of
+:mod:`stance_jax.model.control`; with ``--noise-torque`` > 0 a torque noise (low-pass with
+``--noise-corner-hz``, white otherwise; :mod:`stance_jax.model.perturbation`) drives it.  The
+closed loop's stability comes from its linearisation, computed in the same exported program.
+"""
+
+import dataclasses
+import math
 
 import diffrax as dfx
 import jax
 import numpy as np
 
+from ..linear import max_real_part, state_space
 from ..model import FullModel
+from ..model.control import ClosedLoop, Passive
+from ..model.inputs import ZeroTorque
+from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..model.names import STATE_NAMES, UNITS
 from ..simulate import Solution, SolverError, sample_times, solve
 from ..solver import DEFAULT, SolverSettings
+from ..solver.rosenbrock import ArrowSolve, LUSolve
 from . import _exported
-from ._common import (CommandError, add_model_arguments, add_output_arguments, cache_directory, emit,
-                      finite_float, model_parameters, output_folder, positive_float, progress)
+from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
+                      cache_directory, controller_from_args, emit, finite_float, model_parameters,
+                      non_negative_float, output_folder, positive_float, progress)
 
 FILES = ("trajectory.csv", "simulation.png")
 
@@ -27,6 +42,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--rtol", type=positive_float, default=DEFAULT.rtol, help="solver rtol")
     parser.add_argument("--max-steps", type=int, default=DEFAULT.max_steps, metavar="N",
                         help="solver step limit; reaching it is an error (default %(default)s)")
+    add_controller_arguments(parser)
+    noise = parser.add_argument_group("torque noise (drives noise-driven sway)")
+    noise.add_argument("--noise-torque", type=non_negative_float, default=0.0, metavar="SIGMA",
+                       help="torque noise intensity sigma_w in N m s^0.5 (default 0: none)")
+    noise.add_argument("--noise-corner-hz", type=positive_float, metavar="F",
+                       help="first-order low-pass corner of the torque noise in Hz (default: white noise)")
+    noise.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the torque noise (default 0)")
     add_output_arguments(parser)
 
 
@@ -45,31 +67,73 @@ def _write_trajectory(solution, path) -> None:
 ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "num_steps")
 
 
-def _solve_arrays(params, z0, ts, *, model: FullModel, settings: SolverSettings) -> dict:
-    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict)."""
-    solution = solve(model, params, z0, ts, settings=settings)
-    return {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
+def _solve_arrays(params, z0, ts, controller=None, torque=ZeroTorque(), *, model: FullModel,
+                  settings: SolverSettings) -> dict:
+    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict).
+
+    ``model`` is the plant (a static option); a ``controller`` (an argument, so one program serves
+    every gain) closes the loop, and then the closed loop's largest eigenvalue real part is added.
+    """
+    if controller is not None:
+        model = ClosedLoop(model, controller)
+    solution = solve(model, params, z0, ts, torque, settings=settings)
+    out = {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
         "result": jax.tree_util.tree_leaves(solution.result)[0]}
+    if controller is not None:
+        out["max_real_part"] = max_real_part(state_space(params, model=model, throw=False))
+    return out
 
 
-def _simulate(params, args, settings: SolverSettings) -> Solution:
-    """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing)."""
+def _noise(args):
+    """The torque noise the arguments ask for, or no torque."""
+    if args.noise_torque == 0:
+        if args.noise_corner_hz is not None:
+            raise CommandError("--noise-corner-hz needs --noise-torque > 0")
+        return ZeroTorque()
+    key = jax.random.key(args.seed)
+    if args.noise_corner_hz is None:  # white, band-limited to the output's sampling
+        return white_torque_noise(key, args.duration, intensity=args.noise_torque, sample_rate=args.sample_rate)
+    return lowpass_torque_noise(key, args.duration, intensity=args.noise_torque, corner_hz=args.noise_corner_hz)
+
+
+def _closed_loop_settings(settings: SolverSettings) -> SolverSettings:
+    """``settings`` with dense LU for the arrow solve (as ``ClosedLoop.default_settings`` does)."""
+    solver = settings.solver
+    if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
+        return dataclasses.replace(settings, solver=dataclasses.replace(solver, linear_solve=LUSolve()))
+    return settings
+
+
+def _simulate(params, args, settings: SolverSettings, controller=Passive(), torque=ZeroTorque()):
+    """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing);
+    returns the checked ``Solution`` and the closed loop's largest eigenvalue real part (1/s, or None
+    for the passive model)."""
     ts = sample_times(args.duration, args.sample_rate)
-    model = FullModel(friction=args.friction)
-    out = _exported.call(cache_directory(), "simulate", _solve_arrays, (params, model.initial_state(args.alpha0, params), ts),
-                         model=model, settings=settings)
+    plant = FullModel(friction=args.friction)
+    passive = isinstance(controller, Passive)
+    model, settings = (plant, settings) if passive else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
+    arguments = (params, model.initial_state(args.alpha0, params), ts) + ((None,) if passive else (controller,))
+    out = _exported.call(cache_directory(), "simulate", _solve_arrays, arguments + (torque,),
+                         model=plant, settings=settings)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
-    return Solution(t=ts, result=result, settings=settings, **out).check()
+    growth = out.pop("max_real_part", None)
+    growth = None if growth is None else float(growth)
+    if growth is not None and not growth < 0:
+        progress(f"warning: the closed loop is unstable at these gains (largest eigenvalue real part "
+                 f"{growth:.4g} 1/s); the sway grows" if math.isfinite(growth) else
+                 "warning: the closed loop's stability could not be determined (no upright equilibrium)")
+    return Solution(t=ts, result=result, settings=settings, **out).check(), growth
 
 
 def run(args) -> int:
     params = model_parameters(args)
     settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
+    controller, torque = controller_from_args(args), _noise(args)
     with output_folder(args, FILES) as staging:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
                  f"({args.condition}, {settings.name}, rtol {settings.rtol:g}) ...")
         try:
-            solution = _simulate(params, args, settings)
+            solution, growth = _simulate(params, args, settings, controller, torque)
         except SolverError as error:
             raise CommandError(str(error), status=1) from None
         if staging is not None:
@@ -82,10 +146,27 @@ def run(args) -> int:
         "damping_scale": args.damping_scale, "alpha0_rad": args.alpha0, "duration_s": args.duration,
         "friction": args.friction, **solution.summary(),
         "files": [str(args.out / f) for f in FILES] if args.out else [],
+        "controller": _describe(controller, params),
+        "closed_loop_stable": None if growth is None else bool(growth < 0),
+        "closed_loop_max_real_part_per_s": growth,
+        "noise": {"noise_torque_Nm_s05": args.noise_torque, "noise_corner_hz": args.noise_corner_hz,
+                  "kind": "none" if args.noise_torque == 0 else
+                  ("white" if args.noise_corner_hz is None else "lowpass"), "seed": args.seed},
     }
     summary = (f"alpha({args.duration:g} s) = {result['alpha_final_rad']:.4e} rad; internal torque "
                f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, gravitational "
                f"{result['gravity_torque_min_Nm']:.3f}..{result['gravity_torque_max_Nm']:.3f} N m per shank; "
                f"{result['solver']['steps']} solver steps")
+    if growth is not None:
+        summary += "; closed loop " + ("stable" if growth < 0 else "UNSTABLE")
     emit(result, args, summary)
     return 0
+
+
+def _describe(controller, params) -> dict:
+    """``controller.describe()``, with K_p, K_d as multiples of m g h (m g h in N m/rad)."""
+    described = controller.describe()
+    if "control_stiffness_Nm_per_rad" in described:
+        mgh = float(2 * params.body.gravity_coefficient)
+        described |= {"mgh_Nm_per_rad": mgh, "control_stiffness_per_mgh": described["control_stiffness_Nm_per_rad"] / mgh}
+    return described

@@ -33,6 +33,7 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import geometry as geo
@@ -130,6 +131,14 @@ class DelayedPD(AbstractController):
     def __check_init__(self):
         if not isinstance(self.pade_order, int) or self.pade_order < 1:
             raise ValueError(f"pade_order = {self.pade_order!r}; expected a positive integer")
+        # Only concrete Python/NumPy numbers are checked: under jit/vmap/grad the values are tracers.
+        for field, value in (("stiffness", self.stiffness), ("damping", self.damping), ("delay", self.delay),
+                             ("integral", self.integral)):
+            if isinstance(value, (int, float, np.number, np.ndarray)) and not np.all(np.isfinite(value)):
+                raise ValueError(f"{field} = {value!r}; expected a finite number (SI units)")
+        if isinstance(self.delay, (int, float, np.number, np.ndarray)) and not np.all(np.asarray(self.delay) > 0):
+            raise ValueError(f"delay = {self.delay!r} s; expected a positive delay "
+                             "(the Pade realisation divides by it)")
 
     @property
     def n_states(self) -> int:

@@ -168,3 +168,119 @@ class NoisePerturbation(AbstractPerturbation):
 
     def describe(self) -> dict:
         return {"perturbation": self.name, "noise_std_Nm": float(self.std), "noise_cutoff_hz": float(self.cutoff_hz)}
+
+
+# ----------------------------------------------------------------- torque noise of the posture-control models
+
+
+def _noise_grid(duration: float, sample_rate: float) -> tuple[int, float]:
+    for name, value in (("duration", duration), ("sample_rate", sample_rate)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} = {value!r}; expected a positive finite number")
+    return int(math.ceil(duration * sample_rate)) + 1, 1.0 / sample_rate
+
+
+def _check_intensity(intensity) -> None:
+    if not (isinstance(intensity, (int, float)) and math.isfinite(intensity) and intensity >= 0):
+        raise ValueError(f"intensity = {intensity!r} N m s^0.5; expected a non-negative finite number")
+
+
+def _check_corner(corner_hz) -> None:
+    if not (isinstance(corner_hz, (int, float)) and math.isfinite(corner_hz) and corner_hz > 0):
+        raise ValueError(f"corner_hz = {corner_hz!r} Hz; expected a positive finite number")
+
+
+class SampledNoiseTorque(eqx.Module):
+    """A noise torque sampled every ``dt`` s from ``t = 0`` (``values``, N m), linearly interpolated and held
+    after the last sample; ``kind`` says how it was drawn (``"white"`` or ``"lowpass"``)."""
+
+    dt: Float[Array, ""]
+    values: Float[Array, "n"]
+    kind: str = eqx.field(static=True, default="white")
+
+    def __call__(self, t) -> Float[Array, ""]:
+        times = self.dt * jnp.arange(self.values.shape[-1], dtype=jnp.float64)
+        return jnp.interp(t, times, self.values)
+
+
+def white_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float,
+                       sample_rate: float = 200.0) -> SampledNoiseTorque:
+    """White torque noise of intensity ``intensity`` = sigma_w (N m s^0.5), ``E w(t) w(s) = sigma_w^2
+    delta(t - s)``: the convention of ``fit/stochastic.py`` (two-sided PSD sigma_w^2, one-sided 2 sigma_w^2).
+
+    Drawn as independent ``N(0, sigma_w^2 / dt)`` samples every ``dt = 1 / sample_rate`` s, so that the
+    integral over ``[0, T]`` has variance ``sigma_w^2 T`` and the spectrum is flat well below
+    ``sample_rate`` (the linear interpolation rolls it off as ``sinc^4(f dt)``).
+    """
+    _check_intensity(intensity)
+    n, dt = _noise_grid(duration, sample_rate)
+    values = intensity / math.sqrt(dt) * jax.random.normal(key, (n,), dtype=jnp.float64)
+    return SampledNoiseTorque(jnp.asarray(dt, dtype=jnp.float64), values, "white")
+
+
+def lowpass_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float, corner_hz: float,
+                         sample_rate: float | None = None) -> SampledNoiseTorque:
+    """First-order low-pass torque noise (Maurer & Peterka 2005): white noise of intensity sigma_w
+    (N m s^0.5, as :func:`white_torque_noise`) through ``H(s) = a / (s + a)``, ``a = 2 pi corner_hz``.
+
+    That is the Ornstein-Uhlenbeck process ``dn = -a n dt + a sigma_w dW`` = ``-a n dt + sqrt(2 a var) dW``
+    with stationary variance ``var = a sigma_w^2 / 2 = pi corner_hz sigma_w^2``, autocorrelation
+    ``var exp(-a |t|)`` and two-sided PSD ``sigma_w^2 a^2 / (omega^2 + a^2)``: for ``omega << a`` it is
+    the white noise of intensity sigma_w (the white-noise limit, ``corner_hz -> inf``).  It is sampled
+    exactly on a grid of ``dt = 1 / sample_rate`` (default ``max(200, 20 corner_hz)`` Hz):
+    ``n_0 ~ N(0, var)`` (stationary from the start), ``n_{k+1} = e^{-a dt} n_k + sqrt(var (1 - e^{-2 a dt}))
+    xi_k``, and interpolated linearly in between.
+    """
+    _check_intensity(intensity)
+    _check_corner(corner_hz)
+    n, dt = _noise_grid(duration, max(200.0, 20.0 * corner_hz) if sample_rate is None else sample_rate)
+    a = 2 * math.pi * corner_hz
+    std, decay = intensity * math.sqrt(a / 2), math.exp(-a * dt)
+    xi = jax.random.normal(key, (n,), dtype=jnp.float64)
+
+    def step(previous, x):
+        current = decay * previous + std * math.sqrt(1 - decay**2) * x
+        return current, current
+
+    first = std * xi[0]
+    _, rest = jax.lax.scan(step, first, xi[1:])
+    return SampledNoiseTorque(jnp.asarray(dt, dtype=jnp.float64), jnp.concatenate([first[None], rest]), "lowpass")
+
+
+class WhiteNoisePerturbation(AbstractPerturbation):
+    """White torque noise of ``intensity`` sigma_w N m s^0.5 (:func:`white_torque_noise`)."""
+
+    intensity: float = eqx.field(static=True, default=1.0)
+    sample_rate: float = eqx.field(static=True, default=200.0)
+    name: ClassVar[str] = "white"
+
+    def __check_init__(self):
+        _check_intensity(self.intensity)
+        _noise_grid(1.0, self.sample_rate)
+
+    def torque(self, key: PRNGKeyArray, duration: float) -> SampledNoiseTorque:
+        return white_torque_noise(key, duration, intensity=self.intensity, sample_rate=self.sample_rate)
+
+    def describe(self) -> dict:
+        return {"perturbation": self.name, "noise_torque_Nm_s05": float(self.intensity),
+                "noise_sample_rate_hz": float(self.sample_rate)}
+
+
+class LowPassNoisePerturbation(AbstractPerturbation):
+    """First-order low-pass torque noise of ``intensity`` sigma_w N m s^0.5 and corner ``corner_hz``
+    (:func:`lowpass_torque_noise`)."""
+
+    intensity: float = eqx.field(static=True, default=1.0)
+    corner_hz: float = eqx.field(static=True, default=1.0)
+    name: ClassVar[str] = "lowpass"
+
+    def __check_init__(self):
+        _check_intensity(self.intensity)
+        _check_corner(self.corner_hz)
+
+    def torque(self, key: PRNGKeyArray, duration: float) -> SampledNoiseTorque:
+        return lowpass_torque_noise(key, duration, intensity=self.intensity, corner_hz=self.corner_hz)
+
+    def describe(self) -> dict:
+        return {"perturbation": self.name, "noise_torque_Nm_s05": float(self.intensity),
+                "noise_corner_hz": float(self.corner_hz)}
