@@ -38,8 +38,8 @@ _PUBLIC = {
     # recordings (stance_jax.io)
     "read_trace": "io", "Trace": "io", "TraceError": "io",
 }
-_SUBPACKAGES = ("cli", "io", "linear", "metrics", "model", "plots", "sensitivity", "simulate", "solver", "sweep",
-                "verification")
+_SUBPACKAGES = ("cli", "closed_loop", "io", "linear", "metrics", "model", "plots", "sensitivity", "simulate", "solver",
+                "sway_metrics", "sweep", "verification")
 __all__ = sorted(_PUBLIC) + list(_SUBPACKAGES)
 
 if TYPE_CHECKING:

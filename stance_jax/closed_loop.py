@@ -42,7 +42,7 @@ from jaxtyping import Array, ArrayLike, Bool, Complex, Float
 
 from . import linear as lin
 from .model.base import AbstractAnkleModel
-from .model.control import ClosedLoop, DelayedPD, pade_realisation
+from .model.control import ClosedLoop, DelayedPD, pade_coefficients, pade_realisation
 from .model.full import FullModel
 from .model.params import Params
 
@@ -134,8 +134,11 @@ def delay_response(controller: DelayedPD, omega: Float[ArrayLike, " k"], pade_or
     omega = jnp.asarray(omega, jnp.float64)
     if pade_order is None:
         return jnp.exp(-1j * omega * tau)
-    Ap, Bp, Cp, Dp = pade_realisation(tau, pade_order)
-    return lin.frequency_response(lin.LinearSystem(A=Ap, B=Bp, C=Cp, D=Dp), omega)
+    # N(p) / D(p), p = j w tau, from the coefficients (no vmapped solve: a vmapped solve inside the margins'
+    # bisection loop has deadlocked XLA's CPU runtime, see linear.stability_table); equals pade_realisation's.
+    c = jnp.asarray(pade_coefficients(pade_order))[::-1]
+    p = 1j * omega * tau
+    return jnp.polyval(c, -p) / jnp.polyval(c, p)
 
 
 def loop_response(plant: LinearPlant, controller: DelayedPD, omega: Float[ArrayLike, " k"],

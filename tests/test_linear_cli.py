@@ -76,3 +76,57 @@ def test_linearise_condition_25_percent(capsys):
 
 def test_notebook_02_runs():
     run_notebook("02_linear_stability.ipynb")
+
+
+def test_linearise_closed_loop_against_python_control(thesis, capsys):
+    """``--controller pd``: the closed_loop object (keys added only) against python-control's Pade loop."""
+    import control
+    import jax
+
+    from stance_jax import closed_loop as cl
+
+    mgh = 2 * float(thesis.body.gravity_coefficient)
+    kp, kd, tau = 1.3 * mgh, 0.3 * mgh, 0.15
+    assert main(["linearise", "--json", "--stiffness-scale", "0.15", "--controller", "pd", "--control-stiffness",
+                 str(kp), "--control-damping", str(kd), "--control-delay", str(tau)]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["stable"] is False  # the passive keys are unchanged: the 15 % plant alone is unstable
+    c = result["closed_loop"]
+    assert c["stable"] is True and c["pade_order"] == 4
+    np.testing.assert_allclose([c["control_stiffness_mgh"], c["control_damping_mgh_s"]], [1.3, 0.3], rtol=1e-12)
+    # python-control: plant (alpha, alpha') outputs, control.pade(tau, 4) on K_p alpha + K_d alpha'.
+    pl = jax.jit(cl.linear_plant)(thesis.scaled(0.15, 1.0))
+    P2 = control.ss(np.asarray(pl.A), np.asarray(pl.B), np.stack([pl.alpha_row, pl.rate_row]), np.zeros((2, 1)))
+    d = control.tf2ss(control.tf(*control.pade(tau, 4)))
+    K = control.ss(d.A, d.B @ [[kp, kd]], d.C, d.D @ np.array([[kp, kd]]))
+    poles = control.feedback(P2, K, sign=-1).poles()
+    slow = sorted(poles, key=abs)[:8]
+    np.testing.assert_allclose(sorted(np.abs(slow)), sorted(np.hypot(*np.array(c["eigenvalues_slowest"]).T)),
+                               rtol=1e-7)
+    np.testing.assert_allclose(c["max_real_part"], np.max(poles.real), rtol=1e-7)
+    # Exact-delay margins: the critical delay is tau + delay margin; static divergence bounds K_p below.
+    np.testing.assert_allclose(c["critical_delay_s"], tau + c["margins"]["delay_margin_s"], rtol=1e-6)
+    np.testing.assert_allclose(c["critical_control_stiffness_Nm_per_rad"], -c["passive_static_stiffness_Nm_per_rad"],
+                               rtol=1e-6)
+    np.testing.assert_allclose(c["critical_control_stiffness_mgh"], 0.2667, atol=1e-3)
+    assert set(c["elasticities"]) == {"max_real_part", "natural_frequency_hz", "damping_ratio"}
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--controller", "pd", "--control-stiffness", "800", "--control-damping", "200", "--control-delay", "-0.1"],
+     "delay"),
+    (["--controller", "pd", "--control-stiffness", "nan", "--control-damping", "200", "--control-delay", "0.1"],
+     "control-stiffness"),
+    (["--controller", "lqr"], "controller"),
+    (["--control-stiffness", "800"], "controller pd"),
+    (["--controller", "pd", "--control-stiffness", "800", "--control-damping", "200", "--control-delay", "0.1",
+      "--pade-order", "0"], "pade-order"),
+])
+def test_linearise_controller_bad_input_exits_2(extra, match, capsys):
+    try:
+        status = main(["linearise", *extra])
+    except SystemExit as exit_:  # argparse's own refusals (a non-finite number)
+        status = exit_.code
+    assert status == 2
+    err = capsys.readouterr().err
+    assert match in err and len(err.strip().splitlines()) == 1

@@ -1,17 +1,19 @@
 """``stance linearise``: jacfwd linearisation, modes, stability, reduction and margins (5.6-5.7)."""
 
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import closed_loop as cl
 from .. import linear as lin
 from ..io.files import json_ready
 from ..model.conditions import condition
 from ..model.full import N_STATES
 from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
-from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, finite_float,
-                      model_parameters, output_folder, progress)
+from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
+                      controller_from_args, emit, finite_float, model_parameters, output_folder, progress)
 
 FILES = ("bode.png", "nyquist.png", "poles.png")
 OMEGA = np.logspace(-2, 4, 1200)
@@ -25,7 +27,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--d-pole", type=finite_float, default=-1.0, metavar="P",
                         help="root (negative, rad/s) given to every factor of D - d in (3.21) "
                              "(default -1: Table 5.2's s^2 + 2 s + 1)")
+    add_controller_arguments(parser)
     add_output_arguments(parser)
+
+
+def _controller(args):
+    """The controller of the options (None: passive), CommandError (status 2) for bad input."""
+    if args.pade_order is not None and not (isinstance(args.pade_order, int) and 1 <= args.pade_order <= 12):
+        raise CommandError(f"--pade-order: {args.pade_order!r} is out of range; expected 1..12")
+    controller = controller_from_args(args)
+    return None if controller.name == "passive" else controller
 
 
 @jax.jit
@@ -89,6 +100,7 @@ def run(args) -> int:
         raise CommandError(f"--order: {args.order} is out of range; expected 1..{N_STATES - 1}")
     if not args.d_pole < 0:
         raise CommandError(f"--d-pole: {args.d_pole:g} must be negative (a stable root of D - d)")
+    controller = _controller(args)
     params = model_parameters(args)
     with output_folder(args, FILES) as staging:
         progress(f"linearising ({args.condition}, stiffness x{args.stiffness_scale:g}, "
@@ -145,6 +157,10 @@ def run(args) -> int:
                        **{k: v for k, v in _margins_dict(pseudo).items()}})
         if staging is not None:
             _figures(staging, ss, reduced, poles, modes, sway, args.order)
+    if controller is not None:
+        progress("closed loop: eigenvalues, exact-delay margins, critical delay and K_p ...")
+        result["closed_loop"] = _closed_loop_dict(params, controller)
+        _check_finite("the closed loop's eigenvalues", result["closed_loop"]["eigenvalues_slowest"])
     result["files"] = [str(args.out / f) for f in FILES] if args.out else []
     result = json_ready(result, "null")  # JSON has no inf or nan: an absent margin or scale is null
     gm, pm, sc = result["gain_margin_db"], result["phase_margin_deg"], result["critical_stiffness_scale"]
@@ -154,8 +170,63 @@ def run(args) -> int:
                f"{'none in [0.001, 10]' if sc is None else f'{sc:.5f}'}; (3.21) margins "
                f"(d(s) poles {args.d_pole:g}): gain {'inf' if gm is None else f'{gm:.4f}'} dB, "
                f"phase {'inf' if pm is None else f'{pm:.4f}'} deg")
+    if controller is not None:
+        c = result["closed_loop"]
+        def num(x, fmt):
+            return "none" if x is None else format(x, fmt)
+
+        summary += (f"; closed loop ({controller.name}, K_p {c['control_stiffness_mgh']:.3f} mgh, tau "
+                    f"{float(controller.delay):g} s): {'stable' if c['stable'] else 'UNSTABLE'} (max real part "
+                    f"{c['max_real_part']:.4f} 1/s), critical delay {num(c['critical_delay_s'], '.4f')} s, "
+                    f"critical K_p {num(c['critical_control_stiffness_mgh'], '.4f')} mgh")
     emit(result, args, summary)
     return 0
+
+
+@jax.jit
+def _closed(params, controller):
+    plant = cl.linear_plant(params, throw=False)
+    sys = cl.assemble(plant, controller)
+    lam = lin.eigenvalues(sys)
+    dominant = cl.dominant_mode(sys)
+    margins = cl.loop_margins(plant, controller)
+    if controller.integral is None:
+        tau_c = cl.critical_delay(plant, controller)
+    else:  # an undelayed integral: the exact crossover formula does not apply; a high-order Pade bisection
+        tau_c = cl.critical_delay_pade(plant, controller, 10)
+    k_c = cl.critical_stiffness(plant, controller)
+    return (lam, dominant, lin.max_real_part(sys), margins, tau_c, k_c, cl.elasticities(plant, controller),
+            lin.static_stiffness(plant.state_space))
+
+
+def _closed_loop_dict(params, controller) -> dict:
+    """The ``closed_loop`` object of the JSON (keys only added; SI units, and multiples of m g h)."""
+    lam, dominant, max_re, m, tau_c, k_c, elasticity, k_static = _closed(params, controller)
+    mgh = 2 * float(params.body.gravity_coefficient)
+    lam = np.asarray(lam)
+    kp, kd = float(controller.stiffness), float(controller.damping)
+    return {
+        "controller": controller.describe(), "plant": "full", "mgh_Nm_per_rad": mgh,
+        "control_stiffness_mgh": kp / mgh, "control_damping_mgh_s": kd / mgh,
+        "pade_order": controller.pade_order,
+        "eigenvalues_slowest": [[float(z.real), float(z.imag)] for z in lam[:8]],
+        "eigenvalues_note": f"Pade closed loop (order {controller.pade_order}), sorted by modulus",
+        "dominant_mode": [float(dominant.real), float(dominant.imag)],
+        "dominant_natural_frequency_hz": float(abs(dominant) / (2 * np.pi)),
+        "dominant_damping_ratio": float(-dominant.real / abs(dominant)),
+        "stable": bool(max_re < 0), "max_real_part": float(max_re),
+        "margins": {**_margins_dict(m), "delay_margin_s": float(m.delay_margin),
+                    "note": "loop L = ((K_p + K_d s) exp(-s tau) + K_i / s) P(s), exact delay"},
+        "critical_delay_s": float(tau_c),
+        "critical_delay_method": ("exact (crossovers of |L_0| = 1)" if controller.integral is None
+                                  else "bisection on the order-10 Pade closed loop"),
+        "critical_control_stiffness_Nm_per_rad": float(k_c), "critical_control_stiffness_mgh": float(k_c) / mgh,
+        "critical_control_stiffness_note": "smallest stabilising K_p at this K_d, tau (bisection, Pade closed loop); "
+                                           "null if the given K_p is unstable",
+        "passive_static_stiffness_Nm_per_rad": float(k_static),
+        "elasticities": {metric: dict(zip(cl.GAINS, map(float, row)))
+                         for metric, row in zip(cl.METRICS, np.asarray(elasticity))},
+    }
 
 
 def _figures(folder, ss, reduced, poles, modes, sway, order) -> None:
