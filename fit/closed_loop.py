@@ -96,7 +96,8 @@ def hold_map(params, spec: ClosedLoopSpec, space, v, n: int) -> Float[Array, "n 
 
 
 def discretise(sde: LinearSDE, noise, dt):
-    """``Ad = expm(A dt)``, ``Qd = int_0^dt e^{As} B sigma^2 B' e^{A's} ds`` (Van Loan), any size."""
+    """Exact sampling of ``x' = A x + B sigma w`` (any ``sde`` with ``A`` and ``B``, passive or closed loop):
+    ``Ad = expm(A dt)``, ``Qd = int_0^dt e^{As} B sigma^2 B' e^{A's} ds`` (Van Loan)."""
     A = sde.A
     n = A.shape[0]
     Q = noise**2 * (sde.B @ sde.B.T)

@@ -37,7 +37,7 @@ from jaxtyping import Array, Float
 from stance_jax.linear import state_space
 from stance_jax.model.params import Params
 
-from .closed_loop import ClosedLoopSpec, closed_loop_innovations
+from .closed_loop import ClosedLoopSpec, LinearSDE, closed_loop_innovations, discretise, kalman
 from .groups import ParameterSpace
 from .trajectory import Linearisation
 
@@ -80,41 +80,20 @@ def sway_model(params, iterations: int = 6) -> SwayModel:
     return SwayModel(A=A2, B=T @ Br)
 
 
-def discretise(model: SwayModel, noise, dt):
-    """Exact sampling: ``Ad = expm(A dt)``, ``Qd = int_0^dt e^{As} B sigma^2 B' e^{A's} ds`` (Van Loan)."""
-    A, Q = model.A, noise**2 * (model.B @ model.B.T)
-    M = jnp.block([[-A, Q], [jnp.zeros((2, 2)), A.T]]) * dt
-    E = jsl.expm(M)
-    Ad = E[2:, 2:].T
-    Qd = Ad @ E[:2, 2:]
-    return Ad, 0.5 * (Qd + Qd.T)
-
-
 def innovations(model: SwayModel, noise, meas, data: StochasticData):
     """Kalman-filter innovations ``e_k`` and their variances ``S_k`` of ``data.y`` (lax.scan).
 
     The filter starts from a broad prior on (alpha, alpha_dot) set by the data's spread,
     not by the parameters, so it serves stable and unstable models alike.
     """
-    Ad, Qd = discretise(model, noise, data.dt)
+    Ad, Qd = discretise(LinearSDE(model.A, model.B), noise, data.dt)
     R = meas**2
     spread = jnp.var(data.y)
     rate = jnp.var(jnp.diff(data.y)) / data.dt**2
     P0 = 100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))
     x0 = jnp.array([data.y[0], 0.0])
 
-    def step(carry, y):
-        x, P = carry
-        S = P[0, 0] + R
-        e = y - x[0]
-        K = P[:, 0] / S
-        x = Ad @ (x + K * e)
-        P = P - jnp.outer(K, P[0, :])
-        P = Ad @ (0.5 * (P + P.T)) @ Ad.T + Qd
-        return (x, P), (e, S)
-
-    _, (e, S) = jax.lax.scan(step, (x0, P0), data.y)
-    return e, S
+    return kalman(Ad, Qd, R, x0, P0, data.y)
 
 
 class StochasticObjective(eqx.Module):
