@@ -16,7 +16,7 @@ from .groups import FitError, ParameterSpace
 from .result import FitResult, Outcome, fit_result
 from .solvers import describe, optimise
 from .closed_loop import LinearSDE, closed_loop_sde, closed_loop_spectrum
-from .stochastic import StochasticData, StochasticObjective, SwayModel, model_spectrum, sway_model, welch_spectrum
+from .stochastic import StochasticData, StochasticObjective, model_spectrum, sway_model, welch_spectrum
 from .uncertainty import summarise
 
 NUISANCES = ("noise_torque", "measurement_noise")
@@ -137,5 +137,5 @@ def _noise_for_variance(var, model, dt):
 
 def _spectrum(model: LinearSDE, noise, meas, dt, f):
     if model.A.shape[0] == 2:  # the passive 2-mode model: the formula of fit.stochastic (same numbers as before)
-        return model_spectrum(SwayModel(model.A, model.B), noise, meas, dt, f)
+        return model_spectrum(model, noise, meas, dt, f)
     return closed_loop_spectrum(model, noise, meas, dt, f)

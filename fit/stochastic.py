@@ -51,14 +51,7 @@ class StochasticData(eqx.Module):
     weight: Float[Array, "*batch n"]
 
 
-class SwayModel(eqx.Module):
-    """The 2-state sway model ``x' = A x + B w``, ``x = (alpha, alpha_dot)``."""
-
-    A: Float[Array, "2 2"]
-    B: Float[Array, "2 1"]
-
-
-def sway_model(params, iterations: int = 6) -> SwayModel:
+def sway_model(params, iterations: int = 6) -> LinearSDE:
     """Modal truncation of the linearisation to the two slowest modes (module docstring)."""
     ss = state_space(params, jnp.zeros(18))
     A, B = ss.A, ss.B
@@ -77,16 +70,16 @@ def sway_model(params, iterations: int = 6) -> SwayModel:
     Br = jnp.linalg.solve(W.T @ V, W.T @ B)
     T = V[jnp.array([0, 9]), :]               # (alpha, alpha_dot) = T x_r
     A2 = T @ Ar @ jnp.linalg.inv(T)
-    return SwayModel(A=A2, B=T @ Br)
+    return LinearSDE(A=A2, B=T @ Br)  # the 2-state sway model, x = (alpha, alpha_dot)
 
 
-def innovations(model: SwayModel, noise, meas, data: StochasticData):
+def innovations(model: LinearSDE, noise, meas, data: StochasticData):
     """Kalman-filter innovations ``e_k`` and their variances ``S_k`` of ``data.y`` (lax.scan).
 
     The filter starts from a broad prior on (alpha, alpha_dot) set by the data's spread,
     not by the parameters, so it serves stable and unstable models alike.
     """
-    Ad, Qd = discretise(LinearSDE(model.A, model.B), noise, data.dt)
+    Ad, Qd = discretise(model, noise, data.dt)
     R = meas**2
     spread = jnp.var(data.y)
     rate = jnp.var(jnp.diff(data.y)) / data.dt**2
@@ -113,7 +106,7 @@ class StochasticObjective(eqx.Module):
     """None: the passive 2-mode model above; else the closed loop of :mod:`fit.closed_loop`."""
     name = "stochastic"
 
-    def sway_model(self, v: Float[Array, " p"]) -> SwayModel:
+    def sway_model(self, v: Float[Array, " p"]) -> LinearSDE:
         return sway_model(self.space.apply(self.base, v))
 
     def innovations(self, u: Float[Array, " p"]):
@@ -150,7 +143,7 @@ class StochasticObjective(eqx.Module):
         return Linearisation(jnp.where(ok, value, jnp.inf), grad, info, ok)
 
 
-def model_spectrum(model: SwayModel, noise, meas, dt, freqs: Float[Array, "f"]):
+def model_spectrum(model: LinearSDE, noise, meas, dt, freqs: Float[Array, "f"]):
     """One-sided PSD (rad^2/Hz) of the sampled output: 2 sigma_w^2 |G(i 2 pi f)|^2 + 2 sigma_v^2 dt."""
     s = 2j * jnp.pi * freqs
 
