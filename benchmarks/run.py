@@ -1,6 +1,6 @@
 """Speed of stance_jax against scipy and CasADi/SUNDIALS, measured in one run (issue 7).
 
-    python benchmarks/run.py [--quick] [--json] [--cases sim,sweep,grad,fit,startup,memory]
+    python benchmarks/run.py [--quick] [--json] [--cases sim,sweep,grad,fit,startup,memory,batchfit]
 
 Every case runs JAX and its peers interleaved in the same process (round-robin repeats,
 medians), so the ratios hold on a shared, noisy machine even where absolute times do not.
@@ -39,6 +39,7 @@ import scipy  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 import peers  # noqa: E402
+from batch_fit import case_batchfit  # noqa: E402,F401 (a case, called by name)
 import stance_jax  # noqa: E402
 from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
@@ -553,6 +554,10 @@ def headline(results: dict) -> dict:
     if s:
         h["cold_cli_s"] = s["cold_s"]
         h["warm_cli_s"] = s["warm_s"]
+    b = results.get("batchfit")
+    if b:
+        h["batch_fit_active_over_passive"] = b["active_over_passive"]
+        h["batch_fit_active_over_passive_5Hz"] = b["active_over_passive_5Hz"]
     m = results.get("memory")
     if m:
         for k, v in m.items():
@@ -624,6 +629,12 @@ def markdown(results: dict) -> str:
         lines += ["### Start-up", "", f"`{s['command']}`: cold cache {s['cold_s']:.1f} s, warm "
                   f"{s['warm_s']:.1f} s (all: cold {[round(x, 1) for x in s['cold_all']]}, "
                   f"warm {[round(x, 1) for x in s['warm_all']]}).", ""]
+    b = results.get("batchfit")
+    if b:
+        lines += [f"### Batch fit of spontaneous sway: {b['n_traces']} {b['traces']}, one `fit_batch` call each "
+                  "(compilation included)", "", "| fit | time (s) | converged |", "|---|---|---|"]
+        lines += [f"| {k} | {t:.1f} | {b['converged'][k]} / {b['n_traces']} |" for k, t in b["time_s"].items()]
+        lines.append("")
     mem = results.get("memory")
     if mem:
         lines += ["### Peak resident memory", "",
@@ -651,7 +662,7 @@ def write_doc(text: str, path: pathlib.Path) -> None:
     tmp.replace(path)
 
 
-CASES = ("sim", "sweep", "grad", "fit", "startup", "memory")
+CASES = ("sim", "sweep", "grad", "fit", "startup", "memory", "batchfit")
 
 
 def _jsonable(x):

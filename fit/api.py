@@ -23,6 +23,7 @@ from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
 from stance_jax.model.control import DelayedPD, Passive
 
 from .closed_loop import CONTROL_FIELDS, ClosedLoopSpec
+from .derived import gravitational_stiffness, passive_elastic_stiffness, stiffness_decomposition
 from .groups import CONTROL, FitError, ParameterSpace
 from .release import ReleaseProblem, fit_release
 from .result import FitResult, attach_comparison
@@ -35,12 +36,15 @@ INITIAL = {"estimated": ["alpha0"], "first-sample": [], "free": ["alpha0", "alph
 """Release start conditions and the nuisances each one fits."""
 ACTIVE_RATE_HZ = 5.0
 """Likelihood sample rate of active fits and comparisons (the readers' 10 Hz low-pass; docs/fitting.md)."""
-ACTIVE_STIFFNESS_START = 0.15
-"""stiffness_scale start of active fits: passive elastic stiffness ~0.7 m g h (Loram & Lakie 2002)."""
+PASSIVE_STIFFNESS_PRIOR_MGH = (0.6, 0.3)
+"""Default prior (mean, sd) of the passive elastic stiffness in active fits with ``stiffness_scale`` free, in
+m g h: quiet stance does not separate passive from neural stiffness (docs/fitting.md), and the literature puts
+the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007, small rotations) and 0.91 +/- 0.23
+m g h (Loram & Lakie 2002).  Also the start of ``stiffness_scale``."""
 DELAY_RESTARTS = (0.08, 0.25)
+"""Extra starts of the delay (s) in active fits, besides the controller's own."""
 ACTIVE_MAXITER = 200
 """Iteration cap of active fits (quasi-Newton, optx.BFGS, by default)."""
-"""Extra starts of the delay (s) in active fits, besides the controller's own."""
 
 
 def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"), objective: str = "trajectory",
@@ -71,7 +75,10 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
     (Hz) subsamples the trace for the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active
     fits and comparisons, every sample for passive ones; ``None``: every sample); ``compare=True``
     also fits the passive model to the same samples and fills ``comparison``.  The torque noise
-    is white unless ``noise_corner_hz`` is free or given (a fixed corner, Hz: low-pass noise).
+    is white unless ``noise_corner_hz`` is free or given (a fixed corner, Hz: low-pass noise).  A free
+    ``stiffness_scale`` of an active fit gets the prior :data:`PASSIVE_STIFFNESS_PRIOR_MGH` unless ``priors``
+    names it (``priors={"stiffness_scale": None}``: none), and ``derived`` reports the passive, neural and
+    total stiffness (:func:`fit.derived.stiffness_decomposition`).
     """
     if objective not in OBJECTIVES:
         raise FitError(f"objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
@@ -124,6 +131,10 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
         raise FitError(f"options {sorted(trajectory_options)} apply to trajectory fits only")
     free = list(dict.fromkeys(free))
     spec, control_start = closed_loop_spec(free, controller, noise_corner_hz)
+    user_priors = priors
+    stiffness_prior = passive_stiffness_prior(base) if spec is not None else None
+    if spec is not None and "stiffness_scale" in free and "stiffness_scale" not in (priors or {}):
+        priors = dict(priors or {}) | {"stiffness_scale": stiffness_prior}
     rate = (ACTIVE_RATE_HZ if spec is not None or compare else None) if sample_rate == "auto" else sample_rate
     arrays = [_subsample(*_as_arrays(x), rate, getattr(x, "source", "trace")) for x in traces]
     user_method, user_maxiter = method, maxiter
@@ -138,7 +149,7 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
             if spec is not None:
                 extra |= {k: v for k, v in control_start.items() if k in space.names}
                 if "stiffness_scale" in space.names:
-                    extra["stiffness_scale"] = ACTIVE_STIFFNESS_START
+                    extra["stiffness_scale"] = stiffness_prior[0]
             values = _start_values(space, base, start, extra)
             U = _starts(space, values, restarts, seed)
             if spec is not None and "control_delay" in space.names:  # the delay's likelihood can be multimodal
@@ -152,19 +163,29 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
                                sample_rate=rate)   # passive: white torque noise, the model of today
 
     results = run(free, spec, control_start)
+    if spec is not None:
+        for result in results:
+            result.derived = stiffness_decomposition(result, base)
     if compare:
         if spec is None:
             raise FitError("compare=True compares a passive fit with an active one: give a controller or free "
                            "control groups")
         passive_free = [n for n in free if n not in CONTROL]
         passive_bounds = {k: v for k, v in (bounds or {}).items() if k not in CONTROL}
-        passive_priors = {k: v for k, v in (priors or {}).items() if k not in CONTROL}
+        passive_priors = {k: v for k, v in (user_priors or {}).items() if k not in CONTROL}
         passive_start = {k: v for k, v in (start or {}).items() if k not in CONTROL}
         passive = fit_batch(traces, passive_free, "stochastic", passive_start, seed, restarts=restarts, base=base,
                             bounds=passive_bounds, priors=passive_priors, maxiter=user_maxiter, method=user_method,
                             sample_rate=rate)   # passive: white torque noise, the model of today
         results = [attach_comparison(a, p) for a, p in zip(results, passive)]
     return results
+
+
+def passive_stiffness_prior(base: P.Params) -> tuple[float, float]:
+    """:data:`PASSIVE_STIFFNESS_PRIOR_MGH` as a prior (mean, sd) of ``stiffness_scale`` on ``base``."""
+    per_scale = float(passive_elastic_stiffness(base)) / float(gravitational_stiffness(base))
+    mean, sd = PASSIVE_STIFFNESS_PRIOR_MGH
+    return mean / per_scale, sd / per_scale
 
 
 def closed_loop_spec(free, controller, noise_corner_hz=None):

@@ -11,7 +11,7 @@ import numpy as np
 
 from stance_jax.io.files import json_ready, read_json, restore_nonfinite, write_text_atomic
 
-from .solvers import STATUS
+from .solvers import DECREMENT_TOL, STATUS
 
 FORMAT = "stance_jax.fit/1"
 
@@ -33,7 +33,8 @@ class FitResult:
     ``message`` says why, whenever the optimiser did not reach a stationary point.
     Stochastic fits carry ``log_likelihood`` (at the estimate, without priors), ``aic = 2 k - 2 log L``
     and ``bic = k log n - 2 log L`` (k free groups, nuisances included; n samples in the likelihood);
-    ``comparison`` holds a passive-vs-active comparison (:func:`compare`) where one was made.
+    ``comparison`` holds a passive-vs-active comparison (:func:`compare`) where one was made, ``derived`` the
+    passive, neural and total stiffness of an active fit (:func:`fit.derived.stiffness_decomposition`).
     """
 
     objective: str
@@ -63,6 +64,7 @@ class FitResult:
     aic: float | None = None
     bic: float | None = None
     comparison: dict | None = None
+    derived: dict | None = None
 
     def check(self) -> FitResult:
         """Return ``self`` if converged, else raise :class:`NotConvergedError` with the reason."""
@@ -121,8 +123,19 @@ class FitResult:
         else:
             lines.append(f"  spectrum misfit (rms log10 ratio) {self.goodness['spectrum_log10_rms_ratio']:.2f}; "
                          f"upright {'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}")
+            floor = self.goodness.get("spectrum_log10_rms_floor_below_1Hz")
+            if floor is not None:
+                lines.append(f"  spectrum misfit below 1 Hz {self.goodness['spectrum_log10_rms_ratio_below_1Hz']:.2f} "
+                             f"(Welch scatter floor {floor:.2f})")
+            lines += _sway_lines(self.goodness.get("sway_metrics"))
             if self.log_likelihood is not None:
                 lines.append(f"  log-likelihood {self.log_likelihood:.6g}, AIC {self.aic:.6g}, BIC {self.bic:.6g}")
+            if self.derived:
+                d = self.derived
+                lines.append("  stiffness / m g h: total {:.3g} +/- {:.2g} = passive {:.3g} +/- {:.2g} + neural "
+                             "{:.3g} +/- {:.2g} (m g h = {:.4g} N m/rad)".format(
+                                 *(d[k][f] for k in ("total", "passive_elastic", "control")
+                                   for f in ("per_mgh", "std_error_per_mgh")), d["mgh_Nm_per_rad"]))
             if self.comparison:
                 p, a = self.comparison["passive"], self.comparison["active"]
                 lines.append(f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC {a['bic'] - p['bic']:.4g}")
@@ -137,6 +150,19 @@ class FitResult:
             lines.append(f"  poorly determined direction (mostly {top}): "
                          f"sd {weak[0]['sd_log_units'] or float('inf'):.3g} in log units")
         return "\n".join(lines)
+
+
+def _sway_lines(sway: dict | None) -> list[str]:
+    """The summary's sway-metric lines: recording | model mean +/- SD | model without measurement noise."""
+    if not sway:
+        return []
+    if sway["model_mean"] is None:
+        return [f"  sway metrics of the model: {sway['reason']}"]
+    rec, mean, sd, lat = sway["recording"], sway["model_mean"], sway["model_sd"], sway["latent_mean"]
+    lines = [f"  sway metrics: recording | model, mean +/- SD of {sway['replicates']} | without measurement noise"]
+    for k in ("rms", "range", "mean_velocity", "mean_frequency", "median_frequency", "frequency_95"):
+        lines.append(f"    {k:>16s} {rec[k]:10.4g} | {mean[k]:10.4g} +/- {sd[k]:<8.2g} | {lat[k]:.4g}")
+    return lines
 
 
 class Outcome(NamedTuple):
@@ -157,14 +183,14 @@ def fit_result(objective: str, trace, space, stats: dict, outcome: Outcome, good
     values, status = outcome.values, outcome.status
     estimates, decrement = stats["estimates"], stats["newton_decrement"]
     finite = bool(np.all(np.isfinite(list(estimates.values())))) and np.isfinite(values[outcome.best])
-    decrement_ok = decrement < 0.05
+    decrement_ok = decrement < DECREMENT_TOL
     runaway = [g.name for g in space.groups if g.positive and g.bounds is None and start.get(g.name)
                and not 1e-5 < estimates[g.name] / start[g.name] < 1e5]
     converged = bool(finite and status in (0, 1) and decrement_ok and not runaway)
     message = STATUS[status]
     if status in (0, 1) and not decrement_ok:
         message = (f"optimiser stopped ({STATUS[status]}) but the optimum is still "
-                   f"{decrement:.3g} standard errors away (Newton decrement > 0.05)")
+                   f"{decrement:.3g} standard errors away (Newton decrement > {DECREMENT_TOL})")
     at_bound = [g.name for i, g in enumerate(space.groups) if g.bounds is not None and abs(stats["internal"][i]) > 9]
     if at_bound and converged:
         message = (f"converged, with {', '.join(at_bound)} at a bound (within 0.02 % of the bound's "
@@ -189,7 +215,7 @@ def _comparison_entry(result: FitResult) -> dict:
     return {"log_likelihood": result.log_likelihood, "aic": result.aic, "bic": result.bic,
             "spectrum_log10_rms_ratio_below_1Hz": result.goodness["spectrum_log10_rms_ratio_below_1Hz"],
             "converged": result.converged, "upright_stable": result.goodness["upright_stable"],
-            "free": list(result.free)}
+            "free": list(result.free), "sway_metrics": result.goodness.get("sway_metrics")}
 
 
 def compare(passive: FitResult, active: FitResult) -> dict:
@@ -209,6 +235,8 @@ def compare(passive: FitResult, active: FitResult) -> dict:
 
 
 def attach_comparison(active: FitResult, passive: FitResult) -> FitResult:
-    """``active`` with ``comparison`` filled from :func:`compare`."""
+    """``active`` with ``comparison`` filled from :func:`compare` and the passive model's spectrum in ``curves``
+    (``passive_model_psd``, on the same frequencies: the fits used the same samples)."""
     active.comparison = compare(passive, active)
+    active.curves["passive_model_psd"] = passive.curves["model_psd"]
     return active

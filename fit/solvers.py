@@ -13,7 +13,9 @@ All run in coordinates whitened by the information at the start, ``u = u0 + L v`
 ``L' F(u0) L = I``: one unit of ``v`` is one standard error, so a solver's ``atol`` is a step
 in standard errors.  Every solver runs on a batch of independent problems (restarts or
 recordings) under ``vmap``, one compiled ``step`` per iteration, so ``progress`` can report;
-a problem that is done stays frozen.  Nothing is random: the same start gives the same result.
+a problem that is done stays frozen.  An optimistix solver that stops more than :data:`DECREMENT_TOL`
+standard errors from the optimum is restarted there, whitened anew.  Nothing is random: the same start gives
+the same result.
 """
 
 from __future__ import annotations
@@ -28,6 +30,12 @@ import optimistix as optx
 
 STATUS = ("converged", "converged (objective stationary)",
           "iteration cap reached", "non-finite objective or gradient")
+REWHITEN_ROUNDS = 3
+"""Restarts of an optimistix solver from its end point (``maxiter`` steps each), whitened anew there, while the
+Newton decrement exceeds :data:`DECREMENT_TOL` (a quasi-Newton solver whitened at a distant start can stop
+short of the optimum on the closed loop's near-singular information; docs/fitting.md)."""
+DECREMENT_TOL = 0.05
+"""The convergence test of :func:`fit.result.fit_result`: the optimum within 0.05 standard errors."""
 
 
 class FisherScoring(eqx.Module):
@@ -92,14 +100,32 @@ def optimise(objective, method, U0, *, maxiter: int, progress=None, label: str =
     U0 = np.asarray(U0, dtype=float)
     if isinstance(method, FisherScoring):
         return _fisher_scoring(objective, method, U0, maxiter, progress, label)
-    if isinstance(method, optx.AbstractLeastSquaresSolver):
-        if not hasattr(objective, "least_squares"):
-            raise TypeError(f"{describe(method)} is a least-squares solver; the {objective.name} objective is not "
-                            "a sum of squares: use FisherScoring() or an optimistix minimiser such as optx.LBFGS")
-        return _optimistix(objective, method, U0, maxiter, progress, label, least_squares=True)
-    if isinstance(method, optx.AbstractMinimiser):
-        return _optimistix(objective, method, U0, maxiter, progress, label, least_squares=False)
-    raise TypeError(f"method {method!r}: expected an optimistix least-squares solver or minimiser, or FisherScoring()")
+    least_squares = isinstance(method, optx.AbstractLeastSquaresSolver)
+    if least_squares and not hasattr(objective, "least_squares"):
+        raise TypeError(f"{describe(method)} is a least-squares solver; the {objective.name} objective is not "
+                        "a sum of squares: use FisherScoring() or an optimistix minimiser such as optx.LBFGS")
+    if not (least_squares or isinstance(method, optx.AbstractMinimiser)):
+        raise TypeError(f"method {method!r}: expected an optimistix least-squares solver or minimiser, or "
+                        "FisherScoring()")
+    run = _optimistix(objective, method, U0, maxiter, progress, label, least_squares)
+    for _ in range(REWHITEN_ROUNDS):
+        again = (run.status != 3) & (newton_decrement(objective, run.u) > DECREMENT_TOL)
+        if not again.any():
+            break
+        more = _optimistix(objective, method, run.u, maxiter, progress, label, least_squares)
+        run = Run(np.where(again[:, None], more.u, run.u), run.iterations + np.where(again, more.iterations, 0),
+                  np.where(again, more.status, run.status),
+                  [h + m if a else h for h, m, a in zip(run.history, more.history, again)])
+    return run
+
+
+def newton_decrement(objective, U) -> np.ndarray:
+    """``sqrt(g' F^-1 g)`` at each row of ``U`` (the distance to the optimum in standard errors; inf where
+    the objective is not finite)."""
+    lin = _linearise(objective, jnp.asarray(U))
+    L = whitener(np.asarray(lin.information))
+    decrement = np.linalg.norm(np.einsum("rpq,rp->rq", L, np.asarray(lin.grad)), axis=1)
+    return np.where(np.asarray(lin.ok), decrement, np.inf)
 
 
 @eqx.filter_jit

@@ -16,6 +16,7 @@ from .groups import FitError, ParameterSpace
 from .result import FitResult, Outcome, fit_result
 from .solvers import describe, optimise
 from .closed_loop import LinearSDE, closed_loop_sde, closed_loop_spectrum
+from .goodness import spectrum_floor, sway_comparison
 from .stochastic import StochasticData, StochasticObjective, model_spectrum, sway_model, welch_spectrum
 from .uncertainty import summarise
 
@@ -86,8 +87,8 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
     model = sde_of(space, base, v, closed_loop)
     dt = float(data.dt)
     f, pxx = welch_spectrum(np.asarray(data.y), dt)
-    psd = np.asarray(_spectrum(model, v[space.index("noise_torque")], v[space.index("measurement_noise")], dt,
-                               jnp.asarray(f)))
+    noise, meas = float(v[space.index("noise_torque")]), float(v[space.index("measurement_noise")])
+    psd = np.asarray(_spectrum(model, noise, meas, dt, jnp.asarray(f)))
     eig = np.linalg.eigvals(np.asarray(model.A))
     n_used = int(data.y.shape[0]) - 2
     k = len(space)
@@ -104,6 +105,8 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
         "upright_stable": bool(np.all(eig.real < 0)),
         "closed_loop_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "measured_sd_rad": float(np.std(np.asarray(data.y))),
+        "spectrum_log10_rms_floor_below_1Hz": spectrum_floor(int(data.y.shape[0]), dt),
+        "sway_metrics": _sway_metrics(trace, model, noise, meas, seed),
     }
     curves = {"frequency_Hz": f.tolist(), "measured_psd": pxx.tolist(), "model_psd": psd.tolist()}
     options = {"samples": int(data.y.shape[0]), "sample_interval_s": dt, "burn_in": 2, "method": describe(method),
@@ -125,6 +128,13 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
     result.aic = 2 * k - 2 * log_likelihood
     result.bic = k * math.log(n_used) - 2 * log_likelihood
     return result
+
+
+def _sway_metrics(trace, model: LinearSDE, noise: float, meas: float, seed: int) -> dict:
+    """Sway metrics of the recording as fitted (full rate, before subsampling) and of the model at its
+    estimate (:func:`fit.goodness.sway_comparison`)."""
+    t, y = np.asarray(trace.time_s, dtype=float), np.asarray(trace.angle_rad, dtype=float)
+    return sway_comparison(y - y.mean(), 1.0 / float(t[1] - t[0]), model, noise, meas, seed=seed)
 
 
 def _noise_for_variance(var, model, dt):

@@ -36,13 +36,13 @@ def summarise(space, u, F, grad, p: int, names) -> dict:
     dv = np.asarray(jax.jacfwd(space.to_values)(jnp.asarray(u[:p]))).diagonal()
     deriv = np.concatenate([dv, np.ones(len(u) - p)])
     values = np.concatenate([v, u[p:]])
-    se_v = np.abs(deriv) * se_u
+    se_v = np.where(np.isinf(se_u), np.inf, np.abs(deriv) * np.where(np.isinf(se_u), 0.0, se_u))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
     corr = np.where(np.outer(touched, touched) | ~np.isfinite(corr), np.nan, corr)
     g = np.asarray(grad, dtype=float)
     step = Q.T @ g
-    decrement = float(np.sqrt(np.sum(np.where(determined, step**2 * inv_lam, 0.0))))
+    decrement = float(np.sqrt(np.sum(step**2 * np.where(determined, inv_lam, 0.0))))
     order = np.argsort(lam)
     ident = [{
         "eigenvalue": float(lam[i]),

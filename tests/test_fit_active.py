@@ -6,33 +6,27 @@
   unstable, equals a filter written out here with scipy (``expm``, Van Loan integral by
   quadrature);
 * the low-pass noise keeps the white-noise convention of ``sigma_w`` in the limit f_c -> inf;
-* synthetic recovery: traces simulated by the nonlinear FULL model under ``DelayedPD`` with
-  low-pass noise, fitted by the stochastic objective, cover the truth;
+* synthetic recovery (the full model under ``DelayedPD``, 20 seeds): ``tests/test_recovery.py``;
 * the command line's JSON (``--controller pd --compare``) and bad input; old reports still load.
 """
 
 import json
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg as sla
 from scipy.integrate import quad_vec
 
-from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_batch, fit_trace
+from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_trace
 from fit.api import closed_loop_spec
 from fit.closed_loop import ClosedLoopSpec, closed_loop_sde, discretise
 from fit.stochastic import StochasticData
 from stance_jax.cli import main
 from stance_jax.io import write_csv_trace
 from stance_jax.io.trace import Trace
-from stance_jax.model import FullModel
-from stance_jax.model.control import ClosedLoop, DelayedPD
-from stance_jax.model.perturbation import lowpass_torque_noise
-from stance_jax.simulate import simulate
-from stance_jax.solver.settings import SolverSettings
+from stance_jax.model.control import DelayedPD
 
 PASSIVE = ["stiffness_scale", "damping_scale", "noise_torque", "measurement_noise"]
 ACTIVE = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay", "noise_corner_hz",
@@ -215,39 +209,6 @@ def test_cli_active_fit_json(tmp_path, active_trace, capsys):
     assert out["comparison"]["active"]["aic"] < out["comparison"]["passive"]["aic"]   # the truth is active
     assert out["options"]["likelihood_sample_rate_Hz"] == pytest.approx(5.0)
     assert out["goodness"]["upright_stable"] is True
-
-
-def _full_model_traces(thesis, seeds, duration):
-    params = ParameterSpace.from_names(["stiffness_scale"]).apply(thesis, jnp.array([TRUTH["stiffness_scale"]]))
-    model = ClosedLoop(FullModel(), DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"],
-                                              TRUTH["control_delay"]))
-    settings = SolverSettings(solver=model.default_settings.solver, rtol=1e-5, atol=1e-9, max_steps=400_000)
-    traces = []
-    for seed in seeds:
-        torque = lowpass_torque_noise(jax.random.PRNGKey(seed), duration, intensity=TRUTH["noise_torque"],
-                                      corner_hz=TRUTH["noise_corner_hz"], sample_rate=100.0)
-        sol = simulate(params, 0.0, duration, model=model, sample_rate=100.0, torque=torque, settings=settings)
-        y = np.asarray(sol.alpha) + TRUTH["measurement_noise"] * np.random.default_rng(seed).normal(size=len(sol.t))
-        traces.append(Trace(np.asarray(sol.t), y, f"full model under DelayedPD, seed {seed}"))
-    return params, traces
-
-
-@pytest.mark.slow
-def test_synthetic_recovery_full_model(thesis):
-    """Nonlinear full model + DelayedPD + low-pass noise, 180 s at 100 Hz, fitted at 5 Hz with the passive
-    tissue known (quiet stance does not separate passive from neural stiffness: docs/fitting.md)."""
-    params, traces = _full_model_traces(thesis, (0, 1), 180.0)
-    free = ["control_stiffness", "control_damping", "control_delay"]
-    results = fit_batch(traces, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.12), base=params,
-                        noise_corner_hz=TRUTH["noise_corner_hz"])
-    passive_elastic = 3129.0 * TRUTH["stiffness_scale"]
-    for r in results:
-        assert r.converged, r.message
-        for name in free + ["noise_torque"]:
-            lo, hi = r.interval(name)
-            assert lo <= TRUTH[name] <= hi, (r.source, name, r.estimates[name], r.std_errors[name])
-        total = passive_elastic + r.estimates["control_stiffness"]
-        assert abs(total / (passive_elastic + TRUTH["control_stiffness"]) - 1) < 0.05, (r.source, total)
 
 
 @pytest.mark.slow

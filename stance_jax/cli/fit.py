@@ -5,13 +5,8 @@ import sys
 
 from ..io import FORMATS, TraceError, read_trace
 from ..io.files import json_ready
-from ._common import MODELS, CommandError, add_model_arguments, add_output_arguments, emit, finite_float, \
-    model_parameters, output_folder, positive_float
-
-try:  # the shared controller options (another module of issue 11); a local fallback until they exist
-    from ._common import add_controller_arguments, controller_from_args
-except ImportError:
-    add_controller_arguments = controller_from_args = None
+from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
+    controller_from_args, emit, model_parameters, output_folder, positive_float
 
 FILES = ("fit.json", "fit.png")
 
@@ -46,6 +41,19 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
     return name.strip(), bounds
 
 
+def _prior(text: str) -> tuple[str, tuple[float, float] | None]:
+    name, sep, rest = text.partition("=")
+    mean, colon, sd = rest.partition(":")
+    try:
+        prior = None if rest.strip().lower() == "none" else (float(mean), float(sd))
+    except ValueError:
+        prior = ()
+    if not sep or not name or prior == () or (prior is not None and not colon):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior) or NAME=none, "
+                                         "e.g. stiffness_scale=0.12:0.06")
+    return name.strip(), prior
+
+
 def _seed(text: str) -> int:
     try:
         value = int(text)
@@ -72,6 +80,9 @@ def add_arguments(parser) -> None:
                         help="start values of free groups")
     parser.add_argument("--bounds", type=_bound, nargs="+", default=[], metavar="NAME=LO:HI",
                         help="bounds of free groups (e.g. measurement_noise=1e-6:1e-3 for low-passed traces)")
+    parser.add_argument("--prior", type=_prior, nargs="+", default=[], metavar="NAME=MEAN:SD",
+                        help="Gaussian priors of free groups; NAME=none removes a default one (active fits give "
+                             "stiffness_scale a passive stiffness of 0.6 +/- 0.3 m g h; docs/fitting.md)")
     parser.add_argument("--initial", choices=["estimated", "first-sample", "free"], default="estimated",
                         help="trajectory fits: release from rest in tendon balance at a fitted alpha0 "
                              "(estimated, default), at the first sample, or with alpha0 and alpha_dot0 free")
@@ -81,10 +92,7 @@ def add_arguments(parser) -> None:
                              "residual SD (auto, default), or one model only; see docs/fitting.md")
     parser.add_argument("--seed", type=_seed, default=0, metavar="N", help="PRNG seed of the restarts")
     parser.add_argument("--restarts", type=int, default=1, metavar="N", help="optimisations from N starts")
-    if add_controller_arguments is not None:
-        add_controller_arguments(parser)
-    else:
-        _add_controller_arguments(parser)
+    add_controller_arguments(parser)
     parser.add_argument("--compare", action="store_true",
                         help="stochastic fits with a controller: also fit the passive model to the same samples "
                              "and report log-likelihood, AIC, BIC and spectral misfit of both")
@@ -95,45 +103,15 @@ def add_arguments(parser) -> None:
     add_output_arguments(parser)
 
 
-def _add_controller_arguments(parser) -> None:
-    parser.add_argument("--controller", default="passive", metavar="NAME",
-                        help="neural feedback: passive (default) or pd (delayed PD on the sway angle)")
-    parser.add_argument("--control-stiffness", type=finite_float, metavar="NM_PER_RAD",
-                        help="K_p of the pd controller (N m/rad; the start value when fitted)")
-    parser.add_argument("--control-damping", type=finite_float, metavar="NMS_PER_RAD",
-                        help="K_d of the pd controller (N m s/rad)")
-    parser.add_argument("--control-delay", type=finite_float, metavar="S", help="feedback delay tau (s)")
-    parser.add_argument("--control-integral", type=finite_float, metavar="NM_PER_RAD_S",
-                        help="K_i of the pd controller (N m/(rad s)); none by default")
-
-
 def _controller(args):
     """The controller of the options (None: passive), or CommandError (status 2) for bad values."""
-    from stance_jax.model.control import DelayedPD, Passive
+    from stance_jax.model.control import Passive
 
     from fit.groups import CONTROL
 
-    if controller_from_args is not None:  # the fit's default starts stand in for options not given
-        defaults = {k: CONTROL[k][1] for k in ("control_stiffness", "control_damping", "control_delay")}
-        controller = controller_from_args(args, defaults | {"control_integral": None})
-        return None if isinstance(controller, Passive) else controller
-
-    if args.controller not in ("passive", "pd"):
-        raise CommandError(f"--controller {args.controller!r}: expected passive or pd")
-    values = {"stiffness": args.control_stiffness, "damping": args.control_damping, "delay": args.control_delay,
-              "integral": args.control_integral}
-    if args.controller == "passive":
-        given = [k for k, v in values.items() if v is not None]
-        if given:
-            raise CommandError(f"--control-{given[0]} needs --controller pd")
-        return None
-    for name, value in values.items():
-        if value is not None and (value < 0 or (name == "delay" and value == 0)):
-            raise CommandError(f"--control-{name} {value!r}: must be " + ("positive" if name == "delay" else
-                                                                         "non-negative"))
-    default = {k: CONTROL[f"control_{k}"][1] for k in ("stiffness", "damping", "delay")}
-    return DelayedPD(*(values[k] if values[k] is not None else default[k] for k in ("stiffness", "damping", "delay")),
-                     values["integral"])
+    defaults = {k: CONTROL[k][1] for k in ("control_stiffness", "control_damping", "control_delay")}
+    controller = controller_from_args(args, defaults | {"control_integral": None})
+    return None if isinstance(controller, Passive) else controller
 
 
 def _progress():
@@ -180,7 +158,7 @@ def run(args) -> int:
         bar, update = _progress()
         try:
             result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
-                               restarts=args.restarts, bounds=dict(args.bounds), model=MODELS[args.model], progress=update,
+                               restarts=args.restarts, bounds=dict(args.bounds), priors=dict(args.prior), model=MODELS[args.model], progress=update,
                                **({"initial": args.initial} if args.objective == "trajectory" else stochastic))
         except FitError as error:
             raise CommandError(str(error)) from None

@@ -1,0 +1,113 @@
+"""Synthetic recovery under delayed neural feedback (issue 11, item 8).
+
+Traces simulated by the project's own nonlinear FULL model (18 states) closed by ``DelayedPD`` and driven by
+first-order low-pass torque noise (``lowpass_torque_noise``), plus white measurement noise, all seeds in one
+vmapped diffrax solve; fitted by the stochastic objective (the linear quasi-static closed loop, Kalman
+likelihood at 5 Hz) as one vmapped batch (``fit_batch``), with the passive stiffness and the noise corner known
+(quiet stance does not separate passive from neural stiffness: docs/fitting.md, "Identifiability").  The truth
+is known, so every assertion is against it: 2-sigma coverage per free group and the total stiffness (passive
+elastic 3129 x stiffness_scale + K_p).  ``benchmarks/recovery.py`` runs the full table (20 seeds, 600 s).
+"""
+
+import warnings
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fit import FisherScoring, ParameterSpace, fit_batch
+from stance_jax.io.trace import Trace
+from stance_jax.model import FullModel
+from stance_jax.model.control import ClosedLoop, DelayedPD
+from stance_jax.model.perturbation import lowpass_torque_noise
+from stance_jax.simulate import sample_times, solve
+from stance_jax.solver.settings import SolverSettings
+
+TRUTH = {"stiffness_scale": 0.15, "control_stiffness": 400.0, "control_damping": 250.0, "control_delay": 0.15,
+         "noise_corner_hz": 0.5, "noise_torque": 3.0, "measurement_noise": 1e-4}
+TOTAL = 3129.0 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]   # 869 N m/rad = 1.36 m g h
+FREE = ["control_stiffness", "control_damping", "control_delay"]
+REPORTED = FREE + ["noise_torque", "measurement_noise"]   # the nuisances are free too
+NOISE_RATE_HZ = 100.0
+
+
+@eqx.filter_jit
+def _solve_seeds(model, params, z0, ts, knots, torques, max_steps):
+    """The full model's sway angle for every noise torque, one vmapped solve stepping to every knot of the
+    torque (its kinks), rtol 1e-4: 8e-7 rad from rtol 1e-8 over 60 s (benchmarks/recovery.py)."""
+    with warnings.catch_warnings():   # SolverSettings holds its controller as static; here it is built under jit
+        warnings.filterwarnings("ignore", message="A JAX array is being set as static")
+        controller = dfx.ClipStepSizeController(dfx.PIDController(rtol=1e-4, atol=1e-8), step_ts=knots)
+        settings = SolverSettings(model.default_settings.solver, stepsize_controller=controller,
+                                  max_steps=max_steps)
+    sol = jax.vmap(lambda torque: solve(model, params, z0, ts, torque, settings=settings))(torques)
+    return sol.state[:, :, 0], sol.ok
+
+
+def _full_model_traces(thesis, seeds, duration):
+    params = ParameterSpace.from_names(["stiffness_scale"]).apply(thesis, jnp.array([TRUTH["stiffness_scale"]]))
+    model = ClosedLoop(FullModel(), DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"],
+                                              TRUTH["control_delay"]))
+    torques = jax.vmap(lambda key: lowpass_torque_noise(key, duration, intensity=TRUTH["noise_torque"],
+                                                        corner_hz=TRUTH["noise_corner_hz"],
+                                                        sample_rate=NOISE_RATE_HZ))(
+        jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
+    ts = sample_times(duration, 100.0)
+    knots = jnp.arange(torques.values.shape[-1], dtype=jnp.float64) / NOISE_RATE_HZ
+    alpha, ok = _solve_seeds(model, params, model.initial_state(0.0, params), ts, knots, torques,
+                             int(400 * duration) + 10_000)
+    assert bool(jnp.all(ok))
+    traces = [Trace(np.asarray(ts), np.asarray(a) + TRUTH["measurement_noise"]
+                    * np.random.default_rng(seed).normal(size=len(ts)), f"full model under DelayedPD, seed {seed}")
+              for seed, a in zip(seeds, alpha)]
+    return params, traces
+
+
+def _fit(params, traces):
+    """Started away from the truth; Fisher scoring, as the passive stiffness is known and the information well
+    conditioned: the same estimates as the active default optx.BFGS to 1e-5 relative, 50x faster (4 seeds x
+    300 s).  It can stall where BFGS does not (seed 1 at 600 s: tau 0.071 s, iteration cap), which the
+    convergence test reports (benchmarks/recovery.py --method)."""
+    return fit_batch(traces, FREE, "stochastic", controller=DelayedPD(600.0, 200.0, 0.12), base=params,
+                     noise_corner_hz=TRUTH["noise_corner_hz"], method=FisherScoring())
+
+
+def _covered(result, name):
+    """The 2-sigma interval covers the truth; a fit that did not converge counts as a miss."""
+    lo, hi = result.interval(name)
+    return result.converged and lo <= TRUTH[name] <= hi
+
+
+@pytest.fixture(scope="module")
+def recovery(thesis):
+    """20 seeds of 300 s at 100 Hz (fitted at 5 Hz: 1500 samples each)."""
+    params, traces = _full_model_traces(thesis, list(range(20)), 300.0)
+    return _fit(params, traces)
+
+
+@pytest.mark.slow
+def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
+    """Issue 11, item 8: the 2-sigma intervals cover the truth in >= 16 of 20 seeds for each free group,
+    misses including fits that did not converge (measured at 300 s: K_p 19, K_d 18, tau 19, sigma_w 18,
+    measurement noise 18).  19 of 20 converge: seed 18's maximum likelihood has measurement noise 0 (the
+    same optimum, to 1e-9 of the likelihood, from a start at the truth), where the convergence test stops."""
+    assert sum(r.converged for r in recovery) >= 19, [r.message for r in recovery if not r.converged]
+    covered = {name: sum(_covered(r, name) for r in recovery) for name in REPORTED}
+    assert all(k >= 16 for k in covered.values()), covered
+
+
+@pytest.mark.slow
+def test_recovery_total_stiffness_within_5_percent_in_every_seed(recovery):
+    """Issue 11, item 8: total stiffness (passive elastic + K_p) within 5 % of the truth in every one of the 20
+    seeds (measured at 300 s: at most 4.3 %, rms 2.3 %, its s.e. 2.3 %), and K_p unbiased and its standard
+    errors calibrated: the mean of the 20 estimates within 3 standard errors of that mean, their scatter within
+    a factor 1.5 of the median reported standard error (measured 399.4 N m/rad, 20.9 against 20.5)."""
+    kp = np.array([r.estimates["control_stiffness"] for r in recovery])
+    errors = (3129.0 * TRUTH["stiffness_scale"] + kp) / TOTAL - 1
+    assert np.max(np.abs(errors)) < 0.05, errors
+    sd, se = np.std(kp, ddof=1), np.median([r.std_errors["control_stiffness"] for r in recovery])
+    assert abs(kp.mean() - TRUTH["control_stiffness"]) < 3 * sd / np.sqrt(len(kp)), (kp.mean(), sd)
+    assert 1 / 1.5 < sd / se < 1.5, (sd, se)
