@@ -86,6 +86,7 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
         raise FitError(f"model {model!r}; expected one of auto, full, quasistatic "
                        "(Auto(), FullModel() or QuasiStaticModel() from stance_jax.model)")
     base = P.thesis_parameters() if base is None else base
+    P.validate(base, source="fit: base parameters")
     free = list(dict.fromkeys(free))
     if objective == "stochastic":
         if torque is not None or segments != 1:
@@ -120,6 +121,7 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
     if not traces:
         raise FitError("fit_batch needs at least one trace")
     base = P.thesis_parameters() if base is None else base
+    P.validate(base, source="fit: base parameters")
     if objective != "stochastic":
         maxiter = 50 if maxiter is None else maxiter
         if controller is not None or compare or sample_rate != "auto":

@@ -19,7 +19,7 @@ from .model.base import AbstractAnkleModel
 from .model.equilibrium import equilibrium
 from .model.full import FullModel
 from .model.inputs import ConstantTorque
-from .model.params import Params
+from .model.params import Params, is_concrete, validate
 
 
 class LinearSystem(eqx.Module):
@@ -46,8 +46,11 @@ def state_space(params: Params, z_eq: Float[Array, " n"] | None = None, *,
     """Jacobians of ``model.rhs`` at ``z_eq`` (default: the static equilibrium of (3.15)).
 
     ``throw=False``: an equilibrium that cannot be found gives NaN matrices instead of an
-    error (use it inside ``vmap``; see :func:`stance_jax.model.equilibrium.equilibrium`).
+    error (use it inside ``vmap``; see :func:`stance_jax.model.equilibrium.equilibrium`).  Concrete
+    parameters are checked first (:func:`~stance_jax.model.params.validate`: ``ParameterError``).
     """
+    if is_concrete(params):
+        validate(params, source="state_space")
     if z_eq is None:
         z_eq = equilibrium(params, throw=throw)
         z_eq = z_eq if model.n_states == z_eq.shape[0] else model.state_from_sway(z_eq[0], jnp.zeros(()), params)

@@ -23,7 +23,7 @@ from .model.base import AbstractAnkleModel
 from .model.full import FullModel, gravity_torque
 from .model.inputs import ZeroTorque
 from .model.names import UNITS
-from .model.params import Params
+from .model.params import Params, is_concrete, validate
 from .solver.settings import SolverSettings
 
 
@@ -137,8 +137,11 @@ def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int =
     """Simulate ``model`` from the thesis initial condition (tendon balance at ``alpha0``, at rest).
 
     Raises ``ValueError`` for a non-positive or non-finite duration or sample rate or a
-    non-finite ``alpha0``, and :class:`SolverError` if the solve fails.
+    non-finite ``alpha0``, ``ParameterError`` for an impossible parameter set
+    (:func:`~stance_jax.model.params.validate`), and :class:`SolverError` if the solve fails.
     """
+    if is_concrete(params):
+        validate(params, source="simulate")
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration = {duration!r} s; expected a positive finite number")
     if not (math.isfinite(sample_rate) and sample_rate > 0):

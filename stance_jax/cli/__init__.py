@@ -32,6 +32,7 @@ def console() -> int:
 
 
 def main(argv=None) -> int:
+    from ..model.names import ParameterError
     from ._common import CommandError, make_parser, setup_compilation_cache
 
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -54,6 +55,9 @@ def main(argv=None) -> int:
     except CommandError as error:
         print(f"stance {args.command}: error: {error}", file=sys.stderr)
         return error.status
+    except ParameterError as error:   # an impossible parameter set: bad input
+        print(f"stance {args.command}: error: {error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"stance {args.command}: interrupted; no output written", file=sys.stderr)
         return 130

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from importlib import resources
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
@@ -228,24 +229,42 @@ def thesis_ranges() -> dict[str, tuple[float, float]]:
             for name, r in ranges.items()}
 
 
+def _numpy_values(params: Params) -> dict[str, float]:
+    """``params.to_dict()`` read with numpy only (no JAX operation, so nothing is staged under ``jit``)."""
+    out = {}
+    for name in PARAMETER_NAMES:
+        leaf, index = _locate(params, name)
+        value = np.asarray(leaf(params))
+        out[name] = float(value if index is None else value[index])
+    return out
+
+
+def is_concrete(params: Params) -> bool:
+    """True unless a leaf of ``params`` is being traced (under ``jit``, ``vmap`` or ``grad``)."""
+    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(params))
+
+
 def validate(params: Params, *, angle_range: tuple[float, float] = (-0.5, 0.5),
              source: str = "parameters") -> None:
-    """Raise ``ParameterError`` naming the first impossible value.
+    """Raise ``ParameterError`` naming the first impossible value and what was expected.
 
-    Checks positive body mass, heights, inertia and tendon masses; non-negative tissue
+    Checks that every value is finite; positive body mass, heights, inertia and tendon masses; non-negative tissue
     masses, stiffnesses, dampings and friction; and that every unit length (3.1)-(3.2) is
     real and positive for sway angles in ``angle_range`` (radians).
     """
-    values = {n: float(v) for n, v in params.to_dict().items()}
+    values = _numpy_values(params)
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise ParameterError(f"{source}: {name} = {value!r} must be finite")
     for name in ("m", "h", "I_zz", "g"):
         if not values[name] > 0:
-            raise ParameterError(f"{source}: {name} = {values[name]!r} must be positive")
+            raise ParameterError(f"{source}: {name} = {values[name]!r} must be positive (expected > 0)")
     for name, value in values.items():
         stem, _ = split_name(name)
         if stem in ("d", "r", "m_a") and not value > 0:
-            raise ParameterError(f"{source}: {name} = {value!r} must be positive")
-        if stem in TISSUE_STEMS + ("k_f", "friction_lever", "foot_height") and value < 0:
-            raise ParameterError(f"{source}: {name} = {value!r} must not be negative")
+            raise ParameterError(f"{source}: {name} = {value!r} must be positive (expected > 0)")
+        if stem in TISSUE_STEMS + ("k_f", "friction_lever", "foot_height") and not value >= 0:
+            raise ParameterError(f"{source}: {name} = {value!r} must not be negative (expected >= 0)")
     g = params.geometry
     angles = np.linspace(*angle_range, 201)[:, None]
     d, r = np.asarray(g.d), np.asarray(g.r)

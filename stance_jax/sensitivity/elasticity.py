@@ -19,7 +19,7 @@ from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Float, Int
 
 from ..model.names import PARAMETER_NAMES
-from ..model.params import Params, get
+from ..model.params import Params, get, is_concrete, validate
 from .metrics import (FAMILIES, METRICS, PARAMETERS, Experiment, SensitivityError, family_metrics,
                       make_experiment, metric_names)
 from .report import Sensitivities
@@ -85,8 +85,11 @@ def sensitivities(params: Params, metrics: Sequence[str] | None = None, *,
 
     One Jacobian evaluation per family of metrics.  A metric whose solve failed, whose value is
     not finite or is zero, or whose derivative is not finite is listed in ``undefined`` with
-    the reason, and its row is NaN.  ``progress(message)`` is called before each family.
+    the reason, and its row is NaN.  ``progress(message)`` is called before each family.  An impossible
+    parameter set raises ``ParameterError`` (:func:`~stance_jax.model.params.validate`).
     """
+    if is_concrete(params):
+        validate(params, source="sensitivities")
     metrics = metric_names(metrics)
     parameters = _check_parameters(parameters)
     if experiment is None and _needs_experiment(metrics):
