@@ -118,12 +118,17 @@ def emit(result: dict, args, summary: str) -> None:
     print(json.dumps(json_ready(result, "null")) if args.json else summary)
 
 
+STAGING_PREFIX = ".stance-"
+"""Staging folders in ``--out`` are named ``.stance-<pid>-<random>``: a later run removes those of dead processes."""
+
+
 @contextmanager
 def output_folder(args, names):
     """Yield a temporary folder; on success move ``names`` into ``--out`` atomically.
 
     Refuses (status 2) before any work if a file exists and ``--overwrite`` was not given;
-    on an error or interrupt nothing is written.
+    on an error or interrupt nothing is written, and an ``--out`` folder this run created is removed
+    again.  Staging folders left by runs that were killed are cleaned first.
     """
     if args.out is None:
         yield None
@@ -132,14 +137,38 @@ def output_folder(args, names):
     clashes = [str(out / n) for n in names if (out / n).exists()]
     if clashes and not args.overwrite:
         raise CommandError(f"--out: {', '.join(clashes)} exist(s); pass --overwrite to replace")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    staging = pathlib.Path(tempfile.mkdtemp(prefix=".stance-", dir=out))
+    _remove_dead_staging(out)
+    staging = pathlib.Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+    done = False
     try:
         yield staging
         for name in names:
             os.replace(staging / name, out / name)
+        done = True
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+        if created and not done and not any(out.iterdir()):
+            out.rmdir()
+
+
+def _remove_dead_staging(out: pathlib.Path) -> None:
+    """Remove ``out/.stance-<pid>-*`` folders whose process no longer runs (a killed run's leftovers)."""
+    for folder in out.glob(f"{STAGING_PREFIX}*"):
+        pid = folder.name[len(STAGING_PREFIX):].split("-", 1)[0]
+        if folder.is_dir() and (not pid.isdigit() or not _alive(int(pid))):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:   # another user's process: alive
+        return True
+    return True
 
 
 # ------------------------------------------------------------------ active control (issue 11)
