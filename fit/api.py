@@ -23,7 +23,7 @@ from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
 from stance_jax.model.control import DelayedPD, Passive
 
 from .closed_loop import CONTROL_FIELDS, ClosedLoopSpec
-from .derived import gravitational_stiffness, passive_elastic_stiffness, stiffness_decomposition
+from .derived import gravitational_stiffness, passive_elastic_stiffness
 from .groups import CONTROL, FitError, ParameterSpace
 from .release import ReleaseProblem, fit_release
 from .result import FitResult, attach_comparison
@@ -145,29 +145,22 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
     if maxiter is None:
         maxiter = 50 if spec is None else ACTIVE_MAXITER
 
-    def run(free, spec, control_start):
-        def starts(space, base, guess):
-            extra = dict(guess)
-            if spec is not None:
-                extra |= {k: v for k, v in control_start.items() if k in space.names}
-                if "stiffness_scale" in space.names:
-                    extra["stiffness_scale"] = stiffness_prior[0]
-            values = _start_values(space, base, start, extra)
-            U = _starts(space, values, restarts, seed)
-            if spec is not None and "control_delay" in space.names:  # the delay's likelihood can be multimodal
-                U = np.concatenate([U] + [_starts(space, values | {"control_delay": d}, 1, seed)
-                                          for d in DELAY_RESTARTS], axis=0)
-            return values, U
+    def starts(space, base, guess):
+        extra = dict(guess)
+        if spec is not None:
+            extra |= {k: v for k, v in control_start.items() if k in space.names}
+            if "stiffness_scale" in space.names:
+                extra["stiffness_scale"] = stiffness_prior[0]
+        values = _start_values(space, base, start, extra)
+        U = _starts(space, values, restarts, seed)
+        if spec is not None and "control_delay" in space.names:  # the delay's likelihood can be multimodal
+            U = np.concatenate([U] + [_starts(space, values | {"control_delay": d}, 1, seed)
+                                      for d in DELAY_RESTARTS], axis=0)
+        return values, U
 
-        return fit_spontaneous(list(traces), [t for t, _ in arrays], [y for _, y in arrays], free, base=base,
-                               bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter,
-                               method=method, progress=progress, closed_loop=spec,
-                               sample_rate=rate)   # passive: white torque noise, the model of today
-
-    results = run(free, spec, control_start)
-    if spec is not None:
-        for result in results:
-            result.derived = stiffness_decomposition(result, base)
+    results = fit_spontaneous(list(traces), [t for t, _ in arrays], [y for _, y in arrays], free, base=base,
+                              bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter, method=method,
+                              progress=progress, closed_loop=spec, sample_rate=rate)
     if compare:
         if spec is None:
             raise FitError("compare=True compares a passive fit with an active one: give a controller or free "

@@ -107,6 +107,14 @@ def discretise(sde: LinearSDE, noise, dt):
     return Ad, 0.5 * (Qd + Qd.T)
 
 
+def sway_prior(data) -> tuple[Float[Array, "2"], Float[Array, "2 2"]]:
+    """The filter's broad start on (alpha, alpha'), set by the data's spread, not by the parameters (so it
+    serves stable and unstable models alike): mean (y_0, 0), variances 100x the trace's and its rate's."""
+    spread = jnp.var(data.y)
+    rate = jnp.var(jnp.diff(data.y)) / data.dt**2
+    return jnp.array([data.y[0], 0.0]), 100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))
+
+
 def kalman(Ad, Qd, R, x0, P0, y):
     """Innovations ``e_k`` and variances ``S_k`` of ``y`` observed as ``x[0] + v`` (lax.scan)."""
     def step(carry, yk):
@@ -129,19 +137,18 @@ def closed_loop_innovations(params, spec: ClosedLoopSpec, space, v, data):
     sde = closed_loop_sde(params, spec, space, v)
     n = sde.A.shape[0]
     Ad, Qd = discretise(sde, noise, data.dt)
-    spread = jnp.var(data.y)
-    rate = jnp.var(jnp.diff(data.y)) / data.dt**2
     T = hold_map(params, spec, space, v, n)
-    P0 = T @ (100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))) @ T.T
+    x0, P0 = sway_prior(data)
+    x0, P0 = T @ x0, T @ P0 @ T.T
     if spec.low_pass:
         wc = 2 * jnp.pi * spec.values(space, v)[4]
         P0 = P0.at[n - 1, n - 1].set(noise**2 * wc / 2)
-    x0 = T @ jnp.array([data.y[0], 0.0])
     return kalman(Ad, Qd, meas**2, x0, P0, data.y)
 
 
 def closed_loop_spectrum(sde: LinearSDE, noise, meas, dt, freqs):
-    """One-sided PSD (rad^2/Hz) of the sampled output: ``2 sigma_w^2 |G(i 2 pi f)|^2 + 2 sigma_v^2 dt``."""
+    """One-sided PSD (rad^2/Hz) of the sampled output of any ``sde`` (the passive 2-mode model or a closed
+    loop): ``2 sigma_w^2 |G(i 2 pi f)|^2 + 2 sigma_v^2 dt``."""
     n = sde.A.shape[0]
 
     def gain(s):

@@ -43,42 +43,25 @@ def passive_elastic_stiffness(params: Params) -> Float[Array, ""]:
     return static_stiffness(ss) + gravitational_stiffness(params)
 
 
-def _inside(bounds, value: float) -> float:
-    """``value`` moved inside its (log-scaled) bounds by 1e-9 of their log-range: an estimate that ran to a
-    bound (reported as such by the fit) still has coordinates."""
-    if bounds is None:
-        return value
-    lo, hi = (float(b) for b in bounds)
-    margin = 1e-9 * np.log(hi / lo)
-    return float(np.clip(value, lo * np.exp(margin), hi * np.exp(-margin)))
-
-
-def stiffness_decomposition(result, base: Params) -> dict | None:
+def stiffness_decomposition(space: ParameterSpace, base: Params, spec, u, covariance, identifiability) -> dict:
     """``{mgh_Nm_per_rad, passive_elastic, control, total, control_damping}`` of an active stochastic fit
-    (each ``{value, std_error, unit, per_mgh, std_error_per_mgh}``, SI values; K_d per m g h is in s), None
-    for other fits.
-    ``base`` is the parameter set the fit started from."""
-    controller = result.options.get("controller") or {}
-    if controller.get("name") != "pd":
-        return None
-    groups = {g["name"]: g for g in result.groups}
-    space = ParameterSpace.from_names(result.free, {n: g["bounds"] for n, g in groups.items() if g["bounds"]},
-                                      {n: g["prior"] for n, g in groups.items() if g["prior"]})
-    u = space.to_internal({n: _inside(groups[n]["bounds"], result.estimates[n]) for n in result.free})
-    fixed = (controller["control_stiffness_Nm_per_rad"], controller["control_damping_Nms_per_rad"])
+    (each ``{value, std_error, unit, per_mgh, std_error_per_mgh}``, SI values; K_d per m g h is in s), from the
+    fit's free groups ``space``, its base parameters, its :class:`~fit.closed_loop.ClosedLoopSpec` ``spec``
+    (the values of control groups that are not free), its estimate ``u`` in unconstrained coordinates, their
+    ``covariance`` and the ``identifiability`` list of :func:`fit.uncertainty.summarise`."""
 
     def quantities(u):
         v = space.to_values(u)
-        params = space.apply(base, v)
-        passive = passive_elastic_stiffness(params)
-        kp = space.value(v, "control_stiffness", fixed[0])
-        return jnp.stack([passive, kp, passive + kp, space.value(v, "control_damping", fixed[1])])
+        passive = passive_elastic_stiffness(space.apply(base, v))
+        kp, kd = spec.values(space, v)[:2]
+        return jnp.stack([passive, kp, passive + kp, kd])
 
+    u = jnp.asarray(u)
     value, J = np.asarray(quantities(u)), np.asarray(jax.jacfwd(quantities)(u))
-    se = np.sqrt(np.clip(np.einsum("ip,pq,iq->i", J, np.asarray(result.covariance_log), J), 0.0, None))
-    for direction in result.identifiability:
+    se = np.sqrt(np.clip(np.einsum("ip,pq,iq->i", J, np.asarray(covariance), J), 0.0, None))
+    for direction in identifiability:
         if not direction["determined"]:
-            q = np.array([direction["direction"][n] for n in result.free])
+            q = np.array([direction["direction"][n] for n in space.names])
             se = np.where(np.abs(J @ q) > 1e-6 * (np.abs(J).sum(axis=1) + 1e-300), np.inf, se)
     mgh = float(gravitational_stiffness(base))
     out = {"mgh_Nm_per_rad": mgh}

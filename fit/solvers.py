@@ -90,6 +90,13 @@ def whitener(F, floor: float = 1e-10):
     return Q / np.sqrt(lam)[..., None, :]
 
 
+def whitened_gradient(F, g):
+    """``(L, L' g)`` for a batch of informations ``F`` (R, p, p) and gradients ``g`` (R, p): the gradient in
+    standard errors, whose norm is the Newton decrement ``sqrt(g' F^-1 g)``."""
+    L = whitener(F)
+    return L, np.einsum("rpq,rp->rq", L, g)
+
+
 def optimise(objective, method, U0, *, maxiter: int, progress=None, label: str = "") -> Run:
     """Minimise ``objective`` from each row of ``U0`` (R, p) with ``method`` (module docstring).
 
@@ -123,9 +130,8 @@ def newton_decrement(objective, U) -> np.ndarray:
     """``sqrt(g' F^-1 g)`` at each row of ``U`` (the distance to the optimum in standard errors; inf where
     the objective is not finite)."""
     lin = _linearise(objective, jnp.asarray(U))
-    L = whitener(np.asarray(lin.information))
-    decrement = np.linalg.norm(np.einsum("rpq,rp->rq", L, np.asarray(lin.grad)), axis=1)
-    return np.where(np.asarray(lin.ok), decrement, np.inf)
+    _, g_v = whitened_gradient(np.asarray(lin.information), np.asarray(lin.grad))
+    return np.where(np.asarray(lin.ok), np.linalg.norm(g_v, axis=1), np.inf)
 
 
 @eqx.filter_jit
@@ -220,8 +226,8 @@ def _fisher_scoring(objective, method, U0, maxiter, progress, label):
     history = [[] for _ in range(R)]
     for _ in range(maxiter * 4):
         active = status < 0
-        L = whitener(np.where(active[:, None, None], info, np.eye(u.shape[1])))
-        g_v = np.einsum("rpq,rp->rq", L, np.where(active[:, None], grad, 0.0))
+        L, g_v = whitened_gradient(np.where(active[:, None, None], info, np.eye(u.shape[1])),
+                                   np.where(active[:, None], grad, 0.0))
         decrement = np.linalg.norm(g_v, axis=1)
         status = np.where(active & (decrement < method.tol), 0, status)
         status = np.where((status < 0) & (iterations >= maxiter), 2, status)

@@ -16,8 +16,9 @@ from .groups import FitError, ParameterSpace
 from .result import FitResult, Outcome, fit_result
 from .solvers import describe, optimise
 from .closed_loop import LinearSDE, closed_loop_sde, closed_loop_spectrum
+from .derived import stiffness_decomposition
 from .goodness import spectrum_floor, sway_comparison
-from .stochastic import StochasticData, StochasticObjective, model_spectrum, sway_model, welch_spectrum
+from .stochastic import StochasticData, StochasticObjective, sway_model, welch_spectrum
 from .uncertainty import summarise
 
 NUISANCES = ("noise_torque", "measurement_noise")
@@ -66,10 +67,7 @@ def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts
 def sde_of(space, base, v, closed_loop) -> LinearSDE:
     """The fitted linear SDE: the passive 2-mode model, or the closed loop of :mod:`fit.closed_loop`."""
     params = space.apply(base, v)
-    if closed_loop is None:
-        model = sway_model(params)
-        return LinearSDE(model.A, model.B)
-    return closed_loop_sde(params, closed_loop, space, v)
+    return sway_model(params) if closed_loop is None else closed_loop_sde(params, closed_loop, space, v)
 
 
 @jax.jit
@@ -88,7 +86,7 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
     dt = float(data.dt)
     f, pxx = welch_spectrum(np.asarray(data.y), dt)
     noise, meas = float(v[space.index("noise_torque")]), float(v[space.index("measurement_noise")])
-    psd = np.asarray(_spectrum(model, noise, meas, dt, jnp.asarray(f)))
+    psd = np.asarray(closed_loop_spectrum(model, noise, meas, dt, jnp.asarray(f)))
     eig = np.linalg.eigvals(np.asarray(model.A))
     n_used = int(data.y.shape[0]) - 2
     k = len(space)
@@ -127,6 +125,9 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
     result.log_likelihood = log_likelihood
     result.aic = 2 * k - 2 * log_likelihood
     result.bic = k * math.log(n_used) - 2 * log_likelihood
+    if closed_loop is not None and closed_loop.controller == "pd":
+        result.derived = stiffness_decomposition(space, base, closed_loop, u, stats["covariance_internal"],
+                                                 stats["identifiability"])
     return result
 
 
@@ -140,12 +141,6 @@ def _sway_metrics(trace, model: LinearSDE, noise: float, meas: float, seed: int)
 def _noise_for_variance(var, model, dt):
     """The noise intensity that gives the start model the trace's variance (a start value)."""
     f = jnp.linspace(0.005, 0.5 / dt, 4000)
-    psd = np.asarray(_spectrum(model, 1.0, 0.0, dt, f))
+    psd = np.asarray(closed_loop_spectrum(model, 1.0, 0.0, dt, f))
     unit = float(np.trapezoid(psd, np.asarray(f)))
     return math.sqrt(var / unit) if unit > 0 and math.isfinite(unit) else 1.0
-
-
-def _spectrum(model: LinearSDE, noise, meas, dt, f):
-    if model.A.shape[0] == 2:  # the passive 2-mode model: the formula of fit.stochastic (same numbers as before)
-        return model_spectrum(model, noise, meas, dt, f)
-    return closed_loop_spectrum(model, noise, meas, dt, f)

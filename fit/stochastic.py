@@ -37,7 +37,7 @@ from jaxtyping import Array, Float
 from stance_jax.linear import state_space
 from stance_jax.model.params import Params
 
-from .closed_loop import ClosedLoopSpec, LinearSDE, closed_loop_innovations, discretise, kalman
+from .closed_loop import ClosedLoopSpec, LinearSDE, closed_loop_innovations, discretise, kalman, sway_prior
 from .groups import ParameterSpace
 from .trajectory import Linearisation
 
@@ -80,13 +80,7 @@ def innovations(model: LinearSDE, noise, meas, data: StochasticData):
     not by the parameters, so it serves stable and unstable models alike.
     """
     Ad, Qd = discretise(model, noise, data.dt)
-    R = meas**2
-    spread = jnp.var(data.y)
-    rate = jnp.var(jnp.diff(data.y)) / data.dt**2
-    P0 = 100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))
-    x0 = jnp.array([data.y[0], 0.0])
-
-    return kalman(Ad, Qd, R, x0, P0, data.y)
+    return kalman(Ad, Qd, meas**2, *sway_prior(data), data.y)
 
 
 class StochasticObjective(eqx.Module):
@@ -141,17 +135,6 @@ class StochasticObjective(eqx.Module):
         info = info + jax.hessian(self.neg_log_prior)(u)
         ok = jnp.isfinite(value) & jnp.all(jnp.isfinite(grad)) & jnp.all(jnp.isfinite(info))
         return Linearisation(jnp.where(ok, value, jnp.inf), grad, info, ok)
-
-
-def model_spectrum(model: LinearSDE, noise, meas, dt, freqs: Float[Array, "f"]):
-    """One-sided PSD (rad^2/Hz) of the sampled output: 2 sigma_w^2 |G(i 2 pi f)|^2 + 2 sigma_v^2 dt."""
-    s = 2j * jnp.pi * freqs
-
-    def gain(si):
-        return jnp.linalg.solve(si * jnp.eye(2) - model.A, model.B[:, 0])[0]
-
-    G = jax.vmap(gain)(s)
-    return 2 * noise**2 * jnp.abs(G) ** 2 + 2 * meas**2 * dt
 
 
 def welch_spectrum(y, dt, segment_s: float = 20.0):
