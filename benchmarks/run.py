@@ -40,6 +40,7 @@ from scipy.optimize import least_squares  # noqa: E402
 
 import peers  # noqa: E402
 from batch_fit import case_batchfit  # noqa: E402,F401 (a case, called by name)
+from multiprocess import case_bigsweep, case_multiprocess  # noqa: E402,F401 (cases, called by name)
 import stance_jax  # noqa: E402
 from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
@@ -141,6 +142,7 @@ SOLVER_LABELS = {
     "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU (solver_settings('rodas5-lu'))",
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
     "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
+    "jax-exprk4": "JAX diffrax + ExpRK4, exponential Runge-Kutta, one linearisation per trajectory",
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
     "scipy-BDF": "scipy solve_ivp BDF",
     "scipy-LSODA": "scipy solve_ivp LSODA",
@@ -188,13 +190,14 @@ def case_sim(quick: bool) -> dict:
         raise RuntimeError(f"reference and JAX Rodas5 at rtol 1e-8 differ by {ref_vs_jax:.2e} rad")
     if quick:
         lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-rodas5-lu": [3e-5], "jax-kvaerno5": [1e-5, 1e-6],
-                 "jax-qs": [1e-6, 1e-9],
+                 "jax-exprk4": [1e-4, 1e-5, 1e-6], "jax-qs": [1e-6, 1e-9],
                  "cvodes": [1e-5, 1e-6, 1e-9, 1e-10], "scipy-BDF": [1e-5, 1e-6, 1e-8, 1e-9]}
         repeats = 3
     else:
         lists = {"jax-rodas5": [1e-3, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7],
                  "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-lu": [1e-4, 3e-5, 1e-6],
                  "jax-kvaerno5": [1e-4, 1e-5, 1e-6, 1e-7],
+                 "jax-exprk4": [1e-3, 1e-4, 1e-5, 1e-6],
                  "jax-qs": [1e-4, 1e-6, 1e-8, 1e-9],
                  "cvodes": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
                  "scipy-BDF": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9],
@@ -558,6 +561,15 @@ def headline(results: dict) -> dict:
     if b:
         h["batch_fit_active_over_passive"] = b["active_over_passive"]
         h["batch_fit_active_over_passive_5Hz"] = b["active_over_passive_5Hz"]
+    mp = results.get("multiprocess")
+    if mp:
+        h["multiprocess_sweep_speedup"] = mp["speedup"]
+    bs = results.get("bigsweep")
+    if bs:
+        h["bigsweep_time_per_point_ms"] = bs["time_per_point_ms"]
+        h["bigsweep_peak_rss_mb"] = bs["peak_rss_mb"]
+        h["full_sweep_rss_mb_per_chunk_point"] = bs["full_model_memory"]["mb_per_point_of_chunk"]
+        h["full_sweep_rss_mb_per_grid_point"] = bs["full_model_memory"]["mb_per_point_of_grid"]
     m = results.get("memory")
     if m:
         for k, v in m.items():
@@ -647,6 +659,28 @@ def markdown(results: dict) -> str:
                 lines.append(f"| {k} ({v['how']}) | {v['points']} | {v['duration_s']:g} | {model} | "
                              f"{v['peak_rss_mb']:.0f} | {v['wall_s']:.1f} |")
         lines += ["", f"Import only: {mem.get('import_only_peak_rss_mb', float('nan')):.0f} MB.", ""]
+    mp = results.get("multiprocess")
+    if mp:
+        lines += [f"### Across processes: {mp['points']} points x {mp['duration_s']:g} s, {mp['model']}, chunks of "
+                  f"{mp['chunk']}", "", f"{mp['how']}.", "", "| processes | sweep (s) | points / s | wall, start to exit (s) |",
+                  "|---|---|---|---|"] + [f"| {c} | {mp['sweep_s'][c]:.1f} | {mp['points_per_s'][c]:.1f} | "
+                                          f"{mp['wall_s'][c]:.1f} |" for c in mp["sweep_s"]]
+        lines += ["", f"Speedup {mp['speedup']:.2f} (sweep), {mp['wall_speedup']:.2f} (wall); identical Datasets.", ""]
+    bs = results.get("bigsweep")
+    if bs:
+        fm = bs["full_model_memory"]
+        lines += [f"### {bs['points']}-point quasi-static sweep with --out, interrupted and resumed", "",
+                  f"`{bs['command']}`: SIGINT after {bs['interrupted_after_chunks']} chunks of {bs['chunk']} (exit "
+                  f"{bs['first_run']['returncode']}), resumed ({bs['resumed_points']} points, "
+                  f"{bs['resumed_run']['wall_s']:.0f} s, {bs['time_per_point_ms']:.2f} ms per point with start-up); "
+                  f"peak RSS {bs['first_run']['peak_rss_mb']:.0f} / {bs['resumed_run']['peak_rss_mb']:.0f} MB; "
+                  f"{bs['resumed_run']['progress_lines']} progress lines; {bs['ok_points']} / {bs['file_points']} ok, "
+                  f"{bs['file_mb']:.1f} MB file.", "",
+                  f"Chunked full-model sweeps ({fm['duration_s']:g} s): peak RSS per point of a chunk "
+                  f"{fm['mb_per_point_of_chunk']:.2f} MB, per point of the grid {fm['mb_per_point_of_grid']:.4f} MB "
+                  f"(import {fm['import_peak_rss_mb']:.0f} MB).", "", "| chunk | points | peak RSS (MB) | wall (s) |",
+                  "|---|---|---|---|"] + [f"| {r['chunk']} | {r['points']} | {r['peak_rss_mb']:.0f} | {r['wall_s']:.0f} |"
+                                          for r in fm["rows"]] + [""]
     return "\n".join(lines)
 
 
@@ -662,7 +696,7 @@ def write_doc(text: str, path: pathlib.Path) -> None:
     tmp.replace(path)
 
 
-CASES = ("sim", "sweep", "grad", "fit", "startup", "memory", "batchfit")
+CASES = ("sim", "sweep", "grad", "fit", "startup", "memory", "batchfit", "multiprocess", "bigsweep")
 
 
 def _jsonable(x):

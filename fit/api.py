@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from stance_jax import processes
 from stance_jax.model import AbstractAnkleModel, Auto
 from stance_jax.model import params as P
 from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
@@ -45,6 +46,9 @@ DELAY_RESTARTS = (0.08, 0.25)
 """Extra starts of the delay (s) in active fits, besides the controller's own."""
 ACTIVE_MAXITER = 200
 """Iteration cap of active fits (quasi-Newton, optx.BFGS, by default)."""
+CONSTANT_ANGLE_RAD = 1e-12
+"""A trace whose angle varies by no more than this (rad; far below any sensor's resolution) is constant:
+it carries no sway, and its Fisher information is singular (refused before the fit)."""
 
 
 def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"), objective: str = "trajectory",
@@ -117,7 +121,9 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
               noise_corner_hz: float | None = None, **trajectory_options) -> list[FitResult]:
     """One :class:`FitResult` per trace.  Stochastic fits of all traces run as one vmapped
     optimisation (traces of unequal length are padded with zero-weight samples); trajectory fits
-    run in turn, sharing one compiled solver."""
+    run in turn, sharing one compiled solver.  Under ``jax.distributed`` each process fits every
+    n-th trace and every process returns all the results, in order, with the numbers of one process
+    (:func:`stance_jax.processes.shared`; every process must pass the same traces)."""
     if not traces:
         raise FitError("fit_batch needs at least one trace")
     base = P.thesis_parameters() if base is None else base
@@ -126,9 +132,10 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
         maxiter = 50 if maxiter is None else maxiter
         if controller is not None or compare or sample_rate != "auto":
             raise FitError("controller, compare and sample_rate apply to stochastic fits only")
-        return [fit_trace(x, free, objective, start, seed, restarts=restarts, base=base, bounds=bounds,
-                          priors=priors, maxiter=maxiter, method=method, progress=progress, **trajectory_options)
-                for x in traces]
+        return processes.shared(lambda share: [
+            fit_trace(x, free, objective, start, seed, restarts=restarts, base=base, bounds=bounds, priors=priors,
+                      maxiter=maxiter, method=method, progress=progress, **trajectory_options) for x in share],
+            traces, processes.digest(*(a for x in traces for a in _as_arrays(x))))
     if trajectory_options:
         raise FitError(f"options {sorted(trajectory_options)} apply to trajectory fits only")
     free = list(dict.fromkeys(free))
@@ -158,9 +165,11 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
                                       for d in DELAY_RESTARTS], axis=0)
         return values, U
 
-    results = fit_spontaneous(list(traces), [t for t, _ in arrays], [y for _, y in arrays], free, base=base,
-                              bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter, method=method,
-                              progress=progress, closed_loop=spec, sample_rate=rate)
+    pad = max(len(y) for _, y in arrays)  # each process's share padded as the whole batch: the same numbers
+    results = processes.shared(lambda share: fit_spontaneous(
+        [traces[i] for i in share], [arrays[i][0] for i in share], [arrays[i][1] for i in share], free, base=base,
+        bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter, method=method, progress=progress,
+        closed_loop=spec, sample_rate=rate, pad_to=pad), range(len(traces)), processes.digest(*(y for _, y in arrays)))
     if compare:
         if spec is None:
             raise FitError("compare=True compares a passive fit with an active one: give a controller or free "
@@ -263,6 +272,9 @@ def _as_arrays(trace):
         raise FitError(f"{src}: {len(t)} samples; a fit needs at least 20")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
         raise FitError(f"{src}: non-finite time or angle values")
+    if np.ptp(y) <= CONSTANT_ANGLE_RAD:
+        raise FitError(f"{src}: the angle is constant ({float(y[0]):.6g} rad at all {len(y)} samples): "
+                       "there is no sway to fit")
     dt = np.diff(t)
     if not np.all(dt > 0) or np.ptp(dt) > 1e-6 * np.mean(dt):
         raise FitError(f"{src}: time_s must be increasing and uniformly sampled")

@@ -25,9 +25,10 @@ NUISANCES = ("noise_torque", "measurement_noise")
 
 
 def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts, method, maxiter,
-                    progress, seed, closed_loop=None, sample_rate=None) -> list[FitResult]:
+                    progress, seed, closed_loop=None, sample_rate=None, pad_to=0) -> list[FitResult]:
     """One :class:`FitResult` per trace; ``starts(space, base, guess)`` gives the (restarts, p)
-    starts of a trace from its variance-matched nuisance ``guess``."""
+    starts of a trace from its variance-matched nuisance ``guess``.  Traces are padded to the
+    longest, or to ``pad_to`` samples if more (a share of a batch: the numbers of the whole batch)."""
     names = list(free) + [n for n in NUISANCES if n not in free]
     bad = [n for n in names if n in ("alpha0", "alpha_dot0")]
     if bad:
@@ -35,7 +36,7 @@ def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts
     space = ParameterSpace.from_names(names, bounds, priors)
     datas = [StochasticData(jnp.asarray(y - y.mean()), jnp.asarray(t[1] - t[0]), jnp.ones(len(y)))
              for t, y in zip(times, angles)]
-    n_max = max(d.y.shape[0] for d in datas)
+    n_max = max([d.y.shape[0] for d in datas] + [pad_to])
     batch = StochasticData(jnp.stack([jnp.pad(d.y, (0, n_max - d.y.shape[0])) for d in datas]),
                            jnp.stack([d.dt for d in datas]),
                            jnp.stack([jnp.pad(d.weight, (0, n_max - d.y.shape[0])) for d in datas]))

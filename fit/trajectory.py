@@ -141,8 +141,9 @@ class TrajectoryObjective(eqx.Module):
 
     def _solve(self, params, z0, ts):
         sol = integrate(self.model, params, z0, ts, self.data.torque, self.settings)
-        ok = (sol.result == dfx.RESULTS.successful) & jnp.all(jnp.isfinite(sol.ys))
-        return sol.ys, ok
+        ys = sol.ys[0]
+        ok = (sol.result == dfx.RESULTS.successful) & jnp.all(jnp.isfinite(ys))
+        return ys, ok
 
     def _angle(self, params, z0, ts):
         zs, ok = self._solve(params, z0, ts)

@@ -135,7 +135,7 @@ def delay_response(controller: DelayedPD, omega: Float[ArrayLike, " k"], pade_or
     if pade_order is None:
         return jnp.exp(-1j * omega * tau)
     # N(p) / D(p), p = j w tau, from the coefficients (no vmapped solve: a vmapped solve inside the margins'
-    # bisection loop has deadlocked XLA's CPU runtime, see linear.stability_table); equals pade_realisation's.
+    # bisection loop has deadlocked XLA's CPU runtime: docs/troubleshooting.md); equals pade_realisation's.
     c = jnp.asarray(pade_coefficients(pade_order))[::-1]
     p = 1j * omega * tau
     return jnp.polyval(c, -p) / jnp.polyval(c, p)
@@ -235,13 +235,17 @@ def _bisect(f, lower, upper, tol):
     an unbracketed call bisects a stand-in line instead, so it also runs under vmap)."""
     lower = jnp.asarray(lower, jnp.float64)
     upper = jnp.asarray(upper, jnp.float64)
-    bracketed = jnp.sign(f(lower, None)) * jnp.sign(f(upper, None)) < 0
+    f_lower, f_upper = f(lower, None), f(upper, None)
+    bracketed = jnp.sign(f_lower) * jnp.sign(f_upper) < 0
+    rising = jnp.where(f_lower < f_upper, 1.0, -1.0)
     mid = 0.5 * (lower + upper)
 
     def safe(x, args):
-        return jnp.where(bracketed, f(x, args), x - mid)
+        return jnp.where(bracketed, rising * f(x, args), x - mid)
 
-    sol = optx.root_find(safe, optx.Bisection(rtol=tol, atol=tol), mid, args=None,
+    # safe rises, so flip=False: flip="detect" would add an error callback to the batched program
+    # (docs/troubleshooting.md)
+    sol = optx.root_find(safe, optx.Bisection(rtol=tol, atol=tol, flip=False), mid, args=None,
                          options=dict(lower=lower, upper=upper), max_steps=300, throw=False)
     return jnp.where(bracketed & (sol.result == optx.RESULTS.successful), sol.value, jnp.nan)
 

@@ -107,6 +107,10 @@ def sway_mode(ss: StateSpace | LinearSystem) -> Complex[Array, ""]:
     return lam[jnp.argmin(key)]
 
 
+STABILITY_MARGIN = 1e-8
+"""1/s: real parts above -STABILITY_MARGIN count as not decaying (round-off of a conservative A)."""
+
+
 def max_real_part(ss: StateSpace | LinearSystem) -> Float[Array, ""]:
     """Largest real part of the eigenvalues of A (rad/s); negative means asymptotically stable."""
     return jnp.max(jnp.linalg.eigvals(ss.A).real)
@@ -416,7 +420,7 @@ def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, 
                               reduced_den=den, pseudo_num=pnum, pseudo_den=pden, margins=m)
 
     # lax.map, not vmap: the batched form of this program (eigenvalues and margins inside
-    # loops) has deadlocked XLA's CPU runtime on a loaded machine; a few rows cost nothing.
+    # loops) has deadlocked XLA's CPU runtime on jaxlib 0.10 (docs/troubleshooting.md); a few rows cost nothing.
     return jax.lax.map(one, jnp.asarray(scales, dtype=jnp.float64))
 
 

@@ -29,10 +29,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from . import linear
+from .linear import STABILITY_MARGIN
 from .simulate import Solution
-
-STABILITY_MARGIN = 1e-8
-"""1/s: real parts above -STABILITY_MARGIN count as not decaying (round-off of a conservative A)."""
 
 TRAJECTORY_METRICS = {
     "rms_sway_rad": "RMS of alpha - alpha_eq over the trajectory (rad)",
@@ -81,17 +79,33 @@ def envelope_decay_rate(t: Float[Array, "n"], x: Float[Array, "n"]) -> Float[Arr
 
 
 def trajectory_metrics(solution: Solution, alpha_eq: Float[Array, ""] = 0.0) -> dict[str, Array]:
-    """The metrics of :data:`TRAJECTORY_METRICS` and :data:`UNIT_METRICS`, NaN where the solve failed."""
-    t, sway = solution.t, solution.alpha - alpha_eq
+    """The metrics of :data:`TRAJECTORY_METRICS` and :data:`UNIT_METRICS`, NaN where the solve failed.
+
+    After a fall (``solution.fell``) they describe the trajectory up to the fall: averages and
+    extremes over the samples before it, the spectrum of those samples zero-padded to the full
+    length, the envelope through the maxima before it.
+    """
+    standing = solution.standing
+    weight = standing.astype(solution.t.dtype)
+    count = jnp.sum(weight)
+
+    def mean(x):
+        return jnp.sum(jnp.where(standing, x, 0.0)) / count
+
+    def peak(x):
+        return jnp.max(jnp.where(standing[..., None] if x.ndim > 1 else standing, jnp.abs(x), 0.0), axis=0)
+
+    t = solution.t
+    sway = jnp.where(standing, solution.alpha - alpha_eq, 0.0)
     values = {
-        "rms_sway_rad": jnp.sqrt(jnp.mean(sway**2)),
-        "peak_sway_rad": jnp.max(jnp.abs(sway)),
-        "mean_sway_velocity_rad_per_s": jnp.mean(jnp.abs(solution.state[:, 9])),
-        "dominant_frequency_hz": dominant_frequency(t, solution.alpha),
+        "rms_sway_rad": jnp.sqrt(mean(sway**2)),
+        "peak_sway_rad": peak(sway),
+        "mean_sway_velocity_rad_per_s": mean(jnp.abs(solution.state[:, 9])),
+        "dominant_frequency_hz": dominant_frequency(t, jnp.where(standing, solution.alpha, mean(solution.alpha))),
         "decay_rate_per_s": envelope_decay_rate(t, sway),
-        "peak_internal_torque_Nm": jnp.max(jnp.abs(solution.internal_torque[:, 0])),
-        "peak_gravity_torque_Nm": jnp.max(jnp.abs(solution.gravity_torque)),
-        "peak_unit_torque_Nm": jnp.max(jnp.abs(solution.unit_torque[:, 0, :]), axis=0),
+        "peak_internal_torque_Nm": peak(solution.internal_torque[:, 0]),
+        "peak_gravity_torque_Nm": peak(solution.gravity_torque),
+        "peak_unit_torque_Nm": peak(solution.unit_torque[:, 0, :]),
     }
     ok = solution.ok
     return {name: jnp.where(ok, value, jnp.nan) for name, value in values.items()}

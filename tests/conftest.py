@@ -4,9 +4,10 @@ change JAX's global configuration (x64, platform, debug flags) behind the others
 import os
 import pathlib
 
-# Vmapped eigenvalue problems (LAPACK from scipy's OpenBLAS, called from XLA's thread pool) have
-# been seen to deadlock on a loaded 2-core machine.  One OpenBLAS thread and single-threaded
-# Eigen avoid it; both must be set before numpy and jax are imported (kernels inherit them).
+# One OpenBLAS thread and single-threaded Eigen keep LAPACK and XLA from oversubscribing the 2-core
+# machine (and avoid the upstream Eigen-pool hangs of docs/troubleshooting.md); both must be set
+# before numpy and jax are imported (kernels inherit them).  The deadlock seen here was jaxlib
+# 0.10's LAPACK fan-out (docs/troubleshooting.md).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 if "--xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()

@@ -266,7 +266,12 @@ def test_forceplate_recovers_a_known_com_trajectory(synthetic_forceplate):
     assert meta["height_m"] == 1.70 and meta["com_height_m"] == pytest.approx(h)
     assert meta["mass_kg"] == pytest.approx(72.0, rel=1e-6)  # mean vertical force / g
     truth = np.arctan2(np.interp(trace.time_s, t, x), h)
-    assert np.abs(trace.angle_rad - truth).max() < 1e-3 * truth.std()
+    # the default removes the force's mean, here the body's own m (v_end - v_start) / T: 2e-3 SD of error
+    velocity = np.gradient(x, t)
+    assert meta["force_offset_n"] == pytest.approx(72.0 * (velocity[-1] - velocity[0]) / 60.0, rel=0.1)
+    assert np.abs(trace.angle_rad - truth).max() < 3e-3 * truth.std()
+    exact = io.read_trace(path, ankle_ap_m=0.0, force_offset=None)  # the integration alone
+    assert np.abs(exact.angle_rad - np.arctan2(np.interp(exact.time_s, t, x), h)).max() < 1e-3 * truth.std()
     assert meta["trimmed_start_s"] < 1.0 and meta["trimmed_end_s"] < 1.0
     assert meta["force_cop_com_correlation"] > 0.99
 

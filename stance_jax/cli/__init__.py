@@ -1,7 +1,9 @@
 """The ``stance`` command: one sub-command per module of this package.
 
 Every sub-command prints one JSON object with ``--json``; bad input exits with status 2
-and one line on standard error; a failed computation exits with status 1.
+and one line on standard error; a failed computation exits with status 1.  No traceback reaches
+a user: an exception no sub-command expected is one line too (:func:`unexpected_error`; status 1,
+or 2 for this project's input errors and unusable files); ``STANCE_DEBUG=1`` re-raises it.
 
 The console script (:func:`console`) sets ``EQX_ON_ERROR=nan``, unless it is set already,
 before equinox is imported: equinox's run-time checks otherwise embed host callbacks, and JAX
@@ -28,12 +30,16 @@ def console() -> int:
     """Entry point of the ``stance`` script and of ``python -m stance_jax``."""
     if "equinox" not in sys.modules:
         os.environ.setdefault("EQX_ON_ERROR", "nan")
-    return main()
+    try:
+        return main()
+    except KeyboardInterrupt:   # while the sub-command is imported, before main's own handler
+        print("stance: interrupted", file=sys.stderr)
+        return 130
 
 
 def main(argv=None) -> int:
     from ..model.names import ParameterError
-    from ._common import CommandError, make_parser, setup_compilation_cache
+    from ._common import CommandError, add_quiet_argument, make_parser, set_quiet, setup_compilation_cache
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, subparsers = make_parser()
@@ -43,13 +49,16 @@ def main(argv=None) -> int:
     for name in [chosen] if chosen in SUBCOMMANDS else SUBCOMMANDS:
         module = importlib.import_module(f"{__name__}.{name}")
         help_text = SUBCOMMANDS[name]
-        module.add_arguments(subparsers.add_parser(name, help=help_text, description=help_text))
+        subparser = subparsers.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(subparser)
+        add_quiet_argument(subparser)
         modules[name] = module
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 2
     setup_compilation_cache()
+    set_quiet(args.quiet)
     try:
         return modules[args.command].run(args)
     except CommandError as error:
@@ -59,5 +68,32 @@ def main(argv=None) -> int:
         print(f"stance {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"stance {args.command}: interrupted; no output written", file=sys.stderr)
+        print(f"stance {args.command}: interrupted; nothing half-written is left", file=sys.stderr)
         return 130
+    except Exception as error:   # noqa: BLE001 - the last line of defence: no traceback reaches a user
+        if os.environ.get("STANCE_DEBUG") == "1":
+            raise
+        status, message = unexpected_error(error)
+        print(f"stance {args.command}: error: {message}", file=sys.stderr)
+        return status
+
+
+MESSAGE_LIMIT = 300
+"""Characters of an unexpected exception's message that are shown (its first line only)."""
+
+
+def unexpected_error(error: Exception) -> tuple[int, str]:
+    """Exit status and one-line message of an exception no sub-command turned into a ``CommandError``.
+
+    A ``ValueError`` subclass of this project (``TraceError``, ``FitError``, ``SweepError``,
+    ``MemoryLimitError``, ...) is bad input (2); an ``OSError`` naming a file is a file that cannot be
+    used (2); ``MemoryError`` is a computation that ran out of memory (1); anything else is an
+    internal error (1), its traceback shown with ``STANCE_DEBUG=1``."""
+    text = (str(error).strip().splitlines() or [""])[0][:MESSAGE_LIMIT]
+    if isinstance(error, MemoryError):
+        return 1, "out of memory: the request needs more memory than this machine has (ask for fewer samples or points)"
+    if isinstance(error, ValueError) and type(error).__module__.split(".")[0] in ("stance_jax", "fit"):
+        return 2, text
+    if isinstance(error, OSError) and error.filename is not None:
+        return 2, f"{error.filename}: {error.strerror or text}"
+    return 1, f"internal error: {type(error).__name__}: {text} (set STANCE_DEBUG=1 for the traceback)"

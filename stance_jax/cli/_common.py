@@ -10,8 +10,10 @@ import pathlib
 import shutil
 import sys
 import tempfile
-from contextlib import contextmanager
+import warnings
+from contextlib import ExitStack, contextmanager
 
+from ..io.exclusive import OutputLocked, exclusive_lock, interrupts_deferred
 from ..io.files import json_ready
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.conditions import CONDITIONS, condition
@@ -73,6 +75,16 @@ def positive_float(text: str) -> float:
     return value
 
 
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
 def non_negative_float(text: str) -> float:
     value = finite_float(text)
     if value < 0:
@@ -109,8 +121,39 @@ def model_parameters(args):
     return params.scaled(getattr(args, "stiffness_scale", 1.0), getattr(args, "damping_scale", 1.0))
 
 
+_QUIET = {"on": False}
+
+
+def add_quiet_argument(parser) -> None:
+    """``--quiet`` (every sub-command): no progress lines; warnings and errors still print."""
+    parser.add_argument("--quiet", action="store_true",
+                        help="print no progress on stderr (warnings and errors still print)")
+
+
+def set_quiet(quiet: bool) -> None:
+    """Turn :func:`progress` (and the commands' progress bars and heartbeats) off for ``--quiet``."""
+    _QUIET["on"] = bool(quiet)
+
+
+def quiet() -> bool:
+    return _QUIET["on"]
+
+
 def progress(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
+    """An informational line on stderr, unless ``--quiet``; a line starting ``warning:`` always prints."""
+    if not quiet() or message.startswith("warning:"):
+        print(message, file=sys.stderr, flush=True)
+
+
+@contextmanager
+def warnings_as_lines(command: str):
+    """Print Python warnings raised in the block as one line each, ``stance <command>: warning: ...``."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"stance {command}: warning: {message}", file=sys.stderr, flush=True)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
 
 
 def emit(result: dict, args, summary: str) -> None:
@@ -122,35 +165,68 @@ STAGING_PREFIX = ".stance-"
 """Staging folders in ``--out`` are named ``.stance-<pid>-<random>``: a later run removes those of dead processes."""
 
 
+LOCK_NAME = ".stance.lock"
+"""The lock file of an ``--out`` folder while a run writes into it (removed when the run ends)."""
+
+
 @contextmanager
 def output_folder(args, names):
     """Yield a temporary folder; on success move ``names`` into ``--out`` atomically.
 
-    Refuses (status 2) before any work if a file exists and ``--overwrite`` was not given;
-    on an error or interrupt nothing is written, and an ``--out`` folder this run created is removed
-    again.  Staging folders left by runs that were killed are cleaned first.
+    One run at a time writes into a folder: another one holding its lock is refused (status 2,
+    naming its pid).  Refuses (status 2) before any work if a file exists and ``--overwrite`` was
+    not given, or if ``--out`` cannot be written; on an error or interrupt nothing is written, and
+    an ``--out`` folder this run created is removed again.  Staging folders left by runs that were
+    killed are cleaned first.
     """
     if args.out is None:
         yield None
         return
     out = pathlib.Path(args.out)
-    clashes = [str(out / n) for n in names if (out / n).exists()]
-    if clashes and not args.overwrite:
-        raise CommandError(f"--out: {', '.join(clashes)} exist(s); pass --overwrite to replace")
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    _remove_dead_staging(out)
-    staging = pathlib.Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+    created = _make_folder(out)
     done = False
     try:
-        yield staging
-        for name in names:
-            os.replace(staging / name, out / name)
-        done = True
+        with ExitStack() as lock:
+            _lock(lock, out)
+            clashes = [str(out / n) for n in names if (out / n).exists()]
+            if clashes and not args.overwrite:
+                raise CommandError(f"--out: {', '.join(clashes)} exist(s); pass --overwrite to replace")
+            _remove_dead_staging(out)
+            staging = pathlib.Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+            try:
+                yield staging
+                with interrupts_deferred():   # all of the files or none
+                    for name in names:
+                        os.replace(staging / name, out / name)
+                    done = True
+            finally:
+                shutil.rmtree(staging, ignore_errors=True)
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
-        if created and not done and not any(out.iterdir()):
+        if created and not done and out.is_dir() and not any(out.iterdir()):
             out.rmdir()
+
+
+def _make_folder(out: pathlib.Path) -> bool:
+    """Create ``--out`` (and its parents); whether it was created.  An impossible place: status 2."""
+    try:   # exists() too can fail, e.g. in a folder the user may not read
+        blocking = next((p for p in (out, *out.parents) if p.exists() and not p.is_dir()), None)
+        if blocking is not None:
+            raise CommandError(f"--out {out}: {blocking} is a file, expected a folder")
+        created = not out.exists()
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise CommandError(f"--out {out}: cannot create the folder ({error.strerror or error})") from None
+    return created
+
+
+def _lock(stack: ExitStack, out: pathlib.Path) -> None:
+    """Take ``out``'s lock into ``stack``; held by another run or not writable: status 2."""
+    try:
+        stack.enter_context(exclusive_lock(out, LOCK_NAME))
+    except OutputLocked as error:
+        raise CommandError(f"--out: {error}") from None
+    except OSError as error:
+        raise CommandError(f"--out {out}: cannot write there ({error.strerror or error})") from None
 
 
 def _remove_dead_staging(out: pathlib.Path) -> None:

@@ -2,11 +2,13 @@
 
 import argparse
 import sys
+import warnings
 
 from ..io import FORMATS, TraceError, read_trace
 from ..io.files import json_ready
+from ..progress import Heartbeat, Silent, on_terminal
 from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
-    controller_from_args, emit, model_parameters, output_folder, positive_float
+    controller_from_args, emit, model_parameters, output_folder, positive_float, quiet
 
 FILES = ("fit.json", "fit.png")
 
@@ -114,7 +116,23 @@ def _controller(args):
     return None if isinstance(controller, Passive) else controller
 
 
+def _heartbeat(status: str):
+    """A line every few seconds while the block runs, where no bar is drawn (not a terminal; not --quiet)."""
+    return Silent() if quiet() or on_terminal() else Heartbeat("fit", status)
+
+
 def _progress():
+    """The fit's progress and its ``update(label, iterations, value)``: a tqdm bar on a terminal, a
+    :class:`~stance_jax.progress.Heartbeat` elsewhere, nothing with ``--quiet``."""
+    if quiet():
+        return Silent(), None
+    if not on_terminal():
+        beat = Heartbeat("fit", "fitting")
+
+        def report(label, iterations, value):
+            beat.status = f"fitting ({label}: iteration {iterations}, objective {value:.6g})"
+
+        return beat, report
     from tqdm import tqdm
 
     bar = tqdm(file=sys.stderr, unit="it", desc="fitting", disable=None, leave=False)
@@ -128,9 +146,23 @@ def _progress():
     return bar, update
 
 
-def _public(result) -> dict:
-    """The JSON object printed: the report without the sampled curves (they are in fit.json)."""
-    return json_ready({k: v for k, v in result.to_dict().items() if k != "curves"}, nonfinite="string")
+def _public(result, trace) -> dict:
+    """The JSON object printed: the report without the sampled curves (they are in fit.json), with
+    what the reader kept of the recording, removed from it and warned about (docs/io.md)."""
+    reader = {"kept_fraction": trace.metadata.get("kept_fraction"), "warnings": trace.metadata.get("warnings", []),
+              "reader_removed": trace.metadata.get("removed", {})}
+    return json_ready({k: v for k, v in result.to_dict().items() if k != "curves"} | reader, nonfinite="string")
+
+
+def _check_sample_rate(rate) -> None:
+    """``--sample-rate`` within the rates of quiet-stance recordings (``io.preprocess.RATE_RANGE_HZ``),
+    checked before the trace is read: 1e9 Hz would resample a 10 s trace to 1e10 samples (160 GB)."""
+    from ..io.preprocess import RATE_RANGE_HZ
+
+    low, high = RATE_RANGE_HZ
+    if rate is not None and not low <= rate <= high:
+        raise CommandError(f"--sample-rate {rate:g} Hz: expected {low:g} to {high:g} Hz (below {low:g} Hz the "
+                           f"~1 Hz sway mode aliases; above {high:g} Hz lies beyond any stance recording)")
 
 
 def run(args) -> int:
@@ -139,13 +171,18 @@ def run(args) -> int:
 
     if args.restarts < 1:
         raise CommandError(f"--restarts {args.restarts}: must be at least 1")
+    _check_sample_rate(args.sample_rate)
     try:
-        trace = read_trace(args.trace, args.format, height_m=args.height, mass_kg=args.mass,
-                           sample_rate=args.sample_rate)
+        with _heartbeat(f"reading {args.trace}"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # in trace.metadata["warnings"]: printed below, one line each
+            trace = read_trace(args.trace, args.format, height_m=args.height, mass_kg=args.mass,
+                               sample_rate=args.sample_rate)
     except FileNotFoundError:
         raise CommandError(f"{args.trace}: no such file") from None
     except (TraceError, ValueError) as error:
         raise CommandError(str(error)) from None
+    for warning in trace.metadata.get("warnings", []):
+        print(f"stance fit: warning: {warning}", file=sys.stderr)
     params = model_parameters(args)
     controller = _controller(args)
     stochastic = {}
@@ -165,12 +202,12 @@ def run(args) -> int:
         finally:
             bar.close()
         if not result.converged:
-            emit(_public(result) | {"files": []}, args, result.summary())
+            emit(_public(result, trace) | {"files": []}, args, result.summary())
             raise CommandError(f"fit did not converge: {result.message}; no files written", status=1)
         if staging is not None:
             result.save(staging / FILES[0])
             fit_figure(result, staging / FILES[1])
-    out = _public(result) | {"files": [str(args.out / f) for f in FILES] if args.out else []}
+    out = _public(result, trace) | {"files": [str(args.out / f) for f in FILES] if args.out else []}
     if "warning" in result.options:
         out["warning"] = result.options["warning"]
         print(f"stance fit: warning: {result.options['warning']}", file=sys.stderr)

@@ -1,5 +1,6 @@
 """``stance linearise``: jacfwd linearisation, modes, stability, reduction and margins (5.6-5.7)."""
 
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -95,6 +96,36 @@ def _check_finite(name, *arrays):
             raise CommandError(f"{name} is not finite", status=1)
 
 
+RESOLUTION = 1e3
+"""The sway eigenvalue must exceed the state matrix's rounding error (eps x ||A||) this many times."""
+SWAY_RANGE_HZ = (0.01, 10.0)
+"""Natural frequencies of a stable sway mode that are not flagged: quiet-stance sway lies below ~2 Hz
+(the thesis set's mode is 1.04 Hz); below 0.01 Hz (periods over 100 s) lies only next to the stability
+boundary."""
+
+
+def _check_resolved(A, sway: complex, args) -> None:
+    """Refuse (status 1) a sway eigenvalue below the rounding error of the eigenvalues of ``A``: with
+    stiffness x1e300 the tendon modes reach 1e150 rad/s and the sway pair computed is noise (1e-19 Hz)."""
+    scale = float(np.max(np.abs(A)))
+    with np.errstate(over="ignore"):
+        rounding = np.finfo(float).eps * scale * float(np.linalg.norm(A / scale))
+    if not abs(sway) > RESOLUTION * rounding:
+        raise CommandError(
+            f"the linearisation cannot resolve the sway mode at stiffness x{args.stiffness_scale:g}, damping "
+            f"x{args.damping_scale:g}: |lambda| = {abs(sway):.3g} rad/s is below {RESOLUTION:g} x the rounding "
+            f"error of the state matrix's eigenvalues ({rounding:.3g} rad/s); scale the parameters less", status=1)
+
+
+def _frequency_warnings(stable: bool, frequency_hz: float) -> list[str]:
+    """The flag of a stable sway mode whose natural frequency lies outside :data:`SWAY_RANGE_HZ`."""
+    low, high = SWAY_RANGE_HZ
+    if not stable or low <= frequency_hz <= high:
+        return []
+    return [f"the sway mode's natural frequency {frequency_hz:.4g} Hz lies outside {low:g}-{high:g} Hz, "
+            "the range of quiet stance (docs/linearisation.md)"]
+
+
 def run(args) -> int:
     if not 1 <= args.order < N_STATES:
         raise CommandError(f"--order: {args.order} is out of range; expected 1..{N_STATES - 1}")
@@ -111,6 +142,7 @@ def run(args) -> int:
             raise CommandError(f"no equilibrium found: {str(error).splitlines()[0]}", status=1) from None
         # Under the console script (EQX_ON_ERROR=nan) a failed equilibrium arrives as NaNs.
         _check_finite("the state space (no equilibrium found, or the linearisation failed)", ss.A, modes.eigenvalues)
+        _check_resolved(np.asarray(ss.A), complex(sway), args)
         stable = bool(max_re < 0)
         progress("critical stiffness scale (bisection on the largest real part) ...")
         s_crit = _critical(_base_parameters(args))
@@ -136,6 +168,7 @@ def run(args) -> int:
                         "worst_root_condition": float(worst_cond)},
             "order": args.order,
         }
+        result["warnings"] = _frequency_warnings(stable, result["natural_frequency_hz"])
         poles = jnp.full(args.order, args.d_pole, dtype=jnp.complex128)
         if stable:
             progress(f"balanced reduction to order {args.order} and margins of (3.21) ...")
@@ -179,6 +212,8 @@ def run(args) -> int:
                     f"{float(controller.delay):g} s): {'stable' if c['stable'] else 'UNSTABLE'} (max real part "
                     f"{c['max_real_part']:.4f} 1/s), critical delay {num(c['critical_delay_s'], '.4f')} s, "
                     f"critical K_p {num(c['critical_control_stiffness_mgh'], '.4f')} mgh")
+    for warning in result["warnings"]:
+        print(f"stance linearise: warning: {warning}", file=sys.stderr)
     emit(result, args, summary)
     return 0
 

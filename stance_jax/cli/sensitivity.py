@@ -2,6 +2,7 @@
 
 import math
 import pathlib
+import sys
 
 from ..io.files import read_json
 from ..model.names import ParameterError
@@ -88,7 +89,9 @@ def run(args) -> int:
             try:
                 experiment = make_experiment(args.duration, seed=args.seed, reference=reference)
             except SensitivityError as error:
-                raise CommandError(str(error)) from None
+                source = (f"--trace {args.trace}" if args.trace else f"--from-fit {args.from_fit}: its curves"
+                          if curves is not None else "the synthetic release")
+                raise CommandError(f"{source}: {error}") from None
             extra["reference"] = (str(args.trace) if args.trace else "the fitted trace of --from-fit"
                                   if curves is not None else "synthetic release (docs/sensitivity.md)")
         result = sensitivities(params, metrics, experiment=experiment, progress=progress)
@@ -97,11 +100,13 @@ def run(args) -> int:
             raise CommandError("; ".join(f"{m}: {r}" for m, r in failed.items()), status=1)
         for m, reason in result.undefined.items():
             progress(f"note: {m} has no elasticities: {reason}")
+        for warning in result.warnings():
+            print(f"stance sensitivity: warning: {warning}", file=sys.stderr)
         if staging is not None:
             save_report(result, staging, extra)
     out = {**result.to_json_dict(), **extra,
            "files": [str(args.out / f) for f in REPORT_FILES] if args.out else []}
-    lines = [f"{m} = {result.value(m):.5g} {METRICS[m].unit}: "
+    lines = [f"{m} = {result.value(m):.5g} {result.describe(m)[0]}{' (UNSTABLE)' if result.stable is False else ''}: "
              + (", ".join(f"{p} {e:+.3f}" for p, e in result.ranked(m)[:3]) if m not in result.undefined
                 else f"undefined ({result.undefined[m]})") for m in result.metrics]
     emit(out, args, "\n".join(lines))

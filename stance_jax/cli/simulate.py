@@ -16,16 +16,17 @@ import numpy as np
 from ..linear import max_real_part, state_space
 from ..model import FullModel
 from ..model.control import ClosedLoop, Passive
+from ..model.falls import DEFAULT_FALLS, AngleLimit, check_standing
 from ..model.inputs import ZeroTorque
 from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..model.names import STATE_NAMES, UNITS
-from ..simulate import Solution, SolverError, sample_times, solve
+from ..simulate import Solution, SolverError, check_sampling, sample_times, solve, step_limit_cause
 from ..solver import DEFAULT, SolverSettings
 from ..solver.rosenbrock import ArrowSolve, LUSolve
 from . import _exported
 from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
                       cache_directory, controller_from_args, emit, finite_float, model_parameters,
-                      non_negative_float, output_folder, positive_float, progress)
+                      non_negative_float, output_folder, positive_float, positive_int, progress)
 
 FILES = ("trajectory.csv", "simulation.png")
 
@@ -40,8 +41,11 @@ def add_arguments(parser) -> None:
                         help="output samples per second (default 100)")
     parser.add_argument("--friction", action="store_true", help="include ankle friction (5.1)-(5.3)")
     parser.add_argument("--rtol", type=positive_float, default=DEFAULT.rtol, help="solver rtol")
-    parser.add_argument("--max-steps", type=int, default=DEFAULT.max_steps, metavar="N",
+    parser.add_argument("--max-steps", type=positive_int, default=DEFAULT.max_steps, metavar="N",
                         help="solver step limit; reaching it is an error (default %(default)s)")
+    parser.add_argument("--fall-angle", type=positive_float, metavar="RAD",
+                        help="count |alpha| > RAD as a fall (default: the centre of mass past the toe or heel "
+                             "of the foot geometry, docs/model.md)")
     add_controller_arguments(parser)
     noise = parser.add_argument_group("torque noise (drives noise-driven sway)")
     noise.add_argument("--noise-torque", type=non_negative_float, default=0.0, metavar="SIGMA",
@@ -53,6 +57,8 @@ def add_arguments(parser) -> None:
 
 
 def _write_trajectory(solution, path) -> None:
+    """The samples up to the fall, if there was one (later ones are not quiet stance)."""
+    solution = jax.tree.map(lambda x: x[np.asarray(solution.standing)] if jax.numpy.ndim(x) else x, solution)
     columns = {"time_s": solution.t, "alpha_rad": solution.alpha}
     for i, name in enumerate(STATE_NAMES[1:], start=1):
         columns[name] = solution.state[:, i]
@@ -64,11 +70,11 @@ def _write_trajectory(solution, path) -> None:
     np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="", fmt="%.12g")
 
 
-ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "num_steps")
+ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "fall_time", "num_steps")
 
 
 def _solve_arrays(params, z0, ts, controller=None, torque=ZeroTorque(), *, model: FullModel,
-                  settings: SolverSettings) -> dict:
+                  settings: SolverSettings, falls) -> dict:
     """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict).
 
     ``model`` is the plant (a static option); a ``controller`` (an argument, so one program serves
@@ -76,7 +82,7 @@ def _solve_arrays(params, z0, ts, controller=None, torque=ZeroTorque(), *, model
     """
     if controller is not None:
         model = ClosedLoop(model, controller)
-    solution = solve(model, params, z0, ts, torque, settings=settings)
+    solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
         "result": jax.tree_util.tree_leaves(solution.result)[0]}
     if controller is not None:
@@ -104,17 +110,17 @@ def _closed_loop_settings(settings: SolverSettings) -> SolverSettings:
     return settings
 
 
-def _simulate(params, args, settings: SolverSettings, controller=Passive(), torque=ZeroTorque()):
+def _simulate(params, args, settings: SolverSettings, controller=Passive(), torque=ZeroTorque(), falls=DEFAULT_FALLS):
     """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing);
     returns the checked ``Solution`` and the closed loop's largest eigenvalue real part (1/s, or None
-    for the passive model)."""
+    for the passive model).  At the step limit the error names the likely cause."""
     ts = sample_times(args.duration, args.sample_rate)
     plant = FullModel(friction=args.friction)
     passive = isinstance(controller, Passive)
     model, settings = (plant, settings) if passive else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
     arguments = (params, model.initial_state(args.alpha0, params), ts) + ((None,) if passive else (controller,))
     out = _exported.call(cache_directory(), "simulate", _solve_arrays, arguments + (torque,),
-                         model=plant, settings=settings)
+                         model=plant, settings=settings, falls=falls)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
     growth = out.pop("max_real_part", None)
     growth = None if growth is None else float(growth)
@@ -122,18 +128,32 @@ def _simulate(params, args, settings: SolverSettings, controller=Passive(), torq
         progress(f"warning: the closed loop is unstable at these gains (largest eigenvalue real part "
                  f"{growth:.4g} 1/s); the sway grows" if math.isfinite(growth) else
                  "warning: the closed loop's stability could not be determined (no upright equilibrium)")
-    return Solution(t=ts, result=result, settings=settings, **out).check(), growth
+    solution = Solution(t=ts, result=result, settings=settings, **out)
+    limited = bool(result == dfx.RESULTS.max_steps_reached)
+    return solution.check(step_limit_cause(model, params) if limited else ""), growth
+
+
+def _check_request(args, params, falls) -> None:
+    """Refuse (status 2) sampling :func:`~stance_jax.simulate.check_sampling` refuses, output that
+    would not fit in memory, and a start that is already a fall."""
+    try:
+        check_sampling(args.duration, args.sample_rate)
+        check_standing(falls, args.alpha0, params)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
 
 
 def run(args) -> int:
     params = model_parameters(args)
+    falls = DEFAULT_FALLS if args.fall_angle is None else AngleLimit(args.fall_angle)
+    _check_request(args, params, falls)
     settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
     controller, torque = controller_from_args(args), _noise(args)
     with output_folder(args, FILES) as staging:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
                  f"({args.condition}, {settings.name}, rtol {settings.rtol:g}) ...")
         try:
-            solution, growth = _simulate(params, args, settings, controller, torque)
+            solution, growth = _simulate(params, args, settings, controller, torque, falls)
         except SolverError as error:
             raise CommandError(str(error), status=1) from None
         if staging is not None:
@@ -144,7 +164,7 @@ def run(args) -> int:
     result = {
         "condition": args.condition, "stiffness_scale": args.stiffness_scale,
         "damping_scale": args.damping_scale, "alpha0_rad": args.alpha0, "duration_s": args.duration,
-        "friction": args.friction, **solution.summary(),
+        "friction": args.friction, **solution.summary(), "falls": falls.describe(params),
         "files": [str(args.out / f) for f in FILES] if args.out else [],
         "controller": _describe(controller, params),
         "closed_loop_stable": None if growth is None else bool(growth < 0),
@@ -153,7 +173,9 @@ def run(args) -> int:
                   "kind": "none" if args.noise_torque == 0 else
                   ("white" if args.noise_corner_hz is None else "lowpass"), "seed": args.seed},
     }
-    summary = (f"alpha({args.duration:g} s) = {result['alpha_final_rad']:.4e} rad; internal torque "
+    end = (f"fell {result['fall_direction']} at t = {result['fall_time_s']:.4g} s, alpha = "
+           if solution.fell else f"alpha({args.duration:g} s) = ")
+    summary = (f"{end}{result['alpha_final_rad']:.4e} rad; internal torque "
                f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, gravitational "
                f"{result['gravity_torque_min_Nm']:.3f}..{result['gravity_torque_max_Nm']:.3f} N m per shank; "
                f"{result['solver']['steps']} solver steps")

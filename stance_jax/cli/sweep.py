@@ -9,8 +9,11 @@ import numpy as np
 from ..model import CONDITIONS, PARAMETER_NAMES, ParameterError, load, thesis_parameters
 from ..model.perturbation import NoisePerturbation, ThesisPerturbation
 from ..sweep import ModelCheckWarning, SweepError, linspace_axis, metadata, points, sweep, validate_axes
-from ._common import MODELS, CommandError, emit, finite_float, positive_float, progress
+from ..simulate import check_sampling
+from ._common import MODELS, CommandError, emit, finite_float, positive_float, progress, quiet, warnings_as_lines
 
+SAMPLE_RATE_HZ = 100.0
+"""The output sampling of every point's trajectory (``sweep``'s default)."""
 JSON_METRICS = ("rms_sway_rad", "peak_internal_torque_Nm", "stable", "decay_rate_per_s")
 PERTURBATIONS = {"none": None, "thesis": ThesisPerturbation(), "noise": NoisePerturbation()}
 """The command line's perturbation names and the values they stand for."""
@@ -84,7 +87,8 @@ def run(args) -> int:
         raise CommandError(str(error)) from None
     try:
         size = validate_axes(axes, base)
-    except (SweepError, ParameterError) as error:
+        check_sampling(args.duration, SAMPLE_RATE_HZ, trajectories=min(args.chunk_size, size))
+    except (ValueError, ParameterError) as error:
         raise CommandError(str(error)) from None
     partial = None if args.out is None else args.out.with_name(args.out.name + ".partial")
     if partial is not None and partial.exists() and not args.json:
@@ -92,24 +96,24 @@ def run(args) -> int:
     progress(f"sweeping {size} point(s) over {', '.join(axes)}: {args.duration:g} s each from alpha0 = "
              f"{args.alpha0:g} rad, perturbation {args.perturbation} ...")
     try:
-        with warnings.catch_warnings():
+        with warnings_as_lines("sweep"):
             warnings.simplefilter("ignore", ModelCheckWarning)     # its reason is printed below
-            dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0,
+            dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0, sample_rate=SAMPLE_RATE_HZ,
                             perturbation=PERTURBATIONS[args.perturbation], seed=args.seed,
                             model=MODELS[args.model],
                             chunk_size=args.chunk_size, path=args.out, overwrite=args.overwrite,
-                            progress=sys.stderr.isatty())
+                            progress=not quiet())
     except (SweepError, ParameterError, FileExistsError) as error:
         raise CommandError(str(error)) from None
     check = metadata(dataset)["model_check"]
     progress(f"model: {check['used']} ({check['reason']})")
     coords = {name: dataset[name].values.tolist() for name in axes}
     records = points(dataset)
-    failed = int(dataset.attrs["failed_points"])
-    result = {"n_points": size, "failed_points": failed, "coords": coords, "points": records,
+    failed, fallen = int(dataset.attrs["failed_points"]), int(dataset.attrs["fallen_points"])
+    result = {"n_points": size, "failed_points": failed, "fallen_points": fallen, "coords": coords, "points": records,
               "model": check, "file": str(args.out) if args.out else None}
     rms = np.asarray([r["rms_sway_rad"] for r in records], dtype=float)
-    summary = (f"{size} point(s), {failed} failed; RMS sway {np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
+    summary = (f"{size} point(s), {failed} failed, {fallen} fell (metrics up to the fall); RMS sway {np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
                f"{sum(bool(r['stable']) for r in records)} linearly stable"
                + (f"; written to {args.out}" if args.out else "")) if failed < size else f"all {size} point(s) failed"
     emit(result, args, summary)

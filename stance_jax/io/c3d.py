@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import pathlib
+import struct
 
 import numpy as np
 
 from . import preprocess
 from .mocap import marker_angle
 from .preprocess import MAX_ABS_ANGLE_RAD
-from .table import TraceError, Where
+from .table import QUOTE_LIMIT, TraceError, Where, shown
 from .trace import Trace
 
 ANGLE_CHANNELS = {"angle_rad": 1.0, "angle_deg": np.pi / 180}
@@ -24,15 +25,42 @@ def _value(group: dict, name: str, default):
     return default if value is None or len(value) == 0 else value
 
 
+def frame_count(path: pathlib.Path) -> tuple[int, int] | None:
+    """(frames the header promises, whole frames the file's bytes hold), from the 512-byte header
+    (words 2-5 and 7-9: points, analog samples per frame, first and last frame, scale, data block),
+    in the byte order of the processor the parameter section names; None when the header cannot
+    say. A header saturated at 65535 frames promises a lower bound."""
+    size = path.stat().st_size
+    with open(path, "rb") as handle:
+        head = handle.read(512 * 256)
+    if len(head) < 512 or head[1] != 0x50 or head[0] < 2 or len(head) < 512 * (head[0] - 1) + 4:
+        return None
+    processor = head[512 * (head[0] - 1) + 3]  # 84 Intel, 85 DEC, 86 MIPS
+    order = ">" if processor == 86 else "<"
+    points, analogs, first, last = struct.unpack(order + "4H", head[2:10])
+    data_block = struct.unpack(order + "H", head[16:18])[0]
+    negative_scale = head[{86: 12, 85: 13}.get(processor, 15)] & 0x80  # the sign bit of the float
+    frame_bytes = (4 * points + analogs) * (4 if negative_scale else 2)
+    if last < first or frame_bytes == 0 or data_block < 2:
+        return None
+    return last - first + 1, max(size - 512 * (data_block - 1), 0) // frame_bytes
+
+
 def _load(path: pathlib.Path):
+    """The ezc3d object, after checking that the file holds every frame its header promises
+    (ezc3d reads a truncated file as far as it goes)."""
     import ezc3d
 
     if not path.is_file():
         raise TraceError(f"{path}: no such file")
+    count = frame_count(path)
+    if count is not None and count[1] < count[0]:
+        raise TraceError(f"{path}: truncated C3D file: its header promises {count[0]} frames, its "
+                         f"{path.stat().st_size} bytes hold {count[1]}")
     try:
         return ezc3d.c3d(str(path))
     except (OSError, RuntimeError, ValueError, IndexError) as error:
-        raise TraceError(f"{path}: not a readable C3D file ({error})") from None
+        raise TraceError(f"{path}: not a readable C3D file ({str(error)[:QUOTE_LIMIT]})") from None
 
 
 def _analog(c3d, source: str, channel: str | None, unit: str | None):
@@ -44,7 +72,7 @@ def _analog(c3d, source: str, channel: str | None, unit: str | None):
         if channel is None:
             return None
     if channel not in labels:
-        raise TraceError(f"{source}: no analog channel {channel!r}; the file has {labels}")
+        raise TraceError(f"{source}: no analog channel {shown(channel)}; the file has {shown(labels)}")
     k = labels.index(channel)
     units = [str(s).strip().lower() for s in _value(group, "UNITS", [])]
     if channel in ANGLE_CHANNELS and unit is None:
@@ -52,7 +80,7 @@ def _analog(c3d, source: str, channel: str | None, unit: str | None):
     else:
         word = unit or (units[k] if k < len(units) else "")
         if word.lower() not in UNIT_WORDS:
-            raise TraceError(f"{source}: analog channel {channel!r} has unit {word!r}; name it angle_rad or "
+            raise TraceError(f"{source}: analog channel {shown(channel)} has unit {shown(word)}; name it angle_rad or "
                              f"angle_deg, or pass angle_unit='rad'|'deg' (units are never guessed)")
         scale = UNIT_WORDS[word.lower()]
     rate = float(_value(group, "RATE", [0.0])[0])
@@ -63,6 +91,7 @@ def _analog(c3d, source: str, channel: str | None, unit: str | None):
     return time, values, channel
 
 
+@preprocess.records_warnings
 def read_c3d(path, *, com_marker: str = "COG", ankle_markers: tuple[str, ...] = ("R.Ankle", "L.Ankle"),
              forward_axis: str = "X", vertical_axis: str = "Z", angle_channel: str | None = None,
              angle_unit: str | None = None, use: str = "auto", height_m: float | None = None,
@@ -105,10 +134,10 @@ def read_c3d(path, *, com_marker: str = "COG", ankle_markers: tuple[str, ...] = 
         missing = [m for m in markers if m not in labels]
         if missing:
             raise TraceError(f"{source}: no point(s) {missing} (and no analog angle_rad/angle_deg channel); "
-                             f"the points are {labels}")
+                             f"the points are {shown(labels)}")
         unit = str(_value(group, "UNITS", ["mm"])[0]).strip().lower()
         if unit not in ("m", "cm", "mm"):
-            raise TraceError(f"{source}: POINT:UNITS is {unit!r}; expected 'm', 'cm' or 'mm'")
+            raise TraceError(f"{source}: POINT:UNITS is {shown(unit)}; expected 'm', 'cm' or 'mm'")
         axes = [AXES[forward_axis.upper()], AXES[vertical_axis.upper()]]
         index = [labels.index(m) for m in markers]
         points = np.asarray(c3d["data"]["points"], dtype=float)[np.ix_(axes, index)]  # (2, markers, n)
@@ -127,7 +156,7 @@ def read_c3d(path, *, com_marker: str = "COG", ankle_markers: tuple[str, ...] = 
     if analog is not None:
         preprocess.check_time(time, where, "ANALOG:RATE")
         angle = preprocess.bridge_gaps(time, angle[:, None], names, where, max_gap_s)[:, 0]
-        preprocess.check_angle(angle, where, f"analog channel {names[0]!r}", max_abs_angle_rad,
+        preprocess.check_angle(angle, where, f"analog channel {shown(names[0])}", max_abs_angle_rad,
                                "not quiet standing sway (a channel in degrees labelled radians?)")
         com_height = None
     time, angle, info = preprocess.condition(time, angle, where, sample_rate=sample_rate, lowpass_hz=lowpass_hz,

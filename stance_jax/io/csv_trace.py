@@ -10,12 +10,13 @@ import numpy as np
 
 from . import preprocess
 from .preprocess import MAX_ABS_ANGLE_RAD
-from .table import TraceError, read_table
+from .table import TraceError, read_table, shown
 from .trace import Trace
 
 ANGLE_COLUMNS = ("angle_rad", "angle_deg")
 
 
+@preprocess.records_warnings
 def read_csv_trace(path, *, time_column: str = "time_s", height_m: float | None = None,
                    mass_kg: float | None = None, sample_rate: float | None = None,
                    lowpass_hz: float | None = None, detrend: str | None = None,
@@ -38,7 +39,7 @@ def read_csv_trace(path, *, time_column: str = "time_s", height_m: float | None 
         found = "both" if present else "neither"
         hint = " (units are never guessed: rename it)" if "angle" in table.names else ""
         raise TraceError(f"{table.source}: needs exactly one of the columns {list(ANGLE_COLUMNS)}, found "
-                         f"{found}{hint}; the header has {list(table.names)}")
+                         f"{found}{hint}; the header has {shown(list(table.names))}")
     column = present[0]
     time, raw = table.require([time_column, column]).T
     preprocess.check_time(time, table.where, time_column)

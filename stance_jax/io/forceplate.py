@@ -13,7 +13,7 @@ from jaxtyping import Float
 
 from . import preprocess
 from .preprocess import MAX_ABS_ANGLE_RAD
-from .table import TraceError, read_table
+from .table import TraceError, read_table, shown
 from .trace import Trace
 
 G = 9.81
@@ -25,6 +25,13 @@ Motor Control of Human Movement*, 4th ed., 2009, Fig. 4.1)."""
 MASS_RANGE_KG = (15.0, 300.0)
 HEIGHT_RANGE_M = (0.9, 2.5)
 HEIGHTS_FILE = "heights_m.tsv"
+FORCE_OFFSETS = ("auto", "mean", "linear", None)
+QUIET_SPEED_M_S = 0.05
+"""Bound on the CoM speed in quiet stance (mean speeds are a few mm/s, peaks about 1-2 cm/s)."""
+QUIET_SHIFT_M = 0.05
+"""Bound on the net CoM shift over a quiet-stance recording (the whole range is about 1-2 cm)."""
+COM_DRIFT_TOLERANCE_M = 1e-3
+"""Largest trend of CoM minus CoP left in place (measured on the 30 recordings: at most 0.34 mm)."""
 _PLATE = re.compile(r"^(.*?)\s*Fap \(N\)$")
 
 
@@ -63,6 +70,43 @@ def zero_point_com(time: Float[np.ndarray, "n"], acceleration: Float[np.ndarray,
     return keep, cop_zero[k] + v[k] * (t - zeros[k]) + double_integral(t, k), zeros
 
 
+def remove_force_offset(time: Float[np.ndarray, "n"], force: Float[np.ndarray, "n"], mass: float,
+                        mode: str | None):
+    """``(force, info)``: the total horizontal force less its mean (``"mean"``, ``"auto"``) and
+    less its least-squares slope (``"linear"``; ``"auto"`` when the slope exceeds what a
+    quiet-standing body can produce, ``quiet_force_trend_limit``); ``None`` removes nothing.
+
+    Over a recording the body's momentum barely changes, so the mean of the true force is
+    ``m (v_end - v_start) / T`` (below 0.05 N for 60 s): any larger mean is a plate offset."""
+    if mode not in FORCE_OFFSETS:
+        raise ValueError(f"force_offset must be one of {FORCE_OFFSETS}, got {mode!r}")
+    limit = quiet_force_trend_limit(float(time[-1] - time[0]), mass)
+    centred = time - time.mean()
+    slope = float(np.dot(centred, force - force.mean()) / np.dot(centred, centred))
+    offset = float(force.mean()) if mode is not None else 0.0
+    trend = slope if mode == "linear" or (mode == "auto" and abs(slope) > limit) else 0.0
+    info = {"force_offset_removal": mode, "force_offset_n": offset, "force_trend_n_per_s": trend,
+            "force_trend_found_n_per_s": slope, "force_trend_limit_n_per_s": limit}
+    return force - offset - trend * centred, info
+
+
+def quiet_force_trend_limit(duration_s: float, mass: float) -> float:
+    """The largest least-squares slope (N/s) of ``m x''`` over ``duration_s`` of quiet stance:
+    ``12 m (T |v| + |dx|) / T^3`` with ``|v| <= QUIET_SPEED_M_S`` at both ends and the net shift
+    ``|dx| <= QUIET_SHIFT_M`` (from ``int (t - T/2) x'' dt = T (v_0 + v_T) / 2 - dx``)."""
+    return 12 * mass * (duration_s * QUIET_SPEED_M_S + QUIET_SHIFT_M) / duration_s ** 3
+
+
+def remove_com_drift(time: Float[np.ndarray, "n"], com: Float[np.ndarray, "n"], cop: Float[np.ndarray, "n"]):
+    """``(com, drift_m, removed)``: the CoM oscillates about the CoP (their difference is
+    ``h F / (m g)``, zero-mean), so a least-squares line through ``com - cop`` larger than
+    ``COM_DRIFT_TOLERANCE_M`` anywhere is integration drift, and is removed."""
+    line = np.polyval(np.polyfit(time - time.mean(), com - cop, 1), time - time.mean())
+    drift = float(np.abs(line).max())
+    removed = drift > COM_DRIFT_TOLERANCE_M
+    return (com - line if removed else com), drift, removed
+
+
 def height_from_file(path: pathlib.Path) -> float | None:
     """Subject height from ``heights_m.tsv`` beside the recording (``<subject>\\t<metres>``
     lines), the subject being the longest name ``s`` with ``stem == s`` or ``stem`` starting
@@ -85,11 +129,13 @@ def height_from_file(path: pathlib.Path) -> float | None:
     return table[max(matches, key=len)]
 
 
+@preprocess.records_warnings
 def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | None = None,
                     ankle_height_m: float | None = None, ankle_ap_m: float | None = None,
                     com_fraction: float = COM_FRACTION, force_sign: float = -1.0, g: float = G,
                     time_column: str = "time (s)", sample_rate: float | None = None,
                     lowpass_hz: float | None = 10.0, detrend: str | None = None, max_gap_s: float = 0.0,
+                    force_offset: str | None = "auto", min_kept_fraction: float = preprocess.MIN_KEPT_FRACTION,
                     max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD) -> Trace:
     """Read a force-plate table (the format of ``shared/data/forceplate``: one ``<plate> Fap (N)``,
     ``<plate> Fvert (N)``, ``<plate> CPap (m)`` triple per plate, e.g. ``dominant``/``non-dominant``)
@@ -99,9 +145,14 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
        shear the feet apply to the plates, so the force on the body is its negative), total
        vertical force, total CoP ``sum(CPap * Fvert) / sum(Fvert)``.
     2. Body mass ``mean(sum(Fvert)) / g`` (``mass_kg`` overrides it; a >10 % disagreement warns).
-    3. CoM by zero-point-to-zero-point double integration of ``F / m`` (:func:`zero_point_com`);
-       the trace is trimmed to the first and last zero crossing (recorded in ``metadata``).
-    4. ``angle = atan2(x_com - ankle_ap_m, h)``, ``h = com_fraction * height - ankle height``
+    3. The plates' offset: ``F`` less its mean, and less its linear trend where that is larger
+       than a quiet-standing body can produce (``force_offset="auto"``; or ``"mean"``,
+       ``"linear"``, ``None``: :func:`remove_force_offset`).
+    4. CoM by zero-point-to-zero-point double integration of ``F / m`` (:func:`zero_point_com`);
+       the trace is trimmed to the first and last zero crossing (recorded in ``metadata``); less
+       than ``min_kept_fraction`` (0.5) of the recording kept is an error. A linear drift of the
+       CoM from the CoP beyond 1 mm is removed, with a warning (:func:`remove_com_drift`).
+    5. ``angle = atan2(x_com - ankle_ap_m, h)``, ``h = com_fraction * height - ankle height``
        (defaults 0.55 x height and 0.039 x height). Without ``ankle_ap_m`` (the ankle's position
        on the plates' AP axis) the ankle is put under the mean CoM: the angle then has zero mean.
        Height: ``height_m``, else ``heights_m.tsv`` beside the file, else ``TraceError``.
@@ -115,7 +166,7 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
     table = read_table(path)
     plates = [m.group(1) for m in map(_PLATE.match, table.names) if m]
     if not plates:
-        raise TraceError(f"{table.source}: no '<plate> Fap (N)' column; the header has {list(table.names)}")
+        raise TraceError(f"{table.source}: no '<plate> Fap (N)' column; the header has {shown(list(table.names))}")
     names = [f"{p} {q}".strip() for p in plates for q in ("Fap (N)", "Fvert (N)", "CPap (m)")]
     columns = table.require([time_column, *names])
     time, signals = columns[:, 0], columns[:, 1:]
@@ -154,21 +205,29 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
             if abs(mass - mass_force) > 0.1 * mass_force:
                 warnings.warn(f"{table.source}: mass_kg={mass_kg} differs by more than 10 % from the "
                               f"{mass_force:.4g} kg implied by the vertical force", stacklevel=4)
-            force = force_sign * shear.sum(axis=1)
+            force, offset_info = remove_force_offset(t, force_sign * shear.sum(axis=1), mass, force_offset)
             try:
                 keep, com, zeros = zero_point_com(t, force / mass, cop)
             except TraceError as error:
-                raise TraceError(f"{table.source}: columns {names[0::3]}: {error}") from None
+                raise TraceError(f"{table.source}: columns {shown(names[0::3])}: {error}") from None
             if keep.sum() < preprocess.MIN_SAMPLES:
                 raise TraceError(f"{table.source}: only {keep.sum()} samples lie between the first and last "
                                  f"zero crossing of the AP force; at least {preprocess.MIN_SAMPLES} are needed")
+            com, drift, drift_removed = remove_com_drift(t[keep], com, cop[keep])
             ankle = float(np.mean(com)) if ankle_ap_m is None else float(ankle_ap_m)
             angle = np.arctan2(com - ankle, com_height)
             agreement = float(np.corrcoef(force[keep], com - cop[keep])[0, 1])
         if agreement < 0:
             warnings.warn(f"{table.source}: the AP force pulls the CoM away from the CoP "
                           f"(correlation {agreement:.2f}); is force_sign={force_sign} right?", stacklevel=4)
-        extra = dict(mass_kg=mass, mass_from_force_kg=mass_force, zero_points=int(zeros.size),
+        if drift_removed:
+            warnings.warn(f"{table.source}: the integrated CoM drifts up to {1e3 * drift:.3g} mm from the CoP; "
+                          "its linear trend was removed", stacklevel=4)
+        extra = dict(offset_info | {"com_drift_m": drift, "com_drift_removed": drift_removed},
+                     kept_reason=f"the horizontal force crosses zero only between t = {zeros[0]:.4g} and "
+                                 f"{zeros[-1]:.4g} s, and the zero-point integration fixes the CoM only there",
+                     longest_zero_interval_s=float(np.diff(zeros).max()),
+                     mass_kg=mass, mass_from_force_kg=mass_force, zero_points=int(zeros.size),
                      trimmed_start_s=float(t[keep][0] - t[0]), trimmed_end_s=float(t[-1] - t[keep][-1]),
                      ankle_ap_m=ankle, ankle_reference="ankle_ap_m" if ankle_ap_m is not None else "mean CoM",
                      mean_cop_minus_com_m=float(np.mean(cop[keep] - com)),
@@ -183,4 +242,6 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
     metadata = {"format": "forceplate", "plates": plates, "height_m": float(height_m),
                 "height_source": height_source, "com_height_m": float(com_height),
                 "ankle_height_m": float(ankle_height), "force_sign": force_sign, **info}
-    return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)
+    metadata["removed"] = {"force_offset_n": info["force_offset_n"], "force_trend_n_per_s": info["force_trend_n_per_s"],
+                           "com_drift_m": info["com_drift_m"] if info["com_drift_removed"] else 0.0}
+    return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad, min_kept_fraction)

@@ -40,6 +40,7 @@ def marker_angle(com, ankles, where: Where, *, names, length_unit: str, limit: f
     return angle, height
 
 
+@preprocess.records_warnings
 def read_mocap(path, *, time_column: str = "Time", com_marker: str = "COG",
                ankle_markers: tuple[str, ...] = ("R.Ankle", "L.Ankle"), forward_axis: str = "X",
                vertical_axis: str = "Y", length_unit: str = "m", height_m: float | None = None,

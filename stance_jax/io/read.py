@@ -9,7 +9,7 @@ from .c3d import read_c3d
 from .csv_trace import ANGLE_COLUMNS, read_csv_trace
 from .forceplate import read_forceplate
 from .mocap import read_mocap
-from .table import TraceError, header_names
+from .table import TraceError, header_names, shown
 from .trace import Trace
 
 READERS = {"csv": read_csv_trace, "mocap": read_mocap, "forceplate": read_forceplate, "c3d": read_c3d}
@@ -40,7 +40,7 @@ def infer_format(path) -> str:
     if len(found) == 1:
         return found[0]
     what = "matches several formats " + str(found) if found else "matches no format"
-    raise TraceError(f"{path}: the header {list(names)[:12]} {what}; pass format= one of {list(FORMATS)} "
+    raise TraceError(f"{path}: the header {shown(list(names))} {what}; pass format= one of {list(FORMATS)} "
                      "(csv: time_s + angle_rad|angle_deg; mocap: <marker>_X/_Y columns with ankles; "
                      "forceplate: '<plate> Fap (N)', '<plate> Fvert (N)', '<plate> CPap (m)')")
 

@@ -12,6 +12,18 @@ class TraceError(ValueError):
     """A recording cannot be read as a sway trace; the message names file, column and line."""
 
 
+QUOTE_LIMIT = 200
+"""Most characters of a file's content (a line, a header, a name) that an error message quotes."""
+
+
+def shown(value, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)`` cut to ``limit`` characters, saying how long the whole was."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
 @dataclasses.dataclass(frozen=True)
 class Where:
     """Where each sample came from: ``rows[i]`` is the file line (or C3D frame) of sample i."""
@@ -37,8 +49,8 @@ class Table:
         """The named columns as an (n_rows, k) array; one error lists every missing name."""
         missing = [n for n in names if n not in self.names]
         if missing:
-            raise TraceError(f"{self.source}: missing column(s) {missing}; "
-                             f"the header has {list(self.names)}")
+            raise TraceError(f"{self.source}: missing column(s) {shown(missing)}; "
+                             f"the header has {shown(list(self.names))}")
         return self.data[:, [self.names.index(n) for n in names]]
 
 
@@ -56,7 +68,7 @@ def _field(text: str, source: str, line: int, name: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise TraceError(f"{source}: line {line}, column {name!r}: {text[:40]!r} is not a number") from None
+        raise TraceError(f"{source}: line {line}, column {shown(name, 60)}: {shown(text, 60)} is not a number") from None
 
 
 def read_table(path) -> Table:
@@ -83,7 +95,7 @@ def read_table(path) -> Table:
     names = tuple(n.strip().strip('"').strip() for n in header.split(delimiter))
     duplicated = sorted({n for n in names if names.count(n) > 1})
     if duplicated:
-        raise TraceError(f"{source}: column(s) {duplicated} appear more than once in the header")
+        raise TraceError(f"{source}: column(s) {shown(duplicated)} appear more than once in the header")
     rows = []
     for line, content in body:
         fields = content.split(delimiter)

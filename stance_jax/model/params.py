@@ -177,9 +177,20 @@ def _parse_entry(source: str, name: str, entry) -> float:
     if unit not in expected:
         raise ParameterError(
             f"{source}: parameter {name!r} has unit {unit!r}; expected one of {list(expected)}")
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ParameterError(f"{source}: parameter {name!r} has value {value!r}; expected a finite number")
-    return float(value) * _UNIT_FACTORS[unit]
+    number = _as_float(value)
+    if isinstance(value, bool) or not math.isfinite(number):
+        raise ParameterError(f"{source}: parameter {name!r} has value {value!r:.40}; expected a finite number")
+    return number * _UNIT_FACTORS[unit]
+
+
+def _as_float(value) -> float:
+    """``value`` as a float if it is a JSON number; NaN otherwise, and infinity for an integer too large for a float."""
+    if not isinstance(value, (int, float)):
+        return math.nan
+    try:
+        return float(value)
+    except OverflowError:   # 10**400 in the file
+        return math.inf
 
 
 def load(path: str | pathlib.Path) -> Params:

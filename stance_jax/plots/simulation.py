@@ -11,7 +11,7 @@ from ._save import PathLike, save
 
 def simulation_figure(solution, path: PathLike | None = None) -> Figure:
     """Angle, internal and gravitational torque, and unit torques (left shank) of a ``Solution``
-    over time; written to ``path`` when given."""
+    over time, with the fall marked if there was one; written to ``path`` when given."""
     t = np.asarray(solution.t)
     fig = Figure(figsize=(8, 8))
     axes = fig.subplots(3, 1, sharex=True)
@@ -26,6 +26,10 @@ def simulation_figure(solution, path: PathLike | None = None) -> Figure:
     axes[2].set_ylabel("unit torque, left shank (N m)")
     axes[2].set_xlabel("time (s)")
     axes[2].legend(loc="upper right", ncol=4)
+    if bool(solution.fell):
+        for ax in axes:
+            ax.axvline(float(solution.fall_time), color="k", linestyle="--", linewidth=1)
+        axes[0].set_title(f"fell at t = {float(solution.fall_time):.3g} s")
     fig.tight_layout()
     if path is not None:
         save(fig, path, dpi=120)

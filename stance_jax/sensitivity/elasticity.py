@@ -98,11 +98,14 @@ def sensitivities(params: Params, metrics: Sequence[str] | None = None, *,
     values = np.full(len(metrics), np.nan)
     elasticity = np.full((len(metrics), len(parameters)), np.nan)
     undefined = {}
+    sway = None
     for family in dict.fromkeys(METRICS[m].family for m in metrics):
         if progress is not None:
             progress(f"differentiating the {family} metrics ({FAMILIES[family][1]}-mode) ...")
         v, d, ok = _family_jacobian(family, params, _experiment_of(family, experiment), where)
         v, d, ok = np.asarray(v), np.asarray(d), bool(ok)
+        if family == "linear":
+            sway = _sway_eigenvalue(v[0], v[1])
         for k, name in enumerate(family_metrics(family)):
             if name not in metrics:
                 continue
@@ -113,7 +116,15 @@ def sensitivities(params: Params, metrics: Sequence[str] | None = None, *,
                 undefined[name] = reason
             else:
                 elasticity[i] = d[k] / v[k]
-    return Sensitivities(metrics, parameters, values, elasticity, undefined)
+    return Sensitivities(metrics, parameters, values, elasticity, undefined, sway)
+
+
+def _sway_eigenvalue(modulus: float, damping_ratio: float) -> complex | None:
+    """The sway eigenvalue (upper half plane) from |lambda| and -Re(lambda)/|lambda|; None if not finite."""
+    if not (math.isfinite(modulus) and math.isfinite(damping_ratio)):
+        return None
+    real = -damping_ratio * modulus
+    return complex(real, math.sqrt(max(modulus**2 - real**2, 0.0)))
 
 
 def _undefined_reason(family: str, ok: bool, value: float, derivative: np.ndarray) -> str | None:

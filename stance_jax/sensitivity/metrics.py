@@ -133,7 +133,7 @@ def make_experiment(duration: float = 10.0, *, sample_rate: float = 100.0, seed:
     elif hasattr(reference, "time_s"):
         t, alpha = np.asarray(reference.time_s, float), np.asarray(reference.angle_rad, float)
     else:
-        t, alpha = (np.asarray(x, float) for x in reference)
+        t, alpha = _arrays(reference)
     if t.ndim != 1 or t.shape != alpha.shape or t.size < 3 or not np.all(np.diff(t) > 0):
         raise SensitivityError("reference trace: need >= 3 samples of increasing time and one angle each")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(alpha))):
@@ -141,6 +141,15 @@ def make_experiment(duration: float = 10.0, *, sample_rate: float = 100.0, seed:
     torque = thesis_perturbation(jax.random.key(seed), duration)
     return Experiment(jnp.asarray(t - t[0]), jnp.asarray(alpha), torque,
                       sample_times(duration, sample_rate), settings, perturbed_settings)
+
+
+def _arrays(reference) -> tuple[np.ndarray, np.ndarray]:
+    """A ``(t, alpha)`` pair as float arrays (SensitivityError if it is not two sequences of numbers)."""
+    try:
+        t, alpha = (np.asarray(x, float) for x in reference)
+    except (TypeError, ValueError):
+        raise SensitivityError("reference trace: expected a (time, angle) pair of number sequences") from None
+    return t, alpha
 
 
 # ------------------------------------------------------------------------------ metrics

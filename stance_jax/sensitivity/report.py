@@ -24,7 +24,10 @@ REPORT_FILES = ("sensitivities.md", "sensitivities.csv", "sensitivities.json", "
 class Sensitivities:
     """Metric values and their elasticities ``elasticity[i, j] = d ln metric_i / d ln p_j``.
 
-    ``undefined`` maps a metric whose elasticities do not exist to the reason (its row is NaN).
+    ``undefined`` maps a metric whose elasticities do not exist to the reason (its row is NaN);
+    ``sway_eigenvalue`` is the linearisation's sway eigenvalue (None where the linear family was not
+    computed): with a positive real part the stance is unstable (:attr:`stable`, :meth:`warnings`)
+    and ``sway_frequency`` is its divergence rate, not a frequency.
     """
 
     metrics: tuple[str, ...]
@@ -32,6 +35,30 @@ class Sensitivities:
     values: np.ndarray
     elasticity: np.ndarray
     undefined: dict[str, str]
+    sway_eigenvalue: complex | None = None
+
+    @property
+    def stable(self) -> bool | None:
+        """Whether the sway eigenvalue has a negative real part (None: not computed)."""
+        return None if self.sway_eigenvalue is None else bool(self.sway_eigenvalue.real < 0)
+
+    def warnings(self) -> list[str]:
+        """One sentence if the set is unstable: what ``sway_frequency`` then measures."""
+        if self.stable is not False:
+            return []
+        lam = self.sway_eigenvalue
+        kind = "real" if lam.imag == 0 else "complex"
+        return [f"the set is unstable: the sway eigenvalue {lam.real:.4g}{lam.imag:+.4g}i is {kind} with a "
+                f"positive real part, so the upright stance falls; sway_frequency is |lambda| = {abs(lam):.4g} "
+                "1/s, a divergence rate rather than a frequency, and sway_damping_ratio is negative"]
+
+    def describe(self, metric: str) -> tuple[str, str]:
+        """(unit, description) of a metric, named for what it measures at this set (unstable sets)."""
+        if self.stable is False and metric == "sway_frequency":
+            return "1/s", "|lambda| of the unstable sway eigenvalue: a divergence rate, not a frequency"
+        if self.stable is False and metric == "sway_damping_ratio":
+            return "1", "-Re(lambda)/|lambda| of the unstable sway eigenvalue (negative: the sway grows)"
+        return METRICS[metric].unit, METRICS[metric].description
 
     def value(self, metric: str) -> float:
         return float(self.values[self.metrics.index(metric)])
@@ -83,8 +110,12 @@ class Sensitivities:
     def to_json_dict(self) -> dict:
         return {
             "sensitivities": self.as_dict(),
-            "metrics": {m: {"value": float(v), "unit": METRICS[m].unit, "description": METRICS[m].description}
+            "metrics": {m: {"value": float(v), **dict(zip(("unit", "description"), self.describe(m)))}
                         for m, v in zip(self.metrics, self.values)},
+            "stable": self.stable,
+            "sway_eigenvalue": None if self.sway_eigenvalue is None else [self.sway_eigenvalue.real,
+                                                                           self.sway_eigenvalue.imag],
+            "warnings": self.warnings(),
             "undefined": dict(self.undefined),
             "parameters": list(self.parameters),
             "ranked": self.rows(),
@@ -94,8 +125,9 @@ class Sensitivities:
     def to_markdown(self, top: int = 10) -> str:
         lines = ["# Sensitivities (elasticities d ln metric / d ln parameter)", ""]
         lines += ["| metric | value | unit |", "|---|---|---|"]
-        lines += [f"| {m} | {v:.6g} | {METRICS[m].unit} |" for m, v in zip(self.metrics, self.values)]
+        lines += [f"| {m} | {v:.6g} | {self.describe(m)[0]} |" for m, v in zip(self.metrics, self.values)]
         lines.append("")
+        lines += [f"**Warning**: {w}." for w in self.warnings()] + ([""] if self.warnings() else [])
         for m in self.metrics:
             lines.append(f"## {m}")
             lines.append("")
@@ -112,13 +144,13 @@ class Sensitivities:
 
     def reading(self) -> str:
         """One paragraph on the largest entries (generated from the numbers)."""
-        parts = []
+        parts = [w[0].upper() + w[1:] + "." for w in self.warnings()]
         for m in self.metrics:
             if m in self.undefined:
                 parts.append(f"{m} has no elasticities ({self.undefined[m]}).")
                 continue
             top = ", ".join(f"{p} {e:+.2f}" for p, e in self.ranked(m)[:3])
-            parts.append(f"{m} ({self.value(m):.4g} {METRICS[m].unit}) moves most with {top}.")
+            parts.append(f"{m} ({self.value(m):.4g} {self.describe(m)[0]}) moves most with {top}.")
         if "sway_frequency" in self.metrics and "sway_frequency" not in self.undefined:
             total = self.group_sum("sway_frequency", kind="stiffness")
             by_unit = {u: self.group_sum("sway_frequency", unit=u, kind="stiffness") for u in UNITS}

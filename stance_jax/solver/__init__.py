@@ -1,5 +1,6 @@
-"""Solvers and solver settings: the Rosenbrock methods for diffrax and how a model is integrated."""
+"""Solvers and solver settings: the Rosenbrock and exponential methods for diffrax and how a model is integrated."""
 
+from .exponential import ExpRK4 as ExpRK4
 from .rosenbrock import ArrowSolve as ArrowSolve
 from .rosenbrock import LUSolve as LUSolve
 from .rosenbrock import Rodas4 as Rodas4

@@ -13,6 +13,7 @@ import diffrax as dfx
 import equinox as eqx
 import optimistix as optx
 
+from .exponential import ExpRK4
 from .rosenbrock import ArrowSolve, LUSolve, Rodas4, Rodas5
 
 
@@ -91,6 +92,7 @@ _SOLVERS = {
     "kvaerno5": lambda rtol, atol: dfx.Kvaerno5(root_finder=_newton(rtol, atol)),
     "kvaerno3": lambda rtol, atol: dfx.Kvaerno3(root_finder=_newton(rtol, atol)),
     "tsit5": lambda rtol, atol: dfx.Tsit5(),
+    "exprk4": lambda rtol, atol: ExpRK4(),
 }
 """Solver names and how each is built (the ESDIRKs' Newton iterations use the step tolerances)."""
 SOLVER_NAMES = tuple(_SOLVERS)
@@ -98,7 +100,7 @@ SOLVER_NAMES = tuple(_SOLVERS)
 
 def solver_settings(name: str, **options) -> SolverSettings:
     """The :class:`SolverSettings` of a named solver (``"rodas5"``, ``"rodas5-lu"``, ``"rodas4"``,
-    ``"kvaerno5"``, ``"kvaerno3"``, ``"tsit5"``) with ``rtol``, ``atol``, ``max_steps``, ``adjoint``."""
+    ``"kvaerno5"``, ``"kvaerno3"``, ``"tsit5"``, ``"exprk4"``) with ``rtol``, ``atol``, ``max_steps``, ``adjoint``."""
     if name not in _SOLVERS:
         raise ValueError(f"unknown solver {name!r}; expected one of {', '.join(SOLVER_NAMES)}")
     rtol, atol = options.get("rtol", DEFAULT.rtol), options.get("atol", DEFAULT.atol)

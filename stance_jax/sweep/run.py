@@ -18,7 +18,6 @@ import math
 import os
 import pathlib
 import shutil
-import sys
 import typing
 import warnings
 from collections.abc import Mapping, Sequence
@@ -30,18 +29,20 @@ import numpy as np
 import xarray as xr
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
-from tqdm.auto import tqdm
 
 from .. import metrics as mx
+from .. import processes
 from ..io.files import json_ready
 from ..linear import StateSpace, state_space
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.base import AbstractAnkleModel
 from ..model.equilibrium import equilibrium, static_residual
+from ..model.falls import DEFAULT_FALLS
 from ..model.inputs import ZeroTorque
 from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
-from ..simulate import sample_times, solve
+from ..progress import progress_bar
+from ..simulate import check_sampling, sample_times, solve
 from ..solver import SolverSettings
 from . import store
 from .grid import Plan, SweepError
@@ -85,8 +86,8 @@ def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, mo
     linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
     solution = solve(model, params, model.initial_state(alpha0, params), ts, torque, settings=settings)
     out = mx.trajectory_metrics(solution, z_eq[0])
-    out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps,
-               A=ss.A, B=ss.B, z_eq=z_eq)
+    out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps, fell=solution.fell,
+               fall_time_s=jnp.where(solution.fell, solution.fall_time, jnp.nan), A=ss.A, B=ss.B, z_eq=z_eq)
     return out
 
 
@@ -142,7 +143,7 @@ def _run_chunk(plan: Plan, base: Params, start: int, stop: int, chunk: int, shar
     index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
     params, torques = jax.device_put((plan.parameters(base, index), torques_of(plan.seeds[index])), sharding)
     out = _evaluate_chunk(params, torques, jnp.asarray(alpha0, dtype=jnp.float64), ts, model, settings)
-    cpu = jax.devices("cpu")[0]
+    cpu = jax.local_devices(backend="cpu")[0]
     linear_out = _linear_chunk(*jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu))
     out.update(linear_out)
     out = {k: np.asarray(v)[: stop - start] for k, v in out.items()}
@@ -164,11 +165,14 @@ def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
 
 @eqx.filter_jit
 def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settings):
-    """max |alpha_full - alpha_quasistatic| per point (NaN where either solve failed)."""
+    """max |alpha_full - alpha_quasistatic| per point over the samples before either fell (NaN where
+    either solve failed, inf where only one fell)."""
     def one(p, u):
         a = solve(full, p, full.initial_state(alpha0, p), ts, u)
         b = solve(quasistatic, p, quasistatic.initial_state(alpha0, p), ts, u, settings=qs_settings)
-        return jnp.where(a.ok & b.ok, jnp.max(jnp.abs(a.alpha - b.alpha)), jnp.nan)
+        both = a.standing & b.standing
+        diff = jnp.where(a.fell == b.fell, jnp.max(jnp.where(both, jnp.abs(a.alpha - b.alpha), 0.0)), jnp.inf)
+        return jnp.where(a.ok & b.ok, diff, jnp.nan)
     return jax.vmap(one)(params, torques)
 
 
@@ -215,13 +219,14 @@ def _check_options(model, perturbation, settings, duration, sample_rate, alpha0,
                          f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)")
     if not (settings is None or isinstance(settings, SolverSettings)):
         raise SweepError(f"settings {settings!r}; expected None or a stance_jax.solver.SolverSettings")
-    for name, value in (("duration", duration), ("sample_rate", sample_rate)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise SweepError(f"{name} = {value!r}; expected a positive finite number")
     if not math.isfinite(float(alpha0)):
         raise SweepError(f"alpha0 = {alpha0!r} rad; expected a finite number")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise SweepError(f"chunk_size = {chunk_size!r}; expected an integer >= 1")
+    try:
+        check_sampling(duration, sample_rate, trajectories=chunk_size)   # a chunk's trajectories are held at once
+    except ValueError as error:
+        raise SweepError(str(error)) from None
     if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**32):
         raise SweepError(f"seed = {seed!r}; expected an integer in [0, 2**32)")
     if perturbation is not None:
@@ -240,10 +245,11 @@ def _options(perturbation, model, settings, base, duration, alpha0, sample_rate,
             "friction": bool(model.friction), "noise_std_Nm": noise["noise_std_Nm"],
             "noise_cutoff_hz": noise["noise_cutoff_hz"], "model": model.name,
             "solver": settings.describe() | {"max_steps": settings.max_steps},
-            "base_parameters": base.to_dict(), "chunk_points": chunk}
+            "base_parameters": base.to_dict(), "chunk_points": chunk, "falls": DEFAULT_FALLS.describe(base)}
 
 
 @typing.no_type_check  # its options are checked by _check_options, whose SweepError names what was expected
+@store.one_writer   # holds <path>.partial/'s lock while it runs
 def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = None, duration: float = 20.0,
           alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: AbstractPerturbation | None = None,
           seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: SolverSettings | None = None,
@@ -272,9 +278,12 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     Chunks of ``chunk_size`` points (rounded up to a multiple of the device count) are sharded
     over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
     result is also saved there, chunks are checkpointed in ``<path>.partial/`` and a rerun
-    resumes; an existing ``path`` is refused unless ``overwrite``.  ``process_index`` /
-    ``process_count`` (default ``jax.process_index()`` / ``jax.process_count()``) split the
-    chunks between hosts; a host returns ``None`` while other hosts' chunks are missing.
+    resumes; an existing ``path`` is refused unless ``overwrite``.  Under ``jax.distributed``
+    (``jax.process_count() > 1``) process *i* of *n* evaluates the chunks *k* with *k* mod *n* = *i*;
+    the chunks are all-gathered (:mod:`stance_jax.processes`) and every process returns the same
+    Dataset as one process would; process 0 writes ``path``.  Without it, explicit
+    ``process_index`` / ``process_count`` split the chunks between independent jobs sharing
+    ``<path>.partial/``; a job returns ``None`` while other jobs' chunks are missing.
     ``max_chunks`` stops after evaluating that many chunks (returns ``None`` if unfinished).
 
     Raises :class:`SweepError` / ``ParameterError`` for bad input before anything is compiled.
@@ -283,6 +292,10 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     _check_options(model, perturbation, settings, duration, sample_rate, alpha0, chunk_size, seed)
     duration, sample_rate = float(duration), float(sample_rate)
     plan = Plan.from_axes(axes, base, int(seed))
+    distributed = jax.process_count() > 1
+    if distributed and (process_index, process_count) not in ((None, None), processes.layout()):
+        raise SweepError(f"process_index = {process_index!r}, process_count = {process_count!r}: under "
+                         f"jax.distributed they are JAX's ({jax.process_index()}, {jax.process_count()}); leave them out")
     process_index = jax.process_index() if process_index is None else process_index
     process_count = jax.process_count() if process_count is None else process_count
     path = None if path is None else pathlib.Path(path)
@@ -291,8 +304,9 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
             raise SweepError(f"output {path}: expected a .nc (NetCDF) or .csv file name")
         if path.exists() and not overwrite:
             raise SweepError(f"output {path} exists; pass overwrite=True (--overwrite) to replace it")
-    elif process_count > 1:
-        raise SweepError("a sweep over several processes needs `path` on a shared file system")
+    elif process_count > 1 and not distributed:
+        raise SweepError("a sweep split by process_index/process_count without jax.distributed needs `path` on a "
+                         "shared file system")
 
     ts = sample_times(duration, sample_rate)
     torques_of = functools.partial(_point_torques, perturbation, duration=duration)
@@ -307,12 +321,16 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
                                               seed, chunk))
     partial = None if path is None else store.partial_folder(path)
     if partial is not None and overwrite and partial.exists() and not store.same_sweep(partial, spec):
-        shutil.rmtree(partial)                  # asked to replace: stale chunks of another sweep go too
+        store.clear_partial(partial)            # asked to replace: stale chunks of another sweep go too
+    if distributed:
+        processes.check_same(store.digest(spec), "sweeps")
     done = store.open_partial(partial, spec) if partial is not None else {}
 
-    todo = [i for i in range(n_chunks) if i % process_count == process_index and i not in done]
-    bar = tqdm(total=plan.size, disable=not progress, unit="pt", desc="sweep", file=sys.stderr)
-    bar.update(sum(min(chunk, plan.size - i * chunk) for i in done))
+    mine = [i for i in range(n_chunks) if i % process_count == process_index]
+    todo = [i for i in mine if i not in done]
+    size = lambda i: min(chunk, plan.size - i * chunk)  # noqa: E731
+    bar = progress_bar(sum(map(size, mine)), "sweep" if process_count == 1 else f"sweep (process {process_index})",
+                       "points", enabled=progress, initial=sum(size(i) for i in mine if i in done))
     try:
         for count, i in enumerate(todo):
             if max_chunks is not None and count >= max_chunks:
@@ -324,7 +342,9 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
             bar.update(stop - start)
     finally:
         bar.close()
-    if partial is not None:
+    if distributed:     # every process's own chunks, on every process
+        done = {i: c for share in processes.allgather({i: done[i] for i in mine if i in done}) for i, c in share.items()}
+    elif partial is not None:
         done.update(store.open_partial(partial, spec))
     if len(done) < n_chunks:
         return None
@@ -335,6 +355,9 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     if check["max_abs_diff_rad"] is not None:
         dataset.attrs["model_check_max_abs_diff_rad"] = check["max_abs_diff_rad"]
     if path is not None:
-        store.save(dataset, path, overwrite=overwrite)
+        if process_index == 0 or not distributed:
+            store.save(dataset, path, overwrite=overwrite)
+        if distributed:
+            processes.barrier("stance_jax.sweep: saved")      # the checkpoints go only once the file is there
         shutil.rmtree(partial, ignore_errors=True)
     return dataset

@@ -4,27 +4,37 @@ Results are an ``xarray.Dataset`` whose dimensions are the axis names (coordinat
 values) plus ``unit``; ``attrs["metadata"]`` holds the sweep's specification as JSON.  While a
 sweep runs with a ``path``, every finished chunk is written atomically to ``<path>.partial/``
 beside a manifest of the specification's digest, so a rerun of the same sweep resumes and a
-different one (another model, seed, grid, ...) is refused instead of mixed in.
+different one (another model, seed, grid, ...) is refused instead of mixed in.  One process at a
+time writes there (:func:`one_writer`, a lock in ``<path>.partial/``); an unreadable chunk (a
+truncated file) is computed again, with a :class:`CheckpointWarning`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
 import json
 import os
 import pathlib
+import shutil
+import warnings
+import zipfile
 
 import numpy as np
 import xarray as xr
 
 from .. import __version__
 from .. import metrics as mx
+from ..io.exclusive import OutputLocked, exclusive_lock, interrupts_deferred
 from ..io.files import json_ready, write_atomic, write_text_atomic
 from ..model.names import UNITS
 from .grid import Plan, SweepError
 
 FLAGS = {"ok": "solve and equilibrium succeeded and every value is finite",
-         "solve_ok": "diffrax reported success and the states are finite",
+         "solve_ok": "diffrax reached the end or a fall and the states before it are finite",
+         "fell": "the body fell (centre of mass past the toe or heel): trajectory metrics are up to the fall",
+         "fall_time_s": "when the body fell (s; NaN if it did not)",
          "linear_ok": "the equilibrium solve converged (static accelerations < 1e-8) and A is finite",
          "stable": "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN"}
 
@@ -37,7 +47,8 @@ def specification(plan: Plan, options: dict) -> dict:
     return {"axes": {name: values.tolist() for name, values in plan.axes.items()}, **options}
 
 
-def _digest(spec: dict) -> str:
+def digest(spec: dict) -> str:
+    """SHA-256 of the specification's JSON (the manifest's key)."""
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
 
 
@@ -46,26 +57,92 @@ def partial_folder(path: pathlib.Path) -> pathlib.Path:
     return path.with_name(path.name + ".partial")
 
 
+class CheckpointWarning(UserWarning):
+    """A checkpointed chunk could not be read; its points are computed again."""
+
+
+LOCK_NAME = "writer-{}.lock"
+"""The lock file in ``<path>.partial/`` of the sweep process with that index (see :func:`one_writer`)."""
+
+
+def one_writer(sweep_function):
+    """Decorate ``sweep``: with a ``path``, hold an exclusive lock on ``<path>.partial/`` while it runs.
+
+    A second process writing the same sweep is refused (:class:`SweepError` naming the holder's pid)
+    instead of racing the first; the hosts of a multi-process sweep lock one file each
+    (``writer-<process_index>.lock``).  The kernel releases the lock of a killed process.  A folder
+    created only for the lock is removed again.
+    """
+    @functools.wraps(sweep_function)
+    def locked(*args, path=None, **kwargs):
+        if path is None or pathlib.Path(path).suffix not in (".nc", ".csv"):   # refused by the sweep
+            return sweep_function(*args, path=path, **kwargs)
+        partial = partial_folder(pathlib.Path(path))
+        index = kwargs.get("process_index")
+        if index is None:
+            import jax
+
+            index = jax.process_index()
+        with contextlib.ExitStack() as stack:
+            stack.callback(_remove_if_empty, partial)
+            try:
+                partial.mkdir(parents=True, exist_ok=True)
+                stack.enter_context(exclusive_lock(partial, LOCK_NAME.format(index)))
+            except OutputLocked as error:
+                raise SweepError(f"output {path}: {error}") from None
+            except OSError as error:
+                raise SweepError(f"output {path}: cannot write its checkpoints to {partial} "
+                                 f"({error.strerror or error})") from None
+            return sweep_function(*args, path=path, **kwargs)
+    return locked
+
+
+def _remove_if_empty(folder: pathlib.Path) -> None:
+    with contextlib.suppress(OSError):
+        folder.rmdir()
+
+
+def clear_partial(partial: pathlib.Path) -> None:
+    """Remove every checkpoint in ``partial`` (the folder and its lock files stay)."""
+    for entry in partial.iterdir():     # tolerant of another process clearing the same folder
+        if not (entry.name.startswith("writer-") and entry.name.endswith(".lock")):
+            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(missing_ok=True)
+
+
+def _manifest_digest(partial: pathlib.Path) -> str | None:
+    """The digest in ``partial/sweep.json``; None if there is none or it cannot be read."""
+    try:
+        return json.loads((partial / "sweep.json").read_text()).get("digest")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def same_sweep(partial: pathlib.Path, spec: dict) -> bool:
     """Whether ``partial`` holds chunks of the sweep ``spec``."""
-    manifest = partial / "sweep.json"
-    return manifest.exists() and json.loads(manifest.read_text()).get("digest") == _digest(spec)
+    return _manifest_digest(partial) == digest(spec)
 
 
 def open_partial(partial: pathlib.Path, spec: dict) -> dict[int, dict[str, np.ndarray]]:
     """Finished chunks of an earlier run of the same sweep; a different sweep there is an error."""
     manifest = partial / "sweep.json"
     if manifest.exists():
+        if _manifest_digest(partial) is None:
+            raise SweepError(f"{manifest}: unreadable manifest; delete {partial} or pass overwrite=True "
+                             f"(--overwrite)")
         if not same_sweep(partial, spec):
             raise SweepError(f"{partial} holds chunks of a different sweep; delete it, use another output "
                              f"name or pass overwrite=True (--overwrite)")
     else:
         partial.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(manifest, json.dumps({"digest": _digest(spec), "spec": spec}))
+        write_text_atomic(manifest, json.dumps({"digest": digest(spec), "spec": spec}))
     done = {}
     for file in sorted(partial.glob("chunk_*.npz")):
-        with np.load(file) as data:
-            done[int(file.stem.split("_")[1])] = {k: data[k] for k in data.files}
+        try:
+            with np.load(file) as data:
+                done[int(file.stem.split("_")[1])] = {k: data[k] for k in data.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            warnings.warn(f"{file}: unreadable checkpoint ({type(error).__name__}: {error}); its points are "
+                          f"computed again", CheckpointWarning, stacklevel=2)
     return done
 
 
@@ -100,7 +177,8 @@ def dataset(plan: Plan, results: dict[str, np.ndarray], spec: dict) -> xr.Datase
     coords = {name: values for name, values in plan.axes.items()} | {"unit": list(UNITS)}
     failed = int(np.sum(~ok))
     return xr.Dataset(data, coords=coords, attrs={
-        "metadata": json.dumps(spec), "failed_points": failed, "points": plan.size,
+        "metadata": json.dumps(spec), "failed_points": failed, "fallen_points": int(np.sum(results["fell"] & ok)),
+        "points": plan.size,
         "stance_jax_version": __version__})
 
 
@@ -139,8 +217,10 @@ def save(dataset: xr.Dataset, path: str | os.PathLike, *, overwrite: bool = Fals
                    "coords": {d: dataset[d].values.tolist() for d in dataset.dims if d != "unit"},
                    "variables": {v: {"dims": list(dataset[v].dims), "dtype": str(dataset[v].dtype),
                                      **dataset[v].attrs} for v in dataset.data_vars}}
-        write_text_atomic(path.with_name(path.name + ".json"), json.dumps(sidecar, indent=1), overwrite=True)
-        write_atomic(path, lambda p: to_table(dataset).to_csv(p, index=False, float_format="%.17g"), overwrite=True)
+        with interrupts_deferred():     # Ctrl-C cannot leave the metadata without its table
+            write_text_atomic(path.with_name(path.name + ".json"), json.dumps(sidecar, indent=1), overwrite=True)
+            write_atomic(path, lambda p: to_table(dataset).to_csv(p, index=False, float_format="%.17g"),
+                         overwrite=True)
     else:
         raise SweepError(f"output {path}: expected a .nc or .csv file name")
 

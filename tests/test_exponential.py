@@ -1,0 +1,107 @@
+"""ExpRK4 (stance_jax.solver.exponential): phi-functions, accuracy on the model against a tight Rodas5
+reference, the fall event, exact gradients (reverse = forward mode = central differences), vmap."""
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stance_jax.model import FullModel
+from stance_jax.model.params import thesis_parameters
+from stance_jax.simulate import sample_times, simulate, solve
+from stance_jax.solver import ExpRK4, SolverSettings, solver_settings
+from stance_jax.solver.exponential import phi_functions
+
+MODEL = FullModel()
+TS = sample_times(20.0, 100.0)
+
+
+@pytest.fixture(scope="module")
+def thesis():
+    return thesis_parameters()
+
+
+@pytest.fixture(scope="module")
+def reference(thesis):
+    """Rodas5 at rtol 1e-11 (agrees with CVODES at 1e-12 to ~1e-10 rad, docs/benchmarks.md)."""
+    tight = SolverSettings(rtol=1e-11, atol=1e-14, max_steps=1_000_000)
+    return np.asarray(solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=tight).alpha)
+
+
+def test_phi_functions_match_their_definitions():
+    z = jnp.array([-800.0, -3.0 + 2.0j, -1.0001, -0.9999, 0.5j, 1e-9, 2.0], dtype=jnp.complex128)
+    phis = phi_functions(z)
+    zn = np.asarray(z)
+    exact = [np.exp(zn), (np.exp(zn) - 1) / zn, (np.exp(zn) - 1 - zn) / zn**2]
+    exact[1][5], exact[2][5] = 1.0 + 5e-10, 0.5  # near the removable singularity: the series' first terms
+    for k in (0, 1):
+        np.testing.assert_allclose(np.asarray(phis[k]), exact[k], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(phis[2])[[0, 1, 4, 6]], exact[2][[0, 1, 4, 6]], rtol=1e-10)
+    # The Taylor branch (|z| < 1) and the recurrence (|z| >= 1) meet continuously.
+    np.testing.assert_allclose(np.asarray(phis[3][2]), np.asarray(phis[3][3]), rtol=1e-3)
+
+
+@pytest.mark.parametrize("h, bound", [(0.1, 3e-7), (0.05, 4e-8)])
+def test_fixed_steps_follow_the_reference(thesis, reference, h, bound):
+    """Measured: 1.4e-7 rad at 0.1 s steps over 20 s, 1.75e-8 at 0.05 s over 100 s (order ~3); dense output included."""
+    settings = SolverSettings(ExpRK4(), stepsize_controller=dfx.ConstantStepSize(), dt0=h, max_steps=10_000)
+    alpha = np.asarray(solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=settings).alpha)
+    assert np.abs(alpha - reference).max() < bound
+
+
+def test_adaptive_steps_meet_the_tolerance(thesis, reference):
+    settings = solver_settings("exprk4", rtol=1e-5, atol=1e-8)
+    sol = solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=settings)
+    assert bool(sol.ok)
+    assert np.abs(np.asarray(sol.alpha) - reference).max() < 1e-7   # measured 1.1e-8 over 100 s
+    assert int(sol.num_steps) < 1_000                                # Rodas5 at rtol 1e-7: ~3,400
+
+
+@pytest.mark.slow
+def test_a_fall_is_found_at_the_reference_time(thesis):
+    soft = thesis.scaled(0.1, 1.0)
+    settings = solver_settings("exprk4", rtol=1e-6, atol=1e-9)
+    exp = simulate(soft, 0.01, 5.0, settings=settings)
+    rodas = simulate(soft, 0.01, 5.0, settings=SolverSettings(rtol=1e-9, atol=1e-12))
+    assert bool(exp.fell) and bool(rodas.fell)
+    assert float(exp.fall_time) == pytest.approx(float(rodas.fall_time), abs=1e-5)
+    keep = np.asarray(rodas.standing)
+    assert np.nanmax(np.abs(np.asarray(exp.alpha - rodas.alpha)[keep])) < 1e-6
+
+
+@pytest.mark.slow
+def test_gradients_are_those_of_the_discrete_solution(thesis):
+    """Reverse and forward mode agree; central differences of the same solver confirm both (the
+    Jacobian and its eigendecomposition are differentiated, not held constant)."""
+    ts = sample_times(2.0, 50.0)
+
+    def loss(scales, settings):
+        q = thesis.scaled(scales[0], scales[1])
+        return jnp.sum(solve(MODEL, q, MODEL.initial_state(0.01, q), ts, settings=settings).alpha ** 2)
+
+    fixed = dict(stepsize_controller=dfx.ConstantStepSize(), dt0=0.02, max_steps=1_000)
+    x = jnp.array([0.9, 1.2])
+    reverse = np.asarray(jax.jit(jax.grad(lambda s: loss(s, SolverSettings(ExpRK4(), **fixed))))(x))
+    forward = np.asarray(jax.jit(jax.jacfwd(
+        lambda s: loss(s, SolverSettings(ExpRK4(), adjoint=dfx.ForwardMode(), **fixed))))(x))
+    value = jax.jit(lambda s: loss(s, SolverSettings(ExpRK4(), **fixed)))
+    h = 1e-6
+    fd = np.array([(float(value(x + h * e)) - float(value(x - h * e))) / (2 * h) for e in np.eye(2)])
+    np.testing.assert_allclose(forward, reverse, rtol=1e-8)
+    np.testing.assert_allclose(reverse, fd, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_vmap_over_parameters_equals_single_solves(thesis):
+    settings = solver_settings("exprk4", rtol=1e-5, atol=1e-8)
+    ts = sample_times(5.0, 100.0)
+
+    def alpha(scale):
+        q = thesis.scaled(scale, 1.0)
+        return solve(MODEL, q, MODEL.initial_state(0.01, q), ts, settings=settings).alpha
+
+    scales = jnp.array([0.7, 1.3])
+    batch = np.asarray(jax.jit(jax.vmap(alpha))(scales))
+    for i, s in enumerate(scales):
+        np.testing.assert_allclose(batch[i], np.asarray(alpha(s)), rtol=0, atol=1e-12)
