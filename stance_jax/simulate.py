@@ -221,6 +221,18 @@ def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int =
     (:func:`~stance_jax.model.params.validate`), and :class:`SolverError` if the solve fails
     (at the step limit, with the likely cause the linearisation gives: :func:`step_limit_cause`).
     """
+    check_request(params, alpha0, duration, sample_rate, falls)
+    z0 = model.initial_state(alpha0, params)
+    solution = _solve_jit(model, params, z0, sample_times(duration, sample_rate), torque, settings=settings,
+                          falls=falls)
+    return checked(solution, model, params)
+
+
+def check_request(params: Params, alpha0: float | int, duration: float | int, sample_rate: float | int,
+                  falls: AbstractFallCriterion | None) -> None:
+    """Refuse what :func:`simulate` cannot do before anything is compiled: an impossible parameter set
+    (``ParameterError``), sampling :func:`check_sampling` refuses, a non-finite ``alpha0`` or a start
+    that is already a fall (``ValueError``)."""
     if is_concrete(params):
         validate(params, source="simulate")
     check_sampling(duration, sample_rate)
@@ -228,10 +240,11 @@ def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int =
         raise ValueError(f"alpha0 = {alpha0!r} rad; expected a finite number")
     if is_concrete(params):
         check_standing(falls, float(alpha0), params)
-    z0 = model.initial_state(alpha0, params)
-    solution = _solve_jit(model, params, z0, sample_times(duration, sample_rate), torque, settings=settings,
-                          falls=falls)
-    reached_limit = bool(solution.result == dfx.RESULTS.max_steps_reached)
+
+
+def checked(solution: Solution, model: AbstractAnkleModel, params: Params) -> Solution:
+    """``solution.check()``, naming the likely cause (:func:`step_limit_cause`) if the step limit was reached."""
+    reached_limit = bool(jnp.any(solution.result == dfx.RESULTS.max_steps_reached))
     return solution.check(step_limit_cause(model, params) if reached_limit else "")
 
 

@@ -145,11 +145,16 @@ def progress(message: str) -> None:
         print(message, file=sys.stderr, flush=True)
 
 
+def warning(command: str, message) -> None:
+    """One line ``stance <command>: warning: <message>`` on stderr (printed even with ``--quiet``)."""
+    print(f"stance {command}: warning: {message}", file=sys.stderr, flush=True)
+
+
 @contextmanager
 def warnings_as_lines(command: str):
-    """Print Python warnings raised in the block as one line each, ``stance <command>: warning: ...``."""
+    """Print Python warnings raised in the block as one line each (:func:`warning`)."""
     def show(message, category, filename, lineno, file=None, line=None):
-        print(f"stance {command}: warning: {message}", file=sys.stderr, flush=True)
+        warning(command, message)
 
     with warnings.catch_warnings():
         warnings.showwarning = show

@@ -8,7 +8,7 @@ from ..io import FORMATS, TraceError, read_trace
 from ..io.files import json_ready
 from ..progress import Heartbeat, Silent, on_terminal
 from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
-    controller_from_args, emit, model_parameters, output_folder, positive_float, quiet
+    controller_from_args, emit, model_parameters, output_folder, positive_float, quiet, warning
 
 FILES = ("fit.json", "fit.png")
 
@@ -181,8 +181,8 @@ def run(args) -> int:
         raise CommandError(f"{args.trace}: no such file") from None
     except (TraceError, ValueError) as error:
         raise CommandError(str(error)) from None
-    for warning in trace.metadata.get("warnings", []):
-        print(f"stance fit: warning: {warning}", file=sys.stderr)
+    for message in trace.metadata.get("warnings", []):
+        warning("fit", message)
     params = model_parameters(args)
     controller = _controller(args)
     stochastic = {}
@@ -210,6 +210,6 @@ def run(args) -> int:
     out = _public(result, trace) | {"files": [str(args.out / f) for f in FILES] if args.out else []}
     if "warning" in result.options:
         out["warning"] = result.options["warning"]
-        print(f"stance fit: warning: {result.options['warning']}", file=sys.stderr)
+        warning("fit", result.options["warning"])
     emit(out, args, result.summary())
     return 0

@@ -1,6 +1,5 @@
 """``stance linearise``: jacfwd linearisation, modes, stability, reduction and margins (5.6-5.7)."""
 
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +13,8 @@ from ..model.full import N_STATES
 from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
 from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
-                      controller_from_args, emit, finite_float, model_parameters, output_folder, progress)
+                      controller_from_args, emit, finite_float, model_parameters, output_folder, progress,
+                      warning)
 
 FILES = ("bode.png", "nyquist.png", "poles.png")
 OMEGA = np.logspace(-2, 4, 1200)
@@ -212,8 +212,8 @@ def run(args) -> int:
                     f"{float(controller.delay):g} s): {'stable' if c['stable'] else 'UNSTABLE'} (max real part "
                     f"{c['max_real_part']:.4f} 1/s), critical delay {num(c['critical_delay_s'], '.4f')} s, "
                     f"critical K_p {num(c['critical_control_stiffness_mgh'], '.4f')} mgh")
-    for warning in result["warnings"]:
-        print(f"stance linearise: warning: {warning}", file=sys.stderr)
+    for message in result["warnings"]:
+        warning("linearise", message)
     emit(result, args, summary)
     return 0
 

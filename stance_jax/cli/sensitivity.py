@@ -2,7 +2,6 @@
 
 import math
 import pathlib
-import sys
 
 from ..io.files import read_json
 from ..model.names import ParameterError
@@ -10,7 +9,7 @@ from ..model.params import validate
 from ..sensitivity import (METRICS, REPORT_FILES, SensitivityError, make_experiment, save_report,
                            sensitivities)
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, model_parameters,
-                      output_folder, positive_float, progress)
+                      output_folder, positive_float, progress, warning)
 
 
 def add_arguments(parser) -> None:
@@ -100,8 +99,8 @@ def run(args) -> int:
             raise CommandError("; ".join(f"{m}: {r}" for m, r in failed.items()), status=1)
         for m, reason in result.undefined.items():
             progress(f"note: {m} has no elasticities: {reason}")
-        for warning in result.warnings():
-            print(f"stance sensitivity: warning: {warning}", file=sys.stderr)
+        for message in result.warnings():
+            warning("sensitivity", message)
         if staging is not None:
             save_report(result, staging, extra)
     out = {**result.to_json_dict(), **extra,

@@ -16,11 +16,11 @@ import numpy as np
 from ..linear import max_real_part, state_space
 from ..model import FullModel
 from ..model.control import ClosedLoop, Passive
-from ..model.falls import DEFAULT_FALLS, AngleLimit, check_standing
+from ..model.falls import DEFAULT_FALLS, AngleLimit
 from ..model.inputs import ZeroTorque
 from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..model.names import STATE_NAMES, UNITS
-from ..simulate import Solution, SolverError, check_sampling, sample_times, solve, step_limit_cause
+from ..simulate import Solution, SolverError, check_request, checked, sample_times, solve
 from ..solver import DEFAULT, SolverSettings
 from ..solver.rosenbrock import ArrowSolve, LUSolve
 from . import _exported
@@ -128,25 +128,16 @@ def _simulate(params, args, settings: SolverSettings, controller=Passive(), torq
         progress(f"warning: the closed loop is unstable at these gains (largest eigenvalue real part "
                  f"{growth:.4g} 1/s); the sway grows" if math.isfinite(growth) else
                  "warning: the closed loop's stability could not be determined (no upright equilibrium)")
-    solution = Solution(t=ts, result=result, settings=settings, **out)
-    limited = bool(result == dfx.RESULTS.max_steps_reached)
-    return solution.check(step_limit_cause(model, params) if limited else ""), growth
-
-
-def _check_request(args, params, falls) -> None:
-    """Refuse (status 2) sampling :func:`~stance_jax.simulate.check_sampling` refuses, output that
-    would not fit in memory, and a start that is already a fall."""
-    try:
-        check_sampling(args.duration, args.sample_rate)
-        check_standing(falls, args.alpha0, params)
-    except ValueError as error:
-        raise CommandError(str(error)) from None
+    return checked(Solution(t=ts, result=result, settings=settings, **out), model, params), growth
 
 
 def run(args) -> int:
     params = model_parameters(args)
     falls = DEFAULT_FALLS if args.fall_angle is None else AngleLimit(args.fall_angle)
-    _check_request(args, params, falls)
+    try:   # before any work: sampling, memory, the parameter set and the start (status 2)
+        check_request(params, args.alpha0, args.duration, args.sample_rate, falls)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
     settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
     controller, torque = controller_from_args(args), _noise(args)
     with output_folder(args, FILES) as staging:
