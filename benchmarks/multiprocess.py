@@ -77,7 +77,7 @@ def case_multiprocess(quick: bool) -> dict:
     if runs[1][0]["rms_sum"] != runs[2][0]["rms_sum"]:
         raise RuntimeError("two processes returned other numbers than one")
     med = {c: {k: float(np.median([r[k] for r in rs])) for k in ("sweep_s", "wall_s")} for c, rs in runs.items()}
-    return dict(points=n, duration_s=duration, chunk=chunk, model="full (Rodas5, default settings)",
+    return dict(points=n, duration_s=duration, chunk=chunk, model="full (default settings: ExpRK4, rtol 1e-7)",
                 how="jax.distributed on localhost, one CPU device per process, gloo all-gather",
                 sweep_s={str(c): m["sweep_s"] for c, m in med.items()},
                 wall_s={str(c): m["wall_s"] for c, m in med.items()},
@@ -137,7 +137,7 @@ def _full_model_memory(quick: bool) -> dict:
     (c1, c2), (f1, f2) = chunks, factors
     per_chunk_point = (np.mean([by[c2, c2 * f] for f in factors]) - np.mean([by[c1, c1 * f] for f in factors])) / (c2 - c1)
     per_grid_point = np.mean([(by[c, c * f2] - by[c, c * f1]) / (c * (f2 - f1)) for c in chunks])
-    return dict(duration_s=duration, model="full (Rodas5, default settings)", samples_per_point=int(duration * 100) + 1,
+    return dict(duration_s=duration, model="full (default settings: ExpRK4, rtol 1e-7)", samples_per_point=int(duration * 100) + 1,
                 import_peak_rss_mb=base["peak_rss_mb"], rows=rows, mb_per_point_of_chunk=float(per_chunk_point),
                 mb_per_point_of_grid=float(per_grid_point))
 
@@ -151,6 +151,9 @@ def case_bigsweep(quick: bool) -> dict:
         cmd = _stance() + ["sweep", "--stiffness-scale", f"0.5:1.5:{n}", "--model", "quasistatic", "--chunk-size", str(chunk), "--out", str(out)]
         first = _run(cmd, env, stop_when=lambda: len(list(partial.glob("chunk_*.npz"))) >= 2)
         done_first = len(list(partial.glob("chunk_*.npz")))
+        if first["returncode"] == 0 and out.exists():  # finished before the SIGINT arrived: nothing to resume
+            raise RuntimeError(f"the sweep finished before its SIGINT ({first['wall_s']:.0f} s); "
+                               "rerun with more points")
         second = _run(cmd, env)
         if first["returncode"] != 130 or second["returncode"] != 0 or not out.exists():
             raise RuntimeError(f"interrupted/resumed sweep: exit {first['returncode']}, {second['returncode']}: "

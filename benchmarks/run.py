@@ -45,11 +45,13 @@ import stance_jax  # noqa: E402
 from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
 from stance_jax.simulate import sample_times, solve  # noqa: E402
-from stance_jax.solver import ArrowSolve, Rodas5, SolverSettings, solver_settings  # noqa: E402
+from stance_jax.solver import DEFAULT, ArrowSolve, Rodas5, SolverSettings, solver_settings  # noqa: E402
 
 FULL, QUASISTATIC = FullModel(), QuasiStaticModel()
 
 TARGET_ERRORS = (1e-5, 1e-8)
+DEFAULT_KIND = f"jax-{DEFAULT.name}"
+"""The row of the full model's default solver: the headline ratios are its."""
 ALPHA0 = 0.01
 
 
@@ -138,11 +140,11 @@ def make_runner(kind: str, rtol: float, params, ts):
 
 
 SOLVER_LABELS = {
-    "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (the default, SolverSettings())",
+    "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (SolverSettings(); the reverse-mode choice)",
     "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU (solver_settings('rodas5-lu'))",
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
     "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
-    "jax-exprk4": "JAX diffrax + ExpRK4, exponential Runge-Kutta, one linearisation per trajectory",
+    "jax-exprk4": "JAX diffrax + ExpRK4, exponential Runge-Kutta, one linearisation per trajectory (the default)",
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
     "scipy-BDF": "scipy solve_ivp BDF",
     "scipy-LSODA": "scipy solve_ivp LSODA",
@@ -152,12 +154,15 @@ SOLVER_LABELS = {
 
 
 def at_error(points, target):
-    """Time at ``target`` error by log-log interpolation of (error, time) points.
+    """Time at ``target`` error by log-log interpolation of (error, time) points on their Pareto front
+    (a point both slower and less accurate than another is dropped: a tolerance whose rejected steps
+    cost more than a tighter one's is not what a user would choose).
 
     Returns (time, how) where how is "interpolated", "extrapolated" (beyond the tightest point,
     from the last two) or "upper bound" (even the loosest point is more accurate).
     """
     pts = sorted((e, t) for e, t in points if e > 0 and np.isfinite(e))
+    pts = [p for p in pts if not any(q[0] <= p[0] and q[1] < p[1] for q in pts)]
     if not pts:
         return None, "no data"
     errors = np.log([p[0] for p in pts])
@@ -190,14 +195,14 @@ def case_sim(quick: bool) -> dict:
         raise RuntimeError(f"reference and JAX Rodas5 at rtol 1e-8 differ by {ref_vs_jax:.2e} rad")
     if quick:
         lists = {"jax-rodas5": [1e-4, 3e-5, 1e-6], "jax-rodas5-lu": [3e-5], "jax-kvaerno5": [1e-5, 1e-6],
-                 "jax-exprk4": [1e-4, 1e-5, 1e-6], "jax-qs": [1e-6, 1e-9],
+                 "jax-exprk4": [1e-3, 3e-4, 1e-5, 1e-6], "jax-qs": [1e-6, 1e-9],
                  "cvodes": [1e-5, 1e-6, 1e-9, 1e-10], "scipy-BDF": [1e-5, 1e-6, 1e-8, 1e-9]}
         repeats = 3
     else:
         lists = {"jax-rodas5": [1e-3, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7],
                  "jax-rodas5-filtered": [1e-4, 1e-6], "jax-rodas5-lu": [1e-4, 3e-5, 1e-6],
                  "jax-kvaerno5": [1e-4, 1e-5, 1e-6, 1e-7],
-                 "jax-exprk4": [1e-3, 1e-4, 1e-5, 1e-6],
+                 "jax-exprk4": [1e-3, 3e-4, 1e-4, 1e-5, 1e-6, 1e-7],
                  "jax-qs": [1e-4, 1e-6, 1e-8, 1e-9],
                  "cvodes": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10],
                  "scipy-BDF": [1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9],
@@ -240,7 +245,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     n_points = 64 if quick else 256
     scales = np.linspace(0.6, 1.4, n_points)
     ts = np.asarray(sample_times(100.0, 100.0))
-    jax_kinds = ("jax-rodas5", "jax-rodas5-lu", "jax-qs")
+    jax_kinds = ("jax-rodas5", "jax-rodas5-lu", "jax-exprk4", "jax-qs")
     rtol = {k: _choose_rtol(sim, k) for k in jax_kinds + ("cvodes", "scipy-BDF")}
 
     def batch_solver(kind):
@@ -264,6 +269,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     diff_bdf = max(float(np.abs(bdf[i]() - alphas["jax-rodas5"][i]).max()) for i in bdf_idx)
     diff_qs = float(np.abs(alphas["jax-qs"] - alphas["jax-rodas5"]).max())
     diff_lu = float(np.abs(alphas["jax-rodas5-lu"] - alphas["jax-rodas5"]).max())
+    diff_exp = float(np.abs(alphas["jax-exprk4"] - alphas["jax-rodas5"]).max())
     if max(diff_cv, diff_bdf) > 1e-4:
         raise RuntimeError(f"sweep peers disagree with JAX: CVODES {diff_cv:.2e}, BDF {diff_bdf:.2e} rad")
     tasks = dict(jax_runs)
@@ -276,7 +282,8 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     return dict(points=n_points, stiffness_scale=[float(scales[0]), float(scales[-1])], duration_s=100.0,
                 rtol=rtol, points_timed=counts, time_s=times, throughput_points_per_s=throughput,
                 jax_compile_s=compile_s, all_ok=oks, max_diff_vs_jax_rad=dict(cvodes=diff_cv, bdf=diff_bdf,
-                                                                             quasistatic=diff_qs, dense_lu=diff_lu))
+                                                                             quasistatic=diff_qs, dense_lu=diff_lu,
+                                                                             exprk4=diff_exp))
 
 
 def _tissue_vector(p):
@@ -431,21 +438,37 @@ def _stance_command():
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax.cli"]
 
 
+FIT_COMMAND = ["fit", "data/sample_release.csv", "--objective", "trajectory", "--free", "stiffness_scale,damping_scale"]
+"""The README's fit command (a 10-s release recording)."""
+
+
 def case_startup(quick: bool) -> dict:
-    cold, warm = [], []
+    """Wall time of ``stance simulate --json`` and of the README's ``stance fit --json``: per round a
+    fresh ``STANCE_JAX_CACHE``, one cold run then two warm runs of each command; medians."""
+    commands = {"simulate": ["simulate", "--json"], "fit": FIT_COMMAND + ["--json"]}
+    times = {name: {"cold": [], "warm": []} for name in commands}
+    out = {}
     for _ in range(1 if quick else 3):
         with tempfile.TemporaryDirectory() as cache:
             env = dict(os.environ, STANCE_JAX_CACHE=cache)
-            cmd = _stance_command() + ["simulate", "--json"]
-            for bucket in (cold, warm, warm):
-                t, proc = timed(lambda: subprocess.run(cmd, env=env, capture_output=True, text=True))
-                if proc.returncode != 0:
-                    raise RuntimeError(f"stance simulate failed: {proc.stderr[-500:]}")
-                bucket.append(t)
-            out = json.loads(proc.stdout.strip().splitlines()[-1])
+            for name, args in commands.items():
+                for bucket in ("cold", "warm", "warm"):
+                    t, proc = timed(lambda: subprocess.run(_stance_command() + args, env=env, capture_output=True,
+                                                           text=True, cwd=ROOT))
+                    if proc.returncode != 0:
+                        raise RuntimeError(f"stance {name} failed: {proc.stderr[-500:]}")
+                    times[name][bucket].append(t)
+                out[name] = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not (out["fit"].get("converged") and out["fit"]["estimates"]["stiffness_scale"] > 0):
+        raise RuntimeError(f"stance fit did not converge: {out['fit'].get('message')}")
+    median = {name: {k: float(np.median(v)) for k, v in t.items()} for name, t in times.items()}
     return dict(command="stance simulate --json (100 s, thesis parameters, default solver)",
-                cold_s=float(np.median(cold)), warm_s=float(np.median(warm)), cold_all=cold, warm_all=warm,
-                solver=out.get("solver"))
+                cold_s=median["simulate"]["cold"], warm_s=median["simulate"]["warm"],
+                cold_all=times["simulate"]["cold"], warm_all=times["simulate"]["warm"], solver=out["simulate"].get("solver"),
+                fit_command="stance " + " ".join(FIT_COMMAND) + " --json",
+                fit_cold_s=median["fit"]["cold"], fit_warm_s=median["fit"]["warm"],
+                fit_cold_all=times["fit"]["cold"], fit_warm_all=times["fit"]["warm"],
+                fit_estimates=out["fit"]["estimates"], fit_model=out["fit"]["options"]["model"]["used"])
 
 
 PEAK_RSS = r"""
@@ -525,8 +548,11 @@ def headline(results: dict) -> dict:
     sim = results.get("sim")
     if sim:
         at = sim["at_error"]
+        h["sim_solver"] = DEFAULT_KIND
         for e in ("1e-05", "1e-08"):
-            j = at["jax-rodas5"][e]["time_s"]
+            j = at[DEFAULT_KIND][e]["time_s"]
+            if at["jax-rodas5"][e]["time_s"]:
+                h[f"sim_ratio_vs_casadi_rodas5_{e}"] = at["jax-rodas5"][e]["time_s"] / at["cvodes"][e]["time_s"]
             if j:
                 h[f"sim_speedup_vs_scipy_bdf_{e}"] = at["scipy-BDF"][e]["time_s"] / j
                 h[f"sim_ratio_vs_casadi_{e}"] = j / at["cvodes"][e]["time_s"]
@@ -538,7 +564,7 @@ def headline(results: dict) -> dict:
     sw = results.get("sweep")
     if sw:
         tp = sw["throughput_points_per_s"]
-        full = max(("jax-rodas5", "jax-rodas5-lu"), key=tp.get)  # the faster full-model variant
+        full = max(("jax-rodas5", "jax-rodas5-lu", "jax-exprk4"), key=tp.get)  # the fastest full-model solver
         h["sweep_full_model_solver"] = full
         h["sweep_speedup_vs_scipy"] = tp[full] / tp["scipy-BDF"]
         h["sweep_speedup_vs_casadi"] = tp[full] / tp["cvodes"]
@@ -557,6 +583,8 @@ def headline(results: dict) -> dict:
     if s:
         h["cold_cli_s"] = s["cold_s"]
         h["warm_cli_s"] = s["warm_s"]
+        h["cold_fit_cli_s"] = s.get("fit_cold_s")
+        h["warm_fit_cli_s"] = s.get("fit_warm_s")
     b = results.get("batchfit")
     if b:
         h["batch_fit_active_over_passive"] = b["active_over_passive"]
@@ -640,7 +668,12 @@ def markdown(results: dict) -> str:
     if s:
         lines += ["### Start-up", "", f"`{s['command']}`: cold cache {s['cold_s']:.1f} s, warm "
                   f"{s['warm_s']:.1f} s (all: cold {[round(x, 1) for x in s['cold_all']]}, "
-                  f"warm {[round(x, 1) for x in s['warm_all']]}).", ""]
+                  f"warm {[round(x, 1) for x in s['warm_all']]})."]
+        if "fit_warm_s" in s:
+            lines += ["", f"`{s['fit_command']}`: cold cache {s['fit_cold_s']:.1f} s, warm {s['fit_warm_s']:.1f} s "
+                      f"(all: cold {[round(x, 1) for x in s['fit_cold_all']]}, warm "
+                      f"{[round(x, 1) for x in s['fit_warm_all']]}; {s['fit_model']} model)."]
+        lines.append("")
     b = results.get("batchfit")
     if b:
         lines += [f"### Batch fit of spontaneous sway: {b['n_traces']} {b['traces']}, one `fit_batch` call each "

@@ -184,6 +184,9 @@ class ParameterSpace:
     def __hash__(self) -> int:
         return hash(self.groups)
 
+    def __repr__(self) -> str:  # exact and address-free: part of an exported program's key (fit.programs)
+        return f"ParameterSpace({list(self.groups)!r})"
+
     def index(self, name: str) -> int:
         return self.names.index(name)
 

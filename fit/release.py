@@ -13,15 +13,15 @@ import dataclasses
 import math
 import warnings
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from stance_jax.model import Auto, FullModel, QuasiStaticModel
 
+from . import programs
 from .result import FitResult, Outcome, fit_result
-from .solvers import loosened, optimise
+from .solvers import Linearised, loosened, optimise
 from .trajectory import TrajectoryObjective, fit_settings
 from .uncertainty import summarise
 
@@ -117,7 +117,7 @@ def _stages(problem: ReleaseProblem, model, U0, horizons, label="start") -> dict
                 break
         runs.append((u, iterations, status, history))
     objective = problem.objective(model, horizons[-1])
-    evaluated = [objective.linearise(jnp.asarray(u)) for u, *_ in runs]
+    evaluated = [Linearised(*_linearise(objective, jnp.asarray(u))) for u, *_ in runs]
     values = [float(e.value) if bool(e.ok) and s != 3 else math.inf for e, (_, _, s, _) in zip(evaluated, runs)]
     best = int(np.argmin(values))
     u, iterations, status, history = runs[best]
@@ -126,10 +126,10 @@ def _stages(problem: ReleaseProblem, model, U0, horizons, label="start") -> dict
     r, J = np.asarray(lin.residuals), np.asarray(lin.jacobian)
     p = len(problem.space)
     sigma2 = float(np.sum(r**2)) / max(r.shape[0] - len(u), 1)
-    u_j = jnp.asarray(u)
+    prior_grad, prior_hessian = map(np.asarray, _prior_terms(objective, jnp.asarray(u)))
     with np.errstate(invalid="ignore", over="ignore"):  # a failed solve: non-finite r, J, status 3 says so
-        F = J.T @ J / sigma2 + np.asarray(jax.hessian(objective.neg_log_prior)(u_j))
-        grad = J.T @ r / sigma2 + np.asarray(jax.grad(objective.neg_log_prior)(u_j))
+        F = J.T @ J / sigma2 + prior_hessian
+        grad = J.T @ r / sigma2 + prior_grad
     names = list(problem.space.names) + [f"segment{k}_{q}" for k in range(1, problem.segments)
                                          for q in ("alpha", "alpha_dot")]
     t, y = np.asarray(problem.data.t), np.asarray(problem.data.y)
@@ -154,9 +154,20 @@ def _full_model_difference(problem: ReleaseProblem, full, fit) -> float:
     return float(np.max(np.abs(alpha_full - np.asarray(fit["curves"]["model_rad"]))))
 
 
-@eqx.filter_jit
+@programs.compiled
+def _linearise(objective, u):
+    return tuple(getattr(objective.linearise(u), field) for field in Linearised._fields)  # a tuple: exportable
+
+
+@programs.compiled
 def _residuals(objective, u):
     return objective.residuals(u)
+
+
+@programs.compiled
+def _prior_terms(objective, u):
+    """Gradient and Hessian of the negative log prior at ``u``."""
+    return jax.grad(objective.neg_log_prior)(u), jax.hessian(objective.neg_log_prior)(u)
 
 
 def _sample_residuals(r, n, segments):

@@ -28,6 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from . import programs
+
 STATUS = ("converged", "converged (objective stationary)",
           "iteration cap reached", "non-finite objective or gradient")
 REWHITEN_ROUNDS = 3
@@ -129,18 +131,35 @@ def optimise(objective, method, U0, *, maxiter: int, progress=None, label: str =
 def newton_decrement(objective, U) -> np.ndarray:
     """``sqrt(g' F^-1 g)`` at each row of ``U`` (the distance to the optimum in standard errors; inf where
     the objective is not finite)."""
-    lin = _linearise(objective, jnp.asarray(U))
+    lin = linearise(objective, jnp.asarray(U))
     _, g_v = whitened_gradient(np.asarray(lin.information), np.asarray(lin.grad))
     return np.where(np.asarray(lin.ok), np.linalg.norm(g_v, axis=1), np.inf)
 
 
-@eqx.filter_jit
-def _linearise(objective, U):
-    return eqx.filter_vmap(lambda obj, u: obj.linearise(u))(objective, U)
+class Linearised(NamedTuple):
+    """``objective.linearise`` of every problem of a batch (arrays with a leading axis R)."""
+
+    value: jax.Array
+    grad: jax.Array
+    information: jax.Array
+    ok: jax.Array
+    residuals: jax.Array | None
+    jacobian: jax.Array | None
+
+
+def linearise(objective, U) -> Linearised:
+    """The linearisation of each problem of the batch ``objective`` at the rows of ``U`` (one program)."""
+    return Linearised(*_linearised(objective, U))
+
+
+@programs.compiled
+def _linearised(objective, U):
+    lin = eqx.filter_vmap(lambda obj, u: obj.linearise(u))(objective, U)
+    return tuple(getattr(lin, field) for field in Linearised._fields)  # a tuple: exportable
 
 
 def _information(objective, U):
-    return _linearise(objective, U).information
+    return linearise(objective, U).information
 
 
 def _optimistix(objective, solver, U0, maxiter, progress, label, least_squares):
@@ -213,7 +232,7 @@ def _optx_step(solver, fn, V, args, options, state, done):
 
 def _fisher_scoring(objective, method, U0, maxiter, progress, label):
     def evaluate(U):
-        lin = _linearise(objective, jnp.asarray(U))
+        lin = linearise(objective, jnp.asarray(U))
         return tuple(np.asarray(x) for x in (lin.value, lin.grad, lin.information, lin.ok))
 
     u = U0.copy()

@@ -80,13 +80,14 @@ class Solution(eqx.Module):
     def summary(self) -> dict:
         """Extremes and time averages (trapezoidal, uniform in time) of the left-shank torques, up to
         the fall if there was one; ``fell``, ``fall_time_s`` (None without a fall) and ``fall_direction``."""
-        keep = np.asarray(self.standing)
+        # NumPy from here on: every operation on the arrays would be one more program to load.
+        keep = np.asarray(self.t) <= float(self.fall_time)
         t = np.asarray(self.t)[keep]
-        alpha = np.asarray(self.alpha)[keep]
-        units = np.asarray(self.unit_torque[:, 0, :])[keep]
-        internal = np.asarray(self.internal_torque[:, 0])[keep]
+        alpha = np.asarray(self.state)[keep, 0]
+        units = np.asarray(self.unit_torque)[keep, 0, :]
+        internal = np.asarray(self.internal_torque)[keep, 0]
         gravity = np.asarray(self.gravity_torque)[keep]
-        fell = bool(self.fell)
+        fell = bool(np.isfinite(float(self.fall_time)))
 
         def mean(x):
             return float(np.trapezoid(x, t) / (t[-1] - t[0])) if t.size > 1 else float(x[0])
@@ -112,14 +113,23 @@ class Solution(eqx.Module):
     def check(self, cause: str = "") -> Solution:
         """Return ``self``, or raise :class:`SolverError` saying what went wrong (and ``cause``, the
         likely reason for a solver failure).  A fall is a result, not an error."""
-        if not bool(jnp.all((self.result == dfx.RESULTS.successful) | self.fell)):
+        solved, finite, _ = map(bool, _verdict(self))
+        if not solved:
             raise SolverError(
                 f"solver {self.settings.name} failed after {int(jnp.max(self.num_steps))} steps "
                 f"(max_steps={self.settings.max_steps}): {dfx.RESULTS[self.result]}"
                 + (f" Likely cause: {cause}." if cause else ""))
-        if not bool(jnp.all(self.ok)):
+        if not finite:
             raise SolverError(f"solver {self.settings.name} produced non-finite states")
         return self
+
+
+@eqx.filter_jit
+def _verdict(solution: Solution) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Whether every solve of ``solution`` reached its end or a fall, whether all are finite
+    (:attr:`Solution.ok`) and whether any hit the step limit: one program, not a dozen operations."""
+    return (jnp.all((solution.result == dfx.RESULTS.successful) | solution.fell), jnp.all(solution.ok),
+            jnp.any(solution.result == dfx.RESULTS.max_steps_reached))
 
 
 FALL_TIME_TOLERANCE = 1e-9
@@ -244,7 +254,7 @@ def check_request(params: Params, alpha0: float | int, duration: float | int, sa
 
 def checked(solution: Solution, model: AbstractAnkleModel, params: Params) -> Solution:
     """``solution.check()``, naming the likely cause (:func:`step_limit_cause`) if the step limit was reached."""
-    reached_limit = bool(jnp.any(solution.result == dfx.RESULTS.max_steps_reached))
+    reached_limit = bool(_verdict(solution)[2])
     return solution.check(step_limit_cause(model, params) if reached_limit else "")
 
 

@@ -70,7 +70,7 @@ def test_an_unstable_closed_loop_is_reported(capsys):
 def test_passive_run_keeps_its_keys_and_says_so(capsys):
     out, _ = _run(capsys, ["--duration", "1"])
     assert out["controller"] == {"name": "passive"} and out["closed_loop_stable"] is None
-    assert out["solver"]["name"] == "rodas5"
+    assert out["solver"]["name"] == "exprk4"
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -22,7 +22,7 @@ def test_json_contract(capsys):
                 "gravity_torque_max_Nm", "gravity_torque_min_Nm", "unit_torque_max_Nm", "solver"):
         assert key in out
     assert set(out["unit_torque_max_Nm"]) == {"AB", "CD", "EF", "GH"}
-    assert out["solver"]["steps"] > 0 and out["solver"]["name"] == "rodas5"
+    assert out["solver"]["steps"] > 0 and out["solver"]["name"] == "exprk4"
     assert out["internal_torque_min_Nm"] == pytest.approx(-15.57, abs=5e-3)  # Table 5.1
     assert out["gravity_torque_max_Nm"] == pytest.approx(320.04 * np.sin(0.01), rel=1e-4)
 

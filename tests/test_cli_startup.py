@@ -1,19 +1,27 @@
-"""Start-up of the ``stance`` console script (issue 7): its programs are exported and compiled once,
-then reused from the persistent cache by later runs."""
+"""Start-up of the ``stance`` console script (issues 7 and 14): its programs, the simulation's and the
+fit's, are exported and compiled once, then reused from the persistent cache by later runs."""
 
 import json
 import os
 import subprocess
 import sys
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from fit import fit_trace, programs
 from stance_jax.cli import _exported
-from stance_jax.model.params import thesis_parameters
+from stance_jax.io import read_trace
+from stance_jax.model.params import data_file, thesis_parameters
 from stance_jax.simulate import simulate
+
+SAMPLE = data_file("sample_release.csv")
+FIT_PROGRAMS = {"fit.solvers._linearised", "fit.release._linearise", "fit.release._residuals",
+                "fit.release._prior_terms"}
+"""The programs of a release fit with the default Auto() model (quasi-static fit, full-model check)."""
 
 
 def _stance(args, cache):
@@ -62,5 +70,75 @@ def test_programs_with_host_callbacks_run_without_being_saved(tmp_path, monkeypa
         out = _exported.call(tmp_path, "plain", plain, (x,), scale=scale)
         np.testing.assert_array_equal(np.asarray(out["y"]), 1.0 + scale * np.arange(3.0))
     assert len(_cache_files(tmp_path)) == 2
+    monkeypatch.setattr(_exported, "_LOADED", {})  # as in a new process
     again = _exported.call(tmp_path, "plain", plain, (x,), scale=3.0)  # read back from the file
     np.testing.assert_array_equal(np.asarray(again["y"]), [1.0, 4.0, 7.0])
+
+
+def _mtimes(cache):
+    return {str(p.relative_to(cache)): p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow  # ~35 s on two shared cores: a cold fit, a warm one and the library's own
+def test_second_fit_run_loads_its_exported_programs(tmp_path):
+    """The README's fit twice in one cache: the second run exports and compiles nothing (no file is added
+    or rewritten) and prints the same JSON, with the numbers of the library's own jitted path."""
+    args = ["fit", str(SAMPLE), "--objective", "trajectory", "--free", "stiffness_scale,damping_scale", "--json"]
+    first = _stance(args, tmp_path)
+    assert first["converged"]
+    files = _mtimes(tmp_path)
+    assert {f.split("/")[1].rsplit("-", 1)[0] for f in files if f.startswith("exported/fit.")} == FIT_PROGRAMS
+    second = _stance(args, tmp_path)
+    assert second == first
+    assert _mtimes(tmp_path) == files
+    reference = fit_trace(read_trace(SAMPLE), ["stiffness_scale", "damping_scale"])  # eqx.filter_jit, no store
+    for name, value in reference.estimates.items():
+        assert first["estimates"][name] == pytest.approx(value, rel=1e-12, abs=1e-15)
+        assert first["std_errors"][name] == pytest.approx(reference.std_errors[name], rel=1e-12)
+    # and the scales data/make_sample_release.py made the recording with
+    assert first["estimates"]["stiffness_scale"] == pytest.approx(0.8, rel=1e-3)
+    assert first["estimates"]["damping_scale"] == pytest.approx(3.0, rel=1e-2)
+
+
+def test_filter_call_keeps_non_array_leaves_static_and_refuses_addresses(tmp_path, monkeypatch):
+    monkeypatch.setenv("EQX_ON_ERROR", "nan")
+    monkeypatch.setattr(_exported, "_LOADED", {})
+
+    def affine(x, scale):  # scale, a Python float, is static (as under eqx.filter_jit): part of the key
+        return {"y": x * scale + 1.0}
+
+    x = jnp.arange(3.0)
+    for scale in (2.0, 3.0):
+        out = _exported.filter_call(tmp_path, "affine", affine, (x, scale))
+        np.testing.assert_array_equal(np.asarray(out["y"]), np.asarray(eqx.filter_jit(affine)(x, scale)["y"]))
+    assert len(_cache_files(tmp_path)) == 2
+    monkeypatch.setattr(_exported, "_LOADED", {})
+    exports = []
+    monkeypatch.setattr(jax.export, "export", lambda *a, **k: exports.append(a) or pytest.fail("exported again"))
+    again = _exported.filter_call(tmp_path, "affine", affine, (x, 3.0))  # from the file, not traced
+    np.testing.assert_array_equal(np.asarray(again["y"]), [1.0, 4.0, 7.0])
+
+    class Opaque:  # its repr names an address: no key another process could find
+        pass
+
+    out = _exported.filter_call(tmp_path, "opaque", lambda x, thing: {"y": x + 1.0}, (x, Opaque()))
+    np.testing.assert_array_equal(np.asarray(out["y"]), [1.0, 2.0, 3.0])
+    assert len(_cache_files(tmp_path)) == 2 and not exports
+
+
+def test_compiled_functions_go_through_the_store_in_use():
+    @programs.compiled
+    def double(x):
+        return 2 * x
+
+    seen = []
+
+    def store(name, fn, args):
+        seen.append(name)
+        return fn(*args)
+
+    assert float(double(jnp.asarray(1.5))) == 3.0  # eqx.filter_jit
+    with programs.stored_by(store):
+        assert float(double(jnp.asarray(2.0))) == 4.0
+    assert float(double(jnp.asarray(2.5))) == 5.0
+    assert seen == [f"{__name__}.test_compiled_functions_go_through_the_store_in_use.<locals>.double"]

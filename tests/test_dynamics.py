@@ -114,8 +114,10 @@ def eqx_replace_friction(params, k_f):
 def test_legs_stay_identical_from_symmetric_start(thesis):
     solution = simulate(thesis, 0.01, 3.0)
     x = solution.state[:, 1:9].reshape(-1, 2, 4)
-    assert float(jnp.max(jnp.abs(x[:, 0] - x[:, 1]))) <= 1e-14 * float(jnp.max(jnp.abs(x)))
-    np.testing.assert_allclose(solution.unit_torque[:, 0], solution.unit_torque[:, 1], rtol=1e-13)
+    # The default solver (ExpRK4) propagates the state through the eigenbasis of the Jacobian, which mixes
+    # the legs at round-off: measured 1.2e-13 of the amplitude over 3 s (Rodas5: 0).
+    assert float(jnp.max(jnp.abs(x[:, 0] - x[:, 1]))) <= 1e-12 * float(jnp.max(jnp.abs(x)))
+    np.testing.assert_allclose(solution.unit_torque[:, 0], solution.unit_torque[:, 1], rtol=1e-11)
 
 
 def test_thesis_equilibrium_is_upright(thesis):

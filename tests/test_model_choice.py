@@ -171,7 +171,7 @@ def test_quasistatic_sweep_metrics_match_the_full_sweep(sweeps):
     for name in ("sway_frequency_hz", "max_real_eigenvalue_per_s", "static_stiffness_Nm_per_rad"):
         np.testing.assert_array_equal(q[name], f[name])                 # the linearisation stays full
     assert bool(q.ok.all()) and sw.metadata(q)["solver"]["name"] == "tsit5"
-    assert sw.metadata(f)["solver"]["name"] == "rodas5" and "model_check_max_abs_diff_rad" not in f.attrs
+    assert sw.metadata(f)["solver"]["name"] == "exprk4" and "model_check_max_abs_diff_rad" not in f.attrs
 
 
 def test_quasistatic_sweep_records_an_independent_check(sweeps, thesis):

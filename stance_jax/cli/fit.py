@@ -1,14 +1,16 @@
 """``stance fit``: identify stiffness and damping groups from a recorded sway trace (issue 5)."""
 
 import argparse
+import functools
 import sys
 import warnings
 
 from ..io import FORMATS, TraceError, read_trace
 from ..io.files import json_ready
 from ..progress import Heartbeat, Silent, on_terminal
+from . import _exported
 from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
-    controller_from_args, emit, model_parameters, output_folder, positive_float, quiet, warning
+    cache_directory, controller_from_args, emit, model_parameters, output_folder, positive_float, quiet, warning
 
 FILES = ("fit.json", "fit.png")
 
@@ -167,7 +169,7 @@ def _check_sample_rate(rate) -> None:
 
 def run(args) -> int:
     from fit import FitError, fit_trace  # keeps `stance --help` light
-    from fit.plots import fit_figure
+    from fit.programs import stored_by
 
     if args.restarts < 1:
         raise CommandError(f"--restarts {args.restarts}: must be at least 1")
@@ -193,10 +195,12 @@ def run(args) -> int:
         raise CommandError("--controller pd, --compare and --likelihood-rate apply to --objective stochastic")
     with output_folder(args, FILES) as staging:
         bar, update = _progress()
-        try:
-            result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
-                               restarts=args.restarts, bounds=dict(args.bounds), priors=dict(args.prior), model=MODELS[args.model], progress=update,
-                               **({"initial": args.initial} if args.objective == "trajectory" else stochastic))
+        try:   # the fit's programs through exported copies in the cache: a warm run skips tracing
+            with stored_by(functools.partial(_exported.filter_call, cache_directory())):
+                result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
+                                   restarts=args.restarts, bounds=dict(args.bounds), priors=dict(args.prior),
+                                   model=MODELS[args.model], progress=update,
+                                   **({"initial": args.initial} if args.objective == "trajectory" else stochastic))
         except FitError as error:
             raise CommandError(str(error)) from None
         finally:
@@ -205,6 +209,8 @@ def run(args) -> int:
             emit(_public(result, trace) | {"files": []}, args, result.summary())
             raise CommandError(f"fit did not converge: {result.message}; no files written", status=1)
         if staging is not None:
+            from fit.plots import fit_figure  # matplotlib only when a figure is asked for
+
             result.save(staging / FILES[0])
             fit_figure(result, staging / FILES[1])
     out = _public(result, trace) | {"files": [str(args.out / f) for f in FILES] if args.out else []}

@@ -15,14 +15,13 @@ import numpy as np
 
 from ..linear import max_real_part, state_space
 from ..model import FullModel
-from ..model.control import ClosedLoop, Passive
+from ..model.control import ClosedLoop, Passive, closed_loop_solver
 from ..model.falls import DEFAULT_FALLS, AngleLimit
 from ..model.inputs import ZeroTorque
 from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..model.names import STATE_NAMES, UNITS
 from ..simulate import Solution, SolverError, check_request, checked, sample_times, solve
-from ..solver import DEFAULT, SolverSettings
-from ..solver.rosenbrock import ArrowSolve, LUSolve
+from ..solver import DEFAULT, SolverSettings, solver_settings
 from . import _exported
 from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
                       cache_directory, controller_from_args, emit, finite_float, model_parameters,
@@ -73,15 +72,17 @@ def _write_trajectory(solution, path) -> None:
 ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "fall_time", "num_steps")
 
 
-def _solve_arrays(params, z0, ts, controller=None, torque=ZeroTorque(), *, model: FullModel,
+def _solve_arrays(params, alpha0, ts, controller=None, torque=ZeroTorque(), *, model: FullModel,
                   settings: SolverSettings, falls) -> dict:
-    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict).
+    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict), from
+    the thesis initial state at ``alpha0`` (computed in the program: op by op it costs ~0.15 s).
 
     ``model`` is the plant (a static option); a ``controller`` (an argument, so one program serves
     every gain) closes the loop, and then the closed loop's largest eigenvalue real part is added.
     """
     if controller is not None:
         model = ClosedLoop(model, controller)
+    z0 = model.initial_state(alpha0, params)
     solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
         "result": jax.tree_util.tree_leaves(solution.result)[0]}
@@ -103,11 +104,8 @@ def _noise(args):
 
 
 def _closed_loop_settings(settings: SolverSettings) -> SolverSettings:
-    """``settings`` with dense LU for the arrow solve (as ``ClosedLoop.default_settings`` does)."""
-    solver = settings.solver
-    if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
-        return dataclasses.replace(settings, solver=dataclasses.replace(solver, linear_solve=LUSolve()))
-    return settings
+    """``settings`` with the closed loop's solver (as ``ClosedLoop.default_settings`` has it)."""
+    return dataclasses.replace(settings, solver=closed_loop_solver(settings.solver))
 
 
 def _simulate(params, args, settings: SolverSettings, controller=Passive(), torque=ZeroTorque(), falls=DEFAULT_FALLS):
@@ -118,7 +116,7 @@ def _simulate(params, args, settings: SolverSettings, controller=Passive(), torq
     plant = FullModel(friction=args.friction)
     passive = isinstance(controller, Passive)
     model, settings = (plant, settings) if passive else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
-    arguments = (params, model.initial_state(args.alpha0, params), ts) + ((None,) if passive else (controller,))
+    arguments = (params, np.asarray(args.alpha0, dtype=np.float64), ts) + ((None,) if passive else (controller,))
     out = _exported.call(cache_directory(), "simulate", _solve_arrays, arguments + (torque,),
                          model=plant, settings=settings, falls=falls)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
@@ -138,7 +136,7 @@ def run(args) -> int:
         check_request(params, args.alpha0, args.duration, args.sample_rate, falls)
     except ValueError as error:
         raise CommandError(str(error)) from None
-    settings = SolverSettings(rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
+    settings = solver_settings(DEFAULT.name, rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
     controller, torque = controller_from_args(args), _noise(args)
     with output_folder(args, FILES) as staging:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "

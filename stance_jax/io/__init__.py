@@ -2,17 +2,46 @@
 
 Every reader returns a :class:`Trace` (uniformly sampled sagittal angle in radians) or raises
 :class:`TraceError` (a ``ValueError``) naming the file, column and line. See ``docs/io.md``.
+
+Its names are imported on first use (as in ``stance_jax``): a command that reads no trace does not
+pay for the readers' imports (``scipy.signal`` alone is ~0.6 s of a warm ``stance simulate``).
 """
 
-from .c3d import read_c3d
-from .csv_trace import read_csv_trace, write_csv_trace
-from .forceplate import read_forceplate, zero_point_com
-from .mocap import read_mocap, sagittal_angle
-from .preprocess import MAX_ABS_ANGLE_RAD, MIN_SAMPLES
-from .read import FORMATS, infer_format, read_trace
-from .table import TraceError
-from .trace import Trace
+import importlib
+from typing import TYPE_CHECKING
 
-__all__ = ["FORMATS", "MAX_ABS_ANGLE_RAD", "MIN_SAMPLES", "Trace", "TraceError", "infer_format",
-           "read_c3d", "read_csv_trace", "read_forceplate", "read_mocap", "read_trace",
-           "sagittal_angle", "write_csv_trace", "zero_point_com"]
+_PUBLIC = {
+    "read_c3d": "c3d", "read_csv_trace": "csv_trace", "write_csv_trace": "csv_trace",
+    "read_forceplate": "forceplate", "zero_point_com": "forceplate", "read_mocap": "mocap",
+    "sagittal_angle": "mocap", "MAX_ABS_ANGLE_RAD": "preprocess", "MIN_SAMPLES": "preprocess",
+    "FORMATS": "read", "infer_format": "read", "read_trace": "read", "TraceError": "table", "Trace": "trace",
+}
+__all__ = sorted(_PUBLIC)
+
+if TYPE_CHECKING:
+    from .c3d import read_c3d as read_c3d
+    from .csv_trace import read_csv_trace as read_csv_trace
+    from .csv_trace import write_csv_trace as write_csv_trace
+    from .forceplate import read_forceplate as read_forceplate
+    from .forceplate import zero_point_com as zero_point_com
+    from .mocap import read_mocap as read_mocap
+    from .mocap import sagittal_angle as sagittal_angle
+    from .preprocess import MAX_ABS_ANGLE_RAD as MAX_ABS_ANGLE_RAD
+    from .preprocess import MIN_SAMPLES as MIN_SAMPLES
+    from .read import FORMATS as FORMATS
+    from .read import infer_format as infer_format
+    from .read import read_trace as read_trace
+    from .table import TraceError as TraceError
+    from .trace import Trace as Trace
+
+
+def __getattr__(name: str):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

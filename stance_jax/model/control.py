@@ -37,7 +37,8 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import geometry as geo
-from ..solver.rosenbrock import ArrowSolve, LUSolve
+from ..solver.exponential import ExpRK4
+from ..solver.rosenbrock import ArrowSolve, LUSolve, Rodas5
 from .base import AbstractAnkleModel
 from .inputs import ZeroTorque
 from .params import Params
@@ -179,6 +180,18 @@ class _WithControl(eqx.Module):
         return self.torque(t) + self.control
 
 
+def closed_loop_solver(solver):
+    """The solver a closed loop uses for a plant integrated by ``solver``: Rodas5 with dense LU where the
+    plant uses the arrow solve (the controller's states couple to alpha and its rate, which breaks the
+    arrow structure) or ExpRK4 (measured, 60 s of noise-driven sway under ``DelayedPD``: ExpRK4 took 3x
+    Rodas5's steps for the same error, 60,033 against 19,882 at rtol 1e-4; ``docs/model.md``)."""
+    if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
+        return dataclasses.replace(solver, linear_solve=LUSolve())
+    if isinstance(solver, ExpRK4):
+        return Rodas5(linear_solve=LUSolve())
+    return solver
+
+
 class ClosedLoop(AbstractAnkleModel):
     """An ankle model under feedback: state ``[plant state, controller state]``."""
 
@@ -203,13 +216,9 @@ class ClosedLoop(AbstractAnkleModel):
 
     @property
     def default_settings(self):
-        """The plant's settings, with dense LU where the plant uses the arrow solve: the controller's
-        states couple to alpha and its rate, which breaks the arrow structure."""
+        """The plant's settings with the solver :func:`closed_loop_solver` of the plant's."""
         settings = self.plant.default_settings
-        solver = settings.solver
-        if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
-            settings = dataclasses.replace(settings, solver=dataclasses.replace(solver, linear_solve=LUSolve()))
-        return settings
+        return dataclasses.replace(settings, solver=closed_loop_solver(settings.solver))
 
     def _split(self, z):
         return z[: self.plant.n_states], z[self.plant.n_states:]

@@ -68,7 +68,7 @@ class BaseOfSupport(AbstractFallCriterion):
         return jnp.minimum(toe - x, heel + x)
 
     def describe(self, params: Params) -> dict:
-        toe, heel = (float(e) for e in self.edges(params))
+        toe, heel = (float(e) for e in eqx.filter_jit(self.edges)(params))  # one program, not ten operations
         h = float(params.body.h)
         return {"kind": "base_of_support", "toe_m": toe, "heel_m": heel,
                 "forward_limit_rad": _lean_angle(toe, h), "backward_limit_rad": _lean_angle(heel, h)}
@@ -95,7 +95,7 @@ class AngleLimit(AbstractFallCriterion):
 
 def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: Params) -> None:
     """``ValueError`` if a simulation would start at ``alpha0`` already fallen by ``falls``."""
-    if falls is not None and not float(falls.margin(alpha0, params)) > 0:
+    if falls is not None and not float(eqx.filter_jit(falls.margin)(alpha0, params)) > 0:
         limits = falls.describe(params)
         raise ValueError(f"alpha0 = {alpha0!r} rad starts the body fallen; expected a lean between "
                          f"-{limits['backward_limit_rad']:.4g} and {limits['forward_limit_rad']:.4g} rad "
@@ -109,7 +109,7 @@ def _check_positive(name: str, value, unit: str) -> None:
 
 def _lean_angle(distance: float, h: float) -> float:
     """The lean at which the centre of mass is ``distance`` from the ankle (pi/2 if it never is)."""
-    return float(jnp.arcsin(min(distance / h, 1.0)))
+    return math.asin(min(distance / h, 1.0))
 
 
 DEFAULT_FALLS = BaseOfSupport()

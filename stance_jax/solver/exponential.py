@@ -16,10 +16,13 @@ linear through ``N_1, N_4``, ``h (4 phi3 - 2 phi2)(N_1 - 2 N_5 + N_4)`` (local o
 
 The phi-functions act through the eigendecomposition ``L = V diag(lam) V^-1`` (once per
 trajectory, ``jax.lax.linalg.eig`` with eigenvector derivatives, so gradients are those of the
-discrete solution), elementwise in the eigenbasis: per step five right-hand sides and a dozen
-18 x 18 complex matrix-vector products, no Jacobian and no factorisation.  Dense output: the
-degree-6 polynomial through ``y0``, ``y1``, ``h f(y0)``, ``h f(y1)`` and the method's own continuous
-extension at ``theta = 1/4, 1/2, 3/4`` (exact for the linear part).
+discrete solution), elementwise in the eigenbasis: per step five right-hand sides, a dozen
+18 x 36 real matrix-vector products and one evaluation of ``phi_0..phi_3`` at the four step fractions
+``1, 1/2, 1/4, 3/4`` at once, no Jacobian and no factorisation.  Complex numbers are carried as
+``(2, n)`` real arrays (real and imaginary rows): XLA's CPU backend runs the same step ~2x slower
+in complex arithmetic and ~15x slower on complex matrix-vector products (``docs/benchmarks.md``).
+Dense output: the degree-6 polynomial through ``y0``, ``y1``, ``h f(y0)``, ``h f(y1)`` and the
+method's own continuous extension at ``theta = 1/4, 1/2, 3/4`` (exact for the linear part).
 """
 
 from __future__ import annotations
@@ -36,31 +39,49 @@ import numpy as np
 from diffrax._misc import linear_rescale
 from jaxtyping import Array, ArrayLike, Complex, Float
 
-_TAYLOR_TERMS = 18
-"""Terms of the Taylor series of ``phi_k`` used for ``|z| < 1`` (truncation < 1e-16)."""
+_TAYLOR_TERMS = 16
+"""Terms of the Taylor series of ``phi_3`` used for ``|z| < 1`` (truncation < 1e-16)."""
 _NODES = (0.25, 0.5, 0.75)
+"""Interior points of the dense output, as fractions of the step."""
+_FRACTIONS = (1.0, 0.5, 0.25, 0.75)
+"""Step fractions whose phi-functions a step uses: the stages (1, 1/2) and the dense output."""
 MAX_SLOW_PHASE = 1.5
 """Largest ``h |lam|`` of the slowest mode a step may take (measured: fixed steps of ``h |lam| = 1.3``
 follow the thesis sway to 1.5e-6 rad over 100 s)."""
-"""Interior points of the dense output, as fractions of the step."""
 
 
-def phi_functions(z: Complex[Array, "..."], kmax: int = 3) -> list[Complex[Array, "..."]]:
-    """``[phi_0(z), ..., phi_kmax(z)]`` elementwise: the recurrence ``phi_k = (phi_(k-1) - 1/(k-1)!) / z``
-    for ``|z| >= 1`` and the Taylor series for ``|z| < 1``, where the recurrence cancels."""
-    small = jnp.abs(z) < 1.0
-    z_big = jnp.where(small, jnp.ones_like(z), z)
-    direct = [jnp.exp(z_big)]
+def cmul(a: Float[Array, "2 ..."], b: Float[Array, "2 ..."]) -> Float[Array, "2 ..."]:
+    """Product of complex arrays held as ``(real, imaginary)`` rows."""
+    return jnp.stack([a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]])
+
+
+def split_phi_functions(z: Float[Array, "2 n"], kmax: int = 3) -> list[Float[Array, "2 n"]]:
+    """``[phi_0(z), ..., phi_kmax(z)]`` elementwise for complex ``z`` as ``(real, imaginary)`` rows.
+
+    ``|z| >= 1``: the recurrence ``phi_k = (phi_(k-1) - 1/(k-1)!) / z`` from ``exp(z)``; ``|z| < 1``, where
+    it cancels: the Taylor series of ``phi_kmax`` and the stable downward recurrence
+    ``phi_(k-1) = z phi_k + 1/(k-1)!``."""
+    small = z[0] ** 2 + z[1] ** 2 < 1.0
+    big = jnp.stack([jnp.where(small, 1.0, z[0]), jnp.where(small, 0.0, z[1])])
+    inverse = jnp.stack([big[0], -big[1]]) / (big[0] ** 2 + big[1] ** 2)
+    modulus = jnp.exp(big[0])
+    one = jnp.zeros_like(z).at[0].set(1.0)
+    direct = [jnp.stack([modulus * jnp.cos(big[1]), modulus * jnp.sin(big[1])])]
     for k in range(1, kmax + 1):
-        direct.append((direct[-1] - 1.0 / math.factorial(k - 1)) / z_big)
-    z_small = jnp.where(small, z, jnp.zeros_like(z))
-    out = []
-    for k in range(kmax + 1):
-        series = jnp.ones_like(z)
-        for j in range(_TAYLOR_TERMS, 0, -1):
-            series = 1.0 + series * z_small / (j + k)
-        out.append(jnp.where(small, series / math.factorial(k), direct[k]))
-    return out
+        direct.append(cmul(direct[-1] - one / math.factorial(k - 1), inverse))
+    z_small = jnp.where(small, z, 0.0)
+    series = one / math.factorial(_TAYLOR_TERMS + kmax)
+    for j in range(_TAYLOR_TERMS - 1, -1, -1):
+        series = one / math.factorial(j + kmax) + cmul(z_small, series)
+    serieses = [series]
+    for k in range(kmax, 0, -1):
+        serieses.insert(0, cmul(z_small, serieses[0]) + one / math.factorial(k - 1))
+    return [jnp.where(small, s, d) for s, d in zip(serieses, direct)]
+
+
+def phi_functions(z: Complex[Array, " n"], kmax: int = 3) -> list[Complex[Array, " n"]]:
+    """:func:`split_phi_functions` for a complex array."""
+    return [jax.lax.complex(p[0], p[1]) for p in split_phi_functions(jnp.stack([z.real, z.imag]), kmax)]
 
 
 def _hermite_birkhoff() -> np.ndarray:
@@ -93,31 +114,36 @@ class PolynomialInterpolation(dfx.AbstractLocalInterpolation):
 
 
 class Linearisation(eqx.Module):
-    """``L = V diag(lam) V^-1``, the Jacobian the method propagates exactly.
+    """``L = V diag(lam) V^-1``, the Jacobian the method propagates exactly, with complex values as
+    ``(real, imaginary)`` rows: ``to_real = [Re V, -Im V]`` and ``to_eigen = [Re V^-1; Im V^-1]``.
 
-    ``V`` and ``V^-1`` are kept as real matrices, ``[Re V, -Im V]`` and ``[Re V^-1; Im V^-1]``: XLA's CPU
-    backend multiplies an 18 x 18 complex matrix by a vector ~15 times slower than a real one.
+    ``error_filter`` is ``phi_1(lam / min |lam|)``, the mean of each mode's propagation over the
+    slowest time scale, which weights the error estimate (see :meth:`ExpRK4.step`).
     """
 
-    lam: Complex[Array, " n"]
+    lam: Float[Array, "2 n"]
     to_real: Float[Array, "n m"]
     to_eigen: Float[Array, "m n"]
+    error_filter: Float[Array, "2 n"]
+    slowest: Float[Array, ""]
 
     @classmethod
     def of(cls, jac: Float[Array, "n n"]) -> Linearisation:
         lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         inverse = jnp.linalg.inv(vectors)
+        lam = jnp.stack([lam.real, lam.imag])
+        slowest = jnp.min(jnp.hypot(lam[0], lam[1]))
         return cls(lam, jnp.concatenate([vectors.real, -vectors.imag], axis=1),
-                   jnp.concatenate([inverse.real, inverse.imag], axis=0))
+                   jnp.concatenate([inverse.real, inverse.imag], axis=0),
+                   split_phi_functions(lam / slowest, 1)[1], slowest)
 
-    def eigen(self, y: Float[Array, " n"]) -> Complex[Array, " n"]:
+    def eigen(self, y: Float[Array, " n"]) -> Float[Array, "2 n"]:
         """``V^-1 y``."""
-        u = self.to_eigen @ y
-        return jax.lax.complex(u[: y.size], u[y.size:])
+        return (self.to_eigen @ y).reshape(2, y.size)
 
-    def real(self, w: Complex[Array, " n"]) -> Float[Array, " n"]:
+    def real(self, w: Float[Array, "2 n"]) -> Float[Array, " n"]:
         """``Re(V w)``."""
-        return self.to_real @ jnp.concatenate([w.real, w.imag])
+        return self.to_real @ w.reshape(-1)
 
 
 def equilibrium_jacobian(f, y0: Float[Array, " n"], newton_steps: int) -> Float[Array, "n n"]:
@@ -160,46 +186,46 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
         del made_jump
         lin = solver_state
         flat0, unravel = fu.ravel_pytree(y0)
+        n = flat0.size
         h = t1 - t0
-        z = h * lin.lam
 
         def rhs(t, y):
             return fu.ravel_pytree(terms.vf(t, unravel(y), args))[0]
 
         def remainder(c, w):
             """N at ``t0 + c h`` and the state of eigen-coordinates ``w``, in eigen-coordinates."""
-            return lin.eigen(rhs(t0 + c * h, lin.real(w))) - lin.lam * w
+            return lin.eigen(rhs(t0 + c * h, lin.real(w))) - cmul(lin.lam, w)
 
-        p0, p1, p2, p3 = phi_functions(z)
-        q0, q1, q2, q3 = phi_functions(z / 2)
+        phis = split_phi_functions(jnp.concatenate([c * h * lin.lam for c in _FRACTIONS], axis=1))
+        at = {c: [p[:, i * n:(i + 1) * n] for p in phis] for i, c in enumerate(_FRACTIONS)}
+        (p0, p1, p2, p3), (q0, q1, q2, q3) = at[1.0], at[0.5]
         w0 = lin.eigen(flat0)
         f0 = rhs(t0, flat0)
-        n1 = lin.eigen(f0) - lin.lam * w0
-        n2 = remainder(0.5, q0 * w0 + h * (0.5 * q1) * n1)
-        n3 = remainder(0.5, q0 * w0 + h * ((0.5 * q1 - q2) * n1 + q2 * n2))
-        n4 = remainder(1.0, p0 * w0 + h * ((p1 - 2 * p2) * n1 + p2 * (n2 + n3)))
+        n1 = lin.eigen(f0) - cmul(lin.lam, w0)
+        half = cmul(q0, w0)
+        n2 = remainder(0.5, half + h * cmul(0.5 * q1, n1))
+        n3 = remainder(0.5, half + h * (cmul(0.5 * q1 - q2, n1) + cmul(q2, n2)))
+        n4 = remainder(1.0, cmul(p0, w0) + h * (cmul(p1 - 2 * p2, n1) + cmul(p2, n2 + n3)))
         a52 = 0.5 * q2 - p3 + 0.25 * p2 - 0.5 * q3
         a54 = 0.25 * q2 - a52
         a51 = 0.5 * q1 - 2 * a52 - a54
-        n5 = remainder(0.5, q0 * w0 + h * (a51 * n1 + a52 * (n2 + n3) + a54 * n4))
+        n5 = remainder(0.5, half + h * (cmul(a51, n1) + cmul(a52, n2 + n3) + cmul(a54, n4)))
         # N on [t0, t1] ~ n1 + s d1 + s^2 d2 (quadratic through n1, n5, n4 at s = 0, 1/2, 1).
         d1, d2 = -3 * n1 + 4 * n5 - n4, 2 * n1 - 4 * n5 + 2 * n4
 
-        def extension(theta, phis):
-            e0, e1, e2, e3 = phis
-            return lin.real(e0 * w0 + (h * theta) * (e1 * n1 + theta * e2 * d1 + 2 * theta**2 * e3 * d2))
+        def extension(theta):
+            e0, e1, e2, e3 = at[theta]
+            return lin.real(cmul(e0, w0) + (h * theta) * (cmul(e1, n1) + theta * cmul(e2, d1)
+                                                          + 2 * theta**2 * cmul(e3, d2)))
 
-        y1 = extension(1.0, (p0, p1, p2, p3))
+        y1 = extension(1.0)
         # The error estimate, filtered by phi1(T L) with T = 1 / min |lam|, the slowest time scale: the mean of
         # each mode's propagated error over that time; slow modes' errors stay, stiff ones' shrink ~1/(T |lam|).
         # Beyond |h lam| = MAX_SLOW_PHASE for the slowest mode the three samples of N alias (a step of a
         # period sees N1 = N5 = N4); the estimate is inflated there so that the controller refuses such steps.
-        slowest = jnp.min(jnp.abs(lin.lam))
-        alias = jnp.maximum(1.0, h * slowest / MAX_SLOW_PHASE) ** 6
-        error = jax.lax.stop_gradient(alias * lin.real(phi_functions(lin.lam / slowest, 1)[1] * h
-                                                       * (4 * p3 - 2 * p2) * (n1 - 2 * n5 + n4)))
-        inner = [extension(0.5, (q0, q1, q2, q3)) if theta == 0.5 else extension(theta, phi_functions(theta * z))
-                 for theta in _NODES]
-        values = jnp.stack([flat0, *inner, y1, h * f0, h * rhs(t1, y1)])
+        alias = jnp.maximum(1.0, h * lin.slowest / MAX_SLOW_PHASE) ** 6
+        error = jax.lax.stop_gradient(alias * h * lin.real(cmul(lin.error_filter,
+                                                                cmul(4 * p3 - 2 * p2, n1 - 2 * n5 + n4))))
+        values = jnp.stack([flat0, *[extension(theta) for theta in _NODES], y1, h * f0, h * rhs(t1, y1)])
         coeffs = jnp.asarray(_DENSE, dtype=values.dtype) @ values
         return unravel(y1), unravel(error), dict(coeffs=coeffs), lin, dfx.RESULTS.successful

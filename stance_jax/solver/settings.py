@@ -1,9 +1,11 @@
 """How a model is integrated: a diffrax solver, tolerances, a step limit and an adjoint, as values.
 
 The presets are measured choices (``docs/model.md``, ``docs/benchmarks.md``): :data:`DEFAULT`
-(Rodas5 with the arrow-structured linear solve, rtol 1e-7, atol 1e-10) reproduces Kvaerno5 at
-rtol 1e-8 to 1.4e-10 rad over 100 s of thesis sway in about 1/15 of the time; :data:`QUASISTATIC`
-(Tsit5) integrates the non-stiff quasi-static model.  :func:`solver_settings` is the one map
+(the exponential integrator ExpRK4, rtol 1e-7, atol 1e-10) follows CVODES at rtol 1e-12 to 4e-11 rad
+over 100 s of thesis sway in about 2/3 of the time Rodas5 takes at the same tolerances (1.9e-10
+rad); ``SolverSettings()`` itself (Rodas5 with the arrow-structured linear solve) is the choice for
+reverse-mode gradients, ~7x a forward solve against ExpRK4's ~40x; :data:`QUASISTATIC` (Tsit5)
+integrates the non-stiff quasi-static model.  :func:`solver_settings` is the one map
 from the command line's solver names to these objects.
 """
 
@@ -22,7 +24,8 @@ class SolverSettings(eqx.Module):
 
     ``SolverSettings(rtol=..., atol=...)`` is shorthand for a ``diffrax.PIDController`` at those
     tolerances (the default, rtol 1e-7, atol 1e-10); pass ``stepsize_controller`` for any other
-    diffrax controller instead (not both).
+    diffrax controller instead (not both).  The solver defaults to Rodas5 (arrow linear solve), the
+    cheaper method under ``jax.grad``; the models' own default, :data:`DEFAULT`, is ExpRK4.
 
     ``adjoint`` is how gradients go through the solve: ``None`` (the default) is exact reverse mode
     for ``jax.grad`` and ``jax.jacrev``, diffrax's ``RecursiveCheckpointAdjoint`` with one checkpoint
@@ -107,9 +110,9 @@ def solver_settings(name: str, **options) -> SolverSettings:
     return SolverSettings(_SOLVERS[name](rtol, atol), **options)
 
 
-DEFAULT = SolverSettings()
-"""Rodas5, arrow-structured linear solves, rtol 1e-7, atol 1e-10: the full model's default."""
+DEFAULT = SolverSettings(ExpRK4())
+"""ExpRK4, rtol 1e-7, atol 1e-10: the full model's default (``docs/model.md``, "Solver choice")."""
 FORWARD = SolverSettings(adjoint=dfx.ForwardMode())
-""":data:`DEFAULT` for ``jax.jvp`` / ``jax.jacfwd`` through the solve."""
+"""Rodas5 at rtol 1e-7, atol 1e-10 for ``jax.jvp`` / ``jax.jacfwd`` through the solve."""
 QUASISTATIC = solver_settings("tsit5", rtol=1e-8, atol=1e-11)
 """Tsit5 at rtol 1e-8, atol 1e-11: the quasi-static model is not stiff."""
