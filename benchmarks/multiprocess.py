@@ -7,7 +7,7 @@
   medians); the wall times from start to exit (imports, ``jax.distributed.initialize``, warm-up) too.
 * ``bigsweep``: ``stance sweep --model quasistatic --out`` of 10^5 points (10^4 with ``--quick``),
   interrupted by SIGINT after its first checkpoints and resumed: time per point, progress lines,
-  peak RSS of each run (``wait4``); and the peak RSS of chunked full-model sweeps at two chunk
+  peak RSS of each run (``VmHWM``); and the peak RSS of chunked full-model sweeps at two chunk
   sizes and two grid sizes: memory per point of a chunk, and none per point of the grid.
 """
 
@@ -91,21 +91,34 @@ def _stance():
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax.cli"]
 
 
+def _high_water_mb(pid: int) -> float:
+    """``VmHWM`` of ``pid`` (MB; 0 once it has exited).  Not ``wait4``'s ``ru_maxrss``: a child forked from
+    this process starts with this process's peak, so every child reported the benchmark's own 3.4 GB."""
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            return next(int(line.split()[1]) / 1024 for line in status if line.startswith("VmHWM:"))
+    except (OSError, StopIteration):
+        return 0.0
+
+
 def _run(cmd, env, stop_when=None) -> dict:
-    """Run ``cmd``; SIGINT it once ``stop_when()`` holds.  Wall time, exit status, peak RSS (wait4), stderr."""
+    """Run ``cmd``; SIGINT it once ``stop_when()`` holds.  Wall time, exit status, peak RSS (``VmHWM``
+    read every 0.1 s, so a peak in the last 0.1 s before exit can be missed), stderr."""
     start = time.perf_counter()
+    peak = 0.0
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err, text=True, cwd=ROOT)
-        while stop_when is not None and proc.poll() is None and not stop_when():
-            time.sleep(0.2)
-        if stop_when is not None and proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        _, status, usage = os.wait4(proc.pid, 0)
-        proc.returncode = os.waitstatus_to_exitcode(status)
+        interrupted = False
+        while proc.poll() is None:
+            peak = max(peak, _high_water_mb(proc.pid))
+            if stop_when is not None and not interrupted and stop_when():
+                proc.send_signal(signal.SIGINT)
+                interrupted = True
+            time.sleep(0.1)
         err.seek(0)
         lines = err.read().splitlines()
     return dict(wall_s=time.perf_counter() - start, returncode=proc.returncode,
-                peak_rss_mb=usage.ru_maxrss / 1024, progress_lines=sum(ln.startswith("sweep: ") for ln in lines),
+                peak_rss_mb=peak, progress_lines=sum(ln.startswith("sweep: ") for ln in lines),
                 last_lines=lines[-2:])
 
 

@@ -621,6 +621,9 @@ def markdown(results: dict) -> str:
              f"{m['load_average_start'][0]:.1f} at start, {results['load_average_end'][0]:.1f} at end), "
              f"jax {m['jax']}, diffrax {m['diffrax']}, scipy {m['scipy']}, casadi {m['casadi']}, "
              f"numpy {m['numpy']}. Medians of interleaved repeats; ratios are the meaningful numbers.", ""]
+    for rerun in results.get("reruns", []):
+        lines += [f"Cases {', '.join(rerun['cases'])} re-run {rerun['finished']} (load average "
+                  f"{rerun['load_average_start'][0]:.1f} at start) and merged: {rerun['why']}", ""]
     h = results["headline"]
     lines += ["| headline | value |", "|---|---|"] + [f"| `{k}` | {_fmt(v)} |" for k, v in h.items()] + [""]
     sim = results.get("sim")

@@ -105,3 +105,23 @@ def test_vmap_over_parameters_equals_single_solves(thesis):
     batch = np.asarray(jax.jit(jax.vmap(alpha))(scales))
     for i, s in enumerate(scales):
         np.testing.assert_allclose(batch[i], np.asarray(alpha(s)), rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_vmapped_error_control_is_the_single_solves(thesis):
+    """Regression: with its error filter computed in (2, n) real arithmetic, the vmapped program (jaxlib 0.10.2)
+    came out with the slow mode's filter wrong, and the batched solve at stiffness x0.9639 took 614 steps
+    where the single solve takes 1,117, 6.4e-5 rad off; 100x the median error over a 64-point sweep."""
+    settings = solver_settings("exprk4", rtol=1e-4, atol=1e-7)
+    ts = sample_times(100.0, 100.0)
+
+    def run(scale):
+        q = thesis.scaled(scale, 1.0)
+        sol = solve(MODEL, q, MODEL.initial_state(0.01, q), ts, settings=settings)
+        return sol.alpha, sol.num_steps
+
+    scales = jnp.array([0.9639215686274509, 1.0])
+    batch, steps = jax.jit(jax.vmap(run))(scales)
+    single, single_steps = jax.jit(run)(scales[0])
+    assert abs(int(steps[0]) - int(single_steps)) < 0.05 * int(single_steps)   # measured 1,131 and 1,117
+    assert np.abs(np.asarray(batch[0] - single)).max() < 1e-5                  # measured 3.0e-6: the error level

@@ -131,11 +131,14 @@ class Linearisation(eqx.Module):
     def of(cls, jac: Float[Array, "n n"]) -> Linearisation:
         lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         inverse = jnp.linalg.inv(vectors)
-        lam = jnp.stack([lam.real, lam.imag])
-        slowest = jnp.min(jnp.hypot(lam[0], lam[1]))
-        return cls(lam, jnp.concatenate([vectors.real, -vectors.imag], axis=1),
+        slowest = jnp.min(jnp.abs(lam))
+        # In complex arithmetic (once per trajectory): the same filter from the (2, n) form came out wrong
+        # under jax.vmap on jaxlib 0.10.2 (the slow mode's 0.84 + 0.46i as -0.0037; correct with XLA's
+        # algebraic simplifier disabled), which let vmapped sweeps take steps 100x too long.
+        error_filter = phi_functions(lam / slowest, 1)[1]
+        return cls(jnp.stack([lam.real, lam.imag]), jnp.concatenate([vectors.real, -vectors.imag], axis=1),
                    jnp.concatenate([inverse.real, inverse.imag], axis=0),
-                   split_phi_functions(lam / slowest, 1)[1], slowest)
+                   jnp.stack([error_filter.real, error_filter.imag]), slowest)
 
     def eigen(self, y: Float[Array, " n"]) -> Float[Array, "2 n"]:
         """``V^-1 y``."""
