@@ -156,7 +156,7 @@ def _full_model_difference(problem: ReleaseProblem, full, fit) -> float:
 
 @programs.compiled
 def _linearise(objective, u):
-    return tuple(getattr(objective.linearise(u), field) for field in Linearised._fields)  # a tuple: exportable
+    return Linearised.fields_of(objective.linearise(u))
 
 
 @programs.compiled

@@ -146,6 +146,11 @@ class Linearised(NamedTuple):
     residuals: jax.Array | None
     jacobian: jax.Array | None
 
+    @staticmethod
+    def fields_of(lin) -> tuple:
+        """The fields of ``objective.linearise``'s result as a plain tuple (what an exported program returns)."""
+        return tuple(getattr(lin, field) for field in Linearised._fields)
+
 
 def linearise(objective, U) -> Linearised:
     """The linearisation of each problem of the batch ``objective`` at the rows of ``U`` (one program)."""
@@ -155,7 +160,7 @@ def linearise(objective, U) -> Linearised:
 @programs.compiled
 def _linearised(objective, U):
     lin = eqx.filter_vmap(lambda obj, u: obj.linearise(u))(objective, U)
-    return tuple(getattr(lin, field) for field in Linearised._fields)  # a tuple: exportable
+    return Linearised.fields_of(lin)
 
 
 def _information(objective, U):

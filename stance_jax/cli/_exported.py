@@ -64,8 +64,6 @@ def call(directory: str | os.PathLike, name: str, fn, args: tuple, **static) -> 
     def flat(*xs):
         return fn(*jax.tree_util.tree_unflatten(treedef, xs), **static)
 
-    if os.environ.get("EQX_ON_ERROR", "raise") in ("raise", "breakpoint"):
-        return jax.jit(flat)(*leaves)  # equinox's checks would be host callbacks: not exportable
     stem = _key(name, repr(sorted(static.items())), leaves, treedef)
     return _run(directory, stem, flat, leaves, lambda: jax.jit(flat)(*leaves))
 
@@ -76,8 +74,6 @@ def filter_call(directory: str | os.PathLike, name: str, fn, args: tuple):
     returns a pytree of arrays in tuples, lists and dicts."""
     dynamic, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree_util.tree_flatten(dynamic)
-    if os.environ.get("EQX_ON_ERROR", "raise") in ("raise", "breakpoint"):
-        return _filter_jitted(fn)(*args)
 
     def flat(*xs):
         return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
@@ -97,9 +93,11 @@ _UNEXPORTABLE: set = set()
 
 
 def _run(directory, stem: str | None, flat, leaves, fallback):
-    """The program ``stem`` in ``directory`` on ``leaves``; ``fallback()`` where it cannot be exported."""
+    """The program ``stem`` in ``directory`` on ``leaves``; ``fallback()`` where it cannot be exported
+    (equinox's checks on: they would be host callbacks; no stable key; an export that failed)."""
     path = None if stem is None else pathlib.Path(directory) / "exported" / f"{stem}.bin"
-    if path is None or path in _UNEXPORTABLE:
+    checks_on = os.environ.get("EQX_ON_ERROR", "raise") in ("raise", "breakpoint")
+    if checks_on or path is None or path in _UNEXPORTABLE:
         return fallback()
     if path not in _LOADED and path.exists():
         _LOADED[path] = jax.export.deserialize(bytearray(path.read_bytes()))

@@ -68,7 +68,7 @@ class BaseOfSupport(AbstractFallCriterion):
         return jnp.minimum(toe - x, heel + x)
 
     def describe(self, params: Params) -> dict:
-        toe, heel = (float(e) for e in eqx.filter_jit(self.edges)(params))  # one program, not ten operations
+        toe, heel = (float(e) for e in _edges(self, params))
         h = float(params.body.h)
         return {"kind": "base_of_support", "toe_m": toe, "heel_m": heel,
                 "forward_limit_rad": _lean_angle(toe, h), "backward_limit_rad": _lean_angle(heel, h)}
@@ -95,11 +95,23 @@ class AngleLimit(AbstractFallCriterion):
 
 def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: Params) -> None:
     """``ValueError`` if a simulation would start at ``alpha0`` already fallen by ``falls``."""
-    if falls is not None and not float(eqx.filter_jit(falls.margin)(alpha0, params)) > 0:
+    if falls is not None and not float(_margin(falls, alpha0, params)) > 0:
         limits = falls.describe(params)
         raise ValueError(f"alpha0 = {alpha0!r} rad starts the body fallen; expected a lean between "
                          f"-{limits['backward_limit_rad']:.4g} and {limits['forward_limit_rad']:.4g} rad "
                          f"({limits['kind'].replace('_', ' ')})")
+
+
+@eqx.filter_jit
+def _edges(criterion: BaseOfSupport, params: Params) -> tuple[Float[Array, ""], Float[Array, ""]]:
+    """``criterion.edges(params)`` as one compiled program (op by op it is ten, each a program to load)."""
+    return criterion.edges(params)
+
+
+@eqx.filter_jit
+def _margin(falls: AbstractFallCriterion, alpha0: float, params: Params) -> Float[Array, ""]:
+    """``falls.margin(alpha0, params)`` as one compiled program (see :func:`_edges`)."""
+    return falls.margin(alpha0, params)
 
 
 def _check_positive(name: str, value, unit: str) -> None:

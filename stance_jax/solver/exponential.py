@@ -132,9 +132,10 @@ class Linearisation(eqx.Module):
         lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         inverse = jnp.linalg.inv(vectors)
         slowest = jnp.min(jnp.abs(lam))
-        # In complex arithmetic (once per trajectory): the same filter from the (2, n) form came out wrong
-        # under jax.vmap on jaxlib 0.10.2 (the slow mode's 0.84 + 0.46i as -0.0037; correct with XLA's
-        # algebraic simplifier disabled), which let vmapped sweeps take steps 100x too long.
+        # From the complex quotient lam / slowest, split by phi_functions: the same values divided in the
+        # (2, n) form gave the slow mode's filter as -0.0037 instead of 0.84 + 0.46i under jax.vmap on
+        # jaxlib 0.10.2 (an XLA miscompilation: right with its algebraic simplifier disabled), which let
+        # vmapped sweeps take steps 100x too long.
         error_filter = phi_functions(lam / slowest, 1)[1]
         return cls(jnp.stack([lam.real, lam.imag]), jnp.concatenate([vectors.real, -vectors.imag], axis=1),
                    jnp.concatenate([inverse.real, inverse.imag], axis=0),
