@@ -31,7 +31,17 @@ def interval_s() -> float:
 def on_terminal(stream=None) -> bool:
     """Whether a tqdm bar can be drawn on ``stream`` (default stderr): a terminal or a notebook."""
     stream = sys.stderr if stream is None else stream
-    return "ipykernel" in sys.modules or bool(getattr(stream, "isatty", lambda: False)())
+    return in_notebook() or bool(getattr(stream, "isatty", lambda: False)())
+
+
+def in_notebook() -> bool:
+    """Whether this process is a Jupyter kernel (an IPython shell started by ``IPKernelApp``).
+
+    Not whether ``ipykernel`` is imported: ``jupyter_client`` imports it in the process that starts a
+    kernel, e.g. one that runs a notebook with ``nbclient``."""
+    ipython = sys.modules.get("IPython")
+    shell = getattr(ipython, "get_ipython", lambda: None)()
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
 
 
 def duration_text(seconds: float) -> str:

@@ -17,7 +17,7 @@ import pytest
 
 from stance_jax.cli import main
 from stance_jax.io.exclusive import interrupts_deferred
-from stance_jax.progress import INTERVAL_VARIABLE, Heartbeat
+from stance_jax.progress import INTERVAL_VARIABLE, Heartbeat, on_terminal
 
 
 def _small(points=3):
@@ -100,6 +100,22 @@ def test_heartbeat_lines_count_elapsed_and_left():
     assert len(lines) >= 2 and lines[-1].startswith("sweep: 60/100 points, 0 s elapsed, ~0 s left"), lines
     time.sleep(0.15)
     assert stream.getvalue().splitlines() == lines          # stopped with the block
+
+
+def test_starting_a_kernel_does_not_make_a_pipe_a_notebook(monkeypatch):
+    """``jupyter_client`` imports ``ipykernel`` when it looks up the kernel a notebook test starts; the
+    test process is still no notebook, and its progress goes to a pipe as heartbeat lines."""
+    import io
+    import types
+
+    kernelspec = pytest.importorskip("jupyter_client.kernelspec")
+    pytest.importorskip("ipykernel")
+    kernelspec.KernelSpecManager().get_kernel_spec("python3")
+    assert "ipykernel" in sys.modules
+    assert not on_terminal(io.StringIO())
+    kernel_shell = types.SimpleNamespace(config={"IPKernelApp": {}})
+    monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: kernel_shell))
+    assert on_terminal(io.StringIO())
 
 
 @pytest.mark.slow   # ~30 s: compiles a stochastic fit
