@@ -235,9 +235,10 @@ def case_sim(quick: bool) -> dict:
 
 
 def _choose_rtol(sim: dict, kind: str, target: float = 1e-5):
-    """The loosest tolerance of ``kind`` whose sim-case error is at most ``target``."""
-    ok = [r["rtol"] for r in sim["rows"] if r["solver"] == kind and r["max_alpha_error_rad"] <= target]
-    return max(ok) if ok else min(r["rtol"] for r in sim["rows"] if r["solver"] == kind)
+    """The tolerance of ``kind`` with the shortest sim-case time among those whose error is at most
+    ``target`` (the loosest is not always the fastest: ExpRK4 rejects more steps at rtol 1e-3 than 3e-4)."""
+    ok = [r for r in sim["rows"] if r["solver"] == kind and r["max_alpha_error_rad"] <= target]
+    return min(ok, key=lambda r: r["time_s"])["rtol"] if ok else min(r["rtol"] for r in sim["rows"] if r["solver"] == kind)
 
 
 def case_sweep(quick: bool, sim: dict) -> dict:
@@ -643,7 +644,7 @@ def markdown(results: dict) -> str:
     sw = results.get("sweep")
     if sw:
         lines += [f"### Sweep: {sw['points']} stiffness levels {sw['stiffness_scale'][0]}–{sw['stiffness_scale'][1]}"
-                  f" x 100 s", "", "Each solver at its loosest tolerance with error <= 1e-5 rad in the simulation "
+                  f" x 100 s", "", "Each solver at its fastest tolerance with error <= 1e-5 rad in the simulation "
                   "case. Peers run serially on a subset of the points (counted).", "",
                   "| solver | rtol | points timed | time (s) | points / s |", "|---|---|---|---|---|"]
         for k, t in sw["time_s"].items():

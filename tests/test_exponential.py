@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from stance_jax.model import FullModel
+from stance_jax.model.inputs import ZeroTorque
 from stance_jax.model.params import thesis_parameters
-from stance_jax.simulate import sample_times, simulate, solve
+from stance_jax.simulate import integrate, sample_times, simulate, solve
 from stance_jax.solver import ExpRK4, SolverSettings, solver_settings
 from stance_jax.solver.exponential import phi_functions
 
@@ -105,6 +106,29 @@ def test_vmap_over_parameters_equals_single_solves(thesis):
     batch = np.asarray(jax.jit(jax.vmap(alpha))(scales))
     for i, s in enumerate(scales):
         np.testing.assert_allclose(batch[i], np.asarray(alpha(s)), rtol=0, atol=1e-12)
+
+
+def test_a_step_of_one_sway_period_is_refused_at_every_phase(thesis):
+    """Regression: over one period of the slowest mode the step's end can be accurate and the error
+    estimate's samples of the remainder alias; at one of 40 phases the estimate was 4e-6 of an rtol-1e-3
+    tolerance, so a vmapped sweep at rtol 3e-4 took a 1.05 s step whose dense output was 1.4e-4 rad off."""
+    args = (thesis, ZeroTorque())
+    term = dfx.ODETerm(lambda t, z, a: MODEL.rhs(t, z, a[0], a[1]))
+    z0 = MODEL.initial_state(0.01, thesis)
+    linearisation = ExpRK4().init(term, 0.0, 1.0, z0, args)
+    period = 2 * np.pi / float(linearisation.slowest)
+    starts = 30.0 + np.linspace(0.0, period, 40, endpoint=False)
+    tight = SolverSettings(rtol=1e-11, atol=1e-14, max_steps=1_000_000)
+    times = jnp.concatenate([jnp.zeros(1), jnp.asarray(starts)])
+    states = integrate(MODEL, thesis, z0, times, settings=tight).ys[0][1:]
+
+    @jax.jit
+    @jax.vmap
+    def error_ratio(t0, y0):   # diffrax's RMS norm of error / (atol + rtol |y|), at rtol 1e-3, atol 1e-6
+        y1, error, _, _, _ = ExpRK4().step(term, t0, t0 + period, y0, args, linearisation, False)
+        return jnp.sqrt(jnp.mean((error / (1e-6 + 1e-3 * jnp.maximum(jnp.abs(y0), jnp.abs(y1)))) ** 2))
+
+    assert np.asarray(error_ratio(jnp.asarray(starts), states)).min() > 1e3   # measured 2.0e5
 
 
 @pytest.mark.slow

@@ -46,8 +46,9 @@ _NODES = (0.25, 0.5, 0.75)
 _FRACTIONS = (1.0, 0.5, 0.25, 0.75)
 """Step fractions whose phi-functions a step uses: the stages (1, 1/2) and the dense output."""
 MAX_SLOW_PHASE = 1.5
-"""Largest ``h |lam|`` of the slowest mode a step may take (measured: fixed steps of ``h |lam| = 1.3``
-follow the thesis sway to 1.5e-6 rad over 100 s)."""
+"""``h |lam|`` of the slowest mode beyond which a step's error estimate is inflated, and twice which a
+step is refused (measured: fixed steps of ``h |lam| = 1.3`` follow the thesis sway to 1.5e-6 rad over
+100 s)."""
 
 
 def cmul(a: Float[Array, "2 ..."], b: Float[Array, "2 ..."]) -> Float[Array, "2 ..."]:
@@ -186,12 +187,18 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)
 
+    def propagators(self, solver_state: Linearisation, h) -> tuple[Linearisation, list[Float[Array, "2 m"]]]:
+        """The linearisation and ``phi_0..phi_3`` of ``c h lam`` for the step fractions ``c`` of
+        :data:`_FRACTIONS`, concatenated (``m = 4 n``): evaluated for every step."""
+        lin = solver_state
+        return lin, split_phi_functions(jnp.concatenate([c * h * lin.lam for c in _FRACTIONS], axis=1))
+
     def step(self, terms, t0, t1, y0, args, solver_state: Linearisation, made_jump):
         del made_jump
-        lin = solver_state
         flat0, unravel = fu.ravel_pytree(y0)
         n = flat0.size
         h = t1 - t0
+        lin, phis = self.propagators(solver_state, h)
 
         def rhs(t, y):
             return fu.ravel_pytree(terms.vf(t, unravel(y), args))[0]
@@ -200,7 +207,6 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
             """N at ``t0 + c h`` and the state of eigen-coordinates ``w``, in eigen-coordinates."""
             return lin.eigen(rhs(t0 + c * h, lin.real(w))) - cmul(lin.lam, w)
 
-        phis = split_phi_functions(jnp.concatenate([c * h * lin.lam for c in _FRACTIONS], axis=1))
         at = {c: [p[:, i * n:(i + 1) * n] for p in phis] for i, c in enumerate(_FRACTIONS)}
         (p0, p1, p2, p3), (q0, q1, q2, q3) = at[1.0], at[0.5]
         w0 = lin.eigen(flat0)
@@ -225,11 +231,16 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
         y1 = extension(1.0)
         # The error estimate, filtered by phi1(T L) with T = 1 / min |lam|, the slowest time scale: the mean of
         # each mode's propagated error over that time; slow modes' errors stay, stiff ones' shrink ~1/(T |lam|).
-        # Beyond |h lam| = MAX_SLOW_PHASE for the slowest mode the three samples of N alias (a step of a
-        # period sees N1 = N5 = N4); the estimate is inflated there so that the controller refuses such steps.
-        alias = jnp.maximum(1.0, h * lin.slowest / MAX_SLOW_PHASE) ** 6
-        error = jax.lax.stop_gradient(alias * h * lin.real(cmul(lin.error_filter,
-                                                                cmul(4 * p3 - 2 * p2, n1 - 2 * n5 + n4))))
+        # Beyond |h lam| = MAX_SLOW_PHASE for the slowest mode the estimate is inflated, so that the controller
+        # refuses such steps smoothly. That alone is not enough: over a period of the sway mode the step's end
+        # can be accurate and the three samples of N alias, so the estimate can vanish (measured: 4e-6 of an
+        # rtol-1e-3 tolerance at one phase), while the dense output, a polynomial, is ~(h |lam|)^7 off within
+        # the step (1.4e-4 rad for a 1.05 s step). Beyond twice MAX_SLOW_PHASE a step also gets
+        # ``wall * h |f(y0)|``, which no tolerance accepts.
+        inflation = jnp.maximum(1.0, h * lin.slowest / MAX_SLOW_PHASE) ** 6
+        wall = jnp.maximum(1.0, h * lin.slowest / (2 * MAX_SLOW_PHASE)) ** 6 - 1.0
+        estimate = h * lin.real(cmul(lin.error_filter, cmul(4 * p3 - 2 * p2, n1 - 2 * n5 + n4)))
+        error = jax.lax.stop_gradient(inflation * jnp.abs(estimate) + wall * h * jnp.abs(f0))
         values = jnp.stack([flat0, *[extension(theta) for theta in _NODES], y1, h * f0, h * rhs(t1, y1)])
         coeffs = jnp.asarray(_DENSE, dtype=values.dtype) @ values
-        return unravel(y1), unravel(error), dict(coeffs=coeffs), lin, dfx.RESULTS.successful
+        return unravel(y1), unravel(error), dict(coeffs=coeffs), solver_state, dfx.RESULTS.successful
