@@ -64,8 +64,8 @@ def call(directory: str | os.PathLike, name: str, fn, args: tuple, **static) -> 
     def flat(*xs):
         return fn(*jax.tree_util.tree_unflatten(treedef, xs), **static)
 
-    stem = _key(name, repr(sorted(static.items())), leaves, treedef)
-    return _run(directory, stem, flat, leaves, lambda: jax.jit(flat)(*leaves))
+    return _run(directory, lambda: _key(name, repr(sorted(static.items())), leaves, treedef), flat, leaves,
+                lambda: jax.jit(flat)(*leaves))
 
 
 def filter_call(directory: str | os.PathLike, name: str, fn, args: tuple):
@@ -78,7 +78,8 @@ def filter_call(directory: str | os.PathLike, name: str, fn, args: tuple):
     def flat(*xs):
         return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
 
-    return _run(directory, _key(name, repr(static), leaves, treedef), flat, leaves, lambda: _filter_jitted(fn)(*args))
+    return _run(directory, lambda: _key(name, repr(static), leaves, treedef), flat, leaves,
+                lambda: _filter_jitted(fn)(*args))
 
 
 @functools.cache
@@ -92,12 +93,15 @@ _UNEXPORTABLE: set = set()
 """Files whose program could not be exported in this process (not tried again)."""
 
 
-def _run(directory, stem: str | None, flat, leaves, fallback):
-    """The program ``stem`` in ``directory`` on ``leaves``; ``fallback()`` where it cannot be exported
-    (equinox's checks on: they would be host callbacks; no stable key; an export that failed)."""
-    path = None if stem is None else pathlib.Path(directory) / "exported" / f"{stem}.bin"
-    checks_on = os.environ.get("EQX_ON_ERROR", "raise") in ("raise", "breakpoint")
-    if checks_on or path is None or path in _UNEXPORTABLE:
+def _run(directory, stem, flat, leaves, fallback):
+    """The program named ``stem()`` in ``directory`` on ``leaves``; ``fallback()`` where it cannot be
+    exported (equinox's checks on: they would be host callbacks; no stable key; an export that failed).
+    ``stem`` is called only when checks are off: the key reads the package's source and prints the options."""
+    if os.environ.get("EQX_ON_ERROR", "raise") in ("raise", "breakpoint"):
+        return fallback()
+    name = stem()
+    path = None if name is None else pathlib.Path(directory) / "exported" / f"{name}.bin"
+    if path is None or path in _UNEXPORTABLE:
         return fallback()
     if path not in _LOADED and path.exists():
         _LOADED[path] = jax.export.deserialize(bytearray(path.read_bytes()))
