@@ -1,11 +1,14 @@
-"""What a fixed step would buy a vmapped sweep (issue 14's sweep target; a probe, not a solver).
+"""What a fixed step buys a vmapped sweep (issue 14's sweep target): a probe of ExpRK4 at fixed steps,
+and ExpAB2, the fixed-step method that ships, at four step lengths.
 
     python benchmarks/fixed_step_sweep.py [--quick]
 
 ``ExpRK4`` evaluates its phi-functions at every step, because every step has its own length; with
 one fixed step per trajectory they can be evaluated once, in ``init``, which is what the issue's
 ETD2 sketch does.  ``FixedStepExpRK4`` below is that variant (``diffrax.ConstantStepSize``; it
-has no error control: its error is measured here against Rodas5 at rtol 1e-10).  Timed in one
+has no error control: its error is measured here against Rodas5 at rtol 1e-10).  ``ExpAB2``
+(``stance_jax.solver``) is the issue's sketch made a solver: one right-hand side per step, an error
+estimate and a fallback; its step is a whole number of sample intervals, so it runs at 100 Hz only.  Timed in one
 process on the benchmark's sweep (the thesis set, stiffness 0.6-1.4, 100 s from 0.01 rad,
 ``jax.vmap`` over a jitted ``solve``), interleaved with the adaptive default at the sweep case's
 tolerance (rtol 3e-4) and serial CVODES at its own (rtol 1e-6), at 100 Hz output (the benchmark's)
@@ -30,7 +33,7 @@ import numpy as np
 from run import ALPHA0, FULL, HERE, block, interleaved, log, make_runner
 from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import sample_times, solve
-from stance_jax.solver import ExpRK4, SolverSettings
+from stance_jax.solver import ExpAB2, ExpRK4, SolverSettings
 from stance_jax.solver.exponential import _FRACTIONS, split_phi_functions
 
 ADAPTIVE_RTOL = 3e-4
@@ -82,6 +85,10 @@ def main() -> None:
     rows = []
     for rate in (100.0, 1.0):
         ts = sample_times(100.0, rate)
+        if rate == 100.0:
+            solvers.update({f"ExpAB2, {s * 10} ms": ExpAB2(samples_per_step=s) for s in (2, 4, 5, 8)})
+        else:
+            solvers = {name: settings for name, settings in solvers.items() if not name.startswith("ExpAB2")}
         log(f"{rate:g} Hz: references (Rodas5, rtol 1e-10) and compiling ...")
         reference = {i: make_runner("jax-rodas5", 1e-10, params.scaled(float(scales[i]), 1.0), ts)() for i in checked}
         cvodes = {i: make_runner("cvodes", CVODES_RTOL, params.scaled(float(scales[i]), 1.0), np.asarray(ts))
@@ -97,10 +104,13 @@ def main() -> None:
             if not bool(np.all(ok)):
                 raise RuntimeError(f"{name} at {rate:g} Hz: a solve failed")
             errors[name] = max(float(np.abs(np.asarray(alpha[i]) - reference[i]).max()) for i in checked)
+            settings = solvers[name]
+            kept = ({"fixed_step_kept": int(np.sum(np.asarray(steps) == (len(ts) - 1) // settings.samples_per_step))}
+                    if isinstance(settings, ExpAB2) else {})   # points whose fixed-step solve was trusted
             rows.append(dict(output_hz=rate, solver=name, points_per_s=points / times[name],
                              speedup_vs_cvodes=points / times[name] / cvodes_rate, max_steps=int(np.max(steps)),
                              us_per_point_step=times[name] / points / int(np.max(steps)) * 1e6,
-                             max_error_rad=errors[name]))
+                             max_error_rad=errors[name], **kept))
         rows.append(dict(output_hz=rate, solver="CVODES (serial), rtol 1e-6", points_per_s=cvodes_rate,
                          speedup_vs_cvodes=1.0, max_error_rad=errors["cvodes"]))
         for row in rows[-len(solvers) - 1:]:

@@ -45,7 +45,7 @@ import stance_jax  # noqa: E402
 from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
 from stance_jax.simulate import sample_times, solve  # noqa: E402
-from stance_jax.solver import DEFAULT, ArrowSolve, Rodas5, SolverSettings, solver_settings  # noqa: E402
+from stance_jax.solver import DEFAULT, ArrowSolve, ExpAB2, Rodas5, SolverSettings, solver_settings  # noqa: E402
 
 FULL, QUASISTATIC = FullModel(), QuasiStaticModel()
 
@@ -53,6 +53,11 @@ TARGET_ERRORS = (1e-5, 1e-8)
 DEFAULT_KIND = f"jax-{DEFAULT.name}"
 """The row of the full model's default solver: the headline ratios are its."""
 ALPHA0 = 0.01
+EXPAB2_SAMPLES_PER_STEP = 5
+"""ExpAB2's step in the sweep case, in 100-Hz sample intervals: 50 ms, its fastest step within 1e-5 rad over the
+sweep's points (4.4e-6 rad, every point kept; at 80 ms 169 of 256 estimates exceed 1e-5 rad and the fallback
+re-solves them: `benchmarks/fixed_step_sweep.json`), as the other solvers run at their fastest tolerance within
+1e-5 rad."""
 
 
 def log(message: str) -> None:
@@ -107,6 +112,18 @@ def jax_alpha_function(method: str, rtol: float, ts):
     return run
 
 
+def expab2_alpha_function(samples_per_step: int, ts):
+    """Jitted ``params -> (alpha, steps, ok)``: ``solve`` with ``ExpAB2`` (its fallback: the default ExpRK4)."""
+    settings = ExpAB2(samples_per_step=samples_per_step)
+
+    @jax.jit
+    def run(params):
+        sol = solve(FULL, params, FULL.initial_state(ALPHA0, params), ts, settings=settings)
+        return sol.alpha, sol.num_steps, sol.ok
+
+    return run
+
+
 def qs_alpha_function(rtol: float, ts, method: str = "tsit5"):
     settings = solver_settings(method, rtol=rtol, atol=rtol * 1e-3, max_steps=400_000)
 
@@ -145,6 +162,7 @@ SOLVER_LABELS = {
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
     "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
     "jax-exprk4": "JAX diffrax + ExpRK4, exponential Runge-Kutta, one linearisation per trajectory (the default)",
+    "jax-expab2": "JAX ExpAB2, fixed-step exponential Adams-Bashforth 2 with an error estimate and an ExpRK4 fallback",
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
     "scipy-BDF": "scipy solve_ivp BDF",
     "scipy-LSODA": "scipy solve_ivp LSODA",
@@ -246,12 +264,17 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     n_points = 64 if quick else 256
     scales = np.linspace(0.6, 1.4, n_points)
     ts = np.asarray(sample_times(100.0, 100.0))
-    jax_kinds = ("jax-rodas5", "jax-rodas5-lu", "jax-exprk4", "jax-qs")
-    rtol = {k: _choose_rtol(sim, k) for k in jax_kinds + ("cvodes", "scipy-BDF")}
+    jax_kinds = ("jax-rodas5", "jax-rodas5-lu", "jax-exprk4", "jax-expab2", "jax-qs")
+    rtol = {k: _choose_rtol(sim, k) for k in jax_kinds + ("cvodes", "scipy-BDF") if k != "jax-expab2"}
 
     def batch_solver(kind):
-        one = qs_alpha_function(rtol[kind], ts) if kind == "jax-qs" else jax_alpha_function(kind[4:], rtol[kind], ts)
-        f = jax.jit(jax.vmap(lambda s: (lambda alpha, steps, ok: (alpha, ok))(*one(params.scaled(s, 1.0)))))
+        if kind == "jax-expab2":
+            one = expab2_alpha_function(EXPAB2_SAMPLES_PER_STEP, ts)
+        elif kind == "jax-qs":
+            one = qs_alpha_function(rtol[kind], ts)
+        else:
+            one = jax_alpha_function(kind[4:], rtol[kind], ts)
+        f = jax.jit(jax.vmap(lambda s: (lambda alpha, steps, ok: (alpha, ok, steps))(*one(params.scaled(s, 1.0)))))
         return lambda: block(f(jnp.asarray(scales)))
 
     log("sweep: compiling the vmapped solves ...")
@@ -259,6 +282,8 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     compile_s = {k: timed(run)[0] for k, run in jax_runs.items()}
     alphas = {k: np.asarray(run()[0]) for k, run in jax_runs.items()}
     oks = {k: bool(np.all(run()[1])) for k, run in jax_runs.items()}
+    fixed_steps = (len(ts) - 1) // EXPAB2_SAMPLES_PER_STEP
+    kept = int(np.sum(np.asarray(jax_runs["jax-expab2"]()[2]) == fixed_steps))   # points the fixed step was trusted at
     n_bdf = 4 if quick else 16
     n_cv = 32 if quick else n_points
     bdf_idx = np.linspace(0, n_points - 1, n_bdf).round().astype(int)
@@ -271,6 +296,7 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     diff_qs = float(np.abs(alphas["jax-qs"] - alphas["jax-rodas5"]).max())
     diff_lu = float(np.abs(alphas["jax-rodas5-lu"] - alphas["jax-rodas5"]).max())
     diff_exp = float(np.abs(alphas["jax-exprk4"] - alphas["jax-rodas5"]).max())
+    diff_ab2 = float(np.abs(alphas["jax-expab2"] - alphas["jax-rodas5"]).max())
     if max(diff_cv, diff_bdf) > 1e-4:
         raise RuntimeError(f"sweep peers disagree with JAX: CVODES {diff_cv:.2e}, BDF {diff_bdf:.2e} rad")
     tasks = dict(jax_runs)
@@ -284,7 +310,8 @@ def case_sweep(quick: bool, sim: dict) -> dict:
                 rtol=rtol, points_timed=counts, time_s=times, throughput_points_per_s=throughput,
                 jax_compile_s=compile_s, all_ok=oks, max_diff_vs_jax_rad=dict(cvodes=diff_cv, bdf=diff_bdf,
                                                                              quasistatic=diff_qs, dense_lu=diff_lu,
-                                                                             exprk4=diff_exp))
+                                                                             exprk4=diff_exp, expab2=diff_ab2),
+                expab2=dict(samples_per_step=EXPAB2_SAMPLES_PER_STEP, fixed_steps=fixed_steps, points_kept=kept))
 
 
 def _tissue_vector(p):
@@ -565,7 +592,7 @@ def headline(results: dict) -> dict:
     sw = results.get("sweep")
     if sw:
         tp = sw["throughput_points_per_s"]
-        full = max(("jax-rodas5", "jax-rodas5-lu", "jax-exprk4"), key=tp.get)  # the fastest full-model solver
+        full = max(("jax-rodas5", "jax-rodas5-lu", "jax-exprk4", "jax-expab2"), key=tp.get)  # the fastest full-model solver
         h["sweep_full_model_solver"] = full
         h["sweep_speedup_vs_scipy"] = tp[full] / tp["scipy-BDF"]
         h["sweep_speedup_vs_casadi"] = tp[full] / tp["cvodes"]
@@ -647,8 +674,10 @@ def markdown(results: dict) -> str:
                   f" x 100 s", "", "Each solver at its fastest tolerance with error <= 1e-5 rad in the simulation "
                   "case. Peers run serially on a subset of the points (counted).", "",
                   "| solver | rtol | points timed | time (s) | points / s |", "|---|---|---|---|---|"]
+        fixed = sw.get("expab2", {}).get("samples_per_step")
         for k, t in sw["time_s"].items():
-            lines.append(f"| {k} | {sw['rtol'].get(k, ''):g} | {sw['points_timed'][k]} | {t:.3f} | "
+            rtol = f"{sw['rtol'][k]:g}" if k in sw["rtol"] else f"fixed {fixed} samples per step"
+            lines.append(f"| {k} | {rtol} | {sw['points_timed'][k]} | {t:.3f} | "
                          f"{sw['throughput_points_per_s'][k]:.1f} |")
         lines += ["", f"Peers vs JAX (max over checked points): {json.dumps(sw['max_diff_vs_jax_rad'])} rad; "
                   f"compile: {json.dumps({k: round(v, 1) for k, v in sw['jax_compile_s'].items()})} s.", ""]

@@ -18,6 +18,7 @@ import math
 
 import diffrax as dfx
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,6 +33,8 @@ from .model.full import FullModel, gravity_torque
 from .model.inputs import ZeroTorque
 from .model.names import UNITS
 from .model.params import Params, is_concrete, validate
+from .solver import exponential_adams
+from .solver.exponential_adams import ExpAB2
 from .solver.settings import SolverSettings
 
 
@@ -53,7 +56,7 @@ class Solution(eqx.Module):
     fall_time: Float[Array, ""]
     num_steps: Int[Array, ""]
     result: dfx.RESULTS
-    settings: SolverSettings
+    settings: SolverSettings | ExpAB2
 
     @property
     def alpha(self) -> Float[Array, "n"]:
@@ -160,27 +163,65 @@ def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"],
 
 
 def solve(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
-          torque=ZeroTorque(), *, settings: SolverSettings | None = None,
+          torque=ZeroTorque(), *, settings: SolverSettings | ExpAB2 | None = None,
           falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> Solution:
     """Integrate ``model`` from ``z0`` at ``ts[0]`` and sample at ``ts``; pure and traceable.
 
     Failures are not raised here (so this composes with ``vmap``); check ``Solution.ok``.  The
     solve stops where the body falls by ``falls`` (:mod:`stance_jax.model.falls`; ``None``: never),
     and ``Solution.fall_time`` says when.  The returned states are the full model's 18
-    (``model.full_state``).
+    (``model.full_state``).  With :class:`~stance_jax.solver.ExpAB2` settings the fixed-step solve
+    is kept where its error estimate, the fall check and finiteness trust it, and the rest is solved
+    by its ``fallback`` (:func:`_fixed_step_or_fallback`).
     """
     settings = model.default_settings if settings is None else settings
-    sol = integrate(model, params, z0, ts, torque, settings, falls)
-    fell = sol.result == dfx.RESULTS.event_occurred
-    fall_time = jnp.where(fell, sol.ts[1][0], jnp.inf)
-    ys = jnp.where((ts <= fall_time)[:, None], sol.ys[0], jnp.nan)
+    if isinstance(settings, ExpAB2):
+        ys, fall_time, num_steps, result = _fixed_step_or_fallback(model, params, z0, ts, torque, settings, falls)
+    else:
+        ys, fall_time, num_steps, result = _adaptive(model, params, z0, ts, torque, settings, falls)
     units = jax.vmap(lambda t, z: model.unit_torques(t, z, params, torque))(ts, ys)
     states = jax.vmap(lambda z: model.full_state(z, params))(ys)
     return Solution(
         t=ts, state=states, unit_torque=units, internal_torque=units.sum(axis=-1),
         gravity_torque=jax.vmap(lambda z: gravity_torque(z, params))(states), fall_time=fall_time,
-        num_steps=sol.stats["num_steps"], result=sol.result, settings=settings,
+        num_steps=num_steps, result=result, settings=settings,
     )
+
+
+def _adaptive(model, params, z0, ts, torque, settings: SolverSettings, falls):
+    """``(samples, fall time, steps, result)`` of the diffrax solve, samples after a fall NaN."""
+    sol = integrate(model, params, z0, ts, torque, settings, falls)
+    fell = sol.result == dfx.RESULTS.event_occurred
+    fall_time = jnp.where(fell, sol.ts[1][0], jnp.inf)
+    ys = jnp.where((ts <= fall_time)[:, None], sol.ys[0], jnp.nan)
+    return ys, fall_time, sol.stats["num_steps"], sol.result
+
+
+def _fixed_step_or_fallback(model, params, z0, ts, torque, settings: ExpAB2, falls):
+    """:func:`_adaptive`'s outputs from the fixed-step solve where it is trusted (error estimate of
+    the sway angle within ``settings.tolerance``, its lowest and highest sample standing by ``falls``,
+    finite, uniform ``ts``), else from ``settings.fallback``.  The fallback runs only if some point
+    needs it: its ``lax.cond`` asks ``unvmap_any``, so under ``vmap`` it is one branch for the batch.
+    (Checking the extremes suffices where the standing angles are an interval, as for every
+    criterion of :mod:`~stance_jax.model.falls`; the sway angle is a coordinate of every model's state,
+    so its gradient is the functional watched.)
+    """
+    sway_angle = jax.grad(lambda z: model.sway(z)[0])(z0)
+    fixed_step = exponential_adams.integrate(lambda t, z: model.rhs(t, z, params, torque), z0, ts, sway_angle,
+                                             settings.samples_per_step, settings.newton_steps)
+    ys, extremes = fixed_step.ys, fixed_step.observed_range
+    standing = True if falls is None else jnp.all(jax.vmap(lambda a: falls.margin(a, params))(extremes) > 0)
+    trusted = (fixed_step.uniform & standing & jnp.all(jnp.isfinite(extremes))
+               & (fixed_step.error <= settings.tolerance))
+    steps = -(-(ts.shape[0] - 1) // settings.samples_per_step)
+    fixed = (ys, jnp.asarray(jnp.inf), jnp.asarray(steps, dtype=jnp.int32))
+
+    def fallback():
+        *redone, result = _adaptive(model, params, z0, ts, torque, settings.fallback, falls)
+        kept = [jnp.where(trusted, a, b.astype(a.dtype)) for a, b in zip(fixed, redone)]
+        return *kept, dfx.RESULTS.where(trusted, dfx.RESULTS.successful, result)
+
+    return jax.lax.cond(eqxi.unvmap_any(~trusted), fallback, lambda: (*fixed, dfx.RESULTS.successful))
 
 
 _solve_jit = eqx.filter_jit(solve)

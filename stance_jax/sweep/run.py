@@ -43,7 +43,7 @@ from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
 from ..progress import progress_bar
 from ..simulate import check_sampling, sample_times, solve
-from ..solver import SolverSettings
+from ..solver import ExpAB2, SolverSettings
 from . import store
 from .grid import Plan, SweepError
 
@@ -74,7 +74,7 @@ def point_torques(perturbation: AbstractPerturbation | None, seeds, duration: fl
 
 
 def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, model: AbstractAnkleModel,
-                   settings: SolverSettings) -> dict[str, Array]:
+                   settings: SolverSettings | ExpAB2) -> dict[str, Array]:
     """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
 
     ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance); the equilibrium
@@ -217,8 +217,8 @@ def _check_options(model, perturbation, settings, duration, sample_rate, alpha0,
     if not (perturbation is None or isinstance(perturbation, AbstractPerturbation)):
         raise SweepError(f"perturbation {perturbation!r}; expected None, ThesisPerturbation() or "
                          f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)")
-    if not (settings is None or isinstance(settings, SolverSettings)):
-        raise SweepError(f"settings {settings!r}; expected None or a stance_jax.solver.SolverSettings")
+    if not (settings is None or isinstance(settings, (SolverSettings, ExpAB2))):
+        raise SweepError(f"settings {settings!r}; expected None, a stance_jax.solver.SolverSettings or ExpAB2")
     if not math.isfinite(float(alpha0)):
         raise SweepError(f"alpha0 = {alpha0!r} rad; expected a finite number")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
@@ -252,7 +252,7 @@ def _options(perturbation, model, settings, base, duration, alpha0, sample_rate,
 @store.one_writer   # holds <path>.partial/'s lock while it runs
 def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = None, duration: float = 20.0,
           alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: AbstractPerturbation | None = None,
-          seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: SolverSettings | None = None,
+          seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: SolverSettings | ExpAB2 | None = None,
           chunk_size: int = 64, devices=None, path: str | os.PathLike | None = None, overwrite: bool = False,
           progress: bool = True, process_index: int | None = None, process_count: int | None = None,
           max_chunks: int | None = None) -> xr.Dataset | None:
@@ -273,7 +273,9 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     tolerance ``Auto`` falls back to the full model and an explicit ``QuasiStaticModel()`` warns
     (:class:`ModelCheckWarning`, tolerance of :data:`QUASISTATIC_CHECK`).  The model and the check
     are in ``attrs["model"]``, ``attrs["model_check_max_abs_diff_rad"]`` and
-    ``metadata(ds)["model_check"]``.  ``settings`` default to the used model's ``default_settings``.
+    ``metadata(ds)["model_check"]``.  ``settings`` default to the used model's ``default_settings``;
+    :class:`~stance_jax.solver.ExpAB2` is the fast choice for large full-model sweeps (each point's
+    ``num_steps`` says whether it kept the fixed step or was re-solved by the fallback).
 
     Chunks of ``chunk_size`` points (rounded up to a multiple of the device count) are sharded
     over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
