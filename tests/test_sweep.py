@@ -166,7 +166,7 @@ def test_bad_input_is_refused_before_compiling(monkeypatch, axes, error, message
 @pytest.mark.parametrize("options, message", [
     ({"model": "reduced"}, r"model 'reduced'; expected Auto\(\), FullModel\(\) or QuasiStaticModel\(\)"),
     ({"perturbation": "thesis"}, r"perturbation 'thesis'; expected None, ThesisPerturbation\(\) or NoisePerturbation"),
-    ({"settings": "rodas5"}, r"settings 'rodas5'; expected None or a stance_jax.solver.SolverSettings"),
+    ({"settings": "rodas5"}, r"settings 'rodas5'; expected None, a stance_jax.solver.SolverSettings or ExpAB2"),
     ({"perturbation": NoisePerturbation(cutoff_hz=0.01)}, "below the frequency resolution"),
 ])
 def test_options_that_are_not_values_of_the_right_type_are_refused_before_compiling(monkeypatch, options, message):
