@@ -35,6 +35,7 @@ from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import sample_times, solve
 from stance_jax.solver import ExpAB2, ExpRK4, SolverSettings
 from stance_jax.solver.exponential import _FRACTIONS, split_phi_functions
+from stance_jax.solver.exponential_adams import step_count
 
 ADAPTIVE_RTOL = 3e-4
 """The sweep case's ExpRK4 tolerance of the full run (its fastest with a sim-case error under 1e-5 rad)."""
@@ -105,8 +106,10 @@ def main() -> None:
                 raise RuntimeError(f"{name} at {rate:g} Hz: a solve failed")
             errors[name] = max(float(np.abs(np.asarray(alpha[i]) - reference[i]).max()) for i in checked)
             settings = solvers[name]
-            kept = ({"fixed_step_kept": int(np.sum(np.asarray(steps) == (len(ts) - 1) // settings.samples_per_step))}
-                    if isinstance(settings, ExpAB2) else {})   # points whose fixed-step solve was trusted
+            kept = {}                                            # ExpAB2: points whose fixed-step solve was trusted
+            if isinstance(settings, ExpAB2):
+                fixed = step_count(len(ts), settings.samples_per_step)
+                kept = {"fixed_step_kept": int(np.sum(np.asarray(steps) == fixed))}
             rows.append(dict(output_hz=rate, solver=name, points_per_s=points / times[name],
                              speedup_vs_cvodes=points / times[name] / cvodes_rate, max_steps=int(np.max(steps)),
                              us_per_point_step=times[name] / points / int(np.max(steps)) * 1e6,

@@ -46,6 +46,7 @@ from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.params import Tissue, thesis_parameters  # noqa: E402
 from stance_jax.simulate import sample_times, solve  # noqa: E402
 from stance_jax.solver import DEFAULT, ArrowSolve, ExpAB2, Rodas5, SolverSettings, solver_settings  # noqa: E402
+from stance_jax.solver.exponential_adams import step_count  # noqa: E402
 
 FULL, QUASISTATIC = FullModel(), QuasiStaticModel()
 
@@ -280,10 +281,11 @@ def case_sweep(quick: bool, sim: dict) -> dict:
     log("sweep: compiling the vmapped solves ...")
     jax_runs = {k: batch_solver(k) for k in jax_kinds}
     compile_s = {k: timed(run)[0] for k, run in jax_runs.items()}
-    alphas = {k: np.asarray(run()[0]) for k, run in jax_runs.items()}
-    oks = {k: bool(np.all(run()[1])) for k, run in jax_runs.items()}
-    fixed_steps = (len(ts) - 1) // EXPAB2_SAMPLES_PER_STEP
-    kept = int(np.sum(np.asarray(jax_runs["jax-expab2"]()[2]) == fixed_steps))   # points the fixed step was trusted at
+    outputs = {k: run() for k, run in jax_runs.items()}
+    alphas = {k: np.asarray(alpha) for k, (alpha, _, _) in outputs.items()}
+    oks = {k: bool(np.all(ok)) for k, (_, ok, _) in outputs.items()}
+    fixed_steps = step_count(len(ts), EXPAB2_SAMPLES_PER_STEP)
+    kept = int(np.sum(np.asarray(outputs["jax-expab2"][2]) == fixed_steps))   # points the fixed step was trusted at
     n_bdf = 4 if quick else 16
     n_cv = 32 if quick else n_points
     bdf_idx = np.linspace(0, n_points - 1, n_bdf).round().astype(int)
@@ -592,7 +594,8 @@ def headline(results: dict) -> dict:
     sw = results.get("sweep")
     if sw:
         tp = sw["throughput_points_per_s"]
-        full = max(("jax-rodas5", "jax-rodas5-lu", "jax-exprk4", "jax-expab2"), key=tp.get)  # the fastest full-model solver
+        # the fastest full-model solver
+        full = max(("jax-rodas5", "jax-rodas5-lu", "jax-exprk4", "jax-expab2"), key=tp.get)
         h["sweep_full_model_solver"] = full
         h["sweep_speedup_vs_scipy"] = tp[full] / tp["scipy-BDF"]
         h["sweep_speedup_vs_casadi"] = tp[full] / tp["cvodes"]

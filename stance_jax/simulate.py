@@ -213,7 +213,7 @@ def _fixed_step_or_fallback(model, params, z0, ts, torque, settings: ExpAB2, fal
     standing = True if falls is None else jnp.all(jax.vmap(lambda a: falls.margin(a, params))(extremes) > 0)
     trusted = (fixed_step.uniform & standing & jnp.all(jnp.isfinite(extremes))
                & (fixed_step.error <= settings.tolerance))
-    steps = -(-(ts.shape[0] - 1) // settings.samples_per_step)
+    steps = exponential_adams.step_count(ts.shape[0], settings.samples_per_step)
     fixed = (ys, jnp.asarray(jnp.inf), jnp.asarray(steps, dtype=jnp.int32))
 
     def fallback():

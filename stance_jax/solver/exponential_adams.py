@@ -65,7 +65,7 @@ class ExpAB2(eqx.Module):
 
     @property
     def max_steps(self) -> int:
-        """The fallback's step limit (the fixed-step solve takes ``(len(ts) - 1) / samples_per_step`` steps)."""
+        """The fallback's step limit (the fixed-step solve takes :func:`step_count` steps)."""
         return self.fallback.max_steps
 
     def describe(self) -> dict:
@@ -87,13 +87,18 @@ class FixedStepSolution(eqx.Module):
     uniform: Bool[Array, ""]
 
 
+def step_count(samples: int, samples_per_step: int) -> int:
+    """Steps of a fixed-step solve sampled ``samples`` times (the last may end past the last sample)."""
+    return -(-(samples - 1) // samples_per_step)
+
+
 def integrate(rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array, " m"]], y0: Float[Array, " m"],
               ts: Float[Array, " n"], observed: Float[Array, " m"], samples_per_step: int,
               newton_steps: int) -> FixedStepSolution:
     """The fixed-step solve from ``y0`` at ``ts[0]``, sampled at ``ts``, watching ``observed . y``."""
     s = samples_per_step
     n = ts.shape[0]
-    steps = -(-(n - 1) // s)
+    steps = step_count(n, s)
     dt = ts[1] - ts[0]
     uniform = jnp.all(jnp.abs(jnp.diff(ts) - dt) <= 1e-9 * jnp.abs(dt))
     h = s * dt
@@ -139,8 +144,7 @@ def integrate(rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array,
     start = (w0, y0, f0, n0, n0 - slope0, n0 - 2 * slope0, jnp.zeros_like(w0), jnp.zeros(()), observed @ y0,
              observed @ y0)
     (_, y_end, *_, worst, lowest, highest), samples = jax.lax.scan(step, start, ts[0] + h * jnp.arange(steps))
-    ys = jnp.concatenate([samples.reshape(-1, m), y_end[None]])
-    ys = ys if ys.shape[0] == n else ys[:n]
+    ys = jnp.concatenate([samples.reshape(-1, m), y_end[None]])[:n]
     first = advance(w0, n0, slope0) - predicted
     growth = jnp.exp(jnp.maximum(0.0, jnp.max(lin.lam[0])) * (ts[-1] - ts[0]))
     worst = worst + growth * jnp.hypot(watched[:m], watched[m:]) @ jnp.hypot(first[0], first[1])
