@@ -13,7 +13,8 @@ from stance_jax.model import FullModel
 from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import sample_times, solve
 from stance_jax.solver import DEFAULT, ExpAB2, SolverSettings
-from stance_jax.solver.exponential_adams import integrate
+from stance_jax.solver.exponential import split_phi_functions
+from stance_jax.solver.exponential_adams import RealEigenbasis, integrate
 
 MODEL = FullModel()
 TS = sample_times(100.0, 100.0)
@@ -36,6 +37,36 @@ def _fixed_step(params, samples_per_step, ts=TS):
     return jax.jit(integrate, static_argnums=(0, 4, 5))(lambda t, z: MODEL.rhs(t, z, params),
                                                         MODEL.initial_state(0.01, params), ts, SWAY,
                                                         samples_per_step, 4)
+
+
+def _with_modes(size, pairs, rng):
+    """A random real matrix with ``pairs`` conjugate pairs and ``size - 2 pairs`` real eigenvalues."""
+    blocks = np.diag(-rng.uniform(0.5, 3.0, size))
+    for k in range(pairs):
+        i = size - 2 * k - 2
+        decay = -rng.uniform(0.1, 2.0)
+        blocks[i:i + 2, i:i + 2] = [[decay, 5.0 + k], [-5.0 - k, decay]]
+    q = rng.normal(size=(size, size))
+    return q @ blocks @ np.linalg.inv(q)
+
+
+@pytest.mark.parametrize("size", [5, 6, 18])
+def test_the_real_eigenbasis_holds_the_matrix_and_its_exponential(size):
+    """T diag-blocks(lam) T^-1 is the matrix and T diag-blocks(exp(h lam)) T^-1 is scipy's expm, for a mix of
+    real modes and conjugate pairs, an odd size included, and under vmap for matrices with different mixes."""
+    rng = np.random.default_rng(size)
+    matrices = np.stack([_with_modes(size, 1, rng), _with_modes(size, size // 2, rng)])
+    assert [int(np.sum(np.linalg.eigvals(a).imag != 0)) for a in matrices] == [2, 2 * (size // 2)]
+
+    def rebuilt(a):
+        basis = RealEigenbasis.of(a)
+        exp = split_phi_functions(0.3 * basis.lam, 0)[0]
+        blocks = [jax.vmap(lambda e: basis.apply(c, e), in_axes=1, out_axes=1)(jnp.eye(size)) for c in (basis.lam, exp)]
+        return [basis.to_real @ b @ basis.to_eigen for b in blocks]
+
+    for a, (same, exponential) in zip(matrices, zip(*jax.vmap(rebuilt)(jnp.asarray(matrices)))):
+        np.testing.assert_allclose(np.asarray(same), a, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(exponential), scipy.linalg.expm(0.3 * a), atol=1e-10)
 
 
 def test_a_linear_system_is_propagated_exactly():

@@ -3,7 +3,8 @@ phi-function per step, and an estimate of its own error.
 
 As in :mod:`~stance_jax.solver.exponential`, write ``f(t, y) = L y + N(t, y)`` with ``L`` the
 Jacobian at the equilibrium nearest ``y0``, ``L = V diag(lam) V^-1``, and propagate the linear
-part exactly in the eigenbasis ``w = V^-1 y``.  With one step length ``h`` per trajectory the
+part exactly in the eigenbasis ``w = V^-1 y``, held in real form (:class:`RealEigenbasis`: one real
+coordinate per state, a conjugate pair's two being its real and imaginary parts).  With one step length ``h`` per trajectory the
 phi-functions are evaluated once, and a step is the exponential Adams-Bashforth method of order
 two ("ETD2" of Cox and Matthews, J. Comput. Phys. 176 (2002) 430),
 
@@ -33,8 +34,64 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from .exponential import Linearisation, cmul, equilibrium_jacobian, split_phi_functions
+from .exponential import equilibrium_jacobian, split_phi_functions
 from .settings import DEFAULT, SolverSettings
+
+
+class RealEigenbasis(eqx.Module):
+    """``L = V diag(lam) V^-1`` in real coordinates ``x = T^-1 y``: a conjugate pair ``(v, conj v)``
+    takes two adjacent slots, the real and imaginary parts of its coefficient (columns ``2 Re v`` and
+    ``-2 Im v`` of ``T``), a real mode one slot (column ``v``), pairs first.  Multiplying a mode's
+    coefficient by a complex function of its eigenvalue (``exp(h lam)``, ``phi_k(h lam)``) is then a
+    2 x 2 rotation-scaling of its slots, :meth:`apply`.
+
+    Against the complex eigenbasis of :class:`~stance_jax.solver.exponential.Linearisation`, which holds
+    both members of a pair (18 x 36 real changes of basis), this halves the work per step: a vmapped
+    100-s sweep ran 25 % faster with the same samples to 1e-14 rad (``docs/benchmarks.md``).  The slots
+    are ordered per point (a sort of the eigenvalues, once per trajectory), so any mix of real and
+    complex modes vmaps.  Not differentiated through (eigenvector derivatives are off).
+    """
+
+    lam: Float[Array, "2 n"]
+    sign: Float[Array, " n"]
+    to_real: Float[Array, "n n"]
+    to_eigen: Float[Array, "n n"]
+
+    @classmethod
+    def of(cls, jac: Float[Array, "n n"]) -> RealEigenbasis:
+        n = jac.shape[0]
+        lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False)
+        upper = lam.imag > 0           # one member of each pair; its conjugate's slot is its imaginary part
+        order = jnp.argsort(jnp.where(upper, 0, jnp.where(lam.imag == 0, 1, 2)), stable=True)
+        pairs = jnp.sum(upper)
+        slot = jnp.arange(n)
+        in_pair = slot < 2 * pairs
+        mode = order[jnp.where(in_pair, slot // 2, slot - pairs)]
+        first = slot % 2 == 0
+        v = vectors[:, mode]
+        to_real = jnp.where(in_pair, jnp.where(first, 2 * v.real, -2 * v.imag), v.real)
+        return cls(jnp.stack([lam[mode].real, jnp.where(in_pair, lam[mode].imag, 0.0)]),
+                   jnp.where(first, -1.0, 1.0), to_real, jnp.linalg.inv(to_real))
+
+    def apply(self, c: Float[Array, "2 n"], x: Float[Array, " n"]) -> Float[Array, " n"]:
+        """Each mode's coefficient times ``c`` (per slot, complex as ``(real, imaginary)`` rows, a function
+        of the slot's eigenvalue): ``(c_r x_0 - c_i x_1, c_i x_0 + c_r x_1)`` on a pair's slots."""
+        return c[0] * x + self.sign * c[1] * _swap_pairs(x)
+
+    def eigen(self, y: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``x = T^-1 y``."""
+        return self.to_eigen @ y
+
+    def real(self, x: Float[Array, " n"]) -> Float[Array, " n"]:
+        """``y = T x``."""
+        return self.to_real @ x
+
+
+def _swap_pairs(x: Float[Array, " n"]) -> Float[Array, " n"]:
+    """``x`` with slots ``2k`` and ``2k + 1`` exchanged (an odd last slot, a real mode's, kept)."""
+    even = x.shape[0] - x.shape[0] % 2
+    swapped = x[:even].reshape(-1, 2)[:, ::-1].reshape(-1)
+    return swapped if even == x.shape[0] else jnp.concatenate([swapped, x[even:]])
 
 
 class ExpAB2(eqx.Module):
@@ -102,52 +159,54 @@ def integrate(rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array,
     dt = ts[1] - ts[0]
     uniform = jnp.all(jnp.abs(jnp.diff(ts) - dt) <= 1e-9 * jnp.abs(dt))
     h = s * dt
-    lin = Linearisation.of(equilibrium_jacobian(lambda y: rhs(ts[0], y), y0, newton_steps))
+    basis = RealEigenbasis.of(equilibrium_jacobian(lambda y: rhs(ts[0], y), y0, newton_steps))
     m = y0.size
-    z = h * lin.lam
-    e0, e1, e2, e3 = split_phi_functions(z, 3)
+    e0, e1, e2, e3 = split_phi_functions(h * basis.lam, 3)
     local = h * (e3 + 0.5 * e2)
-    watched = observed @ lin.to_real          # observed . Re(V w) = watched . w
+    watched = observed @ basis.to_real          # observed . y = watched . x
     hermite = _hermite_weights(s)
+    times = basis.apply
 
-    def advance(w, n_now, slope):
-        """``w`` one step on with ``N ~ n_now + theta slope`` over the step (the Adams quadrature)."""
-        return cmul(e0, w) + h * (cmul(e1, n_now) + cmul(e2, slope))
+    def advance(x, n_now, slope):
+        """``x`` one step on with ``N ~ n_now + theta slope`` over the step (the Adams quadrature)."""
+        return times(e0, x) + h * (times(e1, n_now) + times(e2, slope))
 
-    def evaluate(t, w):
-        """``(y, f(t, y), N)`` at eigen-coordinates ``w``."""
-        y = lin.real(w)
+    def evaluate(t, x):
+        """``(y, f(t, y), N)`` at eigen-coordinates ``x``."""
+        y = basis.real(x)
         f = rhs(t, y)
-        return y, f, lin.eigen(f) - cmul(lin.lam, w)
+        return y, f, basis.eigen(f) - times(basis.lam, x)
 
     # The first step is ETD2RK: N's slope over it from an exponential-Euler predictor.  Carrying
     # N_(-1) = N_0 - slope makes it the Adams step of the loop; its error estimate, the corrector's
     # size, is added after the loop, propagated at the fastest growth of the linear part.
-    w0 = lin.eigen(y0)
-    _, f0, n0 = evaluate(ts[0], w0)
-    predicted = advance(w0, n0, jnp.zeros_like(n0))
+    x0 = basis.eigen(y0)
+    _, f0, n0 = evaluate(ts[0], x0)
+    predicted = advance(x0, n0, jnp.zeros_like(n0))
     slope0 = evaluate(ts[0] + h, predicted)[2] - n0
 
-    def step(carry, t):
-        w, y, f, n_now, n_last, n_before, error, worst, lowest, highest = carry
-        w_next = advance(w, n_now, n_now - n_last)
-        y_next, f_next, n_next = evaluate(t + h, w_next)
-        # Samples within the step: the cubic Hermite interpolant of y and h f at its ends.
+    def step(carry, k):
+        ys, x, y, f, n_now, n_last, n_before, error, worst, lowest, highest = carry
+        x_next = advance(x, n_now, n_now - n_last)
+        y_next, f_next, n_next = evaluate(ts[0] + (k + 1) * h, x_next)
+        # Samples within the step: the cubic Hermite interpolant of y and h f at its ends; they and the
+        # step's end are written into the output in place (stacking and appending the end copied it).
         samples = hermite @ jnp.stack([y, h * f, y_next, h * f_next])
+        ys = jax.lax.dynamic_update_slice(ys, jnp.concatenate([samples, y_next[None]]), (k * s, 0))
         values = samples @ observed
-        error = cmul(e0, error) + cmul(local, n_now - 2 * n_last + n_before)
-        worst = jnp.maximum(worst, jnp.abs(watched @ error.reshape(-1)))
-        carry = (w_next, y_next, f_next, n_next, n_now, n_last, error, worst, jnp.minimum(lowest, jnp.min(values)),
-                 jnp.maximum(highest, jnp.max(values)))
-        return carry, samples
+        error = times(e0, error) + times(local, n_now - 2 * n_last + n_before)
+        worst = jnp.maximum(worst, jnp.abs(watched @ error))
+        carry = (ys, x_next, y_next, f_next, n_next, n_now, n_last, error, worst,
+                 jnp.minimum(lowest, jnp.min(values)), jnp.maximum(highest, jnp.max(values)))
+        return carry, None
 
-    start = (w0, y0, f0, n0, n0 - slope0, n0 - 2 * slope0, jnp.zeros_like(w0), jnp.zeros(()), observed @ y0,
-             observed @ y0)
-    (_, y_end, *_, worst, lowest, highest), samples = jax.lax.scan(step, start, ts[0] + h * jnp.arange(steps))
-    ys = jnp.concatenate([samples.reshape(-1, m), y_end[None]])[:n]
-    first = advance(w0, n0, slope0) - predicted
-    growth = jnp.exp(jnp.maximum(0.0, jnp.max(lin.lam[0])) * (ts[-1] - ts[0]))
-    worst = worst + growth * jnp.hypot(watched[:m], watched[m:]) @ jnp.hypot(first[0], first[1])
+    start = (jnp.zeros((steps * s + 1, m), y0.dtype), x0, y0, f0, n0, n0 - slope0, n0 - 2 * slope0,
+             jnp.zeros_like(x0), jnp.zeros(()), observed @ y0, observed @ y0)
+    (ys, _, y_end, *_, worst, lowest, highest), _ = jax.lax.scan(step, start, jnp.arange(steps))
+    ys = ys if ys.shape[0] == n else ys[:n]
+    first = advance(x0, n0, slope0) - predicted
+    growth = jnp.exp(jnp.maximum(0.0, jnp.max(basis.lam[0])) * (ts[-1] - ts[0]))
+    worst = worst + growth * jnp.abs(watched) @ jnp.abs(first)
     ends = observed @ y_end
     return FixedStepSolution(ys, worst, jnp.stack([jnp.minimum(lowest, ends), jnp.maximum(highest, ends)]), uniform)
 
