@@ -116,7 +116,7 @@ class Solution(eqx.Module):
     def check(self, cause: str = "") -> Solution:
         """Return ``self``, or raise :class:`SolverError` saying what went wrong (and ``cause``, the
         likely reason for a solver failure).  A fall is a result, not an error."""
-        solved, finite, _ = map(bool, _verdict(self))
+        solved, finite, _ = _verdict(self)
         if not solved:
             raise SolverError(
                 f"solver {self.settings.name} failed after {int(jnp.max(self.num_steps))} steps "
@@ -127,12 +127,16 @@ class Solution(eqx.Module):
         return self
 
 
-@eqx.filter_jit
-def _verdict(solution: Solution) -> tuple[jax.Array, jax.Array, jax.Array]:
+def _verdict(solution: Solution) -> tuple[bool, bool, bool]:
     """Whether every solve of ``solution`` reached its end or a fall, whether all are finite
-    (:attr:`Solution.ok`) and whether any hit the step limit: one program, not a dozen operations."""
-    return (jnp.all((solution.result == dfx.RESULTS.successful) | solution.fell), jnp.all(solution.ok),
-            jnp.any(solution.result == dfx.RESULTS.max_steps_reached))
+    (:attr:`Solution.ok`) and whether any hit the step limit.  In NumPy, as :meth:`Solution.summary`:
+    jitted, tracing it and reading it from the compilation cache took 18 ms of a warm ``stance simulate``."""
+    result, successful, event, limit = (np.asarray(jax.tree_util.tree_leaves(r)[0]) for r in (
+        solution.result, dfx.RESULTS.successful, dfx.RESULTS.event_occurred, dfx.RESULTS.max_steps_reached))
+    solved = (result == successful) | (result == event)
+    standing = np.asarray(solution.t) <= np.asarray(solution.fall_time)[..., None]
+    finite = np.all(np.isfinite(np.asarray(solution.state)) | ~standing[..., None], axis=(-1, -2))
+    return bool(np.all(solved)), bool(np.all(solved & finite)), bool(np.any(result == limit))
 
 
 FALL_TIME_TOLERANCE = 1e-9
@@ -295,7 +299,7 @@ def check_request(params: Params, alpha0: float | int, duration: float | int, sa
 
 def checked(solution: Solution, model: AbstractAnkleModel, params: Params) -> Solution:
     """``solution.check()``, naming the likely cause (:func:`step_limit_cause`) if the step limit was reached."""
-    reached_limit = bool(_verdict(solution)[2])
+    reached_limit = _verdict(solution)[2]
     return solution.check(step_limit_cause(model, params) if reached_limit else "")
 
 

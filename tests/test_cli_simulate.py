@@ -89,3 +89,18 @@ def test_console_script_entry_point():
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout.strip().splitlines()[-1])["alpha0_rad"] == 0.01
+
+
+def test_console_script_ends_with_the_commands_status_and_its_whole_output(tmp_path):
+    """The script ends with os._exit after flushing (cli._exit): the status, the output and the files survive it."""
+    bad = subprocess.run([sys.executable, "-m", "stance_jax", "simulate", "--duration", "-1"], capture_output=True,
+                         text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stdout == "" and "--duration" in bad.stderr
+    out = tmp_path / "run"
+    good = subprocess.run([sys.executable, "-m", "stance_jax", "simulate", "--duration", "0.5", "--out", str(out),
+                           "--json"], capture_output=True, text=True, timeout=300)
+    assert good.returncode == 0, good.stderr
+    summary = json.loads(good.stdout.strip().splitlines()[-1])
+    trajectory = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
+    assert trajectory.shape[0] == 51 and trajectory[-1, 1] == pytest.approx(summary["alpha_final_rad"], abs=1e-12)
+    assert (out / "simulation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

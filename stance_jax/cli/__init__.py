@@ -9,13 +9,18 @@ The console script (:func:`console`) sets ``EQX_ON_ERROR=nan``, unless it is set
 before equinox is imported: equinox's run-time checks otherwise embed host callbacks, and JAX
 never writes programs with host callbacks to its persistent compilation cache, so every solve
 would be compiled again on every run.  A failed check then yields NaNs, which every command
-reports as a failure (non-finite states are never returned as results).  :func:`main` (the same
-command, e.g. from tests) leaves the process's configuration alone.
+reports as a failure (non-finite states are never returned as results).  When the command is done
+it flushes its output, runs the ``atexit`` handlers and ends the process with ``os._exit``: tearing
+down JAX's runtime and its modules otherwise took 0.3-0.4 s of a 2.7-s warm ``stance simulate``
+(``docs/benchmarks.md``).  :func:`main` (the same command, e.g. from tests) leaves the process's
+configuration alone and returns.
 """
 
+import atexit
 import importlib
 import os
 import sys
+import typing
 
 SUBCOMMANDS = {
     "simulate": "Simulate the model from an initial lean (chapter 5).",
@@ -26,15 +31,25 @@ SUBCOMMANDS = {
 }
 
 
-def console() -> int:
-    """Entry point of the ``stance`` script and of ``python -m stance_jax``."""
+def console() -> typing.NoReturn:
+    """Entry point of the ``stance`` script and of ``python -m stance_jax``: runs :func:`main` and exits with its status."""
     if "equinox" not in sys.modules:
         os.environ.setdefault("EQX_ON_ERROR", "nan")
     try:
-        return main()
+        status = main()
     except KeyboardInterrupt:   # while the sub-command is imported, before main's own handler
         print("stance: interrupted", file=sys.stderr)
-        return 130
+        status = 130
+    _exit(status)
+
+
+def _exit(status: int) -> typing.NoReturn:
+    """End the process with ``status`` once its output and ``atexit`` handlers are done, skipping the
+    interpreter's teardown (every file the commands write is closed and renamed into place before this)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    atexit._run_exitfuncs()
+    os._exit(status)
 
 
 def main(argv=None) -> int:
