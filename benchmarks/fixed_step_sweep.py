@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from run import ALPHA0, FULL, HERE, block, interleaved, log, make_runner
+from run import ALPHA0, FULL, HERE, block, cpu_model, interleaved, log, make_runner
 from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import sample_times, solve
 from stance_jax.solver import ExpAB2, ExpRK4, SolverSettings
@@ -119,7 +119,7 @@ def main() -> None:
         for row in rows[-len(solvers) - 1:]:
             log(json.dumps(row))
     out = dict(points=points, stiffness_scale=[0.6, 1.4], duration_s=100.0, error_checked_at_points=len(checked),
-               machine=dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count()),
+               machine=dict(platform=platform.platform(), cpu_model=cpu_model(), cpus=os.cpu_count()),
                jax=jax.__version__, finished=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), rows=rows)
     (HERE / "fixed_step_sweep.json").write_text(json.dumps(out, indent=1) + "\n")
 
