@@ -2,6 +2,8 @@
 against a tight Rodas5 reference, an error estimate that bounds the error it estimates, and the
 adaptive fallback for falls, untrusted estimates and non-uniform samples, point by point under vmap."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,6 +11,7 @@ import pytest
 import scipy.linalg
 
 from stance_jax import sweep as sw
+from stance_jax.cli import main
 from stance_jax.model import FullModel
 from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import sample_times, solve
@@ -130,13 +133,29 @@ def test_non_uniform_samples_are_the_fallbacks(thesis):
     assert int(fixed.num_steps) == int(adaptive.num_steps)
 
 
-def test_a_sweep_with_the_fixed_step_matches_the_default():
-    axes = {"stiffness_scale": [0.8, 1.2]}
-    options = dict(duration=20.0, model=FullModel(), progress=False)
-    fast, default = sw.sweep(axes, settings=ExpAB2(), **options), sw.sweep(axes, **options)
+SWEEP_AXES = {"stiffness_scale": [0.8, 1.2]}
+SWEEP_OPTIONS = dict(duration=20.0, model=FullModel(), progress=False)
+
+
+@pytest.fixture(scope="module")
+def fixed_step_sweep():
+    return sw.sweep(SWEEP_AXES, settings=ExpAB2(), **SWEEP_OPTIONS)
+
+
+def test_a_sweep_with_the_fixed_step_matches_the_default(fixed_step_sweep):
+    fast, default = fixed_step_sweep, sw.sweep(SWEEP_AXES, **SWEEP_OPTIONS)
     assert bool(fast.ok.all()) and np.all(fast.num_steps.values == 500)
     np.testing.assert_allclose(fast.rms_sway_rad.values, default.rms_sway_rad.values, rtol=1e-3)
     assert fast.attrs["metadata"].count('"samples_per_step": 4') == 1
+
+
+def test_the_command_line_sweeps_with_the_fixed_step(fixed_step_sweep, capsys):
+    """``stance sweep --solver expab2`` is ``sweep(..., settings=ExpAB2())`` and says how many points kept the fixed step."""
+    assert main(["sweep", "--stiffness-scale", "0.8:1.2:2", "--duration", "20", "--model", "full",
+                 "--solver", "expab2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["solver"]["name"] == "expab2" and result["fixed_step_points"] == 2
+    np.testing.assert_array_equal([p["rms_sway_rad"] for p in result["points"]], fixed_step_sweep.rms_sway_rad.values)
 
 
 @pytest.mark.parametrize("options, message", [(dict(samples_per_step=0), "samples_per_step = 0"),

@@ -10,6 +10,8 @@ from ..model import CONDITIONS, PARAMETER_NAMES, ParameterError, load, thesis_pa
 from ..model.perturbation import NoisePerturbation, ThesisPerturbation
 from ..sweep import ModelCheckWarning, SweepError, linspace_axis, metadata, points, sweep, validate_axes
 from ..simulate import check_sampling
+from ..solver import ExpAB2
+from ..solver.exponential_adams import step_count
 from ._common import MODELS, CommandError, emit, finite_float, positive_float, progress, quiet, warnings_as_lines
 
 SAMPLE_RATE_HZ = 100.0
@@ -17,6 +19,8 @@ SAMPLE_RATE_HZ = 100.0
 JSON_METRICS = ("rms_sway_rad", "peak_internal_torque_Nm", "stable", "decay_rate_per_s")
 PERTURBATIONS = {"none": None, "thesis": ThesisPerturbation(), "noise": NoisePerturbation()}
 """The command line's perturbation names and the values they stand for."""
+SOLVERS = {"adaptive": None, "expab2": ExpAB2()}
+"""The command line's solver names and the settings they stand for (None: the model's default)."""
 
 
 def add_arguments(parser) -> None:
@@ -39,6 +43,10 @@ def add_arguments(parser) -> None:
                         help=f"model of the simulated metrics: the quasi-static tendon model from "
                              f"{MODELS['auto'].min_points} points on, checked against the full model at 4 points "
                              f"(auto, default), or one model; see docs/sweeps.md")
+    parser.add_argument("--solver", choices=tuple(SOLVERS), default="adaptive",
+                        help="adaptive: the model's default solver (default); expab2: fixed 40-ms exponential "
+                             "Adams steps with an error estimate, points it cannot trust re-solved adaptively "
+                             "(the fast choice for large full-model sweeps; docs/sweeps.md)")
     parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
                         help="base parameter file (JSON, default: the thesis set)")
     parser.add_argument("--chunk-size", type=int, default=64, metavar="N",
@@ -100,7 +108,7 @@ def run(args) -> int:
             warnings.simplefilter("ignore", ModelCheckWarning)     # its reason is printed below
             dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0, sample_rate=SAMPLE_RATE_HZ,
                             perturbation=PERTURBATIONS[args.perturbation], seed=args.seed,
-                            model=MODELS[args.model],
+                            model=MODELS[args.model], settings=SOLVERS[args.solver],
                             chunk_size=args.chunk_size, path=args.out, overwrite=args.overwrite,
                             progress=not quiet())
     except (SweepError, ParameterError, FileExistsError) as error:
@@ -110,8 +118,15 @@ def run(args) -> int:
     coords = {name: dataset[name].values.tolist() for name in axes}
     records = points(dataset)
     failed, fallen = int(dataset.attrs["failed_points"]), int(dataset.attrs["fallen_points"])
+    solver = metadata(dataset)["solver"]
     result = {"n_points": size, "failed_points": failed, "fallen_points": fallen, "coords": coords, "points": records,
-              "model": check, "file": str(args.out) if args.out else None}
+              "model": check, "solver": solver, "file": str(args.out) if args.out else None}
+    fixed = SOLVERS[args.solver]
+    if fixed is not None:     # points whose num_steps is the fixed count kept the fixed step
+        steps = step_count(round(args.duration * SAMPLE_RATE_HZ) + 1, fixed.samples_per_step)
+        result["fixed_step_points"] = int(np.sum(dataset.num_steps.values == steps))
+        progress(f"solver: expab2, {result['fixed_step_points']} of {size} point(s) kept the fixed step "
+                 f"(the rest re-solved by {fixed.fallback.name})")
     rms = np.asarray([r["rms_sway_rad"] for r in records], dtype=float)
     summary = (f"{size} point(s), {failed} failed, {fallen} fell (metrics up to the fall); RMS sway {np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
                f"{sum(bool(r['stable']) for r in records)} linearly stable"
