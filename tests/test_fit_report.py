@@ -254,8 +254,10 @@ def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
     y = y + 1e-4 * np.random.default_rng(10).standard_normal(y.shape)
     path = write_csv_trace(Trace(np.arange(1200) * 0.05, y, "closed-loop synthetic"), tmp_path / "x.csv")
     out = tmp_path / "out"
+    # measurement noise bounded around its truth (1e-4): unbounded, it ran off towards 0 on one processor (AMD EPYC,
+    # 18 December 2026) though not on another, from the same samples
     code = main(["fit", str(path), "--objective", "stochastic", "--controller", "pd", "--free", ",".join(names[:4]),
-                 "--compare", "--out", str(out), "--json"])
+                 "--bounds", "measurement_noise=1e-6:1e-2", "--compare", "--out", str(out), "--json"])
     assert code == 0
     assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     m = FitResult.load(out / "fit.json").goodness["sway_metrics"]
