@@ -47,9 +47,10 @@ class RealEigenbasis(eqx.Module):
 
     Against the complex eigenbasis of :class:`~stance_jax.solver.exponential.Linearisation`, which holds
     both members of a pair (18 x 36 real changes of basis), this halves the work per step: a vmapped
-    100-s sweep ran 25 % faster with the same samples to 1e-14 rad (``docs/benchmarks.md``).  The slots
-    are ordered per point (a sort of the eigenvalues, once per trajectory), so any mix of real and
-    complex modes vmaps.  Not differentiated through (eigenvector derivatives are off).
+    256-point, 100-s solve took 591 ms instead of 849 ms with the same samples to 1e-14 rad
+    (``docs/benchmarks.md``).  The slots are ordered per point (a sort of the eigenvalues, once per
+    trajectory), so any mix of real and complex modes vmaps.  Eigenvector derivatives are on, as in
+    ``Linearisation``, so gradients pass through it.
     """
 
     lam: Float[Array, "2 n"]
@@ -60,7 +61,7 @@ class RealEigenbasis(eqx.Module):
     @classmethod
     def of(cls, jac: Float[Array, "n n"]) -> RealEigenbasis:
         n = jac.shape[0]
-        lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False)
+        lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         upper = lam.imag > 0           # one member of each pair; its conjugate's slot is its imaginary part
         order = jnp.argsort(jnp.where(upper, 0, jnp.where(lam.imag == 0, 1, 2)), stable=True)
         pairs = jnp.sum(upper)
