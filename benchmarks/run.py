@@ -567,7 +567,8 @@ def case_memory(quick: bool) -> dict:
 
 def cpu_model() -> str:
     """The processor as /proc/cpuinfo names it, with its family and model numbers (peers' speeds differ by
-    processor: serial CVODES ran at half the speed on one 2-core machine as on another, JAX at the same)."""
+    processor: serial CVODES took 1.4-2.3x longer on one 2-core machine than on another, single JAX
+    trajectories 1.2-1.5x, vmapped JAX programs no longer)."""
     try:
         info = dict(line.split(":", 1) for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines() if ":" in line)
     except OSError:
