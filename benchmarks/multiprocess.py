@@ -5,6 +5,9 @@
   same chunk shape (tracing and compiling), then the timed sweep (its chunks, the all-gather,
   the Dataset).  ``multiprocess_sweep_speedup`` = one-process time / two-process time (process 0,
   medians); the wall times from start to exit (imports, ``jax.distributed.initialize``, warm-up) too.
+  What bounds it: each process's CPU time over the timed sweep (all its threads; ``cores_busy`` is
+  the processes' CPU seconds over the sweep's seconds), and the same runs with each process held to
+  a core of its own (``sched_setaffinity`` before jax loads, so XLA sizes its thread pool to it).
 * ``bigsweep``: ``stance sweep --model quasistatic --out`` of 10^5 points (10^4 with ``--quick``),
   interrupted by SIGINT after its first checkpoints and resumed: time per point, progress lines,
   peak RSS of each run (``VmHWM``); and the peak RSS of chunked full-model sweeps at two chunk
@@ -28,9 +31,11 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 SWEEP_SCRIPT = r"""
-import json, sys, time
-import jax
+import json, os, sys, time
 address, process_id, count, n, duration, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
+if sys.argv[7] == "one-core":   # process i on the i-th core it may use
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[process_id % len(os.sched_getaffinity(0))]})
+import jax
 if count > 1:
     jax.distributed.initialize(coordinator_address=address, num_processes=count, process_id=process_id)
 import numpy as np
@@ -38,10 +43,10 @@ from stance_jax import sweep as sw
 from stance_jax.model import FullModel
 options = dict(duration=duration, model=FullModel(), chunk_size=chunk, progress=False)
 sw.sweep({"stiffness_scale": np.linspace(0.5, 0.6, chunk * count)}, **options)       # warm-up: trace, compile
-t0 = time.perf_counter()
+t0, cpu0 = time.perf_counter(), time.process_time()
 ds = sw.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, **options)
-elapsed = time.perf_counter() - t0
-print(json.dumps({"sweep_s": elapsed, "ok": int(ds.ok.sum()), "rms_sum": float(ds.rms_sway_rad.sum())}))
+elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+print(json.dumps({"sweep_s": elapsed, "cpu_s": cpu, "ok": int(ds.ok.sum()), "rms_sum": float(ds.rms_sway_rad.sum())}))
 """
 
 
@@ -51,11 +56,12 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _sweep_processes(count: int, n: int, duration: float, chunk: int) -> dict:
+def _sweep_processes(count: int, n: int, duration: float, chunk: int, cores: str = "all") -> dict:
+    """``count`` processes sweep ``n`` points: process 0's result and times, every process's CPU seconds."""
     address = f"localhost:{_free_port()}"
     start = time.perf_counter()
     procs = [subprocess.Popen([sys.executable, "-c", SWEEP_SCRIPT, address, str(i), str(count), str(n), str(duration),
-                               str(chunk)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                               str(chunk), cores], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
              for i in range(count)]
     outs = [p.communicate() for p in procs]
     wall = time.perf_counter() - start
@@ -65,24 +71,30 @@ def _sweep_processes(count: int, n: int, duration: float, chunk: int) -> dict:
     results = [json.loads(out.strip().splitlines()[-1]) for out, _ in outs]
     if len({(r["ok"], r["rms_sum"]) for r in results}) != 1:
         raise RuntimeError(f"processes returned different Datasets: {results}")
-    return results[0] | {"wall_s": wall}
+    return results[0] | {"wall_s": wall, "cpu_s": [r["cpu_s"] for r in results]}
 
 
 def case_multiprocess(quick: bool) -> dict:
     n, duration, chunk = (256, 20.0, 16) if quick else (1024, 20.0, 32)
-    runs = {1: [], 2: []}
+    configurations = {"1": (1, "all"), "2": (2, "all"), "1, one core": (1, "one-core"),
+                      "2, one core each": (2, "one-core")}
+    runs = {label: [] for label in configurations}
     for _ in range(1 if quick else 2):
-        for count in (1, 2):
-            runs[count].append(_sweep_processes(count, n, duration, chunk))
-    if runs[1][0]["rms_sum"] != runs[2][0]["rms_sum"]:
-        raise RuntimeError("two processes returned other numbers than one")
-    med = {c: {k: float(np.median([r[k] for r in rs])) for k in ("sweep_s", "wall_s")} for c, rs in runs.items()}
+        for label, (count, cores) in configurations.items():
+            runs[label].append(_sweep_processes(count, n, duration, chunk, cores))
+    if len({rs[0]["rms_sum"] for rs in runs.values()}) != 1:
+        raise RuntimeError(f"the runs returned other numbers: { {k: rs[0]['rms_sum'] for k, rs in runs.items()} }")
+    med = {label: {"sweep_s": float(np.median([r["sweep_s"] for r in rs])),
+                   "wall_s": float(np.median([r["wall_s"] for r in rs])),
+                   "cores_busy": float(np.median([sum(r["cpu_s"]) / r["sweep_s"] for r in rs]))}
+           for label, rs in runs.items()}
+    by_field = {field: {label: m[field] for label, m in med.items()} for field in ("sweep_s", "wall_s", "cores_busy")}
     return dict(points=n, duration_s=duration, chunk=chunk, model="full (default settings: ExpRK4, rtol 1e-7)",
-                how="jax.distributed on localhost, one CPU device per process, gloo all-gather",
-                sweep_s={str(c): m["sweep_s"] for c, m in med.items()},
-                wall_s={str(c): m["wall_s"] for c, m in med.items()},
-                points_per_s={str(c): n / m["sweep_s"] for c, m in med.items()},
-                speedup=med[1]["sweep_s"] / med[2]["sweep_s"], wall_speedup=med[1]["wall_s"] / med[2]["wall_s"],
+                how="jax.distributed on localhost, one CPU device per process, gloo all-gather", **by_field,
+                points_per_s={label: n / m["sweep_s"] for label, m in med.items()},
+                speedup=med["1"]["sweep_s"] / med["2"]["sweep_s"], wall_speedup=med["1"]["wall_s"] / med["2"]["wall_s"],
+                one_core_slowdown=med["1, one core"]["sweep_s"] / med["1"]["sweep_s"],
+                pinned_speedup=med["1, one core"]["sweep_s"] / med["2, one core each"]["sweep_s"],
                 all=runs, identical=True)
 
 

@@ -744,10 +744,15 @@ def markdown(results: dict) -> str:
     mp = results.get("multiprocess")
     if mp:
         lines += [f"### Across processes: {mp['points']} points x {mp['duration_s']:g} s, {mp['model']}, chunks of "
-                  f"{mp['chunk']}", "", f"{mp['how']}.", "", "| processes | sweep (s) | points / s | wall, start to exit (s) |",
-                  "|---|---|---|---|"] + [f"| {c} | {mp['sweep_s'][c]:.1f} | {mp['points_per_s'][c]:.1f} | "
-                                          f"{mp['wall_s'][c]:.1f} |" for c in mp["sweep_s"]]
-        lines += ["", f"Speedup {mp['speedup']:.2f} (sweep), {mp['wall_speedup']:.2f} (wall); identical Datasets.", ""]
+                  f"{mp['chunk']}", "", f"{mp['how']}.", "",
+                  "| processes | sweep (s) | points / s | cores busy | wall, start to exit (s) |", "|---|---|---|---|---|"]
+        busy = {c: f"{v:.2f}" for c, v in mp.get("cores_busy", {}).items()}   # recorded since 18 December
+        lines += [f"| {c} | {mp['sweep_s'][c]:.1f} | {mp['points_per_s'][c]:.1f} | {busy.get(c, '')} | "
+                  f"{mp['wall_s'][c]:.1f} |" for c in mp["sweep_s"]]
+        lines += ["", f"Speedup {mp['speedup']:.2f} (sweep), {mp['wall_speedup']:.2f} (wall); identical Datasets."
+                  + (f" Held to one core, one process took {mp['one_core_slowdown']:.2f}x its time on both cores; "
+                     f"two processes held to a core each were {mp['pinned_speedup']:.2f}x one held to one core."
+                     if "pinned_speedup" in mp else ""), ""]
     bs = results.get("bigsweep")
     if bs:
         fm = bs["full_model_memory"]
