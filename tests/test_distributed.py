@@ -7,10 +7,12 @@ recording), and every process must return the one-process numbers, bit for bit: 
 a path, a sweep with a path stopped after one chunk per process and resumed, and a batch fit of
 recordings of unequal length.  Processes given different sweeps are refused.
 
-The three processes need the machine to themselves: beside another test worker on 2 loaded cores
-one of them once missed jax.distributed's 300 s shutdown barrier.  So the file runs only with
+The three processes need the machine to themselves, so the file runs only with
 ``STANCE_TEST_DISTRIBUTED=1``, which ``.ci/run`` sets for a second, serial pytest call after the
-README's test command.
+README's test command.  Twice one process missed jax.distributed's 300 s shutdown barrier; the one
+cause found (18 December 2026, from the checkpoint folder left behind) was a race of the two
+processes writing the sweep's manifest, where the loser raised and the other waited in the
+all-gather (fixed in ``sweep.store.open_partial``; ``tests/test_sweep.py`` tests the race).
 """
 
 import os

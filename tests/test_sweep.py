@@ -129,6 +129,31 @@ def test_chunks_are_checkpointed_and_a_rerun_resumes(tmp_path, monkeypatch):
     assert not list(partial.glob("chunk_*.npz")) and (partial / "sweep.json").exists()
 
 
+def test_a_manifest_another_process_wrote_first_is_checked_not_fatal(tmp_path, monkeypatch):
+    """The processes of a jax.distributed sweep open ``<path>.partial/`` at once: one that finds the manifest
+    written between its look and its own write checks that manifest (it raised FileExistsError and died, and
+    the other process waited in the all-gather until jax.distributed's shutdown barrier gave up)."""
+    from stance_jax.sweep import store
+
+    partial = tmp_path / "grid.nc.partial"
+    spec = {"axes": {"stiffness_scale": [0.7, 1.0]}, "seed": 0}
+    write = store.write_text_atomic
+
+    def another_process_first(their_spec):
+        def racing(path, text, **options):
+            write(path, json.dumps({"digest": store.digest(their_spec), "spec": their_spec}))
+            write(path, text, **options)            # this process's write finds the file there
+        return racing
+
+    monkeypatch.setattr(store, "write_text_atomic", another_process_first(spec))
+    assert store.open_partial(partial, spec) == {}
+    assert json.loads((partial / "sweep.json").read_text())["digest"] == store.digest(spec)
+    (partial / "sweep.json").unlink()
+    monkeypatch.setattr(store, "write_text_atomic", another_process_first(spec | {"seed": 1}))
+    with pytest.raises(sw.SweepError, match="different sweep"):
+        store.open_partial(partial, spec)
+
+
 @pytest.mark.parametrize("suffix", [".nc", ".csv"])
 def test_save_and_load_round_trip(tmp_path, suffix):
     ds = conditions_sweep()

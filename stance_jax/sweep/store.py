@@ -123,18 +123,22 @@ def same_sweep(partial: pathlib.Path, spec: dict) -> bool:
 
 
 def open_partial(partial: pathlib.Path, spec: dict) -> dict[int, dict[str, np.ndarray]]:
-    """Finished chunks of an earlier run of the same sweep; a different sweep there is an error."""
+    """Finished chunks of an earlier run of the same sweep; a different sweep there is an error.
+
+    The processes of one sweep open the folder at once: the first writes the manifest, and every
+    process then checks the manifest it finds (one that lost the race to write it, too).
+    """
     manifest = partial / "sweep.json"
-    if manifest.exists():
-        if _manifest_digest(partial) is None:
-            raise SweepError(f"{manifest}: unreadable manifest; delete {partial} or pass overwrite=True "
-                             f"(--overwrite)")
-        if not same_sweep(partial, spec):
-            raise SweepError(f"{partial} holds chunks of a different sweep; delete it, use another output "
-                             f"name or pass overwrite=True (--overwrite)")
-    else:
+    if not manifest.exists():
         partial.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(manifest, json.dumps({"digest": digest(spec), "spec": spec}))
+        with contextlib.suppress(FileExistsError):      # another process wrote it since: checked below
+            write_text_atomic(manifest, json.dumps({"digest": digest(spec), "spec": spec}))
+    if _manifest_digest(partial) is None:
+        raise SweepError(f"{manifest}: unreadable manifest; delete {partial} or pass overwrite=True "
+                         f"(--overwrite)")
+    if not same_sweep(partial, spec):
+        raise SweepError(f"{partial} holds chunks of a different sweep; delete it, use another output "
+                         f"name or pass overwrite=True (--overwrite)")
     done = {}
     for file in sorted(partial.glob("chunk_*.npz")):
         try:
