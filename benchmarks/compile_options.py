@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from run import HERE, cpu_model, log
+from run import HERE, _stance_command, cpu_model, log
 
 VARIANTS = {
     "default": "",
@@ -90,15 +90,10 @@ def _command_s(cmd: list[str], env: dict) -> float:
     return time.perf_counter() - start
 
 
-def _stance() -> list[str]:
-    exe = pathlib.Path(sys.executable).with_name("stance")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax"]
-
-
 def measure(rounds: int) -> dict:
     rows = {name: {"xla_flags": flags, "cold_cli_s": [], "warm_cli_s": [], "probe": []}
             for name, flags in VARIANTS.items()}
-    simulate = _stance() + ["simulate", "--json"]
+    simulate = _stance_command() + ["simulate", "--json"]
     for r in range(rounds):
         names = list(VARIANTS)
         for name in names[r % len(names):] + names[:r % len(names)]:

@@ -100,7 +100,7 @@ def case_multiprocess(quick: bool) -> dict:
 
 def _stance():
     exe = pathlib.Path(sys.executable).with_name("stance")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax"]
 
 
 def _high_water_mb(pid: int) -> float:

@@ -465,7 +465,7 @@ def case_fit(quick: bool) -> dict:
 
 def _stance_command():
     exe = pathlib.Path(sys.executable).with_name("stance")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stance_jax"]
 
 
 FIT_COMMAND = ["fit", "data/sample_release.csv", "--objective", "trajectory", "--free", "stiffness_scale,damping_scale"]
