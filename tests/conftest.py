@@ -9,6 +9,9 @@ import pathlib
 # before numpy and jax are imported (kernels inherit them).  The deadlock seen here was jaxlib
 # 0.10's LAPACK fan-out (docs/troubleshooting.md).
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# One thread in XLA's CPU intra-op pool: jaxlib 0.10's batched LAPACK kernels then never fan out and
+# wait on the pool, which is what deadlocked (docs/troubleshooting.md).  Subprocesses inherit it.
+os.environ.setdefault("PJRT_NPROC", "1")
 if "--xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 

@@ -5,9 +5,14 @@
 * progress reaches stderr when it is not a terminal — a plain line every
   ``$STANCE_PROGRESS_INTERVAL`` seconds — for sweeps (the Ctrl-C test reads them from a pipe) and
   fits, and ``--quiet`` turns it off (fits here; sweeps in test_cli_concurrency's checkpoint test).
+
+The tests set the SIGINT disposition they need themselves, so that they test the command and not the
+shell that started pytest (a background job of a non-interactive shell, ``nohup`` and some CI runners
+start it with SIGINT ignored, which every child inherits).
 """
 
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -26,20 +31,33 @@ def _small(points=3):
             "--model", "full"]
 
 
-def _start(argv, interval=0.2):
+def _with_sigint(disposition: str, command: list[str]) -> list[str]:
+    """Argv that runs ``command`` with SIGINT at ``disposition`` (``"SIG_DFL"`` or ``"SIG_IGN"``): a
+    Python that sets it and execs ``command``, so the process signalled is ``command`` itself."""
+    code = ("import os, signal, sys; signal.signal(signal.SIGINT, getattr(signal, sys.argv[1])); "
+            "os.execv(sys.argv[2], sys.argv[2:])")
+    return [sys.executable, "-c", code, disposition, *command]
+
+
+def _start(argv, interval=0.2, sigint="SIG_DFL"):
     env = dict(os.environ, **{INTERVAL_VARIABLE: str(interval)})
-    return subprocess.Popen([sys.executable, "-m", "stance_jax", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    command = _with_sigint(sigint, [sys.executable, "-m", "stance_jax", *argv])
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env)
+
+
+def _signal_when(proc, started) -> None:
+    """Send SIGINT once a stderr line satisfies ``started``."""
+    for line in proc.stderr:
+        if started(line):
+            proc.send_signal(signal.SIGINT)
+            return
+    pytest.fail(f"the command ended (status {proc.wait()}) before it was seen working")
 
 
 def _interrupt_when(proc, started) -> list[str]:
     """Send SIGINT once a stderr line satisfies ``started``; the stderr lines that followed it."""
-    for line in proc.stderr:
-        if started(line):
-            proc.send_signal(signal.SIGINT)
-            break
-    else:
-        pytest.fail(f"the command ended (status {proc.wait()}) before it was seen working")
+    _signal_when(proc, started)
     after = proc.stderr.read().splitlines()
     assert proc.wait(timeout=300) == 130, after
     return after
@@ -77,7 +95,15 @@ def test_ctrl_c_during_a_sweep_keeps_only_finished_chunks(tmp_path):
             assert data["ok"].shape == (1,) and bool(data["ok"][0])
 
 
-def test_an_interrupt_inside_interrupts_deferred_arrives_after_the_block():
+@pytest.fixture
+def sigint_raises():
+    """Python's own SIGINT handler (KeyboardInterrupt) for the test, whatever pytest inherited."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_an_interrupt_inside_interrupts_deferred_arrives_after_the_block(sigint_raises):
     finished = []
     with pytest.raises(KeyboardInterrupt):
         with interrupts_deferred():
@@ -85,6 +111,36 @@ def test_an_interrupt_inside_interrupts_deferred_arrives_after_the_block():
             finished.append("the block ran to its end")
     assert finished == ["the block ran to its end"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_an_ignored_sigint_stays_ignored_inside_interrupts_deferred():
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupts_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_a_command_started_with_sigint_ignored_honours_it(tmp_path):
+    """What ``nohup`` asks for: SIGINT does not stop the command, which finishes and writes its files."""
+    out = tmp_path / "run"
+    proc = _start(["simulate", "--duration", "1", "--out", str(out)], sigint="SIG_IGN")
+    _signal_when(proc, lambda line: line.startswith("simulating"))
+    assert proc.wait(timeout=300) == 0, proc.stderr.read()
+    assert (out / "trajectory.csv").is_file()
+
+
+@pytest.mark.slow   # ~1 min: a nested pytest compiles a simulation and a sweep
+def test_the_interrupt_tests_pass_when_pytest_inherits_an_ignored_sigint():
+    selection = "ctrl_c or interrupts_deferred or honours"
+    pytest_argv = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
+                   __file__, "-k", selection]
+    done = subprocess.run(_with_sigint("SIG_IGN", pytest_argv), capture_output=True, text=True,
+                          timeout=900, cwd=pathlib.Path(__file__).parents[1])
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert done.stdout.splitlines()[-1].startswith("5 passed"), done.stdout[-1000:]
 
 
 def test_heartbeat_lines_count_elapsed_and_left():

@@ -82,9 +82,11 @@ def _holder(descriptor: int) -> str:
 def interrupts_deferred():
     """Postpone SIGINT (Ctrl-C) until the block is done; one that came in is delivered after it.
 
-    Only the main thread receives signals in Python; elsewhere the block runs unguarded.
+    Only the main thread receives signals in Python; elsewhere the block runs unguarded.  A SIGINT
+    that the process ignores (inherited from ``nohup`` or a shell's background job) stays ignored.
     """
-    if threading.current_thread() is not threading.main_thread():
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
         yield
         return
     received = []
