@@ -22,6 +22,7 @@ See `docs/fitting.md` for the model, the choices and the results of the full run
 
 With `STANCE_QUICK=1` (the tests) only the first force-plate subject is fitted."""),
     nbf.v4.new_code_cell("""import os, pathlib, glob
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
 import numpy as np
 import matplotlib
 matplotlib.use("Agg")

@@ -36,6 +36,7 @@ With `STANCE_QUICK=1` (the tests) the mocap trial and the first trial of subject
 otherwise all 31 recordings."""),
     nbf.v4.new_code_cell("""%matplotlib inline
 import os, pathlib, time
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np

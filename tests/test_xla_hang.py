@@ -1,15 +1,23 @@
-"""The XLA CPU hang (issue 13, item 7; docs/troubleshooting.md).
+"""The XLA CPU hang (issue 13, item 7; issue 26, item 1; docs/troubleshooting.md).
 
-The reproducer (tests/xla_hang_reproducer.py) runs in a subprocess under a timeout, with the
-package's test configuration and with JAX's defaults (slow).  The guard: no public batched program
-puts a host callback inside a loop, and none of the ``throw=False`` linear and closed-loop ones has
-a host callback at all -- checked on the jaxprs (tracing only, nothing is compiled).
+The fix: ``PJRT_NPROC=1`` (one thread in XLA's CPU pool, ``tf_XLAEigen``), so that jaxlib 0.10's
+batched LAPACK kernels never fan out over the pool and wait on it.  Checked: it is in effect in this
+process (tests/conftest.py) and in the ``stance`` console's, it is not set by importing the
+package, a user's own value is kept, and without it the pool has a thread per core and takes part
+of a batched LU's work (so the checks can fail).  The reproducer (tests/xla_hang_reproducer.py)
+runs in a subprocess under a timeout, with the package's test configuration and with JAX's
+defaults (slow).  The guard: no public batched program puts a host callback inside a loop, and
+none of the ``throw=False`` linear and closed-loop ones has a host callback at all -- checked on
+the jaxprs (tracing only, nothing is compiled).
 """
 
 import dataclasses
+import os
 import pathlib
+import re
 import subprocess
 import sys
+import textwrap
 
 import jax
 import jax.numpy as jnp
@@ -20,11 +28,14 @@ from stance_jax import linear
 from stance_jax.model import DelayedPD, FullModel, QuasiStaticModel, ZeroTorque
 from stance_jax.model.equilibrium import equilibrium
 from stance_jax.sweep.run import evaluate_point
-from xla_hang_reproducer import bisect_max_real_part
+from xla_hang_reproducer import POOL, bisect_max_real_part, pool_threads
 
-REPRODUCER = pathlib.Path(__file__).with_name("xla_hang_reproducer.py")
+TESTS = pathlib.Path(__file__).resolve().parent
+REPRODUCER = TESTS / "xla_hang_reproducer.py"
 LOOPS = ("while", "scan")
 TIMEOUT_S = 50
+SLOW_TIMEOUT_S = 300
+"""stance-vmap's two rounds took 35-45 s on 2 loaded cores (load average 9)."""
 
 
 def host_callbacks(closed_jaxpr) -> list[tuple[str, bool]]:
@@ -45,18 +56,115 @@ def host_callbacks(closed_jaxpr) -> list[tuple[str, bool]]:
     return found
 
 
-def run_reproducer(*args: str) -> str:
+def run_reproducer(*args: str, timeout_s: float = TIMEOUT_S) -> str:
     try:
         proc = subprocess.run([sys.executable, str(REPRODUCER), *args], capture_output=True, text=True,
-                              timeout=TIMEOUT_S)
+                              timeout=timeout_s)
     except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"xla_hang_reproducer {' '.join(args)} gave no result in {TIMEOUT_S} s: the hang is back "
+        pytest.fail(f"xla_hang_reproducer {' '.join(args)} gave no result in {timeout_s} s: "
+                    "the hang is back "
                     f"on jax {jax.__version__} (docs/troubleshooting.md); output: {exc.stdout!r}")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc.stdout
 
 
+# ------------------------------------------------------------------------ PJRT_NPROC=1
+
+POOL_AFTER = textwrap.dedent("""
+    import os, sys
+    sys.path.insert(0, sys.argv[1])
+    import stance_jax, stance_jax.cli
+    from xla_hang_reproducer import pool_threads
+    print("after import:", os.environ.get("PJRT_NPROC"))
+    if sys.argv[2] == "console":
+        stance_jax.cli.configure_process()
+    import jax.numpy as jnp
+    jnp.linalg.solve(jnp.eye(3), jnp.ones(3)).block_until_ready()
+    print("pool threads:", len(pool_threads()))
+""")
+
+
+def pool_after(setup: str, **env) -> tuple[str | None, int]:
+    """PJRT_NPROC after importing the package and XLA's pool threads after a first computation, in a
+    fresh process whose environment lacks PJRT_NPROC (or has ``env``), after ``setup``."""
+    environ = {k: v for k, v in os.environ.items() if k != "PJRT_NPROC"} | env
+    proc = subprocess.run([sys.executable, "-c", POOL_AFTER, str(TESTS), setup], env=environ,
+                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    after_import = re.search(r"after import: (\S+)", proc.stdout).group(1)
+    threads = int(re.search(r"pool threads: (\d+)", proc.stdout).group(1))
+    return (None if after_import == "None" else after_import), threads
+
+
+def test_one_pool_thread_in_the_test_process():
+    """tests/conftest.py's PJRT_NPROC=1 reached XLA: one pool thread here."""
+    jnp.linalg.solve(jnp.eye(3), jnp.ones(3)).block_until_ready()
+    assert os.environ["PJRT_NPROC"] == "1"
+    assert len(pool_threads()) == 1, pool_threads()
+
+
+def test_without_the_setting_the_pool_has_a_thread_per_core():
+    """What the checks here tell apart (JAX's default: one pool thread per core it may use)."""
+    cores = len(os.sched_getaffinity(0))
+    if cores < 2:
+        pytest.skip("one core: the default pool has one thread too")
+    assert pool_after("bare") == (None, cores)   # importing the package does not set it
+
+
+def test_the_console_sets_one_pool_thread_unless_the_user_chose():
+    """``stance`` (:func:`stance_jax.cli.console` runs ``configure_process`` first) gets one pool
+    thread; a PJRT_NPROC the user set is kept."""
+    assert pool_after("console") == (None, 1)
+    assert pool_after("console", PJRT_NPROC="2") == ("2", 2)
+
+
+def test_the_console_configures_the_process_before_main(monkeypatch):
+    """:func:`console` calls ``configure_process`` before anything else (here: before ``main``)."""
+    import stance_jax.cli as cli
+
+    calls = []
+
+    def exit_(status):
+        raise SystemExit(status)
+
+    monkeypatch.setattr(cli, "configure_process", lambda: calls.append("configure"))
+    monkeypatch.setattr(cli, "main", lambda: calls.append("main") or 0)
+    monkeypatch.setattr(cli, "_exit", exit_)
+    with pytest.raises(SystemExit) as exited:
+        cli.console()
+    assert calls == ["configure", "main"] and exited.value.code == 0
+
+
+@pytest.mark.parametrize("nproc", ["1", "default"])
+def test_a_batched_lu_runs_off_the_pool_with_one_thread(nproc):
+    """A batched LU big enough to fan out (4096 18x18 matrices): with PJRT_NPROC=1 the pool's
+    thread does none of it (it runs on the calling thread, nothing waits on the pool); with JAX's
+    default pool its threads do part of it."""
+    flags = ["--pjrt-nproc", "1"] if nproc == "1" else []
+    out = run_reproducer("--variant", "lu", "--config", "default", "--batch", "4096",
+                         "--size", "18", "--rounds", "20", "--repeats", "1", *flags)
+    threads, cpu = re.search(rf"(\d+) {POOL} thread\(s\), ([0-9.]+) s CPU", out).groups()
+    if nproc == "1":
+        assert (int(threads), float(cpu)) == (1, pytest.approx(0.0, abs=0.05)), out
+    else:
+        if len(os.sched_getaffinity(0)) < 2:
+            pytest.skip("one core: the default pool has one thread too")
+        assert int(threads) >= 2 and float(cpu) > 0.1, out
+
+
 # ------------------------------------------------------------------------ the reproducer
+
+
+@pytest.mark.slow
+def test_stance_vmap_finishes_with_one_pool_thread():
+    """The variant that deadlocked (stance-vmap: 1 in 4 runs, then 5 of 6, with JAX's defaults on
+    2 cores; benchmarks/xla_hang.json has today's counts) under JAX's defaults but PJRT_NPROC=1, two
+    runs of two rounds.  A pass alone is weak evidence (a hang is a matter of timing); the counts
+    with and without it are the evidence, and this fails if the hang comes back under the fix."""
+    for _ in range(2):
+        out = run_reproducer("--variant", "stance-vmap", "--config", "default", "--pjrt-nproc", "1",
+                             "--repeats", "2", timeout_s=SLOW_TIMEOUT_S)
+        assert "'pjrt_nproc': 1" in out and ", 0 wrong results; 1 tf_XLAEigen thread(s)" in out, out
 
 
 @pytest.mark.slow

@@ -6,13 +6,15 @@ Variants (docs/troubleshooting.md has the counts): ``stance-vmap``, the batched 
 of December 2026, deadlocked once in 4 runs on jax 0.10.2 (both XLA pool workers blocked in
 jaxlib's batched LU, ``ParallelBatchMap``); ``lapack-pair`` (two batched LU solves per call),
 ``eig-bisect`` (a vmapped ``lax.while_loop`` bisection on ``eigvals``, with ``--callback`` in the
-loop) and ``callback-loop`` (jax-ml/jax#25861 in small) did not.  Many calls are dispatched
+loop) and ``callback-loop`` (jax-ml/jax#25861 in small) did not; ``lu`` (one batched LU) measures
+the pool's share of LAPACK work: the ``done`` line gives the pool's threads and their CPU time.  Many calls are dispatched
 before blocking.  The configuration is applied *before* jax is imported:
 
 ``--config package``  OPENBLAS_NUM_THREADS=1, ``--xla_cpu_multi_thread_eigen=false``, synchronous
-                      CPU dispatch (what tests/conftest.py sets);
+                      CPU dispatch, PJRT_NPROC=1 (what tests/conftest.py sets);
 ``--config default``  none of these (JAX's defaults; any inherited setting is removed);
-``--openblas-threads N``, ``--single-thread-eigen``, ``--sync-dispatch`` toggle one at a time.
+``--openblas-threads N``, ``--single-thread-eigen``, ``--sync-dispatch``, ``--pjrt-nproc N`` set one
+at a time (``--pjrt-nproc 1``: one thread in XLA's CPU pool, which removes the LAPACK deadlock).
 
 Prints the configuration, the versions, each round's time, and checks every root against
 numpy (an independent computation), exiting 1 on a wrong answer.  A hang shows as no
@@ -27,7 +29,23 @@ import signal
 import sys
 import time
 
-VARIANTS = ("lapack-pair", "eig-bisect", "callback-loop", "stance-vmap")
+VARIANTS = ("lapack-pair", "eig-bisect", "callback-loop", "stance-vmap", "lu")
+POOL = "tf_XLAEigen"
+"""Name of the threads of XLA's CPU intra-op pool, where jaxlib's LAPACK kernels fan out."""
+
+
+def pool_threads() -> dict:
+    """CPU seconds of each thread of XLA's CPU pool in this process (``/proc/self/task``), by id."""
+    found = {}
+    for task in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{task}/comm") as comm, open(f"/proc/self/task/{task}/stat") as stat:
+                if comm.read().strip() == POOL:
+                    fields = stat.read().rsplit(")", 1)[1].split()
+                    found[int(task)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except OSError:   # a thread that ended meanwhile
+            pass
+    return found
 
 
 def parse(argv):
@@ -39,6 +57,7 @@ def parse(argv):
     parser.add_argument("--openblas-threads", type=int, default=None)
     parser.add_argument("--single-thread-eigen", action="store_true")
     parser.add_argument("--sync-dispatch", action="store_true")
+    parser.add_argument("--pjrt-nproc", type=int, default=None, help="threads of XLA's CPU pool (PJRT_NPROC)")
     parser.add_argument("--batch", type=int, default=64, help="vmapped points")
     parser.add_argument("--size", type=int, default=6, help="matrix size")
     parser.add_argument("--rounds", type=int, default=20, help="calls dispatched before blocking")
@@ -50,6 +69,10 @@ def configure(args):
     """Environment and flags, set before jax (and numpy, whose OpenBLAS reads the variable) load."""
     package = args.config == "package"
     os.environ.pop("OPENBLAS_NUM_THREADS", None)
+    os.environ.pop("PJRT_NPROC", None)
+    nproc = 1 if package and args.pjrt_nproc is None else args.pjrt_nproc
+    if nproc is not None:
+        os.environ["PJRT_NPROC"] = str(nproc)
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "xla_cpu_multi_thread_eigen" not in f]
     threads = 1 if package and args.openblas_threads is None else args.openblas_threads
     if threads is not None:
@@ -59,7 +82,8 @@ def configure(args):
         flags.append("--xla_cpu_multi_thread_eigen=false")
     os.environ["XLA_FLAGS"] = " ".join(flags)
     sync = package or args.sync_dispatch
-    return dict(openblas_threads=threads or "default", multi_thread_eigen=not single_eigen, async_dispatch=not sync)
+    return dict(openblas_threads=threads or "default", multi_thread_eigen=not single_eigen, async_dispatch=not sync,
+                pjrt_nproc=nproc or "default")
 
 
 def bisect_max_real_part(callback, iterations=60):
@@ -153,6 +177,25 @@ def run_callback_loop(args, check):
     return round_, lambda out: check(np.array_equal(np.asarray(out), np.arange(args.batch) + args.rounds - 1 + 10))
 
 
+def run_lu(args, check):
+    """A lone batched LU factorisation (``lu_factor`` of ``batch`` matrices), ``rounds`` calls."""
+    import jax
+    import numpy as np
+    from jax.scipy.linalg import lu_factor
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((args.batch, args.size, args.size)) + args.size * np.eye(args.size)
+    fn = jax.jit(lambda x: lu_factor(x)[0])
+    x = jax.numpy.asarray(a)
+    expected = np.asarray(fn(x[:1]))[0]   # the first matrix alone (a batch too small to fan out)
+
+    def round_():
+        outs = [fn(x) for _ in range(args.rounds)]
+        return outs[-1].block_until_ready()
+
+    return round_, lambda out: check(np.max(np.abs(np.asarray(out)[0] - expected)) < 1e-9)
+
+
 def run_stance_vmap(args, check):
     """stability_table as before commit 79d6364: jax.vmap over the rows, an error callback in the
     equilibrium (throw=True), eigenvalues and margins' bisections in the batched program."""
@@ -198,14 +241,16 @@ def main(argv=None):
           f"jax={jax.__version__} jaxlib={jaxlib.__version__} cpus={os.cpu_count()}", flush=True)
     failures = []
     runner = {"lapack-pair": run_lapack_pair, "eig-bisect": run_eig_bisect, "callback-loop": run_callback_loop,
-              "stance-vmap": run_stance_vmap}
+              "stance-vmap": run_stance_vmap, "lu": run_lu}
     round_, verify = runner[args.variant](args, lambda ok: failures.append(not ok))
     start = time.perf_counter()
     for repeat in range(args.repeats):
         t0 = time.perf_counter()
         verify(round_())
         print(f"round {repeat}: {time.perf_counter() - t0:.2f} s", flush=True)
-    print(f"done in {time.perf_counter() - start:.1f} s, {sum(failures)} wrong results", flush=True)
+    pool = pool_threads()
+    print(f"done in {time.perf_counter() - start:.1f} s, {sum(failures)} wrong results; {len(pool)} {POOL} "
+          f"thread(s), {sum(pool.values()):.2f} s CPU", flush=True)
     return 1 if any(failures) else 0
 
 

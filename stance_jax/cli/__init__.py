@@ -9,7 +9,10 @@ The console script (:func:`console`) sets ``EQX_ON_ERROR=nan``, unless it is set
 before equinox is imported: equinox's run-time checks otherwise embed host callbacks, and JAX
 never writes programs with host callbacks to its persistent compilation cache, so every solve
 would be compiled again on every run.  A failed check then yields NaNs, which every command
-reports as a failure (non-finite states are never returned as results).  When the command is done
+reports as a failure (non-finite states are never returned as results).  It also sets
+``PJRT_NPROC=1``, unless it is set already (:func:`configure_process`): one thread in XLA's CPU
+pool, so that jaxlib 0.10's batched LAPACK kernels cannot deadlock (``docs/troubleshooting.md``;
+importing the package sets neither).  When the command is done
 it flushes its output, runs the ``atexit`` handlers and ends the process with ``os._exit``: tearing
 down JAX's runtime and its modules otherwise took 0.3-0.4 s of a 2.7-s warm ``stance simulate``
 (``docs/benchmarks.md``).  :func:`main` (the same command, e.g. from tests) leaves the process's
@@ -31,10 +34,19 @@ SUBCOMMANDS = {
 }
 
 
-def console() -> typing.NoReturn:
-    """Entry point of the ``stance`` script and of ``python -m stance_jax``: runs :func:`main` and exits with its status."""
+def configure_process() -> None:
+    """The environment :func:`console` sets, each only where the user has not: ``EQX_ON_ERROR=nan``
+    (before equinox is imported) and ``PJRT_NPROC=1`` (one thread in XLA's CPU pool, read when JAX
+    creates its CPU backend: jaxlib 0.10's batched LAPACK kernels then never wait on the pool, which
+    could deadlock; ``docs/troubleshooting.md``)."""
     if "equinox" not in sys.modules:
         os.environ.setdefault("EQX_ON_ERROR", "nan")
+    os.environ.setdefault("PJRT_NPROC", "1")
+
+
+def console() -> typing.NoReturn:
+    """Entry point of the ``stance`` script and of ``python -m stance_jax``: runs :func:`main` and exits with its status."""
+    configure_process()
     try:
         status = main()
     except KeyboardInterrupt:   # while the sub-command is imported, before main's own handler
