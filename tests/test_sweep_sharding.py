@@ -1,7 +1,12 @@
 """Sharding over devices: two forced CPU devices give the numbers of one.
 
 ``--xla_force_host_platform_device_count`` must be set before JAX starts, so the two-device run
-happens in a subprocess; this process' JAX configuration is left alone.
+happens in a subprocess; this process' JAX configuration is left alone.  Two CPU devices raise XLA's
+CPU pool to two threads whatever PJRT_NPROC says (the pool has at least one thread per device), so
+jaxlib 0.10's LAPACK deadlock (docs/troubleshooting.md) is not ruled out by the setting here.  It
+is avoided by size: the sweep's only LAPACK calls (in its lowered program: QR of 18x9 matrices and
+triangular solves, 2 points per device) are far below the batch x cost of 200,000 from which a
+kernel fans out over the pool and waits on it.
 """
 
 import os
