@@ -135,7 +135,7 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
         return processes.shared(lambda share: [
             fit_trace(x, free, objective, start, seed, restarts=restarts, base=base, bounds=bounds, priors=priors,
                       maxiter=maxiter, method=method, progress=progress, **trajectory_options) for x in share],
-            traces, processes.digest(*(a for x in traces for a in _as_arrays(x))))
+            traces, lambda: processes.digest(*(a for x in traces for a in _as_arrays(x))))
     if trajectory_options:
         raise FitError(f"options {sorted(trajectory_options)} apply to trajectory fits only")
     free = list(dict.fromkeys(free))
@@ -169,7 +169,8 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
     results = processes.shared(lambda share: fit_spontaneous(
         [traces[i] for i in share], [arrays[i][0] for i in share], [arrays[i][1] for i in share], free, base=base,
         bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter, method=method, progress=progress,
-        closed_loop=spec, sample_rate=rate, pad_to=pad), range(len(traces)), processes.digest(*(y for _, y in arrays)))
+        closed_loop=spec, sample_rate=rate, pad_to=pad), range(len(traces)),
+        lambda: processes.digest(*(y for _, y in arrays)))
     if compare:
         if spec is None:
             raise FitError("compare=True compares a passive fit with an active one: give a controller or free "

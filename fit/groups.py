@@ -78,6 +78,8 @@ class Group:
 
     def to_internal(self, value: float) -> float:
         value = float(value)
+        if not math.isfinite(value):
+            raise FitError(f"{self.name} = {value!r}: expected a finite start value")
         if self.positive and not value > 0:
             raise FitError(f"{self.name} = {value!r}: must be positive (it is fitted on a log scale)")
         if self.bounds is not None:
@@ -109,11 +111,16 @@ def make_group(name: str, *, bounds=None, prior=None) -> Group:
     """The :class:`Group` called ``name`` (see the module docstring), or :class:`FitError`."""
     if bounds is not None:
         lo, hi = map(float, bounds)
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise FitError(f"bounds of {name}: ({lo!r}, {hi!r}) must be finite")
         if not lo < hi:
             raise FitError(f"bounds of {name}: ({lo!r}, {hi!r}) must satisfy lo < hi")
         bounds = (lo, hi)
     if prior is not None:
         mean, sd = map(float, prior)
+        if not (math.isfinite(mean) and math.isfinite(sd)):
+            raise FitError(f"prior of {name}: mean {mean!r} and standard deviation {sd!r} must be "
+                           "finite")
         if not sd > 0:
             raise FitError(f"prior of {name}: standard deviation {sd!r} must be positive")
         prior = (mean, sd)

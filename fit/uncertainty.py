@@ -36,8 +36,8 @@ def summarise(space, u, F, grad, p: int, names) -> dict:
     dv = np.asarray(jax.jacfwd(space.to_values)(jnp.asarray(u[:p]))).diagonal()
     deriv = np.concatenate([dv, np.ones(len(u) - p)])
     values = np.concatenate([v, u[p:]])
-    se_v = np.where(np.isinf(se_u), np.inf, np.abs(deriv) * np.where(np.isinf(se_u), 0.0, se_u))
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"):   # inf dv/du * 0: NaN, not a warning
+        se_v = np.where(np.isinf(se_u), np.inf, np.abs(deriv) * np.where(np.isinf(se_u), 0.0, se_u))
         corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
     corr = np.where(np.outer(touched, touched) | ~np.isfinite(corr), np.nan, corr)
     g = np.asarray(grad, dtype=float)

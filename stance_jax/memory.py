@@ -32,8 +32,10 @@ def check_memory(what: str, n_bytes: int | float) -> None:
     """Raise :class:`MemoryLimitError` if ``what`` needs more than :func:`memory_limit` bytes."""
     limit = memory_limit()
     if not n_bytes <= limit:
+        source = ("STANCE_JAX_MEMORY_LIMIT" if os.environ.get("STANCE_JAX_MEMORY_LIMIT")
+                  else "half of this machine's memory; set STANCE_JAX_MEMORY_LIMIT to change it")
         raise MemoryLimitError(f"{what} needs about {_size(n_bytes)}, more than the limit of {_size(limit)} "
-                               f"(half of this machine's memory; set STANCE_JAX_MEMORY_LIMIT to change it)")
+                               f"({source})")
 
 
 def _size(n_bytes: int | float) -> str:

@@ -67,19 +67,19 @@ def check_same(key, what: str) -> None:
                               f"process: {keys}); every process must make the same call on the same data")
 
 
-def shared(batch: Callable[[list], list], items: Sequence, key: str = "") -> list:
+def shared(batch: Callable[[list], list], items: Sequence, key: Callable[[], object] = str) -> list:
     """``batch(items)``, with each process of a ``jax.distributed`` job evaluating its share.
 
     Process ``i`` of ``n`` calls ``batch(items[i::n])`` (nothing if its share is empty); the
-    results are gathered on every process and returned in the order of ``items``.  ``key``
-    (e.g. a :func:`digest` of the inputs) is first checked to be the same on every process
-    (:func:`check_same`).
+    results are gathered on every process and returned in the order of ``items``.  ``key()``
+    (e.g. a :func:`digest` of the inputs; called only with several processes) is first checked
+    to be the same on every process (:func:`check_same`).
     """
     index, count = layout()
     items = list(items)
     if count == 1:
         return list(batch(items))
-    check_same((len(items), key), "inputs")
+    check_same((len(items), key()), "inputs")
     mine = items[index::count]
     shares = allgather(list(batch(mine)) if mine else [])
     out = [None] * len(items)

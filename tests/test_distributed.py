@@ -5,7 +5,8 @@ num_processes=2, process_id=i)``, gloo collectives) run the same script; one pla
 too.  Each process must evaluate only its share (chunks k with k mod 2 = i, every second
 recording), and every process must return the one-process numbers, bit for bit: a sweep without
 a path, a sweep with a path stopped after one chunk per process and resumed, and a batch fit of
-recordings of unequal length.  Processes given different sweeps are refused.
+recordings of unequal length.  Processes given different sweeps are refused.  ``stance sweep``
+prints its result on process 0 only, and one process computes no cross-process digest.
 
 The three processes need the machine to themselves, so the file runs only with
 ``STANCE_TEST_DISTRIBUTED=1``, which ``.ci/run`` sets for a second, serial pytest call after the
@@ -48,8 +49,9 @@ WORKER = textwrap.dedent("""
     from stance_jax.sweep import run
     from stance_jax.verification.noise_driven import simulate_noise_driven
 
-    chunks, batches = [], []            # what this process evaluated
-    run_chunk, optimise = run._run_chunk, spontaneous.optimise
+    chunks, batches, digests = [], [], []     # what this process evaluated, and digested
+    run_chunk, optimise, digest = run._run_chunk, spontaneous.optimise, processes.digest
+    processes.digest = lambda *a: digests.append(len(a)) or digest(*a)
     run._run_chunk = lambda plan, base, start, *a: chunks.append(start) or run_chunk(plan, base, start, *a)
     spontaneous.optimise = lambda objective, method, U0, **k: batches.append(len(U0)) or optimise(objective, method, U0, **k)
 
@@ -79,7 +81,15 @@ WORKER = textwrap.dedent("""
     traces = [Trace(np.arange(n) * 0.05, np.asarray(y[:n]), f"seed {s}") for s, (y, n) in enumerate(zip(ys, [500, 700, 600]))]
     fits = fit.fit_batch(traces, ["stiffness_scale", "damping_scale"], "stochastic")
     results["fits"] = [(r.source, r.estimates, r.std_errors, r.log_likelihood, r.iterations) for r in fits]
-    results["fit_batches"] = batches
+    results["fit_batches"], results["digests"] = batches, len(digests)
+
+    import contextlib, io
+    from stance_jax.cli import main
+    stdout, stderr = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        status = main(["sweep", "--stiffness-scale", "0.8:1.2:3", "--duration", "1", "--chunk-size", "1",
+                       "--model", "full", "--json", "--quiet"])
+    results["cli"] = (status, stdout.getvalue(), stderr.getvalue())
     with open(os.path.join(out, f"results_{process_id if address != 'none' else 'one'}.pkl"), "wb") as f:
         pickle.dump(results, f)
 """)
@@ -148,6 +158,14 @@ def test_every_process_returns_the_one_process_numbers(runs):
         assert [f[4] for f in process["fits"]] == [f[4] for f in one["fits"]]      # iterations
     _equal(p0["saved"], one["saved"], "saved")      # process 0 wrote the file
     assert not p0["partial_left"] and not p1["partial_left"]
+
+
+def test_one_process_reports_the_command_and_one_process_digests_nothing(runs):
+    one, (p0, p1) = runs
+    assert one["cli"][0] == 0 and one["cli"][2] == "" and one["cli"][1].count("\n") == 1
+    assert p0["cli"] == one["cli"]               # the same JSON, from process 0 alone
+    assert p1["cli"] == (0, "", "")
+    assert one["digests"] == 0 and p0["digests"] == p1["digests"] == 1    # the batch fit's inputs
 
 
 def test_processes_given_different_sweeps_are_refused(runs):

@@ -6,6 +6,7 @@ Item 6a of issue 5: a synthetic release trace at stiffness scale 0.7 and damping
 """
 
 import json
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -69,6 +70,19 @@ def test_iteration_cap_is_reported_not_converged(release):
         r.check()
 
 
+def test_a_batch_on_one_process_computes_no_cross_process_digest(release, monkeypatch):
+    """``fit_batch`` hands ``processes.shared`` its inputs' digest as a function, called only when
+    several processes compare it."""
+    from fit import fit_batch
+    from stance_jax import processes
+
+    monkeypatch.setattr(processes, "digest", lambda *a: pytest.fail("a digest on one process"))
+    [r] = fit_batch([release], ["stiffness_scale", "damping_scale"], "trajectory",
+                    start={"stiffness_scale": 0.91}, maxiter=1)
+    assert not r.converged and "cap" in r.message
+    assert processes.shared(lambda xs: [2 * x for x in xs], [1, 2], lambda: pytest.fail("keyed")) == [2, 4]
+
+
 def test_objective_gradient_matches_finite_differences(release, thesis):
     """Item 6c for 3a: J (forward mode through diffrax) and the NLL gradient vs central differences."""
     objective = TrajectoryObjective(
@@ -122,6 +136,43 @@ def test_groups_apply_and_transform(thesis):
         ParameterSpace.from_names(["stiffnes_scale"])
     with pytest.raises(FitError, match="must be positive"):
         ParameterSpace.from_names(["damping_scale"]).to_internal({"damping_scale": -1.0})
+
+
+def test_non_finite_starts_bounds_and_priors_are_refused(release):
+    with pytest.raises(FitError, match=r"^stiffness_scale = inf: expected a finite start value$"):
+        fit_trace(release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": float("inf")})
+    with pytest.raises(FitError, match=r"^damping_scale = nan: expected a finite start value$"):
+        ParameterSpace.from_names(["damping_scale"]).to_internal({"damping_scale": float("nan")})
+    with pytest.raises(FitError, match=r"^bounds of stiffness_scale: \(0\.1, inf\) must be finite$"):
+        ParameterSpace.from_names(["stiffness_scale"], bounds={"stiffness_scale": (0.1, float("inf"))})
+    with pytest.raises(FitError, match=r"^prior of stiffness_scale: mean 1\.0 and standard deviation inf "
+                                       r"must be finite$"):
+        ParameterSpace.from_names(["stiffness_scale"], priors={"stiffness_scale": (1.0, float("inf"))})
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--start", "stiffness_scale=inf", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
+    ("--start", "damping_scale=nan", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
+    ("--bounds", "stiffness_scale=0.1:inf", "expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3"),
+    ("--prior", "stiffness_scale=-inf:1", "expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"),
+])
+def test_cli_non_finite_start_bound_or_prior_is_one_line_at_once(capsys, option, value, message):
+    with pytest.raises(SystemExit) as exit:
+        main(["fit", "data/sample_release.csv", option, value])
+    assert exit.value.code == 2
+    assert capsys.readouterr().err.splitlines() == [f"stance fit: error: argument {option}: {value!r}: {message}"]
+
+
+def test_standard_errors_of_an_infinite_derivative_give_no_runtime_warning():
+    """The RuntimeWarning ``stance fit --start stiffness_scale=inf`` printed after its 60 s: an
+    undetermined direction (se = inf) at an estimate whose dv/du is infinite (exp(1000))."""
+    from fit.uncertainty import summarise
+
+    space = ParameterSpace.from_names(["stiffness_scale"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = summarise(space, np.array([1000.0]), np.zeros((1, 1)), np.zeros(1), 1, ["stiffness_scale"])
+    assert out["std_errors"] == {"stiffness_scale": float("inf")}
 
 
 def test_report_saves_and_reloads(release_fit, tmp_path):

@@ -4,6 +4,7 @@ recording kept (stance_jax.io; real recordings from ../shared/data, skipped when
 
 import json
 import pathlib
+import re
 import warnings
 
 import numpy as np
@@ -181,6 +182,50 @@ def test_synthetic_offset_and_drift_on_a_known_trajectory(tmp_path):
         io.read_forceplate(path, height_m=1.7, force_offset="quadratic")
 
 
+# ---------------------------------------------------------------- a dead plate
+
+PLATE_COLUMNS = "['non-dominant Fap (N)', 'non-dominant Fvert (N)', 'non-dominant CPap (m)']"
+
+
+def _dead_plate_message(path, rows, count, first):
+    median = np.median(rows[:, 2] + rows[:, 5])
+    return (f"{path}: plate 'non-dominant' (columns {PLATE_COLUMNS}) carries under 5% of the median total "
+            f"vertical force ({median:.4g} N) in {count} of {len(rows)} samples, the first at line {first + 2} "
+            f"(t = {rows[first, 0]:.4g} s): a dead or unloaded plate; if the subject stood on the other "
+            f"plate(s) alone, remove its columns")
+
+
+@pytest.mark.parametrize("dead_from", [0, 3000])
+def test_a_plate_carrying_no_load_is_refused_naming_it_and_its_samples(tmp_path, capsys, dead_from):
+    """One plate's three columns zeroed (a dead or unplugged plate), from the start or from 30 s on:
+    read before, as a body of half the mass, with warnings about the force sign and CoM drift."""
+    from stance_jax.cli import main
+
+    t = np.arange(6001) / 100.0
+    rows = forceplate_rows(t, *sway(t))
+    rows[dead_from:, 4:7] = 0.0
+    path = write_table(tmp_path / "dead.tsv", FORCEPLATE_HEADER, rows, "\t", "%.9f")
+    message = _dead_plate_message(path, np.loadtxt(path, skiprows=1), 6001 - dead_from, dead_from)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")              # refused, not warned about
+        with pytest.raises(TraceError) as error:
+            io.read_forceplate(path, height_m=1.7)
+    assert str(error.value) == message
+    assert main(["fit", str(path), "--height", "1.7", "--objective", "stochastic", "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.splitlines() == [f"stance fit: error: {message}"]
+
+
+def test_a_real_recording_with_a_dead_plate_is_refused(shared_data, tmp_path):
+    source, rows, header = _real_rows(shared_data)
+    rows[:, 4:7] = 0.0
+    path = _write(tmp_path / "dead.tsv", header, rows)
+    with pytest.raises(TraceError) as error:
+        io.read_forceplate(path, height_m=1.7)
+    assert str(error.value) == _dead_plate_message(path, rows, len(rows), 0)
+    assert quiet_read(io.read_forceplate, source, height_m=1.7).metadata["warnings"] == []   # both plates: read
+
+
 # ---------------------------------------------------------------- the fraction kept
 
 def _issue_case(shared_data, tmp_path):
@@ -220,6 +265,58 @@ def test_kept_fraction_of_every_reader(shared_data, tmp_path):
 
 
 # ---------------------------------------------------------------- the command line
+
+def _no_fit(monkeypatch):
+    """Stop ``stance fit`` after reading (its FitError is status 2, one line)."""
+    import fit
+
+    def stop(trace, *args, **kwargs):
+        raise fit.FitError(f"read {len(trace.time_s)} samples")
+
+    monkeypatch.setattr(fit, "fit_trace", stop)
+
+
+def test_cli_force_offset_and_min_kept_fraction_reach_the_reader(shared_data, tmp_path, capsys, monkeypatch):
+    from stance_jax.cli import main
+
+    _no_fit(monkeypatch)
+    path = str(_issue_case(shared_data, tmp_path))
+    argv = ["fit", path, "--format", "forceplate", "--height", "1.7", "--objective", "stochastic"]
+    def lines(trace):   # what stance fit prints on stderr for a trace it read
+        return [f"stance fit: warning: {w}" for w in trace.metadata["warnings"]] + [
+            f"stance fit: error: read {len(trace.time_s)} samples"]
+
+    assert main(argv) == 2                                  # the offset removed (the default): read
+    assert capsys.readouterr().err.splitlines() == lines(quiet_read(io.read_forceplate, path, height_m=1.7))
+    assert main(argv + ["--force-offset", "none"]) == 2    # as the reader of before: refused, in CLI words
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and re.fullmatch(r"stance fit: error: .*settling\.tsv: only 1\.\d+ s of the 15 s "
+                                          r"recording .*; pass --min-kept-fraction 0\.0\d or less to accept it",
+                                          err[0]), err
+    kept = quiet_read(io.read_forceplate, path, height_m=1.7, force_offset=None, min_kept_fraction=0.05)
+    assert main(argv + ["--force-offset", "none", "--min-kept-fraction", "0.05"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == lines(kept) and any("less than 50% is kept" in line for line in err), err
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--force-offset", "mean"], "--force-offset: options of the force-plate reader, but {path} is read as csv"),
+    (["--min-kept-fraction", "0.2", "--format", "csv"],
+     "--min-kept-fraction: options of the force-plate reader, but {path} is read as csv"),
+    (["--min-kept-fraction", "1.5"], "argument --min-kept-fraction: '1.5': expected a fraction from 0 to 1"),
+    (["--force-offset", "median"], "argument --force-offset: invalid choice: 'median' (choose from "
+                                   "'auto', 'mean', 'linear', 'none')"),
+])
+def test_cli_force_plate_options_are_refused_elsewhere_and_checked(tmp_path, capsys, options, message):
+    from stance_jax.cli import main
+
+    path = _csv(tmp_path / "a.csv", np.arange(400) / 100.0)
+    try:
+        status = main(["fit", str(path), *options])
+    except SystemExit as exit:                 # refused by argparse
+        status = exit.code
+    assert status == 2
+    assert capsys.readouterr().err.splitlines() == [f"stance fit: error: {message.format(path=path)}"]
 
 def test_cli_refuses_a_recording_it_cannot_use_with_one_line(tmp_path, capsys):
     from stance_jax.cli import main

@@ -14,7 +14,10 @@ from stance_jax import linear, metrics
 from stance_jax.model import params as P
 from stance_jax import sweep as sw
 from stance_jax.cli import main
+from stance_jax.memory import MemoryLimitError
+from stance_jax.model import FullModel
 from stance_jax.model.conditions import CONDITIONS
+from stance_jax.model.falls import AngleLimit, BaseOfSupport
 from stance_jax.model.perturbation import NoisePerturbation
 
 
@@ -193,6 +196,7 @@ def test_bad_input_is_refused_before_compiling(monkeypatch, axes, error, message
     ({"perturbation": "thesis"}, r"perturbation 'thesis'; expected None, ThesisPerturbation\(\) or NoisePerturbation"),
     ({"settings": "rodas5"}, r"settings 'rodas5'; expected None, a stance_jax.solver.SolverSettings or ExpAB2"),
     ({"perturbation": NoisePerturbation(cutoff_hz=0.01)}, "below the frequency resolution"),
+    ({"falls": "toe"}, r"falls 'toe'; expected None, BaseOfSupport\(...\) or AngleLimit\(...\)"),
 ])
 def test_options_that_are_not_values_of_the_right_type_are_refused_before_compiling(monkeypatch, options, message):
     monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep"))
@@ -244,5 +248,59 @@ def test_cli_json_and_output_file(capsys, tmp_path):
             assert point[name] == pytest.approx(float(ref[name]), rel=1e-12), name
         assert point["stable"] is bool(ref.stable)
     _assert_same(sw.load(out).sel(stiffness_scale=STIFFNESS_LEVELS), reference, rtol=0, atol=0)
-    assert main(argv) == 2                                  # refuses to overwrite
-    assert "exists" in capsys.readouterr().err
+    assert main(argv) == 2                                  # refuses to overwrite the finished file
+    assert capsys.readouterr().err.splitlines() == [
+        f"stance sweep: error: output {out} exists; pass --overwrite to replace it"]
+
+
+def test_the_first_point_in_grid_order_with_an_impossible_geometry_is_named():
+    # d_GH = r_GH: a zero length where alpha_GH is within the swept angles (0.2 and 0.1, not 0.96)
+    with pytest.raises(P.ParameterError, match=re.escape(
+            "sweep point {'r_GH': 0.05837, 'alpha_GH': 0.2}: unit GH (d=0.05837 m, r=0.05837 m, "
+            "alpha=0.2 rad) has no real positive length")):
+        sw.validate_axes({"r_GH": [0.05837], "alpha_GH": [0.96, 0.2, 0.1]})
+
+
+def test_cli_refuses_an_existing_out_before_any_work_with_one_line(capsys, monkeypatch, tmp_path):
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("swept into an existing file"))
+    out = tmp_path / "done.nc"
+    out.write_text("a finished sweep")
+    assert main(["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.splitlines() == [f"stance sweep: error: output {out} exists; pass --overwrite to replace it"]
+    assert [p.name for p in tmp_path.iterdir()] == ["done.nc"] and out.read_text() == "a finished sweep"
+    with pytest.raises(sw.SweepError, match=re.escape(f"output {out} exists; pass overwrite=True to replace it")):
+        sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=out)
+
+
+def test_a_grid_too_large_to_hold_is_bad_input_with_its_estimate(capsys, monkeypatch):
+    monkeypatch.setenv("STANCE_JAX_MEMORY_LIMIT", "1e9")
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a sweep too large"))
+    axes = {"stiffness_scale": np.linspace(0.5, 1, 100000), "damping_scale": np.linspace(0.5, 1, 100000)}
+    with pytest.raises(MemoryLimitError, match=re.escape(
+            "a sweep of 10,000,000,000 points needs about 10 TB, more than the limit of 1 GB "
+            "(STANCE_JAX_MEMORY_LIMIT)")):
+        sw.sweep(axes)
+    assert main(["sweep", "--stiffness-scale", "0.5:1:100000", "--damping-scale", "0.5:1:100000"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.splitlines() == [
+        "stance sweep: error: stance sweep of 10,000,000,000 points needs about 46 TB, more than the limit "
+        "of 1 GB (STANCE_JAX_MEMORY_LIMIT)"]
+
+
+def test_a_fall_criterion_changes_which_points_fell_and_the_default_is_the_base_of_support(thesis):
+    """About 1 min (two compilations): 10 % stiffness falls forward by either criterion; the full
+    stiffness swings back past 0.003 rad, a fall only by ``AngleLimit(0.02, 0.003)``."""
+    axes, options = {"stiffness_scale": [0.1, 1.0]}, dict(duration=2.0, alpha0=0.01, model=FullModel(),
+                                                           chunk_size=2, progress=False)
+    default = sw.sweep(axes, **options)
+    assert default.fell.values.tolist() == [True, False] and default.ok.values.all()
+    assert default.fall_time_s.values[0] == pytest.approx(1.4307, abs=1e-3)       # past the toe
+    assert default.attrs["fallen_points"] == 1
+    assert sw.metadata(default)["falls"] == BaseOfSupport().describe(thesis)
+    limited = sw.sweep(axes, **options, falls=AngleLimit(0.02, 0.003))
+    assert limited.fell.values.tolist() == [True, True] and limited.attrs["fallen_points"] == 2
+    np.testing.assert_allclose(limited.fall_time_s.values, [0.5575, 0.2891], atol=1e-3)
+    assert sw.metadata(limited)["falls"] == {"kind": "angle_limit", "forward_limit_rad": 0.02,
+                                             "backward_limit_rad": 0.003}

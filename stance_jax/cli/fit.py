@@ -2,17 +2,22 @@
 
 import argparse
 import functools
+import math
 import sys
 import warnings
 
 from ..io import FORMATS, TraceError, read_trace
+from ..io.read import infer_format
 from ..io.files import json_ready
 from ..progress import Heartbeat, Silent, on_terminal
 from . import _exported
 from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
     cache_directory, controller_from_args, emit, model_parameters, output_folder, positive_float, quiet, warning
+from ._common import warnings_as_lines
 
 FILES = ("fit.json", "fit.png")
+FORCE_OFFSETS = {"auto": "auto", "mean": "mean", "linear": "linear", "none": None}
+"""``--force-offset`` names and the force-plate reader's ``force_offset`` values (docs/io.md)."""
 
 
 def _names(text: str) -> list[str]:
@@ -30,6 +35,9 @@ def _assignment(text: str) -> tuple[str, float]:
         number = None
     if not sep or not name or number is None:
         raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE, e.g. stiffness_scale=0.8")
+    if not math.isfinite(number):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite VALUE, "
+                                         "e.g. stiffness_scale=0.8")
     return name.strip(), number
 
 
@@ -42,6 +50,9 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
         bounds = None
     if not sep or not colon or not name or bounds is None:
         raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=LO:HI, e.g. measurement_noise=1e-6:1e-3")
+    if not all(map(math.isfinite, bounds)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite LO and HI, "
+                                         "e.g. measurement_noise=1e-6:1e-3")
     return name.strip(), bounds
 
 
@@ -55,7 +66,20 @@ def _prior(text: str) -> tuple[str, tuple[float, float] | None]:
     if not sep or not name or prior == () or (prior is not None and not colon):
         raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior) or NAME=none, "
                                          "e.g. stiffness_scale=0.12:0.06")
+    if prior is not None and not all(map(math.isfinite, prior)):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite MEAN and SD, "
+                                         "e.g. stiffness_scale=0.12:0.06")
     return name.strip(), prior
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a fraction from 0 to 1")
+    return value
 
 
 def _seed(text: str) -> int:
@@ -103,6 +127,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("--likelihood-rate", type=positive_float, metavar="HZ",
                         help="stochastic fits: sample rate of the likelihood (default: 5 Hz for active fits and "
                              "comparisons, every sample for passive fits; docs/fitting.md)")
+    plates = parser.add_argument_group("force plates (--format forceplate; docs/io.md)")
+    plates.add_argument("--force-offset", choices=tuple(FORCE_OFFSETS),
+                        help="the plates' offset removed from the summed AP force: auto (its "
+                             "mean, and its trend where steeper than quiet stance produces; "
+                             "default), mean, linear or none")
+    plates.add_argument("--min-kept-fraction", type=_fraction, metavar="F",
+                        help="accept a recording when the zero-point integration keeps at "
+                             "least F of it (default 0.5; less than 0.5 kept still warns)")
     add_model_arguments(parser, scales=False)
     add_output_arguments(parser)
 
@@ -167,6 +199,21 @@ def _check_sample_rate(rate) -> None:
                            f"~1 Hz sway mode aliases; above {high:g} Hz lies beyond any stance recording)")
 
 
+def _reader_options(args) -> dict:
+    """The force-plate reader's options given; refused (status 2) for a trace of another format."""
+    options = {}
+    if args.force_offset is not None:
+        options["force_offset"] = FORCE_OFFSETS[args.force_offset]
+    if args.min_kept_fraction is not None:
+        options["min_kept_fraction"] = args.min_kept_fraction
+    kind = (args.format or infer_format(args.trace)) if options else "forceplate"
+    if kind != "forceplate":
+        given = ", ".join("--" + name.replace("_", "-") for name in options)
+        raise CommandError(f"{given}: options of the force-plate reader, but {args.trace} is "
+                           f"read as {kind}")
+    return options
+
+
 def run(args) -> int:
     from fit import FitError, fit_trace  # keeps `stance --help` light
     from fit.programs import stored_by
@@ -178,11 +225,12 @@ def run(args) -> int:
         with _heartbeat(f"reading {args.trace}"), warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # in trace.metadata["warnings"]: printed below, one line each
             trace = read_trace(args.trace, args.format, height_m=args.height, mass_kg=args.mass,
-                               sample_rate=args.sample_rate)
+                               sample_rate=args.sample_rate, **_reader_options(args))
     except FileNotFoundError:
         raise CommandError(f"{args.trace}: no such file") from None
-    except (TraceError, ValueError) as error:
-        raise CommandError(str(error)) from None
+    except (TraceError, ValueError) as error:   # in the command line's words
+        message = str(error).replace("min_kept_fraction=", "--min-kept-fraction ")
+        raise CommandError(message) from None
     for message in trace.metadata.get("warnings", []):
         warning("fit", message)
     params = model_parameters(args)
@@ -196,7 +244,8 @@ def run(args) -> int:
     with output_folder(args, FILES) as staging:
         bar, update = _progress()
         try:   # the fit's programs through exported copies in the cache: a warm run skips tracing
-            with stored_by(functools.partial(_exported.filter_call, cache_directory())):
+            exported = functools.partial(_exported.filter_call, cache_directory())
+            with stored_by(exported), warnings_as_lines("fit"):
                 result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
                                    restarts=args.restarts, bounds=dict(args.bounds), priors=dict(args.prior),
                                    model=MODELS[args.model], progress=update,

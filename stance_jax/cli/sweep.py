@@ -1,14 +1,19 @@
 """``stance sweep``: simulate and linearise a grid of conditions and parameters in one vmap."""
 
+import contextlib
+import math
 import pathlib
 import sys
 import warnings
 
 import numpy as np
 
+from .. import processes
 from ..model import CONDITIONS, PARAMETER_NAMES, ParameterError, load, thesis_parameters
 from ..model.perturbation import NoisePerturbation, ThesisPerturbation
 from ..sweep import ModelCheckWarning, SweepError, linspace_axis, metadata, points, sweep, validate_axes
+from ..sweep.grid import BYTES_PER_POINT, check_size
+from ..sweep.store import check_path, partial_folder, writer
 from ..simulate import check_sampling
 from ..solver import ExpAB2
 from ..solver.exponential_adams import step_count
@@ -21,6 +26,9 @@ PERTURBATIONS = {"none": None, "thesis": ThesisPerturbation(), "noise": NoisePer
 """The command line's perturbation names and the values they stand for."""
 SOLVERS = {"adaptive": None, "expab2": ExpAB2()}
 """The command line's solver names and the settings they stand for (None: the model's default)."""
+RECORD_BYTES = 3600
+"""Memory per point of the command's output beyond the sweep's own: the points' records and their
+JSON (measured: 2.6 kB and 0.9 kB)."""
 
 
 def add_arguments(parser) -> None:
@@ -83,6 +91,23 @@ def _axes(args) -> dict:
     return axes
 
 
+def _library_error(error: Exception) -> CommandError:
+    """The library's refusal in the command line's words (``overwrite=True`` is ``--overwrite``)."""
+    return CommandError(str(error).replace("overwrite=True", "--overwrite"))
+
+
+@contextlib.contextmanager
+def _output(out: pathlib.Path | None, overwrite: bool):
+    """Hold ``--out``'s lock, refusing a held lock or an existing ``--out`` before the block; yield
+    whether there are checkpoints to resume."""
+    if out is None:
+        yield False
+        return
+    with writer(out):
+        check_path(out, overwrite)
+        yield (partial_folder(out) / "sweep.json").exists()
+
+
 def run(args) -> int:
     axes = _axes(args)
     if not 0 <= args.seed < 2**32:
@@ -93,18 +118,22 @@ def run(args) -> int:
         base = load(args.params) if args.params is not None else thesis_parameters()
     except ParameterError as error:
         raise CommandError(str(error)) from None
-    try:
+    try:   # before any work: the grid, its memory and the sampling (status 2)
+        count = math.prod(len(v) for v in axes.values())
+        check_size(count, BYTES_PER_POINT + RECORD_BYTES, "stance sweep")
         size = validate_axes(axes, base)
         check_sampling(args.duration, SAMPLE_RATE_HZ, trajectories=min(args.chunk_size, size))
     except (ValueError, ParameterError) as error:
         raise CommandError(str(error)) from None
-    partial = None if args.out is None else args.out.with_name(args.out.name + ".partial")
-    if partial is not None and partial.exists() and not args.json:
-        progress(f"resuming from {partial}")
-    progress(f"sweeping {size} point(s) over {', '.join(axes)}: {args.duration:g} s each from alpha0 = "
-             f"{args.alpha0:g} rad, perturbation {args.perturbation} ...")
+    lead = processes.layout()[0] == 0     # under jax.distributed, process 0 alone reports
     try:
-        with warnings_as_lines("sweep"):
+        with warnings_as_lines("sweep"), _output(args.out, args.overwrite) as resuming:
+            if resuming and lead and not args.json:
+                progress(f"resuming from {partial_folder(args.out)}")
+            if lead:
+                progress(f"sweeping {size} point(s) over {', '.join(axes)}: {args.duration:g} s "
+                         f"each from alpha0 = {args.alpha0:g} rad, perturbation "
+                         f"{args.perturbation} ...")
             warnings.simplefilter("ignore", ModelCheckWarning)     # its reason is printed below
             dataset = sweep(axes, base=base, duration=args.duration, alpha0=args.alpha0, sample_rate=SAMPLE_RATE_HZ,
                             perturbation=PERTURBATIONS[args.perturbation], seed=args.seed,
@@ -112,12 +141,15 @@ def run(args) -> int:
                             chunk_size=args.chunk_size, path=args.out, overwrite=args.overwrite,
                             progress=not quiet())
     except (SweepError, ParameterError, FileExistsError) as error:
-        raise CommandError(str(error)) from None
+        raise _library_error(error) from None
+    failed = int(dataset.attrs["failed_points"])
+    if not lead:
+        return 1 if failed else 0
     check = metadata(dataset)["model_check"]
     progress(f"model: {check['used']} ({check['reason']})")
     coords = {name: dataset[name].values.tolist() for name in axes}
     records = points(dataset)
-    failed, fallen = int(dataset.attrs["failed_points"]), int(dataset.attrs["fallen_points"])
+    fallen = int(dataset.attrs["fallen_points"])
     solver = metadata(dataset)["solver"]
     result = {"n_points": size, "failed_points": failed, "fallen_points": fallen, "coords": coords, "points": records,
               "model": check, "solver": solver, "file": str(args.out) if args.out else None}

@@ -13,7 +13,7 @@ from jaxtyping import Float
 
 from . import preprocess
 from .preprocess import MAX_ABS_ANGLE_RAD
-from .table import TraceError, read_table, shown
+from .table import TraceError, Where, read_table, shown
 from .trace import Trace
 
 G = 9.81
@@ -32,6 +32,9 @@ QUIET_SHIFT_M = 0.05
 """Bound on the net CoM shift over a quiet-stance recording (the whole range is about 1-2 cm)."""
 COM_DRIFT_TOLERANCE_M = 1e-3
 """Largest trend of CoM minus CoP left in place (measured on the 30 recordings: at most 0.34 mm)."""
+DEAD_PLATE_FRACTION = 0.05
+"""A plate carrying less than this share of the median total vertical force is dead or unloaded
+(on the 30 recordings each plate carries at least 0.33 of it in every sample)."""
 _PLATE = re.compile(r"^(.*?)\s*Fap \(N\)$")
 
 
@@ -107,6 +110,26 @@ def remove_com_drift(time: Float[np.ndarray, "n"], com: Float[np.ndarray, "n"], 
     return (com - line if removed else com), drift, removed
 
 
+def check_plates(vertical: Float[np.ndarray, "n plates"], plates: list[str], names: list[str],
+                 time: Float[np.ndarray, "n"], where: Where) -> None:
+    """``TraceError`` naming the first plate that carries less than :data:`DEAD_PLATE_FRACTION` of
+    the median total vertical force while the total is at least a fifth of it (lighter totals are
+    stepping off, refused later), with its samples."""
+    total = vertical.sum(axis=1)
+    median = np.median(total)
+    with np.errstate(invalid="ignore"):
+        standing = total >= 0.2 * median
+        light = standing[:, None] & ~(vertical >= DEAD_PLATE_FRACTION * median)
+    for k in np.flatnonzero(light.any(axis=0)):
+        i = np.flatnonzero(light[:, k])
+        raise TraceError(
+            f"{where.source}: plate {plates[k]!r} (columns {shown(names[3 * k:3 * k + 3])}) "
+            f"carries under {DEAD_PLATE_FRACTION:.0%} of the median total vertical force "
+            f"({median:.4g} N) in {i.size} of {int(standing.sum())} samples, the first at "
+            f"{where.at(i[0])} (t = {time[i[0]]:.4g} s): a dead or unloaded plate; if the subject "
+            f"stood on the other plate(s) alone, remove its columns")
+
+
 def height_from_file(path: pathlib.Path) -> float | None:
     """Subject height from ``heights_m.tsv`` beside the recording (``<subject>\\t<metres>``
     lines), the subject being the longest name ``s`` with ``stem == s`` or ``stem`` starting
@@ -163,6 +186,9 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
     (``corr(F, x_com - cop) < 0``: ``force_sign`` is probably wrong).
     """
     path = pathlib.Path(path)
+    if not 0 <= min_kept_fraction <= 1:
+        raise ValueError(f"min_kept_fraction = {min_kept_fraction!r}; expected a fraction from 0 "
+                         "to 1")
     table = read_table(path)
     plates = [m.group(1) for m in map(_PLATE.match, table.names) if m]
     if not plates:
@@ -172,6 +198,7 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
     time, signals = columns[:, 0], columns[:, 1:]
     preprocess.check_time(time, table.where, time_column)
     signals = preprocess.bridge_gaps(time, signals, names, table.where, max_gap_s)
+    check_plates(signals[:, 1::3], plates, names, time, table.where)
     if height_m is None:
         height_m, height_source = height_from_file(path), HEIGHTS_FILE
         if height_m is None:

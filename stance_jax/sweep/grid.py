@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from ..memory import check_memory
 from ..model.conditions import CONDITIONS
 from ..model.names import PARAMETER_NAMES, UNITS, ParameterError, split_name
 from ..model.params import ANGLE_SIGN, Params, thesis_parameters
@@ -33,6 +34,9 @@ from ..model.params import set as set_parameter
 SCALE_AXES = ("stiffness_scale", "damping_scale")
 CONDITION_AXIS = "condition"
 SEED_AXIS = "seed"
+BYTES_PER_POINT = 1000
+"""Host memory a sweep holds per point at its peak: the plan (170 bytes), the chunks' metrics and
+their concatenation (190 each), the Dataset (100), with room for writing its file (measured)."""
 
 
 class SweepError(ValueError):
@@ -112,6 +116,7 @@ class Plan:
         if not isinstance(axes, Mapping) or not axes:
             raise SweepError("a sweep needs at least one axis, e.g. {'stiffness_scale': [0.25, 0.5]}")
         axes = {name: _axis_values(name, values) for name, values in axes.items()}
+        check_size(math.prod(len(v) for v in axes.values()))
         index = np.meshgrid(*(np.arange(len(v)) for v in axes.values()), indexing="ij")
         flat = {name: values[i.ravel()] for (name, values), i in zip(axes.items(), index)}
         n = index[0].size
@@ -145,15 +150,29 @@ class Plan:
                                  jnp.asarray(self.stiffness[index]), jnp.asarray(self.damping[index]))
 
 
+def check_size(points: int, bytes_per_point: int = BYTES_PER_POINT,
+               what: str = "a sweep") -> None:
+    """:class:`~stance_jax.memory.MemoryLimitError` if ``points`` points of ``bytes_per_point``
+    would not fit."""
+    check_memory(f"{what} of {points:,} points", points * bytes_per_point)
+
+
 def validate_axes(axes: Mapping[str, Sequence | np.ndarray], base: Params | None = None) -> int:
     """Check a grid as :func:`~stance_jax.sweep.sweep` does (names, values, every point's geometry);
     return its size."""
     return Plan.from_axes(axes, thesis_parameters() if base is None else base, 0).size
 
 
+GEOMETRY_STEMS = ("d", "r", "alpha", "rest_angle")
+"""Parameters of a unit's attachment geometry (:func:`_validate_points` checks each combination)."""
+GEOMETRY_BLOCK = 1024
+"""Distinct geometries checked at once (about 20 kB each while checked)."""
+
+
 def _validate_points(base: Params, names: tuple[str, ...], values: np.ndarray,
                      angle_range=(-0.5, 0.5)) -> None:
-    """``params.validate`` for every point, vectorised: signs per value, unit lengths per point."""
+    """``params.validate`` for every point, vectorised: signs per value, unit lengths per distinct
+    geometry (in blocks of :data:`GEOMETRY_BLOCK`)."""
     for j, name in enumerate(names):
         stem, _ = split_name(name)
         column = values[:, j]
@@ -161,24 +180,44 @@ def _validate_points(base: Params, names: tuple[str, ...], values: np.ndarray,
             raise ParameterError(f"sweep axis {name!r}: value {float(column[column <= 0][0])!r} must be positive")
         if stem not in ("alpha", "rest_angle") and np.any(column < 0):
             raise ParameterError(f"sweep axis {name!r}: value {float(column[column < 0][0])!r} must not be negative")
-    geometry = {stem: np.broadcast_to(np.asarray(getattr(base.geometry, stem)), (len(values), 4)).copy()
-                for stem in ("d", "r", "alpha", "rest_angle")}
+    columns = [j for j, name in enumerate(names) if split_name(name)[0] in GEOMETRY_STEMS]
+    if columns:
+        rows, first = np.unique(values[:, columns], axis=0, return_index=True)
+    else:
+        rows, first = np.zeros((1, 0)), np.zeros(1, dtype=int)
+    swept = [names[j] for j in columns]
+    bad = np.concatenate([_bad_units(base, swept, rows[k:k + GEOMETRY_BLOCK], angle_range)
+                          for k in range(0, len(rows), GEOMETRY_BLOCK)])
+    if np.any(bad):
+        row = min(np.flatnonzero(bad.any(axis=1)), key=lambda k: first[k])    # of the first point
+        point, unit = int(first[row]), int(np.flatnonzero(bad[row])[0])
+        geometry = _geometry(base, swept, rows[row:row + 1])
+        d, r, alpha = (float(geometry[stem][0, unit]) for stem in ("d", "r", "alpha"))
+        label = {n: float(v) for n, v in zip(names, values[point])}
+        raise ParameterError(
+            f"sweep point {label}: unit {UNITS[unit]} (d={d!r} m, r={r!r} m, alpha={alpha!r} rad) "
+            f"has no real positive length for sway angles in {angle_range} rad")
+
+
+def _geometry(base: Params, names: list[str], rows: np.ndarray) -> dict[str, np.ndarray]:
+    """``{stem: (rows, 4)}``: the base geometry with ``names`` set to each row's values."""
+    geometry = {stem: np.tile(np.asarray(getattr(base.geometry, stem), dtype=float), (len(rows), 1))
+                for stem in GEOMETRY_STEMS}
     for j, name in enumerate(names):
         stem, unit = split_name(name)
-        if stem in geometry:
-            geometry[stem][:, unit] = values[:, j]
+        geometry[stem][:, unit] = rows[:, j]
+    return geometry
+
+
+def _bad_units(base: Params, names: list[str], rows: np.ndarray, angle_range) -> np.ndarray:
+    """``(rows, 4)``: whether a unit has no real positive length (3.1)-(3.2) at some angle of
+    ``angle_range``."""
+    geometry = _geometry(base, names, rows)
     d, r = geometry["d"], geometry["r"]
     angles = np.concatenate([np.broadcast_to(np.linspace(*angle_range, 201)[:, None, None], (201,) + d.shape),
                              geometry["rest_angle"][None]], axis=0)
     squared = d**2 + r**2 - 2 * d * r * np.cos(angles + ANGLE_SIGN * geometry["alpha"])
-    bad = ~np.all(squared > 1e-12, axis=0)
-    if np.any(bad):
-        point, unit = np.argwhere(bad)[0]
-        swept = {n: float(v) for n, v in zip(names, values[point])}
-        raise ParameterError(
-            f"sweep point {swept}: unit {UNITS[unit]} (d={float(d[point, unit])!r} m, r={float(r[point, unit])!r} m, "
-            f"alpha={float(geometry['alpha'][point, unit])!r} rad) has no real positive length for sway angles "
-            f"in {angle_range} rad")
+    return ~np.all(squared > 1e-12, axis=0)
 
 
 def point_parameters(base: Params, names: tuple[str, ...], values: Float[Array, "points k"],

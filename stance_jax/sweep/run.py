@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import pathlib
 import shutil
 import typing
 import warnings
@@ -37,7 +36,7 @@ from ..linear import StateSpace, state_space
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.base import AbstractAnkleModel
 from ..model.equilibrium import equilibrium, static_residual
-from ..model.falls import DEFAULT_FALLS
+from ..model.falls import DEFAULT_FALLS, AbstractFallCriterion
 from ..model.inputs import ZeroTorque
 from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
@@ -74,17 +73,19 @@ def point_torques(perturbation: AbstractPerturbation | None, seeds, duration: fl
 
 
 def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, model: AbstractAnkleModel,
-                   settings: SolverSettings | ExpAB2) -> dict[str, Array]:
+                   settings: SolverSettings | ExpAB2,
+                   falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> dict[str, Array]:
     """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
 
-    ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance); the equilibrium
-    and state space are the full model's.
+    ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance), stopping at a fall
+    by ``falls``; the equilibrium and state space are the full model's.
     """
     z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
     ss = state_space(params, z_eq, model=FullModel(friction=model.friction))
     residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
     linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
-    solution = solve(model, params, model.initial_state(alpha0, params), ts, torque, settings=settings)
+    z0 = model.initial_state(alpha0, params)
+    solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = mx.trajectory_metrics(solution, z_eq[0])
     out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps, fell=solution.fell,
                fall_time_s=jnp.where(solution.fell, solution.fall_time, jnp.nan), A=ss.A, B=ss.B, z_eq=z_eq)
@@ -95,11 +96,12 @@ _point_torques = eqx.filter_jit(point_torques)
 
 
 @eqx.filter_jit
-def _evaluate_local(params, torques, alpha0, ts, model, settings):
-    return jax.vmap(lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings))(params, torques)
+def _evaluate_local(params, torques, alpha0, ts, model, settings, falls):
+    return jax.vmap(lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings,
+                                                falls=falls))(params, torques)
 
 
-def _evaluate_chunk(params, torques, alpha0, ts, model, settings):
+def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
     """Evaluate a chunk sharded over the mesh ``"points"`` axis, one local program per device.
 
     Each addressable shard is ``vmap``-ed by the same jitted program on its own device; the
@@ -117,7 +119,7 @@ def _evaluate_chunk(params, torques, alpha0, ts, model, settings):
         return jax.tree.map(lambda x: next(s.data for s in x.addressable_shards if s.device == device), tree)
 
     outputs = [_evaluate_local(local(params, d), local(torques, d), jax.device_put(alpha0, d),
-                               jax.device_put(ts, d), model, settings) for d in devices]
+                               jax.device_put(ts, d), model, settings, falls) for d in devices]
     n = leaves[0].shape[0]
     return jax.tree.map(lambda *xs: jax.make_array_from_single_device_arrays(
         (n,) + xs[0].shape[1:], sharding, list(xs)), *outputs)
@@ -139,10 +141,11 @@ def _mesh(devices) -> NamedSharding:
 
 
 def _run_chunk(plan: Plan, base: Params, start: int, stop: int, chunk: int, sharding, ts, alpha0, torques_of,
-               model, settings) -> dict[str, np.ndarray]:
+               model, settings, falls) -> dict[str, np.ndarray]:
     index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
     params, torques = jax.device_put((plan.parameters(base, index), torques_of(plan.seeds[index])), sharding)
-    out = _evaluate_chunk(params, torques, jnp.asarray(alpha0, dtype=jnp.float64), ts, model, settings)
+    alpha0 = jnp.asarray(alpha0, dtype=jnp.float64)
+    out = _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls)
     cpu = jax.local_devices(backend="cpu")[0]
     linear_out = _linear_chunk(*jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu))
     out.update(linear_out)
@@ -164,12 +167,13 @@ def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
 
 
 @eqx.filter_jit
-def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settings):
-    """max |alpha_full - alpha_quasistatic| per point over the samples before either fell (NaN where
-    either solve failed, inf where only one fell)."""
+def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settings, falls):
+    """max |alpha_full - alpha_quasistatic| per point over the samples before either fell by
+    ``falls`` (NaN where either solve failed, inf where only one fell)."""
     def one(p, u):
-        a = solve(full, p, full.initial_state(alpha0, p), ts, u)
-        b = solve(quasistatic, p, quasistatic.initial_state(alpha0, p), ts, u, settings=qs_settings)
+        a = solve(full, p, full.initial_state(alpha0, p), ts, u, falls=falls)
+        b = solve(quasistatic, p, quasistatic.initial_state(alpha0, p), ts, u, settings=qs_settings,
+                  falls=falls)
         both = a.standing & b.standing
         diff = jnp.where(a.fell == b.fell, jnp.max(jnp.where(both, jnp.abs(a.alpha - b.alpha), 0.0)), jnp.inf)
         return jnp.where(a.ok & b.ok, diff, jnp.nan)
@@ -177,7 +181,7 @@ def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settin
 
 
 def _choose_model(model, plan: Plan, base: Params, torques_of, alpha0, ts,
-                  settings) -> tuple[AbstractAnkleModel, dict]:
+                  settings, falls) -> tuple[AbstractAnkleModel, dict]:
     """Which model simulates the sweep, and the record of the full-model check behind a quasi-static choice."""
     auto = model if isinstance(model, Auto) else QUASISTATIC_CHECK
     full, quasistatic = FullModel(friction=model.friction), QuasiStaticModel(friction=model.friction)
@@ -188,9 +192,10 @@ def _choose_model(model, plan: Plan, base: Params, torques_of, alpha0, ts,
     if isinstance(model, Auto) and plan.size < model.min_points:
         return full, record | {"reason": f"{plan.size} points < {model.min_points}: full model"}
     index = np.asarray(check_points(plan))
+    qs_settings = quasistatic.default_settings if settings is None else settings
     diffs = np.asarray(_model_differences(plan.parameters(base, index), torques_of(plan.seeds[index]),
                                           jnp.asarray(alpha0, dtype=jnp.float64), ts, full, quasistatic,
-                                          quasistatic.default_settings if settings is None else settings))
+                                          qs_settings, falls))
     worst = float(np.max(diffs)) if np.all(np.isfinite(diffs)) else math.inf
     labels = [json_ready(plan.label(int(i)) | {"max_abs_diff_rad": d}, "string") for i, d in zip(index, diffs)]
     within = worst <= auto.tolerance
@@ -209,7 +214,8 @@ def _choose_model(model, plan: Plan, base: Params, torques_of, alpha0, ts,
 # -------------------------------------------------------------------------------- sweeping
 
 
-def _check_options(model, perturbation, settings, duration, sample_rate, alpha0, chunk_size, seed) -> None:
+def _check_options(model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size,
+                   seed) -> None:
     """Refuse wrong types and values with :class:`SweepError`, before anything is compiled."""
     if not isinstance(model, (Auto, FullModel, QuasiStaticModel)):
         raise SweepError(f"model {model!r}; expected Auto(), FullModel() or QuasiStaticModel() "
@@ -219,6 +225,9 @@ def _check_options(model, perturbation, settings, duration, sample_rate, alpha0,
                          f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)")
     if not (settings is None or isinstance(settings, (SolverSettings, ExpAB2))):
         raise SweepError(f"settings {settings!r}; expected None, a stance_jax.solver.SolverSettings or ExpAB2")
+    if not (falls is None or isinstance(falls, AbstractFallCriterion)):
+        raise SweepError(f"falls {falls!r}; expected None, BaseOfSupport(...) or AngleLimit(...) "
+                         f"(stance_jax.model.falls)")
     if not math.isfinite(float(alpha0)):
         raise SweepError(f"alpha0 = {alpha0!r} rad; expected a finite number")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
@@ -236,7 +245,8 @@ def _check_options(model, perturbation, settings, duration, sample_rate, alpha0,
             raise SweepError(f"perturbation {perturbation!r}: {error}") from None
 
 
-def _options(perturbation, model, settings, base, duration, alpha0, sample_rate, seed, chunk) -> dict:
+def _options(perturbation, model, settings, falls, base, duration, alpha0, sample_rate, seed,
+             chunk) -> dict:
     """The specification's options, as before perturbations and models were values: the noise
     options are recorded (at :class:`NoisePerturbation`'s defaults) for every perturbation."""
     noise = NoisePerturbation().describe() | ({} if perturbation is None else perturbation.describe())
@@ -245,7 +255,8 @@ def _options(perturbation, model, settings, base, duration, alpha0, sample_rate,
             "friction": bool(model.friction), "noise_std_Nm": noise["noise_std_Nm"],
             "noise_cutoff_hz": noise["noise_cutoff_hz"], "model": model.name,
             "solver": settings.describe() | {"max_steps": settings.max_steps},
-            "base_parameters": base.to_dict(), "chunk_points": chunk, "falls": DEFAULT_FALLS.describe(base)}
+            "base_parameters": base.to_dict(), "chunk_points": chunk,
+            "falls": None if falls is None else falls.describe(base)}
 
 
 @typing.no_type_check  # its options are checked by _check_options, whose SweepError names what was expected
@@ -253,6 +264,7 @@ def _options(perturbation, model, settings, base, duration, alpha0, sample_rate,
 def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = None, duration: float = 20.0,
           alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: AbstractPerturbation | None = None,
           seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: SolverSettings | ExpAB2 | None = None,
+          falls: AbstractFallCriterion | None = DEFAULT_FALLS,
           chunk_size: int = 64, devices=None, path: str | os.PathLike | None = None, overwrite: bool = False,
           progress: bool = True, process_index: int | None = None, process_count: int | None = None,
           max_chunks: int | None = None) -> xr.Dataset | None:
@@ -275,7 +287,9 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     are in ``attrs["model"]``, ``attrs["model_check_max_abs_diff_rad"]`` and
     ``metadata(ds)["model_check"]``.  ``settings`` default to the used model's ``default_settings``;
     :class:`~stance_jax.solver.ExpAB2` is the fast choice for large full-model sweeps (each point's
-    ``num_steps`` says whether it kept the fixed step or was re-solved by the fallback).
+    ``num_steps`` says whether it kept the fixed step or was re-solved by the fallback).  ``falls``
+    ends a point's solve at a fall (:mod:`stance_jax.model.falls`; default ``BaseOfSupport()``
+    from each point's geometry, ``None``: never), recorded as ``metadata(ds)["falls"]``.
 
     Chunks of ``chunk_size`` points (rounded up to a multiple of the device count) are sharded
     over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
@@ -288,10 +302,13 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     ``<path>.partial/``; a job returns ``None`` while other jobs' chunks are missing.
     ``max_chunks`` stops after evaluating that many chunks (returns ``None`` if unfinished).
 
-    Raises :class:`SweepError` / ``ParameterError`` for bad input before anything is compiled.
+    Raises :class:`SweepError` / ``ParameterError`` for bad input, and
+    :class:`~stance_jax.memory.MemoryLimitError` for a grid too large to hold, before anything is
+    compiled.
     """
     base = thesis_parameters() if base is None else base
-    _check_options(model, perturbation, settings, duration, sample_rate, alpha0, chunk_size, seed)
+    _check_options(model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size,
+                   seed)
     duration, sample_rate = float(duration), float(sample_rate)
     plan = Plan.from_axes(axes, base, int(seed))
     distributed = jax.process_count() > 1
@@ -300,27 +317,23 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
                          f"jax.distributed they are JAX's ({jax.process_index()}, {jax.process_count()}); leave them out")
     process_index = jax.process_index() if process_index is None else process_index
     process_count = jax.process_count() if process_count is None else process_count
-    path = None if path is None else pathlib.Path(path)
-    if path is not None:
-        if path.suffix not in (".nc", ".csv"):
-            raise SweepError(f"output {path}: expected a .nc (NetCDF) or .csv file name")
-        if path.exists() and not overwrite:
-            raise SweepError(f"output {path} exists; pass overwrite=True (--overwrite) to replace it")
-    elif process_count > 1 and not distributed:
+    path = None if path is None else store.check_path(path, overwrite)
+    if path is None and process_count > 1 and not distributed:
         raise SweepError("a sweep split by process_index/process_count without jax.distributed needs `path` on a "
                          "shared file system")
 
     ts = sample_times(duration, sample_rate)
     torques_of = functools.partial(_point_torques, perturbation, duration=duration)
-    used, check = _choose_model(model, plan, base, torques_of, alpha0, ts, settings)
+    used, check = _choose_model(model, plan, base, torques_of, alpha0, ts, settings, falls)
     settings = used.default_settings if settings is None else settings
     sharding = _mesh(devices)
     n_devices = sharding.mesh.size
     chunk = min(chunk_size, plan.size)
     chunk = n_devices * math.ceil(chunk / n_devices)
     n_chunks = math.ceil(plan.size / chunk)
-    spec = store.specification(plan, _options(perturbation, used, settings, base, duration, alpha0, sample_rate,
-                                              seed, chunk))
+    options = _options(perturbation, used, settings, falls, base, duration, alpha0, sample_rate,
+                       seed, chunk)
+    spec = store.specification(plan, options)
     partial = None if path is None else store.partial_folder(path)
     if partial is not None and overwrite and partial.exists() and not store.same_sweep(partial, spec):
         store.clear_partial(partial)            # asked to replace: stale chunks of another sweep go too
@@ -338,7 +351,8 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
             if max_chunks is not None and count >= max_chunks:
                 break
             start, stop = i * chunk, min((i + 1) * chunk, plan.size)
-            done[i] = _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, torques_of, used, settings)
+            done[i] = _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, torques_of,
+                                 used, settings, falls)
             if partial is not None:
                 store.write_chunk(partial, i, done[i])
             bar.update(stop - start)

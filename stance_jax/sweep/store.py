@@ -18,6 +18,7 @@ import json
 import os
 import pathlib
 import shutil
+import threading
 import warnings
 import zipfile
 
@@ -62,37 +63,71 @@ class CheckpointWarning(UserWarning):
 
 
 LOCK_NAME = "writer-{}.lock"
-"""The lock file in ``<path>.partial/`` of the sweep process with that index (see :func:`one_writer`)."""
+"""The lock file in ``<path>.partial/`` of the sweep process with that index (see :func:`writer`)."""
+
+
+SUFFIXES = (".nc", ".csv")
+"""The file names a sweep is saved under: NetCDF, or CSV with ``<path>.json`` metadata."""
+
+
+def check_path(path: str | os.PathLike, overwrite: bool) -> pathlib.Path:
+    """``path`` as a ``Path``, after refusing (:class:`SweepError`) a suffix not in
+    :data:`SUFFIXES` and, unless ``overwrite``, an existing file."""
+    path = pathlib.Path(path)
+    if path.suffix not in SUFFIXES:
+        raise SweepError(f"output {path}: expected a .nc (NetCDF) or .csv file name")
+    if path.exists() and not overwrite:
+        raise SweepError(f"output {path} exists; pass overwrite=True to replace it")
+    return path
+
+
+_HELD = threading.local()
+"""``folders``: the (partial folder, process index) locks this thread holds (:func:`writer`)."""
+
+
+@contextlib.contextmanager
+def writer(path: str | os.PathLike, process_index: int | None = None):
+    """Hold the lock of ``<path>.partial/`` (``writer-<process_index>.lock``, by default
+    ``jax.process_index()``'s) while the block runs; re-entrant within a thread, so a sweep of
+    ``path`` called inside the block runs under it.
+
+    A second process writing the same sweep is refused (:class:`SweepError` naming the holder's
+    pid), as are a suffix :func:`check_path` refuses and a folder that cannot be written.  The
+    kernel releases the lock of a killed process.  A folder created only for the lock is removed.
+    """
+    partial = partial_folder(check_path(path, overwrite=True)).absolute()
+    if process_index is None:
+        import jax
+
+        process_index = jax.process_index()
+    held = _HELD.__dict__.setdefault("folders", set())
+    key = (partial, process_index)
+    if key in held:
+        yield
+        return
+    with contextlib.ExitStack() as stack:
+        stack.callback(_remove_if_empty, partial)
+        try:
+            partial.mkdir(parents=True, exist_ok=True)
+            stack.enter_context(exclusive_lock(partial, LOCK_NAME.format(process_index)))
+        except OutputLocked as error:
+            raise SweepError(f"output {path}: {error}") from None
+        except OSError as error:
+            raise SweepError(f"output {path}: cannot write its checkpoints to {partial} "
+                             f"({error.strerror or error})") from None
+        held.add(key)
+        stack.callback(held.discard, key)
+        yield
 
 
 def one_writer(sweep_function):
-    """Decorate ``sweep``: with a ``path``, hold an exclusive lock on ``<path>.partial/`` while it runs.
-
-    A second process writing the same sweep is refused (:class:`SweepError` naming the holder's pid)
-    instead of racing the first; the hosts of a multi-process sweep lock one file each
-    (``writer-<process_index>.lock``).  The kernel releases the lock of a killed process.  A folder
-    created only for the lock is removed again.
-    """
+    """Decorate ``sweep``: with a ``path``, run it under :func:`writer` (one lock per process index:
+    the hosts of a multi-process sweep share the folder)."""
     @functools.wraps(sweep_function)
     def locked(*args, path=None, **kwargs):
-        if path is None or pathlib.Path(path).suffix not in (".nc", ".csv"):   # refused by the sweep
+        if path is None:
             return sweep_function(*args, path=path, **kwargs)
-        partial = partial_folder(pathlib.Path(path))
-        index = kwargs.get("process_index")
-        if index is None:
-            import jax
-
-            index = jax.process_index()
-        with contextlib.ExitStack() as stack:
-            stack.callback(_remove_if_empty, partial)
-            try:
-                partial.mkdir(parents=True, exist_ok=True)
-                stack.enter_context(exclusive_lock(partial, LOCK_NAME.format(index)))
-            except OutputLocked as error:
-                raise SweepError(f"output {path}: {error}") from None
-            except OSError as error:
-                raise SweepError(f"output {path}: cannot write its checkpoints to {partial} "
-                                 f"({error.strerror or error})") from None
+        with writer(path, kwargs.get("process_index")):
             return sweep_function(*args, path=path, **kwargs)
     return locked
 
@@ -134,11 +169,11 @@ def open_partial(partial: pathlib.Path, spec: dict) -> dict[int, dict[str, np.nd
         with contextlib.suppress(FileExistsError):      # another process wrote it since: checked below
             write_text_atomic(manifest, json.dumps({"digest": digest(spec), "spec": spec}))
     if _manifest_digest(partial) is None:
-        raise SweepError(f"{manifest}: unreadable manifest; delete {partial} or pass overwrite=True "
-                         f"(--overwrite)")
+        raise SweepError(f"{manifest}: unreadable manifest; delete {partial} or pass "
+                         "overwrite=True")
     if not same_sweep(partial, spec):
         raise SweepError(f"{partial} holds chunks of a different sweep; delete it, use another output "
-                         f"name or pass overwrite=True (--overwrite)")
+                         "name or pass overwrite=True")
     done = {}
     for file in sorted(partial.glob("chunk_*.npz")):
         try:
