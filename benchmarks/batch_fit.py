@@ -14,6 +14,10 @@ model in the order passive, active, passive at the active fits' 5 Hz:
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import time
 
 import numpy as np

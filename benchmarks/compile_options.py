@@ -25,6 +25,8 @@ import sys
 import tempfile
 import time
 
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import numpy as np
 
 from run import HERE, _stance_command, cpu_model, log

@@ -24,6 +24,8 @@ import os
 import platform
 import time
 
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import diffrax as dfx
 import equinox as eqx
 import jax

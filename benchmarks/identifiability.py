@@ -12,6 +12,10 @@ discretised linear model at the truth.  Prints a markdown table (docs/fitting.md
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import json
 import pathlib
 import sys

@@ -9,9 +9,11 @@
   the processes' CPU seconds over the sweep's seconds), and the same runs with each process held to
   a core of its own (``sched_setaffinity`` before jax loads, so XLA sizes its thread pool to it).
 * ``bigsweep``: ``stance sweep --model quasistatic --out`` of 10^5 points (10^4 with ``--quick``),
-  interrupted by SIGINT after its first checkpoints and resumed: time per point, progress lines,
-  peak RSS of each run (``VmHWM``); and the peak RSS of chunked full-model sweeps at two chunk
-  sizes and two grid sizes: memory per point of a chunk, and none per point of the grid.
+  interrupted by SIGINT once its first chunk is checkpointed (SIGINT's default action restored in
+  the child, which a background start may have told to ignore it) and resumed: time per point,
+  progress lines, peak RSS of each run (``VmHWM``); and the peak RSS of chunked full-model sweeps
+  at two chunk sizes and two grid sizes: memory per point of a chunk, and none per point of the
+  grid.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
 
 import numpy as np
 
@@ -113,24 +117,35 @@ def _high_water_mb(pid: int) -> float:
         return 0.0
 
 
+def _default_sigint() -> None:
+    """In the child before ``exec``: SIGINT's default action.  A process started in the background
+    by a non-interactive shell (``cmd &``, ``nohup cmd &``) ignores SIGINT, its children inherit
+    that, and Python then never raises KeyboardInterrupt: the sweep to be interrupted ran to its
+    end."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run(cmd, env, stop_when=None) -> dict:
-    """Run ``cmd``; SIGINT it once ``stop_when()`` holds.  Wall time, exit status, peak RSS (``VmHWM``
-    read every 0.1 s, so a peak in the last 0.1 s before exit can be missed), stderr."""
+    """Run ``cmd``; SIGINT it once ``stop_when()`` holds.  Wall time, exit status, when the SIGINT
+    went (s, or None), peak RSS (``VmHWM`` read every 0.1 s, so a peak in the last 0.1 s before exit
+    can be missed), stderr."""
     start = time.perf_counter()
     peak = 0.0
     with tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err, text=True, cwd=ROOT)
-        interrupted = False
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err, text=True,
+                                cwd=ROOT, preexec_fn=_default_sigint)
+        interrupted_at = None
         while proc.poll() is None:
             peak = max(peak, _high_water_mb(proc.pid))
-            if stop_when is not None and not interrupted and stop_when():
+            if stop_when is not None and interrupted_at is None and stop_when():
                 proc.send_signal(signal.SIGINT)
-                interrupted = True
+                interrupted_at = time.perf_counter() - start
             time.sleep(0.1)
         err.seek(0)
         lines = err.read().splitlines()
     return dict(wall_s=time.perf_counter() - start, returncode=proc.returncode,
-                peak_rss_mb=peak, progress_lines=sum(ln.startswith("sweep: ") for ln in lines),
+                sigint_at_s=interrupted_at, peak_rss_mb=peak,
+                progress_lines=sum(ln.startswith("sweep: ") for ln in lines),
                 last_lines=lines[-2:])
 
 
@@ -174,11 +189,15 @@ def case_bigsweep(quick: bool) -> dict:
         partial = out.with_name(out.name + ".partial")
         env = dict(os.environ, STANCE_PROGRESS_INTERVAL="2")
         cmd = _stance() + ["sweep", "--stiffness-scale", f"0.5:1.5:{n}", "--model", "quasistatic", "--chunk-size", str(chunk), "--out", str(out)]
-        first = _run(cmd, env, stop_when=lambda: len(list(partial.glob("chunk_*.npz"))) >= 2)
+        # SIGINT once the first chunk is checkpointed, whatever the machine's speed: the other
+        # n / chunk - 1 chunks (19 or more) are still to run.
+        first = _run(cmd, env, stop_when=lambda: any(partial.glob("chunk_*.npz")))
         done_first = len(list(partial.glob("chunk_*.npz")))
-        if first["returncode"] == 0 and out.exists():  # finished before the SIGINT arrived: nothing to resume
-            raise RuntimeError(f"the sweep finished before its SIGINT ({first['wall_s']:.0f} s); "
-                               "rerun with more points")
+        if first["returncode"] == 0 and out.exists():  # nothing to resume
+            when = ("no checkpoint was seen" if first["sigint_at_s"] is None
+                    else f"SIGINT sent at {first['sigint_at_s']:.1f} s")
+            raise RuntimeError(f"the sweep to be interrupted ran to its end "
+                               f"({first['wall_s']:.0f} s; {when})")
         second = _run(cmd, env)
         if first["returncode"] != 130 or second["returncode"] != 0 or not out.exists():
             raise RuntimeError(f"interrupted/resumed sweep: exit {first['returncode']}, {second['returncode']}: "

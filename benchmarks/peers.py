@@ -7,6 +7,10 @@ trajectory before timing it.
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import casadi as ca
 import numpy as np
 from scipy.integrate import solve_ivp

@@ -16,6 +16,10 @@ Duarte (2017), PeerJ 5:e3626, as re-exported by rikasd/zIP_poststroke.
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import argparse
 import json
 import pathlib

@@ -23,6 +23,9 @@ import subprocess
 import sys
 import tempfile
 import time
+import traceback
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
 
 import numpy as np
 
@@ -582,7 +585,20 @@ def machine() -> dict:
                 cpu_model=cpu_model(), cpus=os.cpu_count(), python=platform.python_version(), jax=jax.__version__,
                 diffrax=dfx.__version__, scipy=scipy.__version__, casadi=casadi.__version__,
                 numpy=np.__version__, stance_jax=stance_jax.__version__, jax_backend=jax.default_backend(),
-                load_average_start=os.getloadavg())
+                load_average_start=os.getloadavg(),
+                pjrt_nproc=os.environ.get("PJRT_NPROC", "unset"),
+                xla_pool_threads=xla_pool_threads())
+
+
+def xla_pool_threads() -> int:
+    """Threads of XLA's CPU pool (``tf_XLAEigen``) in this process, once JAX's backend is up."""
+    names = []
+    for task in os.listdir("/proc/self/task"):
+        try:
+            names.append(pathlib.Path(f"/proc/self/task/{task}/comm").read_text().strip())
+        except OSError:
+            pass
+    return names.count("tf_XLAEigen")
 
 
 def headline(results: dict) -> dict:
@@ -646,6 +662,8 @@ def headline(results: dict) -> dict:
         for k, v in m.items():
             if isinstance(v, dict) and "peak_rss_mb" in v:
                 h[f"peak_rss_mb_{k}"] = v["peak_rss_mb"]
+    if results.get("errors"):
+        h["failed_cases"] = sorted(results["errors"])
     return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in h.items()}
 
 
@@ -664,7 +682,10 @@ def markdown(results: dict) -> str:
              f"(shared: load average "
              f"{m['load_average_start'][0]:.1f} at start, {results['load_average_end'][0]:.1f} at end), "
              f"jax {m['jax']}, diffrax {m['diffrax']}, scipy {m['scipy']}, casadi {m['casadi']}, "
-             f"numpy {m['numpy']}. Medians of interleaved repeats; ratios are the meaningful numbers.", ""]
+             f"numpy {m['numpy']}, PJRT_NPROC={m.get('pjrt_nproc', 'unset')}. "
+             "Medians of interleaved repeats; ratios are the meaningful numbers.", ""]
+    for case, message in results.get("errors", {}).items():
+        lines += [f"**Case {case} failed**: {message}", ""]
     for rerun in results.get("reruns", []):
         lines += [f"Cases {', '.join(rerun['cases'])} re-run {rerun['finished']} (load average "
                   f"{rerun['load_average_start'][0]:.1f} at start) and merged: {rerun['why']}", ""]
@@ -790,6 +811,15 @@ def _jsonable(x):
     return x.tolist() if hasattr(x, "tolist") else float(x)
 
 
+def run_case(case: str, quick: bool, results: dict) -> dict:
+    """One case's results (the sweep case takes its tolerances from the sim case's)."""
+    if case == "sweep":
+        if "sim" not in results:
+            raise RuntimeError("the sim case, which it takes its tolerances from, failed")
+        return case_sweep(quick, results["sim"])
+    return globals()[f"case_{case}"](quick)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter lists and fewer repeats (a few minutes)")
@@ -808,16 +838,18 @@ def main(argv=None) -> int:
     out = args.out or HERE / ("results_quick.json" if args.quick else "results.json")
     partial = out.with_name(out.stem + ".partial.json")
     t_start = time.perf_counter()
+    errors = results["errors"] = {}
     for case in cases:
         log(f"== {case} ==")
         t0 = time.perf_counter()
-        if case == "sim":
-            results["sim"] = case_sim(args.quick)
-        elif case == "sweep":
-            results["sweep"] = case_sweep(args.quick, results["sim"])
+        try:
+            results[case] = run_case(case, args.quick, results)
+        except Exception as error:   # noqa: BLE001 - recorded; the other cases' results are kept
+            errors[case] = f"{type(error).__name__}: {error}"
+            log(traceback.format_exc().rstrip())
+            log(f"== {case} FAILED after {time.perf_counter() - t0:.0f} s: {errors[case]} ==")
         else:
-            results[case] = globals()[f"case_{case}"](args.quick)
-        log(f"== {case} done in {time.perf_counter() - t0:.0f} s ==")
+            log(f"== {case} done in {time.perf_counter() - t0:.0f} s ==")
         partial.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
     partial.unlink(missing_ok=True)
     results["total_s"] = time.perf_counter() - t_start
@@ -827,7 +859,7 @@ def main(argv=None) -> int:
     tmp = out.with_name(out.name + ".partial")
     tmp.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
     tmp.replace(out)
-    if not args.quick and set(cases) == set(CASES):
+    if not args.quick and set(cases) == set(CASES) and not errors:
         write_doc(markdown(results), ROOT / "docs" / "benchmarks.md")
     else:
         (out.with_suffix(".md")).write_text(markdown(results) + "\n")
@@ -835,7 +867,9 @@ def main(argv=None) -> int:
         print(json.dumps(results["headline"]))
     else:
         print(markdown(results))
-    return 0
+    for case, message in errors.items():
+        log(f"run.py: case {case} failed: {message}")
+    return 1 if errors else 0
 
 
 if __name__ == "__main__":

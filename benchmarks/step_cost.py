@@ -10,6 +10,10 @@ steps (no diffrax machinery, no checkpointing: what remains is XLA's cost of the
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("PJRT_NPROC", "1")  # no LAPACK deadlock: docs/troubleshooting.md
+
 import json
 import time
 
