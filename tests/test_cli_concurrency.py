@@ -75,10 +75,11 @@ def test_a_second_writer_of_a_sweep_is_refused_from_python_and_the_command_line(
         with pytest.raises(sw.SweepError, match=rf"grid.nc.partial is being written by another process \(pid {holder.pid}\)"):
             sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=path, progress=False)
         # without --quiet too, the refusal is the only line: no "sweeping ..." before it
-        assert main(["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", str(path)]) == 2
+        argv = ["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", str(path)]
+        assert main(argv) == 2
         line = _one_line(capsys)
-        assert line.startswith(f"stance sweep: error: output {path}: {partial} is being written by another "
-                               f"process (pid {holder.pid})"), line
+        assert line.startswith(f"stance sweep: error: output {path}: {partial} is being written by "
+                               f"another process (pid {holder.pid})"), line
         assert not path.exists() and (partial / "trajectory.csv").exists()
     finally:
         holder.stdin.close()        # a holder that ends normally removes its lock file
@@ -161,12 +162,14 @@ def test_an_unreadable_manifest_is_refused_naming_the_file(tmp_path, capsys):
     assert _one_line(capsys) == (f"stance sweep: error: {partial / 'sweep.json'}: unreadable manifest; delete "
                                  f"{partial} or pass --overwrite")
     with pytest.raises(sw.SweepError, match=r"unreadable manifest; delete .* or pass overwrite=True$"):
-        sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=tmp_path / "grid.nc", progress=False)
+        sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=tmp_path / "grid.nc",
+                 progress=False)
 
 
 def test_a_sweep_inside_its_own_writer_lock_runs_and_another_thread_is_refused(tmp_path):
-    """``store.writer`` is re-entrant within a thread (the command takes it before its progress line and
-    then calls ``sweep``), and a second thread of the process is refused like a second process."""
+    """``store.writer`` is re-entrant within a thread (the command takes it before its progress
+    line, then calls ``sweep``), and a second thread of the process is refused like a second
+    process."""
     import threading
 
     from stance_jax.sweep.store import writer
@@ -183,7 +186,8 @@ def test_a_sweep_inside_its_own_writer_lock_runs_and_another_thread_is_refused(t
 
     with writer(path):
         with writer(path):
-            assert sorted(p.name for p in (tmp_path / "grid.nc.partial").iterdir()) == [SWEEP_LOCK.format(0)]
+            names = [p.name for p in (tmp_path / "grid.nc.partial").iterdir()]
+            assert names == [SWEEP_LOCK.format(0)]
         thread = threading.Thread(target=other_thread)
         thread.start()
         thread.join()

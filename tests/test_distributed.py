@@ -87,8 +87,8 @@ WORKER = textwrap.dedent("""
     from stance_jax.cli import main
     stdout, stderr = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
-        status = main(["sweep", "--stiffness-scale", "0.8:1.2:3", "--duration", "1", "--chunk-size", "1",
-                       "--model", "full", "--json", "--quiet"])
+        status = main(["sweep", "--stiffness-scale", "0.8:1.2:3", "--duration", "1",
+                       "--chunk-size", "1", "--model", "full", "--json", "--quiet"])
     results["cli"] = (status, stdout.getvalue(), stderr.getvalue())
     with open(os.path.join(out, f"results_{process_id if address != 'none' else 'one'}.pkl"), "wb") as f:
         pickle.dump(results, f)

@@ -80,7 +80,8 @@ def test_a_batch_on_one_process_computes_no_cross_process_digest(release, monkey
     [r] = fit_batch([release], ["stiffness_scale", "damping_scale"], "trajectory",
                     start={"stiffness_scale": 0.91}, maxiter=1)
     assert not r.converged and "cap" in r.message
-    assert processes.shared(lambda xs: [2 * x for x in xs], [1, 2], lambda: pytest.fail("keyed")) == [2, 4]
+    doubled = processes.shared(lambda xs: [2 * x for x in xs], [1, 2], lambda: pytest.fail("keyed"))
+    assert doubled == [2, 4]
 
 
 def test_objective_gradient_matches_finite_differences(release, thesis):
@@ -139,28 +140,32 @@ def test_groups_apply_and_transform(thesis):
 
 
 def test_non_finite_starts_bounds_and_priors_are_refused(release):
+    inf = float("inf")
     with pytest.raises(FitError, match=r"^stiffness_scale = inf: expected a finite start value$"):
-        fit_trace(release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": float("inf")})
+        fit_trace(release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": inf})
     with pytest.raises(FitError, match=r"^damping_scale = nan: expected a finite start value$"):
         ParameterSpace.from_names(["damping_scale"]).to_internal({"damping_scale": float("nan")})
     with pytest.raises(FitError, match=r"^bounds of stiffness_scale: \(0\.1, inf\) must be finite$"):
-        ParameterSpace.from_names(["stiffness_scale"], bounds={"stiffness_scale": (0.1, float("inf"))})
-    with pytest.raises(FitError, match=r"^prior of stiffness_scale: mean 1\.0 and standard deviation inf "
-                                       r"must be finite$"):
-        ParameterSpace.from_names(["stiffness_scale"], priors={"stiffness_scale": (1.0, float("inf"))})
+        ParameterSpace.from_names(["stiffness_scale"], bounds={"stiffness_scale": (0.1, inf)})
+    with pytest.raises(FitError, match=r"^prior of stiffness_scale: mean 1\.0 and standard "
+                                       r"deviation inf must be finite$"):
+        ParameterSpace.from_names(["stiffness_scale"], priors={"stiffness_scale": (1.0, inf)})
 
 
 @pytest.mark.parametrize("option, value, message", [
     ("--start", "stiffness_scale=inf", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
     ("--start", "damping_scale=nan", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
-    ("--bounds", "stiffness_scale=0.1:inf", "expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3"),
-    ("--prior", "stiffness_scale=-inf:1", "expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"),
+    ("--bounds", "stiffness_scale=0.1:inf",
+     "expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3"),
+    ("--prior", "stiffness_scale=-inf:1",
+     "expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"),
 ])
 def test_cli_non_finite_start_bound_or_prior_is_one_line_at_once(capsys, option, value, message):
     with pytest.raises(SystemExit) as exit:
         main(["fit", "data/sample_release.csv", option, value])
     assert exit.value.code == 2
-    assert capsys.readouterr().err.splitlines() == [f"stance fit: error: argument {option}: {value!r}: {message}"]
+    assert capsys.readouterr().err.splitlines() == [
+        f"stance fit: error: argument {option}: {value!r}: {message}"]
 
 
 def test_standard_errors_of_an_infinite_derivative_give_no_runtime_warning():
@@ -171,7 +176,8 @@ def test_standard_errors_of_an_infinite_derivative_give_no_runtime_warning():
     space = ParameterSpace.from_names(["stiffness_scale"])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        out = summarise(space, np.array([1000.0]), np.zeros((1, 1)), np.zeros(1), 1, ["stiffness_scale"])
+        out = summarise(space, np.array([1000.0]), np.zeros((1, 1)), np.zeros(1), 1,
+                        ["stiffness_scale"])
     assert out["std_errors"] == {"stiffness_scale": float("inf")}
 
 

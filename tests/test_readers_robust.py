@@ -189,10 +189,10 @@ PLATE_COLUMNS = "['non-dominant Fap (N)', 'non-dominant Fvert (N)', 'non-dominan
 
 def _dead_plate_message(path, rows, count, first):
     median = np.median(rows[:, 2] + rows[:, 5])
-    return (f"{path}: plate 'non-dominant' (columns {PLATE_COLUMNS}) carries under 5% of the median total "
-            f"vertical force ({median:.4g} N) in {count} of {len(rows)} samples, the first at line {first + 2} "
-            f"(t = {rows[first, 0]:.4g} s): a dead or unloaded plate; if the subject stood on the other "
-            f"plate(s) alone, remove its columns")
+    return (f"{path}: plate 'non-dominant' (columns {PLATE_COLUMNS}) carries under 5% of the "
+            f"median total vertical force ({median:.4g} N) in {count} of {len(rows)} samples, the "
+            f"first at line {first + 2} (t = {rows[first, 0]:.4g} s): a dead or unloaded plate; if "
+            f"the subject stood on the other plate(s) alone, remove its columns")
 
 
 @pytest.mark.parametrize("dead_from", [0, 3000])
@@ -223,7 +223,8 @@ def test_a_real_recording_with_a_dead_plate_is_refused(shared_data, tmp_path):
     with pytest.raises(TraceError) as error:
         io.read_forceplate(path, height_m=1.7)
     assert str(error.value) == _dead_plate_message(path, rows, len(rows), 0)
-    assert quiet_read(io.read_forceplate, source, height_m=1.7).metadata["warnings"] == []   # both plates: read
+    both = quiet_read(io.read_forceplate, source, height_m=1.7)        # the original: read
+    assert both.metadata["warnings"] == []
 
 
 # ---------------------------------------------------------------- the fraction kept
@@ -276,7 +277,8 @@ def _no_fit(monkeypatch):
     monkeypatch.setattr(fit, "fit_trace", stop)
 
 
-def test_cli_force_offset_and_min_kept_fraction_reach_the_reader(shared_data, tmp_path, capsys, monkeypatch):
+def test_cli_force_offset_and_min_kept_fraction_reach_the_reader(shared_data, tmp_path, capsys,
+                                                                   monkeypatch):
     from stance_jax.cli import main
 
     _no_fit(monkeypatch)
@@ -287,27 +289,32 @@ def test_cli_force_offset_and_min_kept_fraction_reach_the_reader(shared_data, tm
             f"stance fit: error: read {len(trace.time_s)} samples"]
 
     assert main(argv) == 2                                  # the offset removed (the default): read
-    assert capsys.readouterr().err.splitlines() == lines(quiet_read(io.read_forceplate, path, height_m=1.7))
-    assert main(argv + ["--force-offset", "none"]) == 2    # as the reader of before: refused, in CLI words
+    default = quiet_read(io.read_forceplate, path, height_m=1.7)
+    assert capsys.readouterr().err.splitlines() == lines(default)
+    assert main(argv + ["--force-offset", "none"]) == 2    # as the reader of before: refused
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and re.fullmatch(r"stance fit: error: .*settling\.tsv: only 1\.\d+ s of the 15 s "
-                                          r"recording .*; pass --min-kept-fraction 0\.0\d or less to accept it",
-                                          err[0]), err
-    kept = quiet_read(io.read_forceplate, path, height_m=1.7, force_offset=None, min_kept_fraction=0.05)
+    pattern = (r"stance fit: error: .*settling\.tsv: only 1\.\d+ s of the 15 s recording .*; "
+               r"pass --min-kept-fraction 0\.0\d or less to accept it")
+    assert len(err) == 1 and re.fullmatch(pattern, err[0]), err
+    kept = quiet_read(io.read_forceplate, path, height_m=1.7, force_offset=None,
+                      min_kept_fraction=0.05)
     assert main(argv + ["--force-offset", "none", "--min-kept-fraction", "0.05"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert err == lines(kept) and any("less than 50% is kept" in line for line in err), err
 
 
 @pytest.mark.parametrize("options, message", [
-    (["--force-offset", "mean"], "--force-offset: options of the force-plate reader, but {path} is read as csv"),
+    (["--force-offset", "mean"],
+     "--force-offset: options of the force-plate reader, but {path} is read as csv"),
     (["--min-kept-fraction", "0.2", "--format", "csv"],
      "--min-kept-fraction: options of the force-plate reader, but {path} is read as csv"),
-    (["--min-kept-fraction", "1.5"], "argument --min-kept-fraction: '1.5': expected a fraction from 0 to 1"),
+    (["--min-kept-fraction", "1.5"],
+     "argument --min-kept-fraction: '1.5': expected a fraction from 0 to 1"),
     (["--force-offset", "median"], "argument --force-offset: invalid choice: 'median' (choose from "
                                    "'auto', 'mean', 'linear', 'none')"),
 ])
-def test_cli_force_plate_options_are_refused_elsewhere_and_checked(tmp_path, capsys, options, message):
+def test_cli_force_plate_options_are_refused_elsewhere_and_checked(tmp_path, capsys, options,
+                                                                   message):
     from stance_jax.cli import main
 
     path = _csv(tmp_path / "a.csv", np.arange(400) / 100.0)
@@ -316,7 +323,8 @@ def test_cli_force_plate_options_are_refused_elsewhere_and_checked(tmp_path, cap
     except SystemExit as exit:                 # refused by argparse
         status = exit.code
     assert status == 2
-    assert capsys.readouterr().err.splitlines() == [f"stance fit: error: {message.format(path=path)}"]
+    expected = f"stance fit: error: {message.format(path=path)}"
+    assert capsys.readouterr().err.splitlines() == [expected]
 
 def test_cli_refuses_a_recording_it_cannot_use_with_one_line(tmp_path, capsys):
     from stance_jax.cli import main

@@ -262,38 +262,43 @@ def test_the_first_point_in_grid_order_with_an_impossible_geometry_is_named():
 
 
 def test_cli_refuses_an_existing_out_before_any_work_with_one_line(capsys, monkeypatch, tmp_path):
-    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("swept into an existing file"))
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("swept onto a file"))
     out = tmp_path / "done.nc"
     out.write_text("a finished sweep")
     assert main(["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", str(out)]) == 2
     captured = capsys.readouterr()
     assert captured.out == ""
-    assert captured.err.splitlines() == [f"stance sweep: error: output {out} exists; pass --overwrite to replace it"]
-    assert [p.name for p in tmp_path.iterdir()] == ["done.nc"] and out.read_text() == "a finished sweep"
-    with pytest.raises(sw.SweepError, match=re.escape(f"output {out} exists; pass overwrite=True to replace it")):
+    assert captured.err.splitlines() == [
+        f"stance sweep: error: output {out} exists; pass --overwrite to replace it"]
+    assert [p.name for p in tmp_path.iterdir()] == ["done.nc"]
+    assert out.read_text() == "a finished sweep"
+    message = f"output {out} exists; pass overwrite=True to replace it"
+    with pytest.raises(sw.SweepError, match=re.escape(message)):
         sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=out)
 
 
 def test_a_grid_too_large_to_hold_is_bad_input_with_its_estimate(capsys, monkeypatch):
     monkeypatch.setenv("STANCE_JAX_MEMORY_LIMIT", "1e9")
-    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a sweep too large"))
-    axes = {"stiffness_scale": np.linspace(0.5, 1, 100000), "damping_scale": np.linspace(0.5, 1, 100000)}
+    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled it"))
+    span = np.linspace(0.5, 1, 100000)
+    axes = {"stiffness_scale": span, "damping_scale": span}
     with pytest.raises(MemoryLimitError, match=re.escape(
             "a sweep of 10,000,000,000 points needs about 10 TB, more than the limit of 1 GB "
             "(STANCE_JAX_MEMORY_LIMIT)")):
         sw.sweep(axes)
-    assert main(["sweep", "--stiffness-scale", "0.5:1:100000", "--damping-scale", "0.5:1:100000"]) == 2
+    argv = ["sweep", "--stiffness-scale", "0.5:1:100000", "--damping-scale", "0.5:1:100000"]
+    assert main(argv) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.splitlines() == [
-        "stance sweep: error: stance sweep of 10,000,000,000 points needs about 46 TB, more than the limit "
-        "of 1 GB (STANCE_JAX_MEMORY_LIMIT)"]
+        "stance sweep: error: stance sweep of 10,000,000,000 points needs about 46 TB, more than "
+        "the limit of 1 GB (STANCE_JAX_MEMORY_LIMIT)"]
 
 
 def test_a_fall_criterion_changes_which_points_fell_and_the_default_is_the_base_of_support(thesis):
     """About 1 min (two compilations): 10 % stiffness falls forward by either criterion; the full
     stiffness swings back past 0.003 rad, a fall only by ``AngleLimit(0.02, 0.003)``."""
-    axes, options = {"stiffness_scale": [0.1, 1.0]}, dict(duration=2.0, alpha0=0.01, model=FullModel(),
-                                                           chunk_size=2, progress=False)
+    axes = {"stiffness_scale": [0.1, 1.0]}
+    options = dict(duration=2.0, alpha0=0.01, model=FullModel(), chunk_size=2, progress=False)
     default = sw.sweep(axes, **options)
     assert default.fell.values.tolist() == [True, False] and default.ok.values.all()
     assert default.fall_time_s.values[0] == pytest.approx(1.4307, abs=1e-3)       # past the toe

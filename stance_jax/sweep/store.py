@@ -63,7 +63,7 @@ class CheckpointWarning(UserWarning):
 
 
 LOCK_NAME = "writer-{}.lock"
-"""The lock file in ``<path>.partial/`` of the sweep process with that index (see :func:`writer`)."""
+"""The lock file in ``<path>.partial/`` of the sweep process with that index (:func:`writer`)."""
 
 
 SUFFIXES = (".nc", ".csv")
