@@ -198,8 +198,22 @@ def critical_delay(plant: LinearPlant, controller: DelayedPD, omega_min: float =
     if controller.integral is not None:
         raise ValueError("critical_delay: the controller has an integral term; the exact crossover formula "
                          "needs integral=None (use critical_delay_pade)")
-    def loop0(u):  # L_0 at omega = e^u, u of any shape
-        return loop_response(plant, controller, jnp.exp(jnp.ravel(u)), delayed=False).reshape(jnp.shape(u))
+    _, taus, _ = _crossovers(plant, controller, omega_min, omega_max, points, max_crossings)
+    stable_undelayed = lin.max_real_part(undelayed(plant, controller)) < 0
+    return jnp.where(stable_undelayed, jnp.min(taus), 0.0)
+
+
+def _crossovers(plant, controller, omega_min, omega_max, points, max_crossings):
+    """``(w_k, tau_k, rising_k)`` where ``|L_d(j w_k)| = 1``: ``L_d`` the delayed part of the loop
+    seen by the undelayed rest (``(K_p + K_d s) P / (1 + K_i P / s)``, ``L_0`` without integral),
+    ``tau_k`` the smallest delay putting a root at ``j w_k``, ``rising_k`` whether ``|L_d|`` rises
+    there; ``tau_k = inf`` in unused slots."""
+    kp, kd, _, ki = _gains(controller)
+
+    def loop0(u):  # L_d at omega = e^u, u of any shape
+        w = jnp.exp(jnp.ravel(u))
+        P = lin.frequency_response(plant.state_space, w)
+        return ((kp + kd * 1j * w) * P / (1.0 + ki * P / (1j * w))).reshape(jnp.shape(u))
 
     def log_gain(u):
         return jnp.log(jnp.abs(loop0(u)))
@@ -210,11 +224,28 @@ def critical_delay(plant: LinearPlant, controller: DelayedPD, omega_min: float =
     value, slope = jax.jvp(log_gain, (u,), (jnp.ones_like(u),))
     u = u - value / jnp.where(valid, slope, 1.0)
     w = jnp.exp(u)
-    phase = jnp.angle(loop0(u))
-    taus = jnp.where(valid, jnp.remainder(phase + jnp.pi, 2 * jnp.pi) / w, jnp.inf)
-    tau = jnp.min(taus)
-    stable_undelayed = lin.max_real_part(undelayed(plant, controller)) < 0
-    return jnp.where(stable_undelayed, tau, 0.0)
+    taus = jnp.where(valid, jnp.remainder(jnp.angle(loop0(u)) + jnp.pi, 2 * jnp.pi) / w, jnp.inf)
+    return w, taus, slope > 0
+
+
+def exact_unstable_roots(plant: LinearPlant, controller: DelayedPD, omega_min: float = 1e-2,
+                         omega_max: float = 1e3, points: int = 6000,
+                         max_crossings: int = 8) -> Float[Array, ""]:
+    """Characteristic roots in the right half-plane of the closed loop with the exact delay (NaN if
+    the loop has no finite linearisation): 0 is stable.
+
+    The undelayed loop's unstable roots, plus 2 for every delay ``tau_k + 2 pi m / w_k < tau``
+    (m = 0, 1, ...) at which a pair crosses the imaginary axis at a crossover of
+    :func:`_crossovers`: rightwards where ``|L_d|`` falls through 1, leftwards where it rises
+    (Cooke & van den Driessche 1986).
+    Crossovers outside ``[omega_min, omega_max]`` are not seen.
+    """
+    w, taus, rising = _crossovers(plant, controller, omega_min, omega_max, points, max_crossings)
+    tau = _gains(controller)[2]
+    passed = jnp.where(tau > taus, jnp.floor((tau - taus) * w / (2 * jnp.pi)) + 1, 0.0)
+    lam = lin.eigenvalues(undelayed(plant, controller))
+    count = jnp.sum(lam.real > 0) + 2 * jnp.sum(jnp.where(rising, -passed, passed))
+    return jnp.where(jnp.all(jnp.isfinite(lam)), count, jnp.nan)
 
 
 def _max_real(plant: LinearPlant, controller: DelayedPD) -> Float[Array, ""]:

@@ -62,9 +62,40 @@ def test_an_unstable_closed_loop_is_reported(capsys):
     out, err = _run(capsys, argv)
     growth = float(max_real_part(state_space(PARAMS, model=ClosedLoop(FullModel(), DelayedPD(100.0, 50.0, 0.15)))))
     assert growth > 0.5 and out["closed_loop_max_real_part_per_s"] == pytest.approx(growth, rel=1e-9)
-    assert out["closed_loop_stable"] is False
-    warnings = [line for line in err.splitlines() if line.startswith("warning")]
-    assert len(warnings) == 1 and "unstable" in warnings[0] and f"{growth:.4g}" in warnings[0]
+    # K_p = 100 N m/rad lies below the static divergence's 170.7: one real root, at any delay
+    assert out["closed_loop_stable"] is False and out["closed_loop_unstable_roots_exact"] == 1
+    assert len(out["warnings"]) == 1
+    assert "unstable" in out["warnings"][0] and f"{growth:.4g}" in out["warnings"][0]
+    assert _warning_lines(err) == [f"stance simulate: warning: {out['warnings'][0]}"]
+
+
+def test_a_long_delay_is_unstable_whatever_the_pade_loop_says(capsys):
+    """tau = 5 s: the order-4 Pade loop is stable (-0.2845 1/s) and was reported so; with the exact
+    delay 10 roots lie in the right half-plane (the critical delay is 0.143 s)."""
+    out, err = _run(capsys, ["--controller", "pd", "--control-delay", "5"])
+    assert out["closed_loop_stable"] is False and out["closed_loop_unstable_roots_exact"] == 10
+    assert out["closed_loop_max_real_part_per_s"] == pytest.approx(-0.2845, abs=1e-4)
+    assert len(out["warnings"]) == 1 and "order-4 Pade closed loop is stable" in out["warnings"][0]
+    assert _warning_lines(err) == [f"stance simulate: warning: {out['warnings'][0]}"]
+
+
+def test_a_failed_run_ends_in_its_one_error_line(capsys):
+    """Without --quiet: progress lines never begin ``stance ``; the error is the one line that does,
+    the last (the unstable loop's warning used to print as a bare ``warning: ...`` line first)."""
+    argv = ["simulate", "--duration", "2", "--max-steps", "20", "--stiffness-scale", "0.15",
+            "--controller", "pd", "--control-stiffness", "100", "--control-damping", "50"]
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert captured.out == ""
+    assert [line for line in lines if line.startswith("stance ")] == lines[-1:]
+    assert lines[-1].startswith("stance simulate: error: solver rodas5-lu failed after 20 steps")
+    assert lines[:-1], lines
+    assert not any(line.startswith(("warning", "error")) for line in lines[:-1]), lines
+
+
+def _warning_lines(err):
+    return [line for line in err.splitlines() if "warning" in line]
 
 
 def test_passive_run_keeps_its_keys_and_says_so(capsys):
@@ -81,7 +112,8 @@ def test_passive_run_keeps_its_keys_and_says_so(capsys):
     (["--controller", "pd", "--control-integral", "-inf"], "--control-integral"),
     (["--controller", "pid"], "invalid choice: 'pid'"),
     (["--control-stiffness", "400"], "--controller pd"),
-    (["--controller", "pd", "--pade-order", "0"], "pade_order"),
+    (["--controller", "pd", "--pade-order", "0"], "--pade-order: '0' is outside 1..12"),
+    (["--controller", "pd", "--pade-order", "50"], "--pade-order: '50' is outside 1..12"),
     (["--noise-torque", "-1"], "--noise-torque"),
     (["--noise-corner-hz", "1"], "--noise-torque"),
 ])

@@ -18,7 +18,10 @@ SAMPLE = data_file("sample_release.csv")
 
 def run(capsys, *argv):
     """(exit status, stdout, stderr lines) of ``stance argv`` run in this process."""
-    code = main([str(a) for a in argv])
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as exit_:   # argparse's refusals
+        code = exit_.code
     out, err = capsys.readouterr()
     return code, out, [line for line in err.splitlines() if line.strip()]
 
@@ -105,21 +108,48 @@ def test_fit_of_a_constant_angle_is_refused_before_fitting(capsys, tmp_path, obj
     assert line == f"stance fit: error: {trace}: the angle is constant (0 rad at all 1000 samples): there is no sway to fit"
 
 
-def test_linearise_refuses_a_sway_mode_below_rounding(capsys):
-    """Stiffness x1e300 used to exit 0 with a 1e-19 Hz sway 'frequency' (the tendon modes reach 1e150 rad/s)."""
-    line = refused(capsys, "linearise", "--stiffness-scale", "1e300", "--json", status=1)
-    assert "cannot resolve the sway mode at stiffness x1e+300" in line and "rounding error" in line, line
+@pytest.mark.parametrize("command", ["simulate", "linearise", "sensitivity"])
+@pytest.mark.parametrize("option, value", [
+    ("--stiffness-scale", "1e300"), ("--stiffness-scale", "-1"), ("--damping-scale", "100.5")])
+def test_scales_outside_their_range_are_bad_input(capsys, command, option, value):
+    """Stiffness x1e300 used to be a failed computation (exit 1: the sway mode lost to rounding)."""
+    line = refused(capsys, command, f"{option}={value}", "--json")
+    assert line == (f"stance {command}: error: argument {option}: '{value}' is outside 0..100 "
+                    "(a multiple of the parameter file's tissue values)")
+
+
+def test_linearise_refuses_a_sway_mode_below_rounding(capsys, tmp_path):
+    """Stiffness x1e300 in a parameter file used to exit 0 with a 1e-19 Hz sway 'frequency' (the
+    tendon modes reach 1e150 rad/s)."""
+    document = json.loads(THESIS.read_text())
+    for name, entry in document["parameters"].items():
+        entry["value"] *= 1e300 if name.startswith("k_") else 1
+    path = tmp_path / "stiff.json"
+    path.write_text(json.dumps(document))
+    line = refused(capsys, "linearise", "--params", path, "--json", status=1)
+    assert "cannot resolve the sway mode at stiffness x1," in line, line
+    assert "rounding error" in line, line
+
+
+@pytest.mark.parametrize("command", ["simulate", "sensitivity"])
+@pytest.mark.parametrize("value", ["99999999999999999999999", "-1", "4294967296"])
+def test_seeds_outside_their_range_are_bad_input(capsys, command, value):
+    """``--seed 99999999999999999999999`` used to end as "internal error: OverflowError"."""
+    extra = ["--noise-torque", "1", "--duration", "0.1"] if command == "simulate" else []
+    line = refused(capsys, command, f"--seed={value}", *extra)
+    assert line == f"stance {command}: error: argument --seed: '{value}' is outside 0..2**32-1"
 
 
 def test_linearise_flags_a_frequency_outside_quiet_stance(capsys):
-    """Stiffness x1e10: the linearisation is resolved (its sway damping -0.01373 1/s is that of scale 1,
-    stiffness does not enter it) and omega^2 = (s K - mgh)/I: with omega = 6.51395 rad/s and mgh/K = 0.204559
-    at s = 1 (docs/sensitivity.md), omega = 1e5 x 6.51395 / sqrt(1 - 0.204559), 1.162e5 Hz, no quiet stance."""
-    code, out, err = run(capsys, "linearise", "--stiffness-scale", "1e10", "--json", "--quiet")
+    """Stiffness x100, the largest scale accepted: the sway damping -0.01373 1/s is that of scale 1
+    (stiffness does not enter it) and omega^2 = (s K - mgh)/I: with omega = 6.51395 rad/s and
+    mgh/K = 0.204559 at s = 1 (docs/sensitivity.md), omega = 6.51395 sqrt((100 - 0.204559) /
+    (1 - 0.204559)), 11.6 Hz."""
+    code, out, err = run(capsys, "linearise", "--stiffness-scale", "100", "--json", "--quiet")
     assert code == 0, err
     result = json.loads(out)
-    expected_hz = 1e5 * 6.51395 / np.sqrt(1 - 0.204559) / (2 * np.pi)
-    assert result["natural_frequency_hz"] == pytest.approx(expected_hz, rel=1e-5)
+    expected_hz = 6.51395 * np.sqrt((100 - 0.204559) / (1 - 0.204559)) / (2 * np.pi)
+    assert result["natural_frequency_hz"] == pytest.approx(expected_hz, rel=1e-4)
     assert result["slowest_pair"][0] == pytest.approx(-0.013727, rel=1e-3)
     assert len(result["warnings"]) == 1 and "outside 0.01-10 Hz" in result["warnings"][0]
     assert err == [f"stance linearise: warning: {result['warnings'][0]}"]

@@ -56,7 +56,7 @@ def test_out_writes_csv_and_png_and_refuses_to_overwrite(tmp_path, capsys):
     (["--duration", "-3"], "--duration: '-3' must be positive"),
     (["--alpha0", "nan"], "--alpha0: 'nan' is not finite"),
     (["--alpha0", "inf"], "--alpha0: 'inf' is not finite"),
-    (["--stiffness-scale", "-1"], "--stiffness-scale: '-1' must not be negative"),
+    (["--stiffness-scale", "-1"], "--stiffness-scale: '-1' is outside 0..100"),
 ])
 def test_bad_arguments_exit_2_with_one_line(capsys, argv, fragment):
     with pytest.raises(SystemExit) as info:
@@ -82,6 +82,37 @@ def test_step_limit_is_a_failure_not_a_result(capsys):
     assert main(["simulate", "--duration", "5", "--max-steps", "50", "--json"]) == 1
     captured = capsys.readouterr()
     assert captured.out == "" and "max_steps=50" in captured.err
+
+
+@pytest.mark.parametrize("alpha0", ["3", "3.14159", "-3.14159", "6.3", "0.1483", "-0.0919"])
+def test_a_start_outside_the_base_of_support_is_bad_input(capsys, alpha0):
+    """alpha0 = 3 rad (upside down: sin(3) h lies inside the foot) used to simulate a fall."""
+    assert main(["simulate", "--duration", "2", f"--alpha0={alpha0}", "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.splitlines() == [
+        f"stance simulate: error: alpha0 = {float(alpha0)!r} rad starts the body fallen; "
+        "expected a lean between -0.09181 and 0.1482 rad (base of support)"]
+
+
+def test_zero_stiffness_is_a_fall(capsys):
+    """No tissue stiffness used to end at the step limit ("no upright equilibrium"): its tendon
+    balance is 0/0 and ExpRK4's one linearisation has no equilibrium.  The fall is the limit of
+    small scales."""
+    fell = _json(capsys, ["simulate", "--stiffness-scale", "0", "--duration", "5", "--json"])
+    assert fell["fell"] is True and fell["fall_direction"] == "forward"
+    assert fell["solver"]["name"] == "rodas5"
+    small = _json(capsys, ["simulate", "--stiffness-scale", "1e-3", "--duration", "5", "--json"])
+    assert small["solver"]["name"] == "rodas5"
+    assert small["fall_time_s"] == pytest.approx(1.0312, abs=1e-4)
+    assert fell["fall_time_s"] == pytest.approx(1.0287, abs=1e-4)
+
+
+def test_noise_sets_the_step_limit(capsys):
+    """3 s of white noise sampled at 2 kHz takes ~115,000 steps: beyond the step limit of 100,000
+    that used to stop 100 s at 100 Hz after 8 s (50 steps per noise sample are allowed now)."""
+    out = _json(capsys, ["simulate", "--duration", "3", "--sample-rate", "2000", "--noise-torque",
+                         "1", "--json", "--quiet"])
+    assert out["fell"] is False and 100_000 < out["solver"]["steps"] < 50 * 6001
 
 
 def test_console_script_entry_point():

@@ -121,6 +121,7 @@ def test_linearise_closed_loop_against_python_control(thesis, capsys):
     (["--control-stiffness", "800"], "controller pd"),
     (["--controller", "pd", "--control-stiffness", "800", "--control-damping", "200", "--control-delay", "0.1",
       "--pade-order", "0"], "pade-order"),
+    (["--controller", "pd", "--pade-order", "13"], "argument --pade-order: '13' is outside 1..12"),
 ])
 def test_linearise_controller_bad_input_exits_2(extra, match, capsys):
     try:
@@ -130,3 +131,45 @@ def test_linearise_controller_bad_input_exits_2(extra, match, capsys):
     assert status == 2
     err = capsys.readouterr().err
     assert match in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("order, pade_stable", [(4, True), (12, False)])
+def test_linearise_long_delay_verdict_is_the_exact_delays(capsys, order, pade_stable):
+    """tau = 5 s used to be ``stable: true`` at Pade order 4 (largest real part -0.284 1/s) beside
+    an exact-delay critical delay of 0.143 s; the verdict is the exact delay's, a disagreement a
+    warning."""
+    argv = ["linearise", "--json", "--controller", "pd", "--control-delay", "5", "--pade-order",
+            str(order)]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    c = result["closed_loop"]
+    assert c["stable"] is False and c["unstable_roots_exact"] == 10
+    assert c["stable_pade"] is pade_stable
+    np.testing.assert_allclose(c["critical_delay_s"], 0.1432, atol=1e-4)
+    expected = [f"the order-4 Pade closed loop is stable (largest real part "
+                f"{c['max_real_part']:.4g} 1/s) but with the exact delay it is unstable (10 roots "
+                "in the right half-plane): the verdict is the exact delay's, and a simulation runs "
+                "the Pade loop; a higher --pade-order (at most 12) comes closer"]
+    assert result["warnings"] == (expected if pade_stable else [])
+    assert [line for line in captured.err.splitlines() if "warning" in line] == [
+        f"stance linearise: warning: {w}" for w in result["warnings"]]
+
+
+@pytest.mark.parametrize("integral", [None, 100.0])
+def test_exact_unstable_roots_are_those_of_an_accurate_pade_loop(thesis, integral):
+    """Where the order-12 Pade delay is accurate (tau <= 1.6 s; the crossovers are at 4.5 and
+    9.1 rad/s) its right-half-plane eigenvalues are as many as ``exact_unstable_roots`` counts: 2
+    from 0.143 s, 4 from 0.834 s, 2 again from 0.929 s (a pair crossing back), 4 from 1.53 s."""
+    import jax
+
+    from stance_jax import closed_loop as cl
+    from stance_jax.model.control import DelayedPD
+
+    plant = jax.jit(cl.linear_plant)(thesis)
+    counts = []
+    for tau in (0.05, 0.15, 0.5, 0.88, 1.0, 1.6):
+        controller = DelayedPD(640.0, 250.0, tau, integral=integral, pade_order=12)
+        pade = int(np.sum(np.linalg.eigvals(np.asarray(cl.assemble(plant, controller).A)).real > 0))
+        counts.append((float(jax.jit(cl.exact_unstable_roots)(plant, controller)), pade))
+    assert counts == [(0, 0), (2, 2), (2, 2), (4, 4), (2, 2), (4, 4)]

@@ -75,11 +75,15 @@ def positive_float(text: str) -> float:
     return value
 
 
-def positive_int(text: str) -> int:
+def integer(text: str) -> int:
     try:
-        value = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+
+
+def positive_int(text: str) -> int:
+    value = integer(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be positive")
     return value
@@ -92,15 +96,44 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+SCALE_RANGE = (0.0, 100.0)
+"""``--stiffness-scale`` / ``--damping-scale``: from no tissue stiffness (damping) to 100 times the
+parameter file's; the thesis conditions span 0.1-1, and at stiffness x100 the sway mode is already
+at 11.6 Hz, far above quiet stance."""
+
+
+def scale(text: str) -> float:
+    """A tissue scale within :data:`SCALE_RANGE`."""
+    value = finite_float(text)
+    low, high = SCALE_RANGE
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"{text!r} is outside {low:g}..{high:g} (a multiple of "
+                                         "the parameter file's tissue values)")
+    return value
+
+
+SEED_LIMIT = 2**32
+"""``--seed`` takes 0 <= N < 2**32 (a PRNG key's seed)."""
+
+
+def seed(text: str) -> int:
+    """A PRNG seed in ``[0, 2**32)``."""
+    value = integer(text)
+    if not 0 <= value < SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"{text!r} is outside 0..2**32-1")
+    return value
+
+
 def add_model_arguments(parser, *, scales: bool = True) -> None:
     """``--condition``, ``--stiffness-scale``, ``--damping-scale``, ``--params``."""
     parser.add_argument("--condition", choices=list(CONDITIONS), default="damped-100", metavar="NAME",
                         help=f"mechanical condition, one of {', '.join(CONDITIONS)} (default damped-100)")
     if scales:
-        parser.add_argument("--stiffness-scale", type=non_negative_float, default=1.0, metavar="X",
-                            help="multiply every tissue stiffness (on top of the condition)")
-        parser.add_argument("--damping-scale", type=non_negative_float, default=1.0, metavar="X",
-                            help="multiply every tissue damping (on top of the condition)")
+        parser.add_argument("--stiffness-scale", type=scale, default=1.0, metavar="X",
+                            help="multiply every tissue stiffness (on top of the condition), "
+                                 "0..100")
+        parser.add_argument("--damping-scale", type=scale, default=1.0, metavar="X",
+                            help="multiply every tissue damping (on top of the condition), 0..100")
     parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
                         help="parameter file (JSON, default: the thesis set in data/)")
 
@@ -140,8 +173,9 @@ def quiet() -> bool:
 
 
 def progress(message: str) -> None:
-    """An informational line on stderr, unless ``--quiet``; a line starting ``warning:`` always prints."""
-    if not quiet() or message.startswith("warning:"):
+    """An informational line on stderr, unless ``--quiet`` (never starting ``stance ``: only
+    warnings and errors do)."""
+    if not quiet():
         print(message, file=sys.stderr, flush=True)
 
 
@@ -263,6 +297,19 @@ K_d = 250 N m s/rad, tau = 0.15 s (Peterka 2002's range); a command may read the
 
 _CONTROL_OPTIONS = ("control_stiffness", "control_damping", "control_delay", "control_integral")
 
+PADE_ORDERS = range(1, 13)
+"""``--pade-order`` values: from order 13 on, the Pade coefficients span more than 1e16, beyond
+double precision."""
+
+
+def pade_order(text: str) -> int:
+    """A Pade order in :data:`PADE_ORDERS`."""
+    value = integer(text)
+    if value not in PADE_ORDERS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is outside {PADE_ORDERS.start}..{PADE_ORDERS.stop - 1}")
+    return value
+
 
 def add_controller_arguments(parser) -> None:
     """``--controller``, ``--control-stiffness``, ``--control-damping``, ``--control-delay``,
@@ -279,8 +326,21 @@ def add_controller_arguments(parser) -> None:
                        help=f"feedback delay tau in s, positive (default {PD_DEFAULTS['control_delay']:g})")
     group.add_argument("--control-integral", type=finite_float, metavar="X",
                        help="K_i in N m/(rad s) (default: no integral term)")
-    group.add_argument("--pade-order", type=int, metavar="N",
-                       help="order of the Pade approximation of the delay (default 4)")
+    group.add_argument("--pade-order", type=pade_order, metavar="N",
+                       help=f"order of the Pade approximation of the delay, {PADE_ORDERS.start}.."
+                            f"{PADE_ORDERS.stop - 1} (default 4)")
+
+
+def pade_disagreement(order: int, growth: float, roots: float | int) -> list[str]:
+    """The warning, if any, that the order-``order`` Pade closed loop (largest real part ``growth``,
+    1/s) and the exact delay (``roots`` in the right half-plane) disagree on stability."""
+    if not (math.isfinite(growth) and math.isfinite(roots)) or (growth < 0) == (roots == 0):
+        return []
+    exact = "stable" if roots == 0 else f"unstable ({roots:.0f} roots in the right half-plane)"
+    return [f"the order-{order} Pade closed loop is {'stable' if growth < 0 else 'unstable'} "
+            f"(largest real part {growth:.4g} 1/s) but with the exact delay it is {exact}: the "
+            "verdict is the exact delay's, and a simulation runs the Pade loop; a higher "
+            "--pade-order (at most 12) comes closer"]
 
 
 def controller_from_args(args, defaults=None):

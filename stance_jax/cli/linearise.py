@@ -13,8 +13,8 @@ from ..model.full import N_STATES
 from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
 from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
-                      controller_from_args, emit, finite_float, model_parameters, output_folder, progress,
-                      warning)
+                      controller_from_args, emit, finite_float, model_parameters, output_folder,
+                      pade_disagreement, progress, warning)
 
 FILES = ("bode.png", "nyquist.png", "poles.png")
 OMEGA = np.logspace(-2, 4, 1200)
@@ -34,8 +34,6 @@ def add_arguments(parser) -> None:
 
 def _controller(args):
     """The controller of the options (None: passive), CommandError (status 2) for bad input."""
-    if args.pade_order is not None and not (isinstance(args.pade_order, int) and 1 <= args.pade_order <= 12):
-        raise CommandError(f"--pade-order: {args.pade_order!r} is out of range; expected 1..12")
     controller = controller_from_args(args)
     return None if controller.name == "passive" else controller
 
@@ -194,6 +192,9 @@ def run(args) -> int:
         progress("closed loop: eigenvalues, exact-delay margins, critical delay and K_p ...")
         result["closed_loop"] = _closed_loop_dict(params, controller)
         _check_finite("the closed loop's eigenvalues", result["closed_loop"]["eigenvalues_slowest"])
+        c = result["closed_loop"]
+        result["warnings"] += pade_disagreement(controller.pade_order, c["max_real_part"],
+                                                c["unstable_roots_exact"])
     result["files"] = [str(args.out / f) for f in FILES] if args.out else []
     result = json_ready(result, "null")  # JSON has no inf or nan: an absent margin or scale is null
     gm, pm, sc = result["gain_margin_db"], result["phase_margin_deg"], result["critical_stiffness_scale"]
@@ -209,7 +210,8 @@ def run(args) -> int:
             return "none" if x is None else format(x, fmt)
 
         summary += (f"; closed loop ({controller.name}, K_p {c['control_stiffness_mgh']:.3f} mgh, tau "
-                    f"{float(controller.delay):g} s): {'stable' if c['stable'] else 'UNSTABLE'} (max real part "
+                    f"{float(controller.delay):g} s): {'stable' if c['stable'] else 'UNSTABLE'} "
+                    f"(exact delay; order-{controller.pade_order} Pade max real part "
                     f"{c['max_real_part']:.4f} 1/s), critical delay {num(c['critical_delay_s'], '.4f')} s, "
                     f"critical K_p {num(c['critical_control_stiffness_mgh'], '.4f')} mgh")
     for message in result["warnings"]:
@@ -231,12 +233,12 @@ def _closed(params, controller):
         tau_c = cl.critical_delay_pade(plant, controller, 10)
     k_c = cl.critical_stiffness(plant, controller)
     return (lam, dominant, lin.max_real_part(sys), margins, tau_c, k_c, cl.elasticities(plant, controller),
-            lin.static_stiffness(plant.state_space))
+            lin.static_stiffness(plant.state_space), cl.exact_unstable_roots(plant, controller))
 
 
 def _closed_loop_dict(params, controller) -> dict:
     """The ``closed_loop`` object of the JSON (keys only added; SI units, and multiples of m g h)."""
-    lam, dominant, max_re, m, tau_c, k_c, elasticity, k_static = _closed(params, controller)
+    lam, dominant, max_re, m, tau_c, k_c, elasticity, k_static, roots = _closed(params, controller)
     mgh = 2 * float(params.body.gravity_coefficient)
     lam = np.asarray(lam)
     kp, kd = float(controller.stiffness), float(controller.damping)
@@ -249,7 +251,10 @@ def _closed_loop_dict(params, controller) -> dict:
         "dominant_mode": [float(dominant.real), float(dominant.imag)],
         "dominant_natural_frequency_hz": float(abs(dominant) / (2 * np.pi)),
         "dominant_damping_ratio": float(-dominant.real / abs(dominant)),
-        "stable": bool(max_re < 0), "max_real_part": float(max_re),
+        "stable": bool(roots == 0),
+        "unstable_roots_exact": int(roots) if np.isfinite(roots) else None,
+        "stable_note": "exact delay: no characteristic root in the right half-plane",
+        "stable_pade": bool(max_re < 0), "max_real_part": float(max_re),
         "margins": {**_margins_dict(m), "delay_margin_s": float(m.delay_margin),
                     "note": "loop L = ((K_p + K_d s) exp(-s tau) + K_i / s) P(s), exact delay"},
         "critical_delay_s": float(tau_c),

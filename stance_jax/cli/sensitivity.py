@@ -9,7 +9,7 @@ from ..model.params import validate
 from ..sensitivity import (METRICS, REPORT_FILES, SensitivityError, make_experiment, save_report,
                            sensitivities)
 from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, model_parameters,
-                      output_folder, positive_float, progress, warning)
+                      output_folder, positive_float, progress, seed, warning)
 
 
 def add_arguments(parser) -> None:
@@ -23,7 +23,8 @@ def add_arguments(parser) -> None:
                              "metrics and fit_objective (default: a synthetic release, see docs)")
     parser.add_argument("--duration", type=positive_float, default=10.0, metavar="S",
                         help="simulated seconds of the synthetic release and the perturbed run (default 10)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the perturbation torque (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, metavar="N",
+                        help="seed of the perturbation torque, 0..2**32-1 (default 0)")
     add_output_arguments(parser)
 
 

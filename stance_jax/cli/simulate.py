@@ -6,6 +6,7 @@ With ``--controller pd`` the full model runs under the delayed feedback of
 closed loop's stability comes from its linearisation, computed in the same exported program.
 """
 
+import argparse
 import dataclasses
 import math
 
@@ -13,8 +14,10 @@ import diffrax as dfx
 import jax
 import numpy as np
 
+from .. import closed_loop as cl
 from ..linear import max_real_part, state_space
 from ..model import FullModel
+from ..model.conditions import condition
 from ..model.control import ClosedLoop, Passive, closed_loop_solver
 from ..model.falls import DEFAULT_FALLS, AngleLimit
 from ..model.inputs import ZeroTorque
@@ -25,9 +28,20 @@ from ..solver import DEFAULT, SolverSettings, solver_settings
 from . import _exported
 from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
                       cache_directory, controller_from_args, emit, finite_float, model_parameters,
-                      non_negative_float, output_folder, positive_float, positive_int, progress)
+                      non_negative_float, output_folder, pade_disagreement, positive_float,
+                      positive_int, progress, seed, warning)
 
 FILES = ("trajectory.csv", "simulation.png")
+STEPS_PER_NOISE_SAMPLE = 50
+"""The step limit of a noise-driven run unless ``--max-steps`` is given: this many per noise sample
+(at least ``DEFAULT.max_steps``).  Measured with ExpRK4 at rtol 1e-7, 5 s of white noise at 100 Hz:
+15, 19 and 26 steps per sample at 0.1, 1 and 10 N m s^0.5; low-pass, 0.5 Hz at 1 and 5 Hz at 10:
+11 and 19."""
+LOW_STIFFNESS = 1e-2
+"""Below this tissue stiffness (a multiple of the parameter file's, condition included) the run uses
+Rodas5: ExpRK4 linearises once about the upright equilibrium, which barely exists there, and its
+steps stall (measured: the step limit at x1e-4, a fall at 1.03 s at x1e-3; Rodas5 falls at 1.029 s
+at x1e-6 and x0, in 41 steps)."""
 
 
 def add_arguments(parser) -> None:
@@ -40,8 +54,10 @@ def add_arguments(parser) -> None:
                         help="output samples per second (default 100)")
     parser.add_argument("--friction", action="store_true", help="include ankle friction (5.1)-(5.3)")
     parser.add_argument("--rtol", type=positive_float, default=DEFAULT.rtol, help="solver rtol")
-    parser.add_argument("--max-steps", type=positive_int, default=DEFAULT.max_steps, metavar="N",
-                        help="solver step limit; reaching it is an error (default %(default)s)")
+    parser.add_argument("--max-steps", type=positive_int, metavar="N",
+                        help=f"solver step limit; reaching it is an error (default "
+                             f"{DEFAULT.max_steps}, with --noise-torque {STEPS_PER_NOISE_SAMPLE} "
+                             "per noise sample if more)")
     parser.add_argument("--fall-angle", type=positive_float, metavar="RAD",
                         help="count |alpha| > RAD as a fall (default: the centre of mass past the toe or heel "
                              "of the foot geometry, docs/model.md)")
@@ -51,7 +67,8 @@ def add_arguments(parser) -> None:
                        help="torque noise intensity sigma_w in N m s^0.5 (default 0: none)")
     noise.add_argument("--noise-corner-hz", type=positive_float, metavar="F",
                        help="first-order low-pass corner of the torque noise in Hz (default: white noise)")
-    noise.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the torque noise (default 0)")
+    noise.add_argument("--seed", type=seed, default=0, metavar="N",
+                       help="seed of the torque noise, 0..2**32-1 (default 0)")
     add_output_arguments(parser)
 
 
@@ -72,22 +89,28 @@ def _write_trajectory(solution, path) -> None:
 ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "fall_time", "num_steps")
 
 
-def _solve_arrays(params, alpha0, ts, controller=None, torque=ZeroTorque(), *, model: FullModel,
-                  settings: SolverSettings, falls) -> dict:
+def _solve_arrays(params, balance, alpha0, ts, controller=None, torque=ZeroTorque(), *,
+                  model: FullModel, settings: SolverSettings, falls) -> dict:
     """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict), from
-    the thesis initial state at ``alpha0`` (computed in the program: op by op it costs ~0.15 s).
+    the thesis initial state at ``alpha0`` with the tendon balance of ``balance`` (computed in the
+    program: op by op it costs ~0.15 s).
 
     ``model`` is the plant (a static option); a ``controller`` (an argument, so one program serves
-    every gain) closes the loop, and then the closed loop's largest eigenvalue real part is added.
+    every gain) closes the loop, and then the Pade closed loop's largest eigenvalue real part and
+    the exact-delay loop's unstable roots (:func:`stance_jax.closed_loop.exact_unstable_roots`)
+    are added.
     """
+    plant = model
     if controller is not None:
-        model = ClosedLoop(model, controller)
-    z0 = model.initial_state(alpha0, params)
+        model = ClosedLoop(plant, controller)
+    z0 = model.initial_state(alpha0, balance)
     solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
         "result": jax.tree_util.tree_leaves(solution.result)[0]}
     if controller is not None:
         out["max_real_part"] = max_real_part(state_space(params, model=model, throw=False))
+        linear = cl.linear_plant(params, plant, throw=False)
+        out["unstable_roots"] = cl.exact_unstable_roots(linear, controller)
     return out
 
 
@@ -108,25 +131,57 @@ def _closed_loop_settings(settings: SolverSettings) -> SolverSettings:
     return dataclasses.replace(settings, solver=closed_loop_solver(settings.solver))
 
 
-def _simulate(params, args, settings: SolverSettings, controller=Passive(), torque=ZeroTorque(), falls=DEFAULT_FALLS):
+def _simulate(params, balance, args, settings: SolverSettings, controller=Passive(),
+              torque=ZeroTorque(), falls=DEFAULT_FALLS):
     """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing);
-    returns the checked ``Solution`` and the closed loop's largest eigenvalue real part (1/s, or None
-    for the passive model).  At the step limit the error names the likely cause."""
+    returns the checked ``Solution``, the Pade closed loop's largest eigenvalue real part (1/s) and
+    the exact-delay loop's unstable roots (both None for the passive model).  At the step limit the
+    error names the likely cause."""
     ts = sample_times(args.duration, args.sample_rate)
     plant = FullModel(friction=args.friction)
     passive = isinstance(controller, Passive)
     model, settings = (plant, settings) if passive else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
-    arguments = (params, np.asarray(args.alpha0, dtype=np.float64), ts) + ((None,) if passive else (controller,))
+    arguments = (params, balance, np.asarray(args.alpha0, dtype=np.float64), ts,
+                 None if passive else controller)
     out = _exported.call(cache_directory(), "simulate", _solve_arrays, arguments + (torque,),
                          model=plant, settings=settings, falls=falls)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
-    growth = out.pop("max_real_part", None)
-    growth = None if growth is None else float(growth)
-    if growth is not None and not growth < 0:
-        progress(f"warning: the closed loop is unstable at these gains (largest eigenvalue real part "
-                 f"{growth:.4g} 1/s); the sway grows" if math.isfinite(growth) else
-                 "warning: the closed loop's stability could not be determined (no upright equilibrium)")
-    return checked(Solution(t=ts, result=result, settings=settings, **out), model, params), growth
+    growth, roots = (float(out.pop(name)) if name in out else None
+                     for name in ("max_real_part", "unstable_roots"))
+    solution = checked(Solution(t=ts, result=result, settings=settings, **out), model, params)
+    return solution, growth, roots
+
+
+def _closed_loop_warnings(controller, growth, roots) -> list[str]:
+    """What the closed loop's linearisation says against the run: unstable, undetermined, or a Pade
+    approximation that disagrees with the exact delay (:func:`._common.pade_disagreement`)."""
+    if growth is None:
+        return []
+    if not math.isfinite(growth):
+        return ["the closed loop's stability could not be determined (no upright equilibrium)"]
+    disagreement = pade_disagreement(controller.pade_order, growth, roots)
+    if disagreement or growth < 0:
+        return disagreement
+    return [f"the closed loop is unstable at these gains (largest eigenvalue real part "
+            f"{growth:.4g} 1/s); the sway grows"]
+
+
+def _settings(args, torque) -> SolverSettings:
+    """The default solver (Rodas5 below :data:`LOW_STIFFNESS`) at ``--rtol``, with ``--max-steps``
+    or the step limit of :data:`STEPS_PER_NOISE_SAMPLE`."""
+    stiffness = condition(args.condition).stiffness_scale * args.stiffness_scale
+    samples = len(getattr(torque, "values", ()))
+    max_steps = (max(DEFAULT.max_steps, STEPS_PER_NOISE_SAMPLE * samples) if args.max_steps is None
+                 else args.max_steps)
+    return solver_settings("rodas5" if stiffness < LOW_STIFFNESS else DEFAULT.name, rtol=args.rtol,
+                           atol=args.rtol * 1e-3, max_steps=max_steps)
+
+
+def _balance_parameters(args, params):
+    """The parameters whose tendon balance starts the run: ``params``, or at ``--stiffness-scale 0``
+    (a balance of 0/0) those at scale 1 (the balance is the same at every positive scale)."""
+    return params if args.stiffness_scale > 0 else model_parameters(argparse.Namespace(**{
+        **vars(args), "stiffness_scale": 1.0}))
 
 
 def run(args) -> int:
@@ -136,13 +191,14 @@ def run(args) -> int:
         check_request(params, args.alpha0, args.duration, args.sample_rate, falls)
     except ValueError as error:
         raise CommandError(str(error)) from None
-    settings = solver_settings(DEFAULT.name, rtol=args.rtol, atol=args.rtol * 1e-3, max_steps=args.max_steps)
     controller, torque = controller_from_args(args), _noise(args)
+    settings = _settings(args, torque)
     with output_folder(args, FILES) as staging:
         progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
                  f"({args.condition}, {settings.name}, rtol {settings.rtol:g}) ...")
         try:
-            solution, growth = _simulate(params, args, settings, controller, torque, falls)
+            solution, growth, roots = _simulate(params, _balance_parameters(args, params), args,
+                                                settings, controller, torque, falls)
         except SolverError as error:
             raise CommandError(str(error), status=1) from None
         if staging is not None:
@@ -150,17 +206,21 @@ def run(args) -> int:
 
             _write_trajectory(solution, staging / FILES[0])
             simulation_figure(solution, staging / FILES[1])
+    stable = None if roots is None else bool(roots == 0)
     result = {
         "condition": args.condition, "stiffness_scale": args.stiffness_scale,
         "damping_scale": args.damping_scale, "alpha0_rad": args.alpha0, "duration_s": args.duration,
         "friction": args.friction, **solution.summary(), "falls": falls.describe(params),
         "files": [str(args.out / f) for f in FILES] if args.out else [],
         "controller": _describe(controller, params),
-        "closed_loop_stable": None if growth is None else bool(growth < 0),
+        "closed_loop_stable": stable,
+        "closed_loop_unstable_roots_exact": (None if roots is None or not math.isfinite(roots)
+                                             else int(roots)),
         "closed_loop_max_real_part_per_s": growth,
         "noise": {"noise_torque_Nm_s05": args.noise_torque, "noise_corner_hz": args.noise_corner_hz,
                   "kind": "none" if args.noise_torque == 0 else
                   ("white" if args.noise_corner_hz is None else "lowpass"), "seed": args.seed},
+        "warnings": _closed_loop_warnings(controller, growth, roots),
     }
     end = (f"fell {result['fall_direction']} at t = {result['fall_time_s']:.4g} s, alpha = "
            if solution.fell else f"alpha({args.duration:g} s) = ")
@@ -168,8 +228,10 @@ def run(args) -> int:
                f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, gravitational "
                f"{result['gravity_torque_min_Nm']:.3f}..{result['gravity_torque_max_Nm']:.3f} N m per shank; "
                f"{result['solver']['steps']} solver steps")
-    if growth is not None:
-        summary += "; closed loop " + ("stable" if growth < 0 else "UNSTABLE")
+    if stable is not None:
+        summary += "; closed loop " + ("stable" if stable else "UNSTABLE") + " (exact delay)"
+    for message in result["warnings"]:
+        warning("simulate", message)
     emit(result, args, summary)
     return 0
 

@@ -39,7 +39,8 @@ class AbstractFallCriterion(eqx.Module):
 
     @abc.abstractmethod
     def describe(self, params: Params) -> dict:
-        """The criterion in SI units, for JSON output."""
+        """The criterion in SI units, for JSON output, with the standing range's ends
+        ``forward_limit_rad`` and ``backward_limit_rad`` (both positive)."""
 
 
 class BaseOfSupport(AbstractFallCriterion):
@@ -94,9 +95,12 @@ class AngleLimit(AbstractFallCriterion):
 
 
 def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: Params) -> None:
-    """``ValueError`` if a simulation would start at ``alpha0`` already fallen by ``falls``."""
-    if falls is not None and not float(_margin(falls, alpha0, params)) > 0:
-        limits = falls.describe(params)
+    """``ValueError`` if a simulation would start at ``alpha0`` already fallen by ``falls``: outside
+    the described limits (not by the margin: it sees ``sin(alpha)``, positive upside down)."""
+    if falls is None:
+        return
+    limits = falls.describe(params)
+    if not -limits["backward_limit_rad"] < alpha0 < limits["forward_limit_rad"]:
         raise ValueError(f"alpha0 = {alpha0!r} rad starts the body fallen; expected a lean between "
                          f"-{limits['backward_limit_rad']:.4g} and {limits['forward_limit_rad']:.4g} rad "
                          f"({limits['kind'].replace('_', ' ')})")
@@ -106,12 +110,6 @@ def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: P
 def _edges(criterion: BaseOfSupport, params: Params) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """``criterion.edges(params)`` as one compiled program (op by op it is ten, each a program to load)."""
     return criterion.edges(params)
-
-
-@eqx.filter_jit
-def _margin(falls: AbstractFallCriterion, alpha0: float, params: Params) -> Float[Array, ""]:
-    """``falls.margin(alpha0, params)`` as one compiled program (see :func:`_edges`)."""
-    return falls.margin(alpha0, params)
 
 
 def _check_positive(name: str, value, unit: str) -> None:
