@@ -131,11 +131,12 @@ def test_linearise_refuses_a_sway_mode_below_rounding(capsys, tmp_path):
     assert "rounding error" in line, line
 
 
-@pytest.mark.parametrize("command", ["simulate", "sensitivity"])
+@pytest.mark.parametrize("command", ["simulate", "sensitivity", "sweep", "fit"])
 @pytest.mark.parametrize("value", ["99999999999999999999999", "-1", "4294967296"])
 def test_seeds_outside_their_range_are_bad_input(capsys, command, value):
     """``--seed 99999999999999999999999`` used to end as "internal error: OverflowError"."""
-    extra = ["--noise-torque", "1", "--duration", "0.1"] if command == "simulate" else []
+    extra = {"simulate": ["--noise-torque", "1", "--duration", "0.1"], "sensitivity": [],
+             "sweep": ["--perturbation", "noise"], "fit": ["data/sample_release.csv"]}[command]
     line = refused(capsys, command, f"--seed={value}", *extra)
     assert line == f"stance {command}: error: argument --seed: '{value}' is outside 0..2**32-1"
 

@@ -13,7 +13,7 @@ from ..progress import Heartbeat, Silent, on_terminal
 from . import _exported
 from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
     cache_directory, controller_from_args, emit, model_parameters, output_folder, positive_float, quiet, warning
-from ._common import warnings_as_lines
+from ._common import seed, warnings_as_lines
 
 FILES = ("fit.json", "fit.png")
 FORCE_OFFSETS = {"auto": "auto", "mean": "mean", "linear": "linear", "none": None}
@@ -82,16 +82,6 @@ def _fraction(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must not be negative")
-    return value
-
-
 def add_arguments(parser) -> None:
     parser.add_argument("trace", metavar="TRACE", help="recording to fit (csv, mocap, forceplate or c3d)")
     parser.add_argument("--format", choices=list(FORMATS), help="file format (default: from the header)")
@@ -118,7 +108,7 @@ def add_arguments(parser) -> None:
                         help="trajectory fits: the quasi-static tendon model, checked against the full model at "
                              "its estimate and refitted with the full model when they differ by more than 0.1 "
                              "residual SD (auto, default), or one model only; see docs/fitting.md")
-    parser.add_argument("--seed", type=_seed, default=0, metavar="N", help="PRNG seed of the restarts")
+    parser.add_argument("--seed", type=seed, default=0, metavar="N", help="PRNG seed of the restarts")
     parser.add_argument("--restarts", type=int, default=1, metavar="N", help="optimisations from N starts")
     add_controller_arguments(parser)
     parser.add_argument("--compare", action="store_true",

@@ -17,7 +17,8 @@ from ..sweep.store import check_path, partial_folder, writer
 from ..simulate import check_sampling
 from ..solver import ExpAB2
 from ..solver.exponential_adams import step_count
-from ._common import MODELS, CommandError, emit, finite_float, positive_float, progress, quiet, warnings_as_lines
+from ._common import MODELS, CommandError, emit, finite_float, positive_float, progress, quiet, seed, \
+    warnings_as_lines
 
 SAMPLE_RATE_HZ = 100.0
 """The output sampling of every point's trajectory (``sweep``'s default)."""
@@ -46,7 +47,7 @@ def add_arguments(parser) -> None:
                         help="initial sway angle in radians (default 0.01)")
     parser.add_argument("--perturbation", choices=tuple(PERTURBATIONS), default="none",
                         help="torque input: none, thesis (chapter 7 v(t)) or noise (band-limited Gaussian)")
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="PRNG seed of the perturbation")
+    parser.add_argument("--seed", type=seed, default=0, metavar="N", help="PRNG seed of the perturbation")
     parser.add_argument("--model", choices=tuple(MODELS), default="auto",
                         help=f"model of the simulated metrics: the quasi-static tendon model from "
                              f"{MODELS['auto'].min_points} points on, checked against the full model at 4 points "
@@ -110,8 +111,6 @@ def _output(out: pathlib.Path | None, overwrite: bool):
 
 def run(args) -> int:
     axes = _axes(args)
-    if not 0 <= args.seed < 2**32:
-        raise CommandError(f"--seed {args.seed}: expected an integer in [0, 2**32)")
     if args.chunk_size < 1:
         raise CommandError(f"--chunk-size {args.chunk_size}: expected an integer >= 1")
     try:
