@@ -4,7 +4,8 @@
 
 Variants (docs/troubleshooting.md has the counts): ``stance-vmap``, the batched stability_table
 of December 2026, deadlocked once in 4 runs on jax 0.10.2 (both XLA pool workers blocked in
-jaxlib's batched LU, ``ParallelBatchMap``); ``lapack-pair`` (two batched LU solves per call),
+jaxlib's batched LU, ``ParallelBatchMap``), later 3 of 3 with JAX's defaults, 0 of 3 with
+``--pjrt-nproc 1`` (benchmarks/xla_hang.py); ``lapack-pair`` (two batched LU solves per call),
 ``eig-bisect`` (a vmapped ``lax.while_loop`` bisection on ``eigvals``, with ``--callback`` in the
 loop) and ``callback-loop`` (jax-ml/jax#25861 in small) did not; ``lu`` (one batched LU) measures
 the pool's share of LAPACK work: the ``done`` line gives the pool's threads and their CPU time.  Many calls are dispatched
