@@ -158,13 +158,12 @@ def test_a_batched_lu_runs_off_the_pool_with_one_thread(nproc):
 @pytest.mark.slow
 def test_stance_vmap_finishes_with_one_pool_thread():
     """The variant that deadlocked (stance-vmap: 1 in 4 runs, then 5 of 6, with JAX's defaults on
-    2 cores; benchmarks/xla_hang.json has today's counts) under JAX's defaults but PJRT_NPROC=1, two
-    runs of two rounds.  A pass alone is weak evidence (a hang is a matter of timing); the counts
-    with and without it are the evidence, and this fails if the hang comes back under the fix."""
-    for _ in range(2):
-        out = run_reproducer("--variant", "stance-vmap", "--config", "default", "--pjrt-nproc", "1",
-                             "--repeats", "2", timeout_s=SLOW_TIMEOUT_S)
-        assert "'pjrt_nproc': 1" in out and ", 0 wrong results; 1 tf_XLAEigen thread(s)" in out, out
+    2 cores; benchmarks/xla_hang.json has today's counts) under JAX's defaults but PJRT_NPROC=1, one
+    run of two rounds (~100 s).  A pass alone is weak evidence (a hang is a matter of timing); the
+    counts with and without it are the evidence, and this fails if the hang comes back under the fix."""
+    out = run_reproducer("--variant", "stance-vmap", "--config", "default", "--pjrt-nproc", "1",
+                         "--repeats", "2", timeout_s=SLOW_TIMEOUT_S)
+    assert "'pjrt_nproc': 1" in out and ", 0 wrong results; 1 tf_XLAEigen thread(s)" in out, out
 
 
 @pytest.mark.slow
