@@ -12,7 +12,8 @@ from ..io.files import json_ready
 from ..progress import Heartbeat, Silent, on_terminal
 from . import _exported
 from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
-    cache_directory, controller_from_args, emit, model_parameters, output_folder, positive_float, quiet, warning
+    cache_directory, controller_from_args, emit, finite_float, model_parameters, output_folder, positive_float, \
+    quiet, warning
 from ._common import seed, warnings_as_lines
 
 FILES = ("fit.json", "fit.png")
@@ -73,10 +74,7 @@ def _prior(text: str) -> tuple[str, tuple[float, float] | None]:
 
 
 def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    value = finite_float(text)
     if not 0 <= value <= 1:
         raise argparse.ArgumentTypeError(f"{text!r}: expected a fraction from 0 to 1")
     return value
