@@ -1,4 +1,4 @@
-"""The LAPACK deadlock of jaxlib 0.10 with and without ``PJRT_NPROC=1`` (issue 26, item 1).
+"""The LAPACK deadlock of jaxlib 0.10 with and without ``PJRT_NPROC=1`` (docs/troubleshooting.md).
 
     python benchmarks/xla_hang.py [--runs 3] [--variant stance-vmap] [--out FILE]
 

@@ -34,14 +34,11 @@ from ._common import (CommandError, add_controller_arguments, add_model_argument
 FILES = ("trajectory.csv", "simulation.png")
 STEPS_PER_NOISE_SAMPLE = 50
 """The step limit of a noise-driven run unless ``--max-steps`` is given: this many per noise sample
-(at least ``DEFAULT.max_steps``).  Measured with ExpRK4 at rtol 1e-7, 5 s of white noise at 100 Hz:
-15, 19 and 26 steps per sample at 0.1, 1 and 10 N m s^0.5; low-pass, 0.5 Hz at 1 and 5 Hz at 10:
-11 and 19."""
+(at least ``DEFAULT.max_steps``; ExpRK4's steps per sample are in docs/model.md)."""
 LOW_STIFFNESS = 1e-2
 """Below this tissue stiffness (a multiple of the parameter file's, condition included) the run uses
 Rodas5: ExpRK4 linearises once about the upright equilibrium, which barely exists there, and its
-steps stall (measured: the step limit at x1e-4, a fall at 1.03 s at x1e-3; Rodas5 falls at 1.029 s
-at x1e-6 and x0, in 41 steps)."""
+steps stall (docs/model.md)."""
 
 
 def add_arguments(parser) -> None:
