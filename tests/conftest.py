@@ -24,9 +24,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
 _WATCHED = ("jax_enable_x64", "jax_platforms", "jax_debug_nans", "jax_disable_jit", "jax_default_matmul_precision")
 
-jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("STANCE_JAX_CACHE", str(pathlib.Path.home() / ".cache" / "stance_jax")))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+# The test processes compile without JAX's persistent cache: twice on 18 December 2026 a worker died
+# inside it (an abort in executable.serialize(), a segfault in its read back; docs/troubleshooting.md).
+# The command-line subprocesses the tests start keep their own cache.
+jax.config.update("jax_enable_compilation_cache", False)
 # Run CPU computations inline: asynchronous dispatch plus callbacks in batched loops is a known
 # way to deadlock JAX's CPU runtime (jax-ml/jax#25861); set once for the session.
 jax.config.update("jax_cpu_enable_async_dispatch", False)
