@@ -1,4 +1,4 @@
-"""The ``batchfit`` case of benchmarks/run.py (issue 11, item 13): the 30-trial batch fit of spontaneous sway,
+"""The ``batchfit`` case of benchmarks/run.py: the 30-trial batch fit of spontaneous sway,
 active (delayed PD, :mod:`fit.closed_loop`) against passive, in the same process.
 
 Traces: the 30 force-plate trials of ../shared/data where present, else 30 synthetic closed-loop traces of

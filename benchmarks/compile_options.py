@@ -1,4 +1,4 @@
-"""What XLA's compiler options buy a cold start, and what they cost a run (issue 14, ``cold_cli_s``).
+"""What XLA's compiler options buy a cold start, and what they cost a run (``cold_cli_s``).
 
     python benchmarks/compile_options.py [--rounds 2]
 
@@ -109,7 +109,7 @@ def measure(rounds: int) -> dict:
             log(f"{name}: cold {rows[name]['cold_cli_s'][-1]:.2f} s, warm {rows[name]['warm_cli_s'][-1]:.2f} s, "
                 f"probe {rows[name]['probe'][-1]}")
     reference = rows["default"]["probe"][0]
-    for name, row in rows.items():
+    for row in rows.values():
         for key in ("single", "sweep_64"):
             difference = abs(row["probe"][0][f"{key}_checksum"] - reference[f"{key}_checksum"])
             row[f"{key}_checksum_difference"] = difference

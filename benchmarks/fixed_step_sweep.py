@@ -1,13 +1,13 @@
-"""What a fixed step buys a vmapped sweep (issue 14's sweep target): a probe of ExpRK4 at fixed steps,
+"""What a fixed step buys a vmapped sweep: a probe of ExpRK4 at fixed steps,
 and ExpAB2, the fixed-step method that ships, at four step lengths.
 
     python benchmarks/fixed_step_sweep.py [--quick]
 
 ``ExpRK4`` evaluates its phi-functions at every step, because every step has its own length; with
-one fixed step per trajectory they can be evaluated once, in ``init``, which is what the issue's
-ETD2 sketch does.  ``FixedStepExpRK4`` below is that variant (``diffrax.ConstantStepSize``; it
+one fixed step per trajectory they can be evaluated once, in ``init``, which is what an
+ETD2 scheme does.  ``FixedStepExpRK4`` below is that variant (``diffrax.ConstantStepSize``; it
 has no error control: its error is measured here against Rodas5 at rtol 1e-10).  ``ExpAB2``
-(``stance_jax.solver``) is the issue's sketch made a solver: one right-hand side per step, an error
+(``stance_jax.solver``) is that scheme made a solver: one right-hand side per step, an error
 estimate and a fallback; its step is a whole number of sample intervals, so it runs at 100 Hz only.  Timed in one
 process on the benchmark's sweep (the thesis set, stiffness 0.6-1.4, 100 s from 0.01 rad,
 ``jax.vmap`` over a jitted ``solve``), interleaved with the adaptive default at the sweep case's

@@ -1,5 +1,5 @@
-"""Identifiability of passive stiffness, neural stiffness, delay, damping and noise from quiet stance
-(issue 11, item 7): the Fisher information of the closed-loop likelihood (fit/closed_loop.py) at a
+"""Identifiability of passive stiffness, neural stiffness, delay, damping and noise from quiet stance:
+the Fisher information of the closed-loop likelihood (fit/closed_loop.py) at a
 physiological truth, for 60, 180 and 600 s of sway sampled at the active fits' 5 Hz.
 
 The expected information is the mean of the Kalman filter's information

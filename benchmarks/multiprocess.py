@@ -1,4 +1,4 @@
-"""Sweeps at scale, cases of benchmarks/run.py (issue 14, items 3-5).
+"""Sweeps at scale, cases of benchmarks/run.py (docs/benchmarks.md, "Sweeps at scale").
 
 * ``multiprocess``: one full-model sweep run by one process and by two local processes on
   ``jax.distributed`` (gloo collectives), interleaved; each process first sweeps a warm-up grid of the

@@ -1,4 +1,4 @@
-"""Passive and active fits of the real recordings in ../shared/data (issue 11, item 10).
+"""Passive and active fits of the real recordings in ../shared/data.
 
 The 30 force-plate trials (10 subjects x 3) and the motion-capture trial, each model as ONE vmapped
 batch (``fit.fit_batch`` with ``compare=True``: the active batch, then the passive batch of the same 5 Hz

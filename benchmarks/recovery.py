@@ -1,4 +1,4 @@
-"""Synthetic recovery under delayed neural feedback (issue 11, item 8): traces simulated by the nonlinear FULL
+"""Synthetic recovery under delayed neural feedback: traces simulated by the nonlinear FULL
 model closed by ``DelayedPD`` and driven by low-pass torque noise, fitted by the stochastic objective.
 
 All seeds are simulated in one vmapped solve (``stance_jax.simulate.solve`` under ``eqx.filter_vmap`` over the

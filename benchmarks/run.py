@@ -1,4 +1,4 @@
-"""Speed of stance_jax against scipy and CasADi/SUNDIALS, measured in one run (issue 7).
+"""Speed of stance_jax against scipy and CasADi/SUNDIALS, measured in one run.
 
     python benchmarks/run.py [--quick] [--json] [--cases sim,sweep,grad,fit,startup,memory,batchfit]
 

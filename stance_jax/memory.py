@@ -1,5 +1,5 @@
 """Memory estimates made before allocating: an impossible request is refused with the estimate and
-the limit, not attempted until the machine runs out (issue 13).
+the limit, not attempted until the machine runs out.
 
 The limit is ``$STANCE_JAX_MEMORY_LIMIT`` (bytes) or half of this machine's physical memory: JAX,
 the compiled program and the caller's own arrays need the rest.

@@ -1,7 +1,6 @@
 """Chapter 5 reproduced: Figure 5.2, Table 5.1, Figures 5.4-5.6 and 5.7.
 
-Reference values are those of an independent calculation of this model quoted in the
-issue tracker (per shank, 100 s from alpha(0) = 0.01 rad, thesis parameters)."""
+Reference values are those of an independent calculation of this model (per shank, 100 s from alpha(0) = 0.01 rad, thesis parameters)."""
 
 import jax.numpy as jnp
 import numpy as np

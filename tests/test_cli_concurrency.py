@@ -1,4 +1,4 @@
-"""One writer per output (issue 13, items 3 and 5): ``--out`` folders and a sweep's ``.partial/`` are
+"""One writer per output: ``--out`` folders and a sweep's ``.partial/`` are
 locked, a second writer is refused naming the first's pid, a killed holder releases its lock; ``--out``
 somewhere unwritable is one line and exit 2; an unreadable checkpoint is computed again.
 

@@ -1,4 +1,4 @@
-"""``stance simulate --controller ... --noise-torque ...`` (issue 11, item 12): the closed loop and the
+"""``stance simulate --controller ... --noise-torque ...``: the closed loop and the
 noise the command simulates are the library's, stability is reported, and bad input exits 2."""
 
 import json
@@ -81,7 +81,7 @@ def test_a_long_delay_is_unstable_whatever_the_pade_loop_says(capsys):
 
 def test_a_failed_run_ends_in_its_one_error_line(capsys):
     """Without --quiet: progress lines never begin ``stance ``; the error is the one line that does,
-    the last (the unstable loop's warning used to print as a bare ``warning: ...`` line first)."""
+    the last (the unstable loop's warning does not print as a bare ``warning: ...`` line first)."""
     argv = ["simulate", "--duration", "2", "--max-steps", "20", "--stiffness-scale", "0.15",
             "--controller", "pd", "--control-stiffness", "100", "--control-damping", "50"]
     assert main(argv) == 1

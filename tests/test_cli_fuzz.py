@@ -1,4 +1,4 @@
-"""Property-based test of the command line's contract (issue 13, item 3), with hypothesis.
+"""Property-based test of the command line's contract, with hypothesis.
 
 Every command's parser is driven with random option values: numbers from 1e-300 to 1e300 of both signs,
 ``nan``/``inf`` spellings, garbage text, and paths to a folder, a binary file and a missing file.

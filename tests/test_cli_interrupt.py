@@ -1,4 +1,4 @@
-"""Ctrl-C and progress (issue 13, items 6 and 8).
+"""Ctrl-C and progress.
 
 * SIGINT at work exits 130 with one line and leaves nothing half-written (a real signal sent to a
   real ``python -m stance_jax`` process once it has started working);
@@ -174,7 +174,7 @@ def test_starting_a_kernel_does_not_make_a_pipe_a_notebook(monkeypatch):
     assert on_terminal(io.StringIO())
 
 
-@pytest.mark.slow   # ~30 s: compiles a stochastic fit
+@pytest.mark.slow   # compiles a stochastic fit
 def test_fit_progress_reaches_a_pipe_and_quiet_silences_it(tmp_path, monkeypatch, capsys):
     rng = np.random.default_rng(0)
     angle = np.zeros(400)

@@ -1,6 +1,6 @@
-"""``--out`` after a failure and after a killed run (issue 13, item 5, first part).
+"""``--out`` after a failure and after a killed run.
 
-* a run that fails leaves no ``--out`` folder it created (it used to leave an empty one);
+* a run that fails leaves no ``--out`` folder it created;
 * staging folders ``.stance-<pid>-*`` of processes that no longer run are removed by the next run into the
   same folder; those of a running process are kept.
 """

@@ -1,7 +1,7 @@
-"""No traceback reaches a user (issue 13, item 3): one reproducer of "Why" per test.
+"""No traceback reaches a user: one input per test that a command must refuse or flag.
 
-Each input used to end in a traceback, a hang or a success that meant nothing; now it is one line on
-stderr and exit 2 (bad input) or 1 (a computation that cannot be done), or a flagged result.
+Each input ends in one line on stderr and exit 2 (bad input) or 1 (a computation that cannot be done),
+or in a flagged result.
 """
 
 import json
@@ -38,8 +38,8 @@ def refused(capsys, *argv, status=2):
 
 @pytest.fixture
 def bad_parameter_files(tmp_path):
-    """A folder, a binary file, JSON nested 100,000 deep, a value of 10**400 (each used to be a traceback
-    or, for the last two, a RecursionError / OverflowError)."""
+    """A folder, a binary file, JSON nested 100,000 deep, a value of 10**400: parameter files each
+    command must refuse in one line."""
     document = json.loads(THESIS.read_text())
     first = next(iter(document["parameters"]))
     document["parameters"][first]["value"] = 12345.678
@@ -79,8 +79,8 @@ def test_from_fit_that_is_no_fit_report(capsys, tmp_path):
 
 @pytest.mark.parametrize("rate", ["1e9", "0.001"])
 def test_fit_sample_rate_outside_recording_rates(capsys, rate):
-    """1e9 Hz used to resample the 10 s trace to 1e10 samples (a MemoryError traceback or the OOM killer);
-    0.001 Hz left one sample."""
+    """1e9 Hz would resample the 10 s trace to 1e10 samples and 0.001 Hz leave one sample: both are
+    refused, naming the accepted range."""
     line = refused(capsys, "fit", SAMPLE, "--sample-rate", rate)
     assert f"--sample-rate {float(rate):g} Hz: expected 2 to 10000 Hz" in line, line
 
@@ -100,7 +100,7 @@ def test_resampling_that_could_not_fit_in_memory_is_refused_before_allocating(mo
 
 @pytest.mark.parametrize("objective", ["trajectory", "stochastic"])
 def test_fit_of_a_constant_angle_is_refused_before_fitting(capsys, tmp_path, objective):
-    """An all-zero trace used to end in numpy's LinAlgError (trajectory) after 20 s of fitting."""
+    """An all-zero trace is refused before any fitting."""
     trace = tmp_path / "zero.csv"
     t = np.arange(1000) / 100
     np.savetxt(trace, np.c_[t, 0 * t], delimiter=",", header="time_s,angle_rad", comments="")
@@ -112,15 +112,15 @@ def test_fit_of_a_constant_angle_is_refused_before_fitting(capsys, tmp_path, obj
 @pytest.mark.parametrize("option, value", [
     ("--stiffness-scale", "1e300"), ("--stiffness-scale", "-1"), ("--damping-scale", "100.5")])
 def test_scales_outside_their_range_are_bad_input(capsys, command, option, value):
-    """Stiffness x1e300 used to be a failed computation (exit 1: the sway mode lost to rounding)."""
+    """Stiffness x1e300 is bad input (exit 2), not a failed computation: the range is 0..100."""
     line = refused(capsys, command, f"{option}={value}", "--json")
     assert line == (f"stance {command}: error: argument {option}: '{value}' is outside 0..100 "
                     "(a multiple of the parameter file's tissue values)")
 
 
 def test_linearise_refuses_a_sway_mode_below_rounding(capsys, tmp_path):
-    """Stiffness x1e300 in a parameter file used to exit 0 with a 1e-19 Hz sway 'frequency' (the
-    tendon modes reach 1e150 rad/s)."""
+    """Stiffness x1e300 in a parameter file puts the tendon modes at 1e150 rad/s and the sway mode
+    below rounding: refused, not reported as a sway 'frequency'."""
     document = json.loads(THESIS.read_text())
     for name, entry in document["parameters"].items():
         entry["value"] *= 1e300 if name.startswith("k_") else 1
@@ -134,7 +134,7 @@ def test_linearise_refuses_a_sway_mode_below_rounding(capsys, tmp_path):
 @pytest.mark.parametrize("command", ["simulate", "sensitivity", "sweep", "fit"])
 @pytest.mark.parametrize("value", ["99999999999999999999999", "-1", "4294967296"])
 def test_seeds_outside_their_range_are_bad_input(capsys, command, value):
-    """``--seed 99999999999999999999999`` used to end as "internal error: OverflowError"."""
+    """``--seed 99999999999999999999999`` is bad input (exit 2), not an internal error."""
     extra = {"simulate": ["--noise-torque", "1", "--duration", "0.1"], "sensitivity": [],
              "sweep": ["--perturbation", "noise"], "fit": ["data/sample_release.csv"]}[command]
     line = refused(capsys, command, f"--seed={value}", *extra)
@@ -157,8 +157,8 @@ def test_linearise_flags_a_frequency_outside_quiet_stance(capsys):
 
 
 def test_sensitivity_of_an_unstable_set_says_so(capsys):
-    """Stiffness x0.1 (below the critical 0.2046): the sway eigenvalue is real and positive; its modulus
-    used to be reported as `sway_frequency` in rad/s with no instability flag."""
+    """Stiffness x0.1 (below the critical 0.2046): the sway eigenvalue is real and positive, so the
+    result is flagged unstable and its modulus is not reported as `sway_frequency`."""
     code, out, err = run(capsys, "sensitivity", "--stiffness-scale", "0.1", "--metric", "sway_frequency",
                          "--json", "--quiet")
     assert code == 0, err

@@ -86,7 +86,7 @@ def test_step_limit_is_a_failure_not_a_result(capsys):
 
 @pytest.mark.parametrize("alpha0", ["3", "3.14159", "-3.14159", "6.3", "0.1483", "-0.0919"])
 def test_a_start_outside_the_base_of_support_is_bad_input(capsys, alpha0):
-    """alpha0 = 3 rad (upside down: sin(3) h lies inside the foot) used to simulate a fall."""
+    """alpha0 = 3 rad (upside down: sin(3) h lies inside the foot) is bad input, not a fall."""
     assert main(["simulate", "--duration", "2", f"--alpha0={alpha0}", "--json"]) == 2
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.splitlines() == [
@@ -95,7 +95,7 @@ def test_a_start_outside_the_base_of_support_is_bad_input(capsys, alpha0):
 
 
 def test_zero_stiffness_is_a_fall(capsys):
-    """No tissue stiffness used to end at the step limit ("no upright equilibrium"): its tendon
+    """No tissue stiffness is a fall, not the step limit ("no upright equilibrium"): its tendon
     balance is 0/0 and ExpRK4's one linearisation has no equilibrium.  The fall is the limit of
     small scales."""
     fell = _json(capsys, ["simulate", "--stiffness-scale", "0", "--duration", "5", "--json"])
@@ -108,8 +108,8 @@ def test_zero_stiffness_is_a_fall(capsys):
 
 
 def test_noise_sets_the_step_limit(capsys):
-    """3 s of white noise sampled at 2 kHz takes ~115,000 steps: beyond the step limit of 100,000
-    that used to stop 100 s at 100 Hz after 8 s (50 steps per noise sample are allowed now)."""
+    """3 s of white noise sampled at 2 kHz takes ~115,000 steps, beyond a fixed limit of 100,000: the
+    limit grows with the noise samples (50 steps per noise sample)."""
     out = _json(capsys, ["simulate", "--duration", "3", "--sample-rate", "2000", "--noise-torque",
                          "1", "--json", "--quiet"])
     assert out["fell"] is False and 100_000 < out["solver"]["steps"] < 50 * 6001

@@ -1,4 +1,4 @@
-"""Start-up of the ``stance`` console script (issues 7 and 14): its programs, the simulation's and the
+"""Start-up of the ``stance`` console script (docs/benchmarks.md, "Start-up"): its programs, the simulation's and the
 fit's, are exported and compiled once, then reused from the persistent cache by later runs."""
 
 import json
@@ -19,7 +19,7 @@ from stance_jax.model.params import data_file, thesis_parameters
 from stance_jax.simulate import simulate
 
 SAMPLE = data_file("sample_release.csv")
-FIT_PROGRAMS = {"fit.solvers._linearised", "fit.release._linearise", "fit.release._residuals",
+FIT_PROGRAMS = {"fit.solvers.base._linearised", "fit.release._linearise", "fit.release._residuals",
                 "fit.release._prior_terms"}
 """The programs of a release fit with the default Auto() model (quasi-static fit, full-model check)."""
 
@@ -79,7 +79,7 @@ def _mtimes(cache):
     return {str(p.relative_to(cache)): p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file()}
 
 
-@pytest.mark.slow  # ~35 s on two shared cores: a cold fit, a warm one and the library's own
+@pytest.mark.slow  # a cold fit, a warm one and the library's own
 def test_second_fit_run_loads_its_exported_programs(tmp_path):
     """The README's fit twice in one cache: the second run exports and compiles nothing (no file is added
     or rewritten) and prints the same JSON, with the numbers of the library's own jitted path."""

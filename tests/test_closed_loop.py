@@ -1,4 +1,4 @@
-"""Closed-loop linear analysis (issue 11, items 3 and 11) against python-control on the Pade closed loop
+"""Closed-loop linear analysis against python-control on the Pade closed loop
 (poles, margins, frequency response), against the jacfwd linearisation of ``ClosedLoop``, against
 bisection on a high-order Pade loop (critical delay), against the static limit (critical K_p) and
 against central differences (gradients, elasticities)."""

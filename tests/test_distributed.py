@@ -1,4 +1,4 @@
-"""Sweeps and batch fits across two real processes on ``jax.distributed`` (issue 14, item 3).
+"""Sweeps and batch fits across two real processes on ``jax.distributed``.
 
 Two local CPU processes (``jax.distributed.initialize(coordinator_address="localhost:<port>",
 num_processes=2, process_id=i)``, gloo collectives) run the same script; one plain process runs it
@@ -26,7 +26,7 @@ import textwrap
 import numpy as np
 import pytest
 
-pytestmark = [pytest.mark.slow,    # ~70 s on 2 idle cores with a warm compilation cache
+pytestmark = [pytest.mark.slow,    # three processes, each compiling its sweeps and fits
               pytest.mark.skipif(os.environ.get("STANCE_TEST_DISTRIBUTED") != "1",
                                  reason="run alone with STANCE_TEST_DISTRIBUTED=1 (as .ci/run does)")]
 

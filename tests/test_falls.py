@@ -1,4 +1,4 @@
-"""Falls as events (issue 13, item 1): a simulation stops where the centre of mass leaves the base
+"""Falls as events (docs/model.md, "Falls"): a simulation stops where the centre of mass leaves the base
 of support, says when, and reports metrics up to the fall; a fall is a result, not a failure."""
 
 import json

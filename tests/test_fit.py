@@ -1,8 +1,8 @@
 """Release fits (objective 3a), parameter groups, reports and the ``stance fit`` command.
 
-Item 6a of issue 5: a synthetic release trace at stiffness scale 0.7 and damping scale 4 with
+A synthetic release trace at stiffness scale 0.7 and damping scale 4 with
 1e-5 rad noise, fitted from a start 30 % off, recovers stiffness within 1 % and damping within
-5 %.  Item 6c: the forward-mode gradient of the objective agrees with finite differences.
+5 %.  The forward-mode gradient of the objective agrees with finite differences.
 """
 
 import json

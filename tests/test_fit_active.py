@@ -1,4 +1,4 @@
-"""Stochastic fits under delayed neural feedback (issue 11, items 4, 5, 6, 8 and 12).
+"""Stochastic fits under delayed neural feedback (docs/fitting.md, "Active control").
 
 * the closed-loop likelihood with a passive controller equals today's modal truncation of the
   full model (two independent constructions of the same linear model);

@@ -1,4 +1,4 @@
-"""Passive, neural and total stiffness of active fits, and their default prior (issue 11, items 5, 7, 12).
+"""Passive, neural and total stiffness of active fits, and their default prior.
 
 * the passive elastic stiffness equals m g h exactly at the critical stiffness scale (found independently by
   bisection on the eigenvalues) and is linear in the stiffness scale;
@@ -30,7 +30,7 @@ def test_passive_elastic_stiffness_is_mgh_at_the_critical_scale(thesis):
     assert float(passive_elastic_stiffness(thesis.scaled(critical, 1.0))) == pytest.approx(mgh, rel=1e-6)
     unit = float(passive_elastic_stiffness(thesis))
     assert float(passive_elastic_stiffness(thesis.scaled(0.37, 1.0))) == pytest.approx(0.37 * unit, rel=1e-9)
-    assert 3100 < unit < 3160   # "3129 N m/rad at stiffness scale 1: static 2489 plus 2 g-bar" (the issue)
+    assert 3100 < unit < 3160   # 3129 N m/rad at stiffness scale 1: static 2489 plus 2 g-bar
 
 
 @pytest.mark.slow

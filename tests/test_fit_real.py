@@ -1,4 +1,4 @@
-"""Issue 5 item 7: the real recordings fitted by objective 3b (notebook 04 asserts the numbers)."""
+"""The real recordings fitted by objective 3b (notebook 04 asserts the numbers)."""
 
 from notebooks import run_notebook
 

@@ -1,4 +1,4 @@
-"""What a stochastic fit reports beside its likelihood (issue 11, items 6 and 9): sway metrics of the
+"""What a stochastic fit reports beside its likelihood: sway metrics of the
 model against the recording, the noise floor of the spectral misfit, and the figure.
 
 * the model's RMS over its replicates equals the analytic stationary SD of an Ornstein-Uhlenbeck
@@ -64,13 +64,16 @@ def test_model_rms_is_the_stationary_sd(kind):
     if kind == "ornstein-uhlenbeck":  # x' = -lam x + 2 noise w: var = 4 noise^2 / (2 lam), acov var exp(-lam |t|)
         lam = 1.0
         sde, var = LinearSDE(jnp.array([[-lam]]), jnp.array([[2.0]])), 4 * noise**2 / (2 * lam)
-        acov = lambda k: var * np.exp(-lam * k / fs)  # noqa: E731
+
+        def acov(k):
+            return var * np.exp(-lam * k / fs)
     else:  # x'' + 2 zeta w x' + w^2 x = noise w: var = noise^2 / (4 zeta w^3)
         sde, w, zeta = _oscillator()
         var = noise**2 / (4 * zeta * w**3)
         wd = w * math.sqrt(1 - zeta**2)
-        acov = lambda k: var * np.exp(-zeta * w * k / fs) * (np.cos(wd * k / fs)  # noqa: E731
-                                                             + zeta * w / wd * np.sin(wd * k / fs))
+
+        def acov(k):
+            return var * np.exp(-zeta * w * k / fs) * (np.cos(wd * k / fs) + zeta * w / wd * np.sin(wd * k / fs))
     meas = 0.5 * math.sqrt(var)   # raises the RMS by 12 %: the check sees whether it is included
     expected = math.sqrt(_mean_removed_variance(acov, n) + meas**2 * (1 - 1 / n))
     out = sway_comparison(np.random.default_rng(0).normal(size=n), fs, sde, noise, meas, seed=5)
@@ -127,7 +130,7 @@ def _ar1_traces(dt, n, count, corner_hz, rng):
 
 
 def test_floor_is_the_misfit_of_the_true_spectrum():
-    """60 s at 5 Hz (the issue's case): the mean square of the rms log10 misfit below 1 Hz of the TRUE
+    """60 s at 5 Hz: the mean square of the rms log10 misfit below 1 Hz of the TRUE
     spectrum is the floor squared; longer traces (180 s): the same at the bins above the first, which
     each segment's mean removal biases low (docs)."""
     rng = np.random.default_rng(7)
@@ -142,7 +145,7 @@ def test_floor_is_the_misfit_of_the_true_spectrum():
     floor = math.sqrt(polygamma(1, nu / 2) + (digamma(nu / 2) - math.log(nu / 2)) ** 2) / math.log(10)
     assert spectrum_floor(n, dt) == pytest.approx(floor, rel=1e-12)
     assert np.mean(misfit) == pytest.approx(floor**2, rel=0.03)
-    assert floor == pytest.approx(0.2145, abs=1e-4) and floor > 0.15   # the issue's 0.15 is below the floor
+    assert floor == pytest.approx(0.2145, abs=1e-4) and floor > 0.15   # a misfit target of 0.15 is below the floor
     x, S = _ar1_traces(dt, 900, 1000, 0.3, rng)
     inner = []
     for r in x:

@@ -1,9 +1,9 @@
 """Stochastic fits (objective 3b): noise-driven sway, Kalman likelihood, batches.
 
-Item 6b of issue 5: synthetic noise-driven traces (made with the *full* 18-state
+Synthetic noise-driven traces (made with the *full* 18-state
 linearisation, exactly sampled, not with the 2-mode model the likelihood uses) with known
 stiffness, damping and noise intensity; the fit's 2-sigma intervals cover the truth in most
-of 20 seeds.  Item 6c: the likelihood gradient agrees with finite differences.
+of 20 seeds.  The likelihood gradient agrees with finite differences.
 """
 
 import jax
@@ -58,7 +58,7 @@ def test_batch_equals_single_fit(traces, batch):
 def test_sway_model_keeps_the_slow_pair_exactly(thesis):
     """Modal truncation: the 2-state model has the full model's two slowest eigenvalues,
     stable (thesis: -0.013727 +/- 6.51395i rad/s) or unstable (20 % stiffness)."""
-    for scale, expected in ((1.0, None), (0.2, None)):
+    for scale in (1.0, 0.2):
         params = thesis.scaled(scale, 1.0)
         full = np.linalg.eigvals(np.asarray(state_space(params, jnp.zeros(18)).A))
         slow = np.sort_complex(full[np.argsort(np.abs(full))][:2])

@@ -42,7 +42,7 @@ mutation = st.tuples(
 def mutate(header, rows, mutations):
     """Apply mutations to a table of strings; returns (header, list of field lists)."""
     header = list(header)
-    cells = [["%.10g" % v for v in row] for row in rows]
+    cells = [[f"{v:.10g}" for v in row] for row in rows]
     for kind, i, j, text, factor in mutations:
         n, k = len(cells), len(header)
         r, c = (i % n if n else 0), j % k

@@ -1,6 +1,6 @@
 """The jacfwd linearisation and the stability analysis (sections 3.5, 5.6-5.7) against oracles:
 central differences, python-control on the same (A, B, C, D), the nonlinear simulation, and
-the independent numbers of issue 3 (sway pair, static stiffness, Hankel singular values,
+independently computed numbers (sway pair, static stiffness, Hankel singular values,
 reduced model, critical stiffness scale)."""
 
 import control
@@ -107,7 +107,7 @@ def test_balanced_reduction_matches_python_control(ss, oracle, method):
     g, g_ref = np.asarray(lin.frequency_response(reduced, OMEGA)), ref(1j * OMEGA).ravel()
     np.testing.assert_allclose(g, g_ref, rtol=1e-6)
     num, den = (np.asarray(c) for c in lin.tf_coefficients(reduced))
-    # 0.01705 / (s^2 + 0.02745 s + 42.43): the reduced model of issue 3.
+    # 0.01705 / (s^2 + 0.02745 s + 42.43): the independently computed reduced model.
     np.testing.assert_allclose(den, [1.0, 0.02745, 42.43], rtol=2e-4)
     np.testing.assert_allclose(num[-1], 0.01705, rtol=2e-4)
     assert abs(num[0]) < 1e-9

@@ -135,8 +135,8 @@ def test_linearise_controller_bad_input_exits_2(extra, match, capsys):
 
 @pytest.mark.parametrize("order, pade_stable", [(4, True), (12, False)])
 def test_linearise_long_delay_verdict_is_the_exact_delays(capsys, order, pade_stable):
-    """tau = 5 s used to be ``stable: true`` at Pade order 4 (largest real part -0.284 1/s) beside
-    an exact-delay critical delay of 0.143 s; the verdict is the exact delay's, a disagreement a
+    """tau = 5 s, far beyond the exact-delay critical delay of 0.143 s, may look stable at a low Pade
+    order (order 4: largest real part -0.284 1/s); the verdict is the exact delay's, a disagreement a
     warning."""
     argv = ["linearise", "--json", "--controller", "pd", "--control-delay", "5", "--pade-order",
             str(order)]

@@ -1,4 +1,4 @@
-"""The thesis discrepancy (issue 3, item 8): the Appendix C matrices rebuilt literally from the
+"""The thesis discrepancy (docs/linearisation.md): the Appendix C matrices rebuilt literally from the
 Appendix D code reproduce the thesis' (5.5) and Tables 5.2-5.3; with its two sign slips
 corrected they equal the jax.jacfwd linearisation, whose numbers differ."""
 

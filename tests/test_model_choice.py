@@ -1,4 +1,4 @@
-"""Choosing between the full and the quasi-static model in fits and sweeps (issue 7, item 4).
+"""Choosing between the full and the quasi-static model in fits and sweeps.
 
 Facts used: the synthetic releases are made by the core simulator (full model) at stiffness 0.7,
 damping 4 with seeded noise, so the truth and the noise level are known; the full model is

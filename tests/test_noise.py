@@ -1,4 +1,4 @@
-"""Torque noise of the posture-control models (issue 11, item 1) against the analytic
+"""Torque noise of the posture-control models against the analytic
 Ornstein-Uhlenbeck and white-noise values, in the intensity convention of ``fit/stochastic.py``."""
 
 import math

@@ -1,4 +1,4 @@
-"""Issue 11 item 14: notebook 06 fits the real recordings, passive and active (its cells assert the findings).
+"""Notebook 06 fits the real recordings, passive and active (its cells assert the findings).
 
 Checked here against independent computations: the AIC difference from the printed log-likelihoods and
 the free-parameter counts of the two models, and the mocap trial's RMS sway from the raw marker table."""

@@ -1,6 +1,6 @@
 """Figures leave matplotlib's backend alone: importing every module of the package and drawing
 figures never calls ``matplotlib.use`` nor imports ``pyplot``, so a notebook user's backend stays
-as it was (issue 12)."""
+as it was."""
 
 import os
 import subprocess

@@ -1,4 +1,4 @@
-"""The quasi-static tendon model against the full 18-state model (issue 7)."""
+"""The quasi-static tendon model against the full 18-state model (docs/model.md, "Solver choice")."""
 
 import jax
 import jax.numpy as jnp

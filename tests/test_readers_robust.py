@@ -1,4 +1,4 @@
-"""Issue 13, readers: truncated C3D files, time units against the sample rate, error messages that
+"""Readers on bad input: truncated C3D files, time units against the sample rate, error messages that
 quote at most 200 characters of a line, force-plate offsets and drift, and the fraction of a
 recording kept (stance_jax.io; real recordings from ../shared/data, skipped when absent)."""
 
@@ -231,7 +231,7 @@ def test_a_real_recording_with_a_dead_plate_is_refused(shared_data, tmp_path):
 
 def _issue_case(shared_data, tmp_path):
     """15 s of a real recording; one plate with a 5 N offset and a settling swing in the first 2 s,
-    so that the summed force crosses zero only then (the case of issue 13)."""
+    so that the summed force crosses zero only then."""
     _, rows, header = _real_rows(shared_data, 1501)
     t = rows[:, 0]
     rows[:, 1] += 5.0 + 12.0 * np.exp(-t / 2.3) * np.sin(2 * np.pi * t)

@@ -1,4 +1,4 @@
-"""Synthetic recovery under delayed neural feedback (issue 11, item 8).
+"""Synthetic recovery under delayed neural feedback (docs/fitting.md, "Active control").
 
 Traces simulated by the project's own nonlinear FULL model (18 states) closed by ``DelayedPD`` and driven by
 first-order low-pass torque noise (``lowpass_torque_noise``), plus white measurement noise, all seeds in one
@@ -90,7 +90,7 @@ def recovery(thesis):
 
 @pytest.mark.slow
 def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
-    """Issue 11, item 8: the 2-sigma intervals cover the truth in >= 16 of 20 seeds for each free group,
+    """The 2-sigma intervals cover the truth in >= 16 of 20 seeds for each free group,
     misses including fits that did not converge (measured at 300 s: K_p 19, K_d 18, tau 19, sigma_w 18,
     measurement noise 18).  19 of 20 converge: seed 18's maximum likelihood has measurement noise 0 (the
     same optimum, to 1e-9 of the likelihood, from a start at the truth), where the convergence test stops."""
@@ -101,7 +101,7 @@ def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
 
 @pytest.mark.slow
 def test_recovery_total_stiffness_within_5_percent_in_every_seed(recovery):
-    """Issue 11, item 8: total stiffness (passive elastic + K_p) within 5 % of the truth in every one of the 20
+    """Total stiffness (passive elastic + K_p) within 5 % of the truth in every one of the 20
     seeds (measured at 300 s: at most 4.3 %, rms 2.3 %, its s.e. 2.3 %), and K_p unbiased and its standard
     errors calibrated: the mean of the 20 estimates within 3 standard errors of that mean, their scatter within
     a factor 1.5 of the median reported standard error (measured 399.4 N m/rad, 20.9 against 20.5)."""

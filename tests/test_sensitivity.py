@@ -138,11 +138,11 @@ def test_scaling_identities(result, thesis):
         "sway_frequency": (0, 1, 0), "sway_damping_ratio": (0, 0, 0), "static_stiffness": (1, 2, 2),
         "critical_stiffness_scale": (0, 0, 0),
     }
-    for metric, (m, t, l) in expected.items():
+    for metric, (m, t, ell) in expected.items():
         assert mass(metric) == pytest.approx(m, abs=1e-8), metric
         assert time(metric) == pytest.approx(t, abs=1e-8), metric
-        assert length(metric) == pytest.approx(l, abs=1e-8), metric
-    # the identity: every stiffness x lambda divides the critical scale by lambda
+        assert length(metric) == pytest.approx(ell, abs=1e-8), metric
+    # the scaling identity: every stiffness x lambda divides the critical scale by lambda
     assert _sum(result, "critical_stiffness_scale", is_stiffness) == pytest.approx(-1.0, abs=1e-9)
     # through the solver: a mass-scaled model follows the same trajectory with lambda-fold torques;
     # under a fixed perturbation torque it sees the torque / lambda, so its sway (5e-6 rad, linear up

@@ -1,7 +1,7 @@
-"""One validation of parameter sets at the public entry points (issue 13, item 2).
+"""One validation of parameter sets at the public entry points (docs/model.md, "Parameters").
 
-The reproducers of the issue: ``simulate(P.set(base, "m", -75.0), duration=5)`` returned 28.8 rad,
-``k_b_CD = -1e5`` 5.87 rad and ``scaled(nan, 1)`` ended as "max steps reached".  Each now raises
+The inputs checked include ``simulate(P.set(base, "m", -75.0), duration=5)``, ``k_b_CD = -1e5`` and
+``scaled(nan, 1)`` (what they gave before the check: docs/troubleshooting.md).  Each raises
 ``ParameterError`` (a ``ValueError``) naming the parameter, its value and what was expected, before anything
 is solved; traced parameters (under ``jit``/``vmap``) are left to the caller.
 """

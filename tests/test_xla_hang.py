@@ -1,4 +1,4 @@
-"""The XLA CPU hang (issue 13, item 7; docs/troubleshooting.md).
+"""The XLA CPU hang (docs/troubleshooting.md).
 
 The fix: ``PJRT_NPROC=1`` (one thread in XLA's CPU pool, ``tf_XLAEigen``), so that jaxlib 0.10's
 batched LAPACK kernels never fan out over the pool and wait on it.  Checked: it is in effect in this

@@ -1,14 +1,14 @@
-"""Reproducer of the XLA CPU hang (issue 13, item 7); runnable on its own.
+"""Reproducer of the XLA CPU hang (docs/troubleshooting.md); runnable on its own.
 
     python tests/xla_hang_reproducer.py --variant stance-vmap --config default
 
-Variants (docs/troubleshooting.md has the counts): ``stance-vmap``, the batched stability_table
-of December 2026, deadlocked once in 4 runs on jax 0.10.2 (both XLA pool workers blocked in
-jaxlib's batched LU, ``ParallelBatchMap``), later 3 of 3 with JAX's defaults, 0 of 3 with
+Variants (docs/troubleshooting.md has the runs and their counts): ``stance-vmap``, the batched
+stability_table of December 2026, the one that deadlocks on jax 0.10.2 (both XLA pool workers
+blocked in jaxlib's batched LU, ``ParallelBatchMap``) with JAX's defaults and not with
 ``--pjrt-nproc 1`` (benchmarks/xla_hang.py); ``lapack-pair`` (two batched LU solves per call),
 ``eig-bisect`` (a vmapped ``lax.while_loop`` bisection on ``eigvals``, with ``--callback`` in the
-loop) and ``callback-loop`` (jax-ml/jax#25861 in small) did not; ``lu`` (one batched LU) measures
-the pool's share of LAPACK work: the ``done`` line gives the pool's threads and their CPU time.  Many calls are dispatched
+loop) and ``callback-loop`` (jax-ml/jax#25861 in small), candidates that did not deadlock; ``lu``
+(one batched LU) measures the pool's share of LAPACK work: the ``done`` line gives the pool's threads and their CPU time.  Many calls are dispatched
 before blocking.  The configuration is applied *before* jax is imported:
 
 ``--config package``  OPENBLAS_NUM_THREADS=1, ``--xla_cpu_multi_thread_eigen=false``, synchronous

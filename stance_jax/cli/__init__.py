@@ -13,9 +13,8 @@ reports as a failure (non-finite states are never returned as results).  It also
 ``PJRT_NPROC=1``, unless it is set already (:func:`configure_process`): one thread in XLA's CPU
 pool, so that jaxlib 0.10's batched LAPACK kernels cannot deadlock (``docs/troubleshooting.md``;
 importing the package sets neither).  When the command is done
-it flushes its output, runs the ``atexit`` handlers and ends the process with ``os._exit``: tearing
-down JAX's runtime and its modules otherwise took 0.3-0.4 s of a 2.7-s warm ``stance simulate``
-(``docs/benchmarks.md``).  :func:`main` (the same command, e.g. from tests) leaves the process's
+it flushes its output, runs the ``atexit`` handlers and ends the process with ``os._exit``, which
+skips tearing down JAX's runtime and its modules (what that saves: ``docs/benchmarks.md``, "Start-up").  :func:`main` (the same command, e.g. from tests) leaves the process's
 configuration alone and returns.
 """
 
@@ -30,7 +29,7 @@ SUBCOMMANDS = {
     "linearise": "Linearise (jax.jacfwd): modes, stability, reduction and margins (5.6-5.7).",
     "sweep": "Simulate and linearise a grid of conditions and parameters (vmap, sharded).",
     "sensitivity": "Elasticities of sway and stability metrics w.r.t. every parameter (gradients).",
-    "fit": "Fit stiffness and damping groups to a recorded sway trace (issue 5).",
+    "fit": "Fit stiffness and damping groups to a recorded sway trace.",
 }
 
 

@@ -2,7 +2,8 @@
 
 JAX's persistent compilation cache (:func:`._common.setup_compilation_cache`) removes the
 compilation of a program, but JAX still traces the Python function to find the program's cache
-key: about 1 s for a diffrax solve, a third of a warm ``stance simulate``.  :func:`call` keeps the
+key (for a diffrax solve a large share of a warm ``stance simulate``: docs/benchmarks.md,
+"Start-up").  :func:`call` keeps the
 exported StableHLO next to that cache, keyed by a name, the static options, the argument shapes,
 the versions of JAX and its libraries and a digest of the source of this package and ``fit``, and
 runs it without tracing.  Anything

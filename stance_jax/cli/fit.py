@@ -1,4 +1,4 @@
-"""``stance fit``: identify stiffness and damping groups from a recorded sway trace (issue 5)."""
+"""``stance fit``: identify stiffness and damping groups from a recorded sway trace."""
 
 import argparse
 import functools

@@ -29,7 +29,7 @@ SOLVERS = {"adaptive": None, "expab2": ExpAB2()}
 """The command line's solver names and the settings they stand for (None: the model's default)."""
 RECORD_BYTES = 3600
 """Memory per point of the command's output beyond the sweep's own: the points' records and their
-JSON (measured: 2.6 kB and 0.9 kB)."""
+JSON (the measured shares: docs/sweeps.md)."""
 
 
 def add_arguments(parser) -> None:

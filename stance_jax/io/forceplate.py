@@ -31,7 +31,7 @@ QUIET_SPEED_M_S = 0.05
 QUIET_SHIFT_M = 0.05
 """Bound on the net CoM shift over a quiet-stance recording (the whole range is about 1-2 cm)."""
 COM_DRIFT_TOLERANCE_M = 1e-3
-"""Largest trend of CoM minus CoP left in place (measured on the 30 recordings: at most 0.34 mm)."""
+"""Largest trend of CoM minus CoP left in place (what the 30 recordings show: docs/io.md)."""
 DEAD_PLATE_FRACTION = 0.05
 """A plate carrying less than this share of the median total vertical force is dead or unloaded
 (on the 30 recordings each plate carries at least 0.33 of it in every sample)."""

@@ -35,8 +35,8 @@ SCALE_AXES = ("stiffness_scale", "damping_scale")
 CONDITION_AXIS = "condition"
 SEED_AXIS = "seed"
 BYTES_PER_POINT = 1000
-"""Host memory a sweep holds per point at its peak: the plan (170 bytes), the chunks' metrics and
-their concatenation (190 each), the Dataset (100), with room for writing its file (measured)."""
+"""Host memory a sweep holds per point at its peak: the plan, the chunks' metrics and their
+concatenation, the Dataset, with room for writing its file (the measured shares: docs/sweeps.md)."""
 
 
 class SweepError(ValueError):
