@@ -17,6 +17,7 @@ from ..io.exclusive import OutputLocked, exclusive_lock, interrupts_deferred
 from ..io.files import json_ready
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.conditions import CONDITIONS, condition
+from ..model.control import DEFAULT_PD
 from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
 
@@ -291,9 +292,11 @@ def _alive(pid: int) -> bool:
 CONTROLLERS = ("passive", "pd")
 """The command line's ``--controller`` names."""
 
-PD_DEFAULTS = {"control_stiffness": 640.0, "control_damping": 250.0, "control_delay": 0.15}
-"""SI values of ``--controller pd`` options not given: K_p = 640 N m/rad (m g h of the thesis set),
-K_d = 250 N m s/rad, tau = 0.15 s (Peterka 2002's range); a command may read them as starts."""
+PD_DEFAULTS = {"control_stiffness": float(DEFAULT_PD.stiffness), "control_damping": float(DEFAULT_PD.damping),
+               "control_delay": float(DEFAULT_PD.delay)}
+"""SI values of ``--controller pd`` options not given, those of
+:data:`~stance_jax.model.control.DEFAULT_PD` (K_p N m/rad, K_d N m s/rad, tau s); a command may
+read them as starts."""
 
 _CONTROL_OPTIONS = ("control_stiffness", "control_damping", "control_delay", "control_integral")
 

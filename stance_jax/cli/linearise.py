@@ -9,6 +9,7 @@ from .. import closed_loop as cl
 from .. import linear as lin
 from ..io.files import json_ready
 from ..model.conditions import condition
+from ..model.control import Passive
 from ..model.full import N_STATES
 from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
@@ -30,12 +31,6 @@ def add_arguments(parser) -> None:
                              "(default -1: Table 5.2's s^2 + 2 s + 1)")
     add_controller_arguments(parser)
     add_output_arguments(parser)
-
-
-def _controller(args):
-    """The controller of the options (None: passive), CommandError (status 2) for bad input."""
-    controller = controller_from_args(args)
-    return None if controller.name == "passive" else controller
 
 
 @jax.jit
@@ -129,7 +124,7 @@ def run(args) -> int:
         raise CommandError(f"--order: {args.order} is out of range; expected 1..{N_STATES - 1}")
     if not args.d_pole < 0:
         raise CommandError(f"--d-pole: {args.d_pole:g} must be negative (a stable root of D - d)")
-    controller = _controller(args)
+    controller = controller_from_args(args)   # CommandError (status 2) for bad input
     params = model_parameters(args)
     with output_folder(args, FILES) as staging:
         progress(f"linearising ({args.condition}, stiffness x{args.stiffness_scale:g}, "
@@ -188,7 +183,7 @@ def run(args) -> int:
                        **{k: v for k, v in _margins_dict(pseudo).items()}})
         if staging is not None:
             _figures(staging, ss, reduced, poles, modes, sway, args.order)
-    if controller is not None:
+    if not isinstance(controller, Passive):
         progress("closed loop: eigenvalues, exact-delay margins, critical delay and K_p ...")
         result["closed_loop"] = _closed_loop_dict(params, controller)
         _check_finite("the closed loop's eigenvalues", result["closed_loop"]["eigenvalues_slowest"])
@@ -204,7 +199,7 @@ def run(args) -> int:
                f"{'none in [0.001, 10]' if sc is None else f'{sc:.5f}'}; (3.21) margins "
                f"(d(s) poles {args.d_pole:g}): gain {'inf' if gm is None else f'{gm:.4f}'} dB, "
                f"phase {'inf' if pm is None else f'{pm:.4f}'} deg")
-    if controller is not None:
+    if not isinstance(controller, Passive):
         c = result["closed_loop"]
         def num(x, fmt):
             return "none" if x is None else format(x, fmt)

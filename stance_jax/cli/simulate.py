@@ -86,25 +86,25 @@ def _write_trajectory(solution, path) -> None:
 ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "fall_time", "num_steps")
 
 
-def _solve_arrays(params, balance, alpha0, ts, controller=None, torque=ZeroTorque(), *,
+def _solve_arrays(params, balance, alpha0, ts, controller=Passive(), torque=ZeroTorque(), *,
                   model: FullModel, settings: SolverSettings, falls) -> dict:
     """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict), from
     the thesis initial state at ``alpha0`` with the tendon balance of ``balance`` (computed in the
     program: op by op it costs ~0.15 s).
 
-    ``model`` is the plant (a static option); a ``controller`` (an argument, so one program serves
-    every gain) closes the loop, and then the Pade closed loop's largest eigenvalue real part and
-    the exact-delay loop's unstable roots (:func:`stance_jax.closed_loop.exact_unstable_roots`)
-    are added.
+    ``model`` is the plant (a static option); a ``controller`` other than ``Passive()`` (an
+    argument, so one program serves every gain) closes the loop, and then the Pade closed loop's
+    largest eigenvalue real part and the exact-delay loop's unstable roots
+    (:func:`stance_jax.closed_loop.exact_unstable_roots`) are added.
     """
     plant = model
-    if controller is not None:
+    if not isinstance(controller, Passive):
         model = ClosedLoop(plant, controller)
     z0 = model.initial_state(alpha0, balance)
     solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
         "result": jax.tree_util.tree_leaves(solution.result)[0]}
-    if controller is not None:
+    if not isinstance(controller, Passive):
         out["max_real_part"] = max_real_part(state_space(params, model=model, throw=False))
         linear = cl.linear_plant(params, plant, throw=False)
         out["unstable_roots"] = cl.exact_unstable_roots(linear, controller)
@@ -138,8 +138,7 @@ def _simulate(params, balance, args, settings: SolverSettings, controller=Passiv
     plant = FullModel(friction=args.friction)
     passive = isinstance(controller, Passive)
     model, settings = (plant, settings) if passive else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
-    arguments = (params, balance, np.asarray(args.alpha0, dtype=np.float64), ts,
-                 None if passive else controller)
+    arguments = (params, balance, np.asarray(args.alpha0, dtype=np.float64), ts, controller)
     out = _exported.call(cache_directory(), "simulate", _solve_arrays, arguments + (torque,),
                          model=plant, settings=settings, falls=falls)
     result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])

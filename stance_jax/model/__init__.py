@@ -3,12 +3,14 @@
 Models are values with one interface (:class:`AbstractAnkleModel`): :class:`FullModel` (the
 18-state reduced dynamics (3.15)) and :class:`QuasiStaticModel` (tendon modes folded into each
 unit, 2 states); :class:`Auto` lets sweeps and fits choose between them after a check;
-:class:`ClosedLoop` puts a controller (:class:`Passive`, :class:`DelayedPD`) around either.
+:class:`ClosedLoop` puts a controller (:class:`Passive`, :class:`DelayedPD`, default gains
+:data:`DEFAULT_PD`) around either.
 """
 
 from .base import AbstractAnkleModel as AbstractAnkleModel
 from .base import Auto as Auto
 from .conditions import CONDITIONS as CONDITIONS
+from .control import DEFAULT_PD as DEFAULT_PD
 from .control import AbstractController as AbstractController
 from .control import ClosedLoop as ClosedLoop
 from .control import DelayedPD as DelayedPD

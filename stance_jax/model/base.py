@@ -6,18 +6,17 @@ gravity, ankle friction (5.1)-(5.3) and the input torque — is written once, in
 :func:`sway_acceleration`, and used by both.  Parameters (:class:`~stance_jax.model.params.Params`)
 and the input torque ``u(t)`` are arguments, so ``jit``, ``vmap`` and ``grad`` apply to them.
 
-A controller plugs in at the input: ``rhs(t, z, params, torque)`` adds ``torque(t)`` to the
-generalised force of alpha, so a closed loop is a model that wraps another one, appends its own
-states and passes ``torque(t) + u_control`` (``docs/architecture.md``).
+A controller plugs in at the input: the sway equation's input torque is ``torque(t)`` plus the
+model's :meth:`~AbstractAnkleModel.feedback_torque`, zero for the two ankle models; a closed loop
+is a model that wraps another one, appends its controller's states and returns the controller's
+torque there (``docs/architecture.md``).
 """
 
-from __future__ import annotations
-
 import abc
-from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+from equinox import AbstractVar
 from jaxtyping import Array, Float
 
 from . import geometry as geo
@@ -55,14 +54,19 @@ class AbstractAnkleModel(eqx.Module):
     Implementations give the state layout (:meth:`sway`, :meth:`state_from_sway`,
     :meth:`full_state`), the units' forces on their lengths and the mass moving with each unit
     length (:meth:`unit_loads`) and the rates of their other states
-    (:meth:`state_rate`); the sway angle's equation is shared (:func:`sway_acceleration`).  Every
-    model has a boolean ``friction`` (ankle friction (5.1)-(5.3) on or off): a static field of the
-    two ankle models, the plant's for a closed loop.
+    (:meth:`state_rate`), and the feedback torque (:meth:`feedback_torque`); the sway angle's
+    equation is shared (:func:`sway_acceleration`).  The concrete models are final: this class's
+    concrete methods are not overridden.
     """
 
-    name: ClassVar[str]
-    n_states: ClassVar[int]
-    initial_step: ClassVar[float]
+    friction: AbstractVar[bool]
+    """Ankle friction (5.1)-(5.3) on or off: a static field of the two ankle models, the plant's for
+    a closed loop."""
+    name: AbstractVar[str]
+    """The model's name in reports and JSON (``"full"``, ``"quasistatic"``; a closed loop's plant's)."""
+    n_states: AbstractVar[int]
+    """The length of the state vector."""
+    initial_step: AbstractVar[float]
     """The first step the solver tries (s), unless the settings give ``dt0``."""
 
     @abc.abstractmethod
@@ -89,6 +93,11 @@ class AbstractAnkleModel(eqx.Module):
                    kin: geo.UnitKinematics) -> Float[Array, " n"]:
         """dz/dt given the sway acceleration."""
 
+    @abc.abstractmethod
+    def feedback_torque(self, t, z: Float[Array, " n"]) -> Float[Array, ""]:
+        """The feedback torque at time ``t`` and state ``z`` (N m, about both ankles), added to the
+        input torque in (3.15): zero without a controller."""
+
     @property
     @abc.abstractmethod
     def default_settings(self):
@@ -104,12 +113,14 @@ class AbstractAnkleModel(eqx.Module):
 
     def acceleration(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque(),
                      kin: geo.UnitKinematics | None = None) -> Float[Array, ""]:
-        """alpha'' under the input torque ``torque(t)`` (N m, about both ankles together)."""
+        """alpha'' under the input torque ``torque(t)`` plus :meth:`feedback_torque` (N m, about
+        both ankles together)."""
         kin = self.kinematics(z, params) if kin is None else kin
         alpha, alpha_dot = self.sway(z)
         forces, moving_mass = self.unit_loads(z, params, kin)
         return sway_acceleration(alpha, alpha_dot, params, kin, moving_mass=moving_mass,
-                                 tissue_torque=jnp.sum(kin.arm * forces), input_torque=torque(t),
+                                 tissue_torque=jnp.sum(kin.arm * forces),
+                                 input_torque=torque(t) + self.feedback_torque(t, z),
                                  friction=self.friction)
 
     def rhs(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, " n"]:

@@ -20,27 +20,27 @@ of order one).  The same finite-dimensional closed loop is integrated by diffrax
 the exact delay is measured in ``tests/test_control.py`` and ``docs/model.md``.
 
 :class:`ClosedLoop` wraps any :class:`~stance_jax.model.base.AbstractAnkleModel`: its state is
-the plant's followed by the controller's, and everything that takes a model (``solve``,
-``simulate``, ``state_space``, sweeps) takes a closed loop too.
+the plant's followed by the controller's, and its feedback torque is the controller's.  ``solve``,
+``simulate`` and ``state_space`` take a closed loop as they take a model; sweeps do not (they
+take ``Auto()``, ``FullModel()`` or ``QuasiStaticModel()``).  :class:`Passive` is the library's
+one spelling of "no feedback"; :data:`DEFAULT_PD` holds the default gains and delay.
 """
-
-from __future__ import annotations
 
 import abc
 import dataclasses
 import math
-from typing import ClassVar
+from typing import ClassVar, final
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+from equinox import AbstractClassVar
 from jaxtyping import Array, ArrayLike, Float
 
 from . import geometry as geo
 from ..solver.exponential import ExpRK4
 from ..solver.rosenbrock import ArrowSolve, LUSolve, Rodas5
 from .base import AbstractAnkleModel
-from .inputs import ZeroTorque
 from .params import Params
 
 
@@ -68,7 +68,8 @@ def pade_realisation(delay: Float[ArrayLike, ""], order: int):
 class AbstractController(eqx.Module):
     """Feedback from the sway ``(alpha, alpha')`` to a torque about both ankles, with internal states."""
 
-    name: ClassVar[str]
+    name: AbstractClassVar[str]
+    """The controller's name in reports and JSON."""
 
     @property
     @abc.abstractmethod
@@ -92,6 +93,7 @@ class AbstractController(eqx.Module):
         """The controller and its parameters in SI units, for reports and JSON."""
 
 
+@final
 class Passive(AbstractController):
     """No neural feedback: the passive model (the default)."""
 
@@ -114,6 +116,7 @@ class Passive(AbstractController):
         return {"name": self.name}
 
 
+@final
 class DelayedPD(AbstractController):
     """``u = -(K_p alpha(t - tau) + K_d alpha'(t - tau) + K_i int alpha)`` with a Pade delay (module docstring).
 
@@ -170,14 +173,10 @@ class DelayedPD(AbstractController):
                 "pade_order": self.pade_order}
 
 
-class _WithControl(eqx.Module):
-    """The input torque plus the control torque, as a torque input of the plant."""
-
-    torque: eqx.Module
-    control: Float[Array, ""]
-
-    def __call__(self, t) -> Float[Array, ""]:
-        return self.torque(t) + self.control
+DEFAULT_PD = DelayedPD(stiffness=640.0, damping=250.0, delay=0.15)
+"""The default delayed PD controller: K_p = 640 N m/rad (m g h = 2 g-bar of the thesis set),
+K_d = 250 N m s/rad and tau = 0.15 s (within the delays of Peterka 2002), no integral term, Pade
+order 4.  The command line's ``--controller pd`` fills the options not given from it."""
 
 
 def closed_loop_solver(solver):
@@ -192,8 +191,12 @@ def closed_loop_solver(solver):
     return solver
 
 
+@final
 class ClosedLoop(AbstractAnkleModel):
-    """An ankle model under feedback: state ``[plant state, controller state]``."""
+    """An ankle model under feedback: state ``[plant state, controller state]``.
+
+    ``ClosedLoop(plant, Passive())`` has the plant's dynamics; its state rate is the plant's.
+    """
 
     plant: AbstractAnkleModel
     controller: AbstractController
@@ -233,19 +236,15 @@ class ClosedLoop(AbstractAnkleModel):
     def full_state(self, z, params: Params):
         return self.plant.full_state(self._split(z)[0], params)
 
-    def kinematics(self, z, params: Params) -> geo.UnitKinematics:
-        return self.plant.kinematics(self._split(z)[0], params)
-
     def unit_loads(self, z, params: Params, kin: geo.UnitKinematics):
         return self.plant.unit_loads(self._split(z)[0], params, kin)
 
-    def control_torque(self, z) -> Float[Array, ""]:
-        """The controller's torque u at state ``z`` (N m, about both ankles)."""
+    def feedback_torque(self, t, z) -> Float[Array, ""]:
+        """The plant's feedback torque plus the controller's torque u at state ``z`` (N m, about
+        both ankles)."""
         plant, controller = self._split(z)
-        return self.controller.torque(controller, *self.plant.sway(plant))
-
-    def acceleration(self, t, z, params: Params, torque=ZeroTorque(), kin: geo.UnitKinematics | None = None):
-        return self.plant.acceleration(t, self._split(z)[0], params, _WithControl(torque, self.control_torque(z)), kin)
+        return (self.plant.feedback_torque(t, plant)
+                + self.controller.torque(controller, *self.plant.sway(plant)))
 
     def state_rate(self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics):
         plant, controller = self._split(z)

@@ -16,7 +16,7 @@ Appendix A for alpha, including the Coriolis term of the angle-dependent inertia
 and an external torque u(t) enter the alpha equation (:func:`~stance_jax.model.base.sway_acceleration`).
 """
 
-from typing import ClassVar
+from typing import ClassVar, final
 
 import equinox as eqx
 import jax
@@ -54,6 +54,7 @@ def tendon_balance(alpha, params: Params) -> Float[Array, "2 4"]:
     return jnp.broadcast_to(k[:, 1] / (k[:, 0] + k[:, 1]) * y, (2, 4))
 
 
+@final
 class FullModel(AbstractAnkleModel):
     """The reduced free dynamics (3.15): 18 states ``[alpha, x_l, x_r, d/dt of the same]``."""
 
@@ -91,9 +92,14 @@ class FullModel(AbstractAnkleModel):
         ) / m[:, 0]
         return join_state(alpha_dot, x_dot, alpha_ddot, x_ddot)
 
+    def feedback_torque(self, t, z) -> Float[Array, ""]:
+        """Zero: no controller."""
+        return jnp.zeros(())
+
     @property
     def default_settings(self):
-        """Rodas5 with the arrow-structured linear solve (``docs/model.md``)."""
+        """:data:`~stance_jax.solver.settings.DEFAULT`: ExpRK4 at rtol 1e-7, atol 1e-10
+        (``docs/model.md``, "Solver choice")."""
         return DEFAULT
 
 

@@ -31,7 +31,7 @@ choose it through :class:`~stance_jax.model.base.Auto` (``docs/fitting.md``, ``d
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, final
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -66,6 +66,7 @@ def unit_impedance(params: Params) -> UnitImpedance:
     return UnitImpedance(stiffness, damping, mass)
 
 
+@final
 class QuasiStaticModel(AbstractAnkleModel):
     """The quasi-static tendon model: 2 states ``w = (alpha, alpha')``, not stiff."""
 
@@ -101,6 +102,10 @@ class QuasiStaticModel(AbstractAnkleModel):
 
     def state_rate(self, w, params: Params, alpha_ddot, kin: geo.UnitKinematics) -> Float[Array, "2"]:
         return jnp.stack([w[1], alpha_ddot])
+
+    def feedback_torque(self, t, z) -> Float[Array, ""]:
+        """Zero: no controller."""
+        return jnp.zeros(())
 
     @property
     def default_settings(self):
