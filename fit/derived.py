@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from stance_jax.linear import state_space, static_stiffness
+from stance_jax.analysis.linear import state_space, static_stiffness
 from stance_jax.model.params import Params
 from stance_jax.model.quasistatic import QuasiStaticModel
 

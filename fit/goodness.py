@@ -35,7 +35,7 @@ from scipy.linalg import solve_discrete_lyapunov
 from scipy.signal import get_window
 from scipy.special import digamma, polygamma
 
-from stance_jax.sway_metrics import METRICS, sway_metrics
+from stance_jax.analysis.sway_metrics import METRICS, sway_metrics
 
 from .closed_loop import LinearSDE, discretise
 

@@ -8,7 +8,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from stance_jax.sway_metrics import METRICS
+from stance_jax.analysis.sway_metrics import METRICS
 
 
 def fit_figure(result, path=None, *, passive=None) -> Figure:

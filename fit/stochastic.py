@@ -34,7 +34,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jaxtyping import Array, Float
 
-from stance_jax.linear import state_space
+from stance_jax.analysis.linear import state_space
 from stance_jax.model.params import Params
 
 from .closed_loop import ClosedLoopSpec, LinearSDE, closed_loop_innovations, discretise, kalman, sway_prior

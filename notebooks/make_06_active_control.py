@@ -46,7 +46,7 @@ import matplotlib.pyplot as plt
 from stance_jax.cli._common import setup_compilation_cache
 from stance_jax.io import read_trace
 from stance_jax.model.control import DelayedPD
-from stance_jax.sway_metrics import sway_metrics
+from stance_jax.analysis.sway_metrics import sway_metrics
 import fit
 
 setup_compilation_cache()
@@ -204,7 +204,7 @@ fig.tight_layout()
 plt.show()"""),
     nbf.v4.new_markdown_cell("""## Sway metrics (Prieto et al. 1996)
 
-`stance_jax.sway_metrics.sway_metrics` of each recording at its own 100 Hz (angle in degrees),
+`stance_jax.analysis.sway_metrics.sway_metrics` of each recording at its own 100 Hz (angle in degrees),
 then the same metrics of the fitted models: the mean over 20 exact simulations of each fitted
 linear SDE of the same length and sampling (`goodness["sway_metrics"]`, `fit.goodness`), of the
 sway angle alone (*latent*: the readers' low-pass makes the real measurement error smooth, so

@@ -32,24 +32,24 @@ _PUBLIC = {
     # integration (stance_jax.simulate, stance_jax.solver)
     "solve": "simulate", "Solution": "simulate", "SolverError": "simulate",
     "sample_times": "simulate", "SolverSettings": "solver.settings", "solver_settings": "solver.settings",
-    # linear analysis (stance_jax.linear)
-    "state_space": "linear", "StateSpace": "linear", "modes": "linear",
-    "critical_stiffness_scale": "linear",
+    # linear analysis (stance_jax.analysis.linear)
+    "state_space": "analysis.linear", "StateSpace": "analysis.linear", "modes": "analysis.linear",
+    "critical_stiffness_scale": "analysis.linear",
     # recordings (stance_jax.io)
     "read_trace": "io", "Trace": "io", "TraceError": "io",
 }
-_SUBPACKAGES = ("cli", "closed_loop", "io", "linear", "metrics", "model", "plots", "sensitivity", "simulate", "solver",
-                "sway_metrics", "sweep", "verification")
+_SUBPACKAGES = ("analysis", "cli", "io", "model", "plots", "sensitivity", "simulate", "solver", "sweep",
+                "verification")
 __all__ = sorted(_PUBLIC) + list(_SUBPACKAGES)
 
 if TYPE_CHECKING:
     from .io import Trace as Trace
     from .io import TraceError as TraceError
     from .io import read_trace as read_trace
-    from .linear import StateSpace as StateSpace
-    from .linear import critical_stiffness_scale as critical_stiffness_scale
-    from .linear import modes as modes
-    from .linear import state_space as state_space
+    from .analysis.linear import StateSpace as StateSpace
+    from .analysis.linear import critical_stiffness_scale as critical_stiffness_scale
+    from .analysis.linear import modes as modes
+    from .analysis.linear import state_space as state_space
     from .model import CONDITIONS as CONDITIONS
     from .model import AbstractAnkleModel as AbstractAnkleModel
     from .model import Auto as Auto

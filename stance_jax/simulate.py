@@ -25,7 +25,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float, Int
 
-from .linear import STABILITY_MARGIN, max_real_part, state_space
+from .analysis.linear import STABILITY_MARGIN, max_real_part, state_space
 from .memory import check_memory
 from .model.base import AbstractAnkleModel
 from .model.falls import DEFAULT_FALLS, AbstractFallCriterion, check_standing

@@ -1,6 +1,7 @@
 """The layout rules of docs/architecture.md, checked on the source: no import cycle, no module
 longer than 450 lines, no backend chosen at import, ``fit`` -> ``stance_jax`` one way (the command
-line, ``stance_jax.cli``, sits on top of both)."""
+line, ``stance_jax.cli``, sits on top of both), the model below ``stance_jax.analysis`` and the
+analysis below sweeps, sensitivity, plots and the command line."""
 
 import ast
 import pathlib
@@ -94,6 +95,32 @@ def test_fit_is_imported_by_nothing_in_stance_jax_but_the_command_line():
     offenders = {m: sorted(i for i in deps if i == "fit" or i.startswith("fit."))
                  for m, deps in GRAPH.items() if m.startswith("stance_jax") and not m.startswith("stance_jax.cli")}
     assert {m: d for m, d in offenders.items() if d} == {}
+
+
+def _offenders(below: str, above: tuple[str, ...]) -> dict[str, list[str]]:
+    """Modules of package ``below`` that import a module of one of the packages ``above``."""
+    found = {m: sorted(i for i in deps if any(i == a or i.startswith(a + ".") for a in above))
+             for m, deps in GRAPH.items() if m == below or m.startswith(below + ".")}
+    return {m: d for m, d in found.items() if d}
+
+
+def test_the_model_imports_nothing_that_analyses_or_integrates_it():
+    assert _offenders("stance_jax.model", ("stance_jax.analysis", "stance_jax.simulate", "stance_jax.sweep",
+                                           "stance_jax.sensitivity", "stance_jax.plots", "stance_jax.cli",
+                                           "fit")) == {}
+
+
+def test_the_analysis_imports_no_sweep_sensitivity_plot_or_command_line():
+    assert _offenders("stance_jax.analysis", ("stance_jax.sweep", "stance_jax.sensitivity", "stance_jax.plots",
+                                              "stance_jax.cli", "fit")) == {}
+
+
+def test_the_analysis_modules_live_only_in_the_analysis_package():
+    """No module is left at the analysis modules' former places."""
+    former = {"stance_jax.linear", "stance_jax.closed_loop", "stance_jax.metrics", "stance_jax.sway_metrics"}
+    assert former & set(MODULES) == set()
+    assert {"stance_jax.analysis.linear", "stance_jax.analysis.closed_loop", "stance_jax.analysis.sway_metrics",
+            "stance_jax.analysis.simulation_metrics"} <= set(MODULES)
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

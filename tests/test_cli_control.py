@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stance_jax.cli import main
-from stance_jax.linear import max_real_part, state_space
+from stance_jax.analysis.linear import max_real_part, state_space
 from stance_jax.model import FullModel
 from stance_jax.model.control import ClosedLoop, DelayedPD
 from stance_jax.model.params import thesis_parameters

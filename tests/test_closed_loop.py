@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax import closed_loop as cl
-from stance_jax import linear as lin
+from stance_jax.analysis import closed_loop as cl
+from stance_jax.analysis import linear as lin
 from stance_jax.model import FullModel, QuasiStaticModel
 from stance_jax.model.control import DelayedPD
 

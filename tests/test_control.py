@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax.linear import max_real_part, state_space, static_stiffness
+from stance_jax.analysis.linear import max_real_part, state_space, static_stiffness
 from stance_jax.model import FullModel, QuasiStaticModel
 from stance_jax.model.control import ClosedLoop, DelayedPD, Passive, pade_realisation
 from stance_jax.model.inputs import ConstantTorque

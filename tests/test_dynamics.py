@@ -13,7 +13,7 @@ from stance_jax.model import equilibrium as eq
 from stance_jax.model import geometry as geo
 from stance_jax.model import params as P
 from stance_jax.model.inputs import ConstantTorque
-from stance_jax.linear import state_space
+from stance_jax.analysis.linear import state_space
 from stance_jax.model import FullModel
 from stance_jax.simulate import simulate
 from stance_jax.solver import solver_settings

@@ -19,7 +19,7 @@ from fit.closed_loop import closed_loop_sde
 from fit.derived import gravitational_stiffness, passive_elastic_stiffness
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
-from stance_jax.linear import critical_stiffness_scale
+from stance_jax.analysis.linear import critical_stiffness_scale
 from stance_jax.model.control import DelayedPD
 from test_fit_active import TRUTH, _linear_trace
 

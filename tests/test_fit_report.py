@@ -30,7 +30,7 @@ from fit.spontaneous import sde_of
 from fit.groups import ParameterSpace
 from fit.stochastic import welch_spectrum
 from stance_jax.io.trace import Trace
-from stance_jax.sway_metrics import METRICS, sway_metrics
+from stance_jax.analysis.sway_metrics import METRICS, sway_metrics
 
 
 def _oscillator(f0=0.5, zeta=0.3):

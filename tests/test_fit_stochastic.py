@@ -14,7 +14,7 @@ import pytest
 from fit import ParameterSpace, StochasticObjective, fit_batch, fit_trace
 from fit import stochastic as st
 from stance_jax.io.trace import Trace
-from stance_jax.linear import state_space
+from stance_jax.analysis.linear import state_space
 from stance_jax.verification.noise_driven import simulate_noise_driven
 
 TRUE = {"stiffness_scale": 1.0, "damping_scale": 10.0, "noise_torque": 1.0}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit, fsolve
 
-from stance_jax import linear as lin
+from stance_jax.analysis import linear as lin
 from stance_jax.model import params as P
 from stance_jax.model.equilibrium import static_residual
 from stance_jax.model import FullModel

@@ -83,7 +83,7 @@ def test_linearise_closed_loop_against_python_control(thesis, capsys):
     import control
     import jax
 
-    from stance_jax import closed_loop as cl
+    from stance_jax.analysis import closed_loop as cl
 
     mgh = 2 * float(thesis.body.gravity_coefficient)
     kp, kd, tau = 1.3 * mgh, 0.3 * mgh, 0.15
@@ -163,7 +163,7 @@ def test_exact_unstable_roots_are_those_of_an_accurate_pade_loop(thesis, integra
     from 0.143 s, 4 from 0.834 s, 2 again from 0.929 s (a pair crossing back), 4 from 1.53 s."""
     import jax
 
-    from stance_jax import closed_loop as cl
+    from stance_jax.analysis import closed_loop as cl
     from stance_jax.model.control import DelayedPD
 
     plant = jax.jit(cl.linear_plant)(thesis)

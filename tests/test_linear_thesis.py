@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax import linear as lin
+from stance_jax.analysis import linear as lin
 from stance_jax.verification import thesis_appendix_c as tc
 
 THESIS_W2_REDUCED = 63.42          # (5.5): s^2 + 0.02718 s + 63.42

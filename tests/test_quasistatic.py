@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stance_jax.model import geometry as geo
-from stance_jax import linear
+from stance_jax.analysis import linear
 from stance_jax.model import quasistatic as qs
 from stance_jax.model.params import thesis_parameters
 from stance_jax.model import QuasiStaticModel

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.signal import butter, sosfiltfilt, sosfreqz
 
-from stance_jax.sway_metrics import sway_metrics
+from stance_jax.analysis.sway_metrics import sway_metrics
 
 FS = 100.0
 

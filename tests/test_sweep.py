@@ -10,7 +10,7 @@ import xarray as xr
 from sweep_cases import CHAPTER7, STIFFNESS_LEVELS, conditions_sweep, failing_sweep, stiffness_sweep
 
 import stance_jax
-from stance_jax import linear, metrics
+from stance_jax.analysis import linear, simulation_metrics as metrics
 from stance_jax.model import params as P
 from stance_jax import sweep as sw
 from stance_jax.cli import main

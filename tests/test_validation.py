@@ -15,7 +15,7 @@ import pytest
 from fit import fit_trace
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
-from stance_jax.linear import state_space
+from stance_jax.analysis.linear import state_space
 from stance_jax.model import params as P
 from stance_jax.sensitivity import sensitivities
 from stance_jax.simulate import simulate

@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from stance_jax import closed_loop as cl
-from stance_jax import linear
+from stance_jax.analysis import closed_loop as cl
+from stance_jax.analysis import linear
 from stance_jax.model import DelayedPD, FullModel, QuasiStaticModel, ZeroTorque
 from stance_jax.model.equilibrium import equilibrium
 from stance_jax.sweep.run import evaluate_point

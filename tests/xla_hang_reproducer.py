@@ -205,7 +205,7 @@ def run_stance_vmap(args, check):
     import numpy as np
 
     import stance_jax
-    from stance_jax import linear
+    from stance_jax.analysis import linear
 
     params = stance_jax.thesis_parameters()
     scales = jnp.asarray(linear.THESIS_SCALES, dtype=jnp.float64)

@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import closed_loop as cl
-from .. import linear as lin
+from ..analysis import closed_loop as cl
+from ..analysis import linear as lin
 from ..io.files import json_ready
 from ..model.conditions import condition
 from ..model.control import Passive

@@ -14,8 +14,8 @@ import diffrax as dfx
 import jax
 import numpy as np
 
-from .. import closed_loop as cl
-from ..linear import max_real_part, state_space
+from ..analysis import closed_loop as cl
+from ..analysis.linear import max_real_part, state_space
 from ..model import FullModel
 from ..model.conditions import condition
 from ..model.control import ClosedLoop, Passive, closed_loop_solver
@@ -95,7 +95,7 @@ def _solve_arrays(params, balance, alpha0, ts, controller=Passive(), torque=Zero
     ``model`` is the plant (a static option); a ``controller`` other than ``Passive()`` (an
     argument, so one program serves every gain) closes the loop, and then the Pade closed loop's
     largest eigenvalue real part and the exact-delay loop's unstable roots
-    (:func:`stance_jax.closed_loop.exact_unstable_roots`) are added.
+    (:func:`stance_jax.analysis.closed_loop.exact_unstable_roots`) are added.
     """
     plant = model
     if not isinstance(controller, Passive):

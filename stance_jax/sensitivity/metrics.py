@@ -4,10 +4,10 @@ that share their work (one derivative evaluation each, :mod:`.elasticity`).
 The metrics (:data:`METRICS`):
 
 * ``sway_frequency`` |lambda| (rad/s) and ``sway_damping_ratio`` -Re(lambda)/|lambda| of the
-  sway eigenvalue of the linearisation (3.18) (:func:`stance_jax.linear.sway_mode`);
+  sway eigenvalue of the linearisation (3.18) (:func:`stance_jax.analysis.linear.sway_mode`);
 * ``static_stiffness``: torque per radian seen by a static torque about the left ankle;
 * ``critical_stiffness_scale``: the stiffness scale below which the upright stance is unstable
-  (:func:`stance_jax.linear.critical_stiffness_scale`, section 5.6);
+  (:func:`stance_jax.analysis.linear.critical_stiffness_scale`, section 5.6);
 * ``rms_sway_free``, ``peak_sway_free``: RMS and smooth peak of alpha - alpha_eq over a free
   release from the first sample of the reference trace (thesis initial condition);
 * ``peak_torque_<unit>``: smooth peak of each unit's torque on the left shank in that release;
@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .. import linear
+from ..analysis import linear
 from ..model.equilibrium import equilibrium
 from ..model.full import FullModel
 from ..model.names import FRICTION_NAMES, PARAMETER_NAMES, UNITS, split_name

@@ -1,8 +1,8 @@
 """Running a sweep: the point function, chunks sharded over devices, and the model choice.
 
 Every point is evaluated by the same pure function (equilibrium, ``jax.jacfwd`` state space,
-diffrax solve from the thesis initial condition, :mod:`stance_jax.metrics`), ``vmap``-ed over a
-chunk of points.  The trajectory metrics come from the model given as a value —
+diffrax solve from the thesis initial condition, :mod:`stance_jax.analysis.simulation_metrics`),
+``vmap``-ed over a chunk of points.  The trajectory metrics come from the model given as a value —
 :class:`~stance_jax.model.FullModel` (3.15), :class:`~stance_jax.model.QuasiStaticModel`, or
 :class:`~stance_jax.model.Auto` (quasi-static from ``min_points`` points on, checked against the
 full model at a few grid corners to ``tolerance`` rad); the linearisation always uses the full
@@ -29,10 +29,10 @@ import xarray as xr
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
-from .. import metrics as mx
+from ..analysis import simulation_metrics as mx
 from .. import processes
 from ..io.files import json_ready
-from ..linear import StateSpace, state_space
+from ..analysis.linear import StateSpace, state_space
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.base import AbstractAnkleModel
 from ..model.equilibrium import equilibrium, static_residual
@@ -271,8 +271,9 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     """Simulate and linearise every point of the grid ``axes``; return an ``xarray.Dataset``.
 
     Dimensions are the axis names (coordinates: the swept values) plus ``unit`` for
-    ``peak_unit_torque_Nm``; variables are the metrics of :mod:`stance_jax.metrics` and the flags
-    ``ok``, ``solve_ok``, ``linear_ok``, ``stable`` and ``num_steps``; ``attrs["metadata"]``
+    ``peak_unit_torque_Nm``; variables are the metrics of
+    :mod:`stance_jax.analysis.simulation_metrics` and the flags ``ok``, ``solve_ok``,
+    ``linear_ok``, ``stable`` and ``num_steps``; ``attrs["metadata"]``
     holds the sweep specification as JSON.  ``perturbation`` is ``None`` (no input torque),
     :class:`~stance_jax.model.perturbation.ThesisPerturbation` or
     :class:`~stance_jax.model.perturbation.NoisePerturbation`, drawn per point from ``seed`` or

@@ -26,7 +26,7 @@ import numpy as np
 import xarray as xr
 
 from .. import __version__
-from .. import metrics as mx
+from ..analysis import simulation_metrics as mx
 from ..io.exclusive import OutputLocked, exclusive_lock, interrupts_deferred
 from ..io.files import json_ready, write_atomic, write_text_atomic
 from ..model.names import UNITS

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 
-from stance_jax.linear import state_space
+from stance_jax.analysis.linear import state_space
 
 
 def simulate_noise_driven(params, noise, meas, dt, n, key, *, substeps: int = 12):

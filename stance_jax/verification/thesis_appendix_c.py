@@ -1,7 +1,7 @@
 """The thesis' hand linearisation (Appendix C), rebuilt literally from the Appendix D code.
 
 This module exists to settle a discrepancy, not to be used for analysis: use
-:func:`stance_jax.linear.state_space` (``jax.jacfwd`` of the simulated right-hand side).
+:func:`stance_jax.analysis.linear.state_space` (``jax.jacfwd`` of the simulated right-hand side).
 
 The Appendix D script ("Linearisation and model reduction of original system") builds, at
 ``lalpha0 = 0`` and in the 18 constrained coordinates
@@ -112,7 +112,7 @@ def appendix_c_state_space(params: Params, *, literal: bool = True, length_angle
 
     The state is ``[p, p_dot]`` with ``p = [alpha, x_l(4), x_r(4)]``, the same layout as
     :mod:`stance_jax.model.full`, so the result compares entry by entry with
-    :func:`stance_jax.linear.state_space`.
+    :func:`stance_jax.analysis.linear.state_space`.
     """
     Mb, Cb, Gb = appendix_c_matrices(params, literal=literal, length_angle=length_angle)
     b = jnp.zeros((9, 1)).at[0, 0].set(1.0)

@@ -15,11 +15,11 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Complex, Float
 
-from .model.base import AbstractAnkleModel
-from .model.equilibrium import equilibrium
-from .model.full import FullModel
-from .model.inputs import ConstantTorque
-from .model.params import Params, is_concrete, validate
+from ..model.base import AbstractAnkleModel
+from ..model.equilibrium import equilibrium
+from ..model.full import FullModel
+from ..model.inputs import ConstantTorque
+from ..model.params import Params, is_concrete, validate
 
 
 class LinearSystem(eqx.Module):

@@ -17,7 +17,7 @@ from the static equilibrium angle ``alpha_eq`` (zero for the thesis parameters):
 * ``peak_internal_torque_Nm``, ``peak_gravity_torque_Nm``: max |.| per shank;
   ``peak_unit_torque_Nm`` (4,): max |.| of each unit's torque, AB, CD, EF, GH.
 
-Linear metrics use the sway eigenvalue lambda of A (:func:`stance_jax.linear.sway_mode`):
+Linear metrics use the sway eigenvalue lambda of A (:func:`stance_jax.analysis.linear.sway_mode`):
 ``sway_frequency_hz`` |lambda| / 2 pi, ``sway_damping_ratio`` -Re(lambda) / |lambda|,
 ``linear_decay_rate_per_s`` -Re(lambda), ``max_real_eigenvalue_per_s`` and ``stable``: every
 eigenvalue has Re < -``STABILITY_MARGIN`` (an undamped, conservative model is *not* stable).
@@ -30,7 +30,7 @@ from jaxtyping import Array, Bool, Float
 
 from . import linear
 from .linear import STABILITY_MARGIN
-from .simulate import Solution
+from ..simulate import Solution
 
 TRAJECTORY_METRICS = {
     "rms_sway_rad": "RMS of alpha - alpha_eq over the trajectory (rad)",

@@ -41,10 +41,10 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float
 
 from . import linear as lin
-from .model.base import AbstractAnkleModel
-from .model.control import ClosedLoop, DelayedPD, pade_coefficients, pade_realisation
-from .model.full import FullModel
-from .model.params import Params
+from ..model.base import AbstractAnkleModel
+from ..model.control import ClosedLoop, DelayedPD, pade_coefficients, pade_realisation
+from ..model.full import FullModel
+from ..model.params import Params
 
 
 class LinearPlant(eqx.Module):

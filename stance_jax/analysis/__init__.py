@@ -1,0 +1,13 @@
+"""Analysis of the models and their trajectories.
+
+* :mod:`.linear`: the ``jax.jacfwd`` state space of any model (3.18)-(3.19), modes, stability,
+  frequency responses, margins of (3.21), balanced reduction, the thesis stability table;
+* :mod:`.closed_loop`: the loop under ``DelayedPD`` with the exact delay: margins, critical delay
+  and K_p, elasticities;
+* :mod:`.simulation_metrics`: scalar metrics of one simulated trajectory and of its
+  linearisation (the variables of a sweep);
+* :mod:`.sway_metrics`: sway metrics of a 1-D angle trace (Prieto et al. 1996).
+
+Nothing is imported here: ``stance_jax.simulate`` imports :mod:`.linear` and
+:mod:`.simulation_metrics` imports ``stance_jax.simulate``.
+"""
