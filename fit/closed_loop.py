@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 from jaxtyping import Array, Float
 
-from stance_jax.linear import state_space
+from stance_jax.analysis.linear import state_space
 from stance_jax.model.control import ClosedLoop, DelayedPD, Passive
 from stance_jax.model.quasistatic import QuasiStaticModel
 
