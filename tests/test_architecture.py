@@ -105,22 +105,22 @@ def _offenders(below: str, above: tuple[str, ...]) -> dict[str, list[str]]:
 
 
 def test_the_model_imports_nothing_that_analyses_or_integrates_it():
-    assert _offenders("stance_jax.model", ("stance_jax.analysis", "stance_jax.simulate", "stance_jax.sweep",
-                                           "stance_jax.sensitivity", "stance_jax.plots", "stance_jax.cli",
-                                           "fit")) == {}
+    above = ("stance_jax.analysis", "stance_jax.simulate", "stance_jax.sweep",
+             "stance_jax.sensitivity", "stance_jax.plots", "stance_jax.cli", "fit")
+    assert _offenders("stance_jax.model", above) == {}
 
 
 def test_the_analysis_imports_no_sweep_sensitivity_plot_or_command_line():
-    assert _offenders("stance_jax.analysis", ("stance_jax.sweep", "stance_jax.sensitivity", "stance_jax.plots",
-                                              "stance_jax.cli", "fit")) == {}
+    above = ("stance_jax.sweep", "stance_jax.sensitivity", "stance_jax.plots", "stance_jax.cli", "fit")
+    assert _offenders("stance_jax.analysis", above) == {}
 
 
 def test_the_analysis_modules_live_only_in_the_analysis_package():
     """No module is left at the analysis modules' former places."""
-    former = {"stance_jax.linear", "stance_jax.closed_loop", "stance_jax.metrics", "stance_jax.sway_metrics"}
-    assert former & set(MODULES) == set()
-    assert {"stance_jax.analysis.linear", "stance_jax.analysis.closed_loop", "stance_jax.analysis.sway_metrics",
-            "stance_jax.analysis.simulation_metrics"} <= set(MODULES)
+    names = ("linear", "closed_loop", "metrics", "sway_metrics")
+    assert {f"stance_jax.{name}" for name in names} & set(MODULES) == set()
+    moved = ("linear", "closed_loop", "simulation_metrics", "sway_metrics")
+    assert {f"stance_jax.analysis.{name}" for name in moved} <= set(MODULES)
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

@@ -29,7 +29,8 @@ def _random_state(model, seed=0):
         return jnp.array([alpha, alpha_dot])
     x = np.asarray(tendon_balance(alpha, PARAMS)) + 1e-4 * rng.standard_normal((2, 4))
     x_dot = 1e-3 * rng.standard_normal((2, 4))
-    return jnp.concatenate([jnp.array([alpha]), jnp.ravel(x), jnp.array([alpha_dot]), jnp.ravel(x_dot)])
+    return jnp.concatenate([jnp.array([alpha]), jnp.ravel(x), jnp.array([alpha_dot]),
+                            jnp.ravel(x_dot)])
 
 
 @pytest.mark.parametrize("plant", [FullModel(), QuasiStaticModel(), FullModel(friction=True)])
@@ -37,7 +38,8 @@ def test_a_passive_closed_loop_has_the_plants_state_rate(plant):
     z = _random_state(plant)
     loop = ClosedLoop(plant, Passive())
     assert loop.n_states == plant.n_states and loop.friction == plant.friction
-    np.testing.assert_array_equal(loop.rhs(0.3, z, PARAMS, TORQUE), plant.rhs(0.3, z, PARAMS, TORQUE))
+    np.testing.assert_array_equal(loop.rhs(0.3, z, PARAMS, TORQUE),
+                                  plant.rhs(0.3, z, PARAMS, TORQUE))
     assert float(plant.feedback_torque(0.3, z)) == 0.0 == float(loop.feedback_torque(0.3, z))
 
 
@@ -45,7 +47,7 @@ def test_a_passive_closed_loop_has_the_plants_state_rate(plant):
 def test_a_pd_closed_loop_adds_the_controllers_torque_over_the_sway_inertia(plant):
     """After a long hold at the plant's sway ``(a, a')`` the Pade delay passes the signal unchanged
     (unit gain at zero frequency), so ``u = -(K_p a + K_d a')``; it enters (3.15) as an input
-    torque, so ``alpha''`` changes by ``u / M11(alpha)`` with ``M11 = 2 I + 2 sum_i mu_i y_i'^2``."""
+    torque, so ``alpha''`` changes by ``u / M11(alpha)``, ``M11 = 2 I + 2 sum_i mu_i y_i'^2``."""
     controller = DelayedPD(stiffness=700.0, damping=230.0, delay=0.12)
     z_plant = _random_state(plant, seed=1)
     alpha, alpha_dot = (float(v) for v in plant.sway(z_plant))
@@ -60,7 +62,8 @@ def test_a_pd_closed_loop_adds_the_controllers_torque_over_the_sway_inertia(plan
 
         mu = mu + np.asarray(unit_impedance(PARAMS).mass)
     inertia = 2 * float(PARAMS.body.inertia) + 2 * np.sum(mu * arm**2)
-    difference = float(loop.acceleration(0.3, z, PARAMS, TORQUE) - plant.acceleration(0.3, z_plant, PARAMS, TORQUE))
+    difference = float(loop.acceleration(0.3, z, PARAMS, TORQUE)
+                       - plant.acceleration(0.3, z_plant, PARAMS, TORQUE))
     assert difference == pytest.approx(u / inertia, rel=1e-10)
     assert float(loop.feedback_torque(0.3, z)) == pytest.approx(u, rel=1e-10)
 
@@ -108,10 +111,11 @@ def test_no_model_overrides_a_concrete_method_of_the_base(cls):
 
 
 def test_the_command_lines_pd_defaults_are_the_model_layers():
-    assert PD_DEFAULTS == {"control_stiffness": DEFAULT_PD.stiffness, "control_damping": DEFAULT_PD.damping,
-                           "control_delay": DEFAULT_PD.delay}
+    assert PD_DEFAULTS == {"control_stiffness": DEFAULT_PD.stiffness,
+                           "control_damping": DEFAULT_PD.damping, "control_delay": DEFAULT_PD.delay}
     assert (DEFAULT_PD.stiffness, DEFAULT_PD.damping, DEFAULT_PD.delay) == (640.0, 250.0, 0.15)
-    args = argparse.Namespace(controller="pd", control_stiffness=None, control_damping=None, control_delay=None,
-                              control_integral=None, pade_order=None)
+    args = argparse.Namespace(controller="pd", control_stiffness=None, control_damping=None,
+                              control_delay=None, control_integral=None, pade_order=None)
     assert controller_from_args(args) == DEFAULT_PD
-    assert controller_from_args(argparse.Namespace(**{**vars(args), "controller": "passive"})) == Passive()
+    passive = argparse.Namespace(**{**vars(args), "controller": "passive"})
+    assert controller_from_args(passive) == Passive()

@@ -292,8 +292,8 @@ def _alive(pid: int) -> bool:
 CONTROLLERS = ("passive", "pd")
 """The command line's ``--controller`` names."""
 
-PD_DEFAULTS = {"control_stiffness": float(DEFAULT_PD.stiffness), "control_damping": float(DEFAULT_PD.damping),
-               "control_delay": float(DEFAULT_PD.delay)}
+PD_DEFAULTS = {"control_stiffness": float(DEFAULT_PD.stiffness),
+               "control_damping": float(DEFAULT_PD.damping), "control_delay": float(DEFAULT_PD.delay)}
 """SI values of ``--controller pd`` options not given, those of
 :data:`~stance_jax.model.control.DEFAULT_PD` (K_p N m/rad, K_d N m s/rad, tau s); a command may
 read them as starts."""

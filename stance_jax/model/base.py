@@ -63,7 +63,8 @@ class AbstractAnkleModel(eqx.Module):
     """Ankle friction (5.1)-(5.3) on or off: a static field of the two ankle models, the plant's for
     a closed loop."""
     name: AbstractVar[str]
-    """The model's name in reports and JSON (``"full"``, ``"quasistatic"``; a closed loop's plant's)."""
+    """The model's name in reports and JSON (``"full"``, ``"quasistatic"``; a closed loop has its
+    plant's)."""
     n_states: AbstractVar[int]
     """The length of the state vector."""
     initial_step: AbstractVar[float]
