@@ -21,36 +21,23 @@ from scipy.integrate import quad_vec
 
 from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_trace
 from fit.api import closed_loop_spec
-from fit.closed_loop import ClosedLoopSpec, closed_loop_sde, discretise
+from fit.closed_loop import ClosedLoopSpec, closed_loop_sde
 from fit.stochastic import StochasticData
 from stance_jax.cli import main
 from stance_jax.io import write_csv_trace
 from stance_jax.io.trace import Trace
 from stance_jax.model.control import DelayedPD
+from helpers import ACTIVE_TRUTH as TRUTH
+from helpers import linear_trace, pd_controller
 
 PASSIVE = ["stiffness_scale", "damping_scale", "noise_torque", "measurement_noise"]
 ACTIVE = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay", "noise_corner_hz",
           "noise_torque", "measurement_noise"]
-TRUTH = {"stiffness_scale": 0.15, "control_stiffness": 400.0, "control_damping": 250.0, "control_delay": 0.15,
-         "noise_corner_hz": 0.5, "noise_torque": 3.0, "measurement_noise": 1e-4}
 
 
 def _data(y, dt):
     y = np.asarray(y) - np.mean(y)
     return StochasticData(jnp.asarray(y), jnp.asarray(dt), jnp.ones(len(y)))
-
-
-def _linear_trace(sde, noise, meas, dt, n, seed):
-    """Exact samples of the linear SDE (a stable closed loop), started from rest, 200 samples discarded."""
-    Ad, Qd = (np.asarray(x) for x in discretise(sde, noise, dt))
-    w, V = np.linalg.eigh(Qd)
-    L = V * np.sqrt(np.clip(w, 0, None))
-    rng = np.random.default_rng(seed)
-    x, out = np.zeros(Ad.shape[0]), []
-    for _ in range(n + 200):
-        x = Ad @ x + L @ rng.normal(size=len(x))
-        out.append(x[0])
-    return np.asarray(out[200:]) + meas * rng.normal(size=n)
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +47,7 @@ def mocap_like(thesis):
     from fit.stochastic import sway_model
 
     m = sway_model(thesis.scaled(0.3, 5.0))
-    return _linear_trace(LinearSDE(m.A, m.B), 2.0, 2e-4, 0.05, 600, 1)
+    return linear_trace(LinearSDE(m.A, m.B), 2.0, 2e-4, 0.05, 600, 1)
 
 
 def test_passive_closed_loop_equals_modal_truncation(thesis, mocap_like):
@@ -123,8 +110,8 @@ def test_lowpass_noise_keeps_white_noise_convention(thesis, mocap_like):
     names = ACTIVE[:4] + ["noise_torque", "measurement_noise"]
     space = ParameterSpace.from_names(names)
     u = space.to_internal({n: TRUTH[n] for n in names})
-    white, _ = closed_loop_spec(names, DelayedPD(400.0, 250.0, 0.15))
-    specs = {"white": white} | {fc: closed_loop_spec(names, DelayedPD(400.0, 250.0, 0.15), noise_corner_hz=fc)[0]
+    white, _ = closed_loop_spec(names, pd_controller())
+    specs = {"white": white} | {fc: closed_loop_spec(names, pd_controller(), noise_corner_hz=fc)[0]
                                 for fc in (0.5, 5.0, 20.0)}
     value = {k: float(StochasticObjective(space, thesis, data, closed_loop=s).value(u)) for k, s in specs.items()}
     gap = {fc: abs(value[fc] - value["white"]) for fc in (0.5, 5.0, 20.0)}
@@ -182,10 +169,10 @@ def test_cli_bad_controller_input(tmp_path, mocap_like, capsys):
 def active_trace(thesis):
     """A stable closed loop sampled exactly (linear, fast): 120 s at 20 Hz."""
     space = ParameterSpace.from_names(ACTIVE)
-    spec, _ = closed_loop_spec(ACTIVE, DelayedPD(400.0, 250.0, 0.15))
+    spec, _ = closed_loop_spec(ACTIVE, pd_controller())
     v = jnp.asarray([TRUTH[n] for n in ACTIVE])
     sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
-    y = _linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.05, 2400, 7)
+    y = linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.05, 2400, 7)
     return Trace(np.arange(2400) * 0.05, y, "closed-loop synthetic")
 
 

@@ -21,7 +21,8 @@ from stance_jax.cli import main
 from stance_jax.io.trace import Trace
 from stance_jax.analysis.linear import critical_stiffness_scale
 from stance_jax.model.control import DelayedPD
-from test_fit_active import TRUTH, _linear_trace
+from helpers import ACTIVE_TRUTH as TRUTH
+from helpers import linear_trace, pd_controller
 
 
 def test_passive_elastic_stiffness_is_mgh_at_the_critical_scale(thesis):
@@ -38,10 +39,10 @@ def test_active_fit_reports_total_stiffness_with_default_prior(thesis):
     free = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
     names = free + ["noise_torque", "measurement_noise"]
     space = ParameterSpace.from_names(names)
-    spec, _ = closed_loop_spec(free, DelayedPD(400.0, 250.0, 0.15))
+    spec, _ = closed_loop_spec(free, pd_controller())
     v = jnp.asarray([TRUTH[n] for n in names])
     sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
-    y = _linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.2, 900, 3)   # 180 s at 5 Hz
+    y = linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.2, 900, 3)   # 180 s at 5 Hz
     r = fit_trace(Trace(np.arange(900) * 0.2, y, "closed loop, white noise"), free, "stochastic",
                   controller=DelayedPD(600.0, 200.0, 0.15))
     assert r.converged, r.message

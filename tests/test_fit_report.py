@@ -244,13 +244,13 @@ def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
     from fit.closed_loop import closed_loop_sde
     from stance_jax.cli import main
     from stance_jax.io import write_csv_trace
-    from stance_jax.model.control import DelayedPD
+    from helpers import ACTIVE_TRUTH, pd_controller
 
     names = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay", "noise_torque",
              "measurement_noise"]
-    truth = [0.15, 400.0, 250.0, 0.15, 3.0, 1e-4]
+    truth = [ACTIVE_TRUTH[n] for n in names]
     space = ParameterSpace.from_names(names)
-    spec, _ = closed_loop_spec(names, DelayedPD(400.0, 250.0, 0.15))
+    spec, _ = closed_loop_spec(names, pd_controller())
     v = jnp.asarray(truth)
     sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
     y = exact_samples(sde, 3.0, 0.05, 1200, 1, np.random.default_rng(9))[0]

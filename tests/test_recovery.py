@@ -25,9 +25,8 @@ from stance_jax.model.control import ClosedLoop, DelayedPD
 from stance_jax.model.perturbation import lowpass_torque_noise
 from stance_jax.simulate import sample_times, solve
 from stance_jax.solver.settings import SolverSettings
+from helpers import ACTIVE_TRUTH as TRUTH
 
-TRUTH = {"stiffness_scale": 0.15, "control_stiffness": 400.0, "control_damping": 250.0, "control_delay": 0.15,
-         "noise_corner_hz": 0.5, "noise_torque": 3.0, "measurement_noise": 1e-4}
 TOTAL = 3129.0 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]   # 869 N m/rad = 1.36 m g h
 FREE = ["control_stiffness", "control_damping", "control_delay"]
 REPORTED = FREE + ["noise_torque", "measurement_noise"]   # the nuisances are free too
