@@ -28,16 +28,16 @@ from stance_jax.model import AbstractAnkleModel, FullModel
 from stance_jax.model.inputs import ZeroTorque
 from stance_jax.model.params import Params
 from stance_jax.simulate import integrate
-from stance_jax.solver import SolverSettings, solver_settings
+from stance_jax.solver import ArrowSolve, Rodas5, SolverSettings
 
 from .groups import ParameterSpace
 
-FIT_SETTINGS = dataclasses.replace(solver_settings("rodas5", rtol=1e-6, atol=1e-9, max_steps=20_000),
-                                   adjoint=dfx.ForwardMode(), dt0=1e-3)
+FIT_SETTINGS = SolverSettings(Rodas5(linear_solve=ArrowSolve()), rtol=1e-6, atol=1e-9,
+                              max_steps=20_000, adjoint=dfx.ForwardMode(), dt0=1e-3)
 """Full-model solver of release fits: solver error ~1e-8 rad, below sensor noise (>= 1e-5 rad)."""
 
-QUASISTATIC_FIT_SETTINGS = dataclasses.replace(solver_settings("tsit5", rtol=1e-6, atol=1e-9, max_steps=20_000),
-                                               adjoint=dfx.ForwardMode(), dt0=1e-3)
+QUASISTATIC_FIT_SETTINGS = SolverSettings(dfx.Tsit5(), rtol=1e-6, atol=1e-9, max_steps=20_000,
+                                          adjoint=dfx.ForwardMode(), dt0=1e-3)
 """Quasi-static-model solver of release fits (measured in ``docs/fitting.md``)."""
 
 

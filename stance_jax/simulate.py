@@ -4,8 +4,9 @@
 ``Solution.result``; :func:`simulate` validates its inputs, runs :func:`solve` compiled and
 raises :class:`SolverError` rather than returning a failed or non-finite solution.  The model
 (:class:`~stance_jax.model.FullModel`, :class:`~stance_jax.model.QuasiStaticModel`) and the
-solver settings (:class:`~stance_jax.solver.SolverSettings`) are values; the solver choice is
-documented, with its measurements, in ``docs/model.md``.
+integrator (:class:`~stance_jax.solver.AbstractIntegrator`:
+:class:`~stance_jax.solver.SolverSettings`, :class:`~stance_jax.solver.ExpAB2`) are values; the
+solver choice is documented, with its measurements, in ``docs/model.md``.
 
 A fall (the centre of mass leaving the base of support, :mod:`stance_jax.model.falls`) ends the
 solve as a diffrax event: it is a result, not a failure.  ``Solution.fall_time`` says when, and
@@ -18,11 +19,9 @@ import math
 
 import diffrax as dfx
 import equinox as eqx
-import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 from jaxtyping import Array, Float, Int
 
 from .analysis.linear import STABILITY_MARGIN, max_real_part, state_space
@@ -33,8 +32,8 @@ from .model.full import FullModel, gravity_torque
 from .model.inputs import ZeroTorque
 from .model.names import UNITS
 from .model.params import Params, is_concrete, validate
-from .solver import exponential_adams
-from .solver.exponential_adams import ExpAB2
+from .solver.integrator import AbstractIntegrator
+from .solver.settings import FALL_TIME_TOLERANCE as FALL_TIME_TOLERANCE
 from .solver.settings import SolverSettings
 
 
@@ -56,7 +55,7 @@ class Solution(eqx.Module):
     fall_time: Float[Array, ""]
     num_steps: Int[Array, ""]
     result: dfx.RESULTS
-    settings: SolverSettings | ExpAB2
+    settings: AbstractIntegrator
 
     @property
     def alpha(self) -> Float[Array, "n"]:
@@ -139,10 +138,6 @@ def _verdict(solution: Solution) -> tuple[bool, bool, bool]:
     return bool(np.all(solved)), bool(np.all(solved & finite)), bool(np.any(result == limit))
 
 
-FALL_TIME_TOLERANCE = 1e-9
-"""s: how closely the root finder locates a fall inside the step where it happened."""
-
-
 def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
               torque=ZeroTorque(), settings: SolverSettings | None = None,
               falls: AbstractFallCriterion | None = None) -> dfx.Solution:
@@ -152,80 +147,36 @@ def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"],
     ``ys`` and ``ts`` are pairs: the samples at ``ts`` and the state and time where the solve
     ended (``ts[-1]``, or the fall: with ``falls`` a terminating event at ``falls.margin = 0``,
     located by a root finder; ``result`` is then ``event_occurred`` and later samples are ``inf``).
+    This is :meth:`SolverSettings.diffeqsolve <stance_jax.solver.SolverSettings.diffeqsolve>`.
     """
     settings = model.default_settings if settings is None else settings
-    event = None if falls is None else dfx.Event(
-        lambda t, y, args, **_: falls.margin(model.sway(y)[0], args[0]),
-        root_finder=optx.Newton(rtol=FALL_TIME_TOLERANCE, atol=FALL_TIME_TOLERANCE))
-    return dfx.diffeqsolve(
-        dfx.ODETerm(lambda t, z, args: model.rhs(t, z, args[0], args[1])), settings.solver, ts[0], ts[-1],
-        model.initial_step if settings.dt0 is None else settings.dt0, z0, args=(params, torque),
-        saveat=dfx.SaveAt(subs=(dfx.SubSaveAt(ts=ts), dfx.SubSaveAt(t1=True))),
-        stepsize_controller=settings.stepsize_controller, max_steps=settings.max_steps,
-        adjoint=settings.adjoint_method(), event=event, throw=False,
-    )
+    return settings.diffeqsolve(model, params, z0, ts, torque, falls)
 
 
 def solve(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
-          torque=ZeroTorque(), *, settings: SolverSettings | ExpAB2 | None = None,
+          torque=ZeroTorque(), *, settings: AbstractIntegrator | None = None,
           falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> Solution:
     """Integrate ``model`` from ``z0`` at ``ts[0]`` and sample at ``ts``; pure and traceable.
 
     Failures are not raised here (so this composes with ``vmap``); check ``Solution.ok``.  The
     solve stops where the body falls by ``falls`` (:mod:`stance_jax.model.falls`; ``None``: never),
     and ``Solution.fall_time`` says when.  The returned states are the full model's 18
-    (``model.full_state``).  With :class:`~stance_jax.solver.ExpAB2` settings the fixed-step solve
-    is kept where its error estimate, the fall check and finiteness trust it, and the rest is solved
-    by its ``fallback`` (:func:`_fixed_step_or_fallback`).
+    (``model.full_state``).  ``settings`` is any :class:`~stance_jax.solver.AbstractIntegrator`
+    (default: ``model.default_settings``), whose ``integrate`` gives the samples; with
+    :class:`~stance_jax.solver.ExpAB2` the fixed-step solve is kept where its error estimate, the
+    fall check and finiteness trust it, and the rest is solved by its ``fallback``.
     """
     settings = model.default_settings if settings is None else settings
-    if isinstance(settings, ExpAB2):
-        ys, fall_time, num_steps, result = _fixed_step_or_fallback(model, params, z0, ts, torque, settings, falls)
-    else:
-        ys, fall_time, num_steps, result = _adaptive(model, params, z0, ts, torque, settings, falls)
+    samples = settings.integrate(model, params, z0, ts, torque, falls)
+    ys = samples.ys
     units = jax.vmap(lambda t, z: model.unit_torques(t, z, params, torque))(ts, ys)
     states = jax.vmap(lambda z: model.full_state(z, params))(ys)
     return Solution(
         t=ts, state=states, unit_torque=units, internal_torque=units.sum(axis=-1),
-        gravity_torque=jax.vmap(lambda z: gravity_torque(z, params))(states), fall_time=fall_time,
-        num_steps=num_steps, result=result, settings=settings,
+        gravity_torque=jax.vmap(lambda z: gravity_torque(z, params))(states),
+        fall_time=samples.fall_time, num_steps=samples.num_steps, result=samples.result,
+        settings=settings,
     )
-
-
-def _adaptive(model, params, z0, ts, torque, settings: SolverSettings, falls):
-    """``(samples, fall time, steps, result)`` of the diffrax solve, samples after a fall NaN."""
-    sol = integrate(model, params, z0, ts, torque, settings, falls)
-    fell = sol.result == dfx.RESULTS.event_occurred
-    fall_time = jnp.where(fell, sol.ts[1][0], jnp.inf)
-    ys = jnp.where((ts <= fall_time)[:, None], sol.ys[0], jnp.nan)
-    return ys, fall_time, sol.stats["num_steps"], sol.result
-
-
-def _fixed_step_or_fallback(model, params, z0, ts, torque, settings: ExpAB2, falls):
-    """:func:`_adaptive`'s outputs from the fixed-step solve where it is trusted (error estimate of
-    the sway angle within ``settings.tolerance``, its lowest and highest sample standing by ``falls``,
-    finite, uniform ``ts``), else from ``settings.fallback``.  The fallback runs only if some point
-    needs it: its ``lax.cond`` asks ``unvmap_any``, so under ``vmap`` it is one branch for the batch.
-    (Checking the extremes suffices where the standing angles are an interval, as for every
-    criterion of :mod:`~stance_jax.model.falls`; the sway angle is a coordinate of every model's state,
-    so its gradient is the functional watched.)
-    """
-    sway_angle = jax.grad(lambda z: model.sway(z)[0])(z0)
-    fixed_step = exponential_adams.integrate(lambda t, z: model.rhs(t, z, params, torque), z0, ts, sway_angle,
-                                             settings.samples_per_step, settings.newton_steps)
-    ys, extremes = fixed_step.ys, fixed_step.observed_range
-    standing = True if falls is None else jnp.all(jax.vmap(lambda a: falls.margin(a, params))(extremes) > 0)
-    trusted = (fixed_step.uniform & standing & jnp.all(jnp.isfinite(extremes))
-               & (fixed_step.error <= settings.tolerance))
-    steps = exponential_adams.step_count(ts.shape[0], settings.samples_per_step)
-    fixed = (ys, jnp.asarray(jnp.inf), jnp.asarray(steps, dtype=jnp.int32))
-
-    def fallback():
-        *redone, result = _adaptive(model, params, z0, ts, torque, settings.fallback, falls)
-        kept = [jnp.where(trusted, a, b.astype(a.dtype)) for a, b in zip(fixed, redone)]
-        return *kept, dfx.RESULTS.where(trusted, dfx.RESULTS.successful, result)
-
-    return jax.lax.cond(eqxi.unvmap_any(~trusted), fallback, lambda: (*fixed, dfx.RESULTS.successful))
 
 
 _solve_jit = eqx.filter_jit(solve)
@@ -267,7 +218,8 @@ def check_sampling(duration: float | int, sample_rate: float | int, trajectories
 
 def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int = 100.0, *,
              model: AbstractAnkleModel = FullModel(), sample_rate: float | int = 100.0, torque=ZeroTorque(),
-             settings: SolverSettings | None = None, falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> Solution:
+             settings: AbstractIntegrator | None = None,
+             falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> Solution:
     """Simulate ``model`` from the thesis initial condition (tendon balance at ``alpha0``, at rest),
     stopping at a fall by ``falls`` (see :func:`solve`).
 

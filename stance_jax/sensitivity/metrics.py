@@ -28,10 +28,12 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jaxtyping import Array, Bool, Float
 
 from ..analysis import linear
@@ -41,16 +43,18 @@ from ..model.names import FRICTION_NAMES, PARAMETER_NAMES, UNITS, split_name
 from ..model.params import Params, thesis_parameters
 from ..model.perturbation import thesis_perturbation
 from ..simulate import sample_times, simulate, solve
-from ..solver import SolverSettings, solver_settings
+from ..solver import SolverSettings
 
 PARAMETERS = tuple(name for name in PARAMETER_NAMES
                    if split_name(name)[0] not in ("g", "foot_height", "rest_angle", *FRICTION_NAMES))
 """The 51 parameters of the report, spelled and ordered as in the parameter file: body mass, height
 and inertia, the unit geometry ``d``, ``r``, ``alpha`` and every tissue mass, stiffness and damping."""
 
-SETTINGS = solver_settings("kvaerno5", rtol=1e-8, atol=1e-11, max_steps=20_000)
+SETTINGS = SolverSettings(dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-11)),
+                          rtol=1e-8, atol=1e-11, max_steps=20_000)
 """Solver settings of the release (reverse mode needs a finite ``max_steps``)."""
-PERTURBED_SETTINGS = solver_settings("kvaerno5", rtol=1e-8, atol=1e-15, max_steps=20_000)
+PERTURBED_SETTINGS = SolverSettings(dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-15)),
+                                    rtol=1e-8, atol=1e-15, max_steps=20_000)
 """Solver settings of the perturbed run: its sway is ~5e-6 rad, so ``atol`` must be far below
 it (at 1e-11 the elasticities moved by 4e-4 and disagreed with finite differences by 1e-3)."""
 MODEL = FullModel()

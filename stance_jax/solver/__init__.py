@@ -1,8 +1,10 @@
 """Solvers and solver settings: the Rosenbrock and exponential methods for diffrax, the fixed-step
-exponential Adams method for sweeps, and how a model is integrated."""
+exponential Adams method for sweeps, and how a model is integrated (:class:`AbstractIntegrator`)."""
 
 from .exponential import ExpRK4 as ExpRK4
 from .exponential_adams import ExpAB2 as ExpAB2
+from .integrator import AbstractIntegrator as AbstractIntegrator
+from .integrator import Samples as Samples
 from .rosenbrock import ArrowSolve as ArrowSolve
 from .rosenbrock import LUSolve as LUSolve
 from .rosenbrock import Rodas4 as Rodas4

@@ -20,8 +20,9 @@ Adams quadrature, ``h (phi_3 + phi_2 / 2)(N_n - 2 N_(n-1) + N_(n-2))``, and the 
 mode by mode by the exact propagation, signs included, ``e_(n+1) = e^(h lam) e_n + local error``:
 a first-order estimate of the global error (the remainder's Jacobian, small near upright, is
 neglected).  :func:`integrate` reports its largest value for one observed quantity (the sway
-angle), with that quantity's range; :func:`stance_jax.simulate.solve` re-solves with an adaptive
-fallback where they say the fixed step cannot be trusted (:class:`ExpAB2`).
+angle), with that quantity's range; :meth:`ExpAB2.integrate`, the integrator
+:func:`stance_jax.simulate.solve` calls, re-solves with an adaptive fallback where they say the
+fixed step cannot be trusted.
 """
 
 from __future__ import annotations
@@ -29,12 +30,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import diffrax as dfx
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from .exponential import equilibrium_jacobian, split_phi_functions
+from .integrator import AbstractIntegrator, Samples
 from .settings import DEFAULT, SolverSettings
 
 
@@ -95,7 +99,7 @@ def _swap_pairs(x: Float[Array, " n"]) -> Float[Array, " n"]:
     return swapped if even == x.shape[0] else jnp.concatenate([swapped, x[even:]])
 
 
-class ExpAB2(eqx.Module):
+class ExpAB2(AbstractIntegrator):
     """Settings of a fixed-step exponential Adams-Bashforth-2 solve with an adaptive fallback.
 
     A step is ``samples_per_step`` sample intervals (4: 40 ms at 100 Hz); sample times must be
@@ -118,8 +122,6 @@ class ExpAB2(eqx.Module):
             raise ValueError(f"ExpAB2.tolerance = {self.tolerance!r} rad; expected a positive finite number")
 
     name = "expab2"
-    rtol = None
-    atol = None
 
     @property
     def max_steps(self) -> int:
@@ -127,8 +129,42 @@ class ExpAB2(eqx.Module):
         return self.fallback.max_steps
 
     def describe(self) -> dict:
+        """``name``, ``rtol`` and ``atol`` (None: the step is fixed), ``samples_per_step``,
+        ``tolerance_rad`` and the fallback's :meth:`~SolverSettings.describe`."""
         return {"name": self.name, "rtol": None, "atol": None, "samples_per_step": self.samples_per_step,
                 "tolerance_rad": self.tolerance, "fallback": self.fallback.describe()}
+
+    def integrate(self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque,
+                  falls) -> Samples:
+        """The fixed-step solve where it is trusted (error estimate of the sway angle within
+        ``tolerance``, its lowest and highest sample standing by ``falls``, finite, uniform ``ts``),
+        else the ``fallback``'s (see :meth:`AbstractIntegrator.integrate`).
+
+        The fallback runs only if some point needs it: its ``lax.cond`` asks ``unvmap_any``, so
+        under ``vmap`` it is one branch for the batch.  (Checking the extremes suffices where the
+        standing angles are an interval, as for every criterion of :mod:`~stance_jax.model.falls`;
+        the sway angle is a coordinate of every model's state, so its gradient is the functional
+        watched.)
+        """
+        sway_angle = jax.grad(lambda z: model.sway(z)[0])(z0)
+        fixed_step = integrate(lambda t, z: model.rhs(t, z, params, torque), z0, ts, sway_angle,
+                               self.samples_per_step, self.newton_steps)
+        ys, extremes = fixed_step.ys, fixed_step.observed_range
+        standing = True if falls is None else jnp.all(
+            jax.vmap(lambda a: falls.margin(a, params))(extremes) > 0)
+        trusted = (fixed_step.uniform & standing & jnp.all(jnp.isfinite(extremes))
+                   & (fixed_step.error <= self.tolerance))
+        steps = step_count(ts.shape[0], self.samples_per_step)
+        fixed = (ys, jnp.asarray(jnp.inf), jnp.asarray(steps, dtype=jnp.int32))
+
+        def fallback():
+            redone = self.fallback.integrate(model, params, z0, ts, torque, falls)
+            kept = [jnp.where(trusted, a, b.astype(a.dtype))
+                    for a, b in zip(fixed, (redone.ys, redone.fall_time, redone.num_steps))]
+            return *kept, dfx.RESULTS.where(trusted, dfx.RESULTS.successful, redone.result)
+
+        return Samples(*jax.lax.cond(eqxi.unvmap_any(~trusted), fallback,
+                                     lambda: (*fixed, dfx.RESULTS.successful)))
 
 
 class FixedStepSolution(eqx.Module):

@@ -5,21 +5,28 @@ The presets are measured choices (``docs/model.md``, ``docs/benchmarks.md``): :d
 over 100 s of thesis sway in about 2/3 of the time Rodas5 takes at the same tolerances (1.9e-10
 rad); ``SolverSettings()`` itself (Rodas5 with the arrow-structured linear solve) is the choice for
 reverse-mode gradients, ~7x a forward solve against ExpRK4's ~40x; :data:`QUASISTATIC` (Tsit5)
-integrates the non-stiff quasi-static model.  :func:`solver_settings` is the one map
-from the command line's solver names to these objects.
+integrates the non-stiff quasi-static model.  Library code builds settings from diffrax solver
+objects; :func:`solver_settings` is the by-name constructor of the command line (its names,
+:data:`SOLVER_NAMES`, are also the ``name`` reported in JSON output).
 """
 
 from __future__ import annotations
 
 import diffrax as dfx
 import equinox as eqx
+import jax.numpy as jnp
 import optimistix as optx
+from jaxtyping import Array, Float
 
 from .exponential import ExpRK4
+from .integrator import AbstractIntegrator, Samples
 from .rosenbrock import ArrowSolve, LUSolve, Rodas4, Rodas5
 
+FALL_TIME_TOLERANCE = 1e-9
+"""s: how closely the root finder locates a fall inside the step where it happened."""
 
-class SolverSettings(eqx.Module):
+
+class SolverSettings(AbstractIntegrator):
     """A diffrax ``solver``, a ``stepsize_controller``, a step limit and an ``adjoint`` (all static under ``jit``).
 
     ``SolverSettings(rtol=..., atol=...)`` is shorthand for a ``diffrax.PIDController`` at those
@@ -81,7 +88,38 @@ class SolverSettings(eqx.Module):
                     type(self.solver).__name__)
 
     def describe(self) -> dict:
+        """``name``, ``rtol`` and ``atol``."""
         return {"name": self.name, "rtol": self.rtol, "atol": self.atol}
+
+    def diffeqsolve(self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque,
+                    falls) -> dfx.Solution:
+        """``diffrax.diffeqsolve`` of ``model.rhs`` from ``z0`` at ``ts[0]`` with these settings.
+
+        ``ys`` and ``ts`` are pairs: the samples at ``ts`` and the state and time where the solve
+        ended (``ts[-1]``, or the fall: with ``falls`` a terminating event at ``falls.margin = 0``,
+        located by a Newton root finder to :data:`FALL_TIME_TOLERANCE`; ``result`` is then
+        ``event_occurred`` and later samples are ``inf``).  Failures are reported, not raised.
+        """
+        event = None if falls is None else dfx.Event(
+            lambda t, y, args, **_: falls.margin(model.sway(y)[0], args[0]),
+            root_finder=optx.Newton(rtol=FALL_TIME_TOLERANCE, atol=FALL_TIME_TOLERANCE))
+        return dfx.diffeqsolve(
+            dfx.ODETerm(lambda t, z, args: model.rhs(t, z, args[0], args[1])), self.solver,
+            ts[0], ts[-1], model.initial_step if self.dt0 is None else self.dt0, z0,
+            args=(params, torque),
+            saveat=dfx.SaveAt(subs=(dfx.SubSaveAt(ts=ts), dfx.SubSaveAt(t1=True))),
+            stepsize_controller=self.stepsize_controller, max_steps=self.max_steps,
+            adjoint=self.adjoint_method(), event=event, throw=False,
+        )
+
+    def integrate(self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque,
+                  falls) -> Samples:
+        """:meth:`diffeqsolve`'s samples, NaN after a fall (:meth:`AbstractIntegrator.integrate`)."""
+        sol = self.diffeqsolve(model, params, z0, ts, torque, falls)
+        fell = sol.result == dfx.RESULTS.event_occurred
+        fall_time = jnp.where(fell, sol.ts[1][0], jnp.inf)
+        ys = jnp.where((ts <= fall_time)[:, None], sol.ys[0], jnp.nan)
+        return Samples(ys, fall_time, sol.stats["num_steps"], sol.result)
 
 
 def _newton(rtol: float, atol: float) -> optx.Newton:
@@ -103,7 +141,11 @@ SOLVER_NAMES = tuple(_SOLVERS)
 
 def solver_settings(name: str, **options) -> SolverSettings:
     """The :class:`SolverSettings` of a named solver (``"rodas5"``, ``"rodas5-lu"``, ``"rodas4"``,
-    ``"kvaerno5"``, ``"kvaerno3"``, ``"tsit5"``, ``"exprk4"``) with ``rtol``, ``atol``, ``max_steps``, ``adjoint``."""
+    ``"kvaerno5"``, ``"kvaerno3"``, ``"tsit5"``, ``"exprk4"``) with ``rtol``, ``atol``,
+    ``max_steps``, ``adjoint``.
+
+    The by-name constructor for the command line (and scripts); library code passes
+    ``SolverSettings(solver, ...)`` a diffrax solver object."""
     if name not in _SOLVERS:
         raise ValueError(f"unknown solver {name!r}; expected one of {', '.join(SOLVER_NAMES)}")
     rtol, atol = options.get("rtol", DEFAULT.rtol), options.get("atol", DEFAULT.atol)
@@ -114,5 +156,5 @@ DEFAULT = SolverSettings(ExpRK4())
 """ExpRK4, rtol 1e-7, atol 1e-10: the full model's default (``docs/model.md``, "Solver choice")."""
 FORWARD = SolverSettings(adjoint=dfx.ForwardMode())
 """Rodas5 at rtol 1e-7, atol 1e-10 for ``jax.jvp`` / ``jax.jacfwd`` through the solve."""
-QUASISTATIC = solver_settings("tsit5", rtol=1e-8, atol=1e-11)
+QUASISTATIC = SolverSettings(dfx.Tsit5(), rtol=1e-8, atol=1e-11)
 """Tsit5 at rtol 1e-8, atol 1e-11: the quasi-static model is not stiff."""

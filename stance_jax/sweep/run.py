@@ -42,7 +42,7 @@ from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
 from ..progress import progress_bar
 from ..simulate import check_sampling, sample_times, solve
-from ..solver import ExpAB2, SolverSettings
+from ..solver import AbstractIntegrator
 from . import store
 from .grid import Plan, SweepError
 
@@ -73,7 +73,7 @@ def point_torques(perturbation: AbstractPerturbation | None, seeds, duration: fl
 
 
 def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, model: AbstractAnkleModel,
-                   settings: SolverSettings | ExpAB2,
+                   settings: AbstractIntegrator,
                    falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> dict[str, Array]:
     """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
 
@@ -223,8 +223,9 @@ def _check_options(model, perturbation, settings, falls, duration, sample_rate, 
     if not (perturbation is None or isinstance(perturbation, AbstractPerturbation)):
         raise SweepError(f"perturbation {perturbation!r}; expected None, ThesisPerturbation() or "
                          f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)")
-    if not (settings is None or isinstance(settings, (SolverSettings, ExpAB2))):
-        raise SweepError(f"settings {settings!r}; expected None, a stance_jax.solver.SolverSettings or ExpAB2")
+    if not (settings is None or isinstance(settings, AbstractIntegrator)):
+        raise SweepError(f"settings {settings!r}; expected None, a stance_jax.solver.SolverSettings "
+                         "or ExpAB2 (an AbstractIntegrator)")
     if not (falls is None or isinstance(falls, AbstractFallCriterion)):
         raise SweepError(f"falls {falls!r}; expected None, BaseOfSupport(...) or AngleLimit(...) "
                          f"(stance_jax.model.falls)")
@@ -263,7 +264,7 @@ def _options(perturbation, model, settings, falls, base, duration, alpha0, sampl
 @store.one_writer   # holds <path>.partial/'s lock while it runs
 def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = None, duration: float = 20.0,
           alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: AbstractPerturbation | None = None,
-          seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: SolverSettings | ExpAB2 | None = None,
+          seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: AbstractIntegrator | None = None,
           falls: AbstractFallCriterion | None = DEFAULT_FALLS,
           chunk_size: int = 64, devices=None, path: str | os.PathLike | None = None, overwrite: bool = False,
           progress: bool = True, process_index: int | None = None, process_count: int | None = None,
