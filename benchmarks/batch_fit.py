@@ -1,5 +1,5 @@
 """The ``batchfit`` case of benchmarks/run.py: the 30-trial batch fit of spontaneous sway,
-active (delayed PD, :mod:`fit.closed_loop`) against passive, in the same process.
+active (delayed PD, :mod:`fit.stochastic`) against passive, in the same process.
 
 Traces: the 30 force-plate trials of ../shared/data where present, else 30 synthetic closed-loop traces of
 60 s at 100 Hz (exact samples of the linear SDE at a physiological truth); ``quick``: the first 6.
@@ -34,19 +34,20 @@ PASSIVE_BOUNDS = {"damping_scale": (0.01, 1000.0), "measurement_noise": (1e-6, 1
 def synthetic_traces(n: int):
     import jax.numpy as jnp
 
-    from fit import ParameterSpace
-    from fit.api import closed_loop_spec
-    from fit.closed_loop import closed_loop_sde, discretise
+    from fit import ParameterSpace, StochasticData, StochasticObjective
+    from fit.api import feedback_model
+    from fit.kalman import discretise
     from stance_jax.io.trace import Trace
     from stance_jax.model.control import DelayedPD
     from stance_jax.model.params import thesis_parameters
 
     names = FREE + ["noise_torque", "measurement_noise"]
-    space = ParameterSpace.from_names(names)
-    spec, _ = closed_loop_spec(FREE, DelayedPD(400.0, 250.0, 0.15))
+    model, noise = feedback_model(names, DelayedPD(400.0, 250.0, 0.15))
+    objective = StochasticObjective(ParameterSpace.from_names(names), thesis_parameters(),
+                                    StochasticData(jnp.zeros(20), jnp.asarray(0.01), jnp.ones(20)), model=model,
+                                    noise=noise)
     v = jnp.asarray([TRUTH[k] for k in names])
-    Ad, Qd = (np.asarray(x) for x in discretise(closed_loop_sde(space.apply(thesis_parameters(), v), spec, space, v),
-                                                  TRUTH["noise_torque"], 0.01))
+    Ad, Qd = (np.asarray(x) for x in discretise(objective.sde(v), TRUTH["noise_torque"], 0.01))
     w, V = np.linalg.eigh(Qd)
     L = V * np.sqrt(np.clip(w, 0.0, None))
     traces = []

@@ -1,5 +1,5 @@
 """Identifiability of passive stiffness, neural stiffness, delay, damping and noise from quiet stance:
-the Fisher information of the closed-loop likelihood (fit/closed_loop.py) at a
+the Fisher information of the closed-loop likelihood (fit/stochastic.py) at a
 physiological truth, for 60, 180 and 600 s of sway sampled at the active fits' 5 Hz.
 
 The expected information is the mean of the Kalman filter's information
@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import stance_jax
-from fit.api import ACTIVE_RATE_HZ, closed_loop_spec
-from fit.closed_loop import closed_loop_sde, discretise
+from fit.api import ACTIVE_RATE_HZ, feedback_model
+from fit.kalman import discretise
 from fit.groups import ParameterSpace
 from fit.stochastic import StochasticData, StochasticObjective
 from stance_jax.model.control import DelayedPD
@@ -59,11 +59,15 @@ def main() -> dict:
     base = stance_jax.thesis_parameters()
     names = list(TRUTH)
     space = ParameterSpace.from_names(names)
-    spec, _ = closed_loop_spec(names, DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"],
-                                                TRUTH["control_delay"]))
+    model, noise = feedback_model(names, DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"],
+                                                   TRUTH["control_delay"]))
     v = jnp.asarray([TRUTH[n] for n in names])
     u = space.to_internal(TRUTH)
-    sde = closed_loop_sde(space.apply(base, v), spec, space, v)
+
+    def objective_of(data):
+        return StochasticObjective(space, base, data, model=model, noise=noise)
+
+    sde = objective_of(StochasticData(jnp.zeros(20), jnp.asarray(0.2), jnp.ones(20))).sde(v)
     dt = 1.0 / ACTIVE_RATE_HZ
     dv = np.asarray(jax.jacfwd(space.to_values)(u)).diagonal()   # d value / d internal
     rows = {}
@@ -73,8 +77,7 @@ def main() -> dict:
         for r in range(REALISATIONS):
             y = simulate_linear(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], dt, n, jax.random.PRNGKey(r))
             y = y - jnp.mean(y)
-            objective = StochasticObjective(space, base, StochasticData(y, jnp.asarray(dt), jnp.ones(n)),
-                                            closed_loop=spec)
+            objective = objective_of(StochasticData(y, jnp.asarray(dt), jnp.ones(n)))
             infos.append(np.asarray(objective.information(u)))
         F = np.mean(infos, axis=0)
         cov_u = np.linalg.inv(F)

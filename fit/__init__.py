@@ -1,15 +1,26 @@
-"""fit: identification of stiffness and damping groups from recorded sway (issue 5).
+"""fit: identification of stiffness and damping groups from recorded sway.
 
-``fit_trace(trace, free=[...], objective="trajectory"|"stochastic", model=Auto(), method=None)``
-returns a :class:`FitResult`; ``fit_batch`` fits many recordings at once.  See ``docs/fitting.md``.
+``fit(objective, free, solver)`` fits the free quantities (:mod:`fit.free`) of an objective
+(:class:`TrajectoryObjective` of a release, :class:`StochasticObjective` of spontaneous sway)
+with a solver value (:mod:`fit.solvers`, optimistix, optax) and returns a :class:`FitResult`;
+``fit_trace`` and ``fit_batch`` fit recorded traces by name.  See ``docs/fitting.md``.
 """
 
 import stance_jax  # noqa: F401  (float64)
 
-from .api import OBJECTIVES as OBJECTIVES, fit_batch as fit_batch, fit_trace as fit_trace
-from .groups import FitError as FitError, ParameterSpace as ParameterSpace, make_group as make_group
-from .closed_loop import ClosedLoopSpec as ClosedLoopSpec
+from .api import (OBJECTIVES as OBJECTIVES, fit_batch as fit_batch, fit_trace as fit_trace,
+                  passive_stiffness_prior as passive_stiffness_prior)
+from .core import fit as fit
+from .free import (Bounded as Bounded, ControlGain as ControlGain, FitError as FitError,
+                   Identity as Identity, Log as Log, LogBounded as LogBounded, NoiseCorner as NoiseCorner,
+                   Normal as Normal, Nuisance as Nuisance, Parameter as Parameter, Scale as Scale)
+from .groups import ParameterSpace as ParameterSpace
+from .names import parse_free as parse_free
+from .objective import (AbstractLeastSquaresObjective as AbstractLeastSquaresObjective,
+                        AbstractObjective as AbstractObjective, Linearisation as Linearisation)
 from .result import FitResult as FitResult, NotConvergedError as NotConvergedError, compare as compare
-from .solvers import FisherScoring as FisherScoring, levenberg_marquardt as levenberg_marquardt
-from .stochastic import StochasticData as StochasticData, StochasticObjective as StochasticObjective
+from .solvers import (RESULTS as RESULTS, AbstractFitSolver as AbstractFitSolver, FisherScoring as FisherScoring,
+                      Optax as Optax, Optimistix as Optimistix, levenberg_marquardt as levenberg_marquardt)
+from .stochastic import (LowPassNoise as LowPassNoise, StochasticData as StochasticData,
+                         StochasticObjective as StochasticObjective, WhiteNoise as WhiteNoise)
 from .trajectory import TrajectoryData as TrajectoryData, TrajectoryObjective as TrajectoryObjective

@@ -1,36 +1,37 @@
-"""``fit_trace`` and ``fit_batch``: the user-facing fits (objectives 3a and 3b).
+"""``fit_trace`` and ``fit_batch``: fits of recorded traces, by name, on :func:`fit.fit`.
 
-Both objectives are negative log-likelihoods in the unconstrained coordinates ``u`` of
-:mod:`fit.groups`, minimised by a solver object (:mod:`fit.solvers`): by default :class:`FisherScoring` (measured
-faster than ``optx.LevenbergMarquardt`` on release fits, ``docs/fitting.md``); optimistix
-least-squares solvers work on the trajectory objective, optimistix minimisers (``optx.LBFGS``)
-on either.
+They build the objective of each trace (:class:`~fit.trajectory.TrajectoryObjective` of a
+release or perturbation, :class:`~fit.stochastic.StochasticObjective` of spontaneous sway), the
+free quantities from their names (:mod:`fit.names`) and the model of a fit under feedback, then
+call :func:`fit.fit`.  ``Auto()`` fits the quasi-static model first and checks it against the
+full model (``docs/fitting.md``); active fits get their default prior, delay restarts and
+likelihood sample rate here.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 from collections.abc import Mapping, Sequence
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from stance_jax import processes
-from stance_jax.model import AbstractAnkleModel, Auto
+from stance_jax.model import AbstractAnkleModel, Auto, FullModel, QuasiStaticModel
 from stance_jax.model import params as P
-from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
+from stance_jax.model.control import DEFAULT_PD, ClosedLoop, DelayedPD, Passive
 
-from stance_jax.model.control import DelayedPD, Passive
-
-from .closed_loop import CONTROL_FIELDS, ClosedLoopSpec
+from .core import fit
 from .derived import gravitational_stiffness, passive_elastic_stiffness
-from .groups import CONTROL, FitError, ParameterSpace
-from .release import ReleaseProblem, fit_release
+from .free import CONTROL, FitError
+from .groups import ParameterSpace
+from .names import CONTROL_NAMES
+from .release import model_angle
 from .result import FitResult, attach_comparison
-from .solvers import FisherScoring, describe
-from .spontaneous import NUISANCES, fit_spontaneous
-from .trajectory import TrajectoryData
+from .solvers import FisherScoring
+from .stochastic import LowPassNoise, StochasticObjective, WhiteNoise
+from .traces import as_arrays
+from .trajectory import TrajectoryObjective
 
 OBJECTIVES = ("trajectory", "stochastic")
 INITIAL = {"estimated": ["alpha0"], "first-sample": [], "free": ["alpha0", "alpha_dot0"]}
@@ -44,11 +45,6 @@ the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007, sma
 m g h (Loram & Lakie 2002).  Also the start of ``stiffness_scale``."""
 DELAY_RESTARTS = (0.08, 0.25)
 """Extra starts of the delay (s) in active fits, besides the controller's own."""
-ACTIVE_MAXITER = 200
-"""Iteration cap of active fits (quasi-Newton, optx.BFGS, by default)."""
-CONSTANT_ANGLE_RAD = 1e-12
-"""A trace whose angle varies by no more than this (rad; far below any sensor's resolution) is constant:
-it carries no sway, and its Fisher information is singular (refused before the fit)."""
 
 
 def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"), objective: str = "trajectory",
@@ -71,11 +67,11 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
     ``(lo, hi)`` and ``(mean, sd)``; ``restarts`` runs also start from 30 % log-scale perturbations
     drawn with PRNG ``seed``, the best kept.  ``progress(label, iterations, value)`` reports.
 
-    Stochastic fits under neural feedback (:mod:`fit.closed_loop`): ``controller`` is a
+    Stochastic fits under neural feedback (:mod:`fit.stochastic`): ``controller`` is a
     ``DelayedPD`` (its fields are the start values, or the fixed values of control groups that
     are not free) or None; free control groups (``control_stiffness``, ``control_damping``,
     ``control_delay``, ``control_integral``, ``noise_corner_hz``) without a controller close the
-    loop with ``DelayedPD`` at the default starts of :data:`fit.groups.CONTROL`.  ``sample_rate``
+    loop with ``DelayedPD`` at the default starts of :data:`fit.free.CONTROL`.  ``sample_rate``
     (Hz) subsamples the trace for the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active
     fits and comparisons, every sample for passive ones; ``None``: every sample); ``compare=True``
     also fits the passive model to the same samples and fills ``comparison``.  The torque noise
@@ -98,18 +94,66 @@ def fit_trace(trace, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
         if not isinstance(model, Auto):
             raise FitError(f"model {model.name!r} applies to trajectory fits; the stochastic objective always "
                            "uses its 2-mode linear model")
-        return fit_batch([trace], free, "stochastic", start, seed, restarts=restarts, base=base, bounds=bounds,
-                         priors=priors, maxiter=maxiter, method=method, progress=progress, controller=controller,
-                         compare=compare, sample_rate=sample_rate, noise_corner_hz=noise_corner_hz)[0]
+        return _fit_stochastic([trace], free, start, seed, restarts=restarts, base=base, bounds=bounds,
+                               priors=priors, maxiter=maxiter, method=method, progress=progress,
+                               controller=controller, compare=compare, sample_rate=sample_rate,
+                               noise_corner_hz=noise_corner_hz, pad_to=0)[0]
     if controller is not None or compare or sample_rate != "auto" or noise_corner_hz is not None:
         raise FitError("controller, compare and sample_rate apply to stochastic fits only")
     if initial not in INITIAL:
         raise FitError(f"initial {initial!r}; expected one of {', '.join(INITIAL)}")
     free = free + [n for n in INITIAL[initial] if n not in free]
-    problem = _release_problem(trace, free, start, seed, restarts, base, bounds, priors, torque, segments,
-                               50 if maxiter is None else maxiter, first_horizon,
-                               FisherScoring() if method is None else method, progress)
-    return fit_release(problem, model)
+    options = dict(start=start, restarts=restarts, seed=seed, max_steps=50 if maxiter is None else maxiter,
+                   progress=progress)
+    space = ParameterSpace.from_names(free, bounds, priors)
+
+    def objective_of(model):
+        return TrajectoryObjective.from_trace(trace, model=model, torque=torque, segments=segments,
+                                              first_horizon=first_horizon, base=base)
+
+    method = FisherScoring() if method is None else method
+    if isinstance(model, FullModel):
+        return fit(objective_of(model), space.groups, method, **options)
+    return _auto(objective_of, space, method, model, options)
+
+
+def _auto(objective_of, space, method, model, options) -> FitResult:
+    """The quasi-static fit, checked against the full model at its estimate and, for ``Auto()``,
+    refitted with the full model where they disagree (module docstring)."""
+    fraction = model.residual_fraction if isinstance(model, Auto) else Auto().residual_fraction
+    full = objective_of(FullModel(friction=model.friction))
+    quasistatic = fit(objective_of(QuasiStaticModel(friction=model.friction)), space.groups, method, **options)
+    bound = full.bind(ParameterSpace(full.free_quantities(space.groups)))
+    angle = model_angle(bound, bound.internal_start(quasistatic.estimates))
+    diff = np.inf if angle is None else float(np.max(np.abs(angle - np.asarray(quasistatic.curves["model_rad"]))))
+    sd = quasistatic.goodness["residual_sd_rad"]
+    check = {"requested": model.name if not isinstance(model, Auto) else "auto", "used": "quasistatic",
+             "check_max_abs_diff_rad": diff, "residual_sd_rad": sd, "threshold_rad": fraction * sd}
+    within = diff <= fraction * sd
+    reason = (f"full-model check at the quasi-static estimate: max |alpha_full - alpha_quasistatic| = {diff:.3g} "
+              f"rad {'<=' if within else '>'} {fraction:g} x residual SD {sd:.3g} rad")
+    quasistatic.options["model"] = check | {"reason": reason}
+    if not quasistatic.converged:
+        reason = f"quasi-static fit did not converge ({quasistatic.message})"
+    if not isinstance(model, Auto) or (within and quasistatic.converged):
+        if not within and quasistatic.converged:
+            reason += "; quasi-static model requested, estimates kept"
+            warnings.warn(f"{quasistatic.source}: {reason}", stacklevel=3)
+        quasistatic.options["model"]["reason"] = reason
+        return quasistatic
+    if quasistatic.converged:
+        last = dataclasses.replace(full, horizons=full.horizons[-1:])
+        result = fit(last, space.groups, method, **(options | {"start": quasistatic.estimates, "restarts": 1}),
+                     label="full-model refit")
+        result.start, result.restarts = quasistatic.start, options["restarts"]
+        reason += "; refitted with the full model from the quasi-static estimate"
+    else:
+        result = fit(full, space.groups, method, **options)
+        reason += "; fitted with the full model from the start values"
+    summary = {k: getattr(quasistatic, k) for k in ("estimates", "std_errors", "converged", "message", "iterations",
+                                                    "objective_value")}
+    result.options["model"] = check | {"used": "full", "reason": reason, "quasistatic_fit": summary}
+    return result
 
 
 def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "damping_scale"),
@@ -135,53 +179,47 @@ def fit_batch(traces: Sequence, free: Sequence[str] = ("stiffness_scale", "dampi
         return processes.shared(lambda share: [
             fit_trace(x, free, objective, start, seed, restarts=restarts, base=base, bounds=bounds, priors=priors,
                       maxiter=maxiter, method=method, progress=progress, **trajectory_options) for x in share],
-            traces, lambda: processes.digest(*(a for x in traces for a in _as_arrays(x))))
+            traces, lambda: processes.digest(*(a for x in traces for a in as_arrays(x))))
     if trajectory_options:
         raise FitError(f"options {sorted(trajectory_options)} apply to trajectory fits only")
-    free = list(dict.fromkeys(free))
-    spec, control_start = closed_loop_spec(free, controller, noise_corner_hz)
+    pad = max(len(as_arrays(x)[1]) for x in traces)  # each process's share padded as the whole batch
+    options = dict(restarts=restarts, base=base, bounds=bounds, priors=priors, maxiter=maxiter, method=method,
+                   progress=progress, controller=controller, compare=compare, sample_rate=sample_rate,
+                   noise_corner_hz=noise_corner_hz)
+    return processes.shared(lambda share: _fit_stochastic(
+        [traces[i] for i in share], list(dict.fromkeys(free)), start, seed, pad_to=pad, **options),
+        range(len(traces)), lambda: processes.digest(*(as_arrays(x)[1] for x in traces)))
+
+
+def _fit_stochastic(traces, free, start, seed, *, restarts, base, bounds, priors, maxiter, method, progress,
+                    controller, compare, sample_rate, noise_corner_hz, pad_to) -> list[FitResult]:
+    """Stochastic fits of ``traces`` as one vmapped optimisation (:func:`fit_batch`)."""
+    model, noise = feedback_model(free, controller, noise_corner_hz)
+    active = isinstance(model, ClosedLoop)
+    if compare and not active:
+        raise FitError("compare=True compares a passive fit with an active one: give a controller or free "
+                       "control groups")
     user_priors = priors
-    stiffness_prior = passive_stiffness_prior(base) if spec is not None else None
-    if spec is not None and "stiffness_scale" in free and "stiffness_scale" not in (priors or {}):
+    stiffness_prior = passive_stiffness_prior(base) if active else None
+    if active and "stiffness_scale" in free and "stiffness_scale" not in (priors or {}):
         priors = dict(priors or {}) | {"stiffness_scale": stiffness_prior}
-    rate = (ACTIVE_RATE_HZ if spec is not None or compare else None) if sample_rate == "auto" else sample_rate
-    arrays = [_subsample(*_as_arrays(x), rate, getattr(x, "source", "trace")) for x in traces]
-    user_method, user_maxiter = method, maxiter
-    if method is None:  # the closed loop's information is near-singular (docs/fitting.md): quasi-Newton copes
-        method = FisherScoring() if spec is None else optx.BFGS(rtol=1e-8, atol=1e-3)
-    if maxiter is None:
-        maxiter = 50 if spec is None else ACTIVE_MAXITER
-
-    def starts(space, base, guess):
-        extra = dict(guess)
-        if spec is not None:
-            extra |= {k: v for k, v in control_start.items() if k in space.names}
-            if "stiffness_scale" in space.names:
-                extra["stiffness_scale"] = stiffness_prior[0]
-        values = _start_values(space, base, start, extra)
-        U = _starts(space, values, restarts, seed)
-        if spec is not None and "control_delay" in space.names:  # the delay's likelihood can be multimodal
-            U = np.concatenate([U] + [_starts(space, values | {"control_delay": d}, 1, seed)
-                                      for d in DELAY_RESTARTS], axis=0)
-        return values, U
-
-    pad = max(len(y) for _, y in arrays)  # each process's share padded as the whole batch: the same numbers
-    results = processes.shared(lambda share: fit_spontaneous(
-        [traces[i] for i in share], [arrays[i][0] for i in share], [arrays[i][1] for i in share], free, base=base,
-        bounds=bounds, priors=priors, starts=starts, seed=seed, maxiter=maxiter, method=method, progress=progress,
-        closed_loop=spec, sample_rate=rate, pad_to=pad), range(len(traces)),
-        lambda: processes.digest(*(y for _, y in arrays)))
+    rate = (ACTIVE_RATE_HZ if active or compare else None) if sample_rate == "auto" else sample_rate
+    objectives = [StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=base)
+                  for x in traces]
+    space = ParameterSpace.from_names(free, bounds, priors)
+    given = {"stiffness_scale": stiffness_prior[0]} if active and "stiffness_scale" in free else {}
+    variants = [{"control_delay": d} for d in DELAY_RESTARTS] if active and "control_delay" in free else []
+    results = fit(objectives, space.groups, method, start=given | dict(start or {}), start_variants=variants,
+                  restarts=restarts, seed=seed, max_steps=maxiter, progress=progress, pad_to=pad_to)
     if compare:
-        if spec is None:
-            raise FitError("compare=True compares a passive fit with an active one: give a controller or free "
-                           "control groups")
-        passive_free = [n for n in free if n not in CONTROL]
-        passive_bounds = {k: v for k, v in (bounds or {}).items() if k not in CONTROL}
-        passive_priors = {k: v for k, v in (user_priors or {}).items() if k not in CONTROL}
-        passive_start = {k: v for k, v in (start or {}).items() if k not in CONTROL}
-        passive = fit_batch(traces, passive_free, "stochastic", passive_start, seed, restarts=restarts, base=base,
-                            bounds=passive_bounds, priors=passive_priors, maxiter=user_maxiter, method=user_method,
-                            sample_rate=rate)   # passive: white torque noise, the model of today
+        passive_free = [n for n in free if n not in CONTROL_NAMES]
+        passive_bounds = {k: v for k, v in (bounds or {}).items() if k not in CONTROL_NAMES}
+        passive_priors = {k: v for k, v in (user_priors or {}).items() if k not in CONTROL_NAMES}
+        passive_start = {k: v for k, v in (start or {}).items() if k not in CONTROL_NAMES}
+        passive = _fit_stochastic(traces, passive_free, passive_start, seed, restarts=restarts, base=base,
+                                  bounds=passive_bounds, priors=passive_priors, maxiter=maxiter, method=method,
+                                  progress=None, controller=None, compare=False, sample_rate=rate,
+                                  noise_corner_hz=None, pad_to=pad_to)   # passive: white torque noise
         results = [attach_comparison(a, p) for a, p in zip(results, passive)]
     return results
 
@@ -193,133 +231,35 @@ def passive_stiffness_prior(base: P.Params) -> tuple[float, float]:
     return mean / per_scale, sd / per_scale
 
 
-def closed_loop_spec(free, controller, noise_corner_hz=None):
-    """The :class:`ClosedLoopSpec` of a stochastic fit and the control start values (None, {}: passive)."""
-    control_free = [n for n in free if n in CONTROL]
+def feedback_model(free, controller, noise_corner_hz=None):
+    """The model and torque noise of a stochastic fit of the free quantities named ``free``:
+    ``FullModel()`` and white noise without feedback, else ``ClosedLoop(QuasiStaticModel(),
+    controller)`` (``controller`` None: :data:`~stance_jax.model.control.DEFAULT_PD`, with the
+    default integral gain where ``control_integral`` is free) and low-pass noise where
+    ``noise_corner_hz`` is free or given."""
+    control_free = [n for n in free if n in CONTROL_NAMES]
     if noise_corner_hz is not None and not (np.isfinite(float(noise_corner_hz)) and float(noise_corner_hz) > 0):
         raise FitError(f"noise_corner_hz = {noise_corner_hz!r}: expected a positive finite frequency (Hz)")
     if noise_corner_hz is not None and controller is None and not control_free:
         raise FitError("noise_corner_hz applies to fits under neural feedback: give a controller")
     if controller is None and not control_free:
-        return None, {}
+        return FullModel(), WhiteNoise()
     if isinstance(controller, Passive):
         if control_free:
             raise FitError(f"{control_free} are free but the controller is Passive(): use DelayedPD(...)")
-        return None, {}
+        return FullModel(), WhiteNoise()
     if controller is None:
-        controller = DelayedPD(CONTROL["control_stiffness"][1], CONTROL["control_damping"][1],
-                               CONTROL["control_delay"][1],
-                               CONTROL["control_integral"][1] if "control_integral" in control_free else None)
+        controller = DEFAULT_PD
     if not isinstance(controller, DelayedPD):
         raise FitError(f"controller {controller!r}; expected DelayedPD(...), Passive() or None")
     if "control_integral" in control_free and controller.integral is None:
-        controller = DelayedPD(controller.stiffness, controller.damping, controller.delay,
-                               CONTROL["control_integral"][1], pade_order=controller.pade_order)
-    values = [controller.stiffness, controller.damping, controller.delay,
-              0.0 if controller.integral is None else controller.integral,
-              CONTROL["noise_corner_hz"][1] if noise_corner_hz is None else float(noise_corner_hz)]
-    for name, value in zip(CONTROL_FIELDS, values):
+        controller = dataclasses.replace(controller, integral=CONTROL["integral"][1])
+    gains = {"control_stiffness": controller.stiffness, "control_damping": controller.damping,
+             "control_delay": controller.delay, "control_integral": controller.integral or 0.0}
+    for name, value in gains.items():
         if not np.isfinite(float(value)) or float(value) < 0 or (name == "control_delay" and not float(value) > 0):
             raise FitError(f"controller {name} = {float(value)!r}: expected a finite "
                            + ("positive" if name == "control_delay" else "non-negative") + " number")
-    spec = ClosedLoopSpec(jnp.asarray([float(x) for x in values]), "pd", controller.pade_order,
-                          controller.integral is not None, "noise_corner_hz" in free or noise_corner_hz is not None)
-    return spec, {n: float(x) for n, x in zip(CONTROL_FIELDS, values) if n != "noise_corner_hz"}
-
-
-def _subsample(t, y, rate, source):
-    """Every k-th sample, ``k = round(fs / rate)`` (the likelihood's sample rate; module of docs/fitting.md)."""
-    if rate is None:
-        return t, y
-    rate = float(rate)
-    fs = 1.0 / (t[1] - t[0])
-    if not (np.isfinite(rate) and rate > 0):
-        raise FitError(f"sample_rate = {rate!r} Hz; expected a positive number or None")
-    k = max(1, int(round(fs / rate)))
-    if len(y[::k]) < 20:
-        raise FitError(f"{source}: {len(y[::k])} samples at {fs / k:.3g} Hz; a fit needs at least 20")
-    return t[::k], y[::k]
-
-
-def _release_problem(trace, free, start, seed, restarts, base, bounds, priors, torque, segments, maxiter,
-                     first_horizon, method, progress) -> ReleaseProblem:
-    t, y = _as_arrays(trace)
-    bad = [n for n in free if n in NUISANCES]
-    if bad:
-        raise FitError(f"{bad} belong to the stochastic objective, not to trajectory fits")
-    if segments < 1 or (segments > 1 and (len(t) - 1) // segments < 10):
-        raise FitError(f"segments = {segments}: need >= 1 and >= 10 samples per segment")
-    space = ParameterSpace.from_names(free, bounds, priors)
-    values = _start_values(space, base, start, {"alpha0": float(y[0])} if "alpha0" in free else None)
-    length = (len(t) - 1) // segments
-    seg_states = np.array([[y[k * length], _velocity(t, y, k * length)] for k in range(1, segments)]).ravel()
-    data = TrajectoryData(jnp.asarray(t), jnp.asarray(y), jnp.ones(len(t)), jnp.asarray(t[-1]), _torque(torque))
-    horizons = [float(t[-1])] if segments > 1 else _horizons(float(t[-1]), first_horizon)
-    U0 = np.stack([np.concatenate([u, seg_states]) for u in _starts(space, values, restarts, seed)])
-    initial = ("tendon balance at " + ("fitted alpha0" if "alpha0" in free else "first sample")
-               + (", fitted alpha_dot0" if "alpha_dot0" in free else ", at rest"))
-    options = {"segments": segments, "horizons_s": horizons, "method": describe(method), "initial_condition": initial}
-    return ReleaseProblem(trace, space, base, data, segments, U0, horizons, method, maxiter, progress, values, seed,
-                          restarts, options)
-
-
-def _as_arrays(trace):
-    src = getattr(trace, "source", "trace")
-    t = np.asarray(trace.time_s, dtype=float)
-    y = np.asarray(trace.angle_rad, dtype=float)
-    if t.ndim != 1 or t.shape != y.shape:
-        raise FitError(f"{src}: time_s and angle_rad must be 1-D and of equal length")
-    if len(t) < 20:
-        raise FitError(f"{src}: {len(t)} samples; a fit needs at least 20")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
-        raise FitError(f"{src}: non-finite time or angle values")
-    if np.ptp(y) <= CONSTANT_ANGLE_RAD:
-        raise FitError(f"{src}: the angle is constant ({float(y[0]):.6g} rad at all {len(y)} samples): "
-                       "there is no sway to fit")
-    dt = np.diff(t)
-    if not np.all(dt > 0) or np.ptp(dt) > 1e-6 * np.mean(dt):
-        raise FitError(f"{src}: time_s must be increasing and uniformly sampled")
-    return t - t[0], y
-
-
-def _start_values(space, base, start, extra=None):
-    values = space.default_start(base)
-    values.update(extra or {})
-    unknown = [k for k in (start or {}) if k not in space.names]
-    if unknown:
-        raise FitError(f"start value(s) for {unknown}, which are not free ({', '.join(space.names)})")
-    values.update({k: float(v) for k, v in (start or {}).items()})
-    return values
-
-
-def _starts(space, values, restarts, seed, spread=0.3):
-    """Restart 0 is ``values``; the others perturb every log-scaled group by ``spread`` (PRNG ``seed``)."""
-    u0 = np.asarray(space.to_internal(values))
-    if restarts <= 1:
-        return u0[None]
-    noise = np.asarray(jax.random.normal(jax.random.PRNGKey(seed), (restarts - 1, len(u0))))
-    scale = np.array([spread if (g.positive or g.bounds is not None) else 0.0 for g in space.groups])
-    return np.concatenate([u0[None], u0[None] + scale * noise], axis=0)
-
-
-def _torque(torque):
-    if torque is None:
-        return ZeroTorque()
-    if isinstance(torque, tuple):
-        return TabulatedTorque(jnp.asarray(torque[0], dtype=float), jnp.asarray(torque[1], dtype=float))
-    return torque
-
-
-def _horizons(duration, first):
-    out, h = [], first
-    while h < 0.75 * duration:
-        out.append(h)
-        h *= 2
-    return out + [duration]
-
-
-def _velocity(t, y, index: int, half_width: int = 3) -> float:
-    """Angular velocity at sample ``index`` by a local least-squares line (start of a segment)."""
-    lo, hi = max(0, index - half_width), min(len(y), index + half_width + 1)
-    tt, yy = t[lo:hi], y[lo:hi]
-    return float(np.polyfit(tt - tt.mean(), yy, 1)[0])
+    low_pass = "noise_corner_hz" in free or noise_corner_hz is not None
+    corner = 1.0 if "noise_corner_hz" in free or noise_corner_hz is None else float(noise_corner_hz)
+    return ClosedLoop(QuasiStaticModel(), controller), LowPassNoise(corner) if low_pass else WhiteNoise()

@@ -1,11 +1,11 @@
-"""Passive, neural and total stiffness of an active fit, with standard errors (issue 11, item 7).
+"""Passive, neural and total stiffness of an active fit, with standard errors.
 
 Quiet stance determines the total stiffness about the ankles far better than its split into the
 passive tissue and the neural feedback (``docs/fitting.md``, Identifiability), so active fits report
 the three side by side, in N m/rad and as multiples of the gravitational stiffness m g h:
 
 * ``passive_elastic``: the tissues' static stiffness about upright, ``K_static + m g h``, where
-  ``K_static`` is the net stiffness a static torque meets (:func:`stance_jax.linear.static_stiffness`
+  ``K_static`` is the net stiffness a static torque meets (:func:`stance_jax.analysis.linear.static_stiffness`
   of the quasi-static model, which equals the full model's) and m g h = 2 g-bar (the ``2 g-bar sin alpha``
   of the sway equation (3.15)); 3129 N m/rad for the thesis set, m g h at the critical stiffness;
 * ``control``: the neural K_p; ``total``: their sum, the stiffness that holds the body up against
@@ -26,7 +26,6 @@ from stance_jax.analysis.linear import state_space, static_stiffness
 from stance_jax.model.params import Params
 from stance_jax.model.quasistatic import QuasiStaticModel
 
-from .groups import ParameterSpace
 
 QUANTITIES = {"passive_elastic": "N m/rad", "control": "N m/rad", "total": "N m/rad", "control_damping": "N m s/rad"}
 
@@ -43,18 +42,21 @@ def passive_elastic_stiffness(params: Params) -> Float[Array, ""]:
     return static_stiffness(ss) + gravitational_stiffness(params)
 
 
-def stiffness_decomposition(space: ParameterSpace, base: Params, spec, u, covariance, identifiability) -> dict:
-    """``{mgh_Nm_per_rad, passive_elastic, control, total, control_damping}`` of an active stochastic fit
-    (each ``{value, std_error, unit, per_mgh, std_error_per_mgh}``, SI values; K_d per m g h is in s), from the
-    fit's free groups ``space``, its base parameters, its :class:`~fit.closed_loop.ClosedLoopSpec` ``spec``
-    (the values of control groups that are not free), its estimate ``u`` in unconstrained coordinates, their
-    ``covariance`` and the ``identifiability`` list of :func:`fit.uncertainty.summarise`."""
+def stiffness_decomposition(objective, u, covariance, identifiability) -> dict:
+    """``{mgh_Nm_per_rad, passive_elastic, control, total, control_damping}`` of a stochastic fit
+    under delayed PD feedback (each ``{value, std_error, unit, per_mgh, std_error_per_mgh}``, SI
+    values; K_d per m g h is in s), from the fit's :class:`~fit.stochastic.StochasticObjective`
+    (its free quantities, base parameters and controller), its estimate ``u`` in unconstrained
+    coordinates, their ``covariance`` and the ``identifiability`` list of
+    :func:`fit.uncertainty.summarise`."""
+    space, base = objective.space, objective.base
 
     def quantities(u):
         v = space.to_values(u)
         passive = passive_elastic_stiffness(space.apply(base, v))
-        kp, kd = spec.values(space, v)[:2]
-        return jnp.stack([passive, kp, passive + kp, kd])
+        controller = objective.controller_at(v)
+        kp, kd = controller.stiffness, controller.damping
+        return jnp.stack([passive, kp, passive + kp, jnp.asarray(kd, dtype=passive.dtype)])
 
     u = jnp.asarray(u)
     value, J = np.asarray(quantities(u)), np.asarray(jax.jacfwd(quantities)(u))

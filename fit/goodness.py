@@ -1,11 +1,11 @@
-"""Goodness of a stochastic fit beyond its likelihood (issue 11, items 6 and 9).
+"""Goodness of a stochastic fit beyond its likelihood: sway metrics and the spectrum's noise floor.
 
 Sway metrics, model vs recording.  The Prieto et al. (1996) metrics of
-:func:`stance_jax.sway_metrics.sway_metrics` are computed for the recording as fitted (its own
+:func:`stance_jax.analysis.sway_metrics.sway_metrics` are computed for the recording as fitted (its own
 sample rate, before the likelihood's subsampling) and for ``replicates`` traces of the fitted
 linear SDE of the same length and sampling.  The model traces are exact samples,
 ``x_{k+1} = Ad x_k + L z_k`` with ``Ad = expm(A dt)``, ``L L' = Qd`` (Van Loan,
-:func:`fit.closed_loop.discretise`) and ``z_k`` standard normal, started from the stationary
+:func:`fit.kalman.discretise`) and ``z_k`` standard normal, started from the stationary
 distribution ``N(0, P)``, ``P = Ad P Ad' + Qd`` (the discrete Lyapunov equation), and observed
 as ``alpha + v`` with white measurement noise of the fitted SD at every sample.  The metrics
 of the latent ``alpha`` alone are reported too: the readers' 10 Hz low-pass makes the real
@@ -37,12 +37,12 @@ from scipy.special import digamma, polygamma
 
 from stance_jax.analysis.sway_metrics import METRICS, sway_metrics
 
-from .closed_loop import LinearSDE, discretise
+from .kalman import LinearSDE, discretise
 
 REPLICATES = 20
 """Model traces per fit whose sway metrics are averaged."""
 SEGMENT_S = 20.0
-"""Welch segment length of the spectra (s): :func:`fit.stochastic.welch_spectrum`, Hann, half overlap."""
+"""Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half overlap."""
 MEASUREMENT_NOTE = ("model_*: simulated with the fitted white measurement noise (SD measurement_noise at every sample "
                     "of the recording's rate); latent_*: the sway angle alone, without it")
 
@@ -109,7 +109,7 @@ def sway_comparison(angle_rad, fs: float, sde: LinearSDE, noise: float, meas: fl
 
 
 def welch_segments(n: int, dt: float, segment_s: float = SEGMENT_S) -> tuple[int, int]:
-    """``(nperseg, K)``: segment length and count of :func:`fit.stochastic.welch_spectrum` for ``n`` samples."""
+    """``(nperseg, K)``: segment length and count of :func:`fit.spontaneous.welch_spectrum` for ``n`` samples."""
     nper = int(min(n, round(segment_s / float(dt))))
     return nper, (n - nper) // (nper - nper // 2) + 1
 

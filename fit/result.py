@@ -11,7 +11,7 @@ import numpy as np
 
 from stance_jax.io.files import json_ready, read_json, restore_nonfinite, write_text_atomic
 
-from .solvers import DECREMENT_TOL, STATUS
+from .solvers import DECREMENT_TOL, RESULTS
 
 FORMAT = "stance_jax.fit/1"
 
@@ -167,7 +167,7 @@ def _sway_lines(sway: dict | None) -> list[str]:
 
 class Outcome(NamedTuple):
     """How the optimisation of one trace ended: objective of every restart, the best one, its
-    accepted steps, :data:`~fit.solvers.STATUS` code and objective history."""
+    accepted steps, :class:`~fit.solvers.RESULTS` code and objective history."""
 
     values: list
     best: int
@@ -176,7 +176,7 @@ class Outcome(NamedTuple):
     history: list
 
 
-def fit_result(objective: str, trace, space, stats: dict, outcome: Outcome, goodness: dict, curves: dict, *,
+def fit_result(objective: str, source: str, space, stats: dict, outcome: Outcome, goodness: dict, curves: dict, *,
                seed: int, restarts: int, start: dict, options: dict) -> FitResult:
     """The :class:`FitResult` of a finished fit: converged only at a finite stationary point whose
     Newton decrement is below 0.05 standard errors, with no group run off by more than 1e5."""
@@ -186,10 +186,10 @@ def fit_result(objective: str, trace, space, stats: dict, outcome: Outcome, good
     decrement_ok = decrement < DECREMENT_TOL
     runaway = [g.name for g in space.groups if g.positive and g.bounds is None and start.get(g.name)
                and not 1e-5 < estimates[g.name] / start[g.name] < 1e5]
-    converged = bool(finite and status in (0, 1) and decrement_ok and not runaway)
-    message = STATUS[status]
-    if status in (0, 1) and not decrement_ok:
-        message = (f"optimiser stopped ({STATUS[status]}) but the optimum is still "
+    converged = bool(finite and status in (RESULTS.successful, RESULTS.stationary) and decrement_ok and not runaway)
+    message = RESULTS(status).message
+    if status in (RESULTS.successful, RESULTS.stationary) and not decrement_ok:
+        message = (f"optimiser stopped ({RESULTS(status).message}) but the optimum is still "
                    f"{decrement:.3g} standard errors away (Newton decrement > {DECREMENT_TOL})")
     at_bound = [g.name for i, g in enumerate(space.groups) if g.bounds is not None and abs(stats["internal"][i]) > 9]
     if at_bound and converged:
@@ -200,7 +200,7 @@ def fit_result(objective: str, trace, space, stats: dict, outcome: Outcome, good
                    "improving towards 0 or infinity): the data do not bound it; fix it, or give it "
                    "bounds or a prior")
     return FitResult(
-        objective=objective, source=str(getattr(trace, "source", "trace")), free=list(space.names),
+        objective=objective, source=source, free=list(space.names),
         estimates=estimates, std_errors=stats["std_errors"], correlation=stats["correlation"],
         covariance_log=stats["covariance_internal"], identifiability=stats["identifiability"],
         converged=converged, message=message, iterations=int(outcome.iterations),

@@ -1,99 +1,85 @@
-"""Stochastic fits (objective 3b) of spontaneous sway: all recordings in one vmapped optimisation.
+"""What a stochastic fit (objective 3b) of spontaneous sway starts from and reports.
 
-Traces of unequal length are padded with zero-weight samples; each restart optimises every
-recording at once, and each recording keeps its best restart.
+Starts: the measurement noise at 5 % of the trace's SD, the torque noise that gives the start
+model the trace's variance, the controller's gains from the objective's controller.  Report:
+standard errors from the Fisher information, the measured and model spectra, the sway metrics
+of the recording and of the model, the log-likelihood with AIC and BIC, and, under feedback,
+the passive, neural and total stiffness (:mod:`fit.derived`).
 """
-
-from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .groups import FitError, ParameterSpace
-from .result import FitResult, Outcome, fit_result
-from .solvers import describe, optimise
-from .closed_loop import LinearSDE, closed_loop_sde, closed_loop_spectrum
 from .derived import stiffness_decomposition
+from .free import ControlGain, FitError
 from .goodness import spectrum_floor, sway_comparison
-from .stochastic import StochasticData, StochasticObjective, sway_model, welch_spectrum
+from .kalman import LinearSDE, spectrum
+from .objective import Report
 from .uncertainty import summarise
 
-NUISANCES = ("noise_torque", "measurement_noise")
+
+def start_values(objective, given) -> dict[str, float]:
+    """Start values of a :class:`~fit.stochastic.StochasticObjective`: the space's defaults, the
+    noise guesses above, the controller's gains, then ``given``."""
+    space = objective.space
+    var, dt = float(jnp.var(objective.data.y)), float(objective.data.dt)
+    guess = {"noise_torque": 1.0, "measurement_noise": max(0.05 * math.sqrt(var), 1e-8)}
+    controller = objective.controller
+    gains = {q.name: float(getattr(controller, q.gain)) for q in space.groups if isinstance(q, ControlGain)}
+
+    def merged():
+        return _merged(space, objective.base, guess | gains, given)
+
+    first = merged()
+    v0 = first if controller is not None else space.default_start(objective.base)
+    sde = objective.sde(jnp.asarray([v0[n] for n in space.names]))
+    guess["noise_torque"] = _noise_for_variance(var, sde, dt)
+    return merged()
 
 
-def fit_spontaneous(traces, times, angles, free, *, base, bounds, priors, starts, method, maxiter,
-                    progress, seed, closed_loop=None, sample_rate=None, pad_to=0) -> list[FitResult]:
-    """One :class:`FitResult` per trace; ``starts(space, base, guess)`` gives the (restarts, p)
-    starts of a trace from its variance-matched nuisance ``guess``.  Traces are padded to the
-    longest, or to ``pad_to`` samples if more (a share of a batch: the numbers of the whole batch)."""
-    names = list(free) + [n for n in NUISANCES if n not in free]
-    bad = [n for n in names if n in ("alpha0", "alpha_dot0")]
-    if bad:
-        raise FitError(f"{bad} belong to trajectory fits, not to the stochastic objective")
-    space = ParameterSpace.from_names(names, bounds, priors)
-    datas = [StochasticData(jnp.asarray(y - y.mean()), jnp.asarray(t[1] - t[0]), jnp.ones(len(y)))
-             for t, y in zip(times, angles)]
-    n_max = max([d.y.shape[0] for d in datas] + [pad_to])
-    batch = StochasticData(jnp.stack([jnp.pad(d.y, (0, n_max - d.y.shape[0])) for d in datas]),
-                           jnp.stack([d.dt for d in datas]),
-                           jnp.stack([jnp.pad(d.weight, (0, n_max - d.y.shape[0])) for d in datas]))
-    bases = jax.tree.map(lambda x: jnp.broadcast_to(x, (len(datas),) + x.shape), base)
-    spec = None if closed_loop is None else jax.tree.map(
-        lambda x: jnp.broadcast_to(x, (len(datas),) + x.shape), closed_loop)
-    objective = StochasticObjective(space, bases, batch, closed_loop=spec)
-    start_values, U0 = [], []
-    for d in datas:
-        var, dt = float(jnp.var(d.y)), float(d.dt)
-        guess = {"noise_torque": 1.0, "measurement_noise": max(0.05 * math.sqrt(var), 1e-8)}
-        first, _ = starts(space, base, guess)
-        v0 = jnp.asarray([(first if closed_loop is not None else space.default_start(base))[n] for n in space.names])
-        guess["noise_torque"] = _noise_for_variance(var, sde_of(space, base, v0, closed_loop), dt)
-        values, U = starts(space, base, guess)
-        start_values.append(values)
-        U0.append(U)
-    U0 = np.stack(U0, axis=1)  # (restarts, recordings, p)
-    runs = [optimise(objective, method, U0[k], maxiter=maxiter, progress=progress,
-                     label=f"start {k + 1}/{U0.shape[0]}") for k in range(U0.shape[0])]
-    finals = [_linearise(objective, jnp.asarray(run.u)) for run in runs]
-    values = np.array([[float(v) if bool(o) else np.inf for v, o in zip(f.value, f.ok)] for f in finals])
-    best = np.argmin(values, axis=0)
-    return [_result(trace, space, base, datas[i], runs[b], finals[b], i, values[:, i].tolist(), int(b),
-                    start_values[i], U0.shape[0], method, seed, closed_loop, sample_rate)
-            for i, (trace, b) in enumerate(zip(traces, best))]
+def _merged(space, base, extra, given):
+    values = space.default_start(base) | extra
+    unknown = [k for k in (given or {}) if k not in space.names]
+    if unknown:
+        raise FitError(f"start value(s) for {unknown}, which are not free ({', '.join(space.names)})")
+    return values | {k: float(v) for k, v in (given or {}).items()}
 
 
-def sde_of(space, base, v, closed_loop) -> LinearSDE:
-    """The fitted linear SDE: the passive 2-mode model, or the closed loop of :mod:`fit.closed_loop`."""
-    params = space.apply(base, v)
-    return sway_model(params) if closed_loop is None else closed_loop_sde(params, closed_loop, space, v)
+def _noise_for_variance(var, model: LinearSDE, dt):
+    """The noise intensity that gives the start model the trace's variance (a start value)."""
+    f = jnp.linspace(0.005, 0.5 / dt, 4000)
+    psd = np.asarray(spectrum(model, 1.0, 0.0, dt, f))
+    unit = float(np.trapezoid(psd, np.asarray(f)))
+    return math.sqrt(var / unit) if unit > 0 and math.isfinite(unit) else 1.0
 
 
-@jax.jit
-def _linearise(objective, U):
-    return jax.vmap(lambda obj, u: obj.linearise(u))(objective, U)
+def welch_spectrum(y, dt, segment_s: float = 20.0):
+    """Welch PSD (one-sided, rad^2/Hz) of the measured trace: frequencies and density."""
+    from scipy.signal import welch
+
+    nper = int(min(len(y), round(segment_s / float(dt))))
+    f, p = welch(np.asarray(y), fs=1.0 / float(dt), nperseg=nper, detrend="constant")
+    return f[1:], p[1:]
 
 
-def _result(trace, space, base, data, run, final, i, values, best, start, restarts, method, seed, closed_loop,
-            sample_rate) -> FitResult:
-    grad, info, ok = (np.asarray(x)[i] for x in (final.grad, final.information, final.ok))
-    status = int(run.status[i]) if bool(ok) else 3
-    u = run.u[i]
-    stats = summarise(space, u, info, grad, len(space), list(space.names))
+def report(objective, u, lin, value: float, seed: int) -> Report:
+    """The report of a :class:`~fit.stochastic.StochasticObjective` at the estimate ``u``."""
+    space = objective.space
+    stats = summarise(space, u, np.asarray(lin.information), np.asarray(lin.grad), len(space),
+                      list(space.names))
     v = space.to_values(jnp.asarray(u))
-    model = sde_of(space, base, v, closed_loop)
+    sde = objective.sde(v)
+    data = objective.data
     dt = float(data.dt)
-    f, pxx = welch_spectrum(np.asarray(data.y), dt)
+    y = np.asarray(data.y)
+    f, pxx = welch_spectrum(y, dt)
     noise, meas = float(v[space.index("noise_torque")]), float(v[space.index("measurement_noise")])
-    psd = np.asarray(closed_loop_spectrum(model, noise, meas, dt, jnp.asarray(f)))
-    eig = np.linalg.eigvals(np.asarray(model.A))
-    n_used = int(data.y.shape[0]) - 2
-    k = len(space)
-    nll = float(values[best]) + float(-space.log_prior(v))
-    log_likelihood = -nll
+    psd = np.asarray(spectrum(sde, noise, meas, dt, jnp.asarray(f)))
+    eig = np.linalg.eigvals(np.asarray(sde.A))
     ratio = np.log10(pxx / psd)
+    recording = objective.recording
     goodness = {
         "spectrum_log10_rms_ratio": float(np.sqrt(np.mean(ratio**2))),
         "spectrum_log10_rms_ratio_below_1Hz": float(np.sqrt(np.mean(ratio[f < 1] ** 2))),
@@ -103,45 +89,30 @@ def _result(trace, space, base, data, run, final, i, values, best, start, restar
         "sway_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "upright_stable": bool(np.all(eig.real < 0)),
         "closed_loop_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
-        "measured_sd_rad": float(np.std(np.asarray(data.y))),
-        "spectrum_log10_rms_floor_below_1Hz": spectrum_floor(int(data.y.shape[0]), dt),
-        "sway_metrics": _sway_metrics(trace, model, noise, meas, seed),
+        "measured_sd_rad": float(np.std(y)),
+        "spectrum_log10_rms_floor_below_1Hz": spectrum_floor(len(y), dt),
+        "sway_metrics": sway_comparison(np.asarray(recording.y), 1.0 / float(recording.dt), sde,
+                                        noise, meas, seed=seed),
     }
     curves = {"frequency_Hz": f.tolist(), "measured_psd": pxx.tolist(), "model_psd": psd.tolist()}
-    options = {"samples": int(data.y.shape[0]), "sample_interval_s": dt, "burn_in": 2, "method": describe(method),
+    options = {"samples": len(y), "sample_interval_s": dt, "burn_in": objective.burn_in,
                "detrend": "mean removed",
                "model": {"used": "stochastic-linear",
                          "reason": "linearised about upright, 2 slowest modes (modal truncation)"}}
-    if closed_loop is not None:
+    if objective.controller is not None:
         options["model"] = {"used": "stochastic-closed-loop",
-                            "reason": "quasi-static ankle model under delayed PD feedback (Pade delay), linearised "
-                                      "about upright"}
-        options["controller"] = closed_loop.describe(space, v)
+                            "reason": "quasi-static ankle model under delayed PD feedback (Pade delay), "
+                                      "linearised about upright"}
+        options["controller"] = objective.controller_at(v).describe() | {
+            "noise": objective.noise.describe(objective.corner_at(v))}
         if not goodness["upright_stable"]:
             options["warning"] = "the closed loop is UNSTABLE at the estimate (an eigenvalue with Re >= 0)"
-    options["likelihood_sample_rate_Hz"] = 1.0 / dt if sample_rate is not None else None
-    outcome = Outcome(values, best, int(run.iterations[i]), status, run.history[i])
-    result = fit_result("stochastic", trace, space, stats, outcome, goodness, curves, seed=seed, restarts=restarts,
-                        start=start, options=options)
-    result.log_likelihood = log_likelihood
-    result.aic = 2 * k - 2 * log_likelihood
-    result.bic = k * math.log(n_used) - 2 * log_likelihood
-    if closed_loop is not None and closed_loop.controller == "pd":
-        result.derived = stiffness_decomposition(space, base, closed_loop, u, stats["covariance_internal"],
-                                                 stats["identifiability"])
-    return result
-
-
-def _sway_metrics(trace, model: LinearSDE, noise: float, meas: float, seed: int) -> dict:
-    """Sway metrics of the recording as fitted (full rate, before subsampling) and of the model at its
-    estimate (:func:`fit.goodness.sway_comparison`)."""
-    t, y = np.asarray(trace.time_s, dtype=float), np.asarray(trace.angle_rad, dtype=float)
-    return sway_comparison(y - y.mean(), 1.0 / float(t[1] - t[0]), model, noise, meas, seed=seed)
-
-
-def _noise_for_variance(var, model, dt):
-    """The noise intensity that gives the start model the trace's variance (a start value)."""
-    f = jnp.linspace(0.005, 0.5 / dt, 4000)
-    psd = np.asarray(closed_loop_spectrum(model, 1.0, 0.0, dt, f))
-    unit = float(np.trapezoid(psd, np.asarray(f)))
-    return math.sqrt(var / unit) if unit > 0 and math.isfinite(unit) else 1.0
+    options["likelihood_sample_rate_Hz"] = 1.0 / dt if objective.subsampled else None
+    log_likelihood = -(value + float(space.log_prior(v)))   # the value less its prior term
+    k, n_used = len(space), len(y) - objective.burn_in
+    extras = {"log_likelihood": log_likelihood, "aic": 2 * k - 2 * log_likelihood,
+              "bic": k * math.log(n_used) - 2 * log_likelihood}
+    if objective.feedback:
+        extras["derived"] = stiffness_decomposition(objective, u, stats["covariance_internal"],
+                                                    stats["identifiability"])
+    return Report(stats, goodness, curves, options, extras)

@@ -1,58 +1,100 @@
 """Objective 3b: a noise torque drives the linearised dynamics; maximum likelihood by Kalman filter.
 
-Model.  About the upright equilibrium the linearisation (3.18)-(3.19) ``z' = A z + B w`` is
-driven by a white torque ``w`` about the left ankle with intensity ``sigma_w``
-(``E w(t) w(s) = sigma_w^2 delta(t - s)``, ``sigma_w`` in N m s^1/2) and observed as
-``y_k = alpha(t_k) + v_k`` with white measurement noise of standard deviation ``sigma_v`` (rad).
+Model.  About the upright equilibrium the linearisation (3.18)-(3.19) ``z' = A z + B w`` of the
+objective's ``model`` is driven by a torque noise ``w`` about the ankles with intensity
+``sigma_w`` (``E w(t) w(s) = sigma_w^2 delta(t - s)``, N m s^1/2; :class:`WhiteNoise`, or
+first-order low-pass, :class:`LowPassNoise`) and observed as ``y_k = alpha(t_k) + v_k`` with
+white measurement noise of standard deviation ``sigma_v`` (rad).
 
-Reduction.  The 16 tendon states relax at 550-4700 rad/s, 2-3 orders of magnitude above the
-sway pair (~6.5 rad/s) and above the Nyquist rate of any sway recording.  We keep the two
-slowest modes exactly (modal truncation): their right and left invariant subspaces come from
-a few steps of inverse subspace iteration (``A^-1`` amplifies the slow pair by
-|lambda_fast / lambda_slow| > 80 per step), which is differentiable plain linear algebra, and
-the 2-state model is written in the physical coordinates (alpha, alpha_dot).  Its eigenvalues
-are exactly the sway pair of the full model, stable or not; what is dropped is the fast modes'
-quasi-static share of the output, below 1e-3 of the static gain.  This keeps the matrix
-exponential and the Van Loan noise integral well conditioned (|lambda dt| ~ 0.07 at 100 Hz,
-where the full A has |lambda dt| ~ 47) and the filter 2-dimensional.
+Passive full model.  The 16 tendon states relax at 550-4700 rad/s, 2-3 orders of magnitude above
+the sway pair (~6.5 rad/s) and above the Nyquist rate of any sway recording.  We keep the two
+slowest modes exactly (modal truncation): their right and left invariant subspaces come from a
+few steps of inverse subspace iteration (``A^-1`` amplifies the slow pair by
+|lambda_fast / lambda_slow| > 80 per step), and the 2-state model is written in the physical
+coordinates (alpha, alpha_dot).  Its eigenvalues are exactly the sway pair of the full model,
+stable or not; what is dropped is the fast modes' quasi-static share of the output, below 1e-3
+of the static gain.
 
-Likelihood.  The Kalman filter under ``jax.lax.scan`` gives the exact Gaussian likelihood for
-stable *and* unstable A (an unstable upright equilibrium, stiffness below the gravitational
-stiffness, is a legitimate point of the parameter space, not an error).  The filter starts
-from a broad, parameter-independent prior on (alpha, alpha_dot) built from the data's spread;
-the first ``burn_in`` innovations, which mostly measure that prior, are left out.  The Whittle
-likelihood of the periodogram would be cheaper but needs a stationary process, i.e. a stable
-model, and is not used.
+Neural feedback.  ``ClosedLoop(QuasiStaticModel(), DelayedPD(...))`` (the quasi-static plant: its
+sway eigenvalue is the full model's to 1e-7) is linearised with its Pade delay states; the
+controller's free gains (:class:`~fit.free.ControlGain`) replace its fields.  Low-pass noise
+adds the state ``n' = -omega_c n + omega_c sigma_w w`` (``omega_c = 2 pi f_c``; spectrum
+``sigma_w^2 / (1 + (f / f_c)^2)``, so ``f_c -> inf`` is the white noise of the same ``sigma_w``).
+
+Likelihood.  The Kalman filter (:mod:`fit.kalman`) gives the exact Gaussian likelihood for
+stable *and* unstable systems.  It starts from a broad prior on (alpha, alpha_dot) set by the
+data's spread, the controller states held at their steady state for that sway, the noise state
+at its stationary variance; the first ``burn_in`` innovations are left out.
 """
 
-from __future__ import annotations
+import dataclasses
+import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
-from jaxtyping import Array, Float
+import optimistix as optx
+from jaxtyping import Array, Float, Real
 
 from stance_jax.analysis.linear import state_space
+from stance_jax.model import AbstractAnkleModel, FullModel, QuasiStaticModel
+from stance_jax.model.control import ClosedLoop, DelayedPD
+from stance_jax.model import params as P
 from stance_jax.model.params import Params
 
-from .closed_loop import ClosedLoopSpec, LinearSDE, closed_loop_innovations, discretise, kalman, sway_prior
+from .free import NOISE_NUISANCES, ControlGain, FitError, NoiseCorner, Nuisance
 from .groups import ParameterSpace
-from .trajectory import Linearisation
+from .kalman import LinearSDE, discretise, kalman, sway_prior
+from .objective import AbstractObjective, Linearisation
+from .solvers import FisherScoring
+from .spontaneous import report, start_values
+from .traces import as_arrays, subsample
+
+ACTIVE_MAXITER = 200
+"""Iteration cap of fits under feedback (quasi-Newton, optx.BFGS, by default)."""
 
 
 class StochasticData(eqx.Module):
     """A sway trace for the likelihood: angles ``y`` (n,) about their mean, sample interval ``dt``
-    (a batch of traces carries a leading axis on each)."""
+    and sample ``weight`` (0: padding); a batch carries a leading axis on each."""
 
     y: Float[Array, "*batch n"]
     dt: Float[Array, "*batch"]
     weight: Float[Array, "*batch n"]
 
+    def padded(self, n: int) -> "StochasticData":
+        """The trace padded with zero-weight samples to ``n``."""
+        extra = n - self.y.shape[-1]
+        return StochasticData(jnp.pad(self.y, (0, extra)), self.dt, jnp.pad(self.weight, (0, extra)))
 
-def sway_model(params, iterations: int = 6) -> LinearSDE:
-    """Modal truncation of the linearisation to the two slowest modes (module docstring)."""
+
+class WhiteNoise(eqx.Module):
+    """White torque noise: ``E w(t) w(s) = sigma_w^2 delta(t - s)``."""
+
+    def describe(self, corner) -> dict:
+        return {"kind": "white"}
+
+
+class LowPassNoise(eqx.Module):
+    """First-order low-pass torque noise of corner ``corner_hz`` (the start value where the
+    corner is free, :class:`~fit.free.NoiseCorner`)."""
+
+    corner_hz: Real[Array, ""] | float = 1.0
+
+    def __check_init__(self):
+        if isinstance(self.corner_hz, (int, float)) and not (
+                math.isfinite(self.corner_hz) and self.corner_hz > 0):
+            raise FitError(f"noise corner {self.corner_hz!r} Hz: expected a positive finite "
+                           "frequency")
+
+    def describe(self, corner) -> dict:
+        return {"kind": "low-pass", "corner_Hz": float(corner)}
+
+
+def sway_model(params: Params, iterations: int = 6) -> LinearSDE:
+    """Modal truncation of the full model's linearisation to its two slowest modes."""
     ss = state_space(params, jnp.zeros(18))
     A, B = ss.A, ss.B
     n = A.shape[0]
@@ -74,55 +116,130 @@ def sway_model(params, iterations: int = 6) -> LinearSDE:
 
 
 def innovations(model: LinearSDE, noise, meas, data: StochasticData):
-    """Kalman-filter innovations ``e_k`` and their variances ``S_k`` of ``data.y`` (lax.scan).
-
-    The filter starts from a broad prior on (alpha, alpha_dot) set by the data's spread,
-    not by the parameters, so it serves stable and unstable models alike.
-    """
+    """Kalman-filter innovations ``e_k`` and their variances ``S_k`` of ``data.y`` under the
+    2-state ``model``, from the data's broad prior."""
     Ad, Qd = discretise(model, noise, data.dt)
     return kalman(Ad, Qd, meas**2, *sway_prior(data), data.y)
 
 
-class StochasticObjective(eqx.Module):
-    """Objective 3b for the free groups ``space`` (``noise_torque`` and ``measurement_noise``
-    among them): the Kalman-filter NLL ``sum_k w_k (log(2 pi S_k) + e_k^2 / S_k) / 2`` of the
-    innovations, minus the log prior; samples with zero ``weight`` (padding) and the first
-    ``burn_in`` are left out.  ``linearise`` gives the value, its gradient and the expected
-    (Fisher) information from forward-mode derivatives of the innovations (one pass with p
-    tangents, no second derivatives): ``F = sum_k w_k [de' de / S + (dS' dS) / (2 S^2)]``.
+def _low_pass(sde: LinearSDE, corner) -> LinearSDE:
+    """``sde`` driven through the noise state of :class:`LowPassNoise`."""
+    A, B = sde.A, sde.B
+    wc = 2 * jnp.pi * corner
+    n = A.shape[0]
+    A = jnp.block([[A, B], [jnp.zeros((1, n)), -wc * jnp.ones((1, 1))]])
+    return LinearSDE(A, jnp.zeros((n + 1, 1)).at[n, 0].set(wc))
+
+
+class StochasticObjective(AbstractObjective):
+    """Objective 3b over the free quantities ``space`` (``noise_torque`` and
+    ``measurement_noise`` among them): the Kalman-filter NLL
+    ``sum_k w_k (log(2 pi S_k) + e_k^2 / S_k) / 2`` of the innovations, minus the log prior;
+    samples with zero ``weight`` (padding) and the first ``burn_in`` are left out.
+    ``linearise`` gives the value, its gradient and the expected (Fisher) information from
+    forward-mode derivatives of the innovations (one pass with p tangents, no second
+    derivatives): ``F = sum_k w_k [de' de / S + (dS' dS) / (2 S^2)]``.
+
+    ``model``: ``FullModel()`` (passive; modal truncation, module docstring), any other passive
+    model of two states (``QuasiStaticModel()``), or ``ClosedLoop(QuasiStaticModel(),
+    controller)``; ``noise``: :class:`WhiteNoise` or :class:`LowPassNoise`.  ``recording`` is
+    the trace at its own rate (for the report's sway metrics), ``subsampled`` whether ``data``
+    was subsampled from it.  Build one with :meth:`from_trace`.
     """
 
-    space: ParameterSpace = eqx.field(static=True)
+    space: ParameterSpace | None = eqx.field(static=True)
     base: Params
     data: StochasticData
     burn_in: int = eqx.field(static=True, default=2)
-    closed_loop: ClosedLoopSpec | None = None
-    """None: the passive 2-mode model above; else the closed loop of :mod:`fit.closed_loop`."""
+    model: AbstractAnkleModel = FullModel()
+    noise: WhiteNoise | LowPassNoise = WhiteNoise()
+    recording: StochasticData | None = None
+    source: str = eqx.field(static=True, default="trace")
+    subsampled: bool = eqx.field(static=True, default=False)
     name = "stochastic"
+    stackable = True
 
-    def sway_model(self, v: Float[Array, " p"]) -> LinearSDE:
-        return sway_model(self.space.apply(self.base, v))
+    def __check_init__(self):
+        if isinstance(self.model, ClosedLoop) and not isinstance(self.model.plant, QuasiStaticModel):
+            raise FitError("stochastic fits under feedback take ClosedLoop(QuasiStaticModel(), "
+                           "controller): the full model's tendon states relax far faster than the "
+                           "sway and its controller states")
+        if not isinstance(self.model, (ClosedLoop, FullModel)) and self.model.n_states != 2:
+            raise FitError(f"model {self.model.name!r}: a passive stochastic fit takes FullModel() "
+                           "(its two slowest modes) or a two-state model")
+
+    @property
+    def controller(self):
+        """The feedback controller (None for a passive model)."""
+        return self.model.controller if isinstance(self.model, ClosedLoop) else None
+
+    @property
+    def feedback(self) -> bool:
+        """Whether the model is under delayed PD feedback."""
+        return isinstance(self.controller, DelayedPD)
+
+    def controller_at(self, v: Float[Array, " p"]):
+        """The controller with its free gains at the values ``v``."""
+        controller = self.controller
+        for i, q in enumerate(self.space.groups):
+            if isinstance(q, ControlGain):
+                controller = eqx.tree_at(lambda c, g=q.gain: getattr(c, g), controller, v[i])
+        return controller
+
+    def corner_at(self, v: Float[Array, " p"]):
+        """The corner (Hz) of low-pass noise at the values ``v`` (None for white noise)."""
+        if not isinstance(self.noise, LowPassNoise):
+            return None
+        return self.space.value(v, NoiseCorner.name, self.noise.corner_hz)
+
+    def sde(self, v: Float[Array, " p"]) -> LinearSDE:
+        """The linear SDE at the values ``v`` of the free quantities."""
+        params = self.space.apply(self.base, v)
+        if isinstance(self.model, FullModel):
+            sde = sway_model(params)
+        else:
+            model = self.model if self.controller is None else ClosedLoop(self.model.plant, self.controller_at(v))
+            ss = state_space(params, jnp.zeros(model.n_states), model=model)  # upright
+            sde = LinearSDE(ss.A, ss.B)
+        corner = self.corner_at(v)
+        return sde if corner is None else _low_pass(sde, corner)
+
+    def _filter_start(self, v, noise, n):
+        """The filter's start: the data's broad prior on the sway, the controller held, the noise
+        state at its stationary variance."""
+        x0, P0 = sway_prior(self.data)
+        if self.controller is None and n == 2:
+            return x0, P0
+        controller = self.controller_at(v) if self.controller is not None else None
+        held = 0 if controller is None else controller.n_states
+        cols = [jnp.concatenate([jnp.eye(2)[i], controller.steady_state(*jnp.eye(2)[i])])
+                if controller is not None else jnp.eye(2)[i] for i in range(2)]
+        T = jnp.concatenate([jnp.stack(cols, axis=1), jnp.zeros((n - 2 - held, 2))], axis=0)
+        x0, P0 = T @ x0, T @ P0 @ T.T
+        corner = self.corner_at(v)
+        if corner is not None:
+            P0 = P0.at[n - 1, n - 1].set(noise**2 * 2 * jnp.pi * corner / 2)
+        return x0, P0
 
     def innovations(self, u: Float[Array, " p"]):
+        """Kalman innovations and their variances at ``u``."""
         v = self.space.to_values(u)
-        if self.closed_loop is not None:
-            return closed_loop_innovations(self.space.apply(self.base, v), self.closed_loop, self.space, v, self.data)
-        noise, meas = v[self.space.index("noise_torque")], v[self.space.index("measurement_noise")]
-        return innovations(self.sway_model(v), noise, meas, self.data)
+        noise, meas = (v[self.space.index(n)] for n in NOISE_NUISANCES)
+        sde = self.sde(v)
+        Ad, Qd = discretise(sde, noise, self.data.dt)
+        return kalman(Ad, Qd, meas**2, *self._filter_start(v, noise, sde.A.shape[0]), self.data.y)
 
     def weights(self) -> Float[Array, " n"]:
         return self.data.weight * (jnp.arange(self.data.y.shape[0]) >= self.burn_in)
 
     def neg_log_prior(self, u: Float[Array, " p"]) -> Float[Array, ""]:
+        """The free quantities' Gaussian negative log prior (0 without priors)."""
         return -self.space.log_prior(self.space.to_values(u))
 
     def value(self, u: Float[Array, " p"]) -> Float[Array, ""]:
         e, S = self.innovations(u)
         value = 0.5 * jnp.sum(self.weights() * (jnp.log(2 * jnp.pi * S) + e**2 / S)) + self.neg_log_prior(u)
         return jnp.where(jnp.isfinite(value), value, jnp.inf)
-
-    def information(self, u: Float[Array, " p"]) -> Float[Array, "p p"]:
-        return self.linearise(u).information
 
     @eqx.filter_jit
     def linearise(self, u: Float[Array, " p"]) -> Linearisation:
@@ -136,11 +253,65 @@ class StochasticObjective(eqx.Module):
         ok = jnp.isfinite(value) & jnp.all(jnp.isfinite(grad)) & jnp.all(jnp.isfinite(info))
         return Linearisation(jnp.where(ok, value, jnp.inf), grad, info, ok)
 
+    @classmethod
+    def from_trace(cls, trace, *, model: AbstractAnkleModel = FullModel(), noise=WhiteNoise(),
+                   sample_rate: float | None = None, base: Params | None = None) -> "StochasticObjective":
+        """The objective of ``trace`` (``time_s``, ``angle_rad``, ``source``), its mean removed,
+        every k-th sample with ``k = round(fs / sample_rate)`` (None: every sample)."""
+        source = str(getattr(trace, "source", "trace"))
+        t, y = as_arrays(trace)
+        base = P.thesis_parameters() if base is None else base
+        P.validate(base, source="fit: base parameters")
+        ts, ys = subsample(t, y, sample_rate, source)
+        return cls(None, base, _data(ts, ys), model=model, noise=noise, recording=_data(t, y),
+                   source=source, subsampled=sample_rate is not None)
 
-def welch_spectrum(y, dt, segment_s: float = 20.0):
-    """Welch PSD (one-sided, rad^2/Hz) of the measured trace: frequencies and density."""
-    from scipy.signal import welch
+    def free_quantities(self, free):
+        free = list(free)
+        names = [q.name for q in free]
+        bad = [n for n in names if n in ("alpha0", "alpha_dot0")]
+        if bad:
+            raise FitError(f"{bad} belong to trajectory fits, not to the stochastic objective")
+        gains = [q.name for q in free if isinstance(q, ControlGain)]
+        if gains and not self.feedback:
+            raise FitError(f"{gains} are free but the model has no DelayedPD controller: use "
+                           "ClosedLoop(QuasiStaticModel(), DelayedPD(...))")
+        if "control_integral" in gains and self.controller.integral is None:
+            raise FitError("control_integral is free but the controller has no integral term: "
+                           "give DelayedPD(..., integral=K_i)")
+        if NoiseCorner.name in names and not isinstance(self.noise, LowPassNoise):
+            raise FitError("noise_corner_hz is free but the torque noise is white: give "
+                           "noise=LowPassNoise(corner_hz)")
+        return free + [Nuisance(n) for n in NOISE_NUISANCES if n not in names]
 
-    nper = int(min(len(y), round(segment_s / float(dt))))
-    f, p = welch(np.asarray(y), fs=1.0 / float(dt), nperseg=nper, detrend="constant")
-    return f[1:], p[1:]
+    def bind(self, space):
+        return dataclasses.replace(self, space=space)
+
+    def default_solver(self):
+        # the closed loop's information is near-singular (docs/fitting.md): quasi-Newton copes
+        return optx.BFGS(rtol=1e-8, atol=1e-3) if self.feedback else FisherScoring()
+
+    def default_max_steps(self):
+        return ACTIVE_MAXITER if self.feedback else 50
+
+    def start_values(self, given):
+        return start_values(self, given)
+
+    def internal_start(self, values):
+        return np.asarray(self.space.to_internal(values))
+
+    def stages(self):
+        return [(self, "")]
+
+    def length(self):
+        return int(self.data.y.shape[-1])
+
+    def optimised_form(self, length):
+        return dataclasses.replace(self, data=self.data.padded(length), recording=None, source="")
+
+    def report(self, u, lin, *, value, seed):
+        return report(self, u, lin, value, seed)
+
+
+def _data(t: np.ndarray, y: np.ndarray) -> StochasticData:
+    return StochasticData(jnp.asarray(y - y.mean()), jnp.asarray(t[1] - t[0]), jnp.ones(len(y)))

@@ -22,15 +22,22 @@ import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from stance_jax.model import AbstractAnkleModel, FullModel
-from stance_jax.model.inputs import ZeroTorque
+from stance_jax.model import params as P
+from stance_jax.model.inputs import TabulatedTorque, ZeroTorque
 from stance_jax.model.params import Params
 from stance_jax.simulate import integrate
 from stance_jax.solver import ArrowSolve, Rodas5, SolverSettings
 
+from .free import NOISE_NUISANCES, FitError
 from .groups import ParameterSpace
+from .objective import AbstractLeastSquaresObjective, Linearisation
+from .release import release_report
+from .solvers import FisherScoring
+from .traces import as_arrays
 
 FIT_SETTINGS = SolverSettings(Rodas5(linear_solve=ArrowSolve()), rtol=1e-6, atol=1e-9,
                               max_steps=20_000, adjoint=dfx.ForwardMode(), dt0=1e-3)
@@ -57,24 +64,15 @@ class TrajectoryData(eqx.Module):
     torque: eqx.Module = ZeroTorque()
 
     def up_to(self, horizon) -> TrajectoryData:
-        """The same trace fitted up to ``horizon`` seconds."""
-        return dataclasses.replace(self, t_end=jnp.asarray(float(horizon)))
+        """The same trace (or batch of traces) fitted up to ``horizon`` seconds."""
+        return eqx.tree_at(lambda d: d.t_end, self, jnp.full_like(self.t_end, float(horizon)))
 
 
-class Linearisation(eqx.Module):
-    """An objective at a point: value, gradient, information (Gauss-Newton or Fisher) and success;
-    for least-squares objectives also the residuals and their Jacobian."""
-
-    value: Float[Array, ""]
-    grad: Float[Array, " p"]
-    information: Float[Array, "p p"]
-    ok: Bool[Array, ""]
-    residuals: Float[Array, " m"] | None = None
-    jacobian: Float[Array, "m p"] | None = None
-
-
-class TrajectoryObjective(eqx.Module):
+class TrajectoryObjective(AbstractLeastSquaresObjective):
     """Objective 3a for the free groups ``space`` (then ``2 (segments - 1)`` segment states).
+
+    ``horizons`` (s) are fitted in turn, each from the previous estimate (the last is the whole
+    trace); ``source`` names the trace in reports.  Build one with :meth:`from_trace`.
 
     ``residuals`` are ``w (alpha_model - y)``; ``value`` is the profiled NLL minus the log prior;
     ``least_squares`` are residuals whose half sum of squares is a monotone function of ``value``
@@ -82,13 +80,16 @@ class TrajectoryObjective(eqx.Module):
     the Gauss-Newton information ``n/SSR J'J`` (plus the prior's curvature) from one forward pass.
     """
 
-    space: ParameterSpace = eqx.field(static=True)
+    space: ParameterSpace | None = eqx.field(static=True)
     base: Params
     data: TrajectoryData
     model: AbstractAnkleModel = eqx.field(static=True, default=FullModel())
     settings: SolverSettings = eqx.field(static=True, default=FIT_SETTINGS)
     segments: int = eqx.field(static=True, default=1)
+    horizons: tuple[float, ...] = eqx.field(static=True, default=())
+    source: str = eqx.field(static=True, default="trace")
     name = "trajectory"
+    stackable = False
 
     def residuals(self, u: Float[Array, " q"]) -> tuple[Float[Array, " m"], Bool[Array, ""]]:
         """Weighted residuals (samples, then multiple shooting's continuity defects) and success."""
@@ -107,6 +108,7 @@ class TrajectoryObjective(eqx.Module):
         return jnp.sum(d.weight * (d.t <= d.t_end)) + 2 * (self.segments - 1)
 
     def neg_log_prior(self, u: Float[Array, " q"]) -> Float[Array, ""]:
+        """The free groups' Gaussian negative log prior (0 without priors)."""
         return -self.space.log_prior(self.space.to_values(u[: len(self.space)]))
 
     def value(self, u: Float[Array, " q"]) -> Float[Array, ""]:
@@ -120,9 +122,6 @@ class TrajectoryObjective(eqx.Module):
         r, ok = self.residuals(u)
         rho = r * jnp.exp(self.neg_log_prior(u) / self.n_eff())
         return jnp.where(ok, rho, jnp.inf)
-
-    def information(self, u: Float[Array, " q"]) -> Float[Array, "q q"]:
-        return self.linearise(u).information
 
     @eqx.filter_jit
     def linearise(self, u: Float[Array, " q"]) -> Linearisation:
@@ -175,3 +174,97 @@ class TrajectoryObjective(eqx.Module):
         dt = d.t[1] - d.t[0]
         defects = jnp.concatenate([alpha[:-1, -1] - starts[1:, 0], (end_rate[:-1] - starts[1:, 1]) * dt])
         return jnp.concatenate([fit, tail, defects]), jnp.all(ok)
+
+    @classmethod
+    def from_trace(cls, trace, *, model: AbstractAnkleModel = FullModel(), torque=None,
+                   segments: int = 1, first_horizon: float = 2.0,
+                   base: Params | None = None) -> "TrajectoryObjective":
+        """The objective of a release or perturbation ``trace`` (``time_s``, ``angle_rad``,
+        ``source``) under the known input ``torque`` (a ``TabulatedTorque`` or
+        ``(times, values)``; None: none), cut into ``segments`` for multiple shooting, fitted over
+        horizons doubling from ``first_horizon`` seconds to the whole trace."""
+        t, y = as_arrays(trace)
+        if segments < 1 or (segments > 1 and (len(t) - 1) // segments < 10):
+            raise FitError(f"segments = {segments}: need >= 1 and >= 10 samples per segment")
+        base = P.thesis_parameters() if base is None else base
+        P.validate(base, source="fit: base parameters")
+        data = TrajectoryData(jnp.asarray(t), jnp.asarray(y), jnp.ones(len(t)), jnp.asarray(t[-1]),
+                              _torque(torque))
+        horizons = (float(t[-1]),) if segments > 1 else tuple(_horizons(float(t[-1]), first_horizon))
+        return cls(None, base, data, model, fit_settings(model), segments, horizons,
+                   str(getattr(trace, "source", "trace")))
+
+    def free_quantities(self, free):
+        bad = [q.name for q in free if q.name in NOISE_NUISANCES]
+        if bad:
+            raise FitError(f"{bad} belong to the stochastic objective, not to trajectory fits")
+        return list(free)
+
+    def bind(self, space):
+        return dataclasses.replace(self, space=space)
+
+    def default_solver(self):
+        return FisherScoring()
+
+    def default_max_steps(self):
+        return 50
+
+    def start_values(self, given):
+        values = self.space.default_start(self.base)
+        if "alpha0" in self.space.names:
+            values["alpha0"] = float(self.data.y[0])
+        unknown = [k for k in given if k not in self.space.names and k not in self.segment_names()]
+        if unknown:
+            raise FitError(f"start value(s) for {unknown}, which are not free "
+                           f"({', '.join(self.space.names)})")
+        return values | {k: float(v) for k, v in given.items()}
+
+    def segment_names(self) -> list[str]:
+        """The names of multiple shooting's segment states (after the free quantities in ``u``)."""
+        return [f"segment{k}_{q}" for k in range(1, self.segments) for q in ("alpha", "alpha_dot")]
+
+    def internal_start(self, values):
+        t, y = np.asarray(self.data.t), np.asarray(self.data.y)
+        length = (len(t) - 1) // self.segments
+        measured = np.array([[y[k * length], _velocity(t, y, k * length)]
+                             for k in range(1, self.segments)]).ravel()
+        states = [values.get(n, x) for n, x in zip(self.segment_names(), measured)]
+        space_values = {k: v for k, v in values.items() if k in self.space.names}
+        return np.concatenate([np.asarray(self.space.to_internal(space_values)), np.asarray(states)])
+
+    def stages(self):
+        horizons = self.horizons or (float(self.data.t_end),)
+        return [(eqx.tree_at(lambda o: o.data, self, self.data.up_to(h)),
+                 f", {self.model.name} model, horizon {h:.1f} s") for h in horizons]
+
+    def length(self):
+        return int(self.data.t.shape[-1])
+
+    def optimised_form(self, length):
+        return dataclasses.replace(self, source="")
+
+    def report(self, u, lin, *, value, seed):
+        return release_report(self, u, lin)
+
+
+def _torque(torque):
+    if torque is None:
+        return ZeroTorque()
+    if isinstance(torque, tuple):
+        return TabulatedTorque(jnp.asarray(torque[0], dtype=float), jnp.asarray(torque[1], dtype=float))
+    return torque
+
+
+def _horizons(duration, first):
+    out, h = [], first
+    while h < 0.75 * duration:
+        out.append(h)
+        h *= 2
+    return out + [duration]
+
+
+def _velocity(t, y, index: int, half_width: int = 3) -> float:
+    """Angular velocity at sample ``index`` by a local least-squares line (start of a segment)."""
+    lo, hi = max(0, index - half_width), min(len(y), index + half_width + 1)
+    tt, yy = t[lo:hi], y[lo:hi]
+    return float(np.polyfit(tt - tt.mean(), yy, 1)[0])

@@ -10,6 +10,9 @@ and solver packages, and a change to those packages breaks only the tests that u
   and the quasi-static plant under the delayed PD controller at :data:`PD_GAINS`;
 * :data:`INTEGRATORS` (and :data:`INTEGRATOR_IDS`): the ``SolverSettings`` variants of
   ``stance_jax.solver`` (``DEFAULT``, ``FORWARD``, ``QUASISTATIC``) and ``ExpAB2()``;
+* :data:`OBJECTIVES` (and :data:`OBJECTIVE_IDS`): builders ``trace -> (objective, free)`` of the
+  fit objectives, one of each kind; :data:`FIT_SOLVERS` (and :data:`FIT_SOLVER_IDS`): Fisher
+  scoring, an optimistix minimiser and two optax optimisers;
 * :data:`TIGHT`: the tight adaptive reference (Rodas5 at rtol 1e-11), against which solvers are
   checked.
 
@@ -40,7 +43,45 @@ ACTIVE_TRUTH = {"stiffness_scale": 0.15, "control_stiffness": PD_GAINS[0], "cont
 
 # ------------------------------------------------------------------------------ fit objectives
 
-OBJECTIVES = []  # the fit objectives the fit tests parametrize over; filled in by the fit refactor
+def _fit_solvers():
+    import optax
+    import optimistix as optx
+
+    from fit import FisherScoring
+
+    return {"fisher-scoring": FisherScoring(), "bfgs": optx.BFGS(rtol=1e-10, atol=1e-8),
+            "adam": optax.adam(0.3), "sgd": optax.sgd(0.5)}
+
+
+def _objectives():
+    """Builders ``trace -> (objective, free)`` of the fit objectives, one per kind."""
+    import fit
+    from stance_jax.model import ClosedLoop, QuasiStaticModel
+
+    return {
+        "trajectory": lambda trace: (
+            fit.TrajectoryObjective.from_trace(trace, model=QuasiStaticModel()),
+            [fit.Scale("stiffness"), fit.Scale("damping"), fit.Nuisance("alpha0")]),
+        "stochastic": lambda trace: (
+            fit.StochasticObjective.from_trace(trace), [fit.Scale("stiffness"), fit.Scale("damping")]),
+        "stochastic-closed-loop": lambda trace: (
+            fit.StochasticObjective.from_trace(trace, model=ClosedLoop(QuasiStaticModel(), pd_controller())),
+            [fit.Scale("stiffness"), fit.ControlGain("stiffness"), fit.ControlGain("delay")]),
+    }
+
+
+def stochastic_objective(names, base, controller=None, *, data=None, noise_corner_hz=None):
+    """The :class:`fit.StochasticObjective` of the free quantities ``names`` under ``controller``
+    (None: passive; ``data``: 20 samples of zeros at 20 Hz where only the model matters), as
+    ``fit_trace`` builds it."""
+    import jax.numpy as jnp
+
+    from fit import ParameterSpace, StochasticData, StochasticObjective
+    from fit.api import feedback_model
+
+    model, noise = feedback_model(names, controller, noise_corner_hz)
+    data = StochasticData(jnp.zeros(20), jnp.asarray(0.05), jnp.ones(20)) if data is None else data
+    return StochasticObjective(ParameterSpace.from_names(names), base, data, model=model, noise=noise)
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -49,7 +90,7 @@ OBJECTIVES = []  # the fit objectives the fit tests parametrize over; filled in 
 def linear_trace(sde, noise, meas, dt, n, seed):
     """Exact samples of the linear SDE (a stable closed loop), started from rest, 200 samples discarded,
     plus white measurement noise of SD ``meas``."""
-    from fit.closed_loop import discretise
+    from fit.kalman import discretise
 
     Ad, Qd = (np.asarray(x) for x in discretise(sde, noise, dt))
     w, V = np.linalg.eigh(Qd)
@@ -98,6 +139,10 @@ _LAZY = {
     "INTEGRATORS": lambda: list(_integrators().values()),
     "INTEGRATOR_IDS": lambda: list(_integrators()),
     "TIGHT": _tight,
+    "FIT_SOLVERS": lambda: list(_fit_solvers().values()),
+    "FIT_SOLVER_IDS": lambda: list(_fit_solvers()),
+    "OBJECTIVES": lambda: list(_objectives().values()),
+    "OBJECTIVE_IDS": lambda: list(_objectives()),
 }
 
 

@@ -123,6 +123,34 @@ def test_the_analysis_modules_live_only_in_the_analysis_package():
     assert {f"stance_jax.analysis.{name}" for name in moved} <= set(MODULES)
 
 
+def _solvers_by_name(path: pathlib.Path) -> list[int]:
+    """Lines of ``path`` that choose a solver by name: ``solver_settings("...")`` with a string."""
+    return [node.lineno for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", None))
+            == "solver_settings" and any(isinstance(a, ast.Constant) and isinstance(a.value, str)
+                                         for a in node.args)]
+
+
+def test_only_the_command_line_chooses_solvers_by_name():
+    """Library code passes solver objects; names are the command line's grammar."""
+    found = {name: _solvers_by_name(path) for name, path in MODULES.items()
+             if not name.startswith("stance_jax.cli")}
+    assert {name: lines for name, lines in found.items() if lines} == {}
+
+
+def test_the_solver_name_finder_finds_a_name(tmp_path):
+    path = tmp_path / "m.py"
+    path.write_text('from x import solver_settings\nS = solver_settings("rodas5", rtol=1e-6)\n')
+    assert _solvers_by_name(path) == [2]
+
+
+def test_the_fit_core_takes_no_strings_of_the_name_grammar():
+    """The fit layer's core sees values: only the conveniences (api.py) and the grammar (names.py)
+    import the grammar of free quantities by name."""
+    users = {m for m, deps in GRAPH.items() if "fit.names" in deps}
+    assert users <= {"fit.api", "fit.groups", "fit"}, users
+
+
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_no_module_is_longer_than_450_lines(name):
     assert len(MODULES[name].read_text().splitlines()) <= MAX_LINES

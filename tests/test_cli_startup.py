@@ -19,7 +19,7 @@ from stance_jax.model.params import data_file, thesis_parameters
 from stance_jax.simulate import simulate
 
 SAMPLE = data_file("sample_release.csv")
-FIT_PROGRAMS = {"fit.solvers._linearised", "fit.release._linearise", "fit.release._residuals",
+FIT_PROGRAMS = {"fit.solvers.base._linearised", "fit.release._residuals",
                 "fit.release._prior_terms"}
 """The programs of a release fit with the default Auto() model (quasi-static fit, full-model check)."""
 

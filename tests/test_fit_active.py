@@ -20,13 +20,13 @@ import scipy.linalg as sla
 from scipy.integrate import quad_vec
 
 from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_trace
-from fit.api import closed_loop_spec
-from fit.closed_loop import ClosedLoopSpec, closed_loop_sde
+from fit.api import feedback_model
 from fit.stochastic import StochasticData
 from stance_jax.cli import main
 from stance_jax.io import write_csv_trace
 from stance_jax.io.trace import Trace
-from stance_jax.model.control import DelayedPD
+from stance_jax.model import QuasiStaticModel
+from stance_jax.model.control import ClosedLoop, DelayedPD, Passive
 from helpers import ACTIVE_TRUTH as TRUTH
 from helpers import linear_trace, pd_controller
 
@@ -40,10 +40,16 @@ def _data(y, dt):
     return StochasticData(jnp.asarray(y), jnp.asarray(dt), jnp.ones(len(y)))
 
 
+def _closed_loop(names, controller, thesis, data, noise_corner_hz=None):
+    """The stochastic objective of the free quantities ``names`` under ``controller``."""
+    model, noise = feedback_model(names, controller, noise_corner_hz)
+    return StochasticObjective(ParameterSpace.from_names(names), thesis, data, model=model, noise=noise)
+
+
 @pytest.fixture(scope="module")
 def mocap_like(thesis):
     """A passive-model trace of 30 s at 20 Hz (from the full model's modal truncation)."""
-    from fit.closed_loop import LinearSDE
+    from fit.kalman import LinearSDE
     from fit.stochastic import sway_model
 
     m = sway_model(thesis.scaled(0.3, 5.0))
@@ -53,11 +59,11 @@ def mocap_like(thesis):
 def test_passive_closed_loop_equals_modal_truncation(thesis, mocap_like):
     data = _data(mocap_like, 0.05)
     space = ParameterSpace.from_names(PASSIVE)
-    spec = ClosedLoopSpec(jnp.array([0.0, 0.0, 0.1, 0.0, 1.0]), controller="passive")
+    passive_loop = ClosedLoop(QuasiStaticModel(), Passive())
     for values in ([0.3, 5.0, 2.0, 2e-4], [0.19, 1.0, 1.0, 1e-3], [1.0, 10.0, 0.5, 1e-4]):  # 0.19: unstable
         u = space.to_internal(dict(zip(PASSIVE, values)))
         modal = float(StochasticObjective(space, thesis, data).value(u))
-        quasi = float(StochasticObjective(space, thesis, data, closed_loop=spec).value(u))
+        quasi = float(StochasticObjective(space, thesis, data, model=passive_loop).value(u))
         # the two differ only by the fast tendon modes' quasi-static share of the output (< 1e-3 of the gain)
         assert abs(quasi - modal) < 1e-6 * abs(modal), (values, modal, quasi)
 
@@ -84,19 +90,23 @@ def _scipy_nll(A, B, noise, meas, dt, y, x0, P0, burn_in=2):
 def test_closed_loop_likelihood_against_scipy_filter(thesis, mocap_like, kp, label):
     data = _data(mocap_like[:200], 0.05)
     space = ParameterSpace.from_names(ACTIVE)
-    spec, _ = closed_loop_spec(ACTIVE, DelayedPD(kp, 250.0, 0.15))
+    objective = _closed_loop(ACTIVE, DelayedPD(kp, 250.0, 0.15), thesis, data)
     values = TRUTH | {"control_stiffness": kp}
     v = jnp.asarray([values[n] for n in ACTIVE])
-    sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
+    sde = objective.sde(v)
     eig = np.linalg.eigvals(np.asarray(sde.A))
     assert (eig.real.max() > 0) == (label == "unstable")
     assert sde.A.shape == (2 + 4 + 1, 2 + 4 + 1)   # sway, 4 Pade states, noise filter
-    objective = StochasticObjective(space, thesis, data, closed_loop=spec)
     ours = float(objective.value(space.to_internal(values)))
-    # the filter's start, rebuilt: broad prior on the sway, controller held, noise state stationary
-    from fit.closed_loop import hold_map
+    # the filter's start, rebuilt: broad prior on the sway, controller held (a long hold: the Pade
+    # states' steady state, -A^-1 B times the sway signal), noise state stationary
+    from stance_jax.model.control import pade_realisation
 
-    T = np.asarray(hold_map(space.apply(thesis, v), spec, space, v, 7))
+    A_pade, B_pade, _, _ = (np.asarray(x) for x in pade_realisation(0.15, 4))
+    held = -np.linalg.solve(A_pade, B_pade[:, 0])
+    T = np.zeros((7, 2))
+    T[:2, :2] = np.eye(2)
+    T[2:6, 0], T[2:6, 1] = kp * held, 250.0 * held
     y = np.asarray(data.y)
     P0 = T @ (100 * np.diag([np.var(y), np.var(np.diff(y)) / 0.05**2 + np.var(y) / 0.05**2])) @ T.T
     P0[6, 6] = values["noise_torque"] ** 2 * 2 * np.pi * 0.5 / 2
@@ -110,10 +120,9 @@ def test_lowpass_noise_keeps_white_noise_convention(thesis, mocap_like):
     names = ACTIVE[:4] + ["noise_torque", "measurement_noise"]
     space = ParameterSpace.from_names(names)
     u = space.to_internal({n: TRUTH[n] for n in names})
-    white, _ = closed_loop_spec(names, pd_controller())
-    specs = {"white": white} | {fc: closed_loop_spec(names, pd_controller(), noise_corner_hz=fc)[0]
-                                for fc in (0.5, 5.0, 20.0)}
-    value = {k: float(StochasticObjective(space, thesis, data, closed_loop=s).value(u)) for k, s in specs.items()}
+    objectives = {"white": _closed_loop(names, pd_controller(), thesis, data)} | {
+        fc: _closed_loop(names, pd_controller(), thesis, data, noise_corner_hz=fc) for fc in (0.5, 5.0, 20.0)}
+    value = {k: float(o.value(u)) for k, o in objectives.items()}
     gap = {fc: abs(value[fc] - value["white"]) for fc in (0.5, 5.0, 20.0)}
     assert gap[0.5] > 100                       # a corner inside the sway band changes the likelihood
     assert gap[20.0] < gap[5.0] / 8 < gap[0.5] / 8   # and it converges to the white noise as f_c^-2 (16x)
@@ -168,10 +177,9 @@ def test_cli_bad_controller_input(tmp_path, mocap_like, capsys):
 @pytest.fixture(scope="module")
 def active_trace(thesis):
     """A stable closed loop sampled exactly (linear, fast): 120 s at 20 Hz."""
-    space = ParameterSpace.from_names(ACTIVE)
-    spec, _ = closed_loop_spec(ACTIVE, pd_controller())
+    objective = _closed_loop(ACTIVE, pd_controller(), thesis, _data(np.zeros(20), 0.05))
     v = jnp.asarray([TRUTH[n] for n in ACTIVE])
-    sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
+    sde = objective.sde(v)
     y = linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.05, 2400, 7)
     return Trace(np.arange(2400) * 0.05, y, "closed-loop synthetic")
 

@@ -13,16 +13,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import ParameterSpace, fit_trace
-from fit.api import PASSIVE_STIFFNESS_PRIOR_MGH, closed_loop_spec
-from fit.closed_loop import closed_loop_sde
+from fit import fit_trace
+from fit.api import PASSIVE_STIFFNESS_PRIOR_MGH
 from fit.derived import gravitational_stiffness, passive_elastic_stiffness
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
 from stance_jax.analysis.linear import critical_stiffness_scale
 from stance_jax.model.control import DelayedPD
 from helpers import ACTIVE_TRUTH as TRUTH
-from helpers import linear_trace, pd_controller
+from helpers import linear_trace, pd_controller, stochastic_objective
 
 
 def test_passive_elastic_stiffness_is_mgh_at_the_critical_scale(thesis):
@@ -38,10 +37,8 @@ def test_passive_elastic_stiffness_is_mgh_at_the_critical_scale(thesis):
 def test_active_fit_reports_total_stiffness_with_default_prior(thesis):
     free = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
     names = free + ["noise_torque", "measurement_noise"]
-    space = ParameterSpace.from_names(names)
-    spec, _ = closed_loop_spec(free, pd_controller())
     v = jnp.asarray([TRUTH[n] for n in names])
-    sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
+    sde = stochastic_objective(names, thesis, pd_controller()).sde(v)
     y = linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.2, 900, 3)   # 180 s at 5 Hz
     r = fit_trace(Trace(np.arange(900) * 0.2, y, "closed loop, white noise"), free, "stochastic",
                   controller=DelayedPD(600.0, 200.0, 0.15))

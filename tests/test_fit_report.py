@@ -22,13 +22,13 @@ from scipy.signal import lfilter, welch
 from scipy.special import digamma, polygamma
 
 from fit import FitResult, fit_trace
-from fit.closed_loop import LinearSDE
+from fit.kalman import LinearSDE
 from fit.goodness import exact_samples, log10_chi2_rms, spectrum_floor, sway_comparison, welch_dof
 from fit.plots import fit_figure
 from fit.result import attach_comparison
-from fit.spontaneous import sde_of
 from fit.groups import ParameterSpace
-from fit.stochastic import welch_spectrum
+from helpers import stochastic_objective
+from fit.spontaneous import welch_spectrum
 from stance_jax.io.trace import Trace
 from stance_jax.analysis.sway_metrics import METRICS, sway_metrics
 
@@ -185,7 +185,7 @@ def test_fit_reports_metrics_of_the_full_rate_recording(passive_fit, tmp_path, t
     # the model's RMS: the stationary SD of the fitted SDE (continuous Lyapunov equation) and the measurement noise
     space = ParameterSpace.from_names(result.free)
     v = jnp.asarray([result.estimates[k] for k in space.names])
-    sde = sde_of(space, thesis, v, None)
+    sde = stochastic_objective(list(space.names), thesis).sde(v)
     B = np.asarray(sde.B) * result.estimates["noise_torque"]
     P = solve_continuous_lyapunov(np.asarray(sde.A), -B @ B.T)
     expected = math.sqrt(P[0, 0] + result.estimates["measurement_noise"] ** 2)
@@ -240,8 +240,6 @@ def test_figure_reads_the_passive_model_from_the_result(passive_fit):
 def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
     """``stance fit --controller pd --compare --out``: a closed-loop trace (exact samples, 60 s at 20 Hz); the
     model at the estimate reproduces the recording's sway metrics within the replicates' spread."""
-    from fit.api import closed_loop_spec
-    from fit.closed_loop import closed_loop_sde
     from stance_jax.cli import main
     from stance_jax.io import write_csv_trace
     from helpers import ACTIVE_TRUTH, pd_controller
@@ -249,10 +247,8 @@ def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
     names = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay", "noise_torque",
              "measurement_noise"]
     truth = [ACTIVE_TRUTH[n] for n in names]
-    space = ParameterSpace.from_names(names)
-    spec, _ = closed_loop_spec(names, pd_controller())
     v = jnp.asarray(truth)
-    sde = closed_loop_sde(space.apply(thesis, v), spec, space, v)
+    sde = stochastic_objective(names, thesis, pd_controller()).sde(v)
     y = exact_samples(sde, 3.0, 0.05, 1200, 1, np.random.default_rng(9))[0]
     y = y + 1e-4 * np.random.default_rng(10).standard_normal(y.shape)
     path = write_csv_trace(Trace(np.arange(1200) * 0.05, y, "closed-loop synthetic"), tmp_path / "x.csv")

@@ -13,7 +13,7 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from fit.solvers import DECREMENT_TOL, newton_decrement, optimise
-from fit.trajectory import Linearisation
+from fit.objective import Linearisation
 
 
 class Quadratic(eqx.Module):

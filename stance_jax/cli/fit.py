@@ -131,10 +131,7 @@ def _controller(args):
     """The controller of the options (None: passive), or CommandError (status 2) for bad values."""
     from stance_jax.model.control import Passive
 
-    from fit.groups import CONTROL
-
-    defaults = {k: CONTROL[k][1] for k in ("control_stiffness", "control_damping", "control_delay")}
-    controller = controller_from_args(args, defaults | {"control_integral": None})
+    controller = controller_from_args(args)
     return None if isinstance(controller, Passive) else controller
 
 

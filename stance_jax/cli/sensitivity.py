@@ -45,7 +45,8 @@ def fit_estimates(path: pathlib.Path) -> dict:
 
 def apply_estimates(params, estimates: dict, source):
     """``params`` with the model groups of a fit applied (``fit.groups``); nuisances are returned apart."""
-    from fit.groups import NUISANCES, FitError, ParameterSpace
+    from fit import FitError, ParameterSpace
+    from fit.free import NUISANCES
 
     model = {k: float(v) for k, v in estimates.items() if k not in NUISANCES}
     nuisances = {k: float(v) for k, v in estimates.items() if k in NUISANCES}

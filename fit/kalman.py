@@ -1,0 +1,69 @@
+"""Linear stochastic sway, sampled exactly, and its Kalman-filter likelihood.
+
+``x' = A x + B sigma_w w`` with ``w`` white of unit intensity and ``alpha = x[0]`` observed with
+white measurement noise of SD ``sigma_v``.  Discretisation is exact (the matrix exponential and
+the Van Loan integral of the noise); the filter (``jax.lax.scan``) gives the exact Gaussian
+likelihood for stable and unstable systems alike.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+from jaxtyping import Array, Float
+
+
+class LinearSDE(eqx.Module):
+    """``x' = A x + B w`` (w white of unit intensity times ``sigma_w``), ``alpha = x[0]``."""
+
+    A: Float[Array, "n n"]
+    B: Float[Array, "n 1"]
+
+
+def discretise(sde: LinearSDE, noise, dt):
+    """Exact sampling of ``x' = A x + B sigma w``: ``Ad = expm(A dt)``,
+    ``Qd = int_0^dt e^{As} B sigma^2 B' e^{A's} ds`` (Van Loan)."""
+    A = sde.A
+    n = A.shape[0]
+    Q = noise**2 * (sde.B @ sde.B.T)
+    E = jsl.expm(jnp.block([[-A, Q], [jnp.zeros((n, n)), A.T]]) * dt)
+    Ad = E[n:, n:].T
+    Qd = Ad @ E[:n, n:]
+    return Ad, 0.5 * (Qd + Qd.T)
+
+
+def sway_prior(data) -> tuple[Float[Array, "2"], Float[Array, "2 2"]]:
+    """The filter's broad start on (alpha, alpha'), set by the data's spread, not by the parameters
+    (so it serves stable and unstable models alike): mean (y_0, 0), variances 100x the trace's and
+    its rate's."""
+    spread = jnp.var(data.y)
+    rate = jnp.var(jnp.diff(data.y)) / data.dt**2
+    return jnp.array([data.y[0], 0.0]), 100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))
+
+
+def kalman(Ad, Qd, R, x0, P0, y):
+    """Innovations ``e_k`` and variances ``S_k`` of ``y`` observed as ``x[0] + v`` (lax.scan)."""
+    def step(carry, yk):
+        x, P = carry
+        S = P[0, 0] + R
+        e = yk - x[0]
+        K = P[:, 0] / S
+        x = Ad @ (x + K * e)
+        P = P - jnp.outer(K, P[0, :])
+        P = Ad @ (0.5 * (P + P.T)) @ Ad.T + Qd
+        return (x, P), (e, S)
+
+    _, (e, S) = jax.lax.scan(step, (x0, P0), y)
+    return e, S
+
+
+def spectrum(sde: LinearSDE, noise, meas, dt, freqs):
+    """One-sided PSD (rad^2/Hz) of the sampled output of ``sde``:
+    ``2 sigma_w^2 |G(i 2 pi f)|^2 + 2 sigma_v^2 dt``."""
+    n = sde.A.shape[0]
+
+    def gain(s):
+        return jnp.linalg.solve(s * jnp.eye(n) - sde.A, sde.B[:, 0].astype(complex))[0]
+
+    G = jax.vmap(gain)(2j * jnp.pi * freqs)
+    return 2 * noise**2 * jnp.abs(G) ** 2 + 2 * meas**2 * dt
