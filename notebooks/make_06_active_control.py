@@ -5,7 +5,7 @@ import pathlib
 import nbformat as nbf
 
 cells = [
-    nbf.v4.new_markdown_cell("""# 06 — Passive vs active control on the recorded sway (issue 11)
+    nbf.v4.new_markdown_cell("""# 06 — Passive vs active control on the recorded sway
 
 Notebook 04 showed that the passive ankle model cannot explain quiet stance: it needs a stiffness
 barely above the gravitational one and still misses the spectrum by a factor ~3.  Here the same

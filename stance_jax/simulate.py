@@ -128,8 +128,9 @@ class Solution(eqx.Module):
 
 def _verdict(solution: Solution) -> tuple[bool, bool, bool]:
     """Whether every solve of ``solution`` reached its end or a fall, whether all are finite
-    (:attr:`Solution.ok`) and whether any hit the step limit.  In NumPy, as :meth:`Solution.summary`:
-    jitted, tracing it and reading it from the compilation cache took 18 ms of a warm ``stance simulate``."""
+    (:attr:`Solution.ok`) and whether any hit the step limit.  In NumPy, as
+    :meth:`Solution.summary`, so that a warm ``stance simulate`` neither traces nor loads a
+    program for it (``docs/benchmarks.md``, "Start-up")."""
     result, successful, event, limit = (np.asarray(jax.tree_util.tree_leaves(r)[0]) for r in (
         solution.result, dfx.RESULTS.successful, dfx.RESULTS.event_occurred, dfx.RESULTS.max_steps_reached))
     solved = (result == successful) | (result == event)

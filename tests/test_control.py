@@ -1,15 +1,8 @@
-"""The delayed controller and the closed loop (issue 11, item 2): the Pade delay against python-control
-and against the exact delay, the passive closed loop against the plant, gradients against finite
-differences, and refused values.
-
-Measured (recorded in docs/model.md): phase error of the order-n Pade delay at tau = 0.15 s,
-degrees, n = 1..6: at 0.5 Hz 0.484, 1.8e-3, 2.9e-6, 2.6e-9, 1.5e-12, ~1e-15; at 1 Hz 3.54, 0.0561,
-3.6e-4, 1.3e-6, 2.9e-9, 4.5e-12.  Nonlinear full model at stiffness scale 0.15 under
-K_p = 400 N m/rad, K_d = 250 N m s/rad, tau = 0.15 s, 20 s from alpha0 = 0.01 rad, max |error| / peak
-against the method-of-steps integration below, n = 1..7: 4.9e-3, 2.0e-4, 4.7e-5, 1.9e-5, 8.8e-6,
-4.5e-6, 3.0e-6; in the lightly damped case K_p = 800, K_d = 200 (sway mode -0.67 +/- 4.08j rad/s),
-n = 2..5: 4.8e-4, 1.06e-4, 4.1e-5, 2.0e-5.  So order 4 (the default) is the smallest that meets 1e-4
-in both.
+"""The delayed controller and the closed loop: the Pade delay against python-control and against the
+exact delay, the passive closed loop against the plant, gradients against finite differences, and
+refused values.  The errors these tests bound (the Pade delay's phase error by order and frequency,
+and the nonlinear full model's against the method-of-steps integration below) are tabulated in
+``docs/model.md``, "Active control".
 """
 
 import math

@@ -1,4 +1,4 @@
-"""Closed-loop linear analysis of ``ClosedLoop(plant, DelayedPD(...))`` (issue 11, items 3 and 11).
+"""Closed-loop linear analysis of ``ClosedLoop(plant, DelayedPD(...))``.
 
 The passive plant ``P(s)`` is the jacfwd linearisation of the ankle model (``linear.state_space``):
 input the torque about the ankles (the channel the control torque uses), output alpha.  ``DelayedPD``

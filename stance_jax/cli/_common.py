@@ -287,7 +287,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-# ------------------------------------------------------------------ active control (issue 11)
+# ------------------------------------------------------------------ active control
 
 CONTROLLERS = ("passive", "pd")
 """The command line's ``--controller`` names."""

@@ -90,7 +90,7 @@ def _solve_arrays(params, balance, alpha0, ts, controller=Passive(), torque=Zero
                   model: FullModel, settings: SolverSettings, falls) -> dict:
     """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict), from
     the thesis initial state at ``alpha0`` with the tendon balance of ``balance`` (computed in the
-    program: op by op it costs ~0.15 s).
+    program rather than op by op before it: ``docs/benchmarks.md``, "Start-up").
 
     ``model`` is the plant (a static option); a ``controller`` other than ``Passive()`` (an
     argument, so one program serves every gain) closes the loop, and then the Pade closed loop's

@@ -182,8 +182,8 @@ order 4.  The command line's ``--controller pd`` fills the options not given fro
 def closed_loop_solver(solver):
     """The solver a closed loop uses for a plant integrated by ``solver``: Rodas5 with dense LU where the
     plant uses the arrow solve (the controller's states couple to alpha and its rate, which breaks the
-    arrow structure) or ExpRK4 (measured, 60 s of noise-driven sway under ``DelayedPD``: ExpRK4 took 3x
-    Rodas5's steps for the same error, 60,033 against 19,882 at rtol 1e-4; ``docs/model.md``)."""
+    arrow structure) or ExpRK4 (under noise forcing and ``DelayedPD`` Rodas5 takes fewer steps
+    for the same error: ``docs/model.md``, "Solver choice")."""
     if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
         return dataclasses.replace(solver, linear_solve=LUSolve())
     if isinstance(solver, ExpRK4):

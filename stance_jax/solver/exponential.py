@@ -19,8 +19,8 @@ trajectory, ``jax.lax.linalg.eig`` with eigenvector derivatives, so gradients ar
 discrete solution), elementwise in the eigenbasis: per step five right-hand sides, a dozen
 18 x 36 real matrix-vector products and one evaluation of ``phi_0..phi_3`` at the four step fractions
 ``1, 1/2, 1/4, 3/4`` at once, no Jacobian and no factorisation.  Complex numbers are carried as
-``(2, n)`` real arrays (real and imaginary rows): XLA's CPU backend runs the same step ~2x slower
-in complex arithmetic and ~15x slower on complex matrix-vector products (``docs/benchmarks.md``).
+``(2, n)`` real arrays (real and imaginary rows), which XLA's CPU backend runs faster than complex
+arithmetic (``docs/benchmarks.md``, "What made trajectories faster").
 Dense output: the degree-6 polynomial through ``y0``, ``y1``, ``h f(y0)``, ``h f(y1)`` and the
 method's own continuous extension at ``theta = 1/4, 1/2, 3/4`` (exact for the linear part).
 """
@@ -133,10 +133,9 @@ class Linearisation(eqx.Module):
         lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
         inverse = jnp.linalg.inv(vectors)
         slowest = jnp.min(jnp.abs(lam))
-        # From the complex quotient lam / slowest, split by phi_functions: the same values divided in the
-        # (2, n) form gave the slow mode's filter as -0.0037 instead of 0.84 + 0.46i under jax.vmap on
-        # jaxlib 0.10.2 (an XLA miscompilation: right with its algebraic simplifier disabled), which let
-        # vmapped sweeps take steps 100x too long.
+        # From the complex quotient lam / slowest, split by phi_functions, not divided in the (2, n)
+        # form, which XLA miscompiles under jax.vmap on jaxlib 0.10.2 (docs/troubleshooting.md,
+        # "Vmapped ExpRK4 solves at loose tolerances: an outlier point").
         error_filter = phi_functions(lam / slowest, 1)[1]
         return cls(jnp.stack([lam.real, lam.imag]), jnp.concatenate([vectors.real, -vectors.imag], axis=1),
                    jnp.concatenate([inverse.real, inverse.imag], axis=0),

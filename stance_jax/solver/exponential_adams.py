@@ -50,11 +50,11 @@ class RealEigenbasis(eqx.Module):
     2 x 2 rotation-scaling of its slots, :meth:`apply`.
 
     Against the complex eigenbasis of :class:`~stance_jax.solver.exponential.Linearisation`, which holds
-    both members of a pair (18 x 36 real changes of basis), this halves the work per step: a vmapped
-    256-point, 100-s solve took 591 ms instead of 849 ms with the same samples to 1e-14 rad
-    (``docs/benchmarks.md``).  The slots are ordered per point (a sort of the eigenvalues, once per
-    trajectory), so any mix of real and complex modes vmaps.  Eigenvector derivatives are on, as in
-    ``Linearisation``, so gradients pass through it.
+    both members of a pair (18 x 36 real changes of basis), this halves the work per step, with
+    the same samples to round-off (``docs/benchmarks.md``, "What took it past 10x").  The slots
+    are ordered per point (a sort of the eigenvalues, once per trajectory), so any mix of real and
+    complex modes vmaps.  Eigenvector derivatives are on, as in ``Linearisation``, so gradients
+    pass through it.
     """
 
     lam: Float[Array, "2 n"]

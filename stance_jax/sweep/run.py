@@ -107,9 +107,9 @@ def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
     Each addressable shard is ``vmap``-ed by the same jitted program on its own device; the
     calls are dispatched asynchronously, so the devices run concurrently, and the outputs are
     reassembled into arrays with the inputs' ``NamedSharding``.  Unlike one SPMD-partitioned
-    ``jit`` (whose adaptive solver took different steps, 995 against 1006, and so differed at
-    the solver tolerance) this gives a device the program of a one-device run with the same
-    per-device batch: the numbers do not depend on the device count.
+    ``jit``, which XLA compiles differently from the one-device program (``docs/sweeps.md``,
+    "Devices"), this gives a device the program of a one-device run with the same per-device
+    batch: the numbers do not depend on the device count.
     """
     leaves = jax.tree.leaves((params, torques))
     sharding = leaves[0].sharding
