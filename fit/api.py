@@ -23,7 +23,7 @@ from stance_jax.model.control import DEFAULT_PD, ClosedLoop, DelayedPD, Passive
 
 from .core import fit
 from .derived import gravitational_stiffness, passive_elastic_stiffness
-from .free import CONTROL, FitError
+from .free import CONTROL, NOISE_NUISANCES, FitError
 from .groups import ParameterSpace
 from .names import CONTROL_NAMES
 from .release import model_angle
@@ -206,7 +206,8 @@ def _fit_stochastic(traces, free, start, seed, *, restarts, base, bounds, priors
     rate = (ACTIVE_RATE_HZ if active or compare else None) if sample_rate == "auto" else sample_rate
     objectives = [StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=base)
                   for x in traces]
-    space = ParameterSpace.from_names(free, bounds, priors)
+    # the noise nuisances join by name, so that bounds and priors may name them
+    space = ParameterSpace.from_names(free + [n for n in NOISE_NUISANCES if n not in free], bounds, priors)
     given = {"stiffness_scale": stiffness_prior[0]} if active and "stiffness_scale" in free else {}
     variants = [{"control_delay": d} for d in DELAY_RESTARTS] if active and "control_delay" in free else []
     results = fit(objectives, space.groups, method, start=given | dict(start or {}), start_variants=variants,

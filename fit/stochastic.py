@@ -30,6 +30,8 @@ at its stationary variance; the first ``burn_in`` innovations are left out.
 import dataclasses
 import math
 
+from typing import final
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -56,6 +58,7 @@ ACTIVE_MAXITER = 200
 """Iteration cap of fits under feedback (quasi-Newton, optx.BFGS, by default)."""
 
 
+@final
 class StochasticData(eqx.Module):
     """A sway trace for the likelihood: angles ``y`` (n,) about their mean, sample interval ``dt``
     and sample ``weight`` (0: padding); a batch carries a leading axis on each."""
@@ -70,6 +73,7 @@ class StochasticData(eqx.Module):
         return StochasticData(jnp.pad(self.y, (0, extra)), self.dt, jnp.pad(self.weight, (0, extra)))
 
 
+@final
 class WhiteNoise(eqx.Module):
     """White torque noise: ``E w(t) w(s) = sigma_w^2 delta(t - s)``."""
 
@@ -77,6 +81,7 @@ class WhiteNoise(eqx.Module):
         return {"kind": "white"}
 
 
+@final
 class LowPassNoise(eqx.Module):
     """First-order low-pass torque noise of corner ``corner_hz`` (the start value where the
     corner is free, :class:`~fit.free.NoiseCorner`)."""
@@ -131,6 +136,7 @@ def _low_pass(sde: LinearSDE, corner) -> LinearSDE:
     return LinearSDE(A, jnp.zeros((n + 1, 1)).at[n, 0].set(wc))
 
 
+@final
 class StochasticObjective(AbstractObjective):
     """Objective 3b over the free quantities ``space`` (``noise_torque`` and
     ``measurement_noise`` among them): the Kalman-filter NLL

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from typing import final
+
 import diffrax as dfx
 import equinox as eqx
 import jax
@@ -53,6 +55,7 @@ def fit_settings(model: AbstractAnkleModel) -> SolverSettings:
     return FIT_SETTINGS if isinstance(model, FullModel) else QUASISTATIC_FIT_SETTINGS
 
 
+@final
 class TrajectoryData(eqx.Module):
     """A trace to fit: times ``t`` (n,), angles ``y`` (n,), sample ``weight`` (n,) in [0, 1],
     the fitted horizon ``t_end`` (samples later than it are ignored) and the input torque."""
@@ -68,6 +71,7 @@ class TrajectoryData(eqx.Module):
         return eqx.tree_at(lambda d: d.t_end, self, jnp.full_like(self.t_end, float(horizon)))
 
 
+@final
 class TrajectoryObjective(AbstractLeastSquaresObjective):
     """Objective 3a for the free groups ``space`` (then ``2 (segments - 1)`` segment states).
 

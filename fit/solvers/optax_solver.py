@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, final
 
 import equinox as eqx
 import jax
@@ -27,6 +27,7 @@ class _OptaxState:
     max_steps: int
 
 
+@final
 class Optax(AbstractFitSolver):
     """An optax gradient transformation (e.g. ``optax.sgd(0.5)``, ``optax.adam(0.1)``) on the
     gradient in coordinates whitened by the information at the current point, ``u = u_k + L_k v``

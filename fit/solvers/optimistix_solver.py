@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, final
 
 import equinox as eqx
 import jax
@@ -29,6 +29,7 @@ class _OptimistixState:
     max_steps: int
 
 
+@final
 class Optimistix(AbstractFitSolver):
     """An optimistix least-squares solver (on a least-squares objective's residuals, scaled to
     their RMS at the start so that ``J'J = I`` there) or minimiser (on its value), whitened at
@@ -103,9 +104,8 @@ class Optimistix(AbstractFitSolver):
         return int(max(s.accepted.max() - 1, 0)), float(np.min(s.values))
 
     def loosened(self, tol):
-        if hasattr(self.solver, "atol"):
-            return Optimistix(eqx.tree_at(lambda m: m.atol, self.solver, max(self.solver.atol, tol)))
-        return self
+        # every optimistix solver declares atol (optx.AbstractIterativeSolver)
+        return Optimistix(eqx.tree_at(lambda m: m.atol, self.solver, max(self.solver.atol, tol)))
 
 
 def _least_squares_fn(v, args):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from typing import final
+
 import numpy as np
 
 from .base import ACTIVE, RESULTS, AbstractFitSolver, Run, evaluate, whitened_gradient
@@ -23,6 +25,7 @@ class _ScoringState:
     max_steps: int
 
 
+@final
 class FisherScoring(AbstractFitSolver):
     """Levenberg-Marquardt steps ``dv = -g_v / (1 + mu)`` in coordinates whitened by the
     objective's information at the current point (Fisher scoring).
