@@ -24,8 +24,14 @@ import numpy as np
 
 from real_recordings import FREE, SHARED, recordings
 
-TRUTH = {"stiffness_scale": 0.15, "control_stiffness": 400.0, "control_damping": 250.0, "control_delay": 0.15,
-         "noise_torque": 3.0, "measurement_noise": 1e-4}
+TRUTH = {
+    "stiffness_scale": 0.15,
+    "control_stiffness": 400.0,
+    "control_damping": 250.0,
+    "control_delay": 0.15,
+    "noise_torque": 3.0,
+    "measurement_noise": 1e-4,
+}
 
 
 PASSIVE_BOUNDS = {"damping_scale": (0.01, 1000.0), "measurement_noise": (1e-6, 1e-3)}
@@ -43,9 +49,13 @@ def synthetic_traces(n: int):
 
     names = FREE + ["noise_torque", "measurement_noise"]
     model, noise = feedback_model(names, DelayedPD(400.0, 250.0, 0.15))
-    objective = StochasticObjective(ParameterSpace.from_names(names), thesis_parameters(),
-                                    StochasticData(jnp.zeros(20), jnp.asarray(0.01), jnp.ones(20)), model=model,
-                                    noise=noise)
+    objective = StochasticObjective(
+        ParameterSpace.from_names(names),
+        thesis_parameters(),
+        StochasticData(jnp.zeros(20), jnp.asarray(0.01), jnp.ones(20)),
+        model=model,
+        noise=noise,
+    )
     v = jnp.asarray([TRUTH[k] for k in names])
     Ad, Qd = (np.asarray(x) for x in discretise(objective.sde(v), TRUTH["noise_torque"], 0.01))
     w, V = np.linalg.eigh(Qd)
@@ -70,10 +80,15 @@ def case_batchfit(quick: bool) -> dict:
     real = SHARED.is_dir()
     traces = recordings(n)[1:] if real else synthetic_traces(n)
     runs = {
-        "passive": lambda: fit.fit_batch(traces, ["stiffness_scale", "damping_scale"], "stochastic",
-                                         bounds=PASSIVE_BOUNDS),
-        "active": lambda: fit.fit_batch(traces, FREE, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15)),
-        "passive_5Hz": lambda: fit.fit_batch(traces, ["stiffness_scale"], "stochastic", sample_rate=5.0),
+        "passive": lambda: fit.fit_batch(
+            traces, ["stiffness_scale", "damping_scale"], "stochastic", bounds=PASSIVE_BOUNDS
+        ),
+        "active": lambda: fit.fit_batch(
+            traces, FREE, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15)
+        ),
+        "passive_5Hz": lambda: fit.fit_batch(
+            traces, ["stiffness_scale"], "stochastic", sample_rate=5.0
+        ),
     }
     times, converged = {}, {}
     for name, run in runs.items():
@@ -81,7 +96,13 @@ def case_batchfit(quick: bool) -> dict:
         results = run()
         times[name] = time.perf_counter() - start
         converged[name] = sum(r.converged for r in results)
-    return {"traces": "force-plate trials (../shared/data)" if real else "synthetic closed loop, 60 s at 100 Hz",
-            "n_traces": n, "time_s": times, "converged": converged,
-            "active_over_passive": times["active"] / times["passive"],
-            "active_over_passive_5Hz": times["active"] / times["passive_5Hz"]}
+    return {
+        "traces": "force-plate trials (../shared/data)"
+        if real
+        else "synthetic closed loop, 60 s at 100 Hz",
+        "n_traces": n,
+        "time_s": times,
+        "converged": converged,
+        "active_over_passive": times["active"] / times["passive"],
+        "active_over_passive_5Hz": times["active"] / times["passive_5Hz"],
+    }

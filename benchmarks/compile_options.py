@@ -93,28 +93,41 @@ def _command_s(cmd: list[str], env: dict) -> float:
 
 
 def measure(rounds: int) -> dict:
-    rows = {name: {"xla_flags": flags, "cold_cli_s": [], "warm_cli_s": [], "probe": []}
-            for name, flags in VARIANTS.items()}
+    rows = {
+        name: {"xla_flags": flags, "cold_cli_s": [], "warm_cli_s": [], "probe": []}
+        for name, flags in VARIANTS.items()
+    }
     simulate = _stance_command() + ["simulate", "--json"]
     for r in range(rounds):
         names = list(VARIANTS)
-        for name in names[r % len(names):] + names[:r % len(names)]:
+        for name in names[r % len(names) :] + names[: r % len(names)]:
             with tempfile.TemporaryDirectory() as cache:
                 env = _environment(VARIANTS[name], cache)
                 rows[name]["cold_cli_s"].append(_command_s(simulate, env))
                 rows[name]["warm_cli_s"].append(_command_s(simulate, env))
-            probe = subprocess.run([sys.executable, "-c", PROBE], env=_environment(VARIANTS[name], None),
-                                   capture_output=True, text=True, check=True, cwd=HERE.parent)
+            probe = subprocess.run(
+                [sys.executable, "-c", PROBE],
+                env=_environment(VARIANTS[name], None),
+                capture_output=True,
+                text=True,
+                check=True,
+                cwd=HERE.parent,
+            )
             rows[name]["probe"].append(json.loads(probe.stdout.strip().splitlines()[-1]))
-            log(f"{name}: cold {rows[name]['cold_cli_s'][-1]:.2f} s, warm {rows[name]['warm_cli_s'][-1]:.2f} s, "
-                f"probe {rows[name]['probe'][-1]}")
+            log(
+                f"{name}: cold {rows[name]['cold_cli_s'][-1]:.2f} s, warm {rows[name]['warm_cli_s'][-1]:.2f} s, "
+                f"probe {rows[name]['probe'][-1]}"
+            )
     reference = rows["default"]["probe"][0]
     for row in rows.values():
         for key in ("single", "sweep_64"):
             difference = abs(row["probe"][0][f"{key}_checksum"] - reference[f"{key}_checksum"])
             row[f"{key}_checksum_difference"] = difference
         row["median"] = {k: float(np.median(row[k])) for k in ("cold_cli_s", "warm_cli_s")} | {
-            k: float(np.median([p[k] for p in row["probe"]])) for k in reference if not k.endswith("checksum")}
+            k: float(np.median([p[k] for p in row["probe"]]))
+            for k in reference
+            if not k.endswith("checksum")
+        }
     return rows
 
 
@@ -124,17 +137,26 @@ def main(argv=None):
     parser.add_argument("--out", type=pathlib.Path, default=HERE / "compile_options.json")
     args = parser.parse_args(argv)
     rows = measure(args.rounds)
-    result = {"when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "machine": cpu_model(),
-              "load_average": os.getloadavg(), "rounds": args.rounds, "variants": rows}
+    result = {
+        "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": cpu_model(),
+        "load_average": os.getloadavg(),
+        "rounds": args.rounds,
+        "variants": rows,
+    }
     args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print("| variant | cold `stance simulate` (s) | warm (s) | compile, 100-s solve (s) | its run (ms) | "
-          "compile, 64-point sweep (s) | its run (ms) | checksum difference |")
+    print(
+        "| variant | cold `stance simulate` (s) | warm (s) | compile, 100-s solve (s) | its run (ms) | "
+        "compile, 64-point sweep (s) | its run (ms) | checksum difference |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, row in rows.items():
         m = row["median"]
-        print(f"| {name} | {m['cold_cli_s']:.2f} | {m['warm_cli_s']:.2f} | {m['single_compile_s']:.2f} | "
-              f"{1e3 * m['single_run_s']:.1f} | {m['sweep_64_compile_s']:.2f} | {1e3 * m['sweep_64_run_s']:.0f} | "
-              f"{max(row['single_checksum_difference'], row['sweep_64_checksum_difference']):.1e} |")
+        print(
+            f"| {name} | {m['cold_cli_s']:.2f} | {m['warm_cli_s']:.2f} | {m['single_compile_s']:.2f} | "
+            f"{1e3 * m['single_run_s']:.1f} | {m['sweep_64_compile_s']:.2f} | {1e3 * m['sweep_64_run_s']:.0f} | "
+            f"{max(row['single_checksum_difference'], row['sweep_64_checksum_difference']):.1e} |"
+        )
 
 
 if __name__ == "__main__":

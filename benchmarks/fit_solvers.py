@@ -58,13 +58,17 @@ def cpu_model() -> str:
         lines = pathlib.Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
         return platform.processor() or platform.machine()
-    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in lines if ":" in line)}
+    fields = {
+        k.strip(): v.strip() for k, v in (line.split(":", 1) for line in lines if ":" in line)
+    }
     return fields.get("model name", platform.machine())
 
 
 def lscpu_head() -> list[str]:
     try:
-        return subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout.splitlines()[:10]
+        return subprocess.run(
+            ["lscpu"], capture_output=True, text=True, check=True
+        ).stdout.splitlines()[:10]
     except (OSError, subprocess.CalledProcessError):
         return []
 
@@ -77,12 +81,18 @@ def solvers(problem: str) -> dict:
     import fit
 
     default = "FisherScoring()" if problem == "release" else BFGS
-    out = {f"default ({default})": None, "fit.FisherScoring()": fit.FisherScoring(),
-           BFGS: optx.BFGS(rtol=1e-8, atol=1e-3)}
+    out = {
+        f"default ({default})": None,
+        "fit.FisherScoring()": fit.FisherScoring(),
+        BFGS: optx.BFGS(rtol=1e-8, atol=1e-3),
+    }
     if problem == "release":
         out["fit.levenberg_marquardt()"] = fit.levenberg_marquardt()
-    out |= {"optax.sgd(0.5)": optax.sgd(0.5), "optax.sgd(0.3, momentum=0.5)": optax.sgd(0.3, momentum=0.5),
-            "optax.adam(0.1)": optax.adam(0.1)}
+    out |= {
+        "optax.sgd(0.5)": optax.sgd(0.5),
+        "optax.sgd(0.3, momentum=0.5)": optax.sgd(0.3, momentum=0.5),
+        "optax.adam(0.1)": optax.adam(0.1),
+    }
     return out
 
 
@@ -104,12 +114,19 @@ def active_problem():
     from stance_jax.model import DEFAULT_PD, ClosedLoop, QuasiStaticModel
 
     trace = read_trace(FORCEPLATE, format="forceplate")
-    objective = fit.StochasticObjective.from_trace(trace, model=ClosedLoop(QuasiStaticModel(), DEFAULT_PD),
-                                                   sample_rate=5.0)
+    objective = fit.StochasticObjective.from_trace(
+        trace, model=ClosedLoop(QuasiStaticModel(), DEFAULT_PD), sample_rate=5.0
+    )
     prior = fit.Normal(*fit.passive_stiffness_prior(objective.base))
-    free = [fit.Scale("stiffness", prior=prior), fit.ControlGain("stiffness"), fit.ControlGain("damping"),
-            fit.ControlGain("delay")]
-    return lambda solver: fit.fit(objective, free, solver, start={"stiffness_scale": prior.mean}, max_steps=2000)
+    free = [
+        fit.Scale("stiffness", prior=prior),
+        fit.ControlGain("stiffness"),
+        fit.ControlGain("damping"),
+        fit.ControlGain("delay"),
+    ]
+    return lambda solver: fit.fit(
+        objective, free, solver, start={"stiffness_scale": prior.mean}, max_steps=2000
+    )
 
 
 def timed(run, solver):
@@ -131,13 +148,24 @@ def measure(problem: str, run) -> list[dict]:
             log(f"{problem} {label}: ERROR\n{row['error']}")
             rows.append(row)
             continue
-        same = (second.estimates == first.estimates and second.iterations == first.iterations)
-        row |= {"cold_s": cold, "warm_s": warm, "iterations": first.iterations, "converged": first.converged,
-                "message": first.message, "method": first.options.get("method"),
-                "objective_value": first.objective_value, "newton_decrement": first.newton_decrement,
-                "estimates": first.estimates, "std_errors": first.std_errors, "second_call_identical": same}
-        log(f"{problem} {label}: cold {cold:.1f} s, warm {warm:.1f} s, {first.iterations} iterations, "
-            f"converged {first.converged} ({first.message})")
+        same = second.estimates == first.estimates and second.iterations == first.iterations
+        row |= {
+            "cold_s": cold,
+            "warm_s": warm,
+            "iterations": first.iterations,
+            "converged": first.converged,
+            "message": first.message,
+            "method": first.options.get("method"),
+            "objective_value": first.objective_value,
+            "newton_decrement": first.newton_decrement,
+            "estimates": first.estimates,
+            "std_errors": first.std_errors,
+            "second_call_identical": same,
+        }
+        log(
+            f"{problem} {label}: cold {cold:.1f} s, warm {warm:.1f} s, {first.iterations} iterations, "
+            f"converged {first.converged} ({first.message})"
+        )
         rows.append(row)
     reference = rows[0]
     if "error" in reference:
@@ -145,8 +173,10 @@ def measure(problem: str, run) -> list[dict]:
     for row in rows:
         if "error" in row:
             continue
-        row["distance_se"] = {k: abs(v - reference["estimates"][k]) / reference["std_errors"][k]
-                              for k, v in row["estimates"].items()}
+        row["distance_se"] = {
+            k: abs(v - reference["estimates"][k]) / reference["std_errors"][k]
+            for k, v in row["estimates"].items()
+        }
         row["max_distance_se"] = max(row["distance_se"].values())
         row["warm_ratio"] = row["warm_s"] / reference["warm_s"]
         row["cold_ratio"] = row["cold_s"] / reference["cold_s"]
@@ -157,19 +187,32 @@ def measure(problem: str, run) -> list[dict]:
 
 def markdown(problem: str, rows: list[dict]) -> str:
     names = next((list(r["estimates"]) for r in rows if "estimates" in r), [])
-    head = ("| solver | cold (s) | warm (s) | warm / default | iterations | iterations / default | converged | "
-            + " | ".join(f"{n} (distance, s.e.)" for n in names) + " | objective - default |")
+    head = (
+        "| solver | cold (s) | warm (s) | warm / default | iterations | iterations / default | converged | "
+        + " | ".join(f"{n} (distance, s.e.)" for n in names)
+        + " | objective - default |"
+    )
     lines = [f"**{problem}**", "", head, "|" + " --- |" * (head.count("|") - 1)]
     for r in rows:
         if "error" in r:
             last = r["error"].strip().splitlines()[-1]
             lines.append(f"| {r['solver']} | error: `{last}` |" + " |" * (head.count("|") - 3))
             continue
-        cells = [r["solver"], f"{r['cold_s']:.1f}", f"{r['warm_s']:.2f}", f"{r.get('warm_ratio', np.nan):.2f}",
-                 str(r["iterations"]), f"{r.get('iteration_ratio', np.nan):.2f}",
-                 "yes" if r["converged"] else f"**no** ({r['message']})"]
-        cells += [f"{r['estimates'][n]:.4g} ({r['distance_se'][n]:.2f})" if "distance_se" in r
-                  else f"{r['estimates'][n]:.4g}" for n in names]
+        cells = [
+            r["solver"],
+            f"{r['cold_s']:.1f}",
+            f"{r['warm_s']:.2f}",
+            f"{r.get('warm_ratio', np.nan):.2f}",
+            str(r["iterations"]),
+            f"{r.get('iteration_ratio', np.nan):.2f}",
+            "yes" if r["converged"] else f"**no** ({r['message']})",
+        ]
+        cells += [
+            f"{r['estimates'][n]:.4g} ({r['distance_se'][n]:.2f})"
+            if "distance_se" in r
+            else f"{r['estimates'][n]:.4g}"
+            for n in names
+        ]
         cells.append(f"{r.get('objective_minus_default', np.nan):.2g}")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -182,19 +225,34 @@ def main(argv=None) -> None:
     import optax
     import optimistix as optx
 
-    out = {"finished": None, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "command": "python benchmarks/fit_solvers.py" + (" --quick" if args.quick else ""),
-           "machine": {"platform": platform.platform(), "cpu_model": cpu_model(), "nproc": os.cpu_count(),
-                       "lscpu": lscpu_head(), "load_average_start": os.getloadavg(),
-                       "PJRT_NPROC": os.environ.get("PJRT_NPROC")},
-           "versions": {"jax": jax.__version__, "optax": optax.__version__, "optimistix": optx.__version__},
-           "problems": {}, "skipped": {}}
+    out = {
+        "finished": None,
+        "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "command": "python benchmarks/fit_solvers.py" + (" --quick" if args.quick else ""),
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_model": cpu_model(),
+            "nproc": os.cpu_count(),
+            "lscpu": lscpu_head(),
+            "load_average_start": os.getloadavg(),
+            "PJRT_NPROC": os.environ.get("PJRT_NPROC"),
+        },
+        "versions": {
+            "jax": jax.__version__,
+            "optax": optax.__version__,
+            "optimistix": optx.__version__,
+        },
+        "problems": {},
+        "skipped": {},
+    }
     problems = {"release": release_problem}
     if not args.quick:
         if FORCEPLATE.is_file():
             problems["active"] = active_problem
         else:
-            out["skipped"]["active"] = f"{FORCEPLATE} is absent (the recordings are not part of this repository)"
+            out["skipped"]["active"] = (
+                f"{FORCEPLATE} is absent (the recordings are not part of this repository)"
+            )
             log(f"active: skipped, {out['skipped']['active']}")
     for name, make in problems.items():
         out["problems"][name] = measure(name, make())

@@ -80,22 +80,42 @@ def main() -> None:
     points = 64 if args.quick else 256
     scales = jnp.asarray(np.linspace(0.6, 1.4, points))
     checked = np.linspace(0, points - 1, 8).round().astype(int)
-    solvers = {"adaptive ExpRK4, rtol 3e-4": SolverSettings(ExpRK4(), rtol=ADAPTIVE_RTOL, atol=ADAPTIVE_RTOL * 1e-3)}
+    solvers = {
+        "adaptive ExpRK4, rtol 3e-4": SolverSettings(
+            ExpRK4(), rtol=ADAPTIVE_RTOL, atol=ADAPTIVE_RTOL * 1e-3
+        )
+    }
     for step in (0.1, 0.2):
         solvers[f"fixed-step ExpRK4, {step:g} s"] = SolverSettings(
-            FixedStepExpRK4(step_size=step), stepsize_controller=dfx.ConstantStepSize(), dt0=step,
-            adjoint=dfx.ForwardMode())
+            FixedStepExpRK4(step_size=step),
+            stepsize_controller=dfx.ConstantStepSize(),
+            dt0=step,
+            adjoint=dfx.ForwardMode(),
+        )
     rows = []
     for rate in (100.0, 1.0):
         ts = sample_times(100.0, rate)
         if rate == 100.0:
-            solvers.update({f"ExpAB2, {s * 10} ms": ExpAB2(samples_per_step=s) for s in (2, 4, 5, 8)})
+            solvers.update(
+                {f"ExpAB2, {s * 10} ms": ExpAB2(samples_per_step=s) for s in (2, 4, 5, 8)}
+            )
         else:
-            solvers = {name: settings for name, settings in solvers.items() if not name.startswith("ExpAB2")}
+            solvers = {
+                name: settings
+                for name, settings in solvers.items()
+                if not name.startswith("ExpAB2")
+            }
         log(f"{rate:g} Hz: references (Rodas5, rtol 1e-10) and compiling ...")
-        reference = {i: make_runner("jax-rodas5", 1e-10, params.scaled(float(scales[i]), 1.0), ts)() for i in checked}
-        cvodes = {i: make_runner("cvodes", CVODES_RTOL, params.scaled(float(scales[i]), 1.0), np.asarray(ts))
-                  for i in checked}
+        reference = {
+            i: make_runner("jax-rodas5", 1e-10, params.scaled(float(scales[i]), 1.0), ts)()
+            for i in checked
+        }
+        cvodes = {
+            i: make_runner(
+                "cvodes", CVODES_RTOL, params.scaled(float(scales[i]), 1.0), np.asarray(ts)
+            )
+            for i in checked
+        }
         runs = {name: batched(settings, ts, params) for name, settings in solvers.items()}
         outputs = {name: block(run(scales)) for name, run in runs.items()}
         tasks = {name: (lambda run=run: block(run(scales))) for name, run in runs.items()}
@@ -106,23 +126,47 @@ def main() -> None:
         for name, (alpha, steps, ok) in outputs.items():
             if not bool(np.all(ok)):
                 raise RuntimeError(f"{name} at {rate:g} Hz: a solve failed")
-            errors[name] = max(float(np.abs(np.asarray(alpha[i]) - reference[i]).max()) for i in checked)
+            errors[name] = max(
+                float(np.abs(np.asarray(alpha[i]) - reference[i]).max()) for i in checked
+            )
             settings = solvers[name]
-            kept = {}                                            # ExpAB2: points whose fixed-step solve was trusted
+            kept = {}  # ExpAB2: points whose fixed-step solve was trusted
             if isinstance(settings, ExpAB2):
                 fixed = step_count(len(ts), settings.samples_per_step)
                 kept = {"fixed_step_kept": int(np.sum(np.asarray(steps) == fixed))}
-            rows.append(dict(output_hz=rate, solver=name, points_per_s=points / times[name],
-                             speedup_vs_cvodes=points / times[name] / cvodes_rate, max_steps=int(np.max(steps)),
-                             us_per_point_step=times[name] / points / int(np.max(steps)) * 1e6,
-                             max_error_rad=errors[name], **kept))
-        rows.append(dict(output_hz=rate, solver="CVODES (serial), rtol 1e-6", points_per_s=cvodes_rate,
-                         speedup_vs_cvodes=1.0, max_error_rad=errors["cvodes"]))
-        for row in rows[-len(solvers) - 1:]:
+            rows.append(
+                dict(
+                    output_hz=rate,
+                    solver=name,
+                    points_per_s=points / times[name],
+                    speedup_vs_cvodes=points / times[name] / cvodes_rate,
+                    max_steps=int(np.max(steps)),
+                    us_per_point_step=times[name] / points / int(np.max(steps)) * 1e6,
+                    max_error_rad=errors[name],
+                    **kept,
+                )
+            )
+        rows.append(
+            dict(
+                output_hz=rate,
+                solver="CVODES (serial), rtol 1e-6",
+                points_per_s=cvodes_rate,
+                speedup_vs_cvodes=1.0,
+                max_error_rad=errors["cvodes"],
+            )
+        )
+        for row in rows[-len(solvers) - 1 :]:
             log(json.dumps(row))
-    out = dict(points=points, stiffness_scale=[0.6, 1.4], duration_s=100.0, error_checked_at_points=len(checked),
-               machine=dict(platform=platform.platform(), cpu_model=cpu_model(), cpus=os.cpu_count()),
-               jax=jax.__version__, finished=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), rows=rows)
+    out = dict(
+        points=points,
+        stiffness_scale=[0.6, 1.4],
+        duration_s=100.0,
+        error_checked_at_points=len(checked),
+        machine=dict(platform=platform.platform(), cpu_model=cpu_model(), cpus=os.cpu_count()),
+        jax=jax.__version__,
+        finished=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        rows=rows,
+    )
     (HERE / "fixed_step_sweep.json").write_text(json.dumps(out, indent=1) + "\n")
 
 

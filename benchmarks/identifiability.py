@@ -26,13 +26,20 @@ import numpy as np
 
 import stance_jax
 from fit.api import ACTIVE_RATE_HZ, feedback_model
-from fit.kalman import discretise
 from fit.groups import ParameterSpace
+from fit.kalman import discretise
 from fit.stochastic import StochasticData, StochasticObjective
 from stance_jax.model.control import DelayedPD
 
-TRUTH = {"stiffness_scale": 0.15, "control_stiffness": 400.0, "control_damping": 250.0, "control_delay": 0.15,
-         "noise_corner_hz": 0.5, "noise_torque": 3.0, "measurement_noise": 1e-4}
+TRUTH = {
+    "stiffness_scale": 0.15,
+    "control_stiffness": 400.0,
+    "control_damping": 250.0,
+    "control_delay": 0.15,
+    "noise_corner_hz": 0.5,
+    "noise_torque": 3.0,
+    "measurement_noise": 1e-4,
+}
 """Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad (0.63 m g h): total 1.36 m g h."""
 PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis set)
 MGH = 640.0
@@ -59,8 +66,10 @@ def main() -> dict:
     base = stance_jax.thesis_parameters()
     names = list(TRUTH)
     space = ParameterSpace.from_names(names)
-    model, noise = feedback_model(names, DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"],
-                                                   TRUTH["control_delay"]))
+    model, noise = feedback_model(
+        names,
+        DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"], TRUTH["control_delay"]),
+    )
     v = jnp.asarray([TRUTH[n] for n in names])
     u = space.to_internal(TRUTH)
 
@@ -69,13 +78,15 @@ def main() -> dict:
 
     sde = objective_of(StochasticData(jnp.zeros(20), jnp.asarray(0.2), jnp.ones(20))).sde(v)
     dt = 1.0 / ACTIVE_RATE_HZ
-    dv = np.asarray(jax.jacfwd(space.to_values)(u)).diagonal()   # d value / d internal
+    dv = np.asarray(jax.jacfwd(space.to_values)(u)).diagonal()  # d value / d internal
     rows = {}
     for T in DURATIONS:
         n = int(round(T / dt))
         infos = []
         for r in range(REALISATIONS):
-            y = simulate_linear(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], dt, n, jax.random.PRNGKey(r))
+            y = simulate_linear(
+                sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], dt, n, jax.random.PRNGKey(r)
+            )
             y = y - jnp.mean(y)
             objective = objective_of(StochasticData(y, jnp.asarray(dt), jnp.ones(n)))
             infos.append(np.asarray(objective.information(u)))
@@ -90,9 +101,12 @@ def main() -> dict:
         se_total = float(np.sqrt(grad_total @ cov_v @ grad_total))
         i, j = names.index("stiffness_scale"), names.index("control_stiffness")
         corr = float(cov_v[i, j] / np.sqrt(cov_v[i, i] * cov_v[j, j]))
-        rows[T] = {"relative_se": {nm: float(s / TRUTH[nm]) for nm, s in zip(names, se)},
-                   "total_stiffness_Nm_per_rad": total, "total_stiffness_relative_se": se_total / total,
-                   "corr_passive_neural_stiffness": corr}
+        rows[T] = {
+            "relative_se": {nm: float(s / TRUTH[nm]) for nm, s in zip(names, se)},
+            "total_stiffness_Nm_per_rad": total,
+            "total_stiffness_relative_se": se_total / total,
+            "corr_passive_neural_stiffness": corr,
+        }
     return rows
 
 
@@ -101,12 +115,23 @@ def table(rows) -> str:
     head = "| group (truth) | " + " | ".join(f"{int(T)} s" for T in rows) + " |"
     lines = [head, "| --- |" + " --- |" * len(rows)]
     for nm in names:
-        lines.append(f"| `{nm}` ({TRUTH[nm]:g}) | " + " | ".join(f"{r['relative_se'][nm]:.3g}" for r in rows.values())
-                     + " |")
-    lines.append("| total stiffness 3129 s + K_p (" + f"{next(iter(rows.values()))['total_stiffness_Nm_per_rad']:.0f}"
-                 + " N m/rad) | " + " | ".join(f"{r['total_stiffness_relative_se']:.3g}" for r in rows.values()) + " |")
-    lines.append("| corr(passive, neural stiffness) | " + " | ".join(f"{r['corr_passive_neural_stiffness']:.3f}"
-                                                                    for r in rows.values()) + " |")
+        lines.append(
+            f"| `{nm}` ({TRUTH[nm]:g}) | "
+            + " | ".join(f"{r['relative_se'][nm]:.3g}" for r in rows.values())
+            + " |"
+        )
+    lines.append(
+        "| total stiffness 3129 s + K_p ("
+        + f"{next(iter(rows.values()))['total_stiffness_Nm_per_rad']:.0f}"
+        + " N m/rad) | "
+        + " | ".join(f"{r['total_stiffness_relative_se']:.3g}" for r in rows.values())
+        + " |"
+    )
+    lines.append(
+        "| corr(passive, neural stiffness) | "
+        + " | ".join(f"{r['corr_passive_neural_stiffness']:.3f}" for r in rows.values())
+        + " |"
+    )
     return "\n".join(lines)
 
 
@@ -115,5 +140,7 @@ if __name__ == "__main__":
     print("relative standard errors (SE / truth) from the expected Fisher information at 5 Hz")
     print(table(rows))
     out = pathlib.Path(__file__).with_name("identifiability.json")
-    out.write_text(json.dumps({"truth": TRUTH, "rows": {str(k): v for k, v in rows.items()}}, indent=1) + "\n")
+    out.write_text(
+        json.dumps({"truth": TRUTH, "rows": {str(k): v for k, v in rows.items()}}, indent=1) + "\n"
+    )
     sys.exit(0)

@@ -64,9 +64,27 @@ def _sweep_processes(count: int, n: int, duration: float, chunk: int, cores: str
     """``count`` processes sweep ``n`` points: process 0's result and times, every process's CPU seconds."""
     address = f"localhost:{_free_port()}"
     start = time.perf_counter()
-    procs = [subprocess.Popen([sys.executable, "-c", SWEEP_SCRIPT, address, str(i), str(count), str(n), str(duration),
-                               str(chunk), cores], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-             for i in range(count)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                SWEEP_SCRIPT,
+                address,
+                str(i),
+                str(count),
+                str(n),
+                str(duration),
+                str(chunk),
+                cores,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+        )
+        for i in range(count)
+    ]
     outs = [p.communicate() for p in procs]
     wall = time.perf_counter() - start
     for p, (_, err) in zip(procs, outs):
@@ -80,26 +98,47 @@ def _sweep_processes(count: int, n: int, duration: float, chunk: int, cores: str
 
 def case_multiprocess(quick: bool) -> dict:
     n, duration, chunk = (256, 20.0, 16) if quick else (1024, 20.0, 32)
-    configurations = {"1": (1, "all"), "2": (2, "all"), "1, one core": (1, "one-core"),
-                      "2, one core each": (2, "one-core")}
+    configurations = {
+        "1": (1, "all"),
+        "2": (2, "all"),
+        "1, one core": (1, "one-core"),
+        "2, one core each": (2, "one-core"),
+    }
     runs = {label: [] for label in configurations}
     for _ in range(1 if quick else 2):
         for label, (count, cores) in configurations.items():
             runs[label].append(_sweep_processes(count, n, duration, chunk, cores))
     if len({rs[0]["rms_sum"] for rs in runs.values()}) != 1:
-        raise RuntimeError(f"the runs returned other numbers: { {k: rs[0]['rms_sum'] for k, rs in runs.items()} }")
-    med = {label: {"sweep_s": float(np.median([r["sweep_s"] for r in rs])),
-                   "wall_s": float(np.median([r["wall_s"] for r in rs])),
-                   "cores_busy": float(np.median([sum(r["cpu_s"]) / r["sweep_s"] for r in rs]))}
-           for label, rs in runs.items()}
-    by_field = {field: {label: m[field] for label, m in med.items()} for field in ("sweep_s", "wall_s", "cores_busy")}
-    return dict(points=n, duration_s=duration, chunk=chunk, model="full (default settings: ExpRK4, rtol 1e-7)",
-                how="jax.distributed on localhost, one CPU device per process, gloo all-gather", **by_field,
-                points_per_s={label: n / m["sweep_s"] for label, m in med.items()},
-                speedup=med["1"]["sweep_s"] / med["2"]["sweep_s"], wall_speedup=med["1"]["wall_s"] / med["2"]["wall_s"],
-                one_core_slowdown=med["1, one core"]["sweep_s"] / med["1"]["sweep_s"],
-                pinned_speedup=med["1, one core"]["sweep_s"] / med["2, one core each"]["sweep_s"],
-                all=runs, identical=True)
+        raise RuntimeError(
+            f"the runs returned other numbers: { {k: rs[0]['rms_sum'] for k, rs in runs.items()} }"
+        )
+    med = {
+        label: {
+            "sweep_s": float(np.median([r["sweep_s"] for r in rs])),
+            "wall_s": float(np.median([r["wall_s"] for r in rs])),
+            "cores_busy": float(np.median([sum(r["cpu_s"]) / r["sweep_s"] for r in rs])),
+        }
+        for label, rs in runs.items()
+    }
+    by_field = {
+        field: {label: m[field] for label, m in med.items()}
+        for field in ("sweep_s", "wall_s", "cores_busy")
+    }
+    return dict(
+        points=n,
+        duration_s=duration,
+        chunk=chunk,
+        model="full (default settings: ExpRK4, rtol 1e-7)",
+        how="jax.distributed on localhost, one CPU device per process, gloo all-gather",
+        **by_field,
+        points_per_s={label: n / m["sweep_s"] for label, m in med.items()},
+        speedup=med["1"]["sweep_s"] / med["2"]["sweep_s"],
+        wall_speedup=med["1"]["wall_s"] / med["2"]["wall_s"],
+        one_core_slowdown=med["1, one core"]["sweep_s"] / med["1"]["sweep_s"],
+        pinned_speedup=med["1, one core"]["sweep_s"] / med["2, one core each"]["sweep_s"],
+        all=runs,
+        identical=True,
+    )
 
 
 def _stance():
@@ -132,8 +171,15 @@ def _run(cmd, env, stop_when=None) -> dict:
     start = time.perf_counter()
     peak = 0.0
     with tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err, text=True,
-                                cwd=ROOT, preexec_fn=_default_sigint)
+        proc = subprocess.Popen(
+            cmd,
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            text=True,
+            cwd=ROOT,
+            preexec_fn=_default_sigint,
+        )
         interrupted_at = None
         while proc.poll() is None:
             peak = max(peak, _high_water_mb(proc.pid))
@@ -143,10 +189,14 @@ def _run(cmd, env, stop_when=None) -> dict:
             time.sleep(0.1)
         err.seek(0)
         lines = err.read().splitlines()
-    return dict(wall_s=time.perf_counter() - start, returncode=proc.returncode,
-                sigint_at_s=interrupted_at, peak_rss_mb=peak,
-                progress_lines=sum(ln.startswith("sweep: ") for ln in lines),
-                last_lines=lines[-2:])
+    return dict(
+        wall_s=time.perf_counter() - start,
+        returncode=proc.returncode,
+        sigint_at_s=interrupted_at,
+        peak_rss_mb=peak,
+        progress_lines=sum(ln.startswith("sweep: ") for ln in lines),
+        last_lines=lines[-2:],
+    )
 
 
 MEMORY_SCRIPT = r"""
@@ -165,21 +215,48 @@ def _full_model_memory(quick: bool) -> dict:
     duration = 20.0 if quick else 100.0
     chunks, factors = ((8, 16), (2, 4)) if quick else ((16, 64), (2, 8))
     env = dict(os.environ)
-    base = _run([sys.executable, "-c", "import stance_jax.sweep, diffrax, jax; jax.numpy.zeros(1)"], env)
+    base = _run(
+        [sys.executable, "-c", "import stance_jax.sweep, diffrax, jax; jax.numpy.zeros(1)"], env
+    )
     rows = []
     for chunk in chunks:
         for factor in factors:
-            r = _run([sys.executable, "-c", MEMORY_SCRIPT, str(chunk * factor), str(duration), str(chunk)], env)
+            r = _run(
+                [
+                    sys.executable,
+                    "-c",
+                    MEMORY_SCRIPT,
+                    str(chunk * factor),
+                    str(duration),
+                    str(chunk),
+                ],
+                env,
+            )
             if r["returncode"] != 0:
                 raise RuntimeError(f"full-model memory sweep failed: {r['last_lines']}")
-            rows.append(dict(chunk=chunk, points=chunk * factor, peak_rss_mb=r["peak_rss_mb"], wall_s=r["wall_s"]))
+            rows.append(
+                dict(
+                    chunk=chunk,
+                    points=chunk * factor,
+                    peak_rss_mb=r["peak_rss_mb"],
+                    wall_s=r["wall_s"],
+                )
+            )
     by = {(r["chunk"], r["points"]): r["peak_rss_mb"] for r in rows}
     (c1, c2), (f1, f2) = chunks, factors
-    per_chunk_point = (np.mean([by[c2, c2 * f] for f in factors]) - np.mean([by[c1, c1 * f] for f in factors])) / (c2 - c1)
+    per_chunk_point = (
+        np.mean([by[c2, c2 * f] for f in factors]) - np.mean([by[c1, c1 * f] for f in factors])
+    ) / (c2 - c1)
     per_grid_point = np.mean([(by[c, c * f2] - by[c, c * f1]) / (c * (f2 - f1)) for c in chunks])
-    return dict(duration_s=duration, model="full (default settings: ExpRK4, rtol 1e-7)", samples_per_point=int(duration * 100) + 1,
-                import_peak_rss_mb=base["peak_rss_mb"], rows=rows, mb_per_point_of_chunk=float(per_chunk_point),
-                mb_per_point_of_grid=float(per_grid_point))
+    return dict(
+        duration_s=duration,
+        model="full (default settings: ExpRK4, rtol 1e-7)",
+        samples_per_point=int(duration * 100) + 1,
+        import_peak_rss_mb=base["peak_rss_mb"],
+        rows=rows,
+        mb_per_point_of_chunk=float(per_chunk_point),
+        mb_per_point_of_grid=float(per_grid_point),
+    )
 
 
 def case_bigsweep(quick: bool) -> dict:
@@ -188,30 +265,56 @@ def case_bigsweep(quick: bool) -> dict:
         out = pathlib.Path(tmp) / "big.nc"
         partial = out.with_name(out.name + ".partial")
         env = dict(os.environ, STANCE_PROGRESS_INTERVAL="2")
-        cmd = _stance() + ["sweep", "--stiffness-scale", f"0.5:1.5:{n}", "--model", "quasistatic", "--chunk-size", str(chunk), "--out", str(out)]
+        cmd = _stance() + [
+            "sweep",
+            "--stiffness-scale",
+            f"0.5:1.5:{n}",
+            "--model",
+            "quasistatic",
+            "--chunk-size",
+            str(chunk),
+            "--out",
+            str(out),
+        ]
         # SIGINT once the first chunk is checkpointed, whatever the machine's speed: the other
         # n / chunk - 1 chunks (19 or more) are still to run.
         first = _run(cmd, env, stop_when=lambda: any(partial.glob("chunk_*.npz")))
         done_first = len(list(partial.glob("chunk_*.npz")))
         if first["returncode"] == 0 and out.exists():  # nothing to resume
-            when = ("no checkpoint was seen" if first["sigint_at_s"] is None
-                    else f"SIGINT sent at {first['sigint_at_s']:.1f} s")
-            raise RuntimeError(f"the sweep to be interrupted ran to its end "
-                               f"({first['wall_s']:.0f} s; {when})")
+            when = (
+                "no checkpoint was seen"
+                if first["sigint_at_s"] is None
+                else f"SIGINT sent at {first['sigint_at_s']:.1f} s"
+            )
+            raise RuntimeError(
+                f"the sweep to be interrupted ran to its end ({first['wall_s']:.0f} s; {when})"
+            )
         second = _run(cmd, env)
         if first["returncode"] != 130 or second["returncode"] != 0 or not out.exists():
-            raise RuntimeError(f"interrupted/resumed sweep: exit {first['returncode']}, {second['returncode']}: "
-                               f"{first['last_lines']} {second['last_lines']}")
+            raise RuntimeError(
+                f"interrupted/resumed sweep: exit {first['returncode']}, {second['returncode']}: "
+                f"{first['last_lines']} {second['last_lines']}"
+            )
         import xarray as xr
 
         with xr.open_dataset(out, engine="h5netcdf") as ds:
             points, ok = int(ds.ok.size), int(ds.ok.sum())
             size_mb = out.stat().st_size / 2**20
     resumed_points = n - done_first * chunk
-    return dict(points=n, chunk=chunk, duration_s=20.0, model="quasistatic (--model quasistatic, checked)",
-                command=" ".join(["stance"] + cmd[len(_stance()):-1] + ["big.nc"]),
-                interrupted_after_chunks=done_first, resumed_points=resumed_points, ok_points=ok, file_points=points,
-                file_mb=size_mb, first_run=first, resumed_run=second,
-                time_per_point_ms=1e3 * second["wall_s"] / resumed_points,
-                peak_rss_mb=max(first["peak_rss_mb"], second["peak_rss_mb"]),
-                full_model_memory=_full_model_memory(quick))
+    return dict(
+        points=n,
+        chunk=chunk,
+        duration_s=20.0,
+        model="quasistatic (--model quasistatic, checked)",
+        command=" ".join(["stance"] + cmd[len(_stance()) : -1] + ["big.nc"]),
+        interrupted_after_chunks=done_first,
+        resumed_points=resumed_points,
+        ok_points=ok,
+        file_points=points,
+        file_mb=size_mb,
+        first_run=first,
+        resumed_run=second,
+        time_per_point_ms=1e3 * second["wall_s"] / resumed_points,
+        peak_rss_mb=max(first["peak_rss_mb"], second["peak_rss_mb"]),
+        full_model_memory=_full_model_memory(quick),
+    )

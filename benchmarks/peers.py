@@ -22,10 +22,16 @@ def constants(params: Params) -> dict:
     """Plain NumPy copies of everything the right-hand side needs (per-unit arrays (4,))."""
     g, t = params.geometry, params.tissue
     return dict(
-        inertia=float(params.body.inertia), gbar=float(params.body.gravity_coefficient),
-        d=np.asarray(g.d), r=np.asarray(g.r), phase=ANGLE_SIGN * np.asarray(g.alpha),
-        rest=np.asarray(g.rest_angle), m=np.asarray(t.mass), k=np.asarray(t.stiffness),
-        c=np.asarray(t.damping))
+        inertia=float(params.body.inertia),
+        gbar=float(params.body.gravity_coefficient),
+        d=np.asarray(g.d),
+        r=np.asarray(g.r),
+        phase=ANGLE_SIGN * np.asarray(g.alpha),
+        rest=np.asarray(g.rest_angle),
+        m=np.asarray(t.mass),
+        k=np.asarray(t.stiffness),
+        c=np.asarray(t.damping),
+    )
 
 
 def numpy_rhs(params: Params):
@@ -52,7 +58,7 @@ def numpy_rhs(params: Params):
         arm = d * r * s / ybar
         slope = (d * r * co - arm**2) / ybar
         y = ybar - y0
-        force = kbc * y - kb * x + cbc * arm * ad - cb * xd          # (2, 4, k)
+        force = kbc * y - kb * x + cbc * arm * ad - cb * xd  # (2, 4, k)
         total_inertia = 2 * inertia + 2 * np.sum(mu * arm**2, axis=0)
         coriolis = 2 * np.sum(mu * arm * slope, axis=0) * ad**2
         generalised = 2 * gbar * np.sin(alpha) - np.sum(arm * force, axis=(0, 1))
@@ -67,13 +73,19 @@ def numpy_rhs(params: Params):
 def scipy_solve(params: Params, z0, ts, method: str, rtol: float, atol: float):
     """``solve_ivp`` of the NumPy model sampled at ``ts``; returns (states (n, 18), nfev)."""
     f = numpy_rhs(params)
-    sol = solve_ivp(f, (float(ts[0]), float(ts[-1])), np.asarray(z0), method=method, t_eval=np.asarray(ts),
-                    rtol=rtol, atol=atol, vectorized=method != "LSODA")
+    sol = solve_ivp(
+        f,
+        (float(ts[0]), float(ts[-1])),
+        np.asarray(z0),
+        method=method,
+        t_eval=np.asarray(ts),
+        rtol=rtol,
+        atol=atol,
+        vectorized=method != "LSODA",
+    )
     if not sol.success:
         raise RuntimeError(f"scipy {method} failed: {sol.message}")
     return sol.y.T, sol.nfev
-
-
 
 
 def casadi_rhs(params: Params):
@@ -82,7 +94,7 @@ def casadi_rhs(params: Params):
     q = constants(params)
     z = ca.SX.sym("z", 18)
     p = ca.SX.sym("p", 36)
-    mass, stiff, damp = (ca.reshape(p[12 * i:12 * (i + 1)], 3, 4).T for i in range(3))
+    mass, stiff, damp = (ca.reshape(p[12 * i : 12 * (i + 1)], 3, 4).T for i in range(3))
     alpha, ad = z[0], z[9]
     dx, ddx = [], []
     total_inertia = 2 * q["inertia"]
@@ -100,11 +112,25 @@ def casadi_rhs(params: Params):
         coriolis = coriolis + 2 * mu * arm * slope * ad**2
         for leg in range(2):
             x, xd = z[1 + 4 * leg + i], z[10 + 4 * leg + i]
-            force = ((stiff[i, 1] + stiff[i, 2]) * y - stiff[i, 1] * x
-                     + (damp[i, 1] + damp[i, 2]) * arm * ad - damp[i, 1] * xd)
+            force = (
+                (stiff[i, 1] + stiff[i, 2]) * y
+                - stiff[i, 1] * x
+                + (damp[i, 1] + damp[i, 2]) * arm * ad
+                - damp[i, 1] * xd
+            )
             generalised = generalised - arm * force
-            ddx.append((4 * leg + i, (-(damp[i, 0] + damp[i, 1]) * xd - (stiff[i, 0] + stiff[i, 1]) * x
-                                      + damp[i, 1] * arm * ad + stiff[i, 1] * y) / mass[i, 0]))
+            ddx.append(
+                (
+                    4 * leg + i,
+                    (
+                        -(damp[i, 0] + damp[i, 1]) * xd
+                        - (stiff[i, 0] + stiff[i, 1]) * x
+                        + damp[i, 1] * arm * ad
+                        + stiff[i, 1] * y
+                    )
+                    / mass[i, 0],
+                )
+            )
             dx.append((4 * leg + i, xd))
     add = (generalised - coriolis) / total_inertia
     xd_sorted = [e for _, e in sorted(dx, key=lambda a: a[0])]
@@ -122,8 +148,15 @@ def tissue_vector(params: Params) -> np.ndarray:
 def casadi_integrator(params: Params, ts, rtol: float, atol: float, *, sensitivities: bool = False):
     """A CVODES integrator (BDF, Newton, exact Jacobian) with output on the grid ``ts``."""
     z, p, rhs = casadi_rhs(params)
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 1_000_000, "linear_multistep_method": "bdf",
-            "nonlinear_solver_iteration": "newton", "newton_scheme": "direct", "print_stats": False}
+    opts = {
+        "abstol": atol,
+        "reltol": rtol,
+        "max_num_steps": 1_000_000,
+        "linear_multistep_method": "bdf",
+        "nonlinear_solver_iteration": "newton",
+        "newton_scheme": "direct",
+        "print_stats": False,
+    }
     if sensitivities:
         opts.update({"fsens_err_con": True})
     ts = np.asarray(ts, dtype=float)
@@ -141,8 +174,10 @@ def casadi_initial_state(params: Params, alpha0: float, p):
     """The thesis initial condition (tendon balance at alpha0, at rest) as a function of p."""
     q = constants(params)
     stiff = ca.reshape(p[12:24], 3, 4).T
-    ybar = np.sqrt(q["d"]**2 + q["r"]**2 - 2 * q["d"] * q["r"] * np.cos(alpha0 + q["phase"]))
-    y = ybar - np.sqrt(q["d"]**2 + q["r"]**2 - 2 * q["d"] * q["r"] * np.cos(q["rest"] + q["phase"]))
+    ybar = np.sqrt(q["d"] ** 2 + q["r"] ** 2 - 2 * q["d"] * q["r"] * np.cos(alpha0 + q["phase"]))
+    y = ybar - np.sqrt(
+        q["d"] ** 2 + q["r"] ** 2 - 2 * q["d"] * q["r"] * np.cos(q["rest"] + q["phase"])
+    )
     x = [stiff[i, 1] / (stiff[i, 0] + stiff[i, 1]) * y[i] for i in range(4)]
     return ca.vertcat(alpha0, *x, *x, *([0] * 9))
 
@@ -154,8 +189,8 @@ def casadi_gradient_function(params: Params, alpha0: float, ts, rtol: float, ato
     p = ca.MX.sym("p", 36)
     z0 = casadi_initial_state(params, alpha0, p)
     out = F(x0=z0, p=p)
-    alpha = out["xf"][0, :].T                      # (n-1,)
-    jac = ca.jacobian(alpha, p)                    # forward sensitivities: 36 directions
+    alpha = out["xf"][0, :].T  # (n-1,)
+    jac = ca.jacobian(alpha, p)  # forward sensitivities: 36 directions
     G = ca.Function("G", [p], [alpha, jac])
     n = len(ts) - 1
 

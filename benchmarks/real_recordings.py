@@ -34,7 +34,11 @@ import numpy as np
 HERE = pathlib.Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared" / "data"
 FREE = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
-LITERATURE = {"total_per_mgh": (1.2, 1.7), "control_damping_per_mgh_s": (0.3, 0.77), "control_delay_s": (0.1, 0.35)}
+LITERATURE = {
+    "total_per_mgh": (1.2, 1.7),
+    "control_damping_per_mgh_s": (0.3, 0.77),
+    "control_delay_s": (0.1, 0.35),
+}
 """Peterka 2002 as used by Peterka-model toolboxes (../shared/LITERATURE.md): K_p 1.2-1.7 m g h (with a small
 passive share, i.e. total stiffness), K_d 0.3-0.77 m g h s, tau 0.1-0.35 s."""
 
@@ -44,9 +48,13 @@ def recordings(trials: int | None = None):
     from stance_jax.io import read_trace
 
     if not SHARED.is_dir():
-        sys.exit(f"real_recordings: {SHARED} is absent; the recordings are not part of this repository")
-    paths = sorted((SHARED / "forceplate").glob("control_*_trial_*.tsv"),
-                   key=lambda p: tuple(map(int, re.findall(r"\d+", p.name))))[:trials]
+        sys.exit(
+            f"real_recordings: {SHARED} is absent; the recordings are not part of this repository"
+        )
+    paths = sorted(
+        (SHARED / "forceplate").glob("control_*_trial_*.tsv"),
+        key=lambda p: tuple(map(int, re.findall(r"\d+", p.name))),
+    )[:trials]
     traces = [read_trace(SHARED / "mocap" / "bmc_posture_quiet_standing.csv", "mocap")]
     return traces + [read_trace(p, "forceplate") for p in paths]
 
@@ -57,7 +65,9 @@ def fit_all(traces, lowpass: bool):
 
     free = FREE + (["noise_corner_hz"] if lowpass else [])
     start = time.perf_counter()
-    results = fit.fit_batch(traces, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15), compare=True)
+    results = fit.fit_batch(
+        traces, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15), compare=True
+    )
     return results, time.perf_counter() - start
 
 
@@ -80,21 +90,33 @@ def row(result) -> dict:
     d, e, s = result.derived, result.estimates, result.std_errors
     c = result.comparison
     return {
-        "trial": pathlib.Path(result.source).stem, "converged": result.converged, "message": result.message,
+        "trial": pathlib.Path(result.source).stem,
+        "converged": result.converged,
+        "message": result.message,
         "at_bound": at_bound(result),
         **{f"{k}_per_mgh": d[k]["per_mgh"] for k in ("control", "passive_elastic", "total")},
-        **{f"{k}_per_mgh_se": d[k]["std_error_per_mgh"] for k in ("control", "passive_elastic", "total")},
-        "control_damping_Nms": e["control_damping"], "control_damping_se": s["control_damping"],
+        **{
+            f"{k}_per_mgh_se": d[k]["std_error_per_mgh"]
+            for k in ("control", "passive_elastic", "total")
+        },
+        "control_damping_Nms": e["control_damping"],
+        "control_damping_se": s["control_damping"],
         "control_damping_per_mgh_s": d["control_damping"]["per_mgh"],
-        "control_delay_s": e["control_delay"], "control_delay_se": s["control_delay"],
-        "noise_corner_hz": e.get("noise_corner_hz"), "noise_corner_hz_se": s.get("noise_corner_hz"),
-        "noise_torque": e["noise_torque"], "noise_torque_se": s["noise_torque"],
-        "measurement_noise": e["measurement_noise"], "measurement_noise_se": s["measurement_noise"],
-        "delta_aic": c["delta_aic"], "delta_bic": c["delta_bic"],
+        "control_delay_s": e["control_delay"],
+        "control_delay_se": s["control_delay"],
+        "noise_corner_hz": e.get("noise_corner_hz"),
+        "noise_corner_hz_se": s.get("noise_corner_hz"),
+        "noise_torque": e["noise_torque"],
+        "noise_torque_se": s["noise_torque"],
+        "measurement_noise": e["measurement_noise"],
+        "measurement_noise_se": s["measurement_noise"],
+        "delta_aic": c["delta_aic"],
+        "delta_bic": c["delta_bic"],
         "misfit_active": c["active"]["spectrum_log10_rms_ratio_below_1Hz"],
         "misfit_passive": c["passive"]["spectrum_log10_rms_ratio_below_1Hz"],
         "misfit_floor": result.goodness.get("spectrum_log10_rms_floor_below_1Hz"),
-        "passive_converged": c["passive"]["converged"], "upright_stable": result.goodness["upright_stable"],
+        "passive_converged": c["passive"]["converged"],
+        "upright_stable": result.goodness["upright_stable"],
     }
 
 
@@ -109,71 +131,109 @@ def reproducibility(rows: list[dict]) -> dict:
             subjects.setdefault(m.group(1), []).append(r)
     groups = [g for g in subjects.values() if len(g) >= 2]
     out = {"subjects": len(groups), "trials": sum(len(g) for g in groups)}
-    for name, se in (("total_per_mgh", "total_per_mgh_se"), ("control_per_mgh", "control_per_mgh_se"),
-                     ("control_damping_Nms", "control_damping_se"), ("control_delay_s", "control_delay_se"),
-                     ("noise_torque", "noise_torque_se")):
+    for name, se in (
+        ("total_per_mgh", "total_per_mgh_se"),
+        ("control_per_mgh", "control_per_mgh_se"),
+        ("control_damping_Nms", "control_damping_se"),
+        ("control_delay_s", "control_delay_se"),
+        ("noise_torque", "noise_torque_se"),
+    ):
         x = [np.array([r[name] for r in g]) for g in groups]
         within = float(np.sqrt(np.mean([np.var(v, ddof=1) for v in x])))
         k = np.mean([len(v) for v in x])
         grand = np.mean(np.concatenate(x))
         msb = sum(len(v) * (v.mean() - grand) ** 2 for v in x) / (len(x) - 1)
         msw = within**2
-        out[name] = {"between_trial_sd": within, "median_se": float(np.median([r[se] for g in groups for r in g])),
-                     "icc1": float((msb - msw) / (msb + (k - 1) * msw)),
-                     "per_subject": {s: [float(np.mean(v)), float(np.std(v, ddof=1))]
-                                     for s, v in zip((s for s, g in subjects.items() if len(g) >= 2), x)}}
+        out[name] = {
+            "between_trial_sd": within,
+            "median_se": float(np.median([r[se] for g in groups for r in g])),
+            "icc1": float((msb - msw) / (msb + (k - 1) * msw)),
+            "per_subject": {
+                s: [float(np.mean(v)), float(np.std(v, ddof=1))]
+                for s, v in zip((s for s, g in subjects.items() if len(g) >= 2), x)
+            },
+        }
     return out
 
 
 def markdown(rows: list[dict], repro: dict, lowpass: bool) -> str:
-    head = ("| trial | K_p/mgh | passive/mgh | total/mgh | K_d (N m s/rad) | tau (s) | "
-            + ("f_c (Hz) | " if lowpass else "") + "sigma_w | meas. noise (rad) | dAIC | misfit active / passive "
-            "(floor) | converged |")
+    head = (
+        "| trial | K_p/mgh | passive/mgh | total/mgh | K_d (N m s/rad) | tau (s) | "
+        + ("f_c (Hz) | " if lowpass else "")
+        + "sigma_w | meas. noise (rad) | dAIC | misfit active / passive "
+        "(floor) | converged |"
+    )
     lines = [head, "|" + " --- |" * (head.count("|") - 1)]
     for r in rows:
         bound = f", {'/'.join(r['at_bound'])} at bound" if r["at_bound"] else ""
         floor = f" ({r['misfit_floor']:.2f})" if r["misfit_floor"] is not None else ""
-        cells = [r["trial"], f"{r['control_per_mgh']:.2f} +/- {r['control_per_mgh_se']:.2f}",
-                 f"{r['passive_elastic_per_mgh']:.2f} +/- {r['passive_elastic_per_mgh_se']:.2f}",
-                 f"{r['total_per_mgh']:.3f} +/- {r['total_per_mgh_se']:.3f}",
-                 f"{r['control_damping_Nms']:.0f} +/- {r['control_damping_se']:.0f}",
-                 f"{r['control_delay_s']:.3f} +/- {r['control_delay_se']:.3f}"]
+        cells = [
+            r["trial"],
+            f"{r['control_per_mgh']:.2f} +/- {r['control_per_mgh_se']:.2f}",
+            f"{r['passive_elastic_per_mgh']:.2f} +/- {r['passive_elastic_per_mgh_se']:.2f}",
+            f"{r['total_per_mgh']:.3f} +/- {r['total_per_mgh_se']:.3f}",
+            f"{r['control_damping_Nms']:.0f} +/- {r['control_damping_se']:.0f}",
+            f"{r['control_delay_s']:.3f} +/- {r['control_delay_se']:.3f}",
+        ]
         if lowpass:
             cells.append(f"{r['noise_corner_hz']:.3g} +/- {r['noise_corner_hz_se']:.2g}")
-        cells += [f"{r['noise_torque']:.3g} +/- {r['noise_torque_se']:.2g}",
-                  f"{r['measurement_noise']:.2g} +/- {r['measurement_noise_se']:.2g}", f"{r['delta_aic']:.1f}",
-                  f"{r['misfit_active']:.2f} / {r['misfit_passive']:.2f}{floor}",
-                  ("yes" if r["converged"] else "**no**") + bound]
+        cells += [
+            f"{r['noise_torque']:.3g} +/- {r['noise_torque_se']:.2g}",
+            f"{r['measurement_noise']:.2g} +/- {r['measurement_noise_se']:.2g}",
+            f"{r['delta_aic']:.1f}",
+            f"{r['misfit_active']:.2f} / {r['misfit_passive']:.2f}{floor}",
+            ("yes" if r["converged"] else "**no**") + bound,
+        ]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "| quantity | between-trial SD (within subject) | median s.e. of one trial | ICC(1) over "
-              f"{repro['subjects']} subjects ({repro['trials']} trials) |", "| --- | --- | --- | --- |"]
+    lines += [
+        "",
+        "| quantity | between-trial SD (within subject) | median s.e. of one trial | ICC(1) over "
+        f"{repro['subjects']} subjects ({repro['trials']} trials) |",
+        "| --- | --- | --- | --- |",
+    ]
     for name, v in repro.items():
         if isinstance(v, dict):
-            lines.append(f"| {name} | {v['between_trial_sd']:.3g} | {v['median_se']:.3g} | {v['icc1']:.2f} |")
+            lines.append(
+                f"| {name} | {v['between_trial_sd']:.3g} | {v['median_se']:.3g} | {v['icc1']:.2f} |"
+            )
     return "\n".join(lines)
 
 
 def summary(rows: list[dict]) -> dict:
     plates = [r for r in rows if r["trial"].startswith("control_")]
     ok = [r for r in plates if r["converged"] and not r["at_bound"]]
-    return {"forceplate_trials": len(plates), "converged_no_bound": len(ok),
-            "active_wins_aic": sum(r["delta_aic"] < 0 for r in plates),
-            "median_misfit_active": float(np.median([r["misfit_active"] for r in plates])),
-            "median_misfit_passive": float(np.median([r["misfit_passive"] for r in plates])),
-            "median_misfit_floor": (float(np.median([r["misfit_floor"] for r in plates]))
-                                    if all(r["misfit_floor"] is not None for r in plates) else None),
-            "median_total_per_mgh": float(np.median([r["total_per_mgh"] for r in plates])),
-            "median_control_damping_per_mgh_s": float(np.median([r["control_damping_per_mgh_s"] for r in plates])),
-            "median_delay_s": float(np.median([r["control_delay_s"] for r in plates])),
-            "literature": LITERATURE}
+    return {
+        "forceplate_trials": len(plates),
+        "converged_no_bound": len(ok),
+        "active_wins_aic": sum(r["delta_aic"] < 0 for r in plates),
+        "median_misfit_active": float(np.median([r["misfit_active"] for r in plates])),
+        "median_misfit_passive": float(np.median([r["misfit_passive"] for r in plates])),
+        "median_misfit_floor": (
+            float(np.median([r["misfit_floor"] for r in plates]))
+            if all(r["misfit_floor"] is not None for r in plates)
+            else None
+        ),
+        "median_total_per_mgh": float(np.median([r["total_per_mgh"] for r in plates])),
+        "median_control_damping_per_mgh_s": float(
+            np.median([r["control_damping_per_mgh_s"] for r in plates])
+        ),
+        "median_delay_s": float(np.median([r["control_delay_s"] for r in plates])),
+        "literature": LITERATURE,
+    }
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--noise", choices=["white", "lowpass"], default="white")
-    parser.add_argument("--trials", type=int, default=None, help="only the first N force-plate trials")
-    parser.add_argument("--report", type=pathlib.Path, default=None,
-                        help="print the tables of a JSON written before, without fitting")
+    parser.add_argument(
+        "--trials", type=int, default=None, help="only the first N force-plate trials"
+    )
+    parser.add_argument(
+        "--report",
+        type=pathlib.Path,
+        default=None,
+        help="print the tables of a JSON written before, without fitting",
+    )
     args = parser.parse_args(argv)
     if args.report is not None:
         out = json.loads(args.report.read_text())
@@ -184,8 +244,15 @@ def main(argv=None) -> None:
         traces = recordings(args.trials)
         results, wall = fit_all(traces, args.noise == "lowpass")
         rows = [row(r) for r in results]
-        out = {"noise": args.noise, "wall_s": wall, "machine": f"{platform.machine()}, {platform.processor() or ''}",
-               "free": FREE, "summary": summary(rows), "reproducibility": reproducibility(rows), "trials": rows}
+        out = {
+            "noise": args.noise,
+            "wall_s": wall,
+            "machine": f"{platform.machine()}, {platform.processor() or ''}",
+            "free": FREE,
+            "summary": summary(rows),
+            "reproducibility": reproducibility(rows),
+            "trials": rows,
+        }
         name = "real_recordings" + ("_lowpass" if args.noise == "lowpass" else "") + ".json"
         if args.trials is None:
             (HERE / name).write_text(json.dumps(out, indent=1) + "\n")

@@ -30,12 +30,17 @@ from stance_jax.solver import ArrowSolve, Rodas5
 STEPS = 200
 PARAMS = stance_jax.thesis_parameters()
 TERM = dfx.ODETerm(lambda t, z, p: FullModel().rhs(t, z, p))
-JACOBIAN = jax.jacfwd(lambda z: FullModel().rhs(0.0, z, PARAMS))(FullModel().initial_state(0.01, PARAMS))
+JACOBIAN = jax.jacfwd(lambda z: FullModel().rhs(0.0, z, PARAMS))(
+    FullModel().initial_state(0.01, PARAMS)
+)
 
 
 def with_tissue(v):
-    return eqx.tree_at(lambda q: q.tissue, PARAMS, Tissue(v[:12].reshape(4, 3), v[12:24].reshape(4, 3),
-                                                          v[24:].reshape(4, 3)))
+    return eqx.tree_at(
+        lambda q: q.tissue,
+        PARAMS,
+        Tissue(v[:12].reshape(4, 3), v[12:24].reshape(4, 3), v[24:].reshape(4, 3)),
+    )
 
 
 def rodas_step(z, p):
@@ -46,8 +51,12 @@ def rodas_step(z, p):
 PIECES = {
     "Rodas5 step (h = 1 ms)": rodas_step,  # the default solver: arrow linear solve
     "right-hand side": lambda z, p: FullModel().rhs(0.0, z, p),
-    "its jacfwd (18 x 18)": lambda z, p: jax.jacfwd(lambda y: FullModel().rhs(0.0, y, p))(z).sum(axis=1),
-    "arrow factor + one solve": lambda z, p: ArrowSolve().solve(ArrowSolve().factor(JACOBIAN + jnp.diag(z), 1e3)[0], z),
+    "its jacfwd (18 x 18)": lambda z, p: jax.jacfwd(lambda y: FullModel().rhs(0.0, y, p))(z).sum(
+        axis=1
+    ),
+    "arrow factor + one solve": lambda z, p: ArrowSolve().solve(
+        ArrowSolve().factor(JACOBIAN + jnp.diag(z), 1e3)[0], z
+    ),
 }
 
 
@@ -82,8 +91,14 @@ def main() -> None:
         run = loop(piece)
         forward = best_time(jax.jit(run), z0, v0) / STEPS
         reverse = best_time(jax.jit(jax.grad(run, argnums=(0, 1))), z0, v0) / STEPS
-        rows[name] = {"forward_us": forward * 1e6, "grad_us": reverse * 1e6, "ratio": reverse / forward}
-        print(f"{name:24s} forward {forward * 1e6:7.1f} us  grad {reverse * 1e6:7.1f} us  ratio {reverse / forward:5.1f}")
+        rows[name] = {
+            "forward_us": forward * 1e6,
+            "grad_us": reverse * 1e6,
+            "ratio": reverse / forward,
+        }
+        print(
+            f"{name:24s} forward {forward * 1e6:7.1f} us  grad {reverse * 1e6:7.1f} us  ratio {reverse / forward:5.1f}"
+        )
     print(json.dumps(rows))
 
 

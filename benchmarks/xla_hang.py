@@ -32,8 +32,12 @@ def one_run(args: list[str], timeout_s: float, still_s: float) -> dict:
     """Outcome (done / deadlock / slow / failed), wall and CPU seconds, last output line."""
     with tempfile.TemporaryFile("w+") as out:
         start = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, str(REPRODUCER), *args], stdout=out,
-                                stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(
+            [sys.executable, str(REPRODUCER), *args],
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         outcome, last_cpu, last_change = None, 0.0, time.perf_counter()
         while proc.poll() is None:
             time.sleep(1.0)
@@ -56,8 +60,12 @@ def one_run(args: list[str], timeout_s: float, still_s: float) -> dict:
         lines = out.read().splitlines()
     if outcome is None:
         outcome = "done" if proc.returncode == 0 else "failed"
-    return dict(outcome=outcome, wall_s=round(wall, 1), cpu_s=round(last_cpu, 1),
-                last_line=(lines or [""])[-1])
+    return dict(
+        outcome=outcome,
+        wall_s=round(wall, 1),
+        cpu_s=round(last_cpu, 1),
+        last_line=(lines or [""])[-1],
+    )
 
 
 def main(argv=None) -> int:
@@ -69,22 +77,44 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=pathlib.Path, default=HERE / "xla_hang.json")
     args = parser.parse_args(argv)
     ways = {"PJRT_NPROC=1": ["--pjrt-nproc", "1"], "default": []}
-    results = {"variant": args.variant, "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "load_average_start": os.getloadavg(), "cpus": os.cpu_count(),
-               "runs": {w: [] for w in ways}}
+    results = {
+        "variant": args.variant,
+        "started": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "load_average_start": os.getloadavg(),
+        "cpus": os.cpu_count(),
+        "runs": {w: [] for w in ways},
+    }
     for i in range(args.runs):
-        for way in (ways if i % 2 == 0 else reversed(list(ways))):
-            r = one_run(["--variant", args.variant, "--config", "default", *ways[way]],
-                        args.timeout_s, args.still_s)
+        for way in ways if i % 2 == 0 else reversed(list(ways)):
+            r = one_run(
+                ["--variant", args.variant, "--config", "default", *ways[way]],
+                args.timeout_s,
+                args.still_s,
+            )
             results["runs"][way].append(r)
             print(f"{way}: {r}", file=sys.stderr, flush=True)
-    lu = ["--variant", "lu", "--config", "default", "--batch", "4096", "--size", "18",
-          "--rounds", "50", "--repeats", "3"]
-    results["lu"] = {way: one_run(lu + flags, args.timeout_s, args.still_s)
-                     for way, flags in ways.items()}
+    lu = [
+        "--variant",
+        "lu",
+        "--config",
+        "default",
+        "--batch",
+        "4096",
+        "--size",
+        "18",
+        "--rounds",
+        "50",
+        "--repeats",
+        "3",
+    ]
+    results["lu"] = {
+        way: one_run(lu + flags, args.timeout_s, args.still_s) for way, flags in ways.items()
+    }
     outcomes = ("done", "deadlock", "slow", "failed")
-    results["counts"] = {w: {o: sum(r["outcome"] == o for r in rs) for o in outcomes}
-                         for w, rs in results["runs"].items()}
+    results["counts"] = {
+        w: {o: sum(r["outcome"] == o for r in rs) for o in outcomes}
+        for w, rs in results["runs"].items()
+    }
     results["load_average_end"] = os.getloadavg()
     results["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     args.out.write_text(json.dumps(results, indent=1) + "\n")

@@ -8,19 +8,39 @@ with a solver value (:mod:`fit.solvers`, optimistix, optax) and returns a :class
 
 import stance_jax  # noqa: F401  (float64)
 
-from .api import (OBJECTIVES as OBJECTIVES, fit_batch as fit_batch, fit_trace as fit_trace,
-                  passive_stiffness_prior as passive_stiffness_prior)
+from .api import OBJECTIVES as OBJECTIVES
+from .api import fit_batch as fit_batch
+from .api import fit_trace as fit_trace
+from .api import passive_stiffness_prior as passive_stiffness_prior
 from .core import fit as fit
-from .free import (Bounded as Bounded, ControlGain as ControlGain, FitError as FitError,
-                   Identity as Identity, Log as Log, LogBounded as LogBounded, NoiseCorner as NoiseCorner,
-                   Normal as Normal, Nuisance as Nuisance, Parameter as Parameter, Scale as Scale)
+from .free import Bounded as Bounded
+from .free import ControlGain as ControlGain
+from .free import FitError as FitError
+from .free import Identity as Identity
+from .free import Log as Log
+from .free import LogBounded as LogBounded
+from .free import NoiseCorner as NoiseCorner
+from .free import Normal as Normal
+from .free import Nuisance as Nuisance
+from .free import Parameter as Parameter
+from .free import Scale as Scale
 from .groups import ParameterSpace as ParameterSpace
 from .names import parse_free as parse_free
-from .objective import (AbstractLeastSquaresObjective as AbstractLeastSquaresObjective,
-                        AbstractObjective as AbstractObjective, Linearisation as Linearisation)
-from .result import FitResult as FitResult, NotConvergedError as NotConvergedError, compare as compare
-from .solvers import (RESULTS as RESULTS, AbstractFitSolver as AbstractFitSolver, FisherScoring as FisherScoring,
-                      Optax as Optax, Optimistix as Optimistix, levenberg_marquardt as levenberg_marquardt)
-from .stochastic import (LowPassNoise as LowPassNoise, StochasticData as StochasticData,
-                         StochasticObjective as StochasticObjective, WhiteNoise as WhiteNoise)
-from .trajectory import TrajectoryData as TrajectoryData, TrajectoryObjective as TrajectoryObjective
+from .objective import AbstractLeastSquaresObjective as AbstractLeastSquaresObjective
+from .objective import AbstractObjective as AbstractObjective
+from .objective import Linearisation as Linearisation
+from .result import FitResult as FitResult
+from .result import NotConvergedError as NotConvergedError
+from .result import compare as compare
+from .solvers import RESULTS as RESULTS
+from .solvers import AbstractFitSolver as AbstractFitSolver
+from .solvers import FisherScoring as FisherScoring
+from .solvers import Optax as Optax
+from .solvers import Optimistix as Optimistix
+from .solvers import levenberg_marquardt as levenberg_marquardt
+from .stochastic import LowPassNoise as LowPassNoise
+from .stochastic import StochasticData as StochasticData
+from .stochastic import StochasticObjective as StochasticObjective
+from .stochastic import WhiteNoise as WhiteNoise
+from .trajectory import TrajectoryData as TrajectoryData
+from .trajectory import TrajectoryObjective as TrajectoryObjective

@@ -23,10 +23,21 @@ RESTART_SPREAD = 0.3
 """Restarts perturb every log-scaled or bounded free quantity by this SD in ``u``."""
 
 
-def fit(objective: AbstractObjective | Sequence[AbstractObjective], free: Sequence, solver=None,
-        *, start: Mapping[str, float] | None = None, start_variants: Sequence[Mapping] = (),
-        restarts: int = 1, seed: int = 0, max_steps: int | None = None, progress=None,
-        throw: bool = False, label: str = "start", pad_to: int = 0):
+def fit(
+    objective: AbstractObjective | Sequence[AbstractObjective],
+    free: Sequence,
+    solver=None,
+    *,
+    start: Mapping[str, float] | None = None,
+    start_variants: Sequence[Mapping] = (),
+    restarts: int = 1,
+    seed: int = 0,
+    max_steps: int | None = None,
+    progress=None,
+    throw: bool = False,
+    label: str = "start",
+    pad_to: int = 0,
+):
     """Fit the free quantities ``free`` (:mod:`fit.free`) of ``objective`` with ``solver``.
 
     ``solver``: a solver of :mod:`fit.solvers`, an optimistix solver or an optax transformation
@@ -53,40 +64,69 @@ def fit(objective: AbstractObjective | Sequence[AbstractObjective], free: Sequen
     batches = [objectives] if first.stackable else [[o] for o in objectives]
     results = []
     for batch in batches:
-        results.extend(_fit_batch(batch, space, solver, start or {}, start_variants, restarts, seed,
-                                  max_steps, progress, label, pad_to))
+        results.extend(
+            _fit_batch(
+                batch,
+                space,
+                solver,
+                start or {},
+                start_variants,
+                restarts,
+                seed,
+                max_steps,
+                progress,
+                label,
+                pad_to,
+            )
+        )
     if throw:
         for result in results:
             result.check()
     return results[0] if single else results
 
 
-def _fit_batch(objectives, space, solver, start, variants, restarts, seed, max_steps, progress,
-               label, pad_to) -> list[FitResult]:
+def _fit_batch(
+    objectives, space, solver, start, variants, restarts, seed, max_steps, progress, label, pad_to
+) -> list[FitResult]:
     """One optimisation of every restart of the batch ``objectives``, the best of each kept."""
     values = [o.start_values(start) for o in objectives]
-    U0 = np.stack([_starts(o, v, variants, restarts, seed) for o, v in zip(objectives, values)],
-                  axis=1)  # (starts, recordings, q)
+    U0 = np.stack(
+        [_starts(o, v, variants, restarts, seed) for o, v in zip(objectives, values)], axis=1
+    )  # (starts, recordings, q)
     length = max([o.length() for o in objectives] + [pad_to])
     batch = _stack([o.optimised_form(length) for o in objectives])
-    runs = [_stages(batch, solver, U0[k], max_steps, progress, f"{label} {k + 1}/{U0.shape[0]}")
-            for k in range(U0.shape[0])]
+    runs = [
+        _stages(batch, solver, U0[k], max_steps, progress, f"{label} {k + 1}/{U0.shape[0]}")
+        for k in range(U0.shape[0])
+    ]
     final = batch.stages()[-1][0]
     lins = [linearise(final, jnp.asarray(run.u)) for run in runs]
     results = []
     for i, objective in enumerate(objectives):
         ok = [bool(lin.ok[i]) for lin in lins]
-        scores = [float(lin.value[i]) if o and run.status[i] != RESULTS.nonfinite else np.inf
-                  for lin, run, o in zip(lins, runs, ok)]
+        scores = [
+            float(lin.value[i]) if o and run.status[i] != RESULTS.nonfinite else np.inf
+            for lin, run, o in zip(lins, runs, ok)
+        ]
         best = int(np.argmin(scores))
         run, lin = runs[best], jax.tree.map(lambda x: x[i], lins[best])
         status = int(run.status[i]) if ok[best] else RESULTS.nonfinite
         u = np.asarray(run.u[i])
         report = objective.report(u, lin, value=scores[best], seed=seed)
         outcome = Outcome(scores, best, int(run.iterations[i]), status, run.history[i])
-        result = fit_result(objective.name, objective.source, space, report.stats, outcome,
-                            report.goodness, report.curves, seed=seed, restarts=restarts,
-                            start=values[i], options={"method": solver.name} | report.options)
+        result = fit_result(
+            objective.name,
+            objective.source,
+            space,
+            report.stats,
+            outcome,
+            report.goodness,
+            report.curves,
+            seed=seed,
+            restarts=restarts,
+            start=values[i],
+            options={"method": solver.name} | report.options,
+        )
         for key, value in report.extras.items():
             setattr(result, key, value)
         results.append(result)
@@ -117,8 +157,12 @@ def _starts(objective, values, variants, restarts, seed) -> np.ndarray:
     rows = [u0]
     if restarts > 1:
         noise = np.asarray(jax.random.normal(jax.random.PRNGKey(seed), (restarts - 1, p)))
-        scale = np.array([RESTART_SPREAD if (q.positive or q.bounds is not None) else 0.0
-                          for q in objective.space.groups])
+        scale = np.array(
+            [
+                RESTART_SPREAD if (q.positive or q.bounds is not None) else 0.0
+                for q in objective.space.groups
+            ]
+        )
         perturbed = np.tile(u0, (restarts - 1, 1))
         perturbed[:, :p] += scale * noise
         rows.extend(perturbed)

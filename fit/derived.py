@@ -26,8 +26,12 @@ from stance_jax.analysis.linear import state_space, static_stiffness
 from stance_jax.model.params import Params
 from stance_jax.model.quasistatic import QuasiStaticModel
 
-
-QUANTITIES = {"passive_elastic": "N m/rad", "control": "N m/rad", "total": "N m/rad", "control_damping": "N m s/rad"}
+QUANTITIES = {
+    "passive_elastic": "N m/rad",
+    "control": "N m/rad",
+    "total": "N m/rad",
+    "control_damping": "N m s/rad",
+}
 
 
 def gravitational_stiffness(params: Params) -> Float[Array, ""]:
@@ -68,6 +72,11 @@ def stiffness_decomposition(objective, u, covariance, identifiability) -> dict:
     mgh = float(gravitational_stiffness(base))
     out = {"mgh_Nm_per_rad": mgh}
     for (name, unit), x, s in zip(QUANTITIES.items(), value, se):
-        out[name] = {"value": float(x), "std_error": float(s), "unit": unit, "per_mgh": float(x) / mgh,
-                     "std_error_per_mgh": float(s) / mgh}
+        out[name] = {
+            "value": float(x),
+            "std_error": float(s),
+            "unit": unit,
+            "per_mgh": float(x) / mgh,
+            "std_error_per_mgh": float(s) / mgh,
+        }
     return out

@@ -43,8 +43,9 @@ class Normal:
 
     def __post_init__(self):
         if not (math.isfinite(self.mean) and math.isfinite(self.sd)):
-            raise FitError(f"prior mean {self.mean!r} and standard deviation {self.sd!r} must be "
-                           "finite")
+            raise FitError(
+                f"prior mean {self.mean!r} and standard deviation {self.sd!r} must be finite"
+            )
         if not self.sd > 0:
             raise FitError(f"prior standard deviation {self.sd!r} must be positive")
 
@@ -211,8 +212,11 @@ class AbstractFree(abc.ABC):
             raise FitError(f"{self.name} = {value!r}: expected a finite start value")
         why = self.transform.check(value)
         if why is not None:
-            raise FitError(f"{self.name} = {value!r} {why}" if why.startswith("lies")
-                           else f"{self.name} = {value!r}: {why}")
+            raise FitError(
+                f"{self.name} = {value!r} {why}"
+                if why.startswith("lies")
+                else f"{self.name} = {value!r}: {why}"
+            )
         return self.transform.to_internal(value)
 
     def to_value(self, u):
@@ -267,9 +271,11 @@ class Scale(AbstractFree):
     def apply(self, params, value):
         factor = jnp.where(self.mask, value, 1.0)
         tissue = params.tissue
-        tissue = P.Tissue(tissue.mass,
-                          tissue.stiffness * factor if self.field == "stiffness" else tissue.stiffness,
-                          tissue.damping * factor if self.field == "damping" else tissue.damping)
+        tissue = P.Tissue(
+            tissue.mass,
+            tissue.stiffness * factor if self.field == "stiffness" else tissue.stiffness,
+            tissue.damping * factor if self.field == "damping" else tissue.damping,
+        )
         return P.Params(params.body, params.geometry, tissue, params.friction)
 
 
@@ -318,8 +324,10 @@ class _ObjectiveQuantity(AbstractFree):
 
 
 NUISANCES = {
-    "alpha0": ("rad", 0.0, False), "alpha_dot0": ("rad/s", 0.0, False),
-    "noise_torque": ("N m s^0.5", 1.0, True), "measurement_noise": ("rad", 1e-4, True),
+    "alpha0": ("rad", 0.0, False),
+    "alpha_dot0": ("rad/s", 0.0, False),
+    "noise_torque": ("N m s^0.5", 1.0, True),
+    "measurement_noise": ("rad", 1e-4, True),
 }
 """Objective nuisances: unit, default start value, positive?"""
 NOISE_NUISANCES = ("noise_torque", "measurement_noise")

@@ -43,8 +43,10 @@ REPLICATES = 20
 """Model traces per fit whose sway metrics are averaged."""
 SEGMENT_S = 20.0
 """Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half overlap."""
-MEASUREMENT_NOTE = ("model_*: simulated with the fitted white measurement noise (SD measurement_noise at every sample "
-                    "of the recording's rate); latent_*: the sway angle alone, without it")
+MEASUREMENT_NOTE = (
+    "model_*: simulated with the fitted white measurement noise (SD measurement_noise at every sample "
+    "of the recording's rate); latent_*: the sway angle alone, without it"
+)
 
 
 def _sqrt_psd(M: np.ndarray) -> np.ndarray:
@@ -53,8 +55,15 @@ def _sqrt_psd(M: np.ndarray) -> np.ndarray:
     return V * np.sqrt(np.clip(w, 0.0, None))
 
 
-def exact_samples(sde: LinearSDE, noise: float, dt: float, n: int, replicates: int,
-                  rng: np.random.Generator, chunk: int = 4096) -> np.ndarray | None:
+def exact_samples(
+    sde: LinearSDE,
+    noise: float,
+    dt: float,
+    n: int,
+    replicates: int,
+    rng: np.random.Generator,
+    chunk: int = 4096,
+) -> np.ndarray | None:
     """``(replicates, n)`` exact samples of ``alpha = x[0]`` of a stable ``sde`` at interval ``dt``,
     started from the stationary distribution (module docstring); None where the model is unstable."""
     Ad, Qd = (np.asarray(x, dtype=np.float64) for x in discretise(sde, noise, dt))
@@ -74,12 +83,22 @@ def exact_samples(sde: LinearSDE, noise: float, dt: float, n: int, replicates: i
 
 def _mean_sd(rows: list[dict]) -> tuple[dict, dict]:
     table = np.array([[r[k] for k in METRICS] for r in rows])
-    return (dict(zip(METRICS, table.mean(axis=0).tolist())),
-            dict(zip(METRICS, table.std(axis=0, ddof=1).tolist())))
+    return (
+        dict(zip(METRICS, table.mean(axis=0).tolist())),
+        dict(zip(METRICS, table.std(axis=0, ddof=1).tolist())),
+    )
 
 
-def sway_comparison(angle_rad, fs: float, sde: LinearSDE, noise: float, meas: float, *,
-                    replicates: int = REPLICATES, seed: int = 0) -> dict:
+def sway_comparison(
+    angle_rad,
+    fs: float,
+    sde: LinearSDE,
+    noise: float,
+    meas: float,
+    *,
+    replicates: int = REPLICATES,
+    seed: int = 0,
+) -> dict:
     """The sway metrics of the recording ``angle_rad`` (rad, at ``fs`` Hz) and the mean and SD over
     ``replicates`` model traces of the same length and sampling (module docstring), JSON-ready:
     ``{recording, model_mean, model_sd, latent_mean, latent_sd, replicates, reason, ...}``."""
@@ -87,20 +106,38 @@ def sway_comparison(angle_rad, fs: float, sde: LinearSDE, noise: float, meas: fl
     if not (math.isfinite(fs) and fs > 0):
         raise ValueError(f"sway_comparison: sample rate {fs!r}; expected a positive number (Hz)")
     if replicates < 2:
-        raise ValueError(f"sway_comparison: replicates = {replicates!r}; expected at least 2 (for an SD)")
-    out = {"recording": sway_metrics(y, fs), "model_mean": None, "model_sd": None, "latent_mean": None,
-           "latent_sd": None, "replicates": int(replicates), "seed": int(seed), "sample_rate_Hz": float(fs),
-           "samples": int(y.shape[0]), "start": "stationary distribution (discrete Lyapunov equation)",
-           "measurement_noise": MEASUREMENT_NOTE, "reason": None}
-    if not (math.isfinite(noise) and math.isfinite(meas) and np.all(np.isfinite(np.asarray(sde.A)))):
-        out["reason"] = (f"the estimate is not finite (noise {noise!r}, measurement noise {meas!r} or A): "
-                         "no model to simulate")
+        raise ValueError(
+            f"sway_comparison: replicates = {replicates!r}; expected at least 2 (for an SD)"
+        )
+    out = {
+        "recording": sway_metrics(y, fs),
+        "model_mean": None,
+        "model_sd": None,
+        "latent_mean": None,
+        "latent_sd": None,
+        "replicates": int(replicates),
+        "seed": int(seed),
+        "sample_rate_Hz": float(fs),
+        "samples": int(y.shape[0]),
+        "start": "stationary distribution (discrete Lyapunov equation)",
+        "measurement_noise": MEASUREMENT_NOTE,
+        "reason": None,
+    }
+    if not (
+        math.isfinite(noise) and math.isfinite(meas) and np.all(np.isfinite(np.asarray(sde.A)))
+    ):
+        out["reason"] = (
+            f"the estimate is not finite (noise {noise!r}, measurement noise {meas!r} or A): "
+            "no model to simulate"
+        )
         return out
     rng = np.random.default_rng(seed)
     latent = exact_samples(sde, noise, 1.0 / fs, y.shape[0], replicates, rng)
     if latent is None:
-        out["reason"] = ("the fitted model is unstable at the estimate (an eigenvalue with Re >= 0): it has no "
-                         "stationary sway, so its metrics cannot be simulated")
+        out["reason"] = (
+            "the fitted model is unstable at the estimate (an eigenvalue with Re >= 0): it has no "
+            "stationary sway, so its metrics cannot be simulated"
+        )
         return out
     observed = latent + meas * rng.standard_normal(latent.shape)
     out["model_mean"], out["model_sd"] = _mean_sd([sway_metrics(r, fs) for r in observed])
@@ -120,8 +157,11 @@ def welch_dof(n: int, nperseg: int) -> float:
     step = nperseg - nperseg // 2
     K = (n - nperseg) // step + 1
     w = get_window("hann", nperseg)
-    rho = [(np.sum(w[: nperseg - m * step] * w[m * step:]) / np.sum(w * w)) ** 2
-           for m in range(1, K) if m * step < nperseg]
+    rho = [
+        (np.sum(w[: nperseg - m * step] * w[m * step :]) / np.sum(w * w)) ** 2
+        for m in range(1, K)
+        if m * step < nperseg
+    ]
     return 2 * K / (1 + 2 * sum((1 - m / K) * r for m, r in enumerate(rho, start=1)))
 
 
@@ -138,8 +178,12 @@ def spectrum_floor(n: int, dt: float, f_max: float = 1.0, segment_s: float = SEG
     f = np.fft.rfftfreq(nper, dt)[1:]
     f = f[f < f_max]
     if f.size == 0:
-        raise ValueError(f"spectrum_floor: no Welch bin below {f_max} Hz (segments of {nper * dt:.3g} s)")
+        raise ValueError(
+            f"spectrum_floor: no Welch bin below {f_max} Hz (segments of {nper * dt:.3g} s)"
+        )
     nu = welch_dof(n, nper)
     nyquist = (nper % 2 == 0) & np.isclose(f, 0.5 / dt)
-    mean_square = np.mean([log10_chi2_rms(nu / 2 if at_nyquist else nu) ** 2 for at_nyquist in nyquist])
+    mean_square = np.mean(
+        [log10_chi2_rms(nu / 2 if at_nyquist else nu) ** 2 for at_nyquist in nyquist]
+    )
     return float(np.sqrt(mean_square))

@@ -26,9 +26,11 @@ class ParameterSpace:
     def __init__(self, groups: Sequence):
         not_free = [g for g in groups if not isinstance(g, AbstractFree)]
         if not_free:
-            raise FitError(f"{not_free[0]!r} is not a free quantity: expected Scale(...), "
-                           "Parameter(...), ControlGain(...), NoiseCorner() or Nuisance(...) "
-                           "from fit")
+            raise FitError(
+                f"{not_free[0]!r} is not a free quantity: expected Scale(...), "
+                "Parameter(...), ControlGain(...), NoiseCorner() or Nuisance(...) "
+                "from fit"
+            )
         names = [g.name for g in groups]
         if len(set(names)) != len(names):
             raise FitError(f"free groups repeat a name: {names}")
@@ -40,22 +42,26 @@ class ParameterSpace:
         self._order = sorted(range(len(groups)), key=lambda i: not isinstance(groups[i], Scale))
 
     @classmethod
-    def from_names(cls, names: Sequence[str], bounds: Mapping | None = None,
-                   priors: Mapping | None = None) -> ParameterSpace:
+    def from_names(
+        cls, names: Sequence[str], bounds: Mapping | None = None, priors: Mapping | None = None
+    ) -> ParameterSpace:
         """The space of the free quantities called ``names`` (:func:`fit.names.parse_free`)."""
         from .names import parse_free
 
         bounds, priors = dict(bounds or {}), dict(priors or {})
         for extra in set(bounds) | set(priors):
             if extra not in names:
-                raise FitError(f"bound or prior given for {extra!r}, which is not free "
-                               f"({', '.join(names)})")
+                raise FitError(
+                    f"bound or prior given for {extra!r}, which is not free ({', '.join(names)})"
+                )
         return cls([parse_free(n, bounds=bounds.get(n), prior=priors.get(n)) for n in names])
 
     def __len__(self) -> int:
         return len(self.groups)
 
-    def __eq__(self, other) -> bool:  # a static field of the objectives: equal groups, one compilation
+    def __eq__(
+        self, other
+    ) -> bool:  # a static field of the objectives: equal groups, one compilation
         return isinstance(other, ParameterSpace) and other.groups == self.groups
 
     def __hash__(self) -> int:
@@ -79,8 +85,9 @@ class ParameterSpace:
     def to_internal(self, values: Mapping[str, float]) -> Float[Array, " p"]:
         unknown = [k for k in values if k not in self.names]
         if unknown:
-            raise FitError(f"start value(s) for {unknown}, which are not free "
-                           f"({', '.join(self.names)})")
+            raise FitError(
+                f"start value(s) for {unknown}, which are not free ({', '.join(self.names)})"
+            )
         return jnp.asarray([g.to_internal(values[g.name]) for g in self.groups])
 
     def to_values(self, u: Float[Array, " p"]) -> Float[Array, " p"]:
@@ -101,11 +108,20 @@ class ParameterSpace:
 
     def log_prior(self, v: Float[Array, " p"]) -> Float[Array, ""]:
         """Sum of the Gaussian prior terms -0.5 ((value - mean) / sd)^2 (0 without priors)."""
-        terms = [g.prior.log_density(v[i]) for i, g in enumerate(self.groups) if g.prior is not None]
+        terms = [
+            g.prior.log_density(v[i]) for i, g in enumerate(self.groups) if g.prior is not None
+        ]
         return sum(terms, jnp.zeros(()))
 
     def describe(self) -> list[dict]:
-        return [{"name": g.name, "kind": g.kind, "unit": g.unit,
-                 "transform": "log" if g.positive else "identity", "bounds": g.bounds,
-                 "prior": None if g.prior is None else (g.prior.mean, g.prior.sd)}
-                for g in self.groups]
+        return [
+            {
+                "name": g.name,
+                "kind": g.kind,
+                "unit": g.unit,
+                "transform": "log" if g.positive else "identity",
+                "bounds": g.bounds,
+                "prior": None if g.prior is None else (g.prior.mean, g.prior.sd),
+            }
+            for g in self.groups
+        ]

@@ -38,11 +38,14 @@ def sway_prior(data) -> tuple[Float[Array, "2"], Float[Array, "2 2"]]:
     its rate's."""
     spread = jnp.var(data.y)
     rate = jnp.var(jnp.diff(data.y)) / data.dt**2
-    return jnp.array([data.y[0], 0.0]), 100.0 * jnp.diag(jnp.stack([spread, rate + spread / data.dt**2]))
+    return jnp.array([data.y[0], 0.0]), 100.0 * jnp.diag(
+        jnp.stack([spread, rate + spread / data.dt**2])
+    )
 
 
 def kalman(Ad, Qd, R, x0, P0, y):
     """Innovations ``e_k`` and variances ``S_k`` of ``y`` observed as ``x[0] + v`` (lax.scan)."""
+
     def step(carry, yk):
         x, P = carry
         S = P[0, 0] + R

@@ -14,8 +14,21 @@ import math
 
 from stance_jax.model import params as P
 
-from .free import (CONTROL, NUISANCES, TISSUES, AbstractFree, Bounded, ControlGain, FitError,
-                   LogBounded, NoiseCorner, Normal, Nuisance, Parameter, Scale)
+from .free import (
+    CONTROL,
+    NUISANCES,
+    TISSUES,
+    AbstractFree,
+    Bounded,
+    ControlGain,
+    FitError,
+    LogBounded,
+    NoiseCorner,
+    Normal,
+    Nuisance,
+    Parameter,
+    Scale,
+)
 
 CONTROL_NAMES = tuple(f"control_{g}" for g in CONTROL) + ("noise_corner_hz",)
 """The names of the controller's free quantities."""
@@ -34,15 +47,18 @@ def parse_free(name: str, *, bounds=None, prior=None) -> AbstractFree:
     if prior is not None:
         mean, sd = map(float, prior)
         if not (math.isfinite(mean) and math.isfinite(sd)):
-            raise FitError(f"prior of {name}: mean {mean!r} and standard deviation {sd!r} must be "
-                           "finite")
+            raise FitError(
+                f"prior of {name}: mean {mean!r} and standard deviation {sd!r} must be finite"
+            )
         if not sd > 0:
             raise FitError(f"prior of {name}: standard deviation {sd!r} must be positive")
         prior = Normal(mean, sd)
     free = _unconstrained(name)
     if bounds is not None:
         if free.positive and not bounds[0] > 0:
-            raise FitError(f"bounds of {name}: lower bound {bounds[0]!r} must be positive (log scale)")
+            raise FitError(
+                f"bounds of {name}: lower bound {bounds[0]!r} must be positive (log scale)"
+            )
         transform = LogBounded(*bounds) if free.positive else Bounded(*bounds)
         free = dataclasses.replace(free, transform=transform)
     return free if prior is None else dataclasses.replace(free, prior=prior)
@@ -52,7 +68,7 @@ def _unconstrained(name: str) -> AbstractFree:
     if name in NUISANCES:
         return Nuisance(name)
     if name in CONTROL_NAMES:
-        return NoiseCorner() if name == "noise_corner_hz" else ControlGain(name[len("control_"):])
+        return NoiseCorner() if name == "noise_corner_hz" else ControlGain(name[len("control_") :])
     if name in ("stiffness_scale", "damping_scale"):
         return Scale(name.split("_")[0])
     if name.startswith(("stiffness_scale_", "damping_scale_")):
@@ -61,12 +77,14 @@ def _unconstrained(name: str) -> AbstractFree:
             return Scale(field, tissue=which)
         if which in P.UNITS:
             return Scale(field, unit_row=which)
-        raise FitError(f"unknown group {name!r}: after {field}_scale_ expected a tissue "
-                       f"({', '.join(TISSUES)}) or a unit ({', '.join(P.UNITS)})")
+        raise FitError(
+            f"unknown group {name!r}: after {field}_scale_ expected a tissue "
+            f"({', '.join(TISSUES)}) or a unit ({', '.join(P.UNITS)})"
+        )
     if name in P.PARAMETER_NAMES:
         return Parameter(name)
     raise FitError(
         f"unknown free group {name!r}; expected stiffness_scale, damping_scale, "
         f"stiffness_scale_<tendon|muscle|ligament|AB|CD|EF|GH>, damping_scale_<...>, "
-        f"{', '.join(NUISANCES)}, {', '.join(CONTROL_NAMES)} or a parameter name such as k_b_CD")
-
+        f"{', '.join(NUISANCES)}, {', '.join(CONTROL_NAMES)} or a parameter name such as k_b_CD"
+    )

@@ -5,7 +5,6 @@ objective (a new experiment's likelihood) plugs in by subclassing :class:`Abstra
 :class:`AbstractLeastSquaresObjective` where its likelihood is a sum of squares.
 """
 
-
 import abc
 import dataclasses
 from collections.abc import Mapping, Sequence

@@ -27,10 +27,12 @@ def fit_figure(result, path=None, *, passive=None) -> Figure:
         psd, passive_metrics = _passive_parts(result, passive)
         _spectra(axes[0], axes[1], result, psd)
         if metrics:
-            _sway_metrics(axes[2], metrics, passive_metrics, "active model" if result.comparison else "model")
+            _sway_metrics(
+                axes[2], metrics, passive_metrics, "active model" if result.comparison else "model"
+            )
     _history(axes[-1], result)
     parts = [f"{n} = {result.estimates[n]:.4g} ± {result.std_errors[n]:.2g}" for n in result.free]
-    text = "\n".join(", ".join(parts[i:i + 3]) for i in range(0, len(parts), 3))
+    text = "\n".join(", ".join(parts[i : i + 3]) for i in range(0, len(parts), 3))
     fig.suptitle(f"{result.objective} fit: {text}", fontsize=8)
     fig.tight_layout()
     if path is not None:
@@ -80,8 +82,10 @@ def _spectra(top, bottom, result, passive_psd):
     bottom.set_xlabel("frequency (Hz)")
     title = f"spectrum misfit {g['spectrum_log10_rms_ratio']:.2f} (rms log10)"
     if "spectrum_log10_rms_floor_below_1Hz" in g:
-        title += (f"; below 1 Hz {g['spectrum_log10_rms_ratio_below_1Hz']:.2f}, Welch scatter floor "
-                  f"{g['spectrum_log10_rms_floor_below_1Hz']:.2f}")
+        title += (
+            f"; below 1 Hz {g['spectrum_log10_rms_ratio_below_1Hz']:.2f}, Welch scatter floor "
+            f"{g['spectrum_log10_rms_floor_below_1Hz']:.2f}"
+        )
     top.set_title(title, fontsize=9)
 
 
@@ -93,14 +97,25 @@ def _sway_metrics(ax, metrics, passive_metrics, label):
     width = 0.8 / len(models)
     for j, (name, m) in enumerate(models):
         if m["model_mean"] is None:
-            ax.text(0.02, 0.9 - 0.1 * j, f"{name}: {m['reason']}", transform=ax.transAxes, fontsize=7)
+            ax.text(
+                0.02, 0.9 - 0.1 * j, f"{name}: {m['reason']}", transform=ax.transAxes, fontsize=7
+            )
             continue
         at = x + (j - (len(models) - 1) / 2) * width
         ratio = np.array([m["model_mean"][k] / recording[k] for k in METRICS])
         spread = np.array([m["model_sd"][k] / recording[k] for k in METRICS])
-        bars = ax.bar(at, ratio, width, yerr=spread, capsize=2, label=f"{name} (measurement noise included)")
-        ax.plot(at, [m["latent_mean"][k] / recording[k] for k in METRICS], "D", ms=5, mec="k",
-                mfc=bars.patches[0].get_facecolor(), label=f"{name} without measurement noise")
+        bars = ax.bar(
+            at, ratio, width, yerr=spread, capsize=2, label=f"{name} (measurement noise included)"
+        )
+        ax.plot(
+            at,
+            [m["latent_mean"][k] / recording[k] for k in METRICS],
+            "D",
+            ms=5,
+            mec="k",
+            mfc=bars.patches[0].get_facecolor(),
+            label=f"{name} without measurement noise",
+        )
     if any(m["model_mean"] is not None for _, m in models):
         ax.legend(loc="upper left", fontsize=7)
     ax.axhline(1.0, color="k", lw=0.5)
@@ -109,8 +124,11 @@ def _sway_metrics(ax, metrics, passive_metrics, label):
         axis(FuncFormatter(lambda value, _: f"{value:g}"))
     ax.set_xticks(x, [k.replace("_", "\n") for k in METRICS], fontsize=7)
     ax.set_ylabel("model / recording")
-    ax.set_title(f"sway metrics (Prieto et al. 1996): mean ± SD of {metrics['replicates']} model traces "
-                 "over the recording's", fontsize=9)
+    ax.set_title(
+        f"sway metrics (Prieto et al. 1996): mean ± SD of {metrics['replicates']} model traces "
+        "over the recording's",
+        fontsize=9,
+    )
 
 
 def _history(ax, result):

@@ -23,7 +23,9 @@ def release_report(objective, u, lin) -> Report:
     r, J = np.asarray(lin.residuals), np.asarray(lin.jacobian)
     sigma2 = float(np.sum(r**2)) / max(r.shape[0] - len(u), 1)
     prior_grad, prior_hessian = map(np.asarray, _prior_terms(objective, jnp.asarray(u)))
-    with np.errstate(invalid="ignore", over="ignore"):  # a failed solve: non-finite r, J, the status says so
+    with np.errstate(
+        invalid="ignore", over="ignore"
+    ):  # a failed solve: non-finite r, J, the status says so
         F = J.T @ J / sigma2 + prior_hessian
         grad = J.T @ r / sigma2 + prior_grad
     names = list(space.names) + objective.segment_names()
@@ -31,19 +33,31 @@ def release_report(objective, u, lin) -> Report:
     model_rad = y + sample_residuals(r, len(t), objective.segments)
     resid = model_rad - y
     sd = math.sqrt(sigma2)
-    goodness = {"rmse_rad": float(np.sqrt(np.mean(resid**2))),
-                "r2": float(1 - np.sum(resid**2) / np.sum((y - y.mean()) ** 2)),
-                "residual_sd_rad": sd}
-    initial = ("tendon balance at " + ("fitted alpha0" if "alpha0" in space.names else "first sample")
-               + (", fitted alpha_dot0" if "alpha_dot0" in space.names else ", at rest"))
+    goodness = {
+        "rmse_rad": float(np.sqrt(np.mean(resid**2))),
+        "r2": float(1 - np.sum(resid**2) / np.sum((y - y.mean()) ** 2)),
+        "residual_sd_rad": sd,
+    }
+    initial = (
+        "tendon balance at "
+        + ("fitted alpha0" if "alpha0" in space.names else "first sample")
+        + (", fitted alpha_dot0" if "alpha_dot0" in space.names else ", at rest")
+    )
     name = objective.model.name
-    options = {"segments": objective.segments,
-               "horizons_s": list(objective.horizons or (float(t[-1]),)),
-               "initial_condition": initial,
-               "model": {"requested": name, "used": name, "check_max_abs_diff_rad": None,
-                         "residual_sd_rad": sd, "threshold_rad": None,
-                         "reason": f"{name} model requested"},
-               "solver": objective.settings.describe()}
+    options = {
+        "segments": objective.segments,
+        "horizons_s": list(objective.horizons or (float(t[-1]),)),
+        "initial_condition": initial,
+        "model": {
+            "requested": name,
+            "used": name,
+            "check_max_abs_diff_rad": None,
+            "residual_sd_rad": sd,
+            "threshold_rad": None,
+            "reason": f"{name} model requested",
+        },
+        "solver": objective.settings.describe(),
+    }
     curves = {"time_s": t.tolist(), "measured_rad": y.tolist(), "model_rad": model_rad.tolist()}
     return Report(summarise(space, u, F, grad, len(space), names), goodness, curves, options, {})
 
@@ -53,8 +67,9 @@ def model_angle(objective, u) -> np.ndarray | None:
     r, ok = _residuals(objective, jnp.asarray(u))
     if not bool(ok):
         return None
-    return np.asarray(objective.data.y) + sample_residuals(np.asarray(r), objective.data.t.shape[0],
-                                                           objective.segments)
+    return np.asarray(objective.data.y) + sample_residuals(
+        np.asarray(r), objective.data.t.shape[0], objective.segments
+    )
 
 
 @programs.compiled

@@ -110,45 +110,73 @@ class FitResult:
 
     def summary(self) -> str:
         """A short human summary: one line per group, then the goodness of fit."""
-        lines = [f"{self.objective} fit of {self.source}: "
-                 + (("converged" if self.message == "converged" else self.message) if self.converged
-                    else f"NOT CONVERGED ({self.message})")
-                 + f" after {self.iterations} iterations"]
+        lines = [
+            f"{self.objective} fit of {self.source}: "
+            + (
+                ("converged" if self.message == "converged" else self.message)
+                if self.converged
+                else f"NOT CONVERGED ({self.message})"
+            )
+            + f" after {self.iterations} iterations"
+        ]
         for name in self.free:
             lo, hi = self.interval(name)
-            lines.append(f"  {name:>22s} = {self.estimates[name]:.6g} +/- {self.std_errors[name]:.2g}"
-                         f"  (2-sigma {lo:.4g} .. {hi:.4g})")
+            lines.append(
+                f"  {name:>22s} = {self.estimates[name]:.6g} +/- {self.std_errors[name]:.2g}"
+                f"  (2-sigma {lo:.4g} .. {hi:.4g})"
+            )
         if self.objective == "trajectory":
-            lines.append(f"  RMSE {self.goodness['rmse_rad']:.3g} rad, R^2 {self.goodness['r2']:.6f}")
+            lines.append(
+                f"  RMSE {self.goodness['rmse_rad']:.3g} rad, R^2 {self.goodness['r2']:.6f}"
+            )
         else:
-            lines.append(f"  spectrum misfit (rms log10 ratio) {self.goodness['spectrum_log10_rms_ratio']:.2f}; "
-                         f"upright {'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}")
+            lines.append(
+                f"  spectrum misfit (rms log10 ratio) {self.goodness['spectrum_log10_rms_ratio']:.2f}; "
+                f"upright {'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}"
+            )
             floor = self.goodness.get("spectrum_log10_rms_floor_below_1Hz")
             if floor is not None:
-                lines.append(f"  spectrum misfit below 1 Hz {self.goodness['spectrum_log10_rms_ratio_below_1Hz']:.2f} "
-                             f"(Welch scatter floor {floor:.2f})")
+                lines.append(
+                    f"  spectrum misfit below 1 Hz {self.goodness['spectrum_log10_rms_ratio_below_1Hz']:.2f} "
+                    f"(Welch scatter floor {floor:.2f})"
+                )
             lines += _sway_lines(self.goodness.get("sway_metrics"))
             if self.log_likelihood is not None:
-                lines.append(f"  log-likelihood {self.log_likelihood:.6g}, AIC {self.aic:.6g}, BIC {self.bic:.6g}")
+                lines.append(
+                    f"  log-likelihood {self.log_likelihood:.6g}, AIC {self.aic:.6g}, BIC {self.bic:.6g}"
+                )
             if self.derived:
                 d = self.derived
-                lines.append("  stiffness / m g h: total {:.3g} +/- {:.2g} = passive {:.3g} +/- {:.2g} + neural "
-                             "{:.3g} +/- {:.2g} (m g h = {:.4g} N m/rad)".format(
-                                 *(d[k][f] for k in ("total", "passive_elastic", "control")
-                                   for f in ("per_mgh", "std_error_per_mgh")), d["mgh_Nm_per_rad"]))
+                lines.append(
+                    "  stiffness / m g h: total {:.3g} +/- {:.2g} = passive {:.3g} +/- {:.2g} + neural "
+                    "{:.3g} +/- {:.2g} (m g h = {:.4g} N m/rad)".format(
+                        *(
+                            d[k][f]
+                            for k in ("total", "passive_elastic", "control")
+                            for f in ("per_mgh", "std_error_per_mgh")
+                        ),
+                        d["mgh_Nm_per_rad"],
+                    )
+                )
             if self.comparison:
                 p, a = self.comparison["passive"], self.comparison["active"]
-                lines.append(f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC {a['bic'] - p['bic']:.4g}")
+                lines.append(
+                    f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC {a['bic'] - p['bic']:.4g}"
+                )
         if "warning" in self.options:
             lines.append(f"  WARNING: {self.options['warning']}")
         model = self.options.get("model")
         if isinstance(model, dict):
             lines.append(f"  model: {model['used']} ({model['reason']})")
-        weak = [d for d in self.identifiability if not d["determined"] or (d["sd_log_units"] or 0) > 1]
+        weak = [
+            d for d in self.identifiability if not d["determined"] or (d["sd_log_units"] or 0) > 1
+        ]
         if weak:
             top = max(weak[0]["direction"].items(), key=lambda kv: abs(kv[1]))[0]
-            lines.append(f"  poorly determined direction (mostly {top}): "
-                         f"sd {weak[0]['sd_log_units'] or float('inf'):.3g} in log units")
+            lines.append(
+                f"  poorly determined direction (mostly {top}): "
+                f"sd {weak[0]['sd_log_units'] or float('inf'):.3g} in log units"
+            )
         return "\n".join(lines)
 
 
@@ -158,10 +186,26 @@ def _sway_lines(sway: dict | None) -> list[str]:
         return []
     if sway["model_mean"] is None:
         return [f"  sway metrics of the model: {sway['reason']}"]
-    rec, mean, sd, lat = sway["recording"], sway["model_mean"], sway["model_sd"], sway["latent_mean"]
-    lines = [f"  sway metrics: recording | model, mean +/- SD of {sway['replicates']} | without measurement noise"]
-    for k in ("rms", "range", "mean_velocity", "mean_frequency", "median_frequency", "frequency_95"):
-        lines.append(f"    {k:>16s} {rec[k]:10.4g} | {mean[k]:10.4g} +/- {sd[k]:<8.2g} | {lat[k]:.4g}")
+    rec, mean, sd, lat = (
+        sway["recording"],
+        sway["model_mean"],
+        sway["model_sd"],
+        sway["latent_mean"],
+    )
+    lines = [
+        f"  sway metrics: recording | model, mean +/- SD of {sway['replicates']} | without measurement noise"
+    ]
+    for k in (
+        "rms",
+        "range",
+        "mean_velocity",
+        "mean_frequency",
+        "median_frequency",
+        "frequency_95",
+    ):
+        lines.append(
+            f"    {k:>16s} {rec[k]:10.4g} | {mean[k]:10.4g} +/- {sd[k]:<8.2g} | {lat[k]:.4g}"
+        )
     return lines
 
 
@@ -176,46 +220,102 @@ class Outcome(NamedTuple):
     history: list
 
 
-def fit_result(objective: str, source: str, space, stats: dict, outcome: Outcome, goodness: dict, curves: dict, *,
-               seed: int, restarts: int, start: dict, options: dict) -> FitResult:
+def fit_result(
+    objective: str,
+    source: str,
+    space,
+    stats: dict,
+    outcome: Outcome,
+    goodness: dict,
+    curves: dict,
+    *,
+    seed: int,
+    restarts: int,
+    start: dict,
+    options: dict,
+) -> FitResult:
     """The :class:`FitResult` of a finished fit: converged only at a finite stationary point whose
     Newton decrement is below 0.05 standard errors, with no group run off by more than 1e5."""
     values, status = outcome.values, outcome.status
     estimates, decrement = stats["estimates"], stats["newton_decrement"]
-    finite = bool(np.all(np.isfinite(list(estimates.values())))) and np.isfinite(values[outcome.best])
+    finite = bool(np.all(np.isfinite(list(estimates.values())))) and np.isfinite(
+        values[outcome.best]
+    )
     decrement_ok = decrement < DECREMENT_TOL
-    runaway = [g.name for g in space.groups if g.positive and g.bounds is None and start.get(g.name)
-               and not 1e-5 < estimates[g.name] / start[g.name] < 1e5]
-    converged = bool(finite and status in (RESULTS.successful, RESULTS.stationary) and decrement_ok and not runaway)
+    runaway = [
+        g.name
+        for g in space.groups
+        if g.positive
+        and g.bounds is None
+        and start.get(g.name)
+        and not 1e-5 < estimates[g.name] / start[g.name] < 1e5
+    ]
+    converged = bool(
+        finite
+        and status in (RESULTS.successful, RESULTS.stationary)
+        and decrement_ok
+        and not runaway
+    )
     message = RESULTS(status).message
     if status in (RESULTS.successful, RESULTS.stationary) and not decrement_ok:
-        message = (f"optimiser stopped ({RESULTS(status).message}) but the optimum is still "
-                   f"{decrement:.3g} standard errors away (Newton decrement > {DECREMENT_TOL})")
-    at_bound = [g.name for i, g in enumerate(space.groups) if g.bounds is not None and abs(stats["internal"][i]) > 9]
+        message = (
+            f"optimiser stopped ({RESULTS(status).message}) but the optimum is still "
+            f"{decrement:.3g} standard errors away (Newton decrement > {DECREMENT_TOL})"
+        )
+    at_bound = [
+        g.name
+        for i, g in enumerate(space.groups)
+        if g.bounds is not None and abs(stats["internal"][i]) > 9
+    ]
     if at_bound and converged:
-        message = (f"converged, with {', '.join(at_bound)} at a bound (within 0.02 % of the bound's "
-                   "log-range): the data push it outside; its standard error is not meaningful")
+        message = (
+            f"converged, with {', '.join(at_bound)} at a bound (within 0.02 % of the bound's "
+            "log-range): the data push it outside; its standard error is not meaningful"
+        )
     if runaway:
-        message = (f"{', '.join(runaway)} ran off by more than 1e5 from the start (the likelihood keeps "
-                   "improving towards 0 or infinity): the data do not bound it; fix it, or give it "
-                   "bounds or a prior")
+        message = (
+            f"{', '.join(runaway)} ran off by more than 1e5 from the start (the likelihood keeps "
+            "improving towards 0 or infinity): the data do not bound it; fix it, or give it "
+            "bounds or a prior"
+        )
     return FitResult(
-        objective=objective, source=source, free=list(space.names),
-        estimates=estimates, std_errors=stats["std_errors"], correlation=stats["correlation"],
-        covariance_log=stats["covariance_internal"], identifiability=stats["identifiability"],
-        converged=converged, message=message, iterations=int(outcome.iterations),
-        objective_value=float(values[outcome.best]), restart_values=[float(v) for v in values],
-        best_restart=int(outcome.best), history=[float(h) for h in outcome.history], goodness=goodness,
-        curves=curves, seed=int(seed), restarts=int(restarts), start={k: float(v) for k, v in start.items()},
-        options=options, groups=space.describe(), newton_decrement=float(decrement),
+        objective=objective,
+        source=source,
+        free=list(space.names),
+        estimates=estimates,
+        std_errors=stats["std_errors"],
+        correlation=stats["correlation"],
+        covariance_log=stats["covariance_internal"],
+        identifiability=stats["identifiability"],
+        converged=converged,
+        message=message,
+        iterations=int(outcome.iterations),
+        objective_value=float(values[outcome.best]),
+        restart_values=[float(v) for v in values],
+        best_restart=int(outcome.best),
+        history=[float(h) for h in outcome.history],
+        goodness=goodness,
+        curves=curves,
+        seed=int(seed),
+        restarts=int(restarts),
+        start={k: float(v) for k, v in start.items()},
+        options=options,
+        groups=space.describe(),
+        newton_decrement=float(decrement),
     )
 
 
 def _comparison_entry(result: FitResult) -> dict:
-    return {"log_likelihood": result.log_likelihood, "aic": result.aic, "bic": result.bic,
-            "spectrum_log10_rms_ratio_below_1Hz": result.goodness["spectrum_log10_rms_ratio_below_1Hz"],
-            "converged": result.converged, "upright_stable": result.goodness["upright_stable"],
-            "free": list(result.free), "sway_metrics": result.goodness.get("sway_metrics")}
+    return {
+        "log_likelihood": result.log_likelihood,
+        "aic": result.aic,
+        "bic": result.bic,
+        "spectrum_log10_rms_ratio_below_1Hz": result.goodness["spectrum_log10_rms_ratio_below_1Hz"],
+        "converged": result.converged,
+        "upright_stable": result.goodness["upright_stable"],
+        "free": list(result.free),
+        "sway_metrics": result.goodness.get("sway_metrics"),
+    }
 
 
 def compare(passive: FitResult, active: FitResult) -> dict:
@@ -223,15 +323,24 @@ def compare(passive: FitResult, active: FitResult) -> dict:
     samples (``delta`` = active - passive: negative favours the active model)."""
     for r in (passive, active):
         if r.log_likelihood is None:
-            raise ValueError(f"fit of {r.source} has no likelihood (a {r.objective} fit): compare stochastic fits")
+            raise ValueError(
+                f"fit of {r.source} has no likelihood (a {r.objective} fit): compare stochastic fits"
+            )
     rates = [r.options.get("likelihood_sample_rate_Hz") for r in (passive, active)]
     samples = [r.options.get("samples") for r in (passive, active)]
     if samples[0] != samples[1] or rates[0] != rates[1]:
-        raise ValueError(f"the fits used different samples ({samples} samples at {rates} Hz): their likelihoods "
-                         "do not compare")
+        raise ValueError(
+            f"the fits used different samples ({samples} samples at {rates} Hz): their likelihoods "
+            "do not compare"
+        )
     d_aic, d_bic = active.aic - passive.aic, active.bic - passive.bic
-    return {"passive": _comparison_entry(passive), "active": _comparison_entry(active),
-            "delta_aic": d_aic, "delta_bic": d_bic, "preferred_by_aic": "active" if d_aic < 0 else "passive"}
+    return {
+        "passive": _comparison_entry(passive),
+        "active": _comparison_entry(active),
+        "delta_aic": d_aic,
+        "delta_bic": d_bic,
+        "preferred_by_aic": "active" if d_aic < 0 else "passive",
+    }
 
 
 def attach_comparison(active: FitResult, passive: FitResult) -> FitResult:

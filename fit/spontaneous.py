@@ -27,7 +27,11 @@ def start_values(objective, given) -> dict[str, float]:
     var, dt = float(jnp.var(objective.data.y)), float(objective.data.dt)
     guess = {"noise_torque": 1.0, "measurement_noise": max(0.05 * math.sqrt(var), 1e-8)}
     controller = objective.controller
-    gains = {q.name: float(getattr(controller, q.gain)) for q in space.groups if isinstance(q, ControlGain)}
+    gains = {
+        q.name: float(getattr(controller, q.gain))
+        for q in space.groups
+        if isinstance(q, ControlGain)
+    }
 
     def merged():
         return _merged(space, objective.base, guess | gains, given)
@@ -43,7 +47,9 @@ def _merged(space, base, extra, given):
     values = space.default_start(base) | extra
     unknown = [k for k in (given or {}) if k not in space.names]
     if unknown:
-        raise FitError(f"start value(s) for {unknown}, which are not free ({', '.join(space.names)})")
+        raise FitError(
+            f"start value(s) for {unknown}, which are not free ({', '.join(space.names)})"
+        )
     return values | {k: float(v) for k, v in (given or {}).items()}
 
 
@@ -67,8 +73,9 @@ def welch_spectrum(y, dt, segment_s: float = 20.0):
 def report(objective, u, lin, value: float, seed: int) -> Report:
     """The report of a :class:`~fit.stochastic.StochasticObjective` at the estimate ``u``."""
     space = objective.space
-    stats = summarise(space, u, np.asarray(lin.information), np.asarray(lin.grad), len(space),
-                      list(space.names))
+    stats = summarise(
+        space, u, np.asarray(lin.information), np.asarray(lin.grad), len(space), list(space.names)
+    )
     v = space.to_values(jnp.asarray(u))
     sde = objective.sde(v)
     data = objective.data
@@ -91,28 +98,44 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
         "closed_loop_eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "measured_sd_rad": float(np.std(y)),
         "spectrum_log10_rms_floor_below_1Hz": spectrum_floor(len(y), dt),
-        "sway_metrics": sway_comparison(np.asarray(recording.y), 1.0 / float(recording.dt), sde,
-                                        noise, meas, seed=seed),
+        "sway_metrics": sway_comparison(
+            np.asarray(recording.y), 1.0 / float(recording.dt), sde, noise, meas, seed=seed
+        ),
     }
     curves = {"frequency_Hz": f.tolist(), "measured_psd": pxx.tolist(), "model_psd": psd.tolist()}
-    options = {"samples": len(y), "sample_interval_s": dt, "burn_in": objective.burn_in,
-               "detrend": "mean removed",
-               "model": {"used": "stochastic-linear",
-                         "reason": "linearised about upright, 2 slowest modes (modal truncation)"}}
+    options = {
+        "samples": len(y),
+        "sample_interval_s": dt,
+        "burn_in": objective.burn_in,
+        "detrend": "mean removed",
+        "model": {
+            "used": "stochastic-linear",
+            "reason": "linearised about upright, 2 slowest modes (modal truncation)",
+        },
+    }
     if objective.controller is not None:
-        options["model"] = {"used": "stochastic-closed-loop",
-                            "reason": "quasi-static ankle model under delayed PD feedback (Pade delay), "
-                                      "linearised about upright"}
+        options["model"] = {
+            "used": "stochastic-closed-loop",
+            "reason": "quasi-static ankle model under delayed PD feedback (Pade delay), "
+            "linearised about upright",
+        }
         options["controller"] = objective.controller_at(v).describe() | {
-            "noise": objective.noise.describe(objective.corner_at(v))}
+            "noise": objective.noise.describe(objective.corner_at(v))
+        }
         if not goodness["upright_stable"]:
-            options["warning"] = "the closed loop is UNSTABLE at the estimate (an eigenvalue with Re >= 0)"
+            options["warning"] = (
+                "the closed loop is UNSTABLE at the estimate (an eigenvalue with Re >= 0)"
+            )
     options["likelihood_sample_rate_Hz"] = 1.0 / dt if objective.subsampled else None
-    log_likelihood = -(value + float(space.log_prior(v)))   # the value less its prior term
+    log_likelihood = -(value + float(space.log_prior(v)))  # the value less its prior term
     k, n_used = len(space), len(y) - objective.burn_in
-    extras = {"log_likelihood": log_likelihood, "aic": 2 * k - 2 * log_likelihood,
-              "bic": k * math.log(n_used) - 2 * log_likelihood}
+    extras = {
+        "log_likelihood": log_likelihood,
+        "aic": 2 * k - 2 * log_likelihood,
+        "bic": k * math.log(n_used) - 2 * log_likelihood,
+    }
     if objective.feedback:
-        extras["derived"] = stiffness_decomposition(objective, u, stats["covariance_internal"],
-                                                    stats["identifiability"])
+        extras["derived"] = stiffness_decomposition(
+            objective, u, stats["covariance_internal"], stats["identifiability"]
+        )
     return Report(stats, goodness, curves, options, extras)

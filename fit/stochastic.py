@@ -29,7 +29,6 @@ at its stationary variance; the first ``burn_in`` innovations are left out.
 
 import dataclasses
 import math
-
 from typing import final
 
 import equinox as eqx
@@ -42,8 +41,8 @@ from jaxtyping import Array, Float, Real
 
 from stance_jax.analysis.linear import state_space
 from stance_jax.model import AbstractAnkleModel, FullModel, QuasiStaticModel
-from stance_jax.model.control import ClosedLoop, DelayedPD
 from stance_jax.model import params as P
+from stance_jax.model.control import ClosedLoop, DelayedPD
 from stance_jax.model.params import Params
 
 from .free import NOISE_NUISANCES, ControlGain, FitError, NoiseCorner, Nuisance
@@ -70,7 +69,9 @@ class StochasticData(eqx.Module):
     def padded(self, n: int) -> "StochasticData":
         """The trace padded with zero-weight samples to ``n``."""
         extra = n - self.y.shape[-1]
-        return StochasticData(jnp.pad(self.y, (0, extra)), self.dt, jnp.pad(self.weight, (0, extra)))
+        return StochasticData(
+            jnp.pad(self.y, (0, extra)), self.dt, jnp.pad(self.weight, (0, extra))
+        )
 
 
 @final
@@ -90,9 +91,11 @@ class LowPassNoise(eqx.Module):
 
     def __check_init__(self):
         if isinstance(self.corner_hz, (int, float)) and not (
-                math.isfinite(self.corner_hz) and self.corner_hz > 0):
-            raise FitError(f"noise corner {self.corner_hz!r} Hz: expected a positive finite "
-                           "frequency")
+            math.isfinite(self.corner_hz) and self.corner_hz > 0
+        ):
+            raise FitError(
+                f"noise corner {self.corner_hz!r} Hz: expected a positive finite frequency"
+            )
 
     def describe(self, corner) -> dict:
         return {"kind": "low-pass", "corner_Hz": float(corner)}
@@ -110,12 +113,13 @@ def sway_model(params: Params, iterations: int = 6) -> LinearSDE:
         def step(V, _):
             V = jsl.lu_solve(lu, V, trans=trans)
             return jnp.linalg.qr(V)[0], None
+
         return jax.lax.scan(step, start, None, length=iterations)[0]
 
-    V, W = iterate(0), iterate(1)             # right and left slow invariant subspaces
+    V, W = iterate(0), iterate(1)  # right and left slow invariant subspaces
     Ar = jnp.linalg.solve(W.T @ V, W.T @ A @ V)
     Br = jnp.linalg.solve(W.T @ V, W.T @ B)
-    T = V[jnp.array([0, 9]), :]               # (alpha, alpha_dot) = T x_r
+    T = V[jnp.array([0, 9]), :]  # (alpha, alpha_dot) = T x_r
     A2 = T @ Ar @ jnp.linalg.inv(T)
     return LinearSDE(A=A2, B=T @ Br)  # the 2-state sway model, x = (alpha, alpha_dot)
 
@@ -166,13 +170,19 @@ class StochasticObjective(AbstractObjective):
     stackable = True
 
     def __check_init__(self):
-        if isinstance(self.model, ClosedLoop) and not isinstance(self.model.plant, QuasiStaticModel):
-            raise FitError("stochastic fits under feedback take ClosedLoop(QuasiStaticModel(), "
-                           "controller): the full model's tendon states relax far faster than the "
-                           "sway and its controller states")
+        if isinstance(self.model, ClosedLoop) and not isinstance(
+            self.model.plant, QuasiStaticModel
+        ):
+            raise FitError(
+                "stochastic fits under feedback take ClosedLoop(QuasiStaticModel(), "
+                "controller): the full model's tendon states relax far faster than the "
+                "sway and its controller states"
+            )
         if not isinstance(self.model, (ClosedLoop, FullModel)) and self.model.n_states != 2:
-            raise FitError(f"model {self.model.name!r}: a passive stochastic fit takes FullModel() "
-                           "(its two slowest modes) or a two-state model")
+            raise FitError(
+                f"model {self.model.name!r}: a passive stochastic fit takes FullModel() "
+                "(its two slowest modes) or a two-state model"
+            )
 
     @property
     def controller(self):
@@ -204,7 +214,11 @@ class StochasticObjective(AbstractObjective):
         if isinstance(self.model, FullModel):
             sde = sway_model(params)
         else:
-            model = self.model if self.controller is None else ClosedLoop(self.model.plant, self.controller_at(v))
+            model = (
+                self.model
+                if self.controller is None
+                else ClosedLoop(self.model.plant, self.controller_at(v))
+            )
             ss = state_space(params, jnp.zeros(model.n_states), model=model)  # upright
             sde = LinearSDE(ss.A, ss.B)
         corner = self.corner_at(v)
@@ -218,8 +232,12 @@ class StochasticObjective(AbstractObjective):
             return x0, P0
         controller = self.controller_at(v) if self.controller is not None else None
         held = 0 if controller is None else controller.n_states
-        cols = [jnp.concatenate([jnp.eye(2)[i], controller.steady_state(*jnp.eye(2)[i])])
-                if controller is not None else jnp.eye(2)[i] for i in range(2)]
+        cols = [
+            jnp.concatenate([jnp.eye(2)[i], controller.steady_state(*jnp.eye(2)[i])])
+            if controller is not None
+            else jnp.eye(2)[i]
+            for i in range(2)
+        ]
         T = jnp.concatenate([jnp.stack(cols, axis=1), jnp.zeros((n - 2 - held, 2))], axis=0)
         x0, P0 = T @ x0, T @ P0 @ T.T
         corner = self.corner_at(v)
@@ -244,15 +262,21 @@ class StochasticObjective(AbstractObjective):
 
     def value(self, u: Float[Array, " p"]) -> Float[Array, ""]:
         e, S = self.innovations(u)
-        value = 0.5 * jnp.sum(self.weights() * (jnp.log(2 * jnp.pi * S) + e**2 / S)) + self.neg_log_prior(u)
+        value = 0.5 * jnp.sum(
+            self.weights() * (jnp.log(2 * jnp.pi * S) + e**2 / S)
+        ) + self.neg_log_prior(u)
         return jnp.where(jnp.isfinite(value), value, jnp.inf)
 
     @eqx.filter_jit
     def linearise(self, u: Float[Array, " p"]) -> Linearisation:
-        (de, dS), (e, S) = jax.jacfwd(lambda x: (lambda es: (es, es))(self.innovations(x)), has_aux=True)(u)
+        (de, dS), (e, S) = jax.jacfwd(
+            lambda x: (lambda es: (es, es))(self.innovations(x)), has_aux=True
+        )(u)
         w = self.weights()
         value = 0.5 * jnp.sum(w * (jnp.log(2 * jnp.pi * S) + e**2 / S)) + self.neg_log_prior(u)
-        grad = jnp.sum((w * e / S)[:, None] * de + (w * 0.5 * (1 / S - e**2 / S**2))[:, None] * dS, axis=0)
+        grad = jnp.sum(
+            (w * e / S)[:, None] * de + (w * 0.5 * (1 / S - e**2 / S**2))[:, None] * dS, axis=0
+        )
         grad = grad + jax.grad(self.neg_log_prior)(u)
         info = (de * (w / S)[:, None]).T @ de + (dS * (w * 0.5 / S**2)[:, None]).T @ dS
         info = info + jax.hessian(self.neg_log_prior)(u)
@@ -260,8 +284,15 @@ class StochasticObjective(AbstractObjective):
         return Linearisation(jnp.where(ok, value, jnp.inf), grad, info, ok)
 
     @classmethod
-    def from_trace(cls, trace, *, model: AbstractAnkleModel = FullModel(), noise=WhiteNoise(),
-                   sample_rate: float | None = None, base: Params | None = None) -> "StochasticObjective":
+    def from_trace(
+        cls,
+        trace,
+        *,
+        model: AbstractAnkleModel = FullModel(),
+        noise=WhiteNoise(),
+        sample_rate: float | None = None,
+        base: Params | None = None,
+    ) -> "StochasticObjective":
         """The objective of ``trace`` (``time_s``, ``angle_rad``, ``source``), its mean removed,
         every k-th sample with ``k = round(fs / sample_rate)`` (None: every sample)."""
         source = str(getattr(trace, "source", "trace"))
@@ -269,8 +300,16 @@ class StochasticObjective(AbstractObjective):
         base = P.thesis_parameters() if base is None else base
         P.validate(base, source="fit: base parameters")
         ts, ys = subsample(t, y, sample_rate, source)
-        return cls(None, base, _data(ts, ys), model=model, noise=noise, recording=_data(t, y),
-                   source=source, subsampled=sample_rate is not None)
+        return cls(
+            None,
+            base,
+            _data(ts, ys),
+            model=model,
+            noise=noise,
+            recording=_data(t, y),
+            source=source,
+            subsampled=sample_rate is not None,
+        )
 
     def free_quantities(self, free):
         free = list(free)
@@ -280,14 +319,20 @@ class StochasticObjective(AbstractObjective):
             raise FitError(f"{bad} belong to trajectory fits, not to the stochastic objective")
         gains = [q.name for q in free if isinstance(q, ControlGain)]
         if gains and not self.feedback:
-            raise FitError(f"{gains} are free but the model has no DelayedPD controller: use "
-                           "ClosedLoop(QuasiStaticModel(), DelayedPD(...))")
+            raise FitError(
+                f"{gains} are free but the model has no DelayedPD controller: use "
+                "ClosedLoop(QuasiStaticModel(), DelayedPD(...))"
+            )
         if "control_integral" in gains and self.controller.integral is None:
-            raise FitError("control_integral is free but the controller has no integral term: "
-                           "give DelayedPD(..., integral=K_i)")
+            raise FitError(
+                "control_integral is free but the controller has no integral term: "
+                "give DelayedPD(..., integral=K_i)"
+            )
         if NoiseCorner.name in names and not isinstance(self.noise, LowPassNoise):
-            raise FitError("noise_corner_hz is free but the torque noise is white: give "
-                           "noise=LowPassNoise(corner_hz)")
+            raise FitError(
+                "noise_corner_hz is free but the torque noise is white: give "
+                "noise=LowPassNoise(corner_hz)"
+            )
         return free + [Nuisance(n) for n in NOISE_NUISANCES if n not in names]
 
     def bind(self, space):

@@ -24,8 +24,10 @@ def as_arrays(trace) -> tuple[np.ndarray, np.ndarray]:
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
         raise FitError(f"{src}: non-finite time or angle values")
     if np.ptp(y) <= CONSTANT_ANGLE_RAD:
-        raise FitError(f"{src}: the angle is constant ({float(y[0]):.6g} rad at all {len(y)} samples): "
-                       "there is no sway to fit")
+        raise FitError(
+            f"{src}: the angle is constant ({float(y[0]):.6g} rad at all {len(y)} samples): "
+            "there is no sway to fit"
+        )
     dt = np.diff(t)
     if not np.all(dt > 0) or np.ptp(dt) > 1e-6 * np.mean(dt):
         raise FitError(f"{src}: time_s must be increasing and uniformly sampled")
@@ -42,6 +44,8 @@ def subsample(t, y, rate, source):
         raise FitError(f"sample_rate = {rate!r} Hz; expected a positive number or None")
     k = max(1, int(round(fs / rate)))
     if len(y[::k]) < MIN_SAMPLES:
-        raise FitError(f"{source}: {len(y[::k])} samples at {fs / k:.3g} Hz; a fit needs at least "
-                       f"{MIN_SAMPLES}")
+        raise FitError(
+            f"{source}: {len(y[::k])} samples at {fs / k:.3g} Hz; a fit needs at least "
+            f"{MIN_SAMPLES}"
+        )
     return t[::k], y[::k]

@@ -17,7 +17,6 @@ previous segment by continuity residuals weighted like one sample each.
 from __future__ import annotations
 
 import dataclasses
-
 from typing import final
 
 import diffrax as dfx
@@ -41,12 +40,19 @@ from .release import release_report
 from .solvers import FisherScoring
 from .traces import as_arrays
 
-FIT_SETTINGS = SolverSettings(Rodas5(linear_solve=ArrowSolve()), rtol=1e-6, atol=1e-9,
-                              max_steps=20_000, adjoint=dfx.ForwardMode(), dt0=1e-3)
+FIT_SETTINGS = SolverSettings(
+    Rodas5(linear_solve=ArrowSolve()),
+    rtol=1e-6,
+    atol=1e-9,
+    max_steps=20_000,
+    adjoint=dfx.ForwardMode(),
+    dt0=1e-3,
+)
 """Full-model solver of release fits: solver error ~1e-8 rad, below sensor noise (>= 1e-5 rad)."""
 
-QUASISTATIC_FIT_SETTINGS = SolverSettings(dfx.Tsit5(), rtol=1e-6, atol=1e-9, max_steps=20_000,
-                                          adjoint=dfx.ForwardMode(), dt0=1e-3)
+QUASISTATIC_FIT_SETTINGS = SolverSettings(
+    dfx.Tsit5(), rtol=1e-6, atol=1e-9, max_steps=20_000, adjoint=dfx.ForwardMode(), dt0=1e-3
+)
 """Quasi-static-model solver of release fits (measured in ``docs/fitting.md``)."""
 
 
@@ -129,7 +135,9 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
 
     @eqx.filter_jit
     def linearise(self, u: Float[Array, " q"]) -> Linearisation:
-        jac, (r, ok) = jax.jacfwd(lambda x: (lambda ro: (ro[0], ro))(self.residuals(x)), has_aux=True)(u)
+        jac, (r, ok) = jax.jacfwd(
+            lambda x: (lambda ro: (ro[0], ro))(self.residuals(x)), has_aux=True
+        )(u)
         n, ssr = self.n_eff(), jnp.sum(r**2)
         value = 0.5 * n * jnp.log(ssr / n) + self.neg_log_prior(u)
         grad = n / ssr * (jac.T @ r) + jax.grad(self.neg_log_prior)(u)
@@ -163,7 +171,12 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
         params = self.space.apply(self.base, v)
         length = (d.t.shape[0] - 1) // segments
         idx = jnp.arange(segments)[:, None] * length + jnp.arange(length + 1)[None, :]
-        first = jnp.stack([self.space.value(v, "alpha0", d.y[0]), self.space.value(v, "alpha_dot0", jnp.zeros(()))])
+        first = jnp.stack(
+            [
+                self.space.value(v, "alpha0", d.y[0]),
+                self.space.value(v, "alpha_dot0", jnp.zeros(())),
+            ]
+        )
         starts = jnp.concatenate([first[None], u[p:].reshape(segments - 1, 2)], axis=0)
 
         def one(start, t):
@@ -176,13 +189,22 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
         tail = d.weight[-1:] * (alpha[-1, -1:] - d.y[-1:])
         # continuity of angle and angular velocity (velocity in angle units over one sample)
         dt = d.t[1] - d.t[0]
-        defects = jnp.concatenate([alpha[:-1, -1] - starts[1:, 0], (end_rate[:-1] - starts[1:, 1]) * dt])
+        defects = jnp.concatenate(
+            [alpha[:-1, -1] - starts[1:, 0], (end_rate[:-1] - starts[1:, 1]) * dt]
+        )
         return jnp.concatenate([fit, tail, defects]), jnp.all(ok)
 
     @classmethod
-    def from_trace(cls, trace, *, model: AbstractAnkleModel = FullModel(), torque=None,
-                   segments: int = 1, first_horizon: float = 2.0,
-                   base: Params | None = None) -> "TrajectoryObjective":
+    def from_trace(
+        cls,
+        trace,
+        *,
+        model: AbstractAnkleModel = FullModel(),
+        torque=None,
+        segments: int = 1,
+        first_horizon: float = 2.0,
+        base: Params | None = None,
+    ) -> "TrajectoryObjective":
         """The objective of a release or perturbation ``trace`` (``time_s``, ``angle_rad``,
         ``source``) under the known input ``torque`` (a ``TabulatedTorque`` or
         ``(times, values)``; None: none), cut into ``segments`` for multiple shooting, fitted over
@@ -192,11 +214,22 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
             raise FitError(f"segments = {segments}: need >= 1 and >= 10 samples per segment")
         base = P.thesis_parameters() if base is None else base
         P.validate(base, source="fit: base parameters")
-        data = TrajectoryData(jnp.asarray(t), jnp.asarray(y), jnp.ones(len(t)), jnp.asarray(t[-1]),
-                              _torque(torque))
-        horizons = (float(t[-1]),) if segments > 1 else tuple(_horizons(float(t[-1]), first_horizon))
-        return cls(None, base, data, model, fit_settings(model), segments, horizons,
-                   str(getattr(trace, "source", "trace")))
+        data = TrajectoryData(
+            jnp.asarray(t), jnp.asarray(y), jnp.ones(len(t)), jnp.asarray(t[-1]), _torque(torque)
+        )
+        horizons = (
+            (float(t[-1]),) if segments > 1 else tuple(_horizons(float(t[-1]), first_horizon))
+        )
+        return cls(
+            None,
+            base,
+            data,
+            model,
+            fit_settings(model),
+            segments,
+            horizons,
+            str(getattr(trace, "source", "trace")),
+        )
 
     def free_quantities(self, free):
         bad = [q.name for q in free if q.name in NOISE_NUISANCES]
@@ -219,8 +252,9 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
             values["alpha0"] = float(self.data.y[0])
         unknown = [k for k in given if k not in self.space.names and k not in self.segment_names()]
         if unknown:
-            raise FitError(f"start value(s) for {unknown}, which are not free "
-                           f"({', '.join(self.space.names)})")
+            raise FitError(
+                f"start value(s) for {unknown}, which are not free ({', '.join(self.space.names)})"
+            )
         return values | {k: float(v) for k, v in given.items()}
 
     def segment_names(self) -> list[str]:
@@ -230,16 +264,24 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
     def internal_start(self, values):
         t, y = np.asarray(self.data.t), np.asarray(self.data.y)
         length = (len(t) - 1) // self.segments
-        measured = np.array([[y[k * length], _velocity(t, y, k * length)]
-                             for k in range(1, self.segments)]).ravel()
+        measured = np.array(
+            [[y[k * length], _velocity(t, y, k * length)] for k in range(1, self.segments)]
+        ).ravel()
         states = [values.get(n, x) for n, x in zip(self.segment_names(), measured)]
         space_values = {k: v for k, v in values.items() if k in self.space.names}
-        return np.concatenate([np.asarray(self.space.to_internal(space_values)), np.asarray(states)])
+        return np.concatenate(
+            [np.asarray(self.space.to_internal(space_values)), np.asarray(states)]
+        )
 
     def stages(self):
         horizons = self.horizons or (float(self.data.t_end),)
-        return [(eqx.tree_at(lambda o: o.data, self, self.data.up_to(h)),
-                 f", {self.model.name} model, horizon {h:.1f} s") for h in horizons]
+        return [
+            (
+                eqx.tree_at(lambda o: o.data, self, self.data.up_to(h)),
+                f", {self.model.name} model, horizon {h:.1f} s",
+            )
+            for h in horizons
+        ]
 
     def length(self):
         return int(self.data.t.shape[-1])
@@ -255,7 +297,9 @@ def _torque(torque):
     if torque is None:
         return ZeroTorque()
     if isinstance(torque, tuple):
-        return TabulatedTorque(jnp.asarray(torque[0], dtype=float), jnp.asarray(torque[1], dtype=float))
+        return TabulatedTorque(
+            jnp.asarray(torque[0], dtype=float), jnp.asarray(torque[1], dtype=float)
+        )
     return torque
 
 

@@ -30,13 +30,17 @@ def summarise(space, u, F, grad, p: int, names) -> dict:
     cov = (Q * np.where(determined, inv_lam, 0.0)) @ Q.T
     se_u = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     # directions not determined make every group they touch undetermined
-    touched = np.any((np.abs(Q[:, ~determined]) > 1e-3), axis=1) if np.any(~determined) else np.zeros(len(u), bool)
+    touched = (
+        np.any((np.abs(Q[:, ~determined]) > 1e-3), axis=1)
+        if np.any(~determined)
+        else np.zeros(len(u), bool)
+    )
     se_u = np.where(touched, np.inf, se_u)
     v = np.asarray(space.to_values(jnp.asarray(u[:p])))
     dv = np.asarray(jax.jacfwd(space.to_values)(jnp.asarray(u[:p]))).diagonal()
     deriv = np.concatenate([dv, np.ones(len(u) - p)])
     values = np.concatenate([v, u[p:]])
-    with np.errstate(invalid="ignore", divide="ignore"):   # inf dv/du * 0: NaN, not a warning
+    with np.errstate(invalid="ignore", divide="ignore"):  # inf dv/du * 0: NaN, not a warning
         se_v = np.where(np.isinf(se_u), np.inf, np.abs(deriv) * np.where(np.isinf(se_u), 0.0, se_u))
         corr = cov / np.sqrt(np.outer(np.diag(cov), np.diag(cov)))
     corr = np.where(np.outer(touched, touched) | ~np.isfinite(corr), np.nan, corr)
@@ -44,12 +48,15 @@ def summarise(space, u, F, grad, p: int, names) -> dict:
     step = Q.T @ g
     decrement = float(np.sqrt(np.sum(step**2 * np.where(determined, inv_lam, 0.0))))
     order = np.argsort(lam)
-    ident = [{
-        "eigenvalue": float(lam[i]),
-        "sd_log_units": float(1 / np.sqrt(lam[i])) if determined[i] else None,
-        "direction": {names[j]: float(Q[j, i]) for j in range(len(u))},
-        "determined": bool(determined[i]),
-    } for i in order]
+    ident = [
+        {
+            "eigenvalue": float(lam[i]),
+            "sd_log_units": float(1 / np.sqrt(lam[i])) if determined[i] else None,
+            "direction": {names[j]: float(Q[j, i]) for j in range(len(u))},
+            "determined": bool(determined[i]),
+        }
+        for i in order
+    ]
     return {
         "estimates": {n: float(x) for n, x in zip(names, values)},
         "std_errors": {n: float(x) for n, x in zip(names, se_v)},

@@ -110,8 +110,10 @@ assert len(k) >= 1 and np.all(k < 0.5)"""),
   it is not.  Active control (a neural feedback torque) is what the passive model lacks."""),
 ]
 
-nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
-                                                                "language": "python"}})
+nb = nbf.v4.new_notebook(
+    cells=cells,
+    metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+)
 path = pathlib.Path(__file__).with_name("04_fit_recorded_sway.ipynb")
 nbf.write(nb, path)
 print(f"wrote {path}")

@@ -266,8 +266,10 @@ assert ((rms["active"] > 0.5) & (rms["active"] < 2)).all()"""),
   likelihood, short of the optimum (3 of the 31)."""),
 ]
 
-nb = nbf.v4.new_notebook(cells=cells, metadata={"kernelspec": {"name": "python3", "display_name": "Python 3",
-                                                                "language": "python"}})
+nb = nbf.v4.new_notebook(
+    cells=cells,
+    metadata={"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
+)
 path = pathlib.Path(__file__).with_name("06_active_control.ipynb")
 nbf.write(nb, path)
 print(f"wrote {path}")

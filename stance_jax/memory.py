@@ -24,7 +24,9 @@ def memory_limit() -> int:
         try:
             return int(float(given))
         except ValueError:
-            raise MemoryLimitError(f"STANCE_JAX_MEMORY_LIMIT = {given!r}; expected a number of bytes") from None
+            raise MemoryLimitError(
+                f"STANCE_JAX_MEMORY_LIMIT = {given!r}; expected a number of bytes"
+            ) from None
     return int(MEMORY_FRACTION * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
 
 
@@ -32,10 +34,14 @@ def check_memory(what: str, n_bytes: int | float) -> None:
     """Raise :class:`MemoryLimitError` if ``what`` needs more than :func:`memory_limit` bytes."""
     limit = memory_limit()
     if not n_bytes <= limit:
-        source = ("STANCE_JAX_MEMORY_LIMIT" if os.environ.get("STANCE_JAX_MEMORY_LIMIT")
-                  else "half of this machine's memory; set STANCE_JAX_MEMORY_LIMIT to change it")
-        raise MemoryLimitError(f"{what} needs about {_size(n_bytes)}, more than the limit of {_size(limit)} "
-                               f"({source})")
+        source = (
+            "STANCE_JAX_MEMORY_LIMIT"
+            if os.environ.get("STANCE_JAX_MEMORY_LIMIT")
+            else "half of this machine's memory; set STANCE_JAX_MEMORY_LIMIT to change it"
+        )
+        raise MemoryLimitError(
+            f"{what} needs about {_size(n_bytes)}, more than the limit of {_size(limit)} ({source})"
+        )
 
 
 def _size(n_bytes: int | float) -> str:

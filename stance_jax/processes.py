@@ -35,7 +35,9 @@ def allgather(obj) -> list:
     from jax.experimental import multihost_utils
 
     data = np.frombuffer(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL), dtype=np.uint8)
-    sizes = np.asarray(multihost_utils.process_allgather(np.asarray([data.size], dtype=np.int64))).reshape(-1)
+    sizes = np.asarray(
+        multihost_utils.process_allgather(np.asarray([data.size], dtype=np.int64))
+    ).reshape(-1)
     padded = np.zeros(int(sizes.max()), dtype=np.uint8)
     padded[: data.size] = data
     gathered = np.asarray(multihost_utils.process_allgather(padded))
@@ -63,8 +65,10 @@ def check_same(key, what: str) -> None:
     """Raise :class:`ProcessMismatch` unless every process of the job passes the same ``key`` (a collective)."""
     keys = allgather(key)
     if len(set(keys)) > 1:
-        raise ProcessMismatch(f"the processes of this jax.distributed job were given different {what} (per "
-                              f"process: {keys}); every process must make the same call on the same data")
+        raise ProcessMismatch(
+            f"the processes of this jax.distributed job were given different {what} (per "
+            f"process: {keys}); every process must make the same call on the same data"
+        )
 
 
 def shared(batch: Callable[[list], list], items: Sequence, key: Callable[[], object] = str) -> list:

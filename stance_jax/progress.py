@@ -60,8 +60,17 @@ class Heartbeat:
     A context manager; the thread is a daemon and stops on any exit of the block, Ctrl-C included.
     """
 
-    def __init__(self, label: str, status: str = "working", *, total: int | None = None, unit: str = "",
-                 initial: int = 0, stream=None, interval: float | None = None):
+    def __init__(
+        self,
+        label: str,
+        status: str = "working",
+        *,
+        total: int | None = None,
+        unit: str = "",
+        initial: int = 0,
+        stream=None,
+        interval: float | None = None,
+    ):
         self.label, self.status, self.total, self.unit = label, status, total, unit
         self.n = self._initial = initial
         self._stream = sys.stderr if stream is None else stream

@@ -95,7 +95,8 @@ class Solution(eqx.Module):
             return float(np.trapezoid(x, t) / (t[-1] - t[0])) if t.size > 1 else float(x[0])
 
         return {
-            "fell": fell, "fall_time_s": float(self.fall_time) if fell else None,
+            "fell": fell,
+            "fall_time_s": float(self.fall_time) if fell else None,
             "fall_direction": ("forward" if alpha[-1] > 0 else "backward") if fell else None,
             "alpha_final_rad": float(alpha[-1]),
             "alpha_max_rad": float(np.max(alpha)),
@@ -120,7 +121,8 @@ class Solution(eqx.Module):
             raise SolverError(
                 f"solver {self.settings.name} failed after {int(jnp.max(self.num_steps))} steps "
                 f"(max_steps={self.settings.max_steps}): {dfx.RESULTS[self.result]}"
-                + (f" Likely cause: {cause}." if cause else ""))
+                + (f" Likely cause: {cause}." if cause else "")
+            )
         if not finite:
             raise SolverError(f"solver {self.settings.name} produced non-finite states")
         return self
@@ -131,17 +133,30 @@ def _verdict(solution: Solution) -> tuple[bool, bool, bool]:
     (:attr:`Solution.ok`) and whether any hit the step limit.  In NumPy, as
     :meth:`Solution.summary`, so that a warm ``stance simulate`` neither traces nor loads a
     program for it (``docs/benchmarks.md``, "Start-up")."""
-    result, successful, event, limit = (np.asarray(jax.tree_util.tree_leaves(r)[0]) for r in (
-        solution.result, dfx.RESULTS.successful, dfx.RESULTS.event_occurred, dfx.RESULTS.max_steps_reached))
+    result, successful, event, limit = (
+        np.asarray(jax.tree_util.tree_leaves(r)[0])
+        for r in (
+            solution.result,
+            dfx.RESULTS.successful,
+            dfx.RESULTS.event_occurred,
+            dfx.RESULTS.max_steps_reached,
+        )
+    )
     solved = (result == successful) | (result == event)
     standing = np.asarray(solution.t) <= np.asarray(solution.fall_time)[..., None]
     finite = np.all(np.isfinite(np.asarray(solution.state)) | ~standing[..., None], axis=(-1, -2))
     return bool(np.all(solved)), bool(np.all(solved & finite)), bool(np.any(result == limit))
 
 
-def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
-              torque=ZeroTorque(), settings: SolverSettings | None = None,
-              falls: AbstractFallCriterion | None = None) -> dfx.Solution:
+def integrate(
+    model: AbstractAnkleModel,
+    params: Params,
+    z0: Float[Array, " m"],
+    ts: Float[Array, " n"],
+    torque=ZeroTorque(),
+    settings: SolverSettings | None = None,
+    falls: AbstractFallCriterion | None = None,
+) -> dfx.Solution:
     """diffrax solve of ``model.rhs`` from ``z0`` at ``ts[0]``, in the model's own state layout;
     failures are reported in the result, not raised.
 
@@ -154,9 +169,16 @@ def integrate(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"],
     return settings.diffeqsolve(model, params, z0, ts, torque, falls)
 
 
-def solve(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts: Float[Array, " n"],
-          torque=ZeroTorque(), *, settings: AbstractIntegrator | None = None,
-          falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> Solution:
+def solve(
+    model: AbstractAnkleModel,
+    params: Params,
+    z0: Float[Array, " m"],
+    ts: Float[Array, " n"],
+    torque=ZeroTorque(),
+    *,
+    settings: AbstractIntegrator | None = None,
+    falls: AbstractFallCriterion | None = DEFAULT_FALLS,
+) -> Solution:
     """Integrate ``model`` from ``z0`` at ``ts[0]`` and sample at ``ts``; pure and traceable.
 
     Failures are not raised here (so this composes with ``vmap``); check ``Solution.ok``.  The
@@ -173,9 +195,14 @@ def solve(model: AbstractAnkleModel, params: Params, z0: Float[Array, " m"], ts:
     units = jax.vmap(lambda t, z: model.unit_torques(t, z, params, torque))(ts, ys)
     states = jax.vmap(lambda z: model.full_state(z, params))(ys)
     return Solution(
-        t=ts, state=states, unit_torque=units, internal_torque=units.sum(axis=-1),
+        t=ts,
+        state=states,
+        unit_torque=units,
+        internal_torque=units.sum(axis=-1),
         gravity_torque=jax.vmap(lambda z: gravity_torque(z, params))(states),
-        fall_time=samples.fall_time, num_steps=samples.num_steps, result=samples.result,
+        fall_time=samples.fall_time,
+        num_steps=samples.num_steps,
+        result=samples.result,
         settings=settings,
     )
 
@@ -206,21 +233,34 @@ def check_sampling(duration: float | int, sample_rate: float | int, trajectories
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise ValueError(f"{name} = {value!r} {unit}; expected a positive finite number")
     if sample_rate < MIN_SAMPLE_RATE_HZ:
-        raise ValueError(f"sample_rate = {sample_rate!r} Hz is coarser than the sway it would report; expected at "
-                         f"least {MIN_SAMPLE_RATE_HZ:g} Hz (quiet sway lies below 1 Hz)")
+        raise ValueError(
+            f"sample_rate = {sample_rate!r} Hz is coarser than the sway it would report; expected at "
+            f"least {MIN_SAMPLE_RATE_HZ:g} Hz (quiet sway lies below 1 Hz)"
+        )
     n = round(duration * sample_rate) + 1
     if n < 2:
-        raise ValueError(f"duration = {duration!r} s at sample_rate = {sample_rate!r} Hz gives {n} sample; "
-                         "expected at least 2")
-    check_memory(f"{trajectories} x {n:.3g} output samples ({duration:g} s at {sample_rate:g} Hz)",
-                 float(trajectories) * n * BYTES_PER_SAMPLE)
+        raise ValueError(
+            f"duration = {duration!r} s at sample_rate = {sample_rate!r} Hz gives {n} sample; "
+            "expected at least 2"
+        )
+    check_memory(
+        f"{trajectories} x {n:.3g} output samples ({duration:g} s at {sample_rate:g} Hz)",
+        float(trajectories) * n * BYTES_PER_SAMPLE,
+    )
     return n
 
 
-def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int = 100.0, *,
-             model: AbstractAnkleModel = FullModel(), sample_rate: float | int = 100.0, torque=ZeroTorque(),
-             settings: AbstractIntegrator | None = None,
-             falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> Solution:
+def simulate(
+    params: Params,
+    alpha0: float | int = 0.01,
+    duration: float | int = 100.0,
+    *,
+    model: AbstractAnkleModel = FullModel(),
+    sample_rate: float | int = 100.0,
+    torque=ZeroTorque(),
+    settings: AbstractIntegrator | None = None,
+    falls: AbstractFallCriterion | None = DEFAULT_FALLS,
+) -> Solution:
     """Simulate ``model`` from the thesis initial condition (tendon balance at ``alpha0``, at rest),
     stopping at a fall by ``falls`` (see :func:`solve`).
 
@@ -231,13 +271,25 @@ def simulate(params: Params, alpha0: float | int = 0.01, duration: float | int =
     """
     check_request(params, alpha0, duration, sample_rate, falls)
     z0 = model.initial_state(alpha0, params)
-    solution = _solve_jit(model, params, z0, sample_times(duration, sample_rate), torque, settings=settings,
-                          falls=falls)
+    solution = _solve_jit(
+        model,
+        params,
+        z0,
+        sample_times(duration, sample_rate),
+        torque,
+        settings=settings,
+        falls=falls,
+    )
     return checked(solution, model, params)
 
 
-def check_request(params: Params, alpha0: float | int, duration: float | int, sample_rate: float | int,
-                  falls: AbstractFallCriterion | None) -> None:
+def check_request(
+    params: Params,
+    alpha0: float | int,
+    duration: float | int,
+    sample_rate: float | int,
+    falls: AbstractFallCriterion | None,
+) -> None:
     """Refuse what :func:`simulate` cannot do before anything is compiled: an impossible parameter set
     (``ParameterError``), sampling :func:`check_sampling` refuses, a non-finite ``alpha0`` or a start
     that is already a fall (``ValueError``)."""
@@ -264,9 +316,13 @@ def step_limit_cause(model: AbstractAnkleModel, params: Params) -> str:
     if not math.isfinite(growth):
         return "the parameter set has no upright equilibrium"
     if growth > STABILITY_MARGIN:
-        return (f"the parameter set is unstable (largest eigenvalue real part {growth:.3g} 1/s): "
-                "its sway grows, so raising max_steps only follows it further")
+        return (
+            f"the parameter set is unstable (largest eigenvalue real part {growth:.3g} 1/s): "
+            "its sway grows, so raising max_steps only follows it further"
+        )
     if growth > -STABILITY_MARGIN:
-        return (f"the parameter set has undamped modes (largest eigenvalue real part {growth:.2g} 1/s): "
-                "its fast tendon modes never decay, so the steps stay small; raise max_steps")
+        return (
+            f"the parameter set has undamped modes (largest eigenvalue real part {growth:.2g} 1/s): "
+            "its fast tendon modes never decay, so the steps stay small; raise max_steps"
+        )
     return ""

@@ -13,7 +13,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # wait on the pool, which is what deadlocked (docs/troubleshooting.md).  Subprocesses inherit it.
 os.environ.setdefault("PJRT_NPROC", "1")
 if "--xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+    ).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -22,7 +24,13 @@ import stance_jax  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
-_WATCHED = ("jax_enable_x64", "jax_platforms", "jax_debug_nans", "jax_disable_jit", "jax_default_matmul_precision")
+_WATCHED = (
+    "jax_enable_x64",
+    "jax_platforms",
+    "jax_debug_nans",
+    "jax_disable_jit",
+    "jax_default_matmul_precision",
+)
 
 # The test processes compile without JAX's persistent cache: twice on 18 December 2026 a worker died
 # inside it (an abort in executable.serialize(), a segfault in its read back; docs/troubleshooting.md).

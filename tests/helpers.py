@@ -36,12 +36,19 @@ PD_GAINS = (400.0, 250.0, 0.15)
 """K_p (N m/rad), K_d (N m s/rad) and tau (s) of the synthetic closed loops: a stable,
 physiological delayed PD controller."""
 
-ACTIVE_TRUTH = {"stiffness_scale": 0.15, "control_stiffness": PD_GAINS[0], "control_damping": PD_GAINS[1],
-                "control_delay": PD_GAINS[2], "noise_corner_hz": 0.5, "noise_torque": 3.0,
-                "measurement_noise": 1e-4}
+ACTIVE_TRUTH = {
+    "stiffness_scale": 0.15,
+    "control_stiffness": PD_GAINS[0],
+    "control_damping": PD_GAINS[1],
+    "control_delay": PD_GAINS[2],
+    "noise_corner_hz": 0.5,
+    "noise_torque": 3.0,
+    "measurement_noise": 1e-4,
+}
 """The parameters of the synthetic closed-loop traces that the active fits are tested on."""
 
 # ------------------------------------------------------------------------------ fit objectives
+
 
 def _fit_solvers():
     import optax
@@ -49,8 +56,12 @@ def _fit_solvers():
 
     from fit import FisherScoring
 
-    return {"fisher-scoring": FisherScoring(), "bfgs": optx.BFGS(rtol=1e-10, atol=1e-8),
-            "adam": optax.adam(0.3), "sgd": optax.sgd(0.5)}
+    return {
+        "fisher-scoring": FisherScoring(),
+        "bfgs": optx.BFGS(rtol=1e-10, atol=1e-8),
+        "adam": optax.adam(0.3),
+        "sgd": optax.sgd(0.5),
+    }
 
 
 def _objectives():
@@ -61,12 +72,18 @@ def _objectives():
     return {
         "trajectory": lambda trace: (
             fit.TrajectoryObjective.from_trace(trace, model=QuasiStaticModel()),
-            [fit.Scale("stiffness"), fit.Scale("damping"), fit.Nuisance("alpha0")]),
+            [fit.Scale("stiffness"), fit.Scale("damping"), fit.Nuisance("alpha0")],
+        ),
         "stochastic": lambda trace: (
-            fit.StochasticObjective.from_trace(trace), [fit.Scale("stiffness"), fit.Scale("damping")]),
+            fit.StochasticObjective.from_trace(trace),
+            [fit.Scale("stiffness"), fit.Scale("damping")],
+        ),
         "stochastic-closed-loop": lambda trace: (
-            fit.StochasticObjective.from_trace(trace, model=ClosedLoop(QuasiStaticModel(), pd_controller())),
-            [fit.Scale("stiffness"), fit.ControlGain("stiffness"), fit.ControlGain("delay")]),
+            fit.StochasticObjective.from_trace(
+                trace, model=ClosedLoop(QuasiStaticModel(), pd_controller())
+            ),
+            [fit.Scale("stiffness"), fit.ControlGain("stiffness"), fit.ControlGain("delay")],
+        ),
     }
 
 
@@ -81,7 +98,9 @@ def stochastic_objective(names, base, controller=None, *, data=None, noise_corne
 
     model, noise = feedback_model(names, controller, noise_corner_hz)
     data = StochasticData(jnp.zeros(20), jnp.asarray(0.05), jnp.ones(20)) if data is None else data
-    return StochasticObjective(ParameterSpace.from_names(names), base, data, model=model, noise=noise)
+    return StochasticObjective(
+        ParameterSpace.from_names(names), base, data, model=model, noise=noise
+    )
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -116,15 +135,22 @@ def pd_controller(**options):
 def _models():
     from stance_jax.model import ClosedLoop, FullModel, QuasiStaticModel
 
-    return {"full": FullModel(), "quasistatic": QuasiStaticModel(),
-            "closed-loop": ClosedLoop(QuasiStaticModel(), pd_controller())}
+    return {
+        "full": FullModel(),
+        "quasistatic": QuasiStaticModel(),
+        "closed-loop": ClosedLoop(QuasiStaticModel(), pd_controller()),
+    }
 
 
 def _integrators():
     from stance_jax import solver
 
-    return {"default": solver.DEFAULT, "forward": solver.FORWARD, "quasistatic": solver.QUASISTATIC,
-            "expab2": solver.ExpAB2()}
+    return {
+        "default": solver.DEFAULT,
+        "forward": solver.FORWARD,
+        "quasistatic": solver.QUASISTATIC,
+        "expab2": solver.ExpAB2(),
+    }
 
 
 def _tight():

@@ -15,8 +15,12 @@ def run_notebook(name: str, timeout: int = 900):
     notebook = nbformat.read(path, as_version=4)
     os.environ["STANCE_QUICK"] = "1"
     try:
-        NotebookClient(notebook, timeout=timeout, kernel_name="python3",
-                       resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
+        NotebookClient(
+            notebook,
+            timeout=timeout,
+            kernel_name="python3",
+            resources={"metadata": {"path": str(NOTEBOOKS)}},
+        ).execute()
     finally:
         os.environ.pop("STANCE_QUICK", None)
     return notebook

@@ -13,17 +13,24 @@ from stance_jax.model.perturbation import NoisePerturbation, ThesisPerturbation
 from stance_jax.solver import SolverSettings
 from stance_jax.sweep import sweep
 
-CHAPTER7 = dict(duration=20.0, alpha0=2e-4, perturbation=ThesisPerturbation(), seed=7, chunk_size=2, progress=False)
+CHAPTER7 = dict(
+    duration=20.0,
+    alpha0=2e-4,
+    perturbation=ThesisPerturbation(),
+    seed=7,
+    chunk_size=2,
+    progress=False,
+)
 STIFFNESS_LEVELS = [1.0, 0.75, 0.5, 0.25]
 """Table 5.2: 100, 75, 50 and 25 % of K_o (with damping)."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def conditions_sweep():
     return sweep({"condition": list(CONDITIONS)}, **CHAPTER7)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def stiffness_sweep():
     return sweep({"stiffness_scale": STIFFNESS_LEVELS}, **CHAPTER7)
 
@@ -34,6 +41,6 @@ FAILING = dict(CHAPTER7, perturbation=NoisePerturbation(), settings=SolverSettin
 1,100-1,400 steps for 20 s, stiffness-only (undamped tendon modes) over 4,000, so it fails."""
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def failing_sweep():
     return sweep({"condition": FAILING_CONDITIONS}, **FAILING)

@@ -69,7 +69,7 @@ def _find_cycle():
             if node.startswith(nxt + "."):
                 continue
             if state.get(nxt) == "open":
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if nxt not in state and (cycle := visit(nxt)):
                 return cycle
         stack.pop()
@@ -87,31 +87,54 @@ def test_the_import_graph_has_no_cycle():
 
 
 def test_the_cycle_finder_finds_a_cycle(monkeypatch):
-    monkeypatch.setitem(GRAPH, "stance_jax.model.geometry", GRAPH["stance_jax.model.geometry"] | {"stance_jax.simulate"})
+    monkeypatch.setitem(
+        GRAPH,
+        "stance_jax.model.geometry",
+        GRAPH["stance_jax.model.geometry"] | {"stance_jax.simulate"},
+    )
     assert _find_cycle() is not None
 
 
 def test_fit_is_imported_by_nothing_in_stance_jax_but_the_command_line():
-    offenders = {m: sorted(i for i in deps if i == "fit" or i.startswith("fit."))
-                 for m, deps in GRAPH.items() if m.startswith("stance_jax") and not m.startswith("stance_jax.cli")}
+    offenders = {
+        m: sorted(i for i in deps if i == "fit" or i.startswith("fit."))
+        for m, deps in GRAPH.items()
+        if m.startswith("stance_jax") and not m.startswith("stance_jax.cli")
+    }
     assert {m: d for m, d in offenders.items() if d} == {}
 
 
 def _offenders(below: str, above: tuple[str, ...]) -> dict[str, list[str]]:
     """Modules of package ``below`` that import a module of one of the packages ``above``."""
-    found = {m: sorted(i for i in deps if any(i == a or i.startswith(a + ".") for a in above))
-             for m, deps in GRAPH.items() if m == below or m.startswith(below + ".")}
+    found = {
+        m: sorted(i for i in deps if any(i == a or i.startswith(a + ".") for a in above))
+        for m, deps in GRAPH.items()
+        if m == below or m.startswith(below + ".")
+    }
     return {m: d for m, d in found.items() if d}
 
 
 def test_the_model_imports_nothing_that_analyses_or_integrates_it():
-    above = ("stance_jax.analysis", "stance_jax.simulate", "stance_jax.sweep",
-             "stance_jax.sensitivity", "stance_jax.plots", "stance_jax.cli", "fit")
+    above = (
+        "stance_jax.analysis",
+        "stance_jax.simulate",
+        "stance_jax.sweep",
+        "stance_jax.sensitivity",
+        "stance_jax.plots",
+        "stance_jax.cli",
+        "fit",
+    )
     assert _offenders("stance_jax.model", above) == {}
 
 
 def test_the_analysis_imports_no_sweep_sensitivity_plot_or_command_line():
-    above = ("stance_jax.sweep", "stance_jax.sensitivity", "stance_jax.plots", "stance_jax.cli", "fit")
+    above = (
+        "stance_jax.sweep",
+        "stance_jax.sensitivity",
+        "stance_jax.plots",
+        "stance_jax.cli",
+        "fit",
+    )
     assert _offenders("stance_jax.analysis", above) == {}
 
 
@@ -125,16 +148,22 @@ def test_the_analysis_modules_live_only_in_the_analysis_package():
 
 def _solvers_by_name(path: pathlib.Path) -> list[int]:
     """Lines of ``path`` that choose a solver by name: ``solver_settings("...")`` with a string."""
-    return [node.lineno for node in ast.walk(ast.parse(path.read_text()))
-            if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", None))
-            == "solver_settings" and any(isinstance(a, ast.Constant) and isinstance(a.value, str)
-                                         for a in node.args)]
+    return [
+        node.lineno
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Call)
+        and getattr(node.func, "id", getattr(node.func, "attr", None)) == "solver_settings"
+        and any(isinstance(a, ast.Constant) and isinstance(a.value, str) for a in node.args)
+    ]
 
 
 def test_only_the_command_line_chooses_solvers_by_name():
     """Library code passes solver objects; names are the command line's grammar."""
-    found = {name: _solvers_by_name(path) for name, path in MODULES.items()
-             if not name.startswith("stance_jax.cli")}
+    found = {
+        name: _solvers_by_name(path)
+        for name, path in MODULES.items()
+        if not name.startswith("stance_jax.cli")
+    }
     assert {name: lines for name, lines in found.items() if lines} == {}
 
 
@@ -157,10 +186,18 @@ def test_no_module_is_longer_than_450_lines(name):
 
 
 def test_no_library_module_chooses_a_matplotlib_backend():
-    chosen = [name for name, path in MODULES.items()
-              if any(isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute) and n.func.attr == "use"
-                     and isinstance(n.func.value, ast.Name) and n.func.value.id in ("matplotlib", "mpl")
-                     for n in ast.walk(ast.parse(path.read_text())))]
+    chosen = [
+        name
+        for name, path in MODULES.items()
+        if any(
+            isinstance(n, ast.Call)
+            and isinstance(n.func, ast.Attribute)
+            and n.func.attr == "use"
+            and isinstance(n.func.value, ast.Name)
+            and n.func.value.id in ("matplotlib", "mpl")
+            for n in ast.walk(ast.parse(path.read_text()))
+        )
+    ]
     assert chosen == []
 
 
@@ -168,9 +205,11 @@ def test_the_public_api_resolves_and_imports_lazily():
     import subprocess
     import sys
 
-    code = ("import sys, stance_jax as sj; assert 'equinox' not in sys.modules, 'eager import'; "
-            "missing = [n for n in sj.__all__ if getattr(sj, n, None) is None]; assert not missing, missing; "
-            "print(len(sj.__all__))")
+    code = (
+        "import sys, stance_jax as sj; assert 'equinox' not in sys.modules, 'eager import'; "
+        "missing = [n for n in sj.__all__ if getattr(sj, n, None) is None]; assert not missing, missing; "
+        "print(len(sj.__all__))"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert int(proc.stdout) > 30
@@ -181,7 +220,12 @@ def test_every_package_is_installed():
     notebooks, which import the installed copy, would fail)."""
     import tomllib
 
-    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {".".join(p.parent.relative_to(ROOT).parts) for package in PACKAGES
-             for p in (ROOT / package).rglob("__init__.py")}
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for package in PACKAGES
+        for p in (ROOT / package).rglob("__init__.py")
+    }
     assert found - listed == set()

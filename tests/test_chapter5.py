@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from stance_jax.model import FullModel
 from stance_jax.model import geometry as geo
 from stance_jax.model import params as P
-from stance_jax.model import FullModel
 from stance_jax.simulate import simulate
 
 
@@ -61,8 +61,12 @@ def test_figures_5_4_to_5_6_ligament_free_units(thesis, unit, reduction):
     index = P.UNITS.index(unit)
     with_ligament = simulate(thesis, 0.01, 3.0).unit_torque[:, 0, index]
     without = simulate(_without_ligament(thesis, unit), 0.01, 3.0).unit_torque[:, 0, index]
-    assert 100 * (1 - float(without.min() / with_ligament.min())) == pytest.approx(reduction, abs=0.01)
-    assert 100 * (1 - float(without.max() / with_ligament.max())) == pytest.approx(reduction, abs=0.05)
+    assert 100 * (1 - float(without.min() / with_ligament.min())) == pytest.approx(
+        reduction, abs=0.01
+    )
+    assert 100 * (1 - float(without.max() / with_ligament.max())) == pytest.approx(
+        reduction, abs=0.05
+    )
 
 
 def test_figure_5_7_friction_is_a_small_extra_damping(thesis):

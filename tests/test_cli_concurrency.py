@@ -21,7 +21,8 @@ from stance_jax.cli import main
 from stance_jax.cli._common import LOCK_NAME
 from stance_jax.model import FullModel
 from stance_jax.progress import INTERVAL_VARIABLE
-from stance_jax.sweep.store import LOCK_NAME as SWEEP_LOCK, CheckpointWarning
+from stance_jax.sweep.store import LOCK_NAME as SWEEP_LOCK
+from stance_jax.sweep.store import CheckpointWarning
 
 HOLD = """
 import pathlib, sys
@@ -36,8 +37,12 @@ with exclusive_lock(folder, sys.argv[2]):
 
 
 def _holder(folder, lock_name):
-    proc = subprocess.Popen([sys.executable, "-c", HOLD, str(folder), lock_name], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLD, str(folder), lock_name],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert proc.stdout.readline() == "locked\n"
     return proc
 
@@ -48,23 +53,41 @@ def _one_line(capsys) -> str:
     return err[0]
 
 
-def test_a_second_writer_of_an_out_folder_is_refused_and_a_killed_holder_releases_it(tmp_path, capsys):
+def test_a_second_writer_of_an_out_folder_is_refused_and_a_killed_holder_releases_it(
+    tmp_path, capsys
+):
     out = tmp_path / "run"
     holder = _holder(out, LOCK_NAME)
     try:
-        assert main(["simulate", "--duration", "1", "--out", str(out), "--overwrite", "--json"]) == 2
+        assert (
+            main(["simulate", "--duration", "1", "--out", str(out), "--overwrite", "--json"]) == 2
+        )
         line = _one_line(capsys)
-        assert line.startswith("stance simulate: error: --out:") and f"pid {holder.pid})" in line, line
-        assert (out / "trajectory.csv").read_text() == "the first writer's file\n"   # not overwritten
-        assert sorted(p.name for p in out.iterdir()) == [LOCK_NAME, "trajectory.csv"]  # no staging left
+        assert line.startswith("stance simulate: error: --out:") and f"pid {holder.pid})" in line, (
+            line
+        )
+        assert (
+            out / "trajectory.csv"
+        ).read_text() == "the first writer's file\n"  # not overwritten
+        assert sorted(p.name for p in out.iterdir()) == [
+            LOCK_NAME,
+            "trajectory.csv",
+        ]  # no staging left
     finally:
         holder.kill()
         holder.wait()
     # killed with its lock file still there: the kernel released the lock, the next run takes it
     assert (out / LOCK_NAME).exists()
-    assert main(["simulate", "--duration", "1", "--out", str(out), "--overwrite", "--json"]) == 0, capsys.readouterr()
-    assert sorted(p.name for p in out.iterdir()) == ["simulation.png", "trajectory.csv"]   # lock file removed
-    assert np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)["alpha_rad"][0] == pytest.approx(0.01)
+    assert main(["simulate", "--duration", "1", "--out", str(out), "--overwrite", "--json"]) == 0, (
+        capsys.readouterr()
+    )
+    assert sorted(p.name for p in out.iterdir()) == [
+        "simulation.png",
+        "trajectory.csv",
+    ]  # lock file removed
+    assert np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)["alpha_rad"][
+        0
+    ] == pytest.approx(0.01)
 
 
 def test_a_second_writer_of_a_sweep_is_refused_from_python_and_the_command_line(tmp_path, capsys):
@@ -72,17 +95,22 @@ def test_a_second_writer_of_a_sweep_is_refused_from_python_and_the_command_line(
     partial = tmp_path / "grid.nc.partial"
     holder = _holder(partial, SWEEP_LOCK.format(0))
     try:
-        with pytest.raises(sw.SweepError, match=rf"grid.nc.partial is being written by another process \(pid {holder.pid}\)"):
+        with pytest.raises(
+            sw.SweepError,
+            match=rf"grid.nc.partial is being written by another process \(pid {holder.pid}\)",
+        ):
             sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=path, progress=False)
         # without --quiet too, the refusal is the only line: no "sweeping ..." before it
         argv = ["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", str(path)]
         assert main(argv) == 2
         line = _one_line(capsys)
-        assert line.startswith(f"stance sweep: error: output {path}: {partial} is being written by "
-                               f"another process (pid {holder.pid})"), line
+        assert line.startswith(
+            f"stance sweep: error: output {path}: {partial} is being written by "
+            f"another process (pid {holder.pid})"
+        ), line
         assert not path.exists() and (partial / "trajectory.csv").exists()
     finally:
-        holder.stdin.close()        # a holder that ends normally removes its lock file
+        holder.stdin.close()  # a holder that ends normally removes its lock file
         assert holder.wait(timeout=60) == 0
     assert sorted(p.name for p in partial.iterdir()) == ["trajectory.csv"]
 
@@ -96,7 +124,7 @@ def test_a_second_lock_within_one_process_is_refused_and_a_released_lock_is_take
             with exclusive_lock(tmp_path, "x.lock"):
                 pass
     assert list(tmp_path.iterdir()) == []
-    with exclusive_lock(tmp_path, "x.lock") as lock:           # released: taken again
+    with exclusive_lock(tmp_path, "x.lock") as lock:  # released: taken again
         assert lock.read_text().split()[0] == str(os.getpid())
 
 
@@ -104,10 +132,12 @@ def test_a_second_lock_within_one_process_is_refused_and_a_released_lock_is_take
 def test_out_somewhere_unwritable_is_one_line_and_leaves_nothing(tmp_path, capsys, command):
     regular = tmp_path / "file"
     regular.write_text("x")
-    cases = {"/proc/x": "cannot create the folder (No such file or directory)",
-             str(regular / "sub"): f"{regular} is a file, expected a folder",
-             str(regular): f"{regular} is a file, expected a folder",
-             "/sys": "cannot write there (Permission denied)"}      # exists, read-only even for root
+    cases = {
+        "/proc/x": "cannot create the folder (No such file or directory)",
+        str(regular / "sub"): f"{regular} is a file, expected a folder",
+        str(regular): f"{regular} is a file, expected a folder",
+        "/sys": "cannot write there (Permission denied)",
+    }  # exists, read-only even for root
     for out, message in cases.items():
         assert main([*command, "--out", out, "--json"]) == 2
         assert _one_line(capsys) == f"stance {command[0]}: error: --out {out}: {message}"
@@ -119,12 +149,29 @@ def test_sweep_out_somewhere_unwritable_is_one_line(tmp_path, capsys):
     regular = tmp_path / "file"
     regular.write_text("x")
     for out in ("/proc/x.nc", str(regular / "grid.nc")):
-        assert main(["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", out, "--quiet"]) == 2
-        assert _one_line(capsys).startswith(f"stance sweep: error: output {out}: cannot write its checkpoints")
+        assert (
+            main(
+                ["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", out, "--quiet"]
+            )
+            == 2
+        )
+        assert _one_line(capsys).startswith(
+            f"stance sweep: error: output {out}: cannot write its checkpoints"
+        )
     assert [p.name for p in tmp_path.iterdir()] == ["file"]
 
 
-SMALL = ["sweep", "--stiffness-scale", "0.8:1.2:3", "--duration", "1", "--chunk-size", "1", "--model", "full"]
+SMALL = [
+    "sweep",
+    "--stiffness-scale",
+    "0.8:1.2:3",
+    "--duration",
+    "1",
+    "--chunk-size",
+    "1",
+    "--model",
+    "full",
+]
 """A three-chunk sweep; tests/test_cli_interrupt.py uses the same compiled chunk (size 1, 1 s, full model)."""
 
 
@@ -138,19 +185,22 @@ def test_a_truncated_checkpoint_is_computed_again_with_a_warning(tmp_path, capsy
     captured = capsys.readouterr()
     assert captured.err == ""
     fresh = json.loads(captured.out)["points"]
-    axes, options = {"stiffness_scale": np.linspace(0.8, 1.2, 3)}, {"duration": 1.0, "chunk_size": 1,
-                                                                    "model": FullModel(), "progress": False}
+    axes, options = (
+        {"stiffness_scale": np.linspace(0.8, 1.2, 3)},
+        {"duration": 1.0, "chunk_size": 1, "model": FullModel(), "progress": False},
+    )
     assert sw.sweep(axes, **options, path=path, max_chunks=2) is None
     chunk = path.with_name("grid.nc.partial") / "chunk_000001.npz"
-    chunk.write_bytes(chunk.read_bytes()[:100])           # a truncated file (np.load: BadZipFile)
+    chunk.write_bytes(chunk.read_bytes()[:100])  # a truncated file (np.load: BadZipFile)
     with pytest.warns(CheckpointWarning, match="chunk_000001.npz: unreadable checkpoint"):
         assert sw.sweep(axes, **options, path=path, max_chunks=0) is None
     assert main(SMALL + ["--out", str(path), "--json", "--quiet"]) == 0
     captured = capsys.readouterr()
     assert captured.err.strip().splitlines() == [
         f"stance sweep: warning: {chunk}: unreadable checkpoint (BadZipFile: File is not a zip file); "
-        f"its points are computed again"]
-    assert json.loads(captured.out)["points"] == fresh                # the numbers of an undamaged run
+        f"its points are computed again"
+    ]
+    assert json.loads(captured.out)["points"] == fresh  # the numbers of an undamaged run
     assert path.exists() and not chunk.parent.exists()
 
 
@@ -159,11 +209,16 @@ def test_an_unreadable_manifest_is_refused_naming_the_file(tmp_path, capsys):
     partial.mkdir()
     (partial / "sweep.json").write_text('{"digest": ')
     assert main(SMALL + ["--out", str(tmp_path / "grid.nc"), "--quiet"]) == 2
-    assert _one_line(capsys) == (f"stance sweep: error: {partial / 'sweep.json'}: unreadable manifest; delete "
-                                 f"{partial} or pass --overwrite")
-    with pytest.raises(sw.SweepError, match=r"unreadable manifest; delete .* or pass overwrite=True$"):
-        sw.sweep({"stiffness_scale": [1.0]}, duration=1.0, path=tmp_path / "grid.nc",
-                 progress=False)
+    assert _one_line(capsys) == (
+        f"stance sweep: error: {partial / 'sweep.json'}: unreadable manifest; delete "
+        f"{partial} or pass --overwrite"
+    )
+    with pytest.raises(
+        sw.SweepError, match=r"unreadable manifest; delete .* or pass overwrite=True$"
+    ):
+        sw.sweep(
+            {"stiffness_scale": [1.0]}, duration=1.0, path=tmp_path / "grid.nc", progress=False
+        )
 
 
 def test_a_sweep_inside_its_own_writer_lock_runs_and_another_thread_is_refused(tmp_path):
@@ -192,4 +247,4 @@ def test_a_sweep_inside_its_own_writer_lock_runs_and_another_thread_is_refused(t
         thread.start()
         thread.join()
     assert len(refused) == 1 and f"(pid {os.getpid()})" in refused[0], refused
-    assert list(tmp_path.iterdir()) == []           # the folder made for the lock is gone again
+    assert list(tmp_path.iterdir()) == []  # the folder made for the lock is gone again

@@ -24,8 +24,12 @@ from hypothesis import strategies as st
 from stance_jax.cli import main
 from stance_jax.model.params import data_file
 
-SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 @pytest.fixture(scope="module")
@@ -46,27 +50,91 @@ NUMBERS = st.one_of(
 ).map(repr)
 NONFINITE = st.sampled_from(["nan", "NaN", "inf", "-inf", "Infinity", "1e999", "-1e999"])
 GARBAGE = st.text(alphabet=st.characters(blacklist_categories=("Cs", "Cc")), max_size=12)
-SPECS = st.sampled_from(["1:1:1", "0:1:2", "1:0:2", "1:2:0", "1:2:-3", "a:b:c", "1:2", "nan:1:2", "1e300:1e301:2",
-                         "1:2:1e9", "-1:2:2"])
+SPECS = st.sampled_from(
+    [
+        "1:1:1",
+        "0:1:2",
+        "1:0:2",
+        "1:2:0",
+        "1:2:-3",
+        "a:b:c",
+        "1:2",
+        "nan:1:2",
+        "1e300:1e301:2",
+        "1:2:1e9",
+        "-1:2:2",
+    ]
+)
 
 
 def values(paths):
     """Any value an option may be given: mostly numbers, also non-finite spellings, text and paths."""
-    return st.one_of(NUMBERS, NUMBERS, NONFINITE, GARBAGE, st.sampled_from([str(p) for p in paths.values()]))
+    return st.one_of(
+        NUMBERS, NUMBERS, NONFINITE, GARBAGE, st.sampled_from([str(p) for p in paths.values()])
+    )
 
 
 OPTIONS = {
-    "simulate": ["--alpha0", "--duration", "--sample-rate", "--rtol", "--max-steps", "--fall-angle",
-                 "--noise-torque", "--noise-corner-hz", "--seed", "--stiffness-scale", "--damping-scale",
-                 "--condition", "--params"],
-    "linearise": ["--order", "--d-pole", "--stiffness-scale", "--damping-scale", "--control-stiffness",
-                  "--control-delay", "--pade-order", "--condition"],
-    "sensitivity": ["--metric", "--duration", "--seed", "--from-fit", "--trace", "--stiffness-scale",
-                    "--damping-scale"],
-    "sweep": ["--stiffness-scale", "--damping-scale", "--param", "--duration", "--alpha0", "--seed",
-              "--chunk-size", "--perturbation", "--model"],
-    "fit": ["--sample-rate", "--height", "--mass", "--restarts", "--seed", "--objective", "--free", "--start",
-            "--bounds", "--prior", "--likelihood-rate", "--controller", "--format"],
+    "simulate": [
+        "--alpha0",
+        "--duration",
+        "--sample-rate",
+        "--rtol",
+        "--max-steps",
+        "--fall-angle",
+        "--noise-torque",
+        "--noise-corner-hz",
+        "--seed",
+        "--stiffness-scale",
+        "--damping-scale",
+        "--condition",
+        "--params",
+    ],
+    "linearise": [
+        "--order",
+        "--d-pole",
+        "--stiffness-scale",
+        "--damping-scale",
+        "--control-stiffness",
+        "--control-delay",
+        "--pade-order",
+        "--condition",
+    ],
+    "sensitivity": [
+        "--metric",
+        "--duration",
+        "--seed",
+        "--from-fit",
+        "--trace",
+        "--stiffness-scale",
+        "--damping-scale",
+    ],
+    "sweep": [
+        "--stiffness-scale",
+        "--damping-scale",
+        "--param",
+        "--duration",
+        "--alpha0",
+        "--seed",
+        "--chunk-size",
+        "--perturbation",
+        "--model",
+    ],
+    "fit": [
+        "--sample-rate",
+        "--height",
+        "--mass",
+        "--restarts",
+        "--seed",
+        "--objective",
+        "--free",
+        "--start",
+        "--bounds",
+        "--prior",
+        "--likelihood-rate",
+        "--controller",
+        "--format",
+    ],
 }
 """The options drawn for each command (those that take a value)."""
 
@@ -77,13 +145,16 @@ def check_contract(argv, out_folder: pathlib.Path):
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
         try:
             code = main(argv)
-        except SystemExit as exit_:   # argparse
+        except SystemExit as exit_:  # argparse
             code = exit_.code
     lines = [line for line in stderr.getvalue().splitlines() if line.strip()]
     assert code in (0, 1, 2), (argv, code, lines)
     if code != 0:
         assert len(lines) <= 1, (argv, lines)
-        assert not out_folder.exists() or not any(out_folder.iterdir()), (argv, list(out_folder.iterdir()))
+        assert not out_folder.exists() or not any(out_folder.iterdir()), (
+            argv,
+            list(out_folder.iterdir()),
+        )
     elif "--json" in argv:
         document = json.loads(stdout.getvalue(), parse_constant=_no_constant)
         assert isinstance(document, dict), argv
@@ -106,10 +177,25 @@ def drawn_options(draw, command, paths):
 @st.composite
 def refused_before_computing(draw, command, paths):
     """Random options and an unusable --params: the command must stop before compiling anything."""
-    argv = [command] if command != "fit" else [command, draw(st.sampled_from(
-        [str(data_file("sample_release.csv"))] + [str(p) for p in paths.values()]))]
+    argv = (
+        [command]
+        if command != "fit"
+        else [
+            command,
+            draw(
+                st.sampled_from(
+                    [str(data_file("sample_release.csv"))] + [str(p) for p in paths.values()]
+                )
+            ),
+        ]
+    )
     argv += drawn_options(draw, command, paths)
-    argv += ["--params", draw(st.sampled_from([str(p) for p in paths.values()])), "--json", "--quiet"]
+    argv += [
+        "--params",
+        draw(st.sampled_from([str(p) for p in paths.values()])),
+        "--json",
+        "--quiet",
+    ]
     return argv
 
 
@@ -130,8 +216,20 @@ def cheap_simulations(draw, paths):
     duration = draw(st.floats(min_value=0.05, max_value=2.0))
     rate = draw(st.floats(min_value=20.0, max_value=200.0))
     argv = ["simulate", "--duration", repr(duration), "--sample-rate", repr(rate)]
-    name = draw(st.sampled_from(["--alpha0", "--stiffness-scale", "--damping-scale", "--noise-torque",
-                                 "--fall-angle", "--max-steps", "--rtol", "--seed"]))
+    name = draw(
+        st.sampled_from(
+            [
+                "--alpha0",
+                "--stiffness-scale",
+                "--damping-scale",
+                "--noise-torque",
+                "--fall-angle",
+                "--max-steps",
+                "--rtol",
+                "--seed",
+            ]
+        )
+    )
     value = draw(st.one_of(NUMBERS, NONFINITE, st.sampled_from(["0.02", "0.5", "1", "2", "1e-3"])))
     return argv + [f"{name}={value}", "--json", "--quiet"]
 
@@ -144,7 +242,7 @@ def test_random_cheap_simulations(paths, tmp_path):
         out = tmp_path / "out"
         code = check_contract(argv + ["--out", str(out)], out)
         if code == 0:
-            shutil.rmtree(out)   # the next example starts without the folder
+            shutil.rmtree(out)  # the next example starts without the folder
 
     check()
 
@@ -152,11 +250,22 @@ def test_random_cheap_simulations(paths, tmp_path):
 @pytest.mark.slow
 def test_random_two_point_sweeps(paths, tmp_path):
     @settings(SETTINGS, max_examples=5)
-    @given(alpha0=st.one_of(NUMBERS, st.sampled_from(["0.01", "0.02"])),
-           spec=st.sampled_from(["0.9:1:2", "1:1.1:2", "0.5:1:2"]))
+    @given(
+        alpha0=st.one_of(NUMBERS, st.sampled_from(["0.01", "0.02"])),
+        spec=st.sampled_from(["0.9:1:2", "1:1.1:2", "0.5:1:2"]),
+    )
     def check(alpha0, spec):
         out = tmp_path / "sweep.nc"
-        argv = ["sweep", "--stiffness-scale", spec, "--duration", "1", f"--alpha0={alpha0}", "--json", "--quiet"]
+        argv = [
+            "sweep",
+            "--stiffness-scale",
+            spec,
+            "--duration",
+            "1",
+            f"--alpha0={alpha0}",
+            "--json",
+            "--quiet",
+        ]
         code = check_contract(argv, out)
         assert code in (0, 1, 2)
 

@@ -27,23 +27,35 @@ from stance_jax.progress import INTERVAL_VARIABLE, Heartbeat, on_terminal
 
 def _small(points=3):
     """A sweep of ``points`` one-point chunks (1 s, full model: the compiled chunk of test_cli_concurrency)."""
-    return ["sweep", "--stiffness-scale", f"0.8:1.2:{points}", "--duration", "1", "--chunk-size", "1",
-            "--model", "full"]
+    return [
+        "sweep",
+        "--stiffness-scale",
+        f"0.8:1.2:{points}",
+        "--duration",
+        "1",
+        "--chunk-size",
+        "1",
+        "--model",
+        "full",
+    ]
 
 
 def _with_sigint(disposition: str, command: list[str]) -> list[str]:
     """Argv that runs ``command`` with SIGINT at ``disposition`` (``"SIG_DFL"`` or ``"SIG_IGN"``): a
     Python that sets it and execs ``command``, so the process signalled is ``command`` itself."""
-    code = ("import os, signal, sys; signal.signal(signal.SIGINT, getattr(signal, sys.argv[1])); "
-            "os.execv(sys.argv[2], sys.argv[2:])")
+    code = (
+        "import os, signal, sys; signal.signal(signal.SIGINT, getattr(signal, sys.argv[1])); "
+        "os.execv(sys.argv[2], sys.argv[2:])"
+    )
     return [sys.executable, "-c", code, disposition, *command]
 
 
 def _start(argv, interval=0.2, sigint="SIG_DFL"):
     env = dict(os.environ, **{INTERVAL_VARIABLE: str(interval)})
     command = _with_sigint(sigint, [sys.executable, "-m", "stance_jax", *argv])
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=env)
+    return subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
 
 
 def _signal_when(proc, started) -> None:
@@ -69,7 +81,7 @@ def test_ctrl_c_during_a_simulation_exits_130_and_writes_nothing(tmp_path):
     after = _interrupt_when(proc, lambda line: line.startswith("simulating"))
     assert after == ["stance simulate: interrupted; nothing half-written is left"]
     assert proc.stdout.read() == ""
-    assert not out.exists()          # the folder this run created is gone: no staging, no partial file
+    assert not out.exists()  # the folder this run created is gone: no staging, no partial file
 
 
 def test_ctrl_c_during_a_sweep_keeps_only_finished_chunks(tmp_path):
@@ -84,13 +96,14 @@ def test_ctrl_c_during_a_sweep_keeps_only_finished_chunks(tmp_path):
     after = _interrupt_when(proc, working)
     assert seen[-1].startswith("sweep: ") and "/400 points, " in seen[-1] and " elapsed" in seen[-1]
     assert [line for line in after if not line.startswith("sweep: ")] == [
-        "stance sweep: interrupted; nothing half-written is left"]
+        "stance sweep: interrupted; nothing half-written is left"
+    ]
     assert not path.exists()
     partial = tmp_path / "grid.nc.partial"
     names = sorted(p.name for p in partial.iterdir())
     chunks = [n for n in names if n.startswith("chunk_")]
-    assert names == chunks + ["sweep.json"] and 1 <= len(chunks) < 400      # no lock, no temporary file
-    for name in chunks:                                  # every chunk left is complete
+    assert names == chunks + ["sweep.json"] and 1 <= len(chunks) < 400  # no lock, no temporary file
+    for name in chunks:  # every chunk left is complete
         with np.load(partial / name) as data:
             assert data["ok"].shape == (1,) and bool(data["ok"][0])
 
@@ -132,13 +145,29 @@ def test_a_command_started_with_sigint_ignored_honours_it(tmp_path):
     assert (out / "trajectory.csv").is_file()
 
 
-@pytest.mark.slow   # ~1 min: a nested pytest compiles a simulation and a sweep
+@pytest.mark.slow  # ~1 min: a nested pytest compiles a simulation and a sweep
 def test_the_interrupt_tests_pass_when_pytest_inherits_an_ignored_sigint():
     selection = "ctrl_c or interrupts_deferred or honours"
-    pytest_argv = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
-                   __file__, "-k", selection]
-    done = subprocess.run(_with_sigint("SIG_IGN", pytest_argv), capture_output=True, text=True,
-                          timeout=900, cwd=pathlib.Path(__file__).parents[1])
+    pytest_argv = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-q",
+        "-p",
+        "no:cacheprovider",
+        "-p",
+        "no:xdist",
+        __file__,
+        "-k",
+        selection,
+    ]
+    done = subprocess.run(
+        _with_sigint("SIG_IGN", pytest_argv),
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=pathlib.Path(__file__).parents[1],
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert done.stdout.splitlines()[-1].startswith("5 passed"), done.stdout[-1000:]
 
@@ -148,14 +177,18 @@ def test_heartbeat_lines_count_elapsed_and_left():
     import time
 
     stream = io.StringIO()
-    with Heartbeat("sweep", total=100, unit="points", initial=20, stream=stream, interval=0.05) as beat:
+    with Heartbeat(
+        "sweep", total=100, unit="points", initial=20, stream=stream, interval=0.05
+    ) as beat:
         time.sleep(0.02)
         beat.update(40)
         time.sleep(0.2)
     lines = stream.getvalue().splitlines()
-    assert len(lines) >= 2 and lines[-1].startswith("sweep: 60/100 points, 0 s elapsed, ~0 s left"), lines
+    assert len(lines) >= 2 and lines[-1].startswith(
+        "sweep: 60/100 points, 0 s elapsed, ~0 s left"
+    ), lines
     time.sleep(0.15)
-    assert stream.getvalue().splitlines() == lines          # stopped with the block
+    assert stream.getvalue().splitlines() == lines  # stopped with the block
 
 
 def test_starting_a_kernel_does_not_make_a_pipe_a_notebook(monkeypatch):
@@ -170,23 +203,33 @@ def test_starting_a_kernel_does_not_make_a_pipe_a_notebook(monkeypatch):
     assert "ipykernel" in sys.modules
     assert not on_terminal(io.StringIO())
     kernel_shell = types.SimpleNamespace(config={"IPKernelApp": {}})
-    monkeypatch.setitem(sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: kernel_shell))
+    monkeypatch.setitem(
+        sys.modules, "IPython", types.SimpleNamespace(get_ipython=lambda: kernel_shell)
+    )
     assert on_terminal(io.StringIO())
 
 
-@pytest.mark.slow   # compiles a stochastic fit
+@pytest.mark.slow  # compiles a stochastic fit
 def test_fit_progress_reaches_a_pipe_and_quiet_silences_it(tmp_path, monkeypatch, capsys):
     rng = np.random.default_rng(0)
     angle = np.zeros(400)
-    for i in range(2, len(angle)):         # a lightly damped AR(2) sway, ~0.3 Hz at 20 Hz
+    for i in range(2, len(angle)):  # a lightly damped AR(2) sway, ~0.3 Hz at 20 Hz
         angle[i] = 1.9 * angle[i - 1] - 0.905 * angle[i - 2] + 1e-4 * rng.standard_normal()
     trace = tmp_path / "sway.csv"
-    np.savetxt(trace, np.column_stack([np.arange(len(angle)) * 0.05, angle]), delimiter=",",
-               header="time_s,angle_rad", comments="", fmt="%.12g")
+    np.savetxt(
+        trace,
+        np.column_stack([np.arange(len(angle)) * 0.05, angle]),
+        delimiter=",",
+        header="time_s,angle_rad",
+        comments="",
+        fmt="%.12g",
+    )
     monkeypatch.setenv(INTERVAL_VARIABLE, "0.05")
     argv = ["fit", str(trace), "--objective", "stochastic", "--free", "stiffness_scale", "--json"]
     assert main(argv) == 0
     err = capsys.readouterr().err.splitlines()
-    assert err and all(line.startswith("fit: fitting") and line.endswith(" elapsed") for line in err), err
+    assert err and all(
+        line.startswith("fit: fitting") and line.endswith(" elapsed") for line in err
+    ), err
     assert main(argv + ["--quiet"]) == 0
     assert capsys.readouterr().err == ""

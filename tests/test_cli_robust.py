@@ -20,7 +20,7 @@ def run(capsys, *argv):
     """(exit status, stdout, stderr lines) of ``stance argv`` run in this process."""
     try:
         code = main([str(a) for a in argv])
-    except SystemExit as exit_:   # argparse's refusals
+    except SystemExit as exit_:  # argparse's refusals
         code = exit_.code
     out, err = capsys.readouterr()
     return code, out, [line for line in err.splitlines() if line.strip()]
@@ -47,12 +47,21 @@ def bad_parameter_files(tmp_path):
     binary.write_bytes(bytes(range(256)) * 8)
     deep.write_text("[" * 100_000)
     big.write_text(json.dumps(document).replace("12345.678", "1" + "0" * 400))
-    return {tmp_path: "is a folder", binary: "not valid JSON", deep: "nested too deeply",
-            big: f"parameter '{first}' has value 1000"}
+    return {
+        tmp_path: "is a folder",
+        binary: "not valid JSON",
+        deep: "nested too deeply",
+        big: f"parameter '{first}' has value 1000",
+    }
 
 
-COMMANDS = [["simulate", "--duration", "1"], ["linearise"], ["sweep", "--stiffness-scale", "1:1:1"],
-            ["sensitivity", "--metric", "static_stiffness"], ["fit", SAMPLE]]
+COMMANDS = [
+    ["simulate", "--duration", "1"],
+    ["linearise"],
+    ["sweep", "--stiffness-scale", "1:1:1"],
+    ["sensitivity", "--metric", "static_stiffness"],
+    ["fit", SAMPLE],
+]
 
 
 @pytest.mark.parametrize("command", COMMANDS, ids=lambda c: c[0])
@@ -64,16 +73,32 @@ def test_params_that_are_no_parameter_file(capsys, bad_parameter_files, command)
 
 def test_from_fit_that_is_no_fit_report(capsys, tmp_path):
     strings = tmp_path / "strings.json"
-    strings.write_text(json.dumps({"estimates": {"stiffness_scale": 1.0},
-                                   "curves": {"time_s": "abc", "measured_rad": 3}}))   # was a ValueError traceback
+    strings.write_text(
+        json.dumps(
+            {"estimates": {"stiffness_scale": 1.0}, "curves": {"time_s": "abc", "measured_rad": 3}}
+        )
+    )  # was a ValueError traceback
     deep = tmp_path / "deep.json"
-    deep.write_text("[" * 100_000)                                                    # was a RecursionError
+    deep.write_text("[" * 100_000)  # was a RecursionError
     binary = tmp_path / "report.bin"
     binary.write_bytes(b"\xff\xfe\x00" * 100)
-    cases = {tmp_path: "is a folder", binary: "not valid JSON", deep: "nested too deeply",
-             strings: "its curves: reference trace: expected a (time, angle) pair of number sequences"}
+    cases = {
+        tmp_path: "is a folder",
+        binary: "not valid JSON",
+        deep: "nested too deeply",
+        strings: "its curves: reference trace: expected a (time, angle) pair of number sequences",
+    }
     for path, expected in cases.items():
-        line = refused(capsys, "sensitivity", "--metric", "fit_objective", "--duration", "1", "--from-fit", path)
+        line = refused(
+            capsys,
+            "sensitivity",
+            "--metric",
+            "fit_objective",
+            "--duration",
+            "1",
+            "--from-fit",
+            path,
+        )
         assert "--from-fit" in line and str(path) in line and expected in line, line
 
 
@@ -90,7 +115,9 @@ def test_resampling_that_could_not_fit_in_memory_is_refused_before_allocating(mo
     from stance_jax.io import read_trace
     from stance_jax.memory import MemoryLimitError
 
-    with pytest.raises(MemoryLimitError, match=r"resampling to 1e\+09 Hz \(1e\+10 samples\) needs about 320 GB"):
+    with pytest.raises(
+        MemoryLimitError, match=r"resampling to 1e\+09 Hz \(1e\+10 samples\) needs about 320 GB"
+    ):
         read_trace(SAMPLE, sample_rate=1e9)
     monkeypatch.setenv("STANCE_JAX_MEMORY_LIMIT", "1e5")
     with pytest.raises(MemoryLimitError, match="more than the limit of 100000 bytes"):
@@ -105,17 +132,24 @@ def test_fit_of_a_constant_angle_is_refused_before_fitting(capsys, tmp_path, obj
     t = np.arange(1000) / 100
     np.savetxt(trace, np.c_[t, 0 * t], delimiter=",", header="time_s,angle_rad", comments="")
     line = refused(capsys, "fit", trace, "--objective", objective)
-    assert line == f"stance fit: error: {trace}: the angle is constant (0 rad at all 1000 samples): there is no sway to fit"
+    assert (
+        line
+        == f"stance fit: error: {trace}: the angle is constant (0 rad at all 1000 samples): there is no sway to fit"
+    )
 
 
 @pytest.mark.parametrize("command", ["simulate", "linearise", "sensitivity"])
-@pytest.mark.parametrize("option, value", [
-    ("--stiffness-scale", "1e300"), ("--stiffness-scale", "-1"), ("--damping-scale", "100.5")])
+@pytest.mark.parametrize(
+    "option, value",
+    [("--stiffness-scale", "1e300"), ("--stiffness-scale", "-1"), ("--damping-scale", "100.5")],
+)
 def test_scales_outside_their_range_are_bad_input(capsys, command, option, value):
     """Stiffness x1e300 is bad input (exit 2), not a failed computation: the range is 0..100."""
     line = refused(capsys, command, f"{option}={value}", "--json")
-    assert line == (f"stance {command}: error: argument {option}: '{value}' is outside 0..100 "
-                    "(a multiple of the parameter file's tissue values)")
+    assert line == (
+        f"stance {command}: error: argument {option}: '{value}' is outside 0..100 "
+        "(a multiple of the parameter file's tissue values)"
+    )
 
 
 def test_linearise_refuses_a_sway_mode_below_rounding(capsys, tmp_path):
@@ -135,8 +169,12 @@ def test_linearise_refuses_a_sway_mode_below_rounding(capsys, tmp_path):
 @pytest.mark.parametrize("value", ["99999999999999999999999", "-1", "4294967296"])
 def test_seeds_outside_their_range_are_bad_input(capsys, command, value):
     """``--seed 99999999999999999999999`` is bad input (exit 2), not an internal error."""
-    extra = {"simulate": ["--noise-torque", "1", "--duration", "0.1"], "sensitivity": [],
-             "sweep": ["--perturbation", "noise"], "fit": ["data/sample_release.csv"]}[command]
+    extra = {
+        "simulate": ["--noise-torque", "1", "--duration", "0.1"],
+        "sensitivity": [],
+        "sweep": ["--perturbation", "noise"],
+        "fit": ["data/sample_release.csv"],
+    }[command]
     line = refused(capsys, command, f"--seed={value}", *extra)
     assert line == f"stance {command}: error: argument --seed: '{value}' is outside 0..2**32-1"
 
@@ -159,13 +197,23 @@ def test_linearise_flags_a_frequency_outside_quiet_stance(capsys):
 def test_sensitivity_of_an_unstable_set_says_so(capsys):
     """Stiffness x0.1 (below the critical 0.2046): the sway eigenvalue is real and positive, so the
     result is flagged unstable and its modulus is not reported as `sway_frequency`."""
-    code, out, err = run(capsys, "sensitivity", "--stiffness-scale", "0.1", "--metric", "sway_frequency",
-                         "--json", "--quiet")
+    code, out, err = run(
+        capsys,
+        "sensitivity",
+        "--stiffness-scale",
+        "0.1",
+        "--metric",
+        "sway_frequency",
+        "--json",
+        "--quiet",
+    )
     assert code == 0, err
     result = json.loads(out)
     assert result["stable"] is False
     re, im = result["sway_eigenvalue"]
-    assert re == pytest.approx(2.348, rel=1e-3) and im == 0   # as stance linearise --stiffness-scale 0.1
+    assert (
+        re == pytest.approx(2.348, rel=1e-3) and im == 0
+    )  # as stance linearise --stiffness-scale 0.1
     assert result["metrics"]["sway_frequency"]["unit"] == "1/s"
     assert "divergence rate" in result["metrics"]["sway_frequency"]["description"]
     assert len(result["warnings"]) == 1 and "unstable" in result["warnings"][0]
@@ -180,19 +228,30 @@ class _Boom:
         raise self.error
 
 
-@pytest.mark.parametrize("error, status, line", [
-    (RuntimeError("boom\nsecond line"), 1,
-     "internal error: RuntimeError: boom (set STANCE_DEBUG=1 for the traceback)"),
-    (MemoryError(), 1, "out of memory: the request needs more memory than this machine has"),
-    (FileNotFoundError(2, "No such file or directory", "/no/such/trace.csv"), 2,
-     "/no/such/trace.csv: No such file or directory"),
-])
+@pytest.mark.parametrize(
+    "error, status, line",
+    [
+        (
+            RuntimeError("boom\nsecond line"),
+            1,
+            "internal error: RuntimeError: boom (set STANCE_DEBUG=1 for the traceback)",
+        ),
+        (MemoryError(), 1, "out of memory: the request needs more memory than this machine has"),
+        (
+            FileNotFoundError(2, "No such file or directory", "/no/such/trace.csv"),
+            2,
+            "/no/such/trace.csv: No such file or directory",
+        ),
+    ],
+)
 def test_an_unexpected_exception_is_one_line(capsys, monkeypatch, error, status, line):
     import stance_jax.cli.linearise as command
 
     monkeypatch.setattr(command, "run", _Boom(error))
     code, out, err = run(capsys, "linearise")
-    assert code == status and len(err) == 1 and err[0].startswith(f"stance linearise: error: {line}"), err
+    assert (
+        code == status and len(err) == 1 and err[0].startswith(f"stance linearise: error: {line}")
+    ), err
     monkeypatch.setenv("STANCE_DEBUG", "1")
     with pytest.raises(type(error)):
         main(["linearise"])

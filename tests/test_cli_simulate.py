@@ -17,9 +17,20 @@ def _json(capsys, argv):
 
 
 def test_json_contract(capsys):
-    out = _json(capsys, ["simulate", "--condition", "damped-100", "--alpha0", "0.01", "--duration", "2", "--json"])
-    for key in ("alpha_final_rad", "internal_torque_max_Nm", "internal_torque_min_Nm", "internal_torque_mean_Nm",
-                "gravity_torque_max_Nm", "gravity_torque_min_Nm", "unit_torque_max_Nm", "solver"):
+    out = _json(
+        capsys,
+        ["simulate", "--condition", "damped-100", "--alpha0", "0.01", "--duration", "2", "--json"],
+    )
+    for key in (
+        "alpha_final_rad",
+        "internal_torque_max_Nm",
+        "internal_torque_min_Nm",
+        "internal_torque_mean_Nm",
+        "gravity_torque_max_Nm",
+        "gravity_torque_min_Nm",
+        "unit_torque_max_Nm",
+        "solver",
+    ):
         assert key in out
     assert set(out["unit_torque_max_Nm"]) == {"AB", "CD", "EF", "GH"}
     assert out["solver"]["steps"] > 0 and out["solver"]["name"] == "exprk4"
@@ -50,14 +61,17 @@ def test_out_writes_csv_and_png_and_refuses_to_overwrite(tmp_path, capsys):
     assert len(np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)) == 51
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (["--condition", "damped-10"], "--condition: invalid choice: 'damped-10'"),
-    (["--duration", "0"], "--duration: '0' must be positive"),
-    (["--duration", "-3"], "--duration: '-3' must be positive"),
-    (["--alpha0", "nan"], "--alpha0: 'nan' is not finite"),
-    (["--alpha0", "inf"], "--alpha0: 'inf' is not finite"),
-    (["--stiffness-scale", "-1"], "--stiffness-scale: '-1' is outside 0..100"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["--condition", "damped-10"], "--condition: invalid choice: 'damped-10'"),
+        (["--duration", "0"], "--duration: '0' must be positive"),
+        (["--duration", "-3"], "--duration: '-3' must be positive"),
+        (["--alpha0", "nan"], "--alpha0: 'nan' is not finite"),
+        (["--alpha0", "inf"], "--alpha0: 'inf' is not finite"),
+        (["--stiffness-scale", "-1"], "--stiffness-scale: '-1' is outside 0..100"),
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(capsys, argv, fragment):
     with pytest.raises(SystemExit) as info:
         main(["simulate", *argv])
@@ -91,7 +105,8 @@ def test_a_start_outside_the_base_of_support_is_bad_input(capsys, alpha0):
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err.splitlines() == [
         f"stance simulate: error: alpha0 = {float(alpha0)!r} rad starts the body fallen; "
-        "expected a lean between -0.09181 and 0.1482 rad (base of support)"]
+        "expected a lean between -0.09181 and 0.1482 rad (base of support)"
+    ]
 
 
 def test_zero_stiffness_is_a_fall(capsys):
@@ -110,28 +125,64 @@ def test_zero_stiffness_is_a_fall(capsys):
 def test_noise_sets_the_step_limit(capsys):
     """3 s of white noise sampled at 2 kHz takes ~115,000 steps, beyond a fixed limit of 100,000: the
     limit grows with the noise samples (50 steps per noise sample)."""
-    out = _json(capsys, ["simulate", "--duration", "3", "--sample-rate", "2000", "--noise-torque",
-                         "1", "--json", "--quiet"])
+    out = _json(
+        capsys,
+        [
+            "simulate",
+            "--duration",
+            "3",
+            "--sample-rate",
+            "2000",
+            "--noise-torque",
+            "1",
+            "--json",
+            "--quiet",
+        ],
+    )
     assert out["fell"] is False and 100_000 < out["solver"]["steps"] < 50 * 6001
 
 
 def test_console_script_entry_point():
-    result = subprocess.run([sys.executable, "-m", "stance_jax", "simulate", "--duration", "0.2", "--json"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-m", "stance_jax", "simulate", "--duration", "0.2", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout.strip().splitlines()[-1])["alpha0_rad"] == 0.01
 
 
 def test_console_script_ends_with_the_commands_status_and_its_whole_output(tmp_path):
     """The script ends with os._exit after flushing (cli._exit): the status, the output and the files survive it."""
-    bad = subprocess.run([sys.executable, "-m", "stance_jax", "simulate", "--duration", "-1"], capture_output=True,
-                         text=True, timeout=300)
+    bad = subprocess.run(
+        [sys.executable, "-m", "stance_jax", "simulate", "--duration", "-1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode == 2 and bad.stdout == "" and "--duration" in bad.stderr
     out = tmp_path / "run"
-    good = subprocess.run([sys.executable, "-m", "stance_jax", "simulate", "--duration", "0.5", "--out", str(out),
-                           "--json"], capture_output=True, text=True, timeout=300)
+    good = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "stance_jax",
+            "simulate",
+            "--duration",
+            "0.5",
+            "--out",
+            str(out),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert good.returncode == 0, good.stderr
     summary = json.loads(good.stdout.strip().splitlines()[-1])
     trajectory = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
-    assert trajectory.shape[0] == 51 and trajectory[-1, 1] == pytest.approx(summary["alpha_final_rad"], abs=1e-12)
+    assert trajectory.shape[0] == 51 and trajectory[-1, 1] == pytest.approx(
+        summary["alpha_final_rad"], abs=1e-12
+    )
     assert (out / "simulation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -19,16 +19,24 @@ from stance_jax.model.params import data_file, thesis_parameters
 from stance_jax.simulate import simulate
 
 SAMPLE = data_file("sample_release.csv")
-FIT_PROGRAMS = {"fit.solvers.base._linearised", "fit.release._residuals",
-                "fit.release._prior_terms"}
+FIT_PROGRAMS = {
+    "fit.solvers.base._linearised",
+    "fit.release._residuals",
+    "fit.release._prior_terms",
+}
 """The programs of a release fit with the default Auto() model (quasi-static fit, full-model check)."""
 
 
 def _stance(args, cache):
     env = dict(os.environ, STANCE_JAX_CACHE=str(cache))
     env.pop("EQX_ON_ERROR", None)  # the console script chooses it
-    proc = subprocess.run([sys.executable, "-m", "stance_jax", *args], env=env, capture_output=True, text=True,
-                          timeout=900)
+    proc = subprocess.run(
+        [sys.executable, "-m", "stance_jax", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout)
 
@@ -56,7 +64,9 @@ def test_programs_with_host_callbacks_run_without_being_saved(tmp_path, monkeypa
     monkeypatch.setenv("EQX_ON_ERROR", "nan")
 
     def with_callback(x, *, scale):
-        y = jax.pure_callback(lambda v: np.asarray(v) * scale, jax.ShapeDtypeStruct(x.shape, x.dtype), x)
+        y = jax.pure_callback(
+            lambda v: np.asarray(v) * scale, jax.ShapeDtypeStruct(x.shape, x.dtype), x
+        )
         return {"y": y + 1.0}
 
     def plain(x, *, scale):
@@ -76,22 +86,36 @@ def test_programs_with_host_callbacks_run_without_being_saved(tmp_path, monkeypa
 
 
 def _mtimes(cache):
-    return {str(p.relative_to(cache)): p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file()}
+    return {
+        str(p.relative_to(cache)): p.stat().st_mtime_ns for p in cache.rglob("*") if p.is_file()
+    }
 
 
 @pytest.mark.slow  # a cold fit, a warm one and the library's own
 def test_second_fit_run_loads_its_exported_programs(tmp_path):
     """The README's fit twice in one cache: the second run exports and compiles nothing (no file is added
     or rewritten) and prints the same JSON, with the numbers of the library's own jitted path."""
-    args = ["fit", str(SAMPLE), "--objective", "trajectory", "--free", "stiffness_scale,damping_scale", "--json"]
+    args = [
+        "fit",
+        str(SAMPLE),
+        "--objective",
+        "trajectory",
+        "--free",
+        "stiffness_scale,damping_scale",
+        "--json",
+    ]
     first = _stance(args, tmp_path)
     assert first["converged"]
     files = _mtimes(tmp_path)
-    assert {f.split("/")[1].rsplit("-", 1)[0] for f in files if f.startswith("exported/fit.")} == FIT_PROGRAMS
+    assert {
+        f.split("/")[1].rsplit("-", 1)[0] for f in files if f.startswith("exported/fit.")
+    } == FIT_PROGRAMS
     second = _stance(args, tmp_path)
     assert second == first
     assert _mtimes(tmp_path) == files
-    reference = fit_trace(read_trace(SAMPLE), ["stiffness_scale", "damping_scale"])  # eqx.filter_jit, no store
+    reference = fit_trace(
+        read_trace(SAMPLE), ["stiffness_scale", "damping_scale"]
+    )  # eqx.filter_jit, no store
     for name, value in reference.estimates.items():
         assert first["estimates"][name] == pytest.approx(value, rel=1e-12, abs=1e-15)
         assert first["std_errors"][name] == pytest.approx(reference.std_errors[name], rel=1e-12)
@@ -104,17 +128,23 @@ def test_filter_call_keeps_non_array_leaves_static_and_refuses_addresses(tmp_pat
     monkeypatch.setenv("EQX_ON_ERROR", "nan")
     monkeypatch.setattr(_exported, "_LOADED", {})
 
-    def affine(x, scale):  # scale, a Python float, is static (as under eqx.filter_jit): part of the key
+    def affine(
+        x, scale
+    ):  # scale, a Python float, is static (as under eqx.filter_jit): part of the key
         return {"y": x * scale + 1.0}
 
     x = jnp.arange(3.0)
     for scale in (2.0, 3.0):
         out = _exported.filter_call(tmp_path, "affine", affine, (x, scale))
-        np.testing.assert_array_equal(np.asarray(out["y"]), np.asarray(eqx.filter_jit(affine)(x, scale)["y"]))
+        np.testing.assert_array_equal(
+            np.asarray(out["y"]), np.asarray(eqx.filter_jit(affine)(x, scale)["y"])
+        )
     assert len(_cache_files(tmp_path)) == 2
     monkeypatch.setattr(_exported, "_LOADED", {})
     exports = []
-    monkeypatch.setattr(jax.export, "export", lambda *a, **k: exports.append(a) or pytest.fail("exported again"))
+    monkeypatch.setattr(
+        jax.export, "export", lambda *a, **k: exports.append(a) or pytest.fail("exported again")
+    )
     again = _exported.filter_call(tmp_path, "affine", affine, (x, 3.0))  # from the file, not traced
     np.testing.assert_array_equal(np.asarray(again["y"]), [1.0, 4.0, 7.0])
 
@@ -141,4 +171,6 @@ def test_compiled_functions_go_through_the_store_in_use():
     with programs.stored_by(store):
         assert float(double(jnp.asarray(2.0))) == 4.0
     assert float(double(jnp.asarray(2.5))) == 5.0
-    assert seen == [f"{__name__}.test_compiled_functions_go_through_the_store_in_use.<locals>.double"]
+    assert seen == [
+        f"{__name__}.test_compiled_functions_go_through_the_store_in_use.<locals>.double"
+    ]

@@ -34,7 +34,9 @@ def oracle_loop(plant, kp, kd, tau, order, ki=None):
     P2 = control.ss(A, B, C2, np.zeros((2, 1)))
     num, den = control.pade(tau, order)
     delay = control.tf2ss(control.tf(num, den))
-    Ad, Bd, Cd, Dd = (np.atleast_2d(np.asarray(m, dtype=float)) for m in (delay.A, delay.B, delay.C, delay.D))
+    Ad, Bd, Cd, Dd = (
+        np.atleast_2d(np.asarray(m, dtype=float)) for m in (delay.A, delay.B, delay.C, delay.D)
+    )
     gain = np.array([[kp, kd]])
     Ac, Bc, Cc, Dc = Ad, Bd @ gain, Cd, Dd @ gain
     if ki is not None:
@@ -65,8 +67,13 @@ def test_closed_loop_poles_match_python_control_and_jacfwd(plant, thesis, mgh, k
     assert match(np.linalg.eigvals(np.asarray(ours.A)), poles) < 1e-7
     # The typical controller stabilises the 15 % plant (unstable alone: a positive real root).
     assert float(lin.max_real_part(pl.state_space)) > 0
-    assert float(lin.max_real_part(ours)) < 0 and bool(jnp.all(cl.stability_region(
-        pl, np.array([1.3 * mgh]), np.array([0.3 * mgh]), np.array([0.15]), integral=ki)[0]))
+    assert float(lin.max_real_part(ours)) < 0 and bool(
+        jnp.all(
+            cl.stability_region(
+                pl, np.array([1.3 * mgh]), np.array([0.3 * mgh]), np.array([0.15]), integral=ki
+            )[0]
+        )
+    )
 
 
 def test_margins_and_disturbance_response_match_python_control(plant, mgh):
@@ -76,8 +83,11 @@ def test_margins_and_disturbance_response_match_python_control(plant, mgh):
     P2, K = oracle_loop(pl, kp, kd, tau, order)
     gm, pm, _, wpc, wgc, _ = control.stability_margins(control.series(P2, K))
     ours = jax.jit(cl.loop_margins, static_argnums=2)(pl, c, order)
-    np.testing.assert_allclose([ours.gain_margin, ours.phase_margin_deg, ours.phase_crossover, ours.gain_crossover],
-                               [gm, pm, wpc, wgc], rtol=1e-6)
+    np.testing.assert_allclose(
+        [ours.gain_margin, ours.phase_margin_deg, ours.phase_crossover, ours.gain_crossover],
+        [gm, pm, wpc, wgc],
+        rtol=1e-6,
+    )
     omega = np.logspace(-1, 2, 40)
     theirs = control.feedback(P2, K, sign=-1).frequency_response(omega).complex[0, 0]
     np.testing.assert_allclose(cl.disturbance_response(pl, c, omega, order), theirs, rtol=1e-7)
@@ -85,8 +95,11 @@ def test_margins_and_disturbance_response_match_python_control(plant, mgh):
     exact = jax.jit(cl.loop_margins)(pl, c)
     P2, K = oracle_loop(pl, kp, kd, tau, 8)
     gm8, pm8, _, _, wgc8, _ = control.stability_margins(control.series(P2, K))
-    np.testing.assert_allclose([exact.gain_margin, exact.phase_margin_deg, exact.gain_crossover], [gm8, pm8, wgc8],
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        [exact.gain_margin, exact.phase_margin_deg, exact.gain_crossover],
+        [gm8, pm8, wgc8],
+        rtol=1e-5,
+    )
     np.testing.assert_allclose(exact.delay_margin, np.radians(pm8) / wgc8, rtol=1e-5)
 
 
@@ -99,11 +112,16 @@ def test_critical_delay_exact_against_pade_bisection_and_python_control(plant, m
     np.testing.assert_allclose(exact, pade, rtol=1e-3)
     margins = jax.jit(cl.loop_margins)(pl, c)
     np.testing.assert_allclose(exact, 0.15 + float(margins.delay_margin), rtol=1e-6)
-    for factor, stable in ((0.99, True), (1.01, False)):  # python-control's poles on either side, Pade order 6
+    for factor, stable in (
+        (0.99, True),
+        (1.01, False),
+    ):  # python-control's poles on either side, Pade order 6
         P2, K = oracle_loop(pl, 1.3 * mgh, 0.3 * mgh, factor * exact, 6)
         assert (np.max(control.feedback(P2, K, sign=-1).poles().real) < 0) == stable
     # Differentiable: d tau_c / d K_d against central differences of the root.
-    f = jax.jit(lambda kd: cl.critical_delay(pl, DelayedPD(stiffness=1.3 * mgh, damping=kd, delay=0.15)))
+    f = jax.jit(
+        lambda kd: cl.critical_delay(pl, DelayedPD(stiffness=1.3 * mgh, damping=kd, delay=0.15))
+    )
     h = 1e-3 * 0.3 * mgh
     fd = (f(0.3 * mgh + h) - f(0.3 * mgh - h)) / (2 * h)
     np.testing.assert_allclose(jax.grad(f)(0.3 * mgh), fd, rtol=1e-5)
@@ -111,7 +129,9 @@ def test_critical_delay_exact_against_pade_bisection_and_python_control(plant, m
 
 def test_critical_stiffness_static_limit_and_python_control(plant, mgh):
     _, pl = plant
-    k_static = float(lin.static_stiffness(pl.state_space))  # m g h - passive elastic stiffness at 15 %
+    k_static = float(
+        lin.static_stiffness(pl.state_space)
+    )  # m g h - passive elastic stiffness at 15 %
     c = DelayedPD(stiffness=1.3 * mgh, damping=1.0 * mgh, delay=1e-3)
     kc = float(jax.jit(cl.critical_stiffness)(pl, c))
     np.testing.assert_allclose(kc, -k_static, rtol=1e-7)
@@ -120,8 +140,13 @@ def test_critical_stiffness_static_limit_and_python_control(plant, mgh):
         P2, K = oracle_loop(pl, factor * kc, 1.0 * mgh, 1e-3, 4)
         assert (np.max(control.feedback(P2, K, sign=-1).poles().real) < 0) == stable
     # With the typical delay the static boundary still binds; vmappable over the delay.
-    kcs = jax.jit(jax.vmap(lambda tau: cl.critical_stiffness(
-        pl, DelayedPD(stiffness=1.3 * mgh, damping=0.3 * mgh, delay=tau))))(jnp.array([0.05, 0.15]))
+    kcs = jax.jit(
+        jax.vmap(
+            lambda tau: cl.critical_stiffness(
+                pl, DelayedPD(stiffness=1.3 * mgh, damping=0.3 * mgh, delay=tau)
+            )
+        )
+    )(jnp.array([0.05, 0.15]))
     np.testing.assert_allclose(kcs, -k_static, rtol=1e-7)
 
 
@@ -164,7 +189,9 @@ def replaced(c, name, value):
 def test_critical_delay_rejects_integral(plant, mgh):
     _, pl = plant
     with pytest.raises(ValueError, match="integral"):
-        cl.critical_delay(pl, DelayedPD(stiffness=1.3 * mgh, damping=0.3 * mgh, delay=0.15, integral=10.0))
+        cl.critical_delay(
+            pl, DelayedPD(stiffness=1.3 * mgh, damping=0.3 * mgh, delay=0.15, integral=10.0)
+        )
 
 
 def test_stiff_plant_unstable_controller_and_unbracketed_bisection(thesis, mgh):
@@ -178,5 +205,7 @@ def test_stiff_plant_unstable_controller_and_unbracketed_bisection(thesis, mgh):
     tau_c = float(cl.critical_delay(pl, c))
     assert tau_c < 0.15
     np.testing.assert_allclose(tau_c, float(cl.critical_delay_pade(pl, c, 10)), rtol=1e-3)
-    np.testing.assert_allclose(cl.critical_stiffness(pl, c), -float(lin.static_stiffness(pl.state_space)), rtol=1e-7)
+    np.testing.assert_allclose(
+        cl.critical_stiffness(pl, c), -float(lin.static_stiffness(pl.state_space)), rtol=1e-7
+    )
     assert np.isnan(float(cl.critical_delay_pade(pl, c, 10, lower=1e-3, upper=0.5 * tau_c)))

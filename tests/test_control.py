@@ -28,7 +28,9 @@ PARAMS = thesis_parameters().scaled(0.15, 1.0)
 
 def _response(A, B, C, D, omega):
     A, B, C, D = (np.asarray(x) for x in (A, B, C, D))
-    return np.array([(C @ np.linalg.solve(1j * w * np.eye(A.shape[0]) - A, B) + D)[0, 0] for w in omega])
+    return np.array(
+        [(C @ np.linalg.solve(1j * w * np.eye(A.shape[0]) - A, B) + D)[0, 0] for w in omega]
+    )
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 6])
@@ -36,7 +38,9 @@ def test_pade_realisation_is_python_controls_pade(order):
     omega = np.logspace(-2, 3, 60)
     num, den = control.pade(TAU, order)
     expected = np.polyval(num, 1j * omega) / np.polyval(den, 1j * omega)
-    np.testing.assert_allclose(_response(*pade_realisation(TAU, order), omega), expected, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(
+        _response(*pade_realisation(TAU, order), omega), expected, rtol=1e-11, atol=1e-12
+    )
 
 
 def test_pade_phase_error_converges_like_the_pade_remainder():
@@ -48,19 +52,27 @@ def test_pade_phase_error_converges_like_the_pade_remainder():
             H = _response(*pade_realisation(TAU, n), [w])[0]
             assert abs(H) == pytest.approx(1.0, abs=1e-14)
             errors[f, n] = np.angle(H * np.exp(1j * w * TAU))
-            leading = math.factorial(n) ** 2 / (math.factorial(2 * n) * math.factorial(2 * n + 1)) * (w * TAU) ** (2 * n + 1)
+            leading = (
+                math.factorial(n) ** 2
+                / (math.factorial(2 * n) * math.factorial(2 * n + 1))
+                * (w * TAU) ** (2 * n + 1)
+            )
             if leading > 1e-12:
                 assert errors[f, n] == pytest.approx(leading, rel=0.15)
     assert np.degrees(errors[0.5, 1]) == pytest.approx(0.4836, rel=1e-3)
     assert np.degrees(errors[1.0, 4]) == pytest.approx(1.289e-6, rel=1e-3)
-    assert all(abs(errors[f, n + 1]) < 0.05 * abs(errors[f, n]) for f in (0.5, 1.0) for n in range(1, 5))
+    assert all(
+        abs(errors[f, n + 1]) < 0.05 * abs(errors[f, n]) for f in (0.5, 1.0) for n in range(1, 5)
+    )
 
 
 @pytest.mark.parametrize("plant", [FullModel(), QuasiStaticModel()], ids=["full", "quasistatic"])
 def test_passive_closed_loop_is_the_plant(plant):
     params = thesis_parameters()
     alone = simulate(params, 0.02, 2.0, model=plant)
-    closed = simulate(params, 0.02, 2.0, model=ClosedLoop(plant, Passive()), settings=plant.default_settings)
+    closed = simulate(
+        params, 0.02, 2.0, model=ClosedLoop(plant, Passive()), settings=plant.default_settings
+    )
     np.testing.assert_array_equal(np.asarray(closed.state), np.asarray(alone.state))
     np.testing.assert_array_equal(np.asarray(closed.unit_torque), np.asarray(alone.unit_torque))
 
@@ -100,7 +112,9 @@ def _delay_errors(kp, kd, orders):
     exact = _method_of_steps(PARAMS, kp, kd, TAU, 0.01, 20.0)[::100]
     errors = {}
     for n in orders:
-        sol = simulate(PARAMS, 0.01, 20.0, model=ClosedLoop(FullModel(), DelayedPD(kp, kd, TAU, pade_order=n)))
+        sol = simulate(
+            PARAMS, 0.01, 20.0, model=ClosedLoop(FullModel(), DelayedPD(kp, kd, TAU, pade_order=n))
+        )
         errors[n] = np.max(np.abs(np.asarray(sol.alpha) - exact)) / np.max(np.abs(exact))
     return errors
 
@@ -110,7 +124,9 @@ def test_the_case_is_physiological_and_stable_only_with_control():
     assert mgh == pytest.approx(640, rel=0.01)
     passive = state_space(PARAMS)
     elastic = float(static_stiffness(passive)) + mgh
-    assert 0.6 < elastic / mgh < 0.8 and float(max_real_part(passive)) > 1.0  # unstable without control
+    assert (
+        0.6 < elastic / mgh < 0.8 and float(max_real_part(passive)) > 1.0
+    )  # unstable without control
     closed = state_space(PARAMS, model=ClosedLoop(FullModel(), DelayedPD(KP, KD, TAU)))
     assert 1.2 < (elastic + KP) / mgh < 1.5 and float(max_real_part(closed)) < -0.5
 
@@ -125,7 +141,15 @@ def test_pade_closed_loop_matches_the_exact_delay_to_1e4_of_the_peak():
 @pytest.mark.slow
 def test_order_4_is_needed_in_a_lightly_damped_loop():
     kp, kd = 800.0, 200.0
-    assert -1.0 < float(max_real_part(state_space(PARAMS, model=ClosedLoop(FullModel(), DelayedPD(kp, kd, TAU))))) < 0
+    assert (
+        -1.0
+        < float(
+            max_real_part(
+                state_space(PARAMS, model=ClosedLoop(FullModel(), DelayedPD(kp, kd, TAU)))
+            )
+        )
+        < 0
+    )
     errors = _delay_errors(kp, kd, (3, 4))
     assert errors[3] > 1e-4 > errors[4]
 
@@ -137,7 +161,14 @@ def test_gradients_through_the_closed_loop_match_central_differences():
 
     def loss(kp, tau):
         model = model_of(kp, tau)
-        sol = solve(model, PARAMS, model.initial_state(0.01, PARAMS), ts, ConstantTorque(0.5), settings=settings)
+        sol = solve(
+            model,
+            PARAMS,
+            model.initial_state(0.01, PARAMS),
+            ts,
+            ConstantTorque(0.5),
+            settings=settings,
+        )
         return jnp.mean(sol.alpha**2) * 1e4
 
     grad = jax.jit(jax.grad(loss, argnums=(0, 1)))(KP, TAU)
@@ -150,11 +181,18 @@ def test_gradients_through_the_closed_loop_match_central_differences():
     assert float(grad[1]) == pytest.approx(float(fd_tau), rel=1e-4)
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(pade_order=0), "pade_order"), (dict(pade_order=-1), "pade_order"),
-    (dict(delay=-0.1), "delay"), (dict(delay=0.0), "delay"), (dict(stiffness=math.nan), "stiffness"),
-    (dict(damping=math.inf), "damping"), (dict(integral=np.float64(-math.inf)), "integral"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(pade_order=0), "pade_order"),
+        (dict(pade_order=-1), "pade_order"),
+        (dict(delay=-0.1), "delay"),
+        (dict(delay=0.0), "delay"),
+        (dict(stiffness=math.nan), "stiffness"),
+        (dict(damping=math.inf), "damping"),
+        (dict(integral=np.float64(-math.inf)), "integral"),
+    ],
+)
 def test_bad_controller_values_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DelayedPD(**(dict(stiffness=KP, damping=KD, delay=TAU) | kwargs))

@@ -26,9 +26,13 @@ import textwrap
 import numpy as np
 import pytest
 
-pytestmark = [pytest.mark.slow,    # three processes, each compiling its sweeps and fits
-              pytest.mark.skipif(os.environ.get("STANCE_TEST_DISTRIBUTED") != "1",
-                                 reason="run alone with STANCE_TEST_DISTRIBUTED=1 (as .ci/run does)")]
+pytestmark = [
+    pytest.mark.slow,  # three processes, each compiling its sweeps and fits
+    pytest.mark.skipif(
+        os.environ.get("STANCE_TEST_DISTRIBUTED") != "1",
+        reason="run alone with STANCE_TEST_DISTRIBUTED=1 (as .ci/run does)",
+    ),
+]
 
 WORKER = textwrap.dedent("""
     import os, pickle, sys
@@ -117,14 +121,33 @@ def _equal(a, b, where=""):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", OPENBLAS_NUM_THREADS="1",
-               STANCE_JAX_CACHE=os.environ.get("STANCE_JAX_CACHE", os.path.expanduser("~/.cache/stance_jax")))
+    env = dict(
+        os.environ,
+        JAX_PLATFORMS="cpu",
+        OPENBLAS_NUM_THREADS="1",
+        STANCE_JAX_CACHE=os.environ.get(
+            "STANCE_JAX_CACHE", os.path.expanduser("~/.cache/stance_jax")
+        ),
+    )
     one, two = tmp_path_factory.mktemp("one"), tmp_path_factory.mktemp("two")
     address = f"localhost:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, address, str(i), str(two)], env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in (0, 1)]
-    reference = subprocess.run([sys.executable, "-c", WORKER, "none", "0", str(one)], env=env,
-                               capture_output=True, text=True, timeout=600)
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", WORKER, address, str(i), str(two)],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for i in (0, 1)
+    ]
+    reference = subprocess.run(
+        [sys.executable, "-c", WORKER, "none", "0", str(one)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     logs = [p.communicate(timeout=600)[0] for p in procs]
     assert reference.returncode == 0, reference.stderr[-3000:]
     for p, log in zip(procs, logs):
@@ -138,34 +161,45 @@ def test_each_process_evaluates_its_share(runs):
     assert one["layout"] == (0, 1) and p0["layout"] == (0, 2) and p1["layout"] == (1, 2)
     assert one["pathless_chunks"] == [0, 2, 4]
     assert (p0["pathless_chunks"], p1["pathless_chunks"]) == ([0, 4], [2])
-    assert (p0["stopped_chunks"], p1["stopped_chunks"]) == ([0], [2])     # max_chunks=1 each
-    assert (p0["resumed_chunks"], p1["resumed_chunks"]) == ([4], [])      # the rest, nothing twice
+    assert (p0["stopped_chunks"], p1["stopped_chunks"]) == ([0], [2])  # max_chunks=1 each
+    assert (p0["resumed_chunks"], p1["resumed_chunks"]) == ([4], [])  # the rest, nothing twice
     assert one["fit_batches"] == [3] and p0["fit_batches"] == [2] and p1["fit_batches"] == [1]
 
 
 def test_every_process_returns_the_one_process_numbers(runs):
     one, (p0, p1) = runs
-    assert one["stopped"] is None and p0["stopped"] is None and p1["stopped"] is None   # a chunk was missing
+    assert (
+        one["stopped"] is None and p0["stopped"] is None and p1["stopped"] is None
+    )  # a chunk was missing
     ok, steps = (one["pathless"]["data_vars"][k]["data"] for k in ("ok", "num_steps"))
-    assert ok[1] == [False, False, False] and True in ok[0], (ok, steps)  # stiffness-only ran out of steps
+    assert ok[1] == [False, False, False] and True in ok[0], (
+        ok,
+        steps,
+    )  # stiffness-only ran out of steps
     for process in (p0, p1):
         for key in ("pathless", "resumed"):
             _equal(process[key], one[key], key)
-        assert [f[0] for f in process["fits"]] == ["seed 0", "seed 1", "seed 2"]   # the original order
+        assert [f[0] for f in process["fits"]] == [
+            "seed 0",
+            "seed 1",
+            "seed 2",
+        ]  # the original order
         # a share of one recording is a vmapped batch of one, compiled apart: equal to rounding (~3e-14)
         numbers = lambda fits: [list(f[1].values()) + list(f[2].values()) + [f[3]] for f in fits]  # noqa: E731
-        np.testing.assert_allclose(numbers(process["fits"]), numbers(one["fits"]), rtol=1e-12, atol=0)
-        assert [f[4] for f in process["fits"]] == [f[4] for f in one["fits"]]      # iterations
-    _equal(p0["saved"], one["saved"], "saved")      # process 0 wrote the file
+        np.testing.assert_allclose(
+            numbers(process["fits"]), numbers(one["fits"]), rtol=1e-12, atol=0
+        )
+        assert [f[4] for f in process["fits"]] == [f[4] for f in one["fits"]]  # iterations
+    _equal(p0["saved"], one["saved"], "saved")  # process 0 wrote the file
     assert not p0["partial_left"] and not p1["partial_left"]
 
 
 def test_one_process_reports_the_command_and_one_process_digests_nothing(runs):
     one, (p0, p1) = runs
     assert one["cli"][0] == 0 and one["cli"][2] == "" and one["cli"][1].count("\n") == 1
-    assert p0["cli"] == one["cli"]               # the same JSON, from process 0 alone
+    assert p0["cli"] == one["cli"]  # the same JSON, from process 0 alone
     assert p1["cli"] == (0, "", "")
-    assert one["digests"] == 0 and p0["digests"] == p1["digests"] == 1    # the batch fit's inputs
+    assert one["digests"] == 0 and p0["digests"] == p1["digests"] == 1  # the batch fit's inputs
 
 
 def test_processes_given_different_sweeps_are_refused(runs):

@@ -27,7 +27,9 @@ def thesis():
 def reference(thesis):
     """Rodas5 at rtol 1e-11 (agrees with CVODES at 1e-12 to ~1e-10 rad, docs/benchmarks.md)."""
     tight = SolverSettings(rtol=1e-11, atol=1e-14, max_steps=1_000_000)
-    return np.asarray(solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=tight).alpha)
+    return np.asarray(
+        solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=tight).alpha
+    )
 
 
 def test_phi_functions_match_their_definitions():
@@ -35,10 +37,15 @@ def test_phi_functions_match_their_definitions():
     phis = phi_functions(z)
     zn = np.asarray(z)
     exact = [np.exp(zn), (np.exp(zn) - 1) / zn, (np.exp(zn) - 1 - zn) / zn**2]
-    exact[1][5], exact[2][5] = 1.0 + 5e-10, 0.5  # near the removable singularity: the series' first terms
+    exact[1][5], exact[2][5] = (
+        1.0 + 5e-10,
+        0.5,
+    )  # near the removable singularity: the series' first terms
     for k in (0, 1):
         np.testing.assert_allclose(np.asarray(phis[k]), exact[k], rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(phis[2])[[0, 1, 4, 6]], exact[2][[0, 1, 4, 6]], rtol=1e-10)
+    np.testing.assert_allclose(
+        np.asarray(phis[2])[[0, 1, 4, 6]], exact[2][[0, 1, 4, 6]], rtol=1e-10
+    )
     # The Taylor branch (|z| < 1) and the recurrence (|z| >= 1) meet continuously.
     np.testing.assert_allclose(np.asarray(phis[3][2]), np.asarray(phis[3][3]), rtol=1e-3)
 
@@ -46,8 +53,12 @@ def test_phi_functions_match_their_definitions():
 @pytest.mark.parametrize("h, bound", [(0.1, 3e-7), (0.05, 4e-8)])
 def test_fixed_steps_follow_the_reference(thesis, reference, h, bound):
     """Measured: 1.4e-7 rad at 0.1 s steps over 20 s, 1.75e-8 at 0.05 s over 100 s (order ~3); dense output included."""
-    settings = SolverSettings(ExpRK4(), stepsize_controller=dfx.ConstantStepSize(), dt0=h, max_steps=10_000)
-    alpha = np.asarray(solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=settings).alpha)
+    settings = SolverSettings(
+        ExpRK4(), stepsize_controller=dfx.ConstantStepSize(), dt0=h, max_steps=10_000
+    )
+    alpha = np.asarray(
+        solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=settings).alpha
+    )
     assert np.abs(alpha - reference).max() < bound
 
 
@@ -55,8 +66,8 @@ def test_adaptive_steps_meet_the_tolerance(thesis, reference):
     settings = solver_settings("exprk4", rtol=1e-5, atol=1e-8)
     sol = solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=settings)
     assert bool(sol.ok)
-    assert np.abs(np.asarray(sol.alpha) - reference).max() < 1e-7   # measured 1.1e-8 over 100 s
-    assert int(sol.num_steps) < 1_000                                # Rodas5 at rtol 1e-7: ~3,400
+    assert np.abs(np.asarray(sol.alpha) - reference).max() < 1e-7  # measured 1.1e-8 over 100 s
+    assert int(sol.num_steps) < 1_000  # Rodas5 at rtol 1e-7: ~3,400
 
 
 @pytest.mark.slow
@@ -79,16 +90,25 @@ def test_gradients_are_those_of_the_discrete_solution(thesis):
 
     def loss(scales, settings):
         q = thesis.scaled(scales[0], scales[1])
-        return jnp.sum(solve(MODEL, q, MODEL.initial_state(0.01, q), ts, settings=settings).alpha ** 2)
+        return jnp.sum(
+            solve(MODEL, q, MODEL.initial_state(0.01, q), ts, settings=settings).alpha ** 2
+        )
 
     fixed = dict(stepsize_controller=dfx.ConstantStepSize(), dt0=0.02, max_steps=1_000)
     x = jnp.array([0.9, 1.2])
     reverse = np.asarray(jax.jit(jax.grad(lambda s: loss(s, SolverSettings(ExpRK4(), **fixed))))(x))
-    forward = np.asarray(jax.jit(jax.jacfwd(
-        lambda s: loss(s, SolverSettings(ExpRK4(), adjoint=dfx.ForwardMode(), **fixed))))(x))
+    forward = np.asarray(
+        jax.jit(
+            jax.jacfwd(
+                lambda s: loss(s, SolverSettings(ExpRK4(), adjoint=dfx.ForwardMode(), **fixed))
+            )
+        )(x)
+    )
     value = jax.jit(lambda s: loss(s, SolverSettings(ExpRK4(), **fixed)))
     h = 1e-6
-    fd = np.array([(float(value(x + h * e)) - float(value(x - h * e))) / (2 * h) for e in np.eye(2)])
+    fd = np.array(
+        [(float(value(x + h * e)) - float(value(x - h * e))) / (2 * h) for e in np.eye(2)]
+    )
     np.testing.assert_allclose(forward, reverse, rtol=1e-8)
     np.testing.assert_allclose(reverse, fd, rtol=1e-6)
 
@@ -124,11 +144,15 @@ def test_a_step_of_one_sway_period_is_refused_at_every_phase(thesis):
 
     @jax.jit
     @jax.vmap
-    def error_ratio(t0, y0):   # diffrax's RMS norm of error / (atol + rtol |y|), at rtol 1e-3, atol 1e-6
+    def error_ratio(
+        t0, y0
+    ):  # diffrax's RMS norm of error / (atol + rtol |y|), at rtol 1e-3, atol 1e-6
         y1, error, _, _, _ = ExpRK4().step(term, t0, t0 + period, y0, args, linearisation, False)
-        return jnp.sqrt(jnp.mean((error / (1e-6 + 1e-3 * jnp.maximum(jnp.abs(y0), jnp.abs(y1)))) ** 2))
+        return jnp.sqrt(
+            jnp.mean((error / (1e-6 + 1e-3 * jnp.maximum(jnp.abs(y0), jnp.abs(y1)))) ** 2)
+        )
 
-    assert np.asarray(error_ratio(jnp.asarray(starts), states)).min() > 1e3   # measured 2.0e5
+    assert np.asarray(error_ratio(jnp.asarray(starts), states)).min() > 1e3  # measured 2.0e5
 
 
 @pytest.mark.slow
@@ -147,5 +171,7 @@ def test_vmapped_error_control_is_the_single_solves(thesis):
     scales = jnp.array([0.9639215686274509, 1.0])
     batch, steps = jax.jit(jax.vmap(run))(scales)
     single, single_steps = jax.jit(run)(scales[0])
-    assert abs(int(steps[0]) - int(single_steps)) < 0.05 * int(single_steps)   # measured 1,131 and 1,117
-    assert np.abs(np.asarray(batch[0] - single)).max() < 1e-5                  # measured 3.0e-6: the error level
+    assert abs(int(steps[0]) - int(single_steps)) < 0.05 * int(
+        single_steps
+    )  # measured 1,131 and 1,117
+    assert np.abs(np.asarray(batch[0] - single)).max() < 1e-5  # measured 3.0e-6: the error level

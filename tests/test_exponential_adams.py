@@ -33,13 +33,20 @@ def thesis():
 @pytest.fixture(scope="module")
 def reference(thesis):
     """Rodas5 at rtol 1e-11 over 100 s (agrees with CVODES at 1e-12 to ~1e-10 rad, docs/benchmarks.md)."""
-    return np.asarray(solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=TIGHT).alpha)
+    return np.asarray(
+        solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=TIGHT).alpha
+    )
 
 
 def _fixed_step(params, samples_per_step, ts=TS):
-    return jax.jit(integrate, static_argnums=(0, 4, 5))(lambda t, z: MODEL.rhs(t, z, params),
-                                                        MODEL.initial_state(0.01, params), ts, SWAY,
-                                                        samples_per_step, 4)
+    return jax.jit(integrate, static_argnums=(0, 4, 5))(
+        lambda t, z: MODEL.rhs(t, z, params),
+        MODEL.initial_state(0.01, params),
+        ts,
+        SWAY,
+        samples_per_step,
+        4,
+    )
 
 
 def _with_modes(size, pairs, rng):
@@ -48,7 +55,7 @@ def _with_modes(size, pairs, rng):
     for k in range(pairs):
         i = size - 2 * k - 2
         decay = -rng.uniform(0.1, 2.0)
-        blocks[i:i + 2, i:i + 2] = [[decay, 5.0 + k], [-5.0 - k, decay]]
+        blocks[i : i + 2, i : i + 2] = [[decay, 5.0 + k], [-5.0 - k, decay]]
     q = rng.normal(size=(size, size))
     return q @ blocks @ np.linalg.inv(q)
 
@@ -64,7 +71,10 @@ def test_the_real_eigenbasis_holds_the_matrix_and_its_exponential(size):
     def rebuilt(a):
         basis = RealEigenbasis.of(a)
         exp = split_phi_functions(0.3 * basis.lam, 0)[0]
-        blocks = [jax.vmap(lambda e: basis.apply(c, e), in_axes=1, out_axes=1)(jnp.eye(size)) for c in (basis.lam, exp)]
+        blocks = [
+            jax.vmap(lambda e: basis.apply(c, e), in_axes=1, out_axes=1)(jnp.eye(size))
+            for c in (basis.lam, exp)
+        ]
         return [basis.to_real @ b @ basis.to_eigen for b in blocks]
 
     for a, (same, exponential) in zip(matrices, zip(*jax.vmap(rebuilt)(jnp.asarray(matrices)))):
@@ -113,14 +123,21 @@ def test_each_point_keeps_the_solve_it_can_trust(thesis):
         adaptive = solve(MODEL, p, z, TS, settings=DEFAULT)
         return [(s.alpha, s.fall_time, s.num_steps, s.ok) for s in (fixed, strict, adaptive)]
 
-    (alpha, fall, steps, ok), (strict_alpha, _, strict_steps, _), (adaptive_alpha, adaptive_fall, adaptive_steps, _) \
-        = solved(points, z0)
+    (
+        (alpha, fall, steps, ok),
+        (strict_alpha, _, strict_steps, _),
+        (adaptive_alpha, adaptive_fall, adaptive_steps, _),
+    ) = solved(points, z0)
     assert np.all(np.asarray(ok))
     assert int(steps[0]) == 2500 and float(fall[0]) == np.inf
-    np.testing.assert_allclose(np.asarray(alpha[0]), np.asarray(_fixed_step(thesis, 4).ys)[:, 0], atol=1e-13)
-    assert np.isfinite(float(adaptive_fall[1]))                      # it fell ...
+    np.testing.assert_allclose(
+        np.asarray(alpha[0]), np.asarray(_fixed_step(thesis, 4).ys)[:, 0], atol=1e-13
+    )
+    assert np.isfinite(float(adaptive_fall[1]))  # it fell ...
     assert float(fall[1]) == float(adaptive_fall[1]) and int(steps[1]) == int(adaptive_steps[1])
-    np.testing.assert_array_equal(np.asarray(alpha[1]), np.asarray(adaptive_alpha[1]))   # ... NaN after the fall
+    np.testing.assert_array_equal(
+        np.asarray(alpha[1]), np.asarray(adaptive_alpha[1])
+    )  # ... NaN after the fall
     np.testing.assert_array_equal(np.asarray(strict_alpha), np.asarray(adaptive_alpha))
     np.testing.assert_array_equal(np.asarray(strict_steps), np.asarray(adaptive_steps))
 
@@ -151,15 +168,37 @@ def test_a_sweep_with_the_fixed_step_matches_the_default(fixed_step_sweep):
 
 def test_the_command_line_sweeps_with_the_fixed_step(fixed_step_sweep, capsys):
     """``stance sweep --solver expab2`` is ``sweep(..., settings=ExpAB2())`` and says how many points kept the fixed step."""
-    assert main(["sweep", "--stiffness-scale", "0.8:1.2:2", "--duration", "20", "--model", "full",
-                 "--solver", "expab2", "--json"]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                "--stiffness-scale",
+                "0.8:1.2:2",
+                "--duration",
+                "20",
+                "--model",
+                "full",
+                "--solver",
+                "expab2",
+                "--json",
+            ]
+        )
+        == 0
+    )
     result = json.loads(capsys.readouterr().out)
     assert result["solver"]["name"] == "expab2" and result["fixed_step_points"] == 2
-    np.testing.assert_array_equal([p["rms_sway_rad"] for p in result["points"]], fixed_step_sweep.rms_sway_rad.values)
+    np.testing.assert_array_equal(
+        [p["rms_sway_rad"] for p in result["points"]], fixed_step_sweep.rms_sway_rad.values
+    )
 
 
-@pytest.mark.parametrize("options, message", [(dict(samples_per_step=0), "samples_per_step = 0"),
-                                              (dict(tolerance=-1.0), "tolerance = -1.0 rad")])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (dict(samples_per_step=0), "samples_per_step = 0"),
+        (dict(tolerance=-1.0), "tolerance = -1.0 rad"),
+    ],
+)
 def test_bad_options_are_refused(options, message):
     with pytest.raises(ValueError, match=message):
         ExpAB2(**options)
@@ -174,7 +213,7 @@ def test_gradients_pass_through_the_fixed_step(thesis):
         solved = solve(MODEL, p, MODEL.initial_state(0.01, p), ts, settings=ExpAB2())
         return jnp.sum(solved.alpha), solved.num_steps
 
-    assert int(sway(1.0)[1]) == 50                                   # the fixed step was kept
+    assert int(sway(1.0)[1]) == 50  # the fixed step was kept
     exact = float(jax.grad(lambda s: sway(s)[0])(1.0))
     central = (float(sway(1.0 + 1e-6)[0]) - float(sway(1.0 - 1e-6)[0])) / 2e-6
     assert exact == pytest.approx(central, rel=1e-6)

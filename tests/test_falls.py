@@ -100,7 +100,7 @@ def test_the_fall_time_is_differentiable(soft):
     grad = float(jax.jit(jax.grad(fall_time))(1.0))
     step = 1e-4
     central = (float(fall_time(1.0 + step)) - float(fall_time(1.0 - step))) / (2 * step)
-    assert grad > 0    # a stiffer ankle falls later
+    assert grad > 0  # a stiffer ankle falls later
     assert grad == pytest.approx(central, rel=1e-3)
 
 
@@ -109,10 +109,17 @@ def test_starting_past_the_toe_is_refused(thesis):
         simulate(thesis, 0.2, 1.0)
 
 
-@pytest.mark.parametrize("duration, rate, message", [
-    (1e300, 100.0, "needs about"), (1e7, 100.0, "needs about"), (5.0, 1e300, "needs about"),
-    (5.0, 0.01, "coarser than the sway"), (0.1, 2.0, "gives 1 sample"), (math.inf, 100.0, "positive finite"),
-])
+@pytest.mark.parametrize(
+    "duration, rate, message",
+    [
+        (1e300, 100.0, "needs about"),
+        (1e7, 100.0, "needs about"),
+        (5.0, 1e300, "needs about"),
+        (5.0, 0.01, "coarser than the sway"),
+        (0.1, 2.0, "gives 1 sample"),
+        (math.inf, 100.0, "positive finite"),
+    ],
+)
 def test_impossible_sampling_is_refused_before_allocating(duration, rate, message):
     with pytest.raises(ValueError, match=message):
         check_sampling(duration, rate)
@@ -120,7 +127,9 @@ def test_impossible_sampling_is_refused_before_allocating(duration, rate, messag
 
 def test_the_memory_estimate_names_the_limit(monkeypatch):
     monkeypatch.setenv("STANCE_JAX_MEMORY_LIMIT", "1e6")
-    with pytest.raises(MemoryLimitError, match=r"2e\+03 output samples .* more than the limit of 1 MB"):
+    with pytest.raises(
+        MemoryLimitError, match=r"2e\+03 output samples .* more than the limit of 1 MB"
+    ):
         check_sampling(20.0, 100.0)
     assert check_sampling(1.0, 100.0) == 101
 
@@ -141,14 +150,16 @@ def test_a_sweep_marks_the_points_that_fell_and_reports_metrics_up_to_the_fall(t
 def _run(capsys, *argv):
     try:
         code = main(list(argv))
-    except SystemExit as exit_:     # argparse refuses the arguments
+    except SystemExit as exit_:  # argparse refuses the arguments
         code = exit_.code
     out, err = capsys.readouterr()
     return code, out, err
 
 
 def test_the_command_line_reports_a_fall_as_a_result(capsys):
-    code, out, _ = _run(capsys, "simulate", "--stiffness-scale", "0.1", "--duration", "20", "--json")
+    code, out, _ = _run(
+        capsys, "simulate", "--stiffness-scale", "0.1", "--duration", "20", "--json"
+    )
     assert code == 0
     result = json.loads(out)
     assert result["fell"] is True and result["fall_direction"] == "forward"
@@ -157,14 +168,27 @@ def test_the_command_line_reports_a_fall_as_a_result(capsys):
 
 
 def test_the_step_limit_message_names_an_unstable_set(capsys):
-    code, _, err = _run(capsys, "simulate", "--stiffness-scale", "0.1", "--duration", "20", "--max-steps", "100")
+    code, _, err = _run(
+        capsys, "simulate", "--stiffness-scale", "0.1", "--duration", "20", "--max-steps", "100"
+    )
     assert code == 1
     line = err.strip().splitlines()[-1]
-    assert "max_steps=100" in line and "the parameter set is unstable (largest eigenvalue real part 2.3" in line
+    assert (
+        "max_steps=100" in line
+        and "the parameter set is unstable (largest eigenvalue real part 2.3" in line
+    )
 
 
-@pytest.mark.parametrize("argv", [["--duration", "1e300"], ["--duration", "1e7"], ["--sample-rate", "1e300"],
-                                  ["--sample-rate", "0.01", "--duration", "5"], ["--max-steps", "0"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--duration", "1e300"],
+        ["--duration", "1e7"],
+        ["--sample-rate", "1e300"],
+        ["--sample-rate", "0.01", "--duration", "5"],
+        ["--max-steps", "0"],
+    ],
+)
 def test_impossible_simulate_requests_get_one_line_and_status_2(capsys, tmp_path, argv):
     code, out, err = _run(capsys, "simulate", *argv, "--out", str(tmp_path / "out"))
     assert code == 2 and out == ""
@@ -180,7 +204,11 @@ def test_a_sweep_of_an_impossible_duration_is_refused(capsys):
 def test_the_fall_margin_is_positive_while_standing(thesis):
     toe, heel = 0.12847, 0.07976
     h = float(thesis.body.h)
-    for alpha, expected in ((0.0, heel), (0.05, toe - h * math.sin(0.05)), (-0.05, heel - h * math.sin(0.05))):
+    for alpha, expected in (
+        (0.0, heel),
+        (0.05, toe - h * math.sin(0.05)),
+        (-0.05, heel - h * math.sin(0.05)),
+    ):
         assert float(BaseOfSupport().margin(jnp.asarray(alpha), thesis)) == pytest.approx(expected)
     with pytest.raises(ValueError, match="BaseOfSupport.toe = -1.0 m"):
         BaseOfSupport(toe=-1.0)
@@ -189,7 +217,9 @@ def test_the_fall_margin_is_positive_while_standing(thesis):
 def test_the_quasistatic_check_compares_trajectories_up_to_the_fall(thesis):
     """A falling check point does not force the full model: both models fall, at the same time, and
     agree before it (within the tolerance of ``Auto``)."""
-    ds = sweep({"stiffness_scale": [0.1, 1.0]}, duration=5.0, model=Auto(min_points=2), progress=False)
+    ds = sweep(
+        {"stiffness_scale": [0.1, 1.0]}, duration=5.0, model=Auto(min_points=2), progress=False
+    )
     assert ds.attrs["model"] == "quasistatic"
     assert ds.attrs["model_check_max_abs_diff_rad"] <= Auto().tolerance
     full = simulate(thesis.scaled(0.1, 1.0), 0.01, 5.0)

@@ -10,16 +10,15 @@ import warnings
 
 import jax.numpy as jnp
 import numpy as np
-import pytest
-
 import optimistix as optx
+import pytest
 
 from fit import FitError, FitResult, ParameterSpace, TrajectoryData, TrajectoryObjective, fit_trace
 from fit import trajectory as tr
-from stance_jax.model import FullModel
-from stance_jax.model import params as P
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
+from stance_jax.model import FullModel
+from stance_jax.model import params as P
 from stance_jax.simulate import simulate
 
 TRUE = {"stiffness_scale": 0.7, "damping_scale": 4.0}
@@ -38,8 +37,7 @@ def release(thesis):
 
 @pytest.fixture(scope="module")
 def release_fit(release):
-    return fit_trace(release, ["stiffness_scale", "damping_scale"], "trajectory",
-                     start=START)
+    return fit_trace(release, ["stiffness_scale", "damping_scale"], "trajectory", start=START)
 
 
 def test_release_fit_recovers_scales_from_30_percent_off(release_fit):
@@ -58,13 +56,16 @@ def test_release_fit_recovers_scales_from_30_percent_off(release_fit):
 
 
 def test_same_start_same_result(release, release_fit):
-    again = fit_trace(release, ["stiffness_scale", "damping_scale"], "trajectory",
-                      start=dict(START))
+    again = fit_trace(
+        release, ["stiffness_scale", "damping_scale"], "trajectory", start=dict(START)
+    )
     assert again.estimates == release_fit.estimates
 
 
 def test_iteration_cap_is_reported_not_converged(release):
-    r = fit_trace(release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": 0.91}, maxiter=1)
+    r = fit_trace(
+        release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": 0.91}, maxiter=1
+    )
     assert not r.converged and "cap" in r.message
     with pytest.raises(RuntimeError, match="did not converge"):
         r.check()
@@ -77,8 +78,13 @@ def test_a_batch_on_one_process_computes_no_cross_process_digest(release, monkey
     from stance_jax import processes
 
     monkeypatch.setattr(processes, "digest", lambda *a: pytest.fail("a digest on one process"))
-    [r] = fit_batch([release], ["stiffness_scale", "damping_scale"], "trajectory",
-                    start={"stiffness_scale": 0.91}, maxiter=1)
+    [r] = fit_batch(
+        [release],
+        ["stiffness_scale", "damping_scale"],
+        "trajectory",
+        start={"stiffness_scale": 0.91},
+        maxiter=1,
+    )
     assert not r.converged and "cap" in r.message
     doubled = processes.shared(lambda xs: [2 * x for x in xs], [1, 2], lambda: pytest.fail("keyed"))
     assert doubled == [2, 4]
@@ -87,9 +93,17 @@ def test_a_batch_on_one_process_computes_no_cross_process_digest(release, monkey
 def test_objective_gradient_matches_finite_differences(release, thesis):
     """Item 6c for 3a: J (forward mode through diffrax) and the NLL gradient vs central differences."""
     objective = TrajectoryObjective(
-        ParameterSpace.from_names(["stiffness_scale", "damping_scale", "alpha0"]), thesis,
-        TrajectoryData(jnp.asarray(release.time_s), jnp.asarray(release.angle_rad), jnp.ones(len(release.time_s)),
-                       jnp.asarray(2.0)), FullModel(), tr.FIT_SETTINGS)
+        ParameterSpace.from_names(["stiffness_scale", "damping_scale", "alpha0"]),
+        thesis,
+        TrajectoryData(
+            jnp.asarray(release.time_s),
+            jnp.asarray(release.angle_rad),
+            jnp.ones(len(release.time_s)),
+            jnp.asarray(2.0),
+        ),
+        FullModel(),
+        tr.FIT_SETTINGS,
+    )
 
     def value_info(u):
         lin = objective.linearise(u)
@@ -113,8 +127,16 @@ def test_objective_gradient_matches_finite_differences(release, thesis):
 
 def test_groups_apply_and_transform(thesis):
     space = ParameterSpace.from_names(
-        ["stiffness_scale", "stiffness_scale_tendon", "damping_scale_CD", "k_b_GH", "rest_angle_AB"],
-        bounds={"stiffness_scale": (0.1, 10.0)}, priors={"damping_scale_CD": (1.0, 0.5)})
+        [
+            "stiffness_scale",
+            "stiffness_scale_tendon",
+            "damping_scale_CD",
+            "k_b_GH",
+            "rest_angle_AB",
+        ],
+        bounds={"stiffness_scale": (0.1, 10.0)},
+        priors={"damping_scale_CD": (1.0, 0.5)},
+    )
     v = jnp.array([2.0, 3.0, 5.0, 1234.0, 0.01])
     p = space.apply(thesis, v)
     k0, k = np.asarray(thesis.tissue.stiffness), np.asarray(p.tissue.stiffness)
@@ -127,8 +149,13 @@ def test_groups_apply_and_transform(thesis):
     expected_c[1, :] *= 5.0
     np.testing.assert_allclose(c, expected_c)
     assert float(P.get(p, "rest_angle_AB")) == 0.01
-    values = {"stiffness_scale": 2.0, "stiffness_scale_tendon": 3.0, "damping_scale_CD": 5.0, "k_b_GH": 1234.0,
-              "rest_angle_AB": 0.01}
+    values = {
+        "stiffness_scale": 2.0,
+        "stiffness_scale_tendon": 3.0,
+        "damping_scale_CD": 5.0,
+        "k_b_GH": 1234.0,
+        "rest_angle_AB": 0.01,
+    }
     np.testing.assert_allclose(space.to_values(space.to_internal(values)), v, rtol=1e-12)
     assert float(space.log_prior(v)) == pytest.approx(-0.5 * (4.0 / 0.5) ** 2)
     with pytest.raises(FitError, match="outside its bounds"):
@@ -145,27 +172,42 @@ def test_non_finite_starts_bounds_and_priors_are_refused(release):
         fit_trace(release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": inf})
     with pytest.raises(FitError, match=r"^damping_scale = nan: expected a finite start value$"):
         ParameterSpace.from_names(["damping_scale"]).to_internal({"damping_scale": float("nan")})
-    with pytest.raises(FitError, match=r"^bounds of stiffness_scale: \(0\.1, inf\) must be finite$"):
+    with pytest.raises(
+        FitError, match=r"^bounds of stiffness_scale: \(0\.1, inf\) must be finite$"
+    ):
         ParameterSpace.from_names(["stiffness_scale"], bounds={"stiffness_scale": (0.1, inf)})
-    with pytest.raises(FitError, match=r"^prior of stiffness_scale: mean 1\.0 and standard "
-                                       r"deviation inf must be finite$"):
+    with pytest.raises(
+        FitError,
+        match=r"^prior of stiffness_scale: mean 1\.0 and standard "
+        r"deviation inf must be finite$",
+    ):
         ParameterSpace.from_names(["stiffness_scale"], priors={"stiffness_scale": (1.0, inf)})
 
 
-@pytest.mark.parametrize("option, value, message", [
-    ("--start", "stiffness_scale=inf", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
-    ("--start", "damping_scale=nan", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
-    ("--bounds", "stiffness_scale=0.1:inf",
-     "expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3"),
-    ("--prior", "stiffness_scale=-inf:1",
-     "expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"),
-])
+@pytest.mark.parametrize(
+    "option, value, message",
+    [
+        ("--start", "stiffness_scale=inf", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
+        ("--start", "damping_scale=nan", "expected a finite VALUE, e.g. stiffness_scale=0.8"),
+        (
+            "--bounds",
+            "stiffness_scale=0.1:inf",
+            "expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3",
+        ),
+        (
+            "--prior",
+            "stiffness_scale=-inf:1",
+            "expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06",
+        ),
+    ],
+)
 def test_cli_non_finite_start_bound_or_prior_is_one_line_at_once(capsys, option, value, message):
     with pytest.raises(SystemExit) as exit:
         main(["fit", "data/sample_release.csv", option, value])
     assert exit.value.code == 2
     assert capsys.readouterr().err.splitlines() == [
-        f"stance fit: error: argument {option}: {value!r}: {message}"]
+        f"stance fit: error: argument {option}: {value!r}: {message}"
+    ]
 
 
 def test_standard_errors_of_an_infinite_derivative_give_no_runtime_warning():
@@ -176,8 +218,9 @@ def test_standard_errors_of_an_infinite_derivative_give_no_runtime_warning():
     space = ParameterSpace.from_names(["stiffness_scale"])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        out = summarise(space, np.array([1000.0]), np.zeros((1, 1)), np.zeros(1), 1,
-                        ["stiffness_scale"])
+        out = summarise(
+            space, np.array([1000.0]), np.zeros((1, 1)), np.zeros(1), 1, ["stiffness_scale"]
+        )
     assert out["std_errors"] == {"stiffness_scale": float("inf")}
 
 
@@ -196,11 +239,28 @@ def test_report_saves_and_reloads(release_fit, tmp_path):
 
 def test_cli_fit_csv_release(release, tmp_path, capsys):
     csv = tmp_path / "release.csv"
-    np.savetxt(csv, np.column_stack([release.time_s, release.angle_rad]), delimiter=",",
-               header="time_s,angle_rad", comments="", fmt="%.12g")
+    np.savetxt(
+        csv,
+        np.column_stack([release.time_s, release.angle_rad]),
+        delimiter=",",
+        header="time_s,angle_rad",
+        comments="",
+        fmt="%.12g",
+    )
     out = tmp_path / "out"
-    rc = main(["fit", str(csv), "--objective", "trajectory", "--free", "stiffness_scale,damping_scale",
-               "--json", "--out", str(out)])
+    rc = main(
+        [
+            "fit",
+            str(csv),
+            "--objective",
+            "trajectory",
+            "--free",
+            "stiffness_scale,damping_scale",
+            "--json",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     result = json.loads(capsys.readouterr().out)
     assert result["converged"] is True and result["objective"] == "trajectory"
@@ -208,7 +268,10 @@ def test_cli_fit_csv_release(release, tmp_path, capsys):
     assert abs(result["estimates"]["stiffness_scale"] / 0.7 - 1) < 0.01
     assert abs(result["estimates"]["damping_scale"] / 4.0 - 1) < 0.05
     assert result["rmse_rad"] == pytest.approx(NOISE, rel=0.1)
-    assert set(result["std_errors"]) >= {"stiffness_scale", "damping_scale"} and result["iterations"] > 0
+    assert (
+        set(result["std_errors"]) >= {"stiffness_scale", "damping_scale"}
+        and result["iterations"] > 0
+    )
     assert FitResult.load(out / "fit.json").estimates == result["estimates"]
     assert (out / "fit.png").stat().st_size > 1000
     # a second run refuses to overwrite; bad input exits 2 with one line
@@ -220,7 +283,13 @@ def test_cli_fit_csv_release(release, tmp_path, capsys):
 
 def test_lbfgs_reaches_the_same_fit(release, release_fit):
     """optimistix L-BFGS (``method=optx.LBFGS(...)``) agrees with the default Fisher scoring."""
-    r = fit_trace(release, ["stiffness_scale", "damping_scale"], "trajectory", start=START,
-                  method=optx.LBFGS(rtol=1e-8, atol=1e-3), maxiter=200).check()
+    r = fit_trace(
+        release,
+        ["stiffness_scale", "damping_scale"],
+        "trajectory",
+        start=START,
+        method=optx.LBFGS(rtol=1e-8, atol=1e-3),
+        maxiter=200,
+    ).check()
     for name in TRUE:
         assert abs(r.estimates[name] - release_fit.estimates[name]) < release_fit.std_errors[name]

@@ -22,17 +22,24 @@ from scipy.integrate import quad_vec
 from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_trace
 from fit.api import feedback_model
 from fit.stochastic import StochasticData
+from helpers import ACTIVE_TRUTH as TRUTH
+from helpers import linear_trace, pd_controller
 from stance_jax.cli import main
 from stance_jax.io import write_csv_trace
 from stance_jax.io.trace import Trace
 from stance_jax.model import QuasiStaticModel
 from stance_jax.model.control import ClosedLoop, DelayedPD, Passive
-from helpers import ACTIVE_TRUTH as TRUTH
-from helpers import linear_trace, pd_controller
 
 PASSIVE = ["stiffness_scale", "damping_scale", "noise_torque", "measurement_noise"]
-ACTIVE = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay", "noise_corner_hz",
-          "noise_torque", "measurement_noise"]
+ACTIVE = [
+    "stiffness_scale",
+    "control_stiffness",
+    "control_damping",
+    "control_delay",
+    "noise_corner_hz",
+    "noise_torque",
+    "measurement_noise",
+]
 
 
 def _data(y, dt):
@@ -43,7 +50,9 @@ def _data(y, dt):
 def _closed_loop(names, controller, thesis, data, noise_corner_hz=None):
     """The stochastic objective of the free quantities ``names`` under ``controller``."""
     model, noise = feedback_model(names, controller, noise_corner_hz)
-    return StochasticObjective(ParameterSpace.from_names(names), thesis, data, model=model, noise=noise)
+    return StochasticObjective(
+        ParameterSpace.from_names(names), thesis, data, model=model, noise=noise
+    )
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +69,11 @@ def test_passive_closed_loop_equals_modal_truncation(thesis, mocap_like):
     data = _data(mocap_like, 0.05)
     space = ParameterSpace.from_names(PASSIVE)
     passive_loop = ClosedLoop(QuasiStaticModel(), Passive())
-    for values in ([0.3, 5.0, 2.0, 2e-4], [0.19, 1.0, 1.0, 1e-3], [1.0, 10.0, 0.5, 1e-4]):  # 0.19: unstable
+    for values in (
+        [0.3, 5.0, 2.0, 2e-4],
+        [0.19, 1.0, 1.0, 1e-3],
+        [1.0, 10.0, 0.5, 1e-4],
+    ):  # 0.19: unstable
         u = space.to_internal(dict(zip(PASSIVE, values)))
         modal = float(StochasticObjective(space, thesis, data).value(u))
         quasi = float(StochasticObjective(space, thesis, data, model=passive_loop).value(u))
@@ -71,8 +84,16 @@ def test_passive_closed_loop_equals_modal_truncation(thesis, mocap_like):
 def _scipy_nll(A, B, noise, meas, dt, y, x0, P0, burn_in=2):
     """The Kalman NLL written out with scipy: Ad = expm(A dt), Qd by quadrature of e^{As} B B' e^{A's}."""
     Ad = sla.expm(A * dt)
-    Qd = noise**2 * quad_vec(lambda s: sla.expm(A * s) @ B @ B.T @ sla.expm(A.T * s), 0.0, dt, epsabs=1e-14,
-                             epsrel=1e-11)[0]
+    Qd = (
+        noise**2
+        * quad_vec(
+            lambda s: sla.expm(A * s) @ B @ B.T @ sla.expm(A.T * s),
+            0.0,
+            dt,
+            epsabs=1e-14,
+            epsrel=1e-11,
+        )[0]
+    )
     x, P, total = x0.copy(), P0.copy(), 0.0
     for k, yk in enumerate(y):
         S = P[0, 0] + meas**2
@@ -96,7 +117,7 @@ def test_closed_loop_likelihood_against_scipy_filter(thesis, mocap_like, kp, lab
     sde = objective.sde(v)
     eig = np.linalg.eigvals(np.asarray(sde.A))
     assert (eig.real.max() > 0) == (label == "unstable")
-    assert sde.A.shape == (2 + 4 + 1, 2 + 4 + 1)   # sway, 4 Pade states, noise filter
+    assert sde.A.shape == (2 + 4 + 1, 2 + 4 + 1)  # sway, 4 Pade states, noise filter
     ours = float(objective.value(space.to_internal(values)))
     # the filter's start, rebuilt: broad prior on the sway, controller held (a long hold: the Pade
     # states' steady state, -A^-1 B times the sway signal), noise state stationary
@@ -110,8 +131,16 @@ def test_closed_loop_likelihood_against_scipy_filter(thesis, mocap_like, kp, lab
     y = np.asarray(data.y)
     P0 = T @ (100 * np.diag([np.var(y), np.var(np.diff(y)) / 0.05**2 + np.var(y) / 0.05**2])) @ T.T
     P0[6, 6] = values["noise_torque"] ** 2 * 2 * np.pi * 0.5 / 2
-    theirs = _scipy_nll(np.asarray(sde.A), np.asarray(sde.B), values["noise_torque"], values["measurement_noise"],
-                        0.05, y, T @ np.array([y[0], 0.0]), P0)
+    theirs = _scipy_nll(
+        np.asarray(sde.A),
+        np.asarray(sde.B),
+        values["noise_torque"],
+        values["measurement_noise"],
+        0.05,
+        y,
+        T @ np.array([y[0], 0.0]),
+        P0,
+    )
     assert abs(ours - theirs) < 1e-7 * abs(theirs), (ours, theirs)
 
 
@@ -121,11 +150,15 @@ def test_lowpass_noise_keeps_white_noise_convention(thesis, mocap_like):
     space = ParameterSpace.from_names(names)
     u = space.to_internal({n: TRUTH[n] for n in names})
     objectives = {"white": _closed_loop(names, pd_controller(), thesis, data)} | {
-        fc: _closed_loop(names, pd_controller(), thesis, data, noise_corner_hz=fc) for fc in (0.5, 5.0, 20.0)}
+        fc: _closed_loop(names, pd_controller(), thesis, data, noise_corner_hz=fc)
+        for fc in (0.5, 5.0, 20.0)
+    }
     value = {k: float(o.value(u)) for k, o in objectives.items()}
     gap = {fc: abs(value[fc] - value["white"]) for fc in (0.5, 5.0, 20.0)}
-    assert gap[0.5] > 100                       # a corner inside the sway band changes the likelihood
-    assert gap[20.0] < gap[5.0] / 8 < gap[0.5] / 8   # and it converges to the white noise as f_c^-2 (16x)
+    assert gap[0.5] > 100  # a corner inside the sway band changes the likelihood
+    assert (
+        gap[20.0] < gap[5.0] / 8 < gap[0.5] / 8
+    )  # and it converges to the white noise as f_c^-2 (16x)
 
 
 def test_aic_bic_and_compare(thesis, mocap_like):
@@ -159,9 +192,14 @@ def test_old_reports_still_load(tmp_path, mocap_like):
 
 
 def test_cli_bad_controller_input(tmp_path, mocap_like, capsys):
-    path = write_csv_trace(Trace(np.arange(len(mocap_like)) * 0.05, mocap_like, "x"), tmp_path / "x.csv")
-    for argv in (["--controller", "pd", "--control-delay", "-0.1"], ["--controller", "lqr"],
-                 ["--controller", "pd", "--control-stiffness", "nan"]):
+    path = write_csv_trace(
+        Trace(np.arange(len(mocap_like)) * 0.05, mocap_like, "x"), tmp_path / "x.csv"
+    )
+    for argv in (
+        ["--controller", "pd", "--control-delay", "-0.1"],
+        ["--controller", "lqr"],
+        ["--controller", "pd", "--control-stiffness", "nan"],
+    ):
         try:
             code = main(["fit", str(path), "--objective", "stochastic", *argv, "--json"])
         except SystemExit as exit_:
@@ -188,8 +226,20 @@ def active_trace(thesis):
 def test_cli_active_fit_json(tmp_path, active_trace, capsys):
     path = write_csv_trace(active_trace, tmp_path / "active.csv")
     free = "stiffness_scale,control_stiffness,control_damping,control_delay"
-    code = main(["fit", str(path), "--objective", "stochastic", "--controller", "pd", "--free", free, "--compare",
-                 "--json"])
+    code = main(
+        [
+            "fit",
+            str(path),
+            "--objective",
+            "stochastic",
+            "--controller",
+            "pd",
+            "--free",
+            free,
+            "--compare",
+            "--json",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert code in (0, 1)
     assert code == (0 if out["converged"] else 1)
@@ -199,9 +249,16 @@ def test_cli_active_fit_json(tmp_path, active_trace, capsys):
         assert key in out
     assert "spectrum_log10_rms_ratio_below_1Hz" in out["goodness"]
     for side in ("passive", "active"):
-        assert set(out["comparison"][side]) >= {"log_likelihood", "aic", "bic", "spectrum_log10_rms_ratio_below_1Hz"}
+        assert set(out["comparison"][side]) >= {
+            "log_likelihood",
+            "aic",
+            "bic",
+            "spectrum_log10_rms_ratio_below_1Hz",
+        }
     assert out["aic"] == pytest.approx(2 * 6 - 2 * out["log_likelihood"])
-    assert out["comparison"]["active"]["aic"] < out["comparison"]["passive"]["aic"]   # the truth is active
+    assert (
+        out["comparison"]["active"]["aic"] < out["comparison"]["passive"]["aic"]
+    )  # the truth is active
     assert out["options"]["likelihood_sample_rate_Hz"] == pytest.approx(5.0)
     assert out["goodness"]["upright_stable"] is True
 
@@ -213,10 +270,18 @@ def test_real_forceplate_active_beats_passive_and_measurement_noise_is_interior(
     from stance_jax.io import read_trace
 
     trace = read_trace(shared_data / "forceplate" / "control_1_trial_0.tsv", "forceplate")
-    free = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay", "noise_corner_hz"]
+    free = [
+        "stiffness_scale",
+        "control_stiffness",
+        "control_damping",
+        "control_delay",
+        "noise_corner_hz",
+    ]
     r = fit_trace(trace, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15), compare=True)
     assert r.options["likelihood_sample_rate_Hz"] == pytest.approx(5.0)
     assert r.estimates["measurement_noise"] > 2 * r.std_errors["measurement_noise"]
     assert r.comparison["delta_aic"] < -20
-    assert r.goodness["spectrum_log10_rms_ratio_below_1Hz"] < 0.5 * r.comparison["passive"][
-        "spectrum_log10_rms_ratio_below_1Hz"]
+    assert (
+        r.goodness["spectrum_log10_rms_ratio_below_1Hz"]
+        < 0.5 * r.comparison["passive"]["spectrum_log10_rms_ratio_below_1Hz"]
+    )

@@ -20,9 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import helpers
-
 import fit
+import helpers
 from fit.objective import Report
 from fit.solvers import Run
 from fit.solvers.base import ACTIVE, evaluate
@@ -80,11 +79,19 @@ class GaussianMean(fit.AbstractObjective):
 
     def optimised_form(self, length):
         pad = length - self.length()
-        return dataclasses.replace(self, y=jnp.pad(self.y, (0, pad)), weight=jnp.pad(self.weight, (0, pad)))
+        return dataclasses.replace(
+            self, y=jnp.pad(self.y, (0, pad)), weight=jnp.pad(self.weight, (0, pad))
+        )
 
     def report(self, u, lin, *, value, seed):
-        stats = summarise(self.space, u, np.asarray(lin.information), np.asarray(lin.grad), 1,
-                          list(self.space.names))
+        stats = summarise(
+            self.space,
+            u,
+            np.asarray(lin.information),
+            np.asarray(lin.grad),
+            1,
+            list(self.space.names),
+        )
         return Report(stats, {}, {}, {}, {})
 
 
@@ -134,7 +141,9 @@ class GradientDescent(fit.AbstractFitSolver):
 
     def postprocess(self, objective, state):
         _, _, decrement = self._decrement(objective, state["u"])
-        status = np.where(decrement < self.tol, fit.RESULTS.successful, fit.RESULTS.max_steps_reached)
+        status = np.where(
+            decrement < self.tol, fit.RESULTS.successful, fit.RESULTS.max_steps_reached
+        )
         return Run(state["u"], np.full(len(status), state["steps"]), status, state["history"])
 
     def progress(self, state):
@@ -147,8 +156,11 @@ class GradientDescent(fit.AbstractFitSolver):
 SAMPLES = np.random.default_rng(3).normal(1.7, 0.5, size=400)
 
 
-@pytest.mark.parametrize("solver", helpers.FIT_SOLVERS + [GradientDescent()],
-                         ids=helpers.FIT_SOLVER_IDS + ["gradient-descent"])
+@pytest.mark.parametrize(
+    "solver",
+    helpers.FIT_SOLVERS + [GradientDescent()],
+    ids=helpers.FIT_SOLVER_IDS + ["gradient-descent"],
+)
 def test_a_new_objective_plugs_in_and_gives_the_textbook_standard_error(solver):
     objective = GaussianMean(jnp.asarray(SAMPLES), jnp.ones(len(SAMPLES)), 0.5)
     result = fit.fit(objective, [Mean()], solver, max_steps=2000, throw=True)
@@ -161,10 +173,13 @@ def test_a_new_objective_plugs_in_and_gives_the_textbook_standard_error(solver):
 
 
 def test_many_recordings_fit_as_one_batch_each_with_its_own_estimate():
-    objectives = [GaussianMean(jnp.asarray(SAMPLES[k::3]), jnp.ones(len(SAMPLES[k::3])), 0.5) for k in range(3)]
+    objectives = [
+        GaussianMean(jnp.asarray(SAMPLES[k::3]), jnp.ones(len(SAMPLES[k::3])), 0.5)
+        for k in range(3)
+    ]
     results = fit.fit(objectives, [Mean()])
     for k, r in enumerate(results):
-        se = 0.5 / math.sqrt(len(SAMPLES[k::3]))   # the padding is ignored
+        se = 0.5 / math.sqrt(len(SAMPLES[k::3]))  # the padding is ignored
         assert r.std_errors["mean"] == pytest.approx(se, rel=1e-12)
         assert abs(r.estimates["mean"] - SAMPLES[k::3].mean()) < 1e-3 * se
         assert r.converged
@@ -176,8 +191,12 @@ def test_outcomes_are_results_and_throw_raises():
     assert not capped.converged and capped.message == fit.RESULTS.max_steps_reached.message
     with pytest.raises(fit.NotConvergedError, match="iteration cap reached"):
         fit.fit(objective, [Mean()], GradientDescent(rate=1e-3), max_steps=2, throw=True)
-    assert [r.message for r in fit.RESULTS] == ["converged", "converged (objective stationary)",
-                                                "iteration cap reached", "non-finite objective or gradient"]
+    assert [r.message for r in fit.RESULTS] == [
+        "converged",
+        "converged (objective stationary)",
+        "iteration cap reached",
+        "non-finite objective or gradient",
+    ]
     assert ACTIVE < min(fit.RESULTS)
 
 
@@ -189,27 +208,45 @@ def test_free_quantities_parse_from_names_and_apply_exactly(thesis):
     assert fit.parse_free("noise_torque").transform == fit.Log()
     assert fit.parse_free("alpha0").transform == fit.Identity()
     bounded = fit.parse_free("stiffness_scale", bounds=(0.1, 10.0), prior=(1.0, 0.5))
-    assert bounded == fit.Scale("stiffness", transform=fit.LogBounded(0.1, 10.0), prior=fit.Normal(1.0, 0.5))
+    assert bounded == fit.Scale(
+        "stiffness", transform=fit.LogBounded(0.1, 10.0), prior=fit.Normal(1.0, 0.5)
+    )
     for value in (0.2, 1.0, 9.0):
-        assert float(bounded.to_value(bounded.to_internal(value))) == pytest.approx(value, rel=1e-12)
+        assert float(bounded.to_value(bounded.to_internal(value))) == pytest.approx(
+            value, rel=1e-12
+        )
     space = fit.ParameterSpace([fit.Scale("stiffness", tissue="tendon"), fit.Parameter("k_b_CD")])
     params = space.apply(thesis, jnp.array([2.0, 1234.0]))
     stiffness, base = np.asarray(params.tissue.stiffness), np.asarray(thesis.tissue.stiffness)
     expected = base.copy()
-    expected[:, 0] *= 2.0   # the tendon column (a) of every unit, then k_b of unit CD set by value
+    expected[:, 0] *= 2.0  # the tendon column (a) of every unit, then k_b of unit CD set by value
     expected[1, 1] = 1234.0
     np.testing.assert_array_equal(stiffness, expected)
-    np.testing.assert_array_equal(np.asarray(params.tissue.damping), np.asarray(thesis.tissue.damping))
+    np.testing.assert_array_equal(
+        np.asarray(params.tissue.damping), np.asarray(thesis.tissue.damping)
+    )
     prior_space = fit.ParameterSpace([bounded])
-    assert float(prior_space.log_prior(jnp.array([2.0]))) == pytest.approx(-0.5 * ((2.0 - 1.0) / 0.5) ** 2)
+    assert float(prior_space.log_prior(jnp.array([2.0]))) == pytest.approx(
+        -0.5 * ((2.0 - 1.0) / 0.5) ** 2
+    )
 
 
-@pytest.mark.parametrize("bad, match", [
-    (lambda: fit.Scale("stiffnes"), "Scale field"), (lambda: fit.Scale("damping", tissue="bone"), "tissue"),
-    (lambda: fit.LogBounded(0.0, 1.0), "positive"), (lambda: fit.Bounded(1.0, 1.0), "lo < hi"),
-    (lambda: fit.Normal(0.0, -1.0), "positive"), (lambda: fit.ControlGain("gain"), "control gain"),
-    (lambda: fit.ParameterSpace(["stiffness_scale"]), "not a free quantity"),
-    (lambda: fit.parse_free("stiffness_scale_bone"), "after stiffness_scale_ expected a tissue")])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (lambda: fit.Scale("stiffnes"), "Scale field"),
+        (lambda: fit.Scale("damping", tissue="bone"), "tissue"),
+        (lambda: fit.LogBounded(0.0, 1.0), "positive"),
+        (lambda: fit.Bounded(1.0, 1.0), "lo < hi"),
+        (lambda: fit.Normal(0.0, -1.0), "positive"),
+        (lambda: fit.ControlGain("gain"), "control gain"),
+        (lambda: fit.ParameterSpace(["stiffness_scale"]), "not a free quantity"),
+        (
+            lambda: fit.parse_free("stiffness_scale_bone"),
+            "after stiffness_scale_ expected a tissue",
+        ),
+    ],
+)
 def test_bad_free_quantities_are_refused_by_name(bad, match):
     with pytest.raises(fit.FitError, match=match):
         bad()
@@ -220,11 +257,13 @@ def test_fit_on_a_trajectory_objective_is_fit_traces_fit():
     objective = fit.TrajectoryObjective.from_trace(trace, model=QuasiStaticModel())
     free = [fit.Scale("stiffness"), fit.Scale("damping"), fit.Nuisance("alpha0")]
     direct = fit.fit(objective, free, throw=True)
-    convenience = fit.fit_trace(trace, ["stiffness_scale", "damping_scale"], model=QuasiStaticModel())
+    convenience = fit.fit_trace(
+        trace, ["stiffness_scale", "damping_scale"], model=QuasiStaticModel()
+    )
     for name in direct.estimates:
         assert direct.estimates[name] == pytest.approx(convenience.estimates[name], rel=1e-12)
         assert direct.std_errors[name] == pytest.approx(convenience.std_errors[name], rel=1e-9)
-    assert direct.estimates["stiffness_scale"] == pytest.approx(0.8, rel=1e-4)   # the trace's truth
+    assert direct.estimates["stiffness_scale"] == pytest.approx(0.8, rel=1e-4)  # the trace's truth
 
 
 def test_the_log_likelihood_leaves_the_prior_out(thesis):
@@ -233,13 +272,17 @@ def test_the_log_likelihood_leaves_the_prior_out(thesis):
     rng = np.random.default_rng(5)
     y = np.cumsum(rng.normal(size=400)) * 1e-4
     trace = Trace(np.arange(400) * 0.05, y - y.mean(), "random walk")
-    result = fit.fit_trace(trace, ["stiffness_scale"], "stochastic", priors={"stiffness_scale": (0.5, 0.05)})
-    plain = fit.StochasticObjective.from_trace(trace).bind(fit.ParameterSpace.from_names(result.free))
+    result = fit.fit_trace(
+        trace, ["stiffness_scale"], "stochastic", priors={"stiffness_scale": (0.5, 0.05)}
+    )
+    plain = fit.StochasticObjective.from_trace(trace).bind(
+        fit.ParameterSpace.from_names(result.free)
+    )
     u = plain.space.to_internal(result.estimates)
     assert result.log_likelihood == pytest.approx(-float(plain.value(u)), rel=1e-9)
     with_prior = fit.ParameterSpace.from_names(result.free, priors={"stiffness_scale": (0.5, 0.05)})
     prior_term = -float(with_prior.log_prior(with_prior.to_values(u)))
-    assert prior_term > 1e-3   # the prior does pull: the two differ by more than rounding
+    assert prior_term > 1e-3  # the prior does pull: the two differ by more than rounding
 
 
 @pytest.fixture(scope="module")
@@ -257,18 +300,26 @@ def sway_trace(thesis):
 def test_every_objective_linearises_to_its_finite_differences(build, sway_trace):
     """``linearise``'s gradient is the derivative of ``value`` (central differences) and its
     information is symmetric positive definite, for every kind of objective."""
-    trace = read_trace(data_file("sample_release.csv")) if build is helpers.OBJECTIVES[0] else sway_trace
+    trace = (
+        read_trace(data_file("sample_release.csv"))
+        if build is helpers.OBJECTIVES[0]
+        else sway_trace
+    )
     objective, free = build(trace)
     objective = objective.bind(fit.ParameterSpace(objective.free_quantities(free)))
     u = objective.internal_start(objective.start_values({}))
-    u = u + 0.05 * np.arange(1, len(u) + 1) / len(u)   # off the start, in every coordinate
+    u = u + 0.05 * np.arange(1, len(u) + 1) / len(u)  # off the start, in every coordinate
     lin = objective.linearise(jnp.asarray(u))
     h = 1e-5
     for i in range(len(u)):
         e = np.zeros(len(u))
         e[i] = h
-        fd = (float(objective.value(jnp.asarray(u + e))) - float(objective.value(jnp.asarray(u - e)))) / (2 * h)
-        assert float(lin.grad[i]) == pytest.approx(fd, rel=1e-4, abs=1e-6 * abs(float(lin.value))), i
+        fd = (
+            float(objective.value(jnp.asarray(u + e))) - float(objective.value(jnp.asarray(u - e)))
+        ) / (2 * h)
+        assert float(lin.grad[i]) == pytest.approx(
+            fd, rel=1e-4, abs=1e-6 * abs(float(lin.value))
+        ), i
     F = np.asarray(lin.information)
     np.testing.assert_allclose(F, F.T, rtol=1e-10, atol=1e-12 * np.abs(F).max())
     assert np.linalg.eigvalsh(F).min() > 0
@@ -282,6 +333,7 @@ def test_a_single_stochastic_fit_does_not_enter_the_distributed_machinery(monkey
 
     monkeypatch.setattr(processes, "shared", refuse)
     y = np.asarray(SAMPLES[:200]) * 1e-3
-    result = fit.fit_trace(Trace(np.arange(200) * 0.05, y - y.mean(), "noise"), ["stiffness_scale"],
-                           "stochastic")
+    result = fit.fit_trace(
+        Trace(np.arange(200) * 0.05, y - y.mean(), "noise"), ["stiffness_scale"], "stochastic"
+    )
     assert result.objective == "stochastic"

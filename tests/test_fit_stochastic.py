@@ -13,8 +13,8 @@ import pytest
 
 from fit import ParameterSpace, StochasticObjective, fit_batch, fit_trace
 from fit import stochastic as st
-from stance_jax.io.trace import Trace
 from stance_jax.analysis.linear import state_space
+from stance_jax.io.trace import Trace
 from stance_jax.verification.noise_driven import simulate_noise_driven
 
 TRUE = {"stiffness_scale": 1.0, "damping_scale": 10.0, "noise_torque": 1.0}
@@ -27,7 +27,9 @@ FREE = ["stiffness_scale", "damping_scale"]
 def traces(thesis):
     params = thesis.scaled(TRUE["stiffness_scale"], TRUE["damping_scale"])
     keys = jax.random.split(jax.random.PRNGKey(2026), SEEDS)
-    ys = jax.jit(jax.vmap(lambda k: simulate_noise_driven(params, TRUE["noise_torque"], MEAS, DT, N, k)))(keys)
+    ys = jax.jit(
+        jax.vmap(lambda k: simulate_noise_driven(params, TRUE["noise_torque"], MEAS, DT, N, k))
+    )(keys)
     t = np.arange(N) * DT
     return [Trace(t, np.asarray(y), f"noise-driven seed {i}") for i, y in enumerate(ys)]
 
@@ -41,7 +43,9 @@ def test_two_sigma_intervals_cover_truth_in_most_seeds(batch):
     assert all(r.converged for r in batch), [r.message for r in batch if not r.converged]
     for name, value in TRUE.items():
         covered = sum(r.interval(name)[0] <= value <= r.interval(name)[1] for r in batch)
-        assert covered >= 16, f"{name}: truth inside the 2-sigma interval in only {covered} of {SEEDS} seeds"
+        assert covered >= 16, (
+            f"{name}: truth inside the 2-sigma interval in only {covered} of {SEEDS} seeds"
+        )
     # and the estimates are informative: stiffness to a few per cent, noise intensity to ~5 %
     assert np.median([r.std_errors["stiffness_scale"] for r in batch]) < 0.03
     assert np.median([r.std_errors["noise_torque"] for r in batch]) < 0.06
@@ -67,7 +71,9 @@ def test_sway_model_keeps_the_slow_pair_exactly(thesis):
     pair = np.linalg.eigvals(np.asarray(st.sway_model(thesis).A))
     assert np.max(pair.imag) == pytest.approx(6.51395, abs=1e-5)
     assert pair.real[0] == pytest.approx(-0.013727, abs=1e-6)
-    assert np.all(np.linalg.eigvals(np.asarray(st.sway_model(thesis.scaled(0.2, 1.0)).A)).real.max() > 0)
+    assert np.all(
+        np.linalg.eigvals(np.asarray(st.sway_model(thesis.scaled(0.2, 1.0)).A)).real.max() > 0
+    )
 
 
 def test_likelihood_gradient_and_unstable_parameters(traces, thesis):

@@ -62,8 +62,9 @@ class ClassicalRK4(AbstractIntegrator):
 
         _, ys = jax.lax.scan(interval, z0, (ts[:-1], ts[1:]))
         steps = jnp.asarray(self.substeps * (ts.shape[0] - 1), dtype=jnp.int32)
-        return Samples(jnp.concatenate([z0[None], ys]), jnp.asarray(jnp.inf), steps,
-                       dfx.RESULTS.successful)
+        return Samples(
+            jnp.concatenate([z0[None], ys]), jnp.asarray(jnp.inf), steps, dfx.RESULTS.successful
+        )
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +85,7 @@ def test_both_integrators_implement_the_interface():
         name = "incomplete"
 
     with pytest.raises(TypeError):
-        Incomplete()          # no describe, no integrate
+        Incomplete()  # no describe, no integrate
 
 
 def test_a_new_integrator_plugs_into_solve_simulate_and_sweep(thesis):
@@ -93,13 +94,19 @@ def test_a_new_integrator_plugs_into_solve_simulate_and_sweep(thesis):
     rk4 = sim.simulate(thesis, 0.01, 2.0, model=model, settings=ClassicalRK4(), falls=None)
     tsit5 = sim.simulate(thesis, 0.01, 2.0, model=model, falls=None)
     assert rk4.settings == ClassicalRK4() and rk4.summary()["solver"] == {
-        "name": "rk4", "rtol": None, "atol": None, "substeps": 10, "steps": 2000}
+        "name": "rk4",
+        "rtol": None,
+        "atol": None,
+        "substeps": 10,
+        "steps": 2000,
+    }
     np.testing.assert_allclose(rk4.alpha, tsit5.alpha, rtol=0, atol=1e-9)
     ts = sim.sample_times(1.0)
-    solved = jax.jit(lambda z: sim.solve(model, thesis, z, ts, settings=ClassicalRK4(),
-                                         falls=None))(model.initial_state(0.01, thesis))
+    solved = jax.jit(
+        lambda z: sim.solve(model, thesis, z, ts, settings=ClassicalRK4(), falls=None)
+    )(model.initial_state(0.01, thesis))
     assert bool(solved.ok) and solved.state.shape == (ts.shape[0], 18)
-    _check_options(Auto(), None, ClassicalRK4(), None, 1.0, 100.0, 0.01, 4, 0)   # accepted
+    _check_options(Auto(), None, ClassicalRK4(), None, 1.0, 100.0, 0.01, 4, 0)  # accepted
     with pytest.raises(sw.SweepError, match="AbstractIntegrator"):
         _check_options(Auto(), None, "rk4", None, 1.0, 100.0, 0.01, 4, 0)
 
@@ -115,15 +122,24 @@ def test_solver_settings_give_the_direct_diffrax_solve(thesis):
     @jax.jit
     def direct(z):
         newton = optx.Newton(rtol=FALL_TIME_TOLERANCE, atol=FALL_TIME_TOLERANCE)
-        event = dfx.Event(lambda t, y, args, **_: DEFAULT_FALLS.margin(model.sway(y)[0], thesis),
-                          root_finder=newton)
-        return dfx.diffeqsolve(dfx.ODETerm(lambda t, y, args: model.rhs(t, y, thesis)),
-                               settings.solver, 0.0, 1.0, model.initial_step, z,
-                               saveat=dfx.SaveAt(ts=ts),
-                               stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-11),
-                               max_steps=50_000,
-                               adjoint=dfx.RecursiveCheckpointAdjoint(checkpoints=50_000),
-                               event=event, throw=False)
+        event = dfx.Event(
+            lambda t, y, args, **_: DEFAULT_FALLS.margin(model.sway(y)[0], thesis),
+            root_finder=newton,
+        )
+        return dfx.diffeqsolve(
+            dfx.ODETerm(lambda t, y, args: model.rhs(t, y, thesis)),
+            settings.solver,
+            0.0,
+            1.0,
+            model.initial_step,
+            z,
+            saveat=dfx.SaveAt(ts=ts),
+            stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-11),
+            max_steps=50_000,
+            adjoint=dfx.RecursiveCheckpointAdjoint(checkpoints=50_000),
+            event=event,
+            throw=False,
+        )
 
     reference = direct(z0)
     assert reference.result == dfx.RESULTS.successful and bool(solved.ok)
@@ -136,13 +152,17 @@ def test_expab2_gives_the_fixed_step_solve_where_trusted_and_its_fallback_elsewh
     ts = sim.sample_times(2.0)
     z0 = model.initial_state(0.01, thesis)
     fixed = jax.jit(lambda z: sim.solve(model, thesis, z, ts, settings=ExpAB2()))(z0)
-    reference = jax.jit(lambda z: fixed_step_integrate(lambda t, y: model.rhs(t, y, thesis), z, ts,
-                                                       jnp.eye(18)[0], 4, 4))(z0)
+    reference = jax.jit(
+        lambda z: fixed_step_integrate(
+            lambda t, y: model.rhs(t, y, thesis), z, ts, jnp.eye(18)[0], 4, 4
+        )
+    )(z0)
     assert float(reference.error) <= ExpAB2().tolerance
     np.testing.assert_allclose(fixed.state, reference.ys, rtol=0, atol=1e-13)
     assert int(fixed.num_steps) == step_count(ts.shape[0], 4) and bool(fixed.ok)
-    strict = jax.jit(lambda z: sim.solve(model, thesis, z, ts,
-                                         settings=ExpAB2(tolerance=1e-14)))(z0)
+    strict = jax.jit(lambda z: sim.solve(model, thesis, z, ts, settings=ExpAB2(tolerance=1e-14)))(
+        z0
+    )
     adaptive = jax.jit(lambda z: sim.solve(model, thesis, z, ts, settings=DEFAULT))(z0)
     np.testing.assert_array_equal(strict.state, adaptive.state)
     assert int(strict.num_steps) == int(adaptive.num_steps)

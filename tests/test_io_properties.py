@@ -7,7 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from stance_jax import io
 from stance_jax.io import TraceError
@@ -28,15 +29,33 @@ def base_table(kind: str, rows: int, seed: int):
     if kind == "mocap":
         return list(MOCAP_HEADER), mocap_rows(t, angle), io.read_mocap
     x, acc = sway(t, seed=seed, amplitude=3e-3)
-    return (list(FORCEPLATE_HEADER), forceplate_rows(t, x, acc),
-            lambda path: io.read_forceplate(path, height_m=1.7))
+    return (
+        list(FORCEPLATE_HEADER),
+        forceplate_rows(t, x, acc),
+        lambda path: io.read_forceplate(path, height_m=1.7),
+    )
 
 
 mutation = st.tuples(
-    st.sampled_from(["drop_column", "rename_column", "cell", "repeat_time", "swap_rows", "scale_column",
-                     "short_row", "truncate", "reverse", "extra_line"]),
-    st.integers(0, 10**6), st.integers(0, 10**6), st.sampled_from(CELLS),
-    st.sampled_from([180 / np.pi, 1000.0, -1.0, 0.0, 1e6]))
+    st.sampled_from(
+        [
+            "drop_column",
+            "rename_column",
+            "cell",
+            "repeat_time",
+            "swap_rows",
+            "scale_column",
+            "short_row",
+            "truncate",
+            "reverse",
+            "extra_line",
+        ]
+    ),
+    st.integers(0, 10**6),
+    st.integers(0, 10**6),
+    st.sampled_from(CELLS),
+    st.sampled_from([180 / np.pi, 1000.0, -1.0, 0.0, 1e6]),
+)
 
 
 def mutate(header, rows, mutations):
@@ -77,7 +96,9 @@ def mutate(header, rows, mutations):
 
 
 def write(path, header, cells, delimiter):
-    path.write_text("\n".join([delimiter.join(header)] + [delimiter.join(row) for row in cells]) + "\n")
+    path.write_text(
+        "\n".join([delimiter.join(header)] + [delimiter.join(row) for row in cells]) + "\n"
+    )
     return path
 
 
@@ -107,9 +128,15 @@ def folder(tmp_path_factory):
 
 @pytest.mark.parametrize("kind", ["csv", "csv_deg", "mocap", "forceplate"])
 @SETTINGS
-@given(rows=st.integers(0, 400), seed=st.integers(0, 100), mutations=st.lists(mutation, max_size=4),
-       delimiter=st.sampled_from([",", "\t", ";"]))
-def test_malformed_tables_give_a_trace_or_trace_error(folder, kind, rows, seed, mutations, delimiter):
+@given(
+    rows=st.integers(0, 400),
+    seed=st.integers(0, 100),
+    mutations=st.lists(mutation, max_size=4),
+    delimiter=st.sampled_from([",", "\t", ";"]),
+)
+def test_malformed_tables_give_a_trace_or_trace_error(
+    folder, kind, rows, seed, mutations, delimiter
+):
     header, numbers, read = base_table(kind, rows, seed)
     path = write(folder / f"{kind}.txt", *mutate(header, numbers, mutations), delimiter)
     trace = outcome(read, path)
@@ -124,10 +151,16 @@ def test_malformed_tables_give_a_trace_or_trace_error(folder, kind, rows, seed, 
 
 @pytest.mark.parametrize("kind", ["csv", "mocap", "forceplate"])
 @SETTINGS
-@given(row=st.integers(0, 10**6), column=st.integers(0, 10**6), text=st.sampled_from(["nan", "", "inf", "NA"]))
+@given(
+    row=st.integers(0, 10**6),
+    column=st.integers(0, 10**6),
+    text=st.sampled_from(["nan", "", "inf", "NA"]),
+)
 def test_a_missing_value_is_reported_with_its_column_and_line(folder, kind, row, column, text):
     header, numbers, read = base_table(kind, 300, 0)
-    used = [k for k, name in enumerate(header) if not name.endswith("_Z")]  # mocap ignores the medio-lateral axis
+    used = [
+        k for k, name in enumerate(header) if not name.endswith("_Z")
+    ]  # mocap ignores the medio-lateral axis
     r, c = row % len(numbers), used[column % len(used)]
     header, cells = mutate(header, numbers, [("cell", r, c, text, 1.0)])
     path = write(folder / f"{kind}_missing.csv", header, cells, ",")
@@ -150,8 +183,12 @@ def test_non_increasing_time_is_reported_with_its_line(folder, kind, row, backwa
 
 
 @SETTINGS
-@given(rate=st.floats(20, 1000), amplitude=st.floats(0, 0.45), rows=st.integers(io.MIN_SAMPLES, 300),
-       jitter=st.floats(0, 0.009))
+@given(
+    rate=st.floats(20, 1000),
+    amplitude=st.floats(0, 0.45),
+    rows=st.integers(io.MIN_SAMPLES, 300),
+    jitter=st.floats(0, 0.009),
+)
 def test_valid_csv_traces_are_read_exactly(folder, rate, amplitude, rows, jitter):
     """Uniform (within 1 %) time stamps are kept; the angle comes back unchanged."""
     k = np.arange(rows)
@@ -165,21 +202,45 @@ def test_valid_csv_traces_are_read_exactly(folder, rate, amplitude, rows, jitter
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(frames=st.integers(1, 120), rate=st.sampled_from([50.0, 100.0, 250.0]),
-       unit=st.sampled_from(["m", "mm"]), lean=st.floats(-1.0, 1.0), invalid=st.lists(
-           st.tuples(st.integers(0, 2), st.integers(0, 119)), max_size=3),
-       labels=st.sampled_from([("COG", "R.Ankle", "L.Ankle"), ("COG", "R.Ankle", "LANK"), ("A", "B", "C")]),
-       analog=st.sampled_from([None, ("angle_rad", "rad", 1.0), ("angle_deg", "deg", 57.3), ("angle_rad", "rad", 57.3),
-                               ("sway", "V", 1.0)]))
-def test_malformed_c3d_files_give_a_trace_or_trace_error(folder, frames, rate, unit, lean, invalid, labels, analog):
+@given(
+    frames=st.integers(1, 120),
+    rate=st.sampled_from([50.0, 100.0, 250.0]),
+    unit=st.sampled_from(["m", "mm"]),
+    lean=st.floats(-1.0, 1.0),
+    invalid=st.lists(st.tuples(st.integers(0, 2), st.integers(0, 119)), max_size=3),
+    labels=st.sampled_from(
+        [("COG", "R.Ankle", "L.Ankle"), ("COG", "R.Ankle", "LANK"), ("A", "B", "C")]
+    ),
+    analog=st.sampled_from(
+        [
+            None,
+            ("angle_rad", "rad", 1.0),
+            ("angle_deg", "deg", 57.3),
+            ("angle_rad", "rad", 57.3),
+            ("sway", "V", 1.0),
+        ]
+    ),
+)
+def test_malformed_c3d_files_give_a_trace_or_trace_error(
+    folder, frames, rate, unit, lean, invalid, labels, analog
+):
     angle = lean + 0.01 * np.sin(np.arange(frames) / 7.0)
     channels = None
     if analog is not None:
         label, channel_unit, scale = analog
         channels = {label: (scale * 0.02 * np.sin(np.arange(frames * 4) / 30.0), channel_unit)}
     path = folder / "random.c3d"
-    write_c3d(path, frames, rate=rate, unit=unit, angle=angle, analog=channels, analog_rate=4 * rate,
-              labels=labels, invalid=[(m, f) for m, f in invalid if f < frames])
+    write_c3d(
+        path,
+        frames,
+        rate=rate,
+        unit=unit,
+        angle=angle,
+        analog=channels,
+        analog_rate=4 * rate,
+        labels=labels,
+        invalid=[(m, f) for m, f in invalid if f < frames],
+    )
     trace = outcome(io.read_trace, path)
     event("trace" if trace is not None else "TraceError")
     if trace is not None:

@@ -11,9 +11,9 @@ import pytest
 from scipy.optimize import curve_fit, fsolve
 
 from stance_jax.analysis import linear as lin
+from stance_jax.model import FullModel
 from stance_jax.model import params as P
 from stance_jax.model.equilibrium import static_residual
-from stance_jax.model import FullModel
 from stance_jax.simulate import simulate
 from stance_jax.solver import solver_settings
 
@@ -48,12 +48,18 @@ def test_jacobian_matches_central_differences(thesis, ss):
     def f(z):
         return FullModel().rhs(0.0, z, thesis)
 
-    columns = jax.vmap(lambda e, hk: (f(z_eq + hk * e) - f(z_eq - hk * e)) / (2 * hk))(jnp.eye(18), h)
+    columns = jax.vmap(lambda e, hk: (f(z_eq + hk * e) - f(z_eq - hk * e)) / (2 * hk))(
+        jnp.eye(18), h
+    )
     A_fd = columns.T
     scale = jnp.max(jnp.abs(ss.A), axis=1, keepdims=True)
     assert float(jnp.max(jnp.abs(A_fd - ss.A) / scale)) < 1e-6
     from stance_jax.model.inputs import ConstantTorque
-    B_fd = (FullModel().rhs(0.0, z_eq, thesis, ConstantTorque(1e-3)) - FullModel().rhs(0.0, z_eq, thesis, ConstantTorque(-1e-3))) / 2e-3
+
+    B_fd = (
+        FullModel().rhs(0.0, z_eq, thesis, ConstantTorque(1e-3))
+        - FullModel().rhs(0.0, z_eq, thesis, ConstantTorque(-1e-3))
+    ) / 2e-3
     np.testing.assert_allclose(np.asarray(ss.B[:, 0]), np.asarray(B_fd), rtol=1e-8, atol=1e-14)
     # The input enters only the alpha equation, 1 / M11(0).
     assert np.count_nonzero(np.asarray(ss.B)) == 1
@@ -65,7 +71,9 @@ def test_sway_pair_modes_and_static_stiffness(thesis, ss):
     assert abs(float(sway.real) - (-0.013727)) < 2e-6
     assert abs(float(sway.imag) - 6.51395) < 2e-5
     np.testing.assert_allclose(complex(m.eigenvalues[0]), complex(sway), rtol=1e-12)
-    np.testing.assert_allclose(float(m.natural_frequency_hz[0]), abs(complex(sway)) / (2 * np.pi), rtol=1e-12)
+    np.testing.assert_allclose(
+        float(m.natural_frequency_hz[0]), abs(complex(sway)) / (2 * np.pi), rtol=1e-12
+    )
     np.testing.assert_allclose(float(m.damping_ratio[0]), 0.013727 / 6.51396, rtol=1e-4)
     # The 16 other eigenvalues are the tendon modes, 550-4700 rad/s, all damped.
     fast = np.abs(np.asarray(m.eigenvalues[2:]))
@@ -76,7 +84,11 @@ def test_sway_pair_modes_and_static_stiffness(thesis, ss):
     # Independent: the nonlinear static equilibrium under a small constant left-ankle torque,
     # solved by scipy (MINPACK) on the static residual of the dynamics.
     tau = jnp.asarray(0.1)
-    p = fsolve(lambda q: np.asarray(static_residual(jnp.asarray(q), (thesis, tau))), np.zeros(9), xtol=1e-10)
+    p = fsolve(
+        lambda q: np.asarray(static_residual(jnp.asarray(q), (thesis, tau))),
+        np.zeros(9),
+        xtol=1e-10,
+    )
     np.testing.assert_allclose(float(tau) / p[0], k, rtol=5e-5)
 
 
@@ -112,8 +124,11 @@ def test_balanced_reduction_matches_python_control(ss, oracle, method):
     np.testing.assert_allclose(num[-1], 0.01705, rtol=2e-4)
     assert abs(num[0]) < 1e-9
     # The reduced model keeps the sway pair; 'matchdc' keeps the static gain exactly.
-    np.testing.assert_allclose(np.sort_complex(np.roots(den)), np.sort_complex(
-        [complex(lin.sway_mode(ss)), complex(lin.sway_mode(ss)).conjugate()]), rtol=1e-6)
+    np.testing.assert_allclose(
+        np.sort_complex(np.roots(den)),
+        np.sort_complex([complex(lin.sway_mode(ss)), complex(lin.sway_mode(ss)).conjugate()]),
+        rtol=1e-6,
+    )
     if method == "matchdc":
         np.testing.assert_allclose(float(lin.dc_gain(reduced)), float(lin.dc_gain(ss)), rtol=1e-9)
 
@@ -127,13 +142,13 @@ def test_full_transfer_function_coefficients_match_python_control(ss, oracle):
     # they carry the eigenvalues' rounding, which depends on the processor's LAPACK kernels (the first two
     # were 3.4e-5 and 1.5e-5 off slycot's, which equal C A B and C A^2 B + a_1 C A B, on an AMD EPYC; within
     # 1e-5 on the machine before); the transfer function they give is accurate over the body's band
-    np.testing.assert_allclose(num[-ref.size:], ref, rtol=1e-4)
+    np.testing.assert_allclose(num[-ref.size :], ref, rtol=1e-4)
     band = OMEGA[OMEGA <= 100.0]
     s = 1j * band
     exact = np.asarray(lin.frequency_response(ss, band))
     np.testing.assert_allclose(np.polyval(num, s) / np.polyval(den, s), exact, rtol=1e-7)
     # relative degree 2: the s^17 coefficient cancels, to round-off of the trace it is the difference of
-    assert np.all(num[:-ref.size] == 0) or abs(num[0]) < 1e-15 * abs(den[1])
+    assert np.all(num[: -ref.size] == 0) or abs(num[0]) < 1e-15 * abs(den[1])
 
 
 def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
@@ -143,12 +158,24 @@ def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
     pnum, pden = (np.asarray(c) for c in lin.pseudo_open_loop_tf(den, poles))
     np.testing.assert_allclose(pden, [1.0, 2.0, 1.0])
     tf = control.tf(pnum, pden)
-    np.testing.assert_allclose(np.asarray(lin.pseudo_open_loop(reduced, poles, OMEGA)),
-                               tf(1j * OMEGA), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(lin.pseudo_open_loop(reduced, poles, OMEGA)),
+        tf(1j * OMEGA),
+        rtol=1e-9,
+        atol=1e-12,
+    )
     m = lin.margins(lambda w: lin.pseudo_open_loop(reduced, poles, w))
     gm, pm, wg, wp = control.margin(tf)
-    np.testing.assert_allclose([float(m.gain_margin), float(m.phase_margin_deg),
-                                float(m.phase_crossover), float(m.gain_crossover)], [gm, pm, wg, wp], rtol=1e-7)
+    np.testing.assert_allclose(
+        [
+            float(m.gain_margin),
+            float(m.phase_margin_deg),
+            float(m.phase_crossover),
+            float(m.gain_crossover),
+        ],
+        [gm, pm, wg, wp],
+        rtol=1e-7,
+    )
     # 1 + Dbar vanishes at the system's poles: Dbar(j w) = D(j w) / P(j w) - 1, with D = det(sI - A).
     lam = complex(lin.sway_mode(ss))
     full = lin.pseudo_open_loop(ss, jnp.full(18, -1.0 + 0j), jnp.array([6.0]))
@@ -184,10 +211,19 @@ def test_critical_stiffness_scale_and_its_gradient(thesis, critical):
     assert not bool(lin.is_stable(lin.state_space(thesis.scaled(s * 0.999))))
     # Implicit-function-theorem gradient against central differences of the root itself.
     grad = jax.jit(jax.grad(lin.critical_stiffness_scale))(thesis)
-    for name, rel in (("h", 1e-3), ("k_b_CD", 1e-3), ("alpha_CD", 1e-3), ("d_AB", 1e-4), ("r_AB", 1e-4)):
+    for name, rel in (
+        ("h", 1e-3),
+        ("k_b_CD", 1e-3),
+        ("alpha_CD", 1e-3),
+        ("d_AB", 1e-4),
+        ("r_AB", 1e-4),
+    ):
         v = float(P.get(thesis, name))
         e = rel * abs(v)
-        fd = (float(critical(P.set(thesis, name, v + e))) - float(critical(P.set(thesis, name, v - e)))) / (2 * e)
+        fd = (
+            float(critical(P.set(thesis, name, v + e)))
+            - float(critical(P.set(thesis, name, v - e)))
+        ) / (2 * e)
         np.testing.assert_allclose(float(P.get(grad, name)), fd, rtol=2e-3)
     # Damping does not move a static (divergence) boundary.
     assert abs(float(P.get(grad, "c_b_CD"))) < 1e-12
@@ -208,9 +244,16 @@ def test_stability_table_is_vectorised_and_matches_the_scalar_path(thesis, table
         tf = control.tf(np.asarray(table.pseudo_num[i]), np.asarray(table.pseudo_den[i]))
         gm, pm, wg, wp = control.margin(tf)
         m = table.margins
-        np.testing.assert_allclose([float(m.gain_margin[i]), float(m.phase_margin_deg[i]),
-                                    float(m.phase_crossover[i]), float(m.gain_crossover[i])],
-                                   [gm, pm, wg, wp], rtol=1e-6)
+        np.testing.assert_allclose(
+            [
+                float(m.gain_margin[i]),
+                float(m.phase_margin_deg[i]),
+                float(m.phase_crossover[i]),
+                float(m.gain_crossover[i]),
+            ],
+            [gm, pm, wg, wp],
+            rtol=1e-6,
+        )
     # The phase margin grows as stiffness falls (as in the thesis' Table 5.3), while the
     # crossover frequency collapses with the sway frequency towards the stability boundary.
     wg = np.asarray(table.margins.phase_crossover)

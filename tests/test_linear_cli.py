@@ -6,9 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from stance_jax.cli import main
-
 from notebooks import run_notebook
+from stance_jax.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +19,20 @@ def test_linearise_json_and_figures(out_dir, capsys):
     out = out_dir
     assert main(["linearise", "--json", "--out", str(out)]) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ("eigenvalues", "slowest_pair", "natural_frequency_hz", "damping_ratio",
-                "static_stiffness_Nm_per_rad", "hankel_singular_values", "reduced_tf",
-                "critical_stiffness_scale", "stable", "gain_margin_db", "phase_margin_deg", "d_poles"):
+    for key in (
+        "eigenvalues",
+        "slowest_pair",
+        "natural_frequency_hz",
+        "damping_ratio",
+        "static_stiffness_Nm_per_rad",
+        "hankel_singular_values",
+        "reduced_tf",
+        "critical_stiffness_scale",
+        "stable",
+        "gain_margin_db",
+        "phase_margin_deg",
+        "d_poles",
+    ):
         assert key in result, key
     assert len(result["eigenvalues"]) == 18
     np.testing.assert_allclose(result["slowest_pair"], [-0.013727, 6.51395], atol=2e-5)
@@ -71,7 +81,9 @@ def test_linearise_condition_25_percent(capsys):
     result = json.loads(capsys.readouterr().out)
     assert result["stable"] is True
     np.testing.assert_allclose(result["natural_frequency_hz"], 0.248, atol=0.003)
-    np.testing.assert_allclose(result["static_stiffness_Nm_per_rad"], 0.25 * (2489.08 + 640.1) - 640.1, rtol=1e-3)
+    np.testing.assert_allclose(
+        result["static_stiffness_Nm_per_rad"], 0.25 * (2489.08 + 640.1) - 640.1, rtol=1e-3
+    )
 
 
 def test_notebook_02_runs():
@@ -87,42 +99,112 @@ def test_linearise_closed_loop_against_python_control(thesis, capsys):
 
     mgh = 2 * float(thesis.body.gravity_coefficient)
     kp, kd, tau = 1.3 * mgh, 0.3 * mgh, 0.15
-    assert main(["linearise", "--json", "--stiffness-scale", "0.15", "--controller", "pd", "--control-stiffness",
-                 str(kp), "--control-damping", str(kd), "--control-delay", str(tau)]) == 0
+    assert (
+        main(
+            [
+                "linearise",
+                "--json",
+                "--stiffness-scale",
+                "0.15",
+                "--controller",
+                "pd",
+                "--control-stiffness",
+                str(kp),
+                "--control-damping",
+                str(kd),
+                "--control-delay",
+                str(tau),
+            ]
+        )
+        == 0
+    )
     result = json.loads(capsys.readouterr().out)
-    assert result["stable"] is False  # the passive keys are unchanged: the 15 % plant alone is unstable
+    assert (
+        result["stable"] is False
+    )  # the passive keys are unchanged: the 15 % plant alone is unstable
     c = result["closed_loop"]
     assert c["stable"] is True and c["pade_order"] == 4
-    np.testing.assert_allclose([c["control_stiffness_mgh"], c["control_damping_mgh_s"]], [1.3, 0.3], rtol=1e-12)
+    np.testing.assert_allclose(
+        [c["control_stiffness_mgh"], c["control_damping_mgh_s"]], [1.3, 0.3], rtol=1e-12
+    )
     # python-control: plant (alpha, alpha') outputs, control.pade(tau, 4) on K_p alpha + K_d alpha'.
     pl = jax.jit(cl.linear_plant)(thesis.scaled(0.15, 1.0))
-    P2 = control.ss(np.asarray(pl.A), np.asarray(pl.B), np.stack([pl.alpha_row, pl.rate_row]), np.zeros((2, 1)))
+    P2 = control.ss(
+        np.asarray(pl.A), np.asarray(pl.B), np.stack([pl.alpha_row, pl.rate_row]), np.zeros((2, 1))
+    )
     d = control.tf2ss(control.tf(*control.pade(tau, 4)))
     K = control.ss(d.A, d.B @ [[kp, kd]], d.C, d.D @ np.array([[kp, kd]]))
     poles = control.feedback(P2, K, sign=-1).poles()
     slow = sorted(poles, key=abs)[:8]
-    np.testing.assert_allclose(sorted(np.abs(slow)), sorted(np.hypot(*np.array(c["eigenvalues_slowest"]).T)),
-                               rtol=1e-7)
+    np.testing.assert_allclose(
+        sorted(np.abs(slow)), sorted(np.hypot(*np.array(c["eigenvalues_slowest"]).T)), rtol=1e-7
+    )
     np.testing.assert_allclose(c["max_real_part"], np.max(poles.real), rtol=1e-7)
     # Exact-delay margins: the critical delay is tau + delay margin; static divergence bounds K_p below.
-    np.testing.assert_allclose(c["critical_delay_s"], tau + c["margins"]["delay_margin_s"], rtol=1e-6)
-    np.testing.assert_allclose(c["critical_control_stiffness_Nm_per_rad"], -c["passive_static_stiffness_Nm_per_rad"],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        c["critical_delay_s"], tau + c["margins"]["delay_margin_s"], rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        c["critical_control_stiffness_Nm_per_rad"],
+        -c["passive_static_stiffness_Nm_per_rad"],
+        rtol=1e-6,
+    )
     np.testing.assert_allclose(c["critical_control_stiffness_mgh"], 0.2667, atol=1e-3)
     assert set(c["elasticities"]) == {"max_real_part", "natural_frequency_hz", "damping_ratio"}
 
 
-@pytest.mark.parametrize("extra, match", [
-    (["--controller", "pd", "--control-stiffness", "800", "--control-damping", "200", "--control-delay", "-0.1"],
-     "delay"),
-    (["--controller", "pd", "--control-stiffness", "nan", "--control-damping", "200", "--control-delay", "0.1"],
-     "control-stiffness"),
-    (["--controller", "lqr"], "controller"),
-    (["--control-stiffness", "800"], "controller pd"),
-    (["--controller", "pd", "--control-stiffness", "800", "--control-damping", "200", "--control-delay", "0.1",
-      "--pade-order", "0"], "pade-order"),
-    (["--controller", "pd", "--pade-order", "13"], "argument --pade-order: '13' is outside 1..12"),
-])
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (
+            [
+                "--controller",
+                "pd",
+                "--control-stiffness",
+                "800",
+                "--control-damping",
+                "200",
+                "--control-delay",
+                "-0.1",
+            ],
+            "delay",
+        ),
+        (
+            [
+                "--controller",
+                "pd",
+                "--control-stiffness",
+                "nan",
+                "--control-damping",
+                "200",
+                "--control-delay",
+                "0.1",
+            ],
+            "control-stiffness",
+        ),
+        (["--controller", "lqr"], "controller"),
+        (["--control-stiffness", "800"], "controller pd"),
+        (
+            [
+                "--controller",
+                "pd",
+                "--control-stiffness",
+                "800",
+                "--control-damping",
+                "200",
+                "--control-delay",
+                "0.1",
+                "--pade-order",
+                "0",
+            ],
+            "pade-order",
+        ),
+        (
+            ["--controller", "pd", "--pade-order", "13"],
+            "argument --pade-order: '13' is outside 1..12",
+        ),
+    ],
+)
 def test_linearise_controller_bad_input_exits_2(extra, match, capsys):
     try:
         status = main(["linearise", *extra])
@@ -138,8 +220,16 @@ def test_linearise_long_delay_verdict_is_the_exact_delays(capsys, order, pade_st
     """tau = 5 s, far beyond the exact-delay critical delay of 0.143 s, may look stable at a low Pade
     order (order 4: largest real part -0.284 1/s); the verdict is the exact delay's, a disagreement a
     warning."""
-    argv = ["linearise", "--json", "--controller", "pd", "--control-delay", "5", "--pade-order",
-            str(order)]
+    argv = [
+        "linearise",
+        "--json",
+        "--controller",
+        "pd",
+        "--control-delay",
+        "5",
+        "--pade-order",
+        str(order),
+    ]
     assert main(argv) == 0
     captured = capsys.readouterr()
     result = json.loads(captured.out)
@@ -147,13 +237,16 @@ def test_linearise_long_delay_verdict_is_the_exact_delays(capsys, order, pade_st
     assert c["stable"] is False and c["unstable_roots_exact"] == 10
     assert c["stable_pade"] is pade_stable
     np.testing.assert_allclose(c["critical_delay_s"], 0.1432, atol=1e-4)
-    expected = [f"the order-4 Pade closed loop is stable (largest real part "
-                f"{c['max_real_part']:.4g} 1/s) but with the exact delay it is unstable (10 roots "
-                "in the right half-plane): the verdict is the exact delay's, and a simulation runs "
-                "the Pade loop; a higher --pade-order (at most 12) comes closer"]
+    expected = [
+        f"the order-4 Pade closed loop is stable (largest real part "
+        f"{c['max_real_part']:.4g} 1/s) but with the exact delay it is unstable (10 roots "
+        "in the right half-plane): the verdict is the exact delay's, and a simulation runs "
+        "the Pade loop; a higher --pade-order (at most 12) comes closer"
+    ]
     assert result["warnings"] == (expected if pade_stable else [])
     assert [line for line in captured.err.splitlines() if "warning" in line] == [
-        f"stance linearise: warning: {w}" for w in result["warnings"]]
+        f"stance linearise: warning: {w}" for w in result["warnings"]
+    ]
 
 
 @pytest.mark.parametrize("integral", [None, 100.0])

@@ -11,19 +11,24 @@ import pytest
 from stance_jax.analysis import linear as lin
 from stance_jax.verification import thesis_appendix_c as tc
 
-THESIS_W2_REDUCED = 63.42          # (5.5): s^2 + 0.02718 s + 63.42
-THESIS_TABLE_5_2_CONSTANT = (62.42, 49.29, 36.17)   # numerators -1.973 s + c, 100/75/50 %
-THESIS_TABLE_5_3 = np.array([       # Gm (ratio, printed as "db"), Pm (deg), Wg, Wp (rad/s)
-    [1.01, 0.19, 8.02, 7.96],
-    [1.01, 0.22, 7.14, 7.08],
-    [1.01, 0.26, 6.14, 6.09],
-    [1.01, 0.33, 4.93, 4.89],
-])
+THESIS_W2_REDUCED = 63.42  # (5.5): s^2 + 0.02718 s + 63.42
+THESIS_TABLE_5_2_CONSTANT = (62.42, 49.29, 36.17)  # numerators -1.973 s + c, 100/75/50 %
+THESIS_TABLE_5_3 = np.array(
+    [  # Gm (ratio, printed as "db"), Pm (deg), Wg, Wp (rad/s)
+        [1.01, 0.19, 8.02, 7.96],
+        [1.01, 0.22, 7.14, 7.08],
+        [1.01, 0.26, 6.14, 6.09],
+        [1.01, 0.33, 4.93, 4.89],
+    ]
+)
 
 
 def _literal(length_angle=None):
     def linearise(params):
-        return lin.LinearSystem(*tc.appendix_c_state_space(params, literal=True, length_angle=length_angle))
+        return lin.LinearSystem(
+            *tc.appendix_c_state_space(params, literal=True, length_angle=length_angle)
+        )
+
     return linearise
 
 
@@ -40,7 +45,9 @@ def literal_table(thesis):
 def test_corrected_appendix_c_equals_the_jacfwd_linearisation(thesis):
     ss = jax.jit(lin.state_space)(thesis)
     A, B, C, D = tc.appendix_c_state_space(thesis, literal=False)
-    np.testing.assert_allclose(np.asarray(A), np.asarray(ss.A), rtol=1e-12, atol=1e-12 * float(jnp.abs(ss.A).max()))
+    np.testing.assert_allclose(
+        np.asarray(A), np.asarray(ss.A), rtol=1e-12, atol=1e-12 * float(jnp.abs(ss.A).max())
+    )
     np.testing.assert_allclose(np.asarray(B), np.asarray(ss.B), rtol=1e-12, atol=1e-18)
     np.testing.assert_allclose(np.asarray(C), np.asarray(ss.C))
     np.testing.assert_allclose(_sway_w2(A), 42.43, rtol=1e-4)
@@ -48,9 +55,12 @@ def test_corrected_appendix_c_equals_the_jacfwd_linearisation(thesis):
 
 @pytest.mark.parametrize("length_angle, expected", [(None, 62.56), (0.0, 62.70)])
 def test_literal_appendix_c_recovers_the_thesis_sway_frequency(thesis, length_angle, expected):
-    A, B, C, D = (np.asarray(m) for m in tc.appendix_c_state_space(thesis, literal=True, length_angle=length_angle))
+    A, B, C, D = (
+        np.asarray(m)
+        for m in tc.appendix_c_state_space(thesis, literal=True, length_angle=length_angle)
+    )
     w2 = _sway_w2(A)
-    np.testing.assert_allclose(w2, expected, atol=0.01)       # before reduction
+    np.testing.assert_allclose(w2, expected, atol=0.01)  # before reduction
     reduced = lin.balanced_reduction(lin.LinearSystem(*(jnp.asarray(m) for m in (A, B, C, D))), 2)
     num, den = (np.asarray(c) for c in lin.tf_coefficients(reduced))
     ref = control.ss2tf(control.balred(control.ss(A, B, C, D), 2, method="matchdc"))
@@ -65,8 +75,10 @@ def test_literal_appendix_c_recovers_the_thesis_sway_frequency(thesis, length_an
 
 def test_literal_tables_5_2_and_5_3(literal_table):
     pnum = np.asarray(literal_table.pseudo_num)
-    np.testing.assert_allclose(np.asarray(literal_table.pseudo_den), np.tile([1.0, 2.0, 1.0], (4, 1)))
-    np.testing.assert_allclose(pnum[:, 0], -1.973, atol=0.001)            # the "-1.973 s" of every row
+    np.testing.assert_allclose(
+        np.asarray(literal_table.pseudo_den), np.tile([1.0, 2.0, 1.0], (4, 1))
+    )
+    np.testing.assert_allclose(pnum[:, 0], -1.973, atol=0.001)  # the "-1.973 s" of every row
     np.testing.assert_allclose(pnum[:3, 1], THESIS_TABLE_5_2_CONSTANT, rtol=0.015)
     m = literal_table.margins
     got = np.stack([m.gain_margin, m.phase_margin_deg, m.phase_crossover, m.gain_crossover], axis=1)
@@ -80,13 +92,15 @@ def test_the_thesis_gravity_term_has_the_wrong_sign(thesis, literal_table):
     gravity term 2 gbar / M11(0).  The thesis' own Table 5.2 (100/75/50 %) has it positive
     (stabilising); the model it simulates, and the jacfwd linearisation, negative."""
     scales = np.array([1.0, 0.75, 0.5])
-    thesis_w2 = np.array(THESIS_TABLE_5_2_CONSTANT) + 1.0       # numerator constant = omega^2 - 1
+    thesis_w2 = np.array(THESIS_TABLE_5_2_CONSTANT) + 1.0  # numerator constant = omega^2 - 1
     _, thesis_intercept = np.polyfit(scales, thesis_w2, 1)
     m11 = float(tc.appendix_c_matrices(thesis)[0][0, 0])
     gravity = 2 * float(thesis.body.gravity_coefficient) / m11
     np.testing.assert_allclose(thesis_intercept, +gravity, rtol=0.01)
     # The corrected matrices equal the jacfwd ones (test above); their sway omega^2 per scale.
-    corrected = [_sway_w2(tc.appendix_c_state_space(thesis.scaled(s), literal=False)[0]) for s in scales]
+    corrected = [
+        _sway_w2(tc.appendix_c_state_space(thesis.scaled(s), literal=False)[0]) for s in scales
+    ]
     _, corrected_intercept = np.polyfit(scales, corrected, 1)
     np.testing.assert_allclose(corrected_intercept, -gravity, rtol=0.01)
     _, literal_intercept = np.polyfit(scales, np.asarray(literal_table.reduced_den)[:3, 2], 1)
@@ -96,7 +110,9 @@ def test_the_thesis_gravity_term_has_the_wrong_sign(thesis, literal_table):
 def test_each_slip_alone(thesis):
     """Only the two documented slips differ, in the entries and by the amounts they predict."""
     Mb, Cb, Gb = (np.asarray(m) for m in tc.appendix_c_matrices(thesis, literal=False))
-    Mb_l, Cb_l, Gb_l = (np.asarray(m) for m in tc.appendix_c_matrices(thesis, literal=True, length_angle=0.0))
+    Mb_l, Cb_l, Gb_l = (
+        np.asarray(m) for m in tc.appendix_c_matrices(thesis, literal=True, length_angle=0.0)
+    )
     np.testing.assert_allclose(Mb_l, Mb, rtol=1e-12)
     np.testing.assert_allclose(Cb_l, Cb, rtol=1e-12)
     diff = Gb_l - Gb

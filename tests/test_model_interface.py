@@ -29,8 +29,9 @@ def _random_state(model, seed=0):
         return jnp.array([alpha, alpha_dot])
     x = np.asarray(tendon_balance(alpha, PARAMS)) + 1e-4 * rng.standard_normal((2, 4))
     x_dot = 1e-3 * rng.standard_normal((2, 4))
-    return jnp.concatenate([jnp.array([alpha]), jnp.ravel(x), jnp.array([alpha_dot]),
-                            jnp.ravel(x_dot)])
+    return jnp.concatenate(
+        [jnp.array([alpha]), jnp.ravel(x), jnp.array([alpha_dot]), jnp.ravel(x_dot)]
+    )
 
 
 @pytest.mark.parametrize("plant", [FullModel(), QuasiStaticModel(), FullModel(friction=True)])
@@ -38,8 +39,9 @@ def test_a_passive_closed_loop_has_the_plants_state_rate(plant):
     z = _random_state(plant)
     loop = ClosedLoop(plant, Passive())
     assert loop.n_states == plant.n_states and loop.friction == plant.friction
-    np.testing.assert_array_equal(loop.rhs(0.3, z, PARAMS, TORQUE),
-                                  plant.rhs(0.3, z, PARAMS, TORQUE))
+    np.testing.assert_array_equal(
+        loop.rhs(0.3, z, PARAMS, TORQUE), plant.rhs(0.3, z, PARAMS, TORQUE)
+    )
     assert float(plant.feedback_torque(0.3, z)) == 0.0 == float(loop.feedback_torque(0.3, z))
 
 
@@ -62,8 +64,9 @@ def test_a_pd_closed_loop_adds_the_controllers_torque_over_the_sway_inertia(plan
 
         mu = mu + np.asarray(unit_impedance(PARAMS).mass)
     inertia = 2 * float(PARAMS.body.inertia) + 2 * np.sum(mu * arm**2)
-    difference = float(loop.acceleration(0.3, z, PARAMS, TORQUE)
-                       - plant.acceleration(0.3, z_plant, PARAMS, TORQUE))
+    difference = float(
+        loop.acceleration(0.3, z, PARAMS, TORQUE) - plant.acceleration(0.3, z_plant, PARAMS, TORQUE)
+    )
     assert difference == pytest.approx(u / inertia, rel=1e-10)
     assert float(loop.feedback_torque(0.3, z)) == pytest.approx(u, rel=1e-10)
 
@@ -103,19 +106,32 @@ def test_the_base_is_abstract_and_the_feedback_hook_is_required():
 
 @pytest.mark.parametrize("cls", [FullModel, QuasiStaticModel, ClosedLoop])
 def test_no_model_overrides_a_concrete_method_of_the_base(cls):
-    concrete = {name for name, value in vars(AbstractAnkleModel).items()
-                if inspect.isfunction(value) and not name.startswith("__")
-                and not getattr(value, "__isabstractmethod__", False)}
+    concrete = {
+        name
+        for name, value in vars(AbstractAnkleModel).items()
+        if inspect.isfunction(value)
+        and not name.startswith("__")
+        and not getattr(value, "__isabstractmethod__", False)
+    }
     assert concrete and concrete.isdisjoint(vars(cls))
     assert getattr(cls, "__final__", False)
 
 
 def test_the_command_lines_pd_defaults_are_the_model_layers():
-    assert PD_DEFAULTS == {"control_stiffness": DEFAULT_PD.stiffness,
-                           "control_damping": DEFAULT_PD.damping, "control_delay": DEFAULT_PD.delay}
+    assert PD_DEFAULTS == {
+        "control_stiffness": DEFAULT_PD.stiffness,
+        "control_damping": DEFAULT_PD.damping,
+        "control_delay": DEFAULT_PD.delay,
+    }
     assert (DEFAULT_PD.stiffness, DEFAULT_PD.damping, DEFAULT_PD.delay) == (640.0, 250.0, 0.15)
-    args = argparse.Namespace(controller="pd", control_stiffness=None, control_damping=None,
-                              control_delay=None, control_integral=None, pade_order=None)
+    args = argparse.Namespace(
+        controller="pd",
+        control_stiffness=None,
+        control_damping=None,
+        control_delay=None,
+        control_integral=None,
+        pade_order=None,
+    )
     assert controller_from_args(args) == DEFAULT_PD
     passive = argparse.Namespace(**{**vars(args), "controller": "passive"})
     assert controller_from_args(passive) == Passive()

@@ -8,8 +8,13 @@ import jax
 import numpy as np
 import pytest
 
-from stance_jax.model.perturbation import (LowPassNoisePerturbation, SampledNoiseTorque, WhiteNoisePerturbation,
-                                           lowpass_torque_noise, white_torque_noise)
+from stance_jax.model.perturbation import (
+    LowPassNoisePerturbation,
+    SampledNoiseTorque,
+    WhiteNoisePerturbation,
+    lowpass_torque_noise,
+    white_torque_noise,
+)
 
 SIGMA_W, CORNER, DURATION, SEEDS = 2.0, 1.0, 60.0, 160
 
@@ -27,7 +32,10 @@ def _one_sided_psd(values, dt):
 
 
 def _band_means(f, psd, analytic, bands):
-    return [(psd[(f >= lo) & (f < hi)].mean(), analytic(f[(f >= lo) & (f < hi)]).mean()) for lo, hi in bands]
+    return [
+        (psd[(f >= lo) & (f < hi)].mean(), analytic(f[(f >= lo) & (f < hi)]).mean())
+        for lo, hi in bands
+    ]
 
 
 def test_lowpass_noise_has_the_ou_variance_autocorrelation_and_spectrum():
@@ -44,7 +52,9 @@ def test_lowpass_noise_has_the_ou_variance_autocorrelation_and_spectrum():
         assert rho == pytest.approx(math.exp(-a * lag_s), abs=0.02)
     f, psd = _one_sided_psd(values, dt)
     analytic = lambda f: 2 * SIGMA_W**2 * a**2 / ((2 * np.pi * f) ** 2 + a**2)  # noqa: E731
-    for measured, expected in _band_means(f, psd, analytic, [(0.05, 0.3), (0.8, 1.2), (2.5, 3.5), (8, 12)]):
+    for measured, expected in _band_means(
+        f, psd, analytic, [(0.05, 0.3), (0.8, 1.2), (2.5, 3.5), (8, 12)]
+    ):
         assert measured == pytest.approx(expected, rel=0.06)
 
 
@@ -53,7 +63,9 @@ def test_white_noise_has_intensity_sigma_w():
     values, dt = np.asarray(noise.values), float(noise.dt[0])
     assert values.var() == pytest.approx(SIGMA_W**2 / dt, rel=0.01)
     f, psd = _one_sided_psd(values, dt)
-    for measured, expected in _band_means(f, psd, lambda f: 0 * f + 2 * SIGMA_W**2, [(0.05, 1), (1, 5), (5, 20)]):
+    for measured, expected in _band_means(
+        f, psd, lambda f: 0 * f + 2 * SIGMA_W**2, [(0.05, 1), (1, 5), (5, 20)]
+    ):
         assert measured == pytest.approx(expected, rel=0.05)
     # The integral of the interpolated torque (trapezoid of the samples, exact for the interpolant)
     # over [0, T] has variance sigma_w^2 T: white noise of intensity sigma_w.
@@ -66,15 +78,23 @@ def test_lowpass_noise_tends_to_the_white_noise_of_the_same_intensity():
     T = 5.0
     integral = {}
     for corner in (0.05, 2.0, 20.0):
-        noise = _batch(lambda k: lowpass_torque_noise(k, T, intensity=SIGMA_W, corner_hz=corner), seeds=4000)
+        noise = _batch(
+            lambda k: lowpass_torque_noise(k, T, intensity=SIGMA_W, corner_hz=corner), seeds=4000
+        )
         v, dt = np.asarray(noise.values), float(noise.dt[0])
         integral[corner] = (dt * (v.sum(axis=-1) - 0.5 * (v[:, 0] + v[:, -1]))).var()
         a = 2 * math.pi * corner
-        assert integral[corner] == pytest.approx(SIGMA_W**2 * (T - (1 - math.exp(-a * T)) / a), rel=0.07)
+        assert integral[corner] == pytest.approx(
+            SIGMA_W**2 * (T - (1 - math.exp(-a * T)) / a), rel=0.07
+        )
     assert integral[20.0] == pytest.approx(SIGMA_W**2 * T, rel=0.07)
-    assert integral[0.05] < 0.6 * SIGMA_W**2 * T  # far from white at a low corner: the test can tell
+    assert (
+        integral[0.05] < 0.6 * SIGMA_W**2 * T
+    )  # far from white at a low corner: the test can tell
     # The one-sided PSD far below the corner is the white noise's 2 sigma_w^2 (stochastic.py's convention).
-    noise = _batch(lambda k: lowpass_torque_noise(k, DURATION, intensity=SIGMA_W, corner_hz=50.0), seeds=40)
+    noise = _batch(
+        lambda k: lowpass_torque_noise(k, DURATION, intensity=SIGMA_W, corner_hz=50.0), seeds=40
+    )
     f, psd = _one_sided_psd(np.asarray(noise.values), float(noise.dt[0]))
     assert psd[(f > 0.1) & (f < 3)].mean() == pytest.approx(2 * SIGMA_W**2, rel=0.03)
 
@@ -87,21 +107,37 @@ def test_noise_torques_are_values_interpolated_and_reproducible():
     assert isinstance(noise, SampledNoiseTorque) and noise.values.shape == (401,)
     midway = 0.5 * (noise.values[10] + noise.values[11])
     assert float(noise(10.5 * 0.005)) == pytest.approx(float(midway), abs=1e-14)
-    assert float(eqx.filter_jit(lambda m, t: m(t))(noise, 2.5)) == float(noise.values[-1])  # held after the end
+    assert float(eqx.filter_jit(lambda m, t: m(t))(noise, 2.5)) == float(
+        noise.values[-1]
+    )  # held after the end
     white = WhiteNoisePerturbation(intensity=0.7).torque(key, 2.0)
-    np.testing.assert_array_equal(np.asarray(white.values), np.asarray(white_torque_noise(key, 2.0, intensity=0.7).values))
+    np.testing.assert_array_equal(
+        np.asarray(white.values), np.asarray(white_torque_noise(key, 2.0, intensity=0.7).values)
+    )
     assert LowPassNoisePerturbation(intensity=1.5, corner_hz=0.5).describe() == {
-        "perturbation": "lowpass", "noise_torque_Nm_s05": 1.5, "noise_corner_hz": 0.5}
+        "perturbation": "lowpass",
+        "noise_torque_Nm_s05": 1.5,
+        "noise_corner_hz": 0.5,
+    }
     assert WhiteNoisePerturbation(intensity=0.7).describe()["noise_torque_Nm_s05"] == 0.7
 
 
-@pytest.mark.parametrize("make, match", [
-    (lambda: lowpass_torque_noise(jax.random.key(0), 1.0, intensity=-1.0, corner_hz=1.0), "intensity"),
-    (lambda: lowpass_torque_noise(jax.random.key(0), 1.0, intensity=1.0, corner_hz=0.0), "corner_hz"),
-    (lambda: white_torque_noise(jax.random.key(0), math.nan, intensity=1.0), "duration"),
-    (lambda: LowPassNoisePerturbation(intensity=1.0, corner_hz=-2.0), "corner_hz"),
-    (lambda: WhiteNoisePerturbation(intensity=math.inf), "intensity"),
-])
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (
+            lambda: lowpass_torque_noise(jax.random.key(0), 1.0, intensity=-1.0, corner_hz=1.0),
+            "intensity",
+        ),
+        (
+            lambda: lowpass_torque_noise(jax.random.key(0), 1.0, intensity=1.0, corner_hz=0.0),
+            "corner_hz",
+        ),
+        (lambda: white_torque_noise(jax.random.key(0), math.nan, intensity=1.0), "duration"),
+        (lambda: LowPassNoisePerturbation(intensity=1.0, corner_hz=-2.0), "corner_hz"),
+        (lambda: WhiteNoisePerturbation(intensity=math.inf), "intensity"),
+    ],
+)
 def test_bad_noise_options_are_refused(make, match):
     with pytest.raises(ValueError, match=match):
         make()

@@ -5,5 +5,10 @@ from notebooks import run_notebook
 
 def test_chapter5_notebook_runs():
     notebook = run_notebook("01_chapter5_simulation.ipynb")
-    outputs = [o.get("text", "") for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    outputs = [
+        o.get("text", "")
+        for c in notebook.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+    ]
     assert any("'AB': 78.2" in text for text in outputs)

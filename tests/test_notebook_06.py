@@ -10,9 +10,11 @@ import pytest
 
 from notebooks import run_notebook
 
-AIC_LINE = re.compile(r"AIC (\S+): log L passive (\S+) \(k=(\d+)\) active (\S+) \(k=(\d+)\) dAIC (\S+)")
-K_PASSIVE = 3   # stiffness_scale + noise_torque + measurement_noise
-K_ACTIVE = 6    # stiffness_scale, K_p, K_d, tau + the same two nuisances
+AIC_LINE = re.compile(
+    r"AIC (\S+): log L passive (\S+) \(k=(\d+)\) active (\S+) \(k=(\d+)\) dAIC (\S+)"
+)
+K_PASSIVE = 3  # stiffness_scale + noise_torque + measurement_noise
+K_ACTIVE = 6  # stiffness_scale, K_p, K_d, tau + the same two nuisances
 
 
 def _raw_mocap_rms_deg(path):
@@ -26,9 +28,14 @@ def _raw_mocap_rms_deg(path):
 @pytest.mark.slow
 def test_notebook_06_active_control(shared_data):
     notebook = run_notebook("06_active_control.ipynb")
-    text = "".join(o.get("text", "") for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    text = "".join(
+        o.get("text", "")
+        for c in notebook.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+    )
     rows = AIC_LINE.findall(text)
-    assert len(rows) == 6, text   # quick mode: the mocap trial and the first trial of subjects 0-4
+    assert len(rows) == 6, text  # quick mode: the mocap trial and the first trial of subjects 0-4
     for name, ll_passive, k_passive, ll_active, k_active, d_aic in rows:
         assert (int(k_passive), int(k_active)) == (K_PASSIVE, K_ACTIVE), name
         expected = 2 * (K_ACTIVE - K_PASSIVE) - 2 * (float(ll_active) - float(ll_passive))
@@ -37,5 +44,6 @@ def test_notebook_06_active_control(shared_data):
     assert f"active preferred by AIC on {wins} of 6 trials" in text
     # the readers' 10 Hz low-pass leaves the RMS of a sway below 1 Hz unchanged to well under 0.1 %
     rms = float(re.search(r"mocap rms (\S+) deg", text).group(1))
-    assert rms == pytest.approx(_raw_mocap_rms_deg(shared_data / "mocap" / "bmc_posture_quiet_standing.csv"),
-                                rel=1e-3)
+    assert rms == pytest.approx(
+        _raw_mocap_rms_deg(shared_data / "mocap" / "bmc_posture_quiet_standing.csv"), rel=1e-3
+    )

@@ -21,7 +21,7 @@ def test_first_code_cell_sets_one_pool_thread_before_jax(path):
     first = code_sources(nbformat.read(path, as_version=4))[0].splitlines()
     at = [i for i, line in enumerate(first) if line.startswith(SETTING)]
     assert at, first
-    before = first[:at[0]]
+    before = first[: at[0]]
     imports_jax = [line for line in before if "jax" in line or "fit" in line.split()]
     assert not imports_jax, before
 

@@ -4,9 +4,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from sweep_cases import CHAPTER7, conditions_sweep
 
 from stance_jax.model.perturbation import band_limited_noise, thesis_perturbation
+from sweep_cases import CHAPTER7, conditions_sweep
 
 
 def test_thesis_perturbation_is_the_thesis_sine_with_a_phase_redrawn_every_period():
@@ -20,7 +20,9 @@ def test_thesis_perturbation_is_the_thesis_sine_with_a_phase_redrawn_every_perio
     t = np.linspace(0.0, 40.0, 4001)
     k = np.floor(t / period).astype(int)
     expected = 0.01 * np.sin(2 * np.pi * 0.3 * t + w[k])
-    np.testing.assert_allclose(np.asarray(jax.vmap(v)(jnp.asarray(t))), expected, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(v)(jnp.asarray(t))), expected, rtol=0, atol=1e-15
+    )
     # same key, same torque; another key, another torque
     again = thesis_perturbation(jax.random.PRNGKey(3), 3000.0)
     np.testing.assert_array_equal(np.asarray(again.phases), w)
@@ -31,31 +33,45 @@ def test_thesis_perturbation_single_draw_and_vmap_over_keys():
     once = thesis_perturbation(jax.random.PRNGKey(0), 100.0, redraw_period=float("inf"))
     assert once.phases.shape == (1,)
     t = jnp.linspace(0.0, 100.0, 101)
-    np.testing.assert_allclose(np.asarray(jax.vmap(once)(t)),
-                               0.01 * np.sin(2 * np.pi * 0.3 * np.asarray(t) + float(once.phases[0])), atol=1e-15)
+    np.testing.assert_allclose(
+        np.asarray(jax.vmap(once)(t)),
+        0.01 * np.sin(2 * np.pi * 0.3 * np.asarray(t) + float(once.phases[0])),
+        atol=1e-15,
+    )
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(3, dtype=jnp.uint32))
     batch = jax.vmap(lambda k: thesis_perturbation(k, 20.0))(keys)
     assert batch.phases.shape == (3, 6)
-    np.testing.assert_array_equal(np.asarray(batch.phases[1]),
-                                  np.asarray(thesis_perturbation(jax.random.PRNGKey(1), 20.0).phases))
+    np.testing.assert_array_equal(
+        np.asarray(batch.phases[1]),
+        np.asarray(thesis_perturbation(jax.random.PRNGKey(1), 20.0).phases),
+    )
     with pytest.raises(ValueError, match="duration"):
         thesis_perturbation(jax.random.PRNGKey(0), -1.0)
 
 
 def test_band_limited_noise_has_its_std_band_and_gaussian_shape():
-    noise = band_limited_noise(jax.random.PRNGKey(5), 2000.0, std=0.02, cutoff_hz=0.5, sample_rate=10.0)
+    noise = band_limited_noise(
+        jax.random.PRNGKey(5), 2000.0, std=0.02, cutoff_hz=0.5, sample_rate=10.0
+    )
     x = np.asarray(noise.values)
-    assert abs(x.std() - 0.02) < 0.02 * 0.05          # expected variance std^2 (2 % standard error here)
-    assert abs(x.mean()) < 1e-12                        # the mean bin is removed
+    assert abs(x.std() - 0.02) < 0.02 * 0.05  # expected variance std^2 (2 % standard error here)
+    assert abs(x.mean()) < 1e-12  # the mean bin is removed
     spectrum = np.abs(np.fft.rfft(x)) ** 2
     f = np.fft.rfftfreq(x.size, 0.1)
-    assert spectrum[f > 0.5].sum() < 1e-20 * spectrum.sum()   # nothing above the cutoff
+    assert spectrum[f > 0.5].sum() < 1e-20 * spectrum.sum()  # nothing above the cutoff
     kurtosis = np.mean((x - x.mean()) ** 4) / x.var() ** 2
-    assert abs(kurtosis - 3.0) < 0.3                    # Gaussian
+    assert abs(kurtosis - 3.0) < 0.3  # Gaussian
     np.testing.assert_array_equal(
-        x, np.asarray(band_limited_noise(jax.random.PRNGKey(5), 2000.0, std=0.02, cutoff_hz=0.5,
-                                         sample_rate=10.0).values))
-    assert float(noise(0.05)) == pytest.approx(0.5 * (x[0] + x[1]), abs=1e-15)   # linear interpolation
+        x,
+        np.asarray(
+            band_limited_noise(
+                jax.random.PRNGKey(5), 2000.0, std=0.02, cutoff_hz=0.5, sample_rate=10.0
+            ).values
+        ),
+    )
+    assert float(noise(0.05)) == pytest.approx(
+        0.5 * (x[0] + x[1]), abs=1e-15
+    )  # linear interpolation
     with pytest.raises(ValueError, match="twice"):
         band_limited_noise(jax.random.PRNGKey(0), 10.0, cutoff_hz=6.0, sample_rate=10.0)
     with pytest.raises(ValueError, match="resolution"):
@@ -82,7 +98,9 @@ def test_chapter7_damped_full_stiffness_stays_bounded_and_settles():
 def test_chapter7_without_damping_does_not_settle():
     ds = conditions_sweep()
     undamped, damped = ds.sel(condition="stiffness-only"), ds.sel(condition="damped-100")
-    assert bool(undamped.ok) and not bool(undamped.stable)    # conservative: not asymptotically stable
+    assert bool(undamped.ok) and not bool(
+        undamped.stable
+    )  # conservative: not asymptotically stable
     assert abs(float(undamped.linear_decay_rate_per_s)) < 1e-9
     # the envelope does not decay: its fitted rate is far below the damped one
     assert abs(float(undamped.decay_rate_per_s)) < 0.25 * float(damped.decay_rate_per_s)

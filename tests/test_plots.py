@@ -35,8 +35,13 @@ print(type(figure).__name__)
 @pytest.mark.parametrize("package", ["stance_jax", "fit"])
 def test_importing_and_plotting_keep_the_backend(package, tmp_path):
     env = dict(os.environ, MPLBACKEND="svg", JAX_PLATFORMS="cpu")
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, package, str(tmp_path)], env=env,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT, package, str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["Figure"]
     assert (tmp_path / "bode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -14,7 +14,9 @@ def readme_example() -> str:
     text = (ROOT / "README.md").read_text()
     block = re.search(r"<!-- readme-example: values -->\s*```python\n(.*?)```", text, re.S)
     assert block, "README.md lost its values example"
-    return "\n".join(line[2:] if line.startswith("  ") else line for line in block.group(1).splitlines())
+    return "\n".join(
+        line[2:] if line.startswith("  ") else line for line in block.group(1).splitlines()
+    )
 
 
 @pytest.mark.slow

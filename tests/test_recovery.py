@@ -19,17 +19,17 @@ import numpy as np
 import pytest
 
 from fit import FisherScoring, ParameterSpace, fit_batch
+from helpers import ACTIVE_TRUTH as TRUTH
 from stance_jax.io.trace import Trace
 from stance_jax.model import FullModel
 from stance_jax.model.control import ClosedLoop, DelayedPD
 from stance_jax.model.perturbation import lowpass_torque_noise
 from stance_jax.simulate import sample_times, solve
 from stance_jax.solver.settings import SolverSettings
-from helpers import ACTIVE_TRUTH as TRUTH
 
-TOTAL = 3129.0 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]   # 869 N m/rad = 1.36 m g h
+TOTAL = 3129.0 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]  # 869 N m/rad = 1.36 m g h
 FREE = ["control_stiffness", "control_damping", "control_delay"]
-REPORTED = FREE + ["noise_torque", "measurement_noise"]   # the nuisances are free too
+REPORTED = FREE + ["noise_torque", "measurement_noise"]  # the nuisances are free too
 NOISE_RATE_HZ = 100.0
 
 
@@ -37,31 +37,58 @@ NOISE_RATE_HZ = 100.0
 def _solve_seeds(model, params, z0, ts, knots, torques, max_steps):
     """The full model's sway angle for every noise torque, one vmapped solve stepping to every knot of the
     torque (its kinks), rtol 1e-4: 8e-7 rad from rtol 1e-8 over 60 s (benchmarks/recovery.py)."""
-    with warnings.catch_warnings():   # SolverSettings holds its controller as static; here it is built under jit
+    with (
+        warnings.catch_warnings()
+    ):  # SolverSettings holds its controller as static; here it is built under jit
         warnings.filterwarnings("ignore", message="A JAX array is being set as static")
-        controller = dfx.ClipStepSizeController(dfx.PIDController(rtol=1e-4, atol=1e-8), step_ts=knots)
-        settings = SolverSettings(model.default_settings.solver, stepsize_controller=controller,
-                                  max_steps=max_steps)
+        controller = dfx.ClipStepSizeController(
+            dfx.PIDController(rtol=1e-4, atol=1e-8), step_ts=knots
+        )
+        settings = SolverSettings(
+            model.default_settings.solver, stepsize_controller=controller, max_steps=max_steps
+        )
     sol = jax.vmap(lambda torque: solve(model, params, z0, ts, torque, settings=settings))(torques)
     return sol.state[:, :, 0], sol.ok
 
 
 def _full_model_traces(thesis, seeds, duration):
-    params = ParameterSpace.from_names(["stiffness_scale"]).apply(thesis, jnp.array([TRUTH["stiffness_scale"]]))
-    model = ClosedLoop(FullModel(), DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"],
-                                              TRUTH["control_delay"]))
-    torques = jax.vmap(lambda key: lowpass_torque_noise(key, duration, intensity=TRUTH["noise_torque"],
-                                                        corner_hz=TRUTH["noise_corner_hz"],
-                                                        sample_rate=NOISE_RATE_HZ))(
-        jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
+    params = ParameterSpace.from_names(["stiffness_scale"]).apply(
+        thesis, jnp.array([TRUTH["stiffness_scale"]])
+    )
+    model = ClosedLoop(
+        FullModel(),
+        DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"], TRUTH["control_delay"]),
+    )
+    torques = jax.vmap(
+        lambda key: lowpass_torque_noise(
+            key,
+            duration,
+            intensity=TRUTH["noise_torque"],
+            corner_hz=TRUTH["noise_corner_hz"],
+            sample_rate=NOISE_RATE_HZ,
+        )
+    )(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
     ts = sample_times(duration, 100.0)
     knots = jnp.arange(torques.values.shape[-1], dtype=jnp.float64) / NOISE_RATE_HZ
-    alpha, ok = _solve_seeds(model, params, model.initial_state(0.0, params), ts, knots, torques,
-                             int(400 * duration) + 10_000)
+    alpha, ok = _solve_seeds(
+        model,
+        params,
+        model.initial_state(0.0, params),
+        ts,
+        knots,
+        torques,
+        int(400 * duration) + 10_000,
+    )
     assert bool(jnp.all(ok))
-    traces = [Trace(np.asarray(ts), np.asarray(a) + TRUTH["measurement_noise"]
-                    * np.random.default_rng(seed).normal(size=len(ts)), f"full model under DelayedPD, seed {seed}")
-              for seed, a in zip(seeds, alpha)]
+    traces = [
+        Trace(
+            np.asarray(ts),
+            np.asarray(a)
+            + TRUTH["measurement_noise"] * np.random.default_rng(seed).normal(size=len(ts)),
+            f"full model under DelayedPD, seed {seed}",
+        )
+        for seed, a in zip(seeds, alpha)
+    ]
     return params, traces
 
 
@@ -70,8 +97,15 @@ def _fit(params, traces):
     conditioned: the same estimates as the active default optx.BFGS to 1e-5 relative, 50x faster (4 seeds x
     300 s).  It can stall where BFGS does not (seed 1 at 600 s: tau 0.071 s, iteration cap), which the
     convergence test reports (benchmarks/recovery.py --method)."""
-    return fit_batch(traces, FREE, "stochastic", controller=DelayedPD(600.0, 200.0, 0.12), base=params,
-                     noise_corner_hz=TRUTH["noise_corner_hz"], method=FisherScoring())
+    return fit_batch(
+        traces,
+        FREE,
+        "stochastic",
+        controller=DelayedPD(600.0, 200.0, 0.12),
+        base=params,
+        noise_corner_hz=TRUTH["noise_corner_hz"],
+        method=FisherScoring(),
+    )
 
 
 def _covered(result, name):
@@ -93,7 +127,9 @@ def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
     misses including fits that did not converge (measured at 300 s: K_p 19, K_d 18, tau 19, sigma_w 18,
     measurement noise 18).  19 of 20 converge: seed 18's maximum likelihood has measurement noise 0 (the
     same optimum, to 1e-9 of the likelihood, from a start at the truth), where the convergence test stops."""
-    assert sum(r.converged for r in recovery) >= 19, [r.message for r in recovery if not r.converged]
+    assert sum(r.converged for r in recovery) >= 19, [
+        r.message for r in recovery if not r.converged
+    ]
     covered = {name: sum(_covered(r, name) for r in recovery) for name in REPORTED}
     assert all(k >= 16 for k in covered.values()), covered
 

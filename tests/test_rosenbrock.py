@@ -5,11 +5,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax.model.params import thesis_parameters
-from stance_jax.solver.rosenbrock import Rodas4, Rodas5
 from stance_jax.model import FullModel
+from stance_jax.model.params import thesis_parameters
 from stance_jax.simulate import simulate
 from stance_jax.solver import ArrowSolve, SolverSettings, solver_settings
+from stance_jax.solver.rosenbrock import Rodas4, Rodas5
 
 
 def _forced_oscillator(t, y, args):
@@ -30,8 +30,15 @@ def test_convergence_order_and_dense_output(solver, order):
     ts = jnp.linspace(0.0, 2.0, 23)  # mostly between steps: exercises the dense output
     errors, dense = [], []
     for n in (20, 40):
-        sol = dfx.diffeqsolve(dfx.ODETerm(_forced_oscillator), solver, 0.0, 2.0, 2.0 / n, jnp.array([1.0, 0.0]),
-                              saveat=dfx.SaveAt(ts=ts))
+        sol = dfx.diffeqsolve(
+            dfx.ODETerm(_forced_oscillator),
+            solver,
+            0.0,
+            2.0,
+            2.0 / n,
+            jnp.array([1.0, 0.0]),
+            saveat=dfx.SaveAt(ts=ts),
+        )
         error = np.abs(np.asarray(sol.ys[:, 0]) - _exact(np.asarray(ts)))
         errors.append(error[-1])
         dense.append(error.max())
@@ -42,7 +49,9 @@ def test_convergence_order_and_dense_output(solver, order):
 def test_stiff_linear_decay_is_l_stable():
     # y' = -1e6 (y - cos t): one step of h = 0.1 lands on the slow manifold (L-stability).
     term = dfx.ODETerm(lambda t, y, a: -1e6 * (y - jnp.cos(t)))
-    sol = dfx.diffeqsolve(term, Rodas5(), 0.0, 1.0, 0.1, jnp.array([2.0]), stepsize_controller=dfx.ConstantStepSize())
+    sol = dfx.diffeqsolve(
+        term, Rodas5(), 0.0, 1.0, 0.1, jnp.array([2.0]), stepsize_controller=dfx.ConstantStepSize()
+    )
     assert float(sol.ys[-1, 0]) == pytest.approx(np.cos(1.0) + 1e-6 * np.sin(1.0), abs=1e-7)
 
 
@@ -55,6 +64,7 @@ def test_thesis_sway_agrees_with_kvaerno5():
 
 def test_arrow_solver_matches_dense_solve_on_the_model():
     import jax
+
     from stance_jax.solver.rosenbrock import arrow_pattern
 
     p = thesis_parameters()
@@ -67,24 +77,56 @@ def test_arrow_solver_matches_dense_solve_on_the_model():
         factor, result = ArrowSolve().factor(J, c)
         assert result == dfx.RESULTS.successful
         k = ArrowSolve().solve(factor, b)
-        np.testing.assert_allclose(np.asarray(k), np.asarray(jnp.linalg.solve(c * jnp.eye(18) - J, b)), rtol=1e-9,
-                                   atol=1e-12 * float(jnp.abs(k).max()))
+        np.testing.assert_allclose(
+            np.asarray(k),
+            np.asarray(jnp.linalg.solve(c * jnp.eye(18) - J, b)),
+            rtol=1e-9,
+            atol=1e-12 * float(jnp.abs(k).max()),
+        )
 
 
 def test_arrow_solver_refuses_other_structures():
     # ... and a system without it is reported as a failure, not solved wrongly.
-    A = jnp.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-2.0, 1.0, 0.0, 0.0], [1.0, -2.0, 0.0, 0.0]])
+    A = jnp.array(
+        [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-2.0, 1.0, 0.0, 0.0], [1.0, -2.0, 0.0, 0.0]]
+    )
     B = A.at[0, 1].set(0.5)  # q1' depends on q2: not q' = v
     term = dfx.ODETerm(lambda t, y, a: a @ y)
     y0 = jnp.array([1.0, 0.0, 0.0, 0.0])
-    good = dfx.diffeqsolve(term, Rodas5(linear_solve=ArrowSolve()), 0.0, 1.0, 0.01, y0, args=A, throw=False,
-                           stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10))
-    bad = dfx.diffeqsolve(term, Rodas5(linear_solve=ArrowSolve()), 0.0, 1.0, 0.01, y0, args=B, throw=False,
-                          stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10))
+    good = dfx.diffeqsolve(
+        term,
+        Rodas5(linear_solve=ArrowSolve()),
+        0.0,
+        1.0,
+        0.01,
+        y0,
+        args=A,
+        throw=False,
+        stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10),
+    )
+    bad = dfx.diffeqsolve(
+        term,
+        Rodas5(linear_solve=ArrowSolve()),
+        0.0,
+        1.0,
+        0.01,
+        y0,
+        args=B,
+        throw=False,
+        stepsize_controller=dfx.PIDController(rtol=1e-8, atol=1e-10),
+    )
     assert good.result == dfx.RESULTS.successful
     assert bad.result != dfx.RESULTS.successful
-    exact = dfx.diffeqsolve(term, dfx.Tsit5(), 0.0, 1.0, 0.01, y0, args=A,
-                            stepsize_controller=dfx.PIDController(rtol=1e-12, atol=1e-14))
+    exact = dfx.diffeqsolve(
+        term,
+        dfx.Tsit5(),
+        0.0,
+        1.0,
+        0.01,
+        y0,
+        args=A,
+        stepsize_controller=dfx.PIDController(rtol=1e-12, atol=1e-14),
+    )
     np.testing.assert_allclose(np.asarray(good.ys), np.asarray(exact.ys), atol=1e-7)
 
 
@@ -93,6 +135,7 @@ def test_default_solver_gradients_match_finite_differences():
     # same discrete solution, so they agree to round-off; central differences of a tighter solve
     # check them against the true derivative of a release loss w.r.t. the stiffness/damping scales.
     import jax
+
     from stance_jax.simulate import sample_times, solve
 
     p = thesis_parameters()
@@ -101,14 +144,21 @@ def test_default_solver_gradients_match_finite_differences():
 
     def loss(scales, settings=SolverSettings()):
         q = p.scaled(scales[0], scales[1])
-        return jnp.sum(solve(FullModel(), q, FullModel().initial_state(0.01, q), ts, settings=settings).alpha ** 2)
+        return jnp.sum(
+            solve(FullModel(), q, FullModel().initial_state(0.01, q), ts, settings=settings).alpha
+            ** 2
+        )
 
     x = jnp.array([0.9, 1.2])
     reverse = np.asarray(jax.jit(jax.grad(loss))(x))
-    forward = np.asarray(jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(adjoint=dfx.ForwardMode()))))(x))
+    forward = np.asarray(
+        jax.jit(jax.jacfwd(lambda s: loss(s, SolverSettings(adjoint=dfx.ForwardMode()))))(x)
+    )
     tight = jax.jit(lambda s: loss(s, SolverSettings(rtol=1e-10, atol=1e-13)))
     h = 1e-5  # truncation ~1e-9 relative; the rtol 1e-10 solve keeps step-choice noise below it
-    fd = np.array([(float(tight(x + h * e)) - float(tight(x - h * e))) / (2 * h) for e in np.eye(2)])
+    fd = np.array(
+        [(float(tight(x + h * e)) - float(tight(x - h * e))) / (2 * h) for e in np.eye(2)]
+    )
     np.testing.assert_allclose(forward, reverse, rtol=1e-9)
     np.testing.assert_allclose(reverse, fd, rtol=1e-6)  # measured 3e-9
 
@@ -119,6 +169,7 @@ def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
     # round-off differs from the forward pass, and over 20 s of this stiff solve the gradient came
     # out 4-84 % wrong; SolverSettings keeps a checkpoint per step (see its adjoint_method).
     import jax
+
     from stance_jax.simulate import sample_times, solve
 
     p = thesis_parameters()
@@ -128,11 +179,25 @@ def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
 
     def loss(scales, settings):
         q = p.scaled(scales[0], scales[1])
-        return jnp.mean((solve(FullModel(), q, FullModel().initial_state(0.01, q), ts, settings=settings).alpha - target) ** 2)
+        return jnp.mean(
+            (
+                solve(
+                    FullModel(), q, FullModel().initial_state(0.01, q), ts, settings=settings
+                ).alpha
+                - target
+            )
+            ** 2
+        )
 
     x = jnp.array([1.0, 1.0])
     reverse = jax.jit(jax.grad(lambda s: loss(s, solver_settings(method, rtol=1e-6, atol=1e-9))))(x)
-    forward = jax.jit(jax.jacfwd(lambda s: loss(s, solver_settings(method, rtol=1e-6, atol=1e-9, adjoint=dfx.ForwardMode()))))(x)
+    forward = jax.jit(
+        jax.jacfwd(
+            lambda s: loss(
+                s, solver_settings(method, rtol=1e-6, atol=1e-9, adjoint=dfx.ForwardMode())
+            )
+        )
+    )(x)
     np.testing.assert_allclose(np.asarray(reverse), np.asarray(forward), rtol=1e-7)
 
 
@@ -142,7 +207,9 @@ def test_solver_names_map_to_settings_and_back():
     for name in SOLVER_NAMES:
         settings = solver_settings(name, rtol=1e-6, atol=1e-9, max_steps=1234)
         assert settings.describe() == {"name": name, "rtol": 1e-6, "atol": 1e-9}
-        assert settings.max_steps == 1234 and isinstance(settings.stepsize_controller, dfx.PIDController)
+        assert settings.max_steps == 1234 and isinstance(
+            settings.stepsize_controller, dfx.PIDController
+        )
     assert SolverSettings() == solver_settings("rodas5")
     with pytest.raises(ValueError, match="unknown solver 'rk4'"):
         solver_settings("rk4")

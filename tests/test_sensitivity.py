@@ -53,7 +53,9 @@ def test_every_metric_and_parameter_is_reported(result):
 
 def test_values_match_the_verified_linear_facts(result, thesis):
     # sway pair -0.013727 +- 6.51395i and static stiffness 2489.08 N m/rad (lead's verified facts)
-    assert result.value("sway_frequency") == pytest.approx(abs(complex(-0.013727, 6.51395)), rel=2e-6)
+    assert result.value("sway_frequency") == pytest.approx(
+        abs(complex(-0.013727, 6.51395)), rel=2e-6
+    )
     assert result.value("sway_damping_ratio") == pytest.approx(0.013727 / 6.51395, rel=1e-4)
     assert result.value("static_stiffness") == pytest.approx(2489.08, rel=2e-6)
     # with equilibrium at alpha = 0 the stiffness is s K_el - m g h, so it vanishes at s* = mgh / K_el
@@ -75,7 +77,9 @@ def test_linear_elasticities_agree_with_finite_differences(thesis, result):
         reliable = np.abs(row) > 1e-3 * np.abs(row).max()
         assert reliable.sum() >= 20
         np.testing.assert_allclose(ad[reliable], row[reliable], rtol=1e-4, err_msg=metric)
-        np.testing.assert_allclose(ad[~reliable], row[~reliable], atol=2e-6 * np.abs(row).max(), err_msg=metric)
+        np.testing.assert_allclose(
+            ad[~reliable], row[~reliable], atol=2e-6 * np.abs(row).max(), err_msg=metric
+        )
 
 
 def test_release_elasticities_agree_with_finite_differences(thesis, experiment, result):
@@ -85,7 +89,9 @@ def test_release_elasticities_agree_with_finite_differences(thesis, experiment, 
     checked = 0
     for row, metric in zip(fd, S.family_metrics("release")):
         for name, value in zip(names, row):
-            if abs(value) > 1e-3:  # below this the solver's tolerance (rtol 1e-8) limits the differences
+            if (
+                abs(value) > 1e-3
+            ):  # below this the solver's tolerance (rtol 1e-8) limits the differences
                 assert result.of(metric)[name] == pytest.approx(value, rel=1e-4), (metric, name)
                 checked += 1
     assert checked >= 30
@@ -129,13 +135,19 @@ def test_scaling_identities(result, thesis):
         return _sum(result, metric, lambda p: is_mass(p) or is_stiffness(p) or is_damping(p))
 
     def time(metric):
-        return 2 * _sum(result, metric, is_stiffness) + _sum(result, metric, is_damping) + 2 * e_g(metric)
+        return (
+            2 * _sum(result, metric, is_stiffness)
+            + _sum(result, metric, is_damping)
+            + 2 * e_g(metric)
+        )
 
     def length(metric):
         return _sum(result, metric, is_length) + 2 * result.of(metric)["I_zz"] + e_g(metric)
 
     expected = {  # metric: (mass, time, length) degrees
-        "sway_frequency": (0, 1, 0), "sway_damping_ratio": (0, 0, 0), "static_stiffness": (1, 2, 2),
+        "sway_frequency": (0, 1, 0),
+        "sway_damping_ratio": (0, 0, 0),
+        "static_stiffness": (1, 2, 2),
         "critical_stiffness_scale": (0, 0, 0),
     }
     for metric, (m, t, ell) in expected.items():
@@ -180,7 +192,10 @@ def test_report_tables_and_figures(result, tmp_path):
     assert doc["sensitivities"]["sway_frequency"]["k_a_CD"] == result.of("sway_frequency")["k_a_CD"]
     assert doc["condition"] == "damped-100"
     lines = (tmp_path / "sensitivities.csv").read_text().splitlines()
-    assert lines[0] == "metric,rank,parameter,group,kind,elasticity" and len(lines) == 1 + len(S.METRICS) * 51
+    assert (
+        lines[0] == "metric,rank,parameter,group,kind,elasticity"
+        and len(lines) == 1 + len(S.METRICS) * 51
+    )
     first = lines[1].split(",")
     assert first[:3] == ["sway_frequency", "1", result.ranked("sway_frequency")[0][0]]
     md = (tmp_path / "sensitivities.md").read_text()
@@ -199,10 +214,21 @@ def test_bad_names_are_refused(thesis):
 
 
 def test_command_line(result, tmp_path, capsys):
-    linear = ["--metric", "sway_frequency", "--metric", "static_stiffness", "--metric", "critical_stiffness_scale"]
+    linear = [
+        "--metric",
+        "sway_frequency",
+        "--metric",
+        "static_stiffness",
+        "--metric",
+        "critical_stiffness_scale",
+    ]
     assert main(["sensitivity", *linear, "--out", str(tmp_path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out["sensitivities"]) == {"sway_frequency", "static_stiffness", "critical_stiffness_scale"}
+    assert set(out["sensitivities"]) == {
+        "sway_frequency",
+        "static_stiffness",
+        "critical_stiffness_scale",
+    }
     assert set(out["sensitivities"]["sway_frequency"]) == set(S.PARAMETERS)
     expected = result.of("sway_frequency")["d_CD"]
     assert out["sensitivities"]["sway_frequency"]["d_CD"] == pytest.approx(expected, rel=1e-12)
@@ -221,11 +247,23 @@ def test_command_line(result, tmp_path, capsys):
 
 def test_command_line_at_a_fitted_parameter_set(result, tmp_path, capsys):
     # the minimal fit-report contract: estimates of fit groups (nuisances ignored), identifiability passed on
-    report = {"estimates": {"stiffness_scale": 0.5, "damping_scale": 3.0, "alpha0": 0.01},
-              "identifiability": [{"eigenvalue": 1.0, "direction": {"stiffness_scale": 1.0}, "determined": True}]}
+    report = {
+        "estimates": {"stiffness_scale": 0.5, "damping_scale": 3.0, "alpha0": 0.01},
+        "identifiability": [
+            {"eigenvalue": 1.0, "direction": {"stiffness_scale": 1.0}, "determined": True}
+        ],
+    }
     (tmp_path / "fit.json").write_text(json.dumps(report))
-    args = ["sensitivity", "--metric", "static_stiffness", "--metric", "critical_stiffness_scale",
-            "--from-fit", str(tmp_path / "fit.json"), "--json"]
+    args = [
+        "sensitivity",
+        "--metric",
+        "static_stiffness",
+        "--metric",
+        "critical_stiffness_scale",
+        "--from-fit",
+        str(tmp_path / "fit.json"),
+        "--json",
+    ]
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["from_fit"]["ignored_nuisances"] == ["alpha0"]
@@ -235,6 +273,7 @@ def test_command_line_at_a_fitted_parameter_set(result, tmp_path, capsys):
     k_el = result.value("static_stiffness") + mgh
     assert out["metrics"]["static_stiffness"]["value"] == pytest.approx(0.5 * k_el - mgh, rel=1e-9)
     assert out["metrics"]["critical_stiffness_scale"]["value"] == pytest.approx(
-        2 * result.value("critical_stiffness_scale"), rel=1e-9)
+        2 * result.value("critical_stiffness_scale"), rel=1e-9
+    )
     css = out["sensitivities"]["critical_stiffness_scale"]
     assert sum(v for p, v in css.items() if p.startswith("k_")) == pytest.approx(-1.0, abs=1e-9)

@@ -5,6 +5,10 @@ from notebooks import run_notebook
 
 def test_sensitivity_notebook_runs():
     notebook = run_notebook("05_sensitivity.ipynb")
-    text = "".join(out.get("text", "") for cell in notebook.cells if cell.cell_type == "code"
-                   for out in cell.get("outputs", []))
+    text = "".join(
+        out.get("text", "")
+        for cell in notebook.cells
+        if cell.cell_type == "code"
+        for out in cell.get("outputs", [])
+    )
     assert "share of elastic stiffness" in text and "largest relative difference AD vs FD" in text

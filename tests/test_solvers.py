@@ -12,8 +12,8 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
-from fit.solvers import DECREMENT_TOL, newton_decrement, optimise
 from fit.objective import Linearisation
+from fit.solvers import DECREMENT_TOL, newton_decrement, optimise
 
 
 class Quadratic(eqx.Module):
@@ -26,7 +26,9 @@ class Quadratic(eqx.Module):
         return 0.5 * d @ self.precision @ d
 
     def linearise(self, u):
-        return Linearisation(self.value(u), self.precision @ (u - self.mean), self.precision, jnp.asarray(True))
+        return Linearisation(
+            self.value(u), self.precision @ (u - self.mean), self.precision, jnp.asarray(True)
+        )
 
 
 class Rosenbrock(eqx.Module):
@@ -37,7 +39,9 @@ class Rosenbrock(eqx.Module):
         return self.scale * ((1 - u[0]) ** 2 + 100 * (u[1] - u[0] ** 2) ** 2)
 
     def linearise(self, u):
-        return Linearisation(self.value(u), jax.grad(self.value)(u), jax.hessian(self.value)(u), jnp.asarray(True))
+        return Linearisation(
+            self.value(u), jax.grad(self.value)(u), jax.hessian(self.value)(u), jnp.asarray(True)
+        )
 
 
 def _batch(module, n):

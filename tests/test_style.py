@@ -18,7 +18,9 @@ def _ruff(*args: str) -> subprocess.CompletedProcess:
 
 def test_ruff_format():
     proc = _ruff("format", "--check", "--no-cache")
-    assert proc.returncode == 0, f"ruff format --check found unformatted files:\n{proc.stdout}{proc.stderr}"
+    assert proc.returncode == 0, (
+        f"ruff format --check found unformatted files:\n{proc.stdout}{proc.stderr}"
+    )
 
 
 def test_ruff_check():

@@ -53,12 +53,20 @@ def test_band_limited_white_noise():
     np.testing.assert_allclose(m["rms"], np.std(x), rtol=1e-9)
     # Gaussian trace: mean |d| = sqrt(2/pi) rms; the two mean frequencies differ by that factor.
     np.testing.assert_allclose(m["mean_distance"], math.sqrt(2 / math.pi) * m["rms"], rtol=0.02)
-    np.testing.assert_allclose(m["mean_frequency"] / m["mean_frequency_rms"], m["rms"] / m["mean_distance"])
+    np.testing.assert_allclose(
+        m["mean_frequency"] / m["mean_frequency_rms"], m["rms"] / m["mean_distance"]
+    )
 
 
-@pytest.mark.parametrize("trace, fs, match", [
-    (np.zeros((3, 10)), FS, "1-D"), (np.array([0.0, np.nan] * 8), FS, "non-finite"),
-    (np.zeros(100), -1.0, "sample rate"), (np.zeros(4), FS, "at least 8")])
+@pytest.mark.parametrize(
+    "trace, fs, match",
+    [
+        (np.zeros((3, 10)), FS, "1-D"),
+        (np.array([0.0, np.nan] * 8), FS, "non-finite"),
+        (np.zeros(100), -1.0, "sample rate"),
+        (np.zeros(4), FS, "at least 8"),
+    ],
+)
 def test_bad_input(trace, fs, match):
     with pytest.raises(ValueError, match=match):
         sway_metrics(trace, fs)

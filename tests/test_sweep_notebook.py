@@ -5,6 +5,11 @@ from notebooks import run_notebook
 
 def test_sweeps_and_perturbation_notebook_runs():
     notebook = run_notebook("03_sweeps_and_perturbation.ipynb")
-    errors = [o for cell in notebook.cells if cell.cell_type == "code"
-              for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+    errors = [
+        o
+        for cell in notebook.cells
+        if cell.cell_type == "code"
+        for o in cell.get("outputs", [])
+        if o.get("output_type") == "error"
+    ]
     assert not errors

@@ -16,9 +16,9 @@ import sys
 import textwrap
 
 import numpy as np
-from sweep_cases import failing_sweep
 
 from stance_jax import sweep as sw
+from sweep_cases import failing_sweep
 
 TESTS = pathlib.Path(__file__).resolve().parent
 
@@ -38,9 +38,16 @@ SCRIPT = textwrap.dedent("""
 
 def test_two_devices_give_the_numbers_of_one(tmp_path):
     path = tmp_path / "two_devices.nc"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    run = subprocess.run([sys.executable, "-c", SCRIPT, str(path), str(TESTS)], env=env,
-                         capture_output=True, text=True, timeout=600)
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(path), str(TESTS)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stderr[-3000:]
     two, one = sw.load(path), failing_sweep()
     assert one.attrs["devices"] == 1 and two.attrs["devices"] == 2

@@ -13,16 +13,19 @@ import numpy as np
 import pytest
 
 from fit import fit_trace
+from stance_jax.analysis.linear import state_space
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
-from stance_jax.analysis.linear import state_space
 from stance_jax.model import params as P
 from stance_jax.sensitivity import sensitivities
 from stance_jax.simulate import simulate
 
 BAD = [
     (lambda base: P.set(base, "m", -75.0), r"m = -75.0 must be positive \(expected > 0\)"),
-    (lambda base: P.set(base, "k_b_CD", -1e5), r"k_b_CD = -100000.0 must not be negative \(expected >= 0\)"),
+    (
+        lambda base: P.set(base, "k_b_CD", -1e5),
+        r"k_b_CD = -100000.0 must not be negative \(expected >= 0\)",
+    ),
     (lambda base: base.scaled(float("nan"), 1.0), r"k_a_AB = nan must be finite"),
     (lambda base: P.set(base, "h", float("inf")), r"h = inf must be finite"),
 ]
@@ -32,10 +35,12 @@ BAD = [
 @pytest.mark.parametrize("entry", ["simulate", "state_space", "sensitivities", "fit"])
 def test_impossible_parameters_are_refused_at_every_entry_point(thesis, make, message, entry):
     params = make(thesis)
-    calls = {"simulate": lambda: simulate(params, duration=5.0),
-             "state_space": lambda: state_space(params),
-             "sensitivities": lambda: sensitivities(params, ["static_stiffness"]),
-             "fit": lambda: fit_trace(Trace(np.arange(30) * 0.01, np.zeros(30), "trace"), base=params)}
+    calls = {
+        "simulate": lambda: simulate(params, duration=5.0),
+        "state_space": lambda: state_space(params),
+        "sensitivities": lambda: sensitivities(params, ["static_stiffness"]),
+        "fit": lambda: fit_trace(Trace(np.arange(30) * 0.01, np.zeros(30), "trace"), base=params),
+    }
     with pytest.raises(P.ParameterError, match=message):
         calls[entry]()
     assert issubclass(P.ParameterError, ValueError)
@@ -48,8 +53,12 @@ def test_traced_parameters_are_not_checked(thesis):
 
 
 def test_command_line_refuses_an_impossible_parameter_file_with_exit_2(tmp_path, capsys):
-    document = {"parameters": {n: {"value": v, "unit": P._SI_UNITS[P.split_name(n)[0]]}
-                               for n, v in P.thesis_parameters().to_dict().items()}}
+    document = {
+        "parameters": {
+            n: {"value": v, "unit": P._SI_UNITS[P.split_name(n)[0]]}
+            for n, v in P.thesis_parameters().to_dict().items()
+        }
+    }
     document["parameters"]["k_a_AB"]["value"] = -5.0
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(document))

@@ -58,12 +58,18 @@ def host_callbacks(closed_jaxpr) -> list[tuple[str, bool]]:
 
 def run_reproducer(*args: str, timeout_s: float = TIMEOUT_S) -> str:
     try:
-        proc = subprocess.run([sys.executable, str(REPRODUCER), *args], capture_output=True, text=True,
-                              timeout=timeout_s)
+        proc = subprocess.run(
+            [sys.executable, str(REPRODUCER), *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
     except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"xla_hang_reproducer {' '.join(args)} gave no result in {timeout_s} s: "
-                    "the hang is back "
-                    f"on jax {jax.__version__} (docs/troubleshooting.md); output: {exc.stdout!r}")
+        pytest.fail(
+            f"xla_hang_reproducer {' '.join(args)} gave no result in {timeout_s} s: "
+            "the hang is back "
+            f"on jax {jax.__version__} (docs/troubleshooting.md); output: {exc.stdout!r}"
+        )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc.stdout
 
@@ -88,8 +94,13 @@ def pool_after(setup: str, **env) -> tuple[str | None, int]:
     """PJRT_NPROC after importing the package and XLA's pool threads after a first computation, in a
     fresh process whose environment lacks PJRT_NPROC (or has ``env``), after ``setup``."""
     environ = {k: v for k, v in os.environ.items() if k != "PJRT_NPROC"} | env
-    proc = subprocess.run([sys.executable, "-c", POOL_AFTER, str(TESTS), setup], env=environ,
-                          capture_output=True, text=True, timeout=TIMEOUT_S)
+    proc = subprocess.run(
+        [sys.executable, "-c", POOL_AFTER, str(TESTS), setup],
+        env=environ,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT_S,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     after_import = re.search(r"after import: (\S+)", proc.stdout).group(1)
     threads = int(re.search(r"pool threads: (\d+)", proc.stdout).group(1))
@@ -108,7 +119,7 @@ def test_without_the_setting_the_pool_has_a_thread_per_core():
     cores = len(os.sched_getaffinity(0))
     if cores < 2:
         pytest.skip("one core: the default pool has one thread too")
-    assert pool_after("bare") == (None, cores)   # importing the package does not set it
+    assert pool_after("bare") == (None, cores)  # importing the package does not set it
 
 
 def test_the_console_sets_one_pool_thread_unless_the_user_chose():
@@ -141,8 +152,21 @@ def test_a_batched_lu_runs_off_the_pool_with_one_thread(nproc):
     thread does none of it (it runs on the calling thread, nothing waits on the pool); with JAX's
     default pool its threads do part of it."""
     flags = ["--pjrt-nproc", "1"] if nproc == "1" else []
-    out = run_reproducer("--variant", "lu", "--config", "default", "--batch", "4096",
-                         "--size", "18", "--rounds", "20", "--repeats", "1", *flags)
+    out = run_reproducer(
+        "--variant",
+        "lu",
+        "--config",
+        "default",
+        "--batch",
+        "4096",
+        "--size",
+        "18",
+        "--rounds",
+        "20",
+        "--repeats",
+        "1",
+        *flags,
+    )
     threads, cpu = re.search(rf"(\d+) {POOL} thread\(s\), ([0-9.]+) s CPU", out).groups()
     if nproc == "1":
         assert (int(threads), float(cpu)) == (1, pytest.approx(0.0, abs=0.05)), out
@@ -161,8 +185,17 @@ def test_stance_vmap_finishes_with_one_pool_thread():
     2 cores; benchmarks/xla_hang.json has today's counts) under JAX's defaults but PJRT_NPROC=1, one
     run of two rounds (~100 s).  A pass alone is weak evidence (a hang is a matter of timing); the
     counts with and without it are the evidence, and this fails if the hang comes back under the fix."""
-    out = run_reproducer("--variant", "stance-vmap", "--config", "default", "--pjrt-nproc", "1",
-                         "--repeats", "2", timeout_s=SLOW_TIMEOUT_S)
+    out = run_reproducer(
+        "--variant",
+        "stance-vmap",
+        "--config",
+        "default",
+        "--pjrt-nproc",
+        "1",
+        "--repeats",
+        "2",
+        timeout_s=SLOW_TIMEOUT_S,
+    )
     assert "'pjrt_nproc': 1" in out and ", 0 wrong results; 1 tf_XLAEigen thread(s)" in out, out
 
 
@@ -175,10 +208,15 @@ def test_reproducer_finishes_under_the_package_configuration():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("variant", [["--variant", "eig-bisect", "--callback", "equinox"],
-                                     ["--variant", "lapack-pair", "--size", "18", "--rounds", "500"],
-                                     ["--variant", "callback-loop", "--rounds", "100"]],
-                         ids=["eig-bisect", "lapack-pair", "callback-loop"])
+@pytest.mark.parametrize(
+    "variant",
+    [
+        ["--variant", "eig-bisect", "--callback", "equinox"],
+        ["--variant", "lapack-pair", "--size", "18", "--rounds", "500"],
+        ["--variant", "callback-loop", "--rounds", "100"],
+    ],
+    ids=["eig-bisect", "lapack-pair", "callback-loop"],
+)
 def test_reproducer_finishes_under_jax_defaults(variant):
     """JAX's defaults (async dispatch, multithreaded Eigen, OpenBLAS's own threads): these small
     variants did not deadlock on jax/jaxlib 0.10.2 (docs/troubleshooting.md has the counts, and the
@@ -211,16 +249,27 @@ def _controller(kp):
 # and use throw=False where there is a choice, as the package's batched programs do.
 BATCHED = {
     "equilibrium": lambda s, p: jax.vmap(lambda k: equilibrium(p.scaled(k, 1.0), throw=False))(s),
-    "modes": lambda s, p: jax.vmap(lambda k: linear.modes(linear.state_space(p.scaled(k, 1.0), throw=False)))(s),
+    "modes": lambda s, p: jax.vmap(
+        lambda k: linear.modes(linear.state_space(p.scaled(k, 1.0), throw=False))
+    )(s),
     "critical_stiffness_scale": lambda s, p: jax.vmap(
-        lambda k: linear.critical_stiffness_scale(p.scaled(k, 1.0), throw=False))(s),
+        lambda k: linear.critical_stiffness_scale(p.scaled(k, 1.0), throw=False)
+    )(s),
     "stability_table": lambda s, p: linear.stability_table(p, scales=s),
-    "loop_margins": lambda s, p: jax.vmap(lambda k: cl.loop_margins(_plant(p.scaled(k, 1.0)), _controller(800.0)))(s),
-    "critical_delay": lambda s, p: jax.vmap(lambda k: cl.critical_delay(_plant(p), _controller(1000.0 * k)))(s),
+    "loop_margins": lambda s, p: jax.vmap(
+        lambda k: cl.loop_margins(_plant(p.scaled(k, 1.0)), _controller(800.0))
+    )(s),
+    "critical_delay": lambda s, p: jax.vmap(
+        lambda k: cl.critical_delay(_plant(p), _controller(1000.0 * k))
+    )(s),
     "critical_delay_pade": lambda s, p: jax.vmap(
-        lambda k: cl.critical_delay_pade(_plant(p), _controller(1000.0 * k), 4))(s),
-    "critical_stiffness": lambda s, p: jax.vmap(lambda k: cl.critical_stiffness(
-        _plant(p), dataclasses.replace(_controller(1000.0), damping=300.0 * k)))(s),
+        lambda k: cl.critical_delay_pade(_plant(p), _controller(1000.0 * k), 4)
+    )(s),
+    "critical_stiffness": lambda s, p: jax.vmap(
+        lambda k: cl.critical_stiffness(
+            _plant(p), dataclasses.replace(_controller(1000.0), damping=300.0 * k)
+        )
+    )(s),
     "stability_region": lambda s, p: cl.stability_region(_plant(p), 1000.0 * s, 300.0 * s, 0.1 * s),
 }
 
@@ -234,20 +283,34 @@ def test_no_host_callback_in_batched_programs(name, thesis):
 @pytest.mark.parametrize("name", ["critical_stiffness_scale", "state_space"])
 def test_throwing_functions_keep_callbacks_out_of_loops(name, thesis):
     """With ``throw=True`` the error callback sits after the loop, never inside it."""
-    fn = {"critical_stiffness_scale": lambda p: linear.critical_stiffness_scale(p, throw=True),
-          "state_space": lambda p: linear.state_space(p, throw=True).A}[name]
+    fn = {
+        "critical_stiffness_scale": lambda p: linear.critical_stiffness_scale(p, throw=True),
+        "state_space": lambda p: linear.state_space(p, throw=True).A,
+    }[name]
     jaxpr = jax.make_jaxpr(jax.vmap(lambda k: fn(thesis.scaled(k, 1.0))))(jnp.linspace(0.3, 1.0, 3))
     callbacks = host_callbacks(jaxpr)
     assert callbacks and not any(in_loop for _, in_loop in callbacks), callbacks
 
 
-@pytest.mark.parametrize("model", [QuasiStaticModel(), pytest.param(FullModel(), marks=pytest.mark.slow)],
-                         ids=["quasistatic", "full"])
+@pytest.mark.parametrize(
+    "model",
+    [QuasiStaticModel(), pytest.param(FullModel(), marks=pytest.mark.slow)],
+    ids=["quasistatic", "full"],
+)
 def test_sweep_point_keeps_callbacks_out_of_loops(model, thesis):
     """A sweep's point program (diffrax's input checks are callbacks, but before its loop)."""
+
     def point(k):
-        return evaluate_point(thesis.scaled(k, 1.0), ZeroTorque(), 0.01, jnp.linspace(0.0, 1.0, 11), model=model,
-                              settings=model.default_settings)
+        return evaluate_point(
+            thesis.scaled(k, 1.0),
+            ZeroTorque(),
+            0.01,
+            jnp.linspace(0.0, 1.0, 11),
+            model=model,
+            settings=model.default_settings,
+        )
 
     jaxpr = jax.make_jaxpr(jax.vmap(point))(jnp.linspace(0.3, 1.0, 3))
-    assert not [c for c in host_callbacks(jaxpr) if c[1]], "a host callback inside a loop of the sweep's program"
+    assert not [c for c in host_callbacks(jaxpr) if c[1]], (
+        "a host callback inside a loop of the sweep's program"
+    )

@@ -40,11 +40,16 @@ def pool_threads() -> dict:
     found = {}
     for task in os.listdir("/proc/self/task"):
         try:
-            with open(f"/proc/self/task/{task}/comm") as comm, open(f"/proc/self/task/{task}/stat") as stat:
+            with (
+                open(f"/proc/self/task/{task}/comm") as comm,
+                open(f"/proc/self/task/{task}/stat") as stat,
+            ):
                 if comm.read().strip() == POOL:
                     fields = stat.read().rsplit(")", 1)[1].split()
-                    found[int(task)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except OSError:   # a thread that ended meanwhile
+                    found[int(task)] = (int(fields[11]) + int(fields[12])) / os.sysconf(
+                        "SC_CLK_TCK"
+                    )
+        except OSError:  # a thread that ended meanwhile
             pass
     return found
 
@@ -52,13 +57,19 @@ def pool_threads() -> dict:
 def parse(argv):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--variant", choices=VARIANTS, default="stance-vmap")
-    parser.add_argument("--callback", choices=("none", "debug", "equinox"), default="equinox",
-                        help="callback inside the loop body (eig-bisect only)")
+    parser.add_argument(
+        "--callback",
+        choices=("none", "debug", "equinox"),
+        default="equinox",
+        help="callback inside the loop body (eig-bisect only)",
+    )
     parser.add_argument("--config", choices=("package", "default"), default="default")
     parser.add_argument("--openblas-threads", type=int, default=None)
     parser.add_argument("--single-thread-eigen", action="store_true")
     parser.add_argument("--sync-dispatch", action="store_true")
-    parser.add_argument("--pjrt-nproc", type=int, default=None, help="threads of XLA's CPU pool (PJRT_NPROC)")
+    parser.add_argument(
+        "--pjrt-nproc", type=int, default=None, help="threads of XLA's CPU pool (PJRT_NPROC)"
+    )
     parser.add_argument("--batch", type=int, default=64, help="vmapped points")
     parser.add_argument("--size", type=int, default=6, help="matrix size")
     parser.add_argument("--rounds", type=int, default=20, help="calls dispatched before blocking")
@@ -74,7 +85,9 @@ def configure(args):
     nproc = 1 if package and args.pjrt_nproc is None else args.pjrt_nproc
     if nproc is not None:
         os.environ["PJRT_NPROC"] = str(nproc)
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "xla_cpu_multi_thread_eigen" not in f]
+    flags = [
+        f for f in os.environ.get("XLA_FLAGS", "").split() if "xla_cpu_multi_thread_eigen" not in f
+    ]
     threads = 1 if package and args.openblas_threads is None else args.openblas_threads
     if threads is not None:
         os.environ["OPENBLAS_NUM_THREADS"] = str(threads)
@@ -83,8 +96,12 @@ def configure(args):
         flags.append("--xla_cpu_multi_thread_eigen=false")
     os.environ["XLA_FLAGS"] = " ".join(flags)
     sync = package or args.sync_dispatch
-    return dict(openblas_threads=threads or "default", multi_thread_eigen=not single_eigen, async_dispatch=not sync,
-                pjrt_nproc=nproc or "default")
+    return dict(
+        openblas_threads=threads or "default",
+        multi_thread_eigen=not single_eigen,
+        async_dispatch=not sync,
+        pjrt_nproc=nproc or "default",
+    )
 
 
 def bisect_max_real_part(callback, iterations=60):
@@ -122,10 +139,16 @@ def run_lapack_pair(args, check):
 
     rng = np.random.default_rng(0)
     shape = (args.batch, args.size, args.size)
-    a1, a2 = (rng.standard_normal(shape) + args.size * np.eye(args.size) for _ in range(2))  # well conditioned
+    a1, a2 = (
+        rng.standard_normal(shape) + args.size * np.eye(args.size) for _ in range(2)
+    )  # well conditioned
     b = rng.standard_normal((args.batch, args.size))
     expected = np.linalg.solve(a1, b[..., None])[..., 0] + np.linalg.solve(a2, b[..., None])[..., 0]
-    fn = jax.jit(lambda x, y, r: jnp.linalg.solve(x, r[..., None])[..., 0] + jnp.linalg.solve(y, r[..., None])[..., 0])
+    fn = jax.jit(
+        lambda x, y, r: (
+            jnp.linalg.solve(x, r[..., None])[..., 0] + jnp.linalg.solve(y, r[..., None])[..., 0]
+        )
+    )
     x, y, r = jnp.asarray(a1), jnp.asarray(a2), jnp.asarray(b)
 
     def round_():
@@ -175,7 +198,9 @@ def run_callback_loop(args, check):
         outs = [fn(x + k) for k in range(args.rounds)]
         return outs[-1].block_until_ready()
 
-    return round_, lambda out: check(np.array_equal(np.asarray(out), np.arange(args.batch) + args.rounds - 1 + 10))
+    return round_, lambda out: check(
+        np.array_equal(np.asarray(out), np.arange(args.batch) + args.rounds - 1 + 10)
+    )
 
 
 def run_lu(args, check):
@@ -188,7 +213,7 @@ def run_lu(args, check):
     a = rng.standard_normal((args.batch, args.size, args.size)) + args.size * np.eye(args.size)
     fn = jax.jit(lambda x: lu_factor(x)[0])
     x = jax.numpy.asarray(a)
-    expected = np.asarray(fn(x[:1]))[0]   # the first matrix alone (a batch too small to fan out)
+    expected = np.asarray(fn(x[:1]))[0]  # the first matrix alone (a batch too small to fan out)
 
     def round_():
         outs = [fn(x) for _ in range(args.rounds)]
@@ -222,7 +247,11 @@ def run_stance_vmap(args, check):
         return outs[-1].sway_mode.block_until_ready()
 
     def verify(out):
-        check(np.allclose(np.asarray(out)[:, 0], np.asarray(reference.sway_mode), rtol=1e-9, equal_nan=True))
+        check(
+            np.allclose(
+                np.asarray(out)[:, 0], np.asarray(reference.sway_mode), rtol=1e-9, equal_nan=True
+            )
+        )
 
     return round_, verify
 
@@ -237,12 +266,20 @@ def main(argv=None):
     jax.config.update("jax_cpu_enable_async_dispatch", config["async_dispatch"])
     import jaxlib
 
-    print(f"xla_hang_reproducer: variant={args.variant} callback={args.callback} batch={args.batch} "
-          f"size={args.size} rounds={args.rounds} repeats={args.repeats} {config} "
-          f"jax={jax.__version__} jaxlib={jaxlib.__version__} cpus={os.cpu_count()}", flush=True)
+    print(
+        f"xla_hang_reproducer: variant={args.variant} callback={args.callback} batch={args.batch} "
+        f"size={args.size} rounds={args.rounds} repeats={args.repeats} {config} "
+        f"jax={jax.__version__} jaxlib={jaxlib.__version__} cpus={os.cpu_count()}",
+        flush=True,
+    )
     failures = []
-    runner = {"lapack-pair": run_lapack_pair, "eig-bisect": run_eig_bisect, "callback-loop": run_callback_loop,
-              "stance-vmap": run_stance_vmap, "lu": run_lu}
+    runner = {
+        "lapack-pair": run_lapack_pair,
+        "eig-bisect": run_eig_bisect,
+        "callback-loop": run_callback_loop,
+        "stance-vmap": run_stance_vmap,
+        "lu": run_lu,
+    }
     round_, verify = runner[args.variant](args, lambda ok: failures.append(not ok))
     start = time.perf_counter()
     for repeat in range(args.repeats):
@@ -250,8 +287,11 @@ def main(argv=None):
         verify(round_())
         print(f"round {repeat}: {time.perf_counter() - t0:.2f} s", flush=True)
     pool = pool_threads()
-    print(f"done in {time.perf_counter() - start:.1f} s, {sum(failures)} wrong results; {len(pool)} {POOL} "
-          f"thread(s), {sum(pool.values()):.2f} s CPU", flush=True)
+    print(
+        f"done in {time.perf_counter() - start:.1f} s, {sum(failures)} wrong results; {len(pool)} {POOL} "
+        f"thread(s), {sum(pool.values()):.2f} s CPU",
+        flush=True,
+    )
     return 1 if any(failures) else 0
 
 

@@ -25,15 +25,38 @@ import numpy as np
 import optax
 import optimistix as optx
 
-from .base import (DECREMENT_TOL, RESULTS, AbstractFitSolver, Linearised, Run, linearise,
-                   newton_decrement, whitened_gradient, whitener)
+from .base import (
+    DECREMENT_TOL,
+    RESULTS,
+    AbstractFitSolver,
+    Linearised,
+    Run,
+    linearise,
+    newton_decrement,
+    whitened_gradient,
+    whitener,
+)
 from .optax_solver import Optax
 from .optimistix_solver import Optimistix
 from .scoring import FisherScoring
 
-__all__ = ["DECREMENT_TOL", "RESULTS", "AbstractFitSolver", "FisherScoring", "Linearised", "Optax",
-           "Optimistix", "Run", "as_solver", "levenberg_marquardt", "linearise", "newton_decrement",
-           "optimise", "whitened_gradient", "whitener"]
+__all__ = [
+    "DECREMENT_TOL",
+    "RESULTS",
+    "AbstractFitSolver",
+    "FisherScoring",
+    "Linearised",
+    "Optax",
+    "Optimistix",
+    "Run",
+    "as_solver",
+    "levenberg_marquardt",
+    "linearise",
+    "newton_decrement",
+    "optimise",
+    "whitened_gradient",
+    "whitener",
+]
 
 
 def as_solver(method) -> AbstractFitSolver:
@@ -45,8 +68,10 @@ def as_solver(method) -> AbstractFitSolver:
         return Optimistix(method)
     if isinstance(method, optax.GradientTransformation):
         return Optax(method)
-    raise TypeError(f"method {method!r}: expected FisherScoring(), an optimistix least-squares solver "
-                    "or minimiser, or an optax gradient transformation")
+    raise TypeError(
+        f"method {method!r}: expected FisherScoring(), an optimistix least-squares solver "
+        "or minimiser, or an optax gradient transformation"
+    )
 
 
 def levenberg_marquardt(tol: float = 1e-3) -> Optimistix:
@@ -62,14 +87,18 @@ def optimise(objective, method, U0, *, maxiter: int, progress=None, label: str =
     U0 = np.asarray(U0, dtype=float)
     run = _run(objective, solver, U0, maxiter, progress, label)
     for _ in range(solver.rewhiten_rounds):
-        again = (run.status != RESULTS.nonfinite) & (newton_decrement(objective, run.u) > DECREMENT_TOL)
+        again = (run.status != RESULTS.nonfinite) & (
+            newton_decrement(objective, run.u) > DECREMENT_TOL
+        )
         if not again.any():
             break
         more = _run(objective, solver, run.u, maxiter, progress, label)
-        run = Run(np.where(again[:, None], more.u, run.u),
-                  run.iterations + np.where(again, more.iterations, 0),
-                  np.where(again, more.status, run.status),
-                  [h + m if a else h for h, m, a in zip(run.history, more.history, again)])
+        run = Run(
+            np.where(again[:, None], more.u, run.u),
+            run.iterations + np.where(again, more.iterations, 0),
+            np.where(again, more.status, run.status),
+            [h + m if a else h for h, m, a in zip(run.history, more.history, again)],
+        )
     return run
 
 

@@ -28,9 +28,12 @@ class RESULTS(enum.IntEnum):
         return _MESSAGES[self]
 
 
-_MESSAGES = {RESULTS.successful: "converged", RESULTS.stationary: "converged (objective stationary)",
-             RESULTS.max_steps_reached: "iteration cap reached",
-             RESULTS.nonfinite: "non-finite objective or gradient"}
+_MESSAGES = {
+    RESULTS.successful: "converged",
+    RESULTS.stationary: "converged (objective stationary)",
+    RESULTS.max_steps_reached: "iteration cap reached",
+    RESULTS.nonfinite: "non-finite objective or gradient",
+}
 ACTIVE = -1
 """The status of a problem still being optimised."""
 

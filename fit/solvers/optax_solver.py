@@ -43,25 +43,37 @@ class Optax(AbstractFitSolver):
     def init(self, objective, U0, max_steps):
         value, grad, info, ok = evaluate(objective, U0)
         V = jnp.zeros_like(jnp.asarray(U0))
-        return _OptaxState(U0.copy(), jax.vmap(self.optimiser.init)(V),
-                           np.where(ok, value, np.inf), grad, info,
-                           np.where(ok, ACTIVE, RESULTS.nonfinite), np.zeros(U0.shape[0], int),
-                           [[] for _ in range(U0.shape[0])], max_steps)
+        return _OptaxState(
+            U0.copy(),
+            jax.vmap(self.optimiser.init)(V),
+            np.where(ok, value, np.inf),
+            grad,
+            info,
+            np.where(ok, ACTIVE, RESULTS.nonfinite),
+            np.zeros(U0.shape[0], int),
+            [[] for _ in range(U0.shape[0])],
+            max_steps,
+        )
 
     def _settled(self, s: _OptaxState) -> np.ndarray:
         active = s.status == ACTIVE
-        _, g_v = whitened_gradient(np.where(active[:, None, None], s.info, np.eye(s.u.shape[1])),
-                                   np.where(active[:, None], s.grad, 0.0))
+        _, g_v = whitened_gradient(
+            np.where(active[:, None, None], s.info, np.eye(s.u.shape[1])),
+            np.where(active[:, None], s.grad, 0.0),
+        )
         converged = active & (np.linalg.norm(g_v, axis=1) < self.tol)
         status = np.where(converged, RESULTS.successful, s.status)
-        return np.where((status == ACTIVE) & (s.iterations >= s.max_steps),
-                        RESULTS.max_steps_reached, status)
+        return np.where(
+            (status == ACTIVE) & (s.iterations >= s.max_steps), RESULTS.max_steps_reached, status
+        )
 
     def step(self, objective, s):
         status = self._settled(s)
         active = status == ACTIVE
-        L, g_v = whitened_gradient(np.where(active[:, None, None], s.info, np.eye(s.u.shape[1])),
-                                   np.where(active[:, None], s.grad, 0.0))
+        L, g_v = whitened_gradient(
+            np.where(active[:, None, None], s.info, np.eye(s.u.shape[1])),
+            np.where(active[:, None], s.grad, 0.0),
+        )
         V, opt_state = _optax_update(self.optimiser, jnp.asarray(g_v), s.opt_state)
         trial = s.u + np.einsum("rpq,rq->rp", L, np.asarray(V))
         value, grad, info, ok = evaluate(objective, np.where(active[:, None], trial, s.u))
@@ -75,11 +87,15 @@ class Optax(AbstractFitSolver):
             return jnp.where(jnp.asarray(moved).reshape(shape), new, old)
 
         return dataclasses.replace(
-            s, u=np.where(moved[:, None], trial, s.u),
+            s,
+            u=np.where(moved[:, None], trial, s.u),
             opt_state=jax.tree.map(keep, opt_state, s.opt_state),
-            value=np.where(moved, value, s.value), grad=np.where(moved[:, None], grad, s.grad),
-            info=np.where(moved[:, None, None], info, s.info), status=status,
-            iterations=s.iterations + moved)
+            value=np.where(moved, value, s.value),
+            grad=np.where(moved[:, None], grad, s.grad),
+            info=np.where(moved[:, None, None], info, s.info),
+            status=status,
+            iterations=s.iterations + moved,
+        )
 
     def terminate(self, objective, s):
         return not (self._settled(s) == ACTIVE).any()
@@ -97,7 +113,9 @@ class Optax(AbstractFitSolver):
 @eqx.filter_jit
 def _optax_update(optimiser, G, opt_state):
     """The optimiser's steps ``v`` from the whitened gradients ``G`` (one row a problem)."""
+
     def one(g, s):
         updates, s = optimiser.update(g, s, jnp.zeros_like(g))
         return updates, s
+
     return jax.vmap(one)(G, opt_state)

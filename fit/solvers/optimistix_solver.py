@@ -40,12 +40,18 @@ class Optimistix(AbstractFitSolver):
 
     def __check_init__(self):
         if not isinstance(self.solver, (optx.AbstractLeastSquaresSolver, optx.AbstractMinimiser)):
-            raise TypeError(f"{self.solver!r}: expected an optimistix least-squares solver or minimiser")
+            raise TypeError(
+                f"{self.solver!r}: expected an optimistix least-squares solver or minimiser"
+            )
 
     @property
     def name(self) -> str:
-        names = {optx.LevenbergMarquardt: "levenberg-marquardt", optx.GaussNewton: "gauss-newton",
-                 optx.LBFGS: "lbfgs", optx.BFGS: "bfgs"}
+        names = {
+            optx.LevenbergMarquardt: "levenberg-marquardt",
+            optx.GaussNewton: "gauss-newton",
+            optx.LBFGS: "lbfgs",
+            optx.BFGS: "bfgs",
+        }
         return names.get(type(self.solver), type(self.solver).__name__)
 
     @property
@@ -54,9 +60,11 @@ class Optimistix(AbstractFitSolver):
 
     def init(self, objective, U0, max_steps):
         if self.least_squares and not isinstance(objective, AbstractLeastSquaresObjective):
-            raise TypeError(f"{self.name} is a least-squares solver; the {objective.name} objective "
-                            "is not a sum of squares: use FisherScoring() or an optimistix minimiser "
-                            "such as optx.LBFGS")
+            raise TypeError(
+                f"{self.name} is a least-squares solver; the {objective.name} objective "
+                "is not a sum of squares: use FisherScoring() or an optimistix minimiser "
+                "such as optx.LBFGS"
+            )
         R = U0.shape[0]
         U0 = jnp.asarray(U0)
         L = jnp.asarray(whitener(np.asarray(linearise(objective, U0).information)))
@@ -64,9 +72,18 @@ class Optimistix(AbstractFitSolver):
         args = (objective, U0, L, scale)
         V = jnp.zeros_like(U0)
         state = _optx_init(self.solver, self._fn, V, args, self._options)
-        return _OptimistixState(V, state, args, np.zeros(R, bool), np.zeros(R, bool),
-                                np.zeros(R, int), np.full(R, np.inf), [[] for _ in range(R)], 0,
-                                max_steps)
+        return _OptimistixState(
+            V,
+            state,
+            args,
+            np.zeros(R, bool),
+            np.zeros(R, bool),
+            np.zeros(R, int),
+            np.full(R, np.inf),
+            [[] for _ in range(R)],
+            0,
+            max_steps,
+        )
 
     @property
     def _fn(self):
@@ -77,8 +94,9 @@ class Optimistix(AbstractFitSolver):
         return {"jac": "fwd"} if self.least_squares else {"autodiff_mode": "fwd"}
 
     def step(self, objective, s):
-        V, state, done, success, loss = _optx_step(self.solver, self._fn, s.V, s.args,
-                                                   self._options, s.state, jnp.asarray(s.done))
+        V, state, done, success, loss = _optx_step(
+            self.solver, self._fn, s.V, s.args, self._options, s.state, jnp.asarray(s.done)
+        )
         accepted = np.asarray(state.num_accepted_steps)
         values = np.asarray(loss)
         if self.least_squares:  # back from the residuals' half sum of squares to the NLL
@@ -86,16 +104,26 @@ class Optimistix(AbstractFitSolver):
             values = 0.5 * n * np.log(2 * values * np.asarray(s.args[3]) ** 2 / n)
         for r in np.flatnonzero((accepted > s.accepted) & (s.accepted > 0)):
             s.history[r].append(float(values[r]))
-        return dataclasses.replace(s, V=V, state=state, done=np.asarray(done),
-                                   success=np.asarray(success), accepted=accepted, values=values,
-                                   steps=s.steps + 1)
+        return dataclasses.replace(
+            s,
+            V=V,
+            state=state,
+            done=np.asarray(done),
+            success=np.asarray(success),
+            accepted=accepted,
+            values=values,
+            steps=s.steps + 1,
+        )
 
     def terminate(self, objective, s):
         return bool(s.done.all()) or s.steps > s.max_steps  # the first step evaluates the start
 
     def postprocess(self, objective, s):
-        status = np.where(~s.done, RESULTS.max_steps_reached,
-                          np.where(s.success, RESULTS.successful, RESULTS.nonfinite))
+        status = np.where(
+            ~s.done,
+            RESULTS.max_steps_reached,
+            np.where(s.success, RESULTS.successful, RESULTS.nonfinite),
+        )
         _, U0, L, _ = s.args
         U = np.asarray(U0 + jnp.einsum("rpq,rq->rp", L, s.V))
         return Run(U, np.maximum(s.accepted - 1, 0), status, s.history)
@@ -120,7 +148,9 @@ def _value_fn(v, args):
 
 @eqx.filter_jit
 def _mean_square(objective, U):
-    return eqx.filter_vmap(lambda obj, u: jnp.sum(obj.least_squares(u) ** 2) / obj.n_eff())(objective, U)
+    return eqx.filter_vmap(lambda obj, u: jnp.sum(obj.least_squares(u) ** 2) / obj.n_eff())(
+        objective, U
+    )
 
 
 @eqx.filter_jit
@@ -128,6 +158,7 @@ def _optx_init(solver, fn, V, args, options):
     def one(v, a):
         f_struct, aux_struct = jax.eval_shape(lambda: fn(v, a))
         return solver.init(fn, v, a, options, f_struct, aux_struct, frozenset())
+
     return eqx.filter_vmap(one)(V, args)
 
 
@@ -140,4 +171,5 @@ def _optx_step(solver, fn, V, args, options, state, done):
         old = eqx.filter((v, s), eqx.is_array)
         v_new, s_new = eqx.combine(jax.tree.map(lambda n, o: jnp.where(d, o, n), new, old), static)
         return v_new, s_new, d | stop, result == optx.RESULTS.successful, s_new.f_info.as_min()
+
     return eqx.filter_vmap(one)(V, args, state, done)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-
 from typing import final
 
 import numpy as np
@@ -43,22 +42,36 @@ class FisherScoring(AbstractFitSolver):
     def init(self, objective, U0, max_steps):
         value, grad, info, ok = evaluate(objective, U0)
         R = U0.shape[0]
-        return _ScoringState(U0.copy(), np.where(ok, value, np.inf), grad, info,
-                             np.where(ok, ACTIVE, RESULTS.nonfinite), np.zeros(R, dtype=int),
-                             np.full(R, 1e-3), [[] for _ in range(R)], 0, max_steps)
+        return _ScoringState(
+            U0.copy(),
+            np.where(ok, value, np.inf),
+            grad,
+            info,
+            np.where(ok, ACTIVE, RESULTS.nonfinite),
+            np.zeros(R, dtype=int),
+            np.full(R, 1e-3),
+            [[] for _ in range(R)],
+            0,
+            max_steps,
+        )
 
     def _settled(self, s: _ScoringState):
         """The statuses at the current points, and the whitened steps of the active problems."""
         active = s.status == ACTIVE
-        L, g_v = whitened_gradient(np.where(active[:, None, None], s.info, np.eye(s.u.shape[1])),
-                                   np.where(active[:, None], s.grad, 0.0))
+        L, g_v = whitened_gradient(
+            np.where(active[:, None, None], s.info, np.eye(s.u.shape[1])),
+            np.where(active[:, None], s.grad, 0.0),
+        )
         decrement = np.linalg.norm(g_v, axis=1)
         status = np.where(active & (decrement < self.tol), RESULTS.successful, s.status)
         capped = (status == ACTIVE) & (s.iterations >= s.max_steps)
         status = np.where(capped, RESULTS.max_steps_reached, status)
         stalled = (status == ACTIVE) & (s.mu > 1e6)
-        status = np.where(stalled, np.where(decrement < 10 * self.tol, RESULTS.stationary,
-                                            RESULTS.max_steps_reached), status)
+        status = np.where(
+            stalled,
+            np.where(decrement < 10 * self.tol, RESULTS.stationary, RESULTS.max_steps_reached),
+            status,
+        )
         return status, L, g_v
 
     def step(self, objective, s):
@@ -73,18 +86,28 @@ class FisherScoring(AbstractFitSolver):
             s.history[r].append(float(value[r]))
         mu = np.where(better, np.maximum(s.mu / 10, 1e-6), np.where(active, s.mu * 10, s.mu))
         return dataclasses.replace(
-            s, u=np.where(better[:, None], trial, s.u), value=value,
+            s,
+            u=np.where(better[:, None], trial, s.u),
+            value=value,
             grad=np.where(better[:, None], t_grad, s.grad),
-            info=np.where(better[:, None, None], t_info, s.info), status=status,
-            iterations=s.iterations + better, mu=mu, steps=s.steps + 1)
+            info=np.where(better[:, None, None], t_info, s.info),
+            status=status,
+            iterations=s.iterations + better,
+            mu=mu,
+            steps=s.steps + 1,
+        )
 
     def terminate(self, objective, s):
         return s.steps >= 4 * s.max_steps or not (self._settled(s)[0] == ACTIVE).any()
 
     def postprocess(self, objective, s):
         status = s.status if s.steps >= 4 * s.max_steps else self._settled(s)[0]
-        return Run(s.u, s.iterations, np.where(status == ACTIVE, RESULTS.max_steps_reached, status),
-                   s.history)
+        return Run(
+            s.u,
+            s.iterations,
+            np.where(status == ACTIVE, RESULTS.max_steps_reached, status),
+            s.history,
+        )
 
     def progress(self, s):
         return int(s.iterations.max()), float(np.min(s.value))

@@ -40,11 +40,11 @@ import jax.numpy as jnp
 import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Complex, Float
 
-from . import linear as lin
 from ..model.base import AbstractAnkleModel
 from ..model.control import ClosedLoop, DelayedPD, pade_coefficients, pade_realisation
 from ..model.full import FullModel
 from ..model.params import Params
+from . import linear as lin
 
 
 class LinearPlant(eqx.Module):
@@ -60,24 +60,41 @@ class LinearPlant(eqx.Module):
         return lin.LinearSystem(A=self.A, B=self.B, C=self.alpha_row[None, :], D=jnp.zeros((1, 1)))
 
 
-def linear_plant(params: Params, plant: AbstractAnkleModel = FullModel(), *, throw: bool = True) -> LinearPlant:
+def linear_plant(
+    params: Params, plant: AbstractAnkleModel = FullModel(), *, throw: bool = True
+) -> LinearPlant:
     """The plant's jacfwd state space about its static equilibrium, with the rows that read alpha, alpha'."""
     ss = lin.state_space(params, model=plant, throw=throw)
     rows = jax.jacfwd(lambda z: jnp.stack(plant.sway(z)))(ss.z_eq)
     return LinearPlant(A=ss.A, B=ss.B, alpha_row=rows[0], rate_row=rows[1])
 
 
-def closed_loop_state_space(params: Params, controller: DelayedPD, plant: AbstractAnkleModel = FullModel(),
-                            *, throw: bool = True) -> lin.StateSpace:
+def closed_loop_state_space(
+    params: Params,
+    controller: DelayedPD,
+    plant: AbstractAnkleModel = FullModel(),
+    *,
+    throw: bool = True,
+) -> lin.StateSpace:
     """``linear.state_space`` of ``ClosedLoop(plant, controller)``: the Pade closed loop, input a disturbance
     torque, output alpha."""
-    return lin.state_space(params, model=ClosedLoop(plant=plant, controller=controller), throw=throw)
+    return lin.state_space(
+        params, model=ClosedLoop(plant=plant, controller=controller), throw=throw
+    )
 
 
 def _gains(controller: DelayedPD):
-    integral = jnp.zeros(()) if controller.integral is None else jnp.asarray(controller.integral, jnp.float64)
-    return (jnp.asarray(controller.stiffness, jnp.float64), jnp.asarray(controller.damping, jnp.float64),
-            jnp.asarray(controller.delay, jnp.float64), integral)
+    integral = (
+        jnp.zeros(())
+        if controller.integral is None
+        else jnp.asarray(controller.integral, jnp.float64)
+    )
+    return (
+        jnp.asarray(controller.stiffness, jnp.float64),
+        jnp.asarray(controller.damping, jnp.float64),
+        jnp.asarray(controller.delay, jnp.float64),
+        integral,
+    )
 
 
 def assemble(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
@@ -96,8 +113,13 @@ def assemble(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
     B = jnp.concatenate([plant.B, jnp.zeros((m, 1))], axis=0)
     C = jnp.concatenate([plant.alpha_row, jnp.zeros(m)])[None, :]
     if controller.integral is not None:
-        A = jnp.concatenate([jnp.concatenate([A, jnp.concatenate([-ki * plant.B, jnp.zeros((m, 1))])], axis=1),
-                             jnp.concatenate([plant.alpha_row, jnp.zeros(m + 1)])[None, :]], axis=0)
+        A = jnp.concatenate(
+            [
+                jnp.concatenate([A, jnp.concatenate([-ki * plant.B, jnp.zeros((m, 1))])], axis=1),
+                jnp.concatenate([plant.alpha_row, jnp.zeros(m + 1)])[None, :],
+            ],
+            axis=0,
+        )
         B = jnp.concatenate([B, jnp.zeros((1, 1))], axis=0)
         C = jnp.concatenate([C, jnp.zeros((1, 1))], axis=1)
     return lin.LinearSystem(A=A, B=B, C=C, D=jnp.zeros((1, 1)))
@@ -110,8 +132,13 @@ def undelayed(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
     A = plant.A - plant.B @ g
     B, C = plant.B, plant.alpha_row[None, :]
     if controller.integral is not None:
-        A = jnp.concatenate([jnp.concatenate([A, -ki * plant.B], axis=1),
-                             jnp.concatenate([plant.alpha_row, jnp.zeros(1)])[None, :]], axis=0)
+        A = jnp.concatenate(
+            [
+                jnp.concatenate([A, -ki * plant.B], axis=1),
+                jnp.concatenate([plant.alpha_row, jnp.zeros(1)])[None, :],
+            ],
+            axis=0,
+        )
         B = jnp.concatenate([B, jnp.zeros((1, 1))], axis=0)
         C = jnp.concatenate([C, jnp.zeros((1, 1))], axis=1)
     return lin.LinearSystem(A=A, B=B, C=C, D=jnp.zeros((1, 1)))
@@ -120,15 +147,18 @@ def undelayed(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
 # ------------------------------------------------------------------ frequency domain
 
 
-def controller_response(controller: DelayedPD, omega: Float[ArrayLike, " k"]) -> Complex[Array, " k"]:
+def controller_response(
+    controller: DelayedPD, omega: Float[ArrayLike, " k"]
+) -> Complex[Array, " k"]:
     """``C(j w) = K_p + K_d j w + K_i / (j w)`` (no delay)."""
     kp, kd, _, ki = _gains(controller)
     s = 1j * jnp.asarray(omega, jnp.float64)
     return kp + kd * s + ki / s
 
 
-def delay_response(controller: DelayedPD, omega: Float[ArrayLike, " k"], pade_order: int | None = None
-                   ) -> Complex[Array, " k"]:
+def delay_response(
+    controller: DelayedPD, omega: Float[ArrayLike, " k"], pade_order: int | None = None
+) -> Complex[Array, " k"]:
     """``e^{-j w tau}`` exactly (``pade_order=None``) or its Pade approximation of that order."""
     tau = _gains(controller)[2]
     omega = jnp.asarray(omega, jnp.float64)
@@ -141,8 +171,14 @@ def delay_response(controller: DelayedPD, omega: Float[ArrayLike, " k"], pade_or
     return jnp.polyval(c, -p) / jnp.polyval(c, p)
 
 
-def loop_response(plant: LinearPlant, controller: DelayedPD, omega: Float[ArrayLike, " k"],
-                  pade_order: int | None = None, *, delayed: bool = True) -> Complex[Array, " k"]:
+def loop_response(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    omega: Float[ArrayLike, " k"],
+    pade_order: int | None = None,
+    *,
+    delayed: bool = True,
+) -> Complex[Array, " k"]:
     """Loop transfer function ``L(j w)`` (negative feedback).
 
     PD part delayed, integral part not (as ``DelayedPD``): ``L = ((K_p + K_d s) e^{-s tau} + K_i / s) P``.
@@ -155,8 +191,12 @@ def loop_response(plant: LinearPlant, controller: DelayedPD, omega: Float[ArrayL
     return ((kp + kd * s) * delay + ki / s) * lin.frequency_response(plant.state_space, omega)
 
 
-def disturbance_response(plant: LinearPlant, controller: DelayedPD, omega: Float[ArrayLike, " k"],
-                         pade_order: int | None = None) -> Complex[Array, " k"]:
+def disturbance_response(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    omega: Float[ArrayLike, " k"],
+    pade_order: int | None = None,
+) -> Complex[Array, " k"]:
     """Closed-loop response from a disturbance torque to alpha, ``P / (1 + L)`` (rad / N m)."""
     P = lin.frequency_response(plant.state_space, omega)
     return P / (1.0 + loop_response(plant, controller, omega, pade_order))
@@ -173,21 +213,40 @@ class LoopMargins(eqx.Module):
     delay_margin: Float[Array, "*b"]
 
 
-def loop_margins(plant: LinearPlant, controller: DelayedPD, pade_order: int | None = None,
-                 omega_min: float = 1e-2, omega_max: float = 1e3, points: int = 6000) -> LoopMargins:
+def loop_margins(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    pade_order: int | None = None,
+    omega_min: float = 1e-2,
+    omega_max: float = 1e3,
+    points: int = 6000,
+) -> LoopMargins:
     """Gain, phase and delay margins of ``L`` (exact delay unless ``pade_order``), ``control.margin``'s rules."""
-    m = lin.margins(lambda w: loop_response(plant, controller, w, pade_order), omega_min, omega_max, points)
+    m = lin.margins(
+        lambda w: loop_response(plant, controller, w, pade_order), omega_min, omega_max, points
+    )
     delay_margin = jnp.radians(m.phase_margin_deg) / m.gain_crossover
-    return LoopMargins(gain_margin=m.gain_margin, gain_margin_db=m.gain_margin_db,
-                       phase_margin_deg=m.phase_margin_deg, phase_crossover=m.phase_crossover,
-                       gain_crossover=m.gain_crossover, delay_margin=delay_margin)
+    return LoopMargins(
+        gain_margin=m.gain_margin,
+        gain_margin_db=m.gain_margin_db,
+        phase_margin_deg=m.phase_margin_deg,
+        phase_crossover=m.phase_crossover,
+        gain_crossover=m.gain_crossover,
+        delay_margin=delay_margin,
+    )
 
 
 # ------------------------------------------------------------------ critical delay
 
 
-def critical_delay(plant: LinearPlant, controller: DelayedPD, omega_min: float = 1e-2, omega_max: float = 1e3,
-                   points: int = 6000, max_crossings: int = 8) -> Float[Array, ""]:
+def critical_delay(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    omega_min: float = 1e-2,
+    omega_max: float = 1e3,
+    points: int = 6000,
+    max_crossings: int = 8,
+) -> Float[Array, ""]:
     """The smallest delay at which the exact-delay closed loop loses stability, for the controller's gains.
 
     0 where the loop is unstable already without delay; ``inf`` where ``|L_0| = 1`` nowhere in
@@ -196,8 +255,10 @@ def critical_delay(plant: LinearPlant, controller: DelayedPD, omega_min: float =
     delay is not a pure phase shift of the loop: use :func:`critical_delay_pade`).
     """
     if controller.integral is not None:
-        raise ValueError("critical_delay: the controller has an integral term; the exact crossover formula "
-                         "needs integral=None (use critical_delay_pade)")
+        raise ValueError(
+            "critical_delay: the controller has an integral term; the exact crossover formula "
+            "needs integral=None (use critical_delay_pade)"
+        )
     _, taus, _ = _crossovers(plant, controller, omega_min, omega_max, points, max_crossings)
     stable_undelayed = lin.max_real_part(undelayed(plant, controller)) < 0
     return jnp.where(stable_undelayed, jnp.min(taus), 0.0)
@@ -228,9 +289,14 @@ def _crossovers(plant, controller, omega_min, omega_max, points, max_crossings):
     return w, taus, slope > 0
 
 
-def exact_unstable_roots(plant: LinearPlant, controller: DelayedPD, omega_min: float = 1e-2,
-                         omega_max: float = 1e3, points: int = 6000,
-                         max_crossings: int = 8) -> Float[Array, ""]:
+def exact_unstable_roots(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    omega_min: float = 1e-2,
+    omega_max: float = 1e3,
+    points: int = 6000,
+    max_crossings: int = 8,
+) -> Float[Array, ""]:
     """Characteristic roots in the right half-plane of the closed loop with the exact delay (NaN if
     the loop has no finite linearisation): 0 is stable.
 
@@ -252,12 +318,20 @@ def _max_real(plant: LinearPlant, controller: DelayedPD) -> Float[Array, ""]:
     return lin.max_real_part(assemble(plant, controller))
 
 
-def critical_delay_pade(plant: LinearPlant, controller: DelayedPD, order: int, lower: float = 1e-3,
-                        upper: float = 2.0, tol: float = 1e-10) -> Float[Array, ""]:
+def critical_delay_pade(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    order: int,
+    lower: float = 1e-3,
+    upper: float = 2.0,
+    tol: float = 1e-10,
+) -> Float[Array, ""]:
     """Critical delay by bisection on the largest real part of the order-``order`` Pade closed loop
     (stable at ``lower``, unstable at ``upper``; NaN otherwise)."""
+
     def f(tau, args):
         return _max_real(plant, dataclasses.replace(controller, delay=tau, pade_order=order))
+
     return _bisect(f, lower, upper, tol)
 
 
@@ -276,13 +350,25 @@ def _bisect(f, lower, upper, tol):
 
     # safe rises, so flip=False: flip="detect" would add an error callback to the batched program
     # (docs/troubleshooting.md)
-    sol = optx.root_find(safe, optx.Bisection(rtol=tol, atol=tol, flip=False), mid, args=None,
-                         options=dict(lower=lower, upper=upper), max_steps=300, throw=False)
+    sol = optx.root_find(
+        safe,
+        optx.Bisection(rtol=tol, atol=tol, flip=False),
+        mid,
+        args=None,
+        options=dict(lower=lower, upper=upper),
+        max_steps=300,
+        throw=False,
+    )
     return jnp.where(bracketed & (sol.result == optx.RESULTS.successful), sol.value, jnp.nan)
 
 
-def critical_stiffness(plant: LinearPlant, controller: DelayedPD, lower: Float[ArrayLike, ""] | None = None,
-                       upper: Float[ArrayLike, ""] | None = None, tol: float = 1e-11) -> Float[Array, ""]:
+def critical_stiffness(
+    plant: LinearPlant,
+    controller: DelayedPD,
+    lower: Float[ArrayLike, ""] | None = None,
+    upper: Float[ArrayLike, ""] | None = None,
+    tol: float = 1e-11,
+) -> Float[Array, ""]:
     """The smallest stabilising K_p (N m/rad) for the controller's K_d, tau, K_i: bisection on the Pade closed loop.
 
     ``upper`` must be stable (default: the controller's K_p where that is stable, else 0); ``lower`` (default ``-1/P(0) - (|1/P(0)|
@@ -291,29 +377,46 @@ def critical_stiffness(plant: LinearPlant, controller: DelayedPD, lower: Float[A
     """
     k_static = lin.static_stiffness(plant.state_space)
     kp = _gains(controller)[0]
-    if upper is None:  # the given K_p if it is stable, else K_p = 0 (K_d and the delay kept) if that is
+    if (
+        upper is None
+    ):  # the given K_p if it is stable, else K_p = 0 (K_d and the delay kept) if that is
         stable_at = lambda k: _max_real(plant, dataclasses.replace(controller, stiffness=k)) < 0  # noqa: E731
         upper = jnp.where(stable_at(kp) | ~stable_at(jnp.zeros(())), kp, 0.0)
     lower = -k_static - 0.25 * (jnp.abs(k_static) + jnp.abs(kp)) if lower is None else lower
 
     def f(k, args):
         return _max_real(plant, dataclasses.replace(controller, stiffness=k))
+
     return _bisect(f, lower, upper, tol)
 
 
 # ------------------------------------------------------------------ stability region
 
 
-def stability_region(plant: LinearPlant, stiffness: Float[ArrayLike, " i"], damping: Float[ArrayLike, " j"],
-                     delay: Float[ArrayLike, " k"], integral: float | None = None, pade_order: int = 4
-                     ) -> tuple[Bool[Array, "i j k"], Float[Array, "i j k"]]:
+def stability_region(
+    plant: LinearPlant,
+    stiffness: Float[ArrayLike, " i"],
+    damping: Float[ArrayLike, " j"],
+    delay: Float[ArrayLike, " k"],
+    integral: float | None = None,
+    pade_order: int = 4,
+) -> tuple[Bool[Array, "i j k"], Float[Array, "i j k"]]:
     """``(stable, max_real_part)`` of the Pade closed loop on the grid ``K_p x K_d x tau`` (vmapped)."""
+
     def one(kp, kd, tau):
-        return _max_real(plant, DelayedPD(stiffness=kp, damping=kd, delay=tau, integral=integral,
-                                          pade_order=pade_order))
+        return _max_real(
+            plant,
+            DelayedPD(
+                stiffness=kp, damping=kd, delay=tau, integral=integral, pade_order=pade_order
+            ),
+        )
 
     f = jax.vmap(jax.vmap(jax.vmap(one, (None, None, 0)), (None, 0, None)), (0, None, None))
-    re = f(jnp.asarray(stiffness, jnp.float64), jnp.asarray(damping, jnp.float64), jnp.asarray(delay, jnp.float64))
+    re = f(
+        jnp.asarray(stiffness, jnp.float64),
+        jnp.asarray(damping, jnp.float64),
+        jnp.asarray(delay, jnp.float64),
+    )
     return re < 0, re
 
 
@@ -335,7 +438,9 @@ def stability_metrics(plant: LinearPlant, controller: DelayedPD) -> Float[Array,
     """``[max real part (1/s), natural frequency of the dominant mode (Hz), its damping ratio]``."""
     sys = assemble(plant, controller)
     lam = dominant_mode(sys)
-    return jnp.stack([lin.max_real_part(sys), jnp.abs(lam) / (2 * jnp.pi), -lam.real / jnp.abs(lam)])
+    return jnp.stack(
+        [lin.max_real_part(sys), jnp.abs(lam) / (2 * jnp.pi), -lam.real / jnp.abs(lam)]
+    )
 
 
 def elasticities(plant: LinearPlant, controller: DelayedPD) -> Float[Array, "3 3"]:

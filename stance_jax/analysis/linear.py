@@ -41,8 +41,13 @@ class StateSpace(eqx.Module):
     z_eq: Float[Array, " n"]
 
 
-def state_space(params: Params, z_eq: Float[Array, " n"] | None = None, *,
-                model: AbstractAnkleModel = FullModel(), throw: bool = True) -> StateSpace:
+def state_space(
+    params: Params,
+    z_eq: Float[Array, " n"] | None = None,
+    *,
+    model: AbstractAnkleModel = FullModel(),
+    throw: bool = True,
+) -> StateSpace:
     """Jacobians of ``model.rhs`` at ``z_eq`` (default: the static equilibrium of (3.15)).
 
     ``throw=False``: an equilibrium that cannot be found gives NaN matrices instead of an
@@ -53,7 +58,11 @@ def state_space(params: Params, z_eq: Float[Array, " n"] | None = None, *,
         validate(params, source="state_space")
     if z_eq is None:
         z_eq = equilibrium(params, throw=throw)
-        z_eq = z_eq if model.n_states == z_eq.shape[0] else model.state_from_sway(z_eq[0], jnp.zeros(()), params)
+        z_eq = (
+            z_eq
+            if model.n_states == z_eq.shape[0]
+            else model.state_from_sway(z_eq[0], jnp.zeros(()), params)
+        )
 
     def f(z, u):
         return model.rhs(0.0, z, params, ConstantTorque(u))
@@ -92,8 +101,12 @@ def modes(ss: StateSpace | LinearSystem) -> Modes:
     """Natural frequency and damping ratio of every mode of ``ss`` (the table of section 5.6)."""
     lam = eigenvalues(ss)
     wn = jnp.abs(lam)
-    return Modes(eigenvalues=lam, natural_frequency=wn, natural_frequency_hz=wn / (2 * jnp.pi),
-                 damping_ratio=-lam.real / wn)
+    return Modes(
+        eigenvalues=lam,
+        natural_frequency=wn,
+        natural_frequency_hz=wn / (2 * jnp.pi),
+        damping_ratio=-lam.real / wn,
+    )
 
 
 def sway_mode(ss: StateSpace | LinearSystem) -> Complex[Array, ""]:
@@ -135,8 +148,14 @@ def _stability_margin(scale, params: Params):
     return max_real_part(state_space(params.scaled(scale, 1.0), throw=False))
 
 
-def critical_stiffness_scale(params: Params, lower: float = 1e-3, upper: float = 1.0, *,
-                             tol: float = 1e-11, throw: bool = True) -> Float[Array, ""]:
+def critical_stiffness_scale(
+    params: Params,
+    lower: float = 1e-3,
+    upper: float = 1.0,
+    *,
+    tol: float = 1e-11,
+    throw: bool = True,
+) -> Float[Array, ""]:
     """Stiffness scale below which the equilibrium of ``params`` is unstable (section 5.6).
 
     The root in ``[lower, upper]`` of the largest real part of the eigenvalues of A(scale),
@@ -156,12 +175,23 @@ def critical_stiffness_scale(params: Params, lower: float = 1e-3, upper: float =
     f_upper = _stability_margin(upper, params)
     bracketed = (f_lower > 0) & (f_upper < 0)
     solver = optx.Bisection(rtol=tol, atol=tol, flip=True)
-    sol = optx.root_find(lambda s, p: _stability_margin(s, p), solver, 0.5 * (lower + upper), args=params,
-                         options=dict(lower=lower, upper=upper), max_steps=200, throw=False)
+    sol = optx.root_find(
+        lambda s, p: _stability_margin(s, p),
+        solver,
+        0.5 * (lower + upper),
+        args=params,
+        options=dict(lower=lower, upper=upper),
+        max_steps=200,
+        throw=False,
+    )
     ok = bracketed & (sol.result == optx.RESULTS.successful)
     if throw:
-        value = eqx.error_if(sol.value, ~ok, "critical_stiffness_scale: no stability boundary found "
-                             "(the equilibrium must be unstable at `lower` and stable at `upper`)")
+        value = eqx.error_if(
+            sol.value,
+            ~ok,
+            "critical_stiffness_scale: no stability boundary found "
+            "(the equilibrium must be unstable at `lower` and stable at `upper`)",
+        )
         return value
     return jnp.where(ok, sol.value, jnp.nan)
 
@@ -212,7 +242,9 @@ def root_condition(coefficients: Float[Array, "m"], root: Complex[Array, ""]) ->
     """
     powers = jnp.arange(coefficients.shape[0] - 1, -1, -1)
     deriv = jnp.polyval(jnp.polyder(coefficients), root)
-    return jnp.sum(jnp.abs(coefficients) * jnp.abs(root) ** powers) / (jnp.abs(root) * jnp.abs(deriv))
+    return jnp.sum(jnp.abs(coefficients) * jnp.abs(root) ** powers) / (
+        jnp.abs(root) * jnp.abs(deriv)
+    )
 
 
 # ----------------------------------------------------------- (3.21) and stability margins
@@ -232,7 +264,9 @@ class Margins(eqx.Module):
     gain_crossover: Float[Array, "*batch"]
 
 
-def pseudo_open_loop(sys, poles: Complex[Array, "n"], omega: Float[ArrayLike, " k"]) -> Complex[Array, "k"]:
+def pseudo_open_loop(
+    sys, poles: Complex[Array, "n"], omega: Float[ArrayLike, " k"]
+) -> Complex[Array, "k"]:
     """The thesis' pseudo-open-loop (3.21) ``Dbar = d / (D - d)`` at ``j omega``.
 
     With ``d(s) = D(s) - prod_i (s - poles_i)`` (the thesis' construction: ``D - d`` has the
@@ -243,7 +277,9 @@ def pseudo_open_loop(sys, poles: Complex[Array, "n"], omega: Float[ArrayLike, " 
     n = sys.A.shape[0]
     poles = jnp.asarray(poles, dtype=jnp.complex128)
     if poles.shape != (n,):
-        raise ValueError(f"pseudo_open_loop: need {n} poles (one per state), got shape {poles.shape}")
+        raise ValueError(
+            f"pseudo_open_loop: need {n} poles (one per state), got shape {poles.shape}"
+        )
     eye = jnp.eye(n, dtype=jnp.complex128)
 
     def one(w):
@@ -282,8 +318,14 @@ def _bisect_crossings(fn, grid, values, max_crossings, iterations):
     return 0.5 * (lo + hi), valid
 
 
-def margins(response, omega_min: float = 1e-3, omega_max: float = 1e5, points: int = 4000,
-            max_crossings: int = 8, iterations: int = 60) -> Margins:
+def margins(
+    response,
+    omega_min: float = 1e-3,
+    omega_max: float = 1e5,
+    points: int = 4000,
+    max_crossings: int = 8,
+    iterations: int = 60,
+) -> Margins:
     """Stability margins of a loop transfer function ``response(omega) -> L(j omega)``.
 
     Crossings are bracketed on a log grid and refined by bisection; as ``control.margin``,
@@ -313,8 +355,13 @@ def margins(response, omega_min: float = 1e-3, omega_max: float = 1e5, points: i
     j = jnp.argmin(jnp.abs(pm_all))
     pm = jnp.where(ok_g[j], pm_all[j], jnp.inf)
     wp = jnp.where(ok_g[j], jnp.exp(u_g[j]), jnp.nan)
-    return Margins(gain_margin=gm, gain_margin_db=20 * jnp.log10(gm), phase_margin_deg=pm,
-                   phase_crossover=wg, gain_crossover=wp)
+    return Margins(
+        gain_margin=gm,
+        gain_margin_db=20 * jnp.log10(gm),
+        phase_margin_deg=pm,
+        phase_crossover=wg,
+        gain_crossover=wp,
+    )
 
 
 # ------------------------------------------------------------------ balanced truncation
@@ -400,8 +447,13 @@ def _state_space_no_throw(params: Params) -> StateSpace:
     return state_space(params, throw=False)
 
 
-def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, order: int = 2,
-                    linearise=_state_space_no_throw) -> StabilityTable:
+def stability_table(
+    params: Params,
+    scales=THESIS_SCALES,
+    poles=THESIS_D_POLES,
+    order: int = 2,
+    linearise=_state_space_no_throw,
+) -> StabilityTable:
     """Tables 5.2 and 5.3 for several stiffness scales in one compiled call.
 
     For each scale: linearise (``linearise(params) -> sys``; by default without error
@@ -416,8 +468,15 @@ def stability_table(params: Params, scales=THESIS_SCALES, poles=THESIS_D_POLES, 
         num, den = tf_coefficients(reduced)
         pnum, pden = pseudo_open_loop_tf(den, poles)
         m = margins(lambda w: pseudo_open_loop(reduced, poles, w))
-        return StabilityTable(stiffness_scale=scale, sway_mode=sway_mode(sys), reduced_num=num,
-                              reduced_den=den, pseudo_num=pnum, pseudo_den=pden, margins=m)
+        return StabilityTable(
+            stiffness_scale=scale,
+            sway_mode=sway_mode(sys),
+            reduced_num=num,
+            reduced_den=den,
+            pseudo_num=pnum,
+            pseudo_den=pden,
+            margins=m,
+        )
 
     # lax.map, not vmap: the batched form of this program (eigenvalues and margins inside
     # loops) has deadlocked XLA's CPU runtime on jaxlib 0.10 (docs/troubleshooting.md); a few rows cost nothing.

@@ -28,9 +28,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from ..simulate import Solution
 from . import linear
 from .linear import STABILITY_MARGIN
-from ..simulate import Solution
 
 TRAJECTORY_METRICS = {
     "rms_sway_rad": "RMS of alpha - alpha_eq over the trajectory (rad)",
@@ -93,7 +93,9 @@ def trajectory_metrics(solution: Solution, alpha_eq: Float[Array, ""] = 0.0) -> 
         return jnp.sum(jnp.where(standing, x, 0.0)) / count
 
     def peak(x):
-        return jnp.max(jnp.where(standing[..., None] if x.ndim > 1 else standing, jnp.abs(x), 0.0), axis=0)
+        return jnp.max(
+            jnp.where(standing[..., None] if x.ndim > 1 else standing, jnp.abs(x), 0.0), axis=0
+        )
 
     t = solution.t
     sway = jnp.where(standing, solution.alpha - alpha_eq, 0.0)
@@ -101,7 +103,9 @@ def trajectory_metrics(solution: Solution, alpha_eq: Float[Array, ""] = 0.0) -> 
         "rms_sway_rad": jnp.sqrt(mean(sway**2)),
         "peak_sway_rad": peak(sway),
         "mean_sway_velocity_rad_per_s": mean(jnp.abs(solution.state[:, 9])),
-        "dominant_frequency_hz": dominant_frequency(t, jnp.where(standing, solution.alpha, mean(solution.alpha))),
+        "dominant_frequency_hz": dominant_frequency(
+            t, jnp.where(standing, solution.alpha, mean(solution.alpha))
+        ),
         "decay_rate_per_s": envelope_decay_rate(t, sway),
         "peak_internal_torque_Nm": peak(solution.internal_torque[:, 0]),
         "peak_gravity_torque_Nm": peak(solution.gravity_torque),

@@ -23,19 +23,33 @@ import math
 import numpy as np
 from scipy.signal import welch
 
-METRICS = ("rms", "mean_distance", "range", "mean_velocity", "mean_frequency", "mean_frequency_rms",
-           "median_frequency", "frequency_95")
+METRICS = (
+    "rms",
+    "mean_distance",
+    "range",
+    "mean_velocity",
+    "mean_frequency",
+    "mean_frequency_rms",
+    "median_frequency",
+    "frequency_95",
+)
 """The keys of :func:`sway_metrics`; angles in rad, velocities in rad/s, frequencies in Hz."""
 
 
 def _check(trace, fs):
     x = np.asarray(trace, dtype=np.float64)
     if x.ndim != 1 or x.shape[0] < 8:
-        raise ValueError(f"sway_metrics: trace of shape {x.shape}; expected a 1-D array of at least 8 samples")
+        raise ValueError(
+            f"sway_metrics: trace of shape {x.shape}; expected a 1-D array of at least 8 samples"
+        )
     if not np.all(np.isfinite(x)):
-        raise ValueError("sway_metrics: the trace has non-finite samples; expected finite angles (rad)")
+        raise ValueError(
+            "sway_metrics: the trace has non-finite samples; expected finite angles (rad)"
+        )
     if not (isinstance(fs, (int, float)) and math.isfinite(fs) and fs > 0):
-        raise ValueError(f"sway_metrics: sample rate {fs!r}; expected a positive finite number (Hz)")
+        raise ValueError(
+            f"sway_metrics: sample rate {fs!r}; expected a positive finite number (Hz)"
+        )
     return x
 
 
@@ -44,7 +58,9 @@ def power_fraction_frequency(freqs: np.ndarray, power: np.ndarray, fraction: flo
     keep = freqs > 0
     f, p = freqs[keep], power[keep]
     half = 0.5 * (freqs[1] - freqs[0])
-    edges = np.concatenate([[f[0] - half], f + half])  # bin k holds the power of [f_k - df/2, f_k + df/2]
+    edges = np.concatenate(
+        [[f[0] - half], f + half]
+    )  # bin k holds the power of [f_k - df/2, f_k + df/2]
     cumulative = np.concatenate([[0.0], np.cumsum(p)])
     return float(np.interp(fraction * cumulative[-1], cumulative, edges))
 
@@ -60,9 +76,16 @@ def sway_metrics(trace, fs: float, segment_s: float = 20.0) -> dict[str, float]:
     mdist = float(np.mean(np.abs(d)))
     mvelo = float(np.sum(np.abs(np.diff(x))) / duration)
     nperseg = int(min(x.shape[0], round(segment_s * fs)))
-    freqs, power = welch(d, fs=fs, window="hann", nperseg=nperseg, noverlap=nperseg // 2, detrend="constant")
-    return {"rms": rms, "mean_distance": mdist, "range": float(x.max() - x.min()), "mean_velocity": mvelo,
-            "mean_frequency": mvelo / (4 * math.sqrt(2) * mdist),
-            "mean_frequency_rms": mvelo / (4 * math.sqrt(2) * rms),
-            "median_frequency": power_fraction_frequency(freqs, power, 0.5),
-            "frequency_95": power_fraction_frequency(freqs, power, 0.95)}
+    freqs, power = welch(
+        d, fs=fs, window="hann", nperseg=nperseg, noverlap=nperseg // 2, detrend="constant"
+    )
+    return {
+        "rms": rms,
+        "mean_distance": mdist,
+        "range": float(x.max() - x.min()),
+        "mean_velocity": mvelo,
+        "mean_frequency": mvelo / (4 * math.sqrt(2) * mdist),
+        "mean_frequency_rms": mvelo / (4 * math.sqrt(2) * rms),
+        "median_frequency": power_fraction_frequency(freqs, power, 0.5),
+        "frequency_95": power_fraction_frequency(freqs, power, 0.95),
+    }

@@ -48,7 +48,7 @@ def console() -> typing.NoReturn:
     configure_process()
     try:
         status = main()
-    except KeyboardInterrupt:   # while the sub-command is imported, before main's own handler
+    except KeyboardInterrupt:  # while the sub-command is imported, before main's own handler
         print("stance: interrupted", file=sys.stderr)
         status = 130
     _exit(status)
@@ -65,7 +65,13 @@ def _exit(status: int) -> typing.NoReturn:
 
 def main(argv=None) -> int:
     from ..model.names import ParameterError
-    from ._common import CommandError, add_quiet_argument, make_parser, set_quiet, setup_compilation_cache
+    from ._common import (
+        CommandError,
+        add_quiet_argument,
+        make_parser,
+        set_quiet,
+        setup_compilation_cache,
+    )
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, subparsers = make_parser()
@@ -90,13 +96,13 @@ def main(argv=None) -> int:
     except CommandError as error:
         print(f"stance {args.command}: error: {error}", file=sys.stderr)
         return error.status
-    except ParameterError as error:   # an impossible parameter set: bad input
+    except ParameterError as error:  # an impossible parameter set: bad input
         print(f"stance {args.command}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"stance {args.command}: interrupted; nothing half-written is left", file=sys.stderr)
         return 130
-    except Exception as error:   # noqa: BLE001 - the last line of defence: no traceback reaches a user
+    except Exception as error:  # noqa: BLE001 - the last line of defence: no traceback reaches a user
         if os.environ.get("STANCE_DEBUG") == "1":
             raise
         status, message = unexpected_error(error)
@@ -117,9 +123,18 @@ def unexpected_error(error: Exception) -> tuple[int, str]:
     internal error (1), its traceback shown with ``STANCE_DEBUG=1``."""
     text = (str(error).strip().splitlines() or [""])[0][:MESSAGE_LIMIT]
     if isinstance(error, MemoryError):
-        return 1, "out of memory: the request needs more memory than this machine has (ask for fewer samples or points)"
-    if isinstance(error, ValueError) and type(error).__module__.split(".")[0] in ("stance_jax", "fit"):
+        return (
+            1,
+            "out of memory: the request needs more memory than this machine has (ask for fewer samples or points)",
+        )
+    if isinstance(error, ValueError) and type(error).__module__.split(".")[0] in (
+        "stance_jax",
+        "fit",
+    ):
         return 2, text
     if isinstance(error, OSError) and error.filename is not None:
         return 2, f"{error.filename}: {error.strerror or text}"
-    return 1, f"internal error: {type(error).__name__}: {text} (set STANCE_DEBUG=1 for the traceback)"
+    return (
+        1,
+        f"internal error: {type(error).__name__}: {text} (set STANCE_DEBUG=1 for the traceback)",
+    )

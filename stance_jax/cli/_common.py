@@ -21,7 +21,6 @@ from ..model.control import DEFAULT_PD
 from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
 
-
 MODELS = {"auto": Auto(), "full": FullModel(), "quasistatic": QuasiStaticModel()}
 """The command line's ``--model`` names and the model values they stand for."""
 
@@ -40,14 +39,19 @@ class _Parser(argparse.ArgumentParser):
 
 
 def make_parser():
-    parser = _Parser(prog="stance", description="Simulate, linearise, sweep, fit and analyse the quiet-stance ankle model.")
+    parser = _Parser(
+        prog="stance",
+        description="Simulate, linearise, sweep, fit and analyse the quiet-stance ankle model.",
+    )
     subparsers = parser.add_subparsers(dest="command", parser_class=_Parser)
     return parser, subparsers
 
 
 def cache_directory() -> pathlib.Path:
     """``$STANCE_JAX_CACHE`` or ~/.cache/stance_jax."""
-    return pathlib.Path(os.environ.get("STANCE_JAX_CACHE") or pathlib.Path.home() / ".cache" / "stance_jax")
+    return pathlib.Path(
+        os.environ.get("STANCE_JAX_CACHE") or pathlib.Path.home() / ".cache" / "stance_jax"
+    )
 
 
 def setup_compilation_cache() -> None:
@@ -108,8 +112,10 @@ def scale(text: str) -> float:
     value = finite_float(text)
     low, high = SCALE_RANGE
     if not low <= value <= high:
-        raise argparse.ArgumentTypeError(f"{text!r} is outside {low:g}..{high:g} (a multiple of "
-                                         "the parameter file's tissue values)")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is outside {low:g}..{high:g} (a multiple of "
+            "the parameter file's tissue values)"
+        )
     return value
 
 
@@ -127,16 +133,34 @@ def seed(text: str) -> int:
 
 def add_model_arguments(parser, *, scales: bool = True) -> None:
     """``--condition``, ``--stiffness-scale``, ``--damping-scale``, ``--params``."""
-    parser.add_argument("--condition", choices=list(CONDITIONS), default="damped-100", metavar="NAME",
-                        help=f"mechanical condition, one of {', '.join(CONDITIONS)} (default damped-100)")
+    parser.add_argument(
+        "--condition",
+        choices=list(CONDITIONS),
+        default="damped-100",
+        metavar="NAME",
+        help=f"mechanical condition, one of {', '.join(CONDITIONS)} (default damped-100)",
+    )
     if scales:
-        parser.add_argument("--stiffness-scale", type=scale, default=1.0, metavar="X",
-                            help="multiply every tissue stiffness (on top of the condition), "
-                                 "0..100")
-        parser.add_argument("--damping-scale", type=scale, default=1.0, metavar="X",
-                            help="multiply every tissue damping (on top of the condition), 0..100")
-    parser.add_argument("--params", type=pathlib.Path, metavar="FILE",
-                        help="parameter file (JSON, default: the thesis set in data/)")
+        parser.add_argument(
+            "--stiffness-scale",
+            type=scale,
+            default=1.0,
+            metavar="X",
+            help="multiply every tissue stiffness (on top of the condition), 0..100",
+        )
+        parser.add_argument(
+            "--damping-scale",
+            type=scale,
+            default=1.0,
+            metavar="X",
+            help="multiply every tissue damping (on top of the condition), 0..100",
+        )
+    parser.add_argument(
+        "--params",
+        type=pathlib.Path,
+        metavar="FILE",
+        help="parameter file (JSON, default: the thesis set in data/)",
+    )
 
 
 def add_output_arguments(parser) -> None:
@@ -160,8 +184,11 @@ _QUIET = {"on": False}
 
 def add_quiet_argument(parser) -> None:
     """``--quiet`` (every sub-command): no progress lines; warnings and errors still print."""
-    parser.add_argument("--quiet", action="store_true",
-                        help="print no progress on stderr (warnings and errors still print)")
+    parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help="print no progress on stderr (warnings and errors still print)",
+    )
 
 
 def set_quiet(quiet: bool) -> None:
@@ -188,6 +215,7 @@ def warning(command: str, message) -> None:
 @contextmanager
 def warnings_as_lines(command: str):
     """Print Python warnings raised in the block as one line each (:func:`warning`)."""
+
     def show(message, category, filename, lineno, file=None, line=None):
         warning(command, message)
 
@@ -230,12 +258,16 @@ def output_folder(args, names):
             _lock(lock, out)
             clashes = [str(out / n) for n in names if (out / n).exists()]
             if clashes and not args.overwrite:
-                raise CommandError(f"--out: {', '.join(clashes)} exist(s); pass --overwrite to replace")
+                raise CommandError(
+                    f"--out: {', '.join(clashes)} exist(s); pass --overwrite to replace"
+                )
             _remove_dead_staging(out)
-            staging = pathlib.Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out))
+            staging = pathlib.Path(
+                tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out)
+            )
             try:
                 yield staging
-                with interrupts_deferred():   # all of the files or none
+                with interrupts_deferred():  # all of the files or none
                     for name in names:
                         os.replace(staging / name, out / name)
                     done = True
@@ -248,14 +280,16 @@ def output_folder(args, names):
 
 def _make_folder(out: pathlib.Path) -> bool:
     """Create ``--out`` (and its parents); whether it was created.  An impossible place: status 2."""
-    try:   # exists() too can fail, e.g. in a folder the user may not read
+    try:  # exists() too can fail, e.g. in a folder the user may not read
         blocking = next((p for p in (out, *out.parents) if p.exists() and not p.is_dir()), None)
         if blocking is not None:
             raise CommandError(f"--out {out}: {blocking} is a file, expected a folder")
         created = not out.exists()
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise CommandError(f"--out {out}: cannot create the folder ({error.strerror or error})") from None
+        raise CommandError(
+            f"--out {out}: cannot create the folder ({error.strerror or error})"
+        ) from None
     return created
 
 
@@ -272,7 +306,7 @@ def _lock(stack: ExitStack, out: pathlib.Path) -> None:
 def _remove_dead_staging(out: pathlib.Path) -> None:
     """Remove ``out/.stance-<pid>-*`` folders whose process no longer runs (a killed run's leftovers)."""
     for folder in out.glob(f"{STAGING_PREFIX}*"):
-        pid = folder.name[len(STAGING_PREFIX):].split("-", 1)[0]
+        pid = folder.name[len(STAGING_PREFIX) :].split("-", 1)[0]
         if folder.is_dir() and (not pid.isdigit() or not _alive(int(pid))):
             shutil.rmtree(folder, ignore_errors=True)
 
@@ -282,7 +316,7 @@ def _alive(pid: int) -> bool:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:   # another user's process: alive
+    except PermissionError:  # another user's process: alive
         return True
     return True
 
@@ -292,8 +326,11 @@ def _alive(pid: int) -> bool:
 CONTROLLERS = ("passive", "pd")
 """The command line's ``--controller`` names."""
 
-PD_DEFAULTS = {"control_stiffness": float(DEFAULT_PD.stiffness),
-               "control_damping": float(DEFAULT_PD.damping), "control_delay": float(DEFAULT_PD.delay)}
+PD_DEFAULTS = {
+    "control_stiffness": float(DEFAULT_PD.stiffness),
+    "control_damping": float(DEFAULT_PD.damping),
+    "control_delay": float(DEFAULT_PD.delay),
+}
 """SI values of ``--controller pd`` options not given, those of
 :data:`~stance_jax.model.control.DEFAULT_PD` (K_p N m/rad, K_d N m s/rad, tau s); a command may
 read them as starts."""
@@ -310,7 +347,8 @@ def pade_order(text: str) -> int:
     value = integer(text)
     if value not in PADE_ORDERS:
         raise argparse.ArgumentTypeError(
-            f"{text!r} is outside {PADE_ORDERS.start}..{PADE_ORDERS.stop - 1}")
+            f"{text!r} is outside {PADE_ORDERS.start}..{PADE_ORDERS.stop - 1}"
+        )
     return value
 
 
@@ -318,20 +356,45 @@ def add_controller_arguments(parser) -> None:
     """``--controller``, ``--control-stiffness``, ``--control-damping``, ``--control-delay``,
     ``--control-integral``, ``--pade-order`` (read back by :func:`controller_from_args`)."""
     group = parser.add_argument_group("active control (delayed feedback on the sway angle)")
-    group.add_argument("--controller", choices=CONTROLLERS, default="passive", metavar="NAME",
-                       help="passive (no feedback, the default) or pd: u = -(K_p alpha(t - tau) + "
-                            "K_d alpha'(t - tau) + K_i int alpha), a torque about both ankles")
-    group.add_argument("--control-stiffness", type=finite_float, metavar="NM_PER_RAD",
-                       help=f"K_p in N m/rad (default {PD_DEFAULTS['control_stiffness']:g})")
-    group.add_argument("--control-damping", type=finite_float, metavar="NMS_PER_RAD",
-                       help=f"K_d in N m s/rad (default {PD_DEFAULTS['control_damping']:g})")
-    group.add_argument("--control-delay", type=finite_float, metavar="S",
-                       help=f"feedback delay tau in s, positive (default {PD_DEFAULTS['control_delay']:g})")
-    group.add_argument("--control-integral", type=finite_float, metavar="X",
-                       help="K_i in N m/(rad s) (default: no integral term)")
-    group.add_argument("--pade-order", type=pade_order, metavar="N",
-                       help=f"order of the Pade approximation of the delay, {PADE_ORDERS.start}.."
-                            f"{PADE_ORDERS.stop - 1} (default 4)")
+    group.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        default="passive",
+        metavar="NAME",
+        help="passive (no feedback, the default) or pd: u = -(K_p alpha(t - tau) + "
+        "K_d alpha'(t - tau) + K_i int alpha), a torque about both ankles",
+    )
+    group.add_argument(
+        "--control-stiffness",
+        type=finite_float,
+        metavar="NM_PER_RAD",
+        help=f"K_p in N m/rad (default {PD_DEFAULTS['control_stiffness']:g})",
+    )
+    group.add_argument(
+        "--control-damping",
+        type=finite_float,
+        metavar="NMS_PER_RAD",
+        help=f"K_d in N m s/rad (default {PD_DEFAULTS['control_damping']:g})",
+    )
+    group.add_argument(
+        "--control-delay",
+        type=finite_float,
+        metavar="S",
+        help=f"feedback delay tau in s, positive (default {PD_DEFAULTS['control_delay']:g})",
+    )
+    group.add_argument(
+        "--control-integral",
+        type=finite_float,
+        metavar="X",
+        help="K_i in N m/(rad s) (default: no integral term)",
+    )
+    group.add_argument(
+        "--pade-order",
+        type=pade_order,
+        metavar="N",
+        help=f"order of the Pade approximation of the delay, {PADE_ORDERS.start}.."
+        f"{PADE_ORDERS.stop - 1} (default 4)",
+    )
 
 
 def pade_disagreement(order: int, growth: float, roots: float | int) -> list[str]:
@@ -340,10 +403,12 @@ def pade_disagreement(order: int, growth: float, roots: float | int) -> list[str
     if not (math.isfinite(growth) and math.isfinite(roots)) or (growth < 0) == (roots == 0):
         return []
     exact = "stable" if roots == 0 else f"unstable ({roots:.0f} roots in the right half-plane)"
-    return [f"the order-{order} Pade closed loop is {'stable' if growth < 0 else 'unstable'} "
-            f"(largest real part {growth:.4g} 1/s) but with the exact delay it is {exact}: the "
-            "verdict is the exact delay's, and a simulation runs the Pade loop; a higher "
-            "--pade-order (at most 12) comes closer"]
+    return [
+        f"the order-{order} Pade closed loop is {'stable' if growth < 0 else 'unstable'} "
+        f"(largest real part {growth:.4g} 1/s) but with the exact delay it is {exact}: the "
+        "verdict is the exact delay's, and a simulation runs the Pade loop; a higher "
+        "--pade-order (at most 12) comes closer"
+    ]
 
 
 def controller_from_args(args, defaults=None):
@@ -355,19 +420,29 @@ def controller_from_args(args, defaults=None):
     defaults = PD_DEFAULTS if defaults is None else defaults
     from ..model.control import DelayedPD, Passive
 
-    given = [name for name in _CONTROL_OPTIONS + ("pade_order",) if getattr(args, name, None) is not None]
+    given = [
+        name for name in _CONTROL_OPTIONS + ("pade_order",) if getattr(args, name, None) is not None
+    ]
     if args.controller == "passive":
         if given:
             options = ", ".join("--" + name.replace("_", "-") for name in given)
             raise CommandError(f"{options} need(s) --controller pd (the controller is passive)")
         return Passive()
-    values = {name: getattr(args, name) if getattr(args, name) is not None else defaults.get(name)
-              for name in _CONTROL_OPTIONS}
+    values = {
+        name: getattr(args, name) if getattr(args, name) is not None else defaults.get(name)
+        for name in _CONTROL_OPTIONS
+    }
     if not values["control_delay"] > 0:
-        raise CommandError(f"--control-delay = {values['control_delay']!r} s; expected a positive delay")
+        raise CommandError(
+            f"--control-delay = {values['control_delay']!r} s; expected a positive delay"
+        )
     try:
-        return DelayedPD(stiffness=values["control_stiffness"], damping=values["control_damping"],
-                         delay=values["control_delay"], integral=values["control_integral"],
-                         **({} if args.pade_order is None else {"pade_order": args.pade_order}))
+        return DelayedPD(
+            stiffness=values["control_stiffness"],
+            damping=values["control_damping"],
+            delay=values["control_delay"],
+            integral=values["control_integral"],
+            **({} if args.pade_order is None else {"pade_order": args.pade_order}),
+        )
     except ValueError as error:
         raise CommandError(f"--controller pd: {error}") from None

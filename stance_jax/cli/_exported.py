@@ -50,9 +50,18 @@ def _source_digest() -> str:
 def _key(name: str, static_text: str, leaves, treedef) -> str | None:
     """The program's file name stem, or None where the static options have no stable text."""
     shapes = [(jnp.shape(x), str(jnp.result_type(x))) for x in leaves]
-    parts = [name, static_text, str(treedef), repr(shapes), os.environ.get("EQX_ON_ERROR", ""), _source_digest()]
+    parts = [
+        name,
+        static_text,
+        str(treedef),
+        repr(shapes),
+        os.environ.get("EQX_ON_ERROR", ""),
+        _source_digest(),
+    ]
     text = "\n".join(parts)
-    if " at 0x" in text or ABBREVIATED_ARRAY.search(text):  # an address; an array printed without its values
+    if " at 0x" in text or ABBREVIATED_ARRAY.search(
+        text
+    ):  # an address; an array printed without its values
         return None
     return f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:32]}"
 
@@ -65,8 +74,13 @@ def call(directory: str | os.PathLike, name: str, fn, args: tuple, **static) -> 
     def flat(*xs):
         return fn(*jax.tree_util.tree_unflatten(treedef, xs), **static)
 
-    return _run(directory, lambda: _key(name, repr(sorted(static.items())), leaves, treedef), flat, leaves,
-                lambda: jax.jit(flat)(*leaves))
+    return _run(
+        directory,
+        lambda: _key(name, repr(sorted(static.items())), leaves, treedef),
+        flat,
+        leaves,
+        lambda: jax.jit(flat)(*leaves),
+    )
 
 
 def filter_call(directory: str | os.PathLike, name: str, fn, args: tuple):
@@ -79,8 +93,13 @@ def filter_call(directory: str | os.PathLike, name: str, fn, args: tuple):
     def flat(*xs):
         return fn(*eqx.combine(jax.tree_util.tree_unflatten(treedef, xs), static))
 
-    return _run(directory, lambda: _key(name, repr(static), leaves, treedef), flat, leaves,
-                lambda: _filter_jitted(fn)(*args))
+    return _run(
+        directory,
+        lambda: _key(name, repr(static), leaves, treedef),
+        flat,
+        leaves,
+        lambda: _filter_jitted(fn)(*args),
+    )
 
 
 @functools.cache

@@ -7,14 +7,28 @@ import sys
 import warnings
 
 from ..io import FORMATS, TraceError, read_trace
-from ..io.read import infer_format
 from ..io.files import json_ready
+from ..io.read import infer_format
 from ..progress import Heartbeat, Silent, on_terminal
 from . import _exported
-from ._common import MODELS, CommandError, add_controller_arguments, add_model_arguments, add_output_arguments, \
-    cache_directory, controller_from_args, emit, finite_float, model_parameters, output_folder, positive_float, \
-    quiet, warning
-from ._common import seed, warnings_as_lines
+from ._common import (
+    MODELS,
+    CommandError,
+    add_controller_arguments,
+    add_model_arguments,
+    add_output_arguments,
+    cache_directory,
+    controller_from_args,
+    emit,
+    finite_float,
+    model_parameters,
+    output_folder,
+    positive_float,
+    quiet,
+    seed,
+    warning,
+    warnings_as_lines,
+)
 
 FILES = ("fit.json", "fit.png")
 FORCE_OFFSETS = {"auto": "auto", "mean": "mean", "linear": "linear", "none": None}
@@ -37,8 +51,9 @@ def _assignment(text: str) -> tuple[str, float]:
     if not sep or not name or number is None:
         raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE, e.g. stiffness_scale=0.8")
     if not math.isfinite(number):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite VALUE, "
-                                         "e.g. stiffness_scale=0.8")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a finite VALUE, e.g. stiffness_scale=0.8"
+        )
     return name.strip(), number
 
 
@@ -50,10 +65,13 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
     except ValueError:
         bounds = None
     if not sep or not colon or not name or bounds is None:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=LO:HI, e.g. measurement_noise=1e-6:1e-3")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected NAME=LO:HI, e.g. measurement_noise=1e-6:1e-3"
+        )
     if not all(map(math.isfinite, bounds)):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite LO and HI, "
-                                         "e.g. measurement_noise=1e-6:1e-3")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3"
+        )
     return name.strip(), bounds
 
 
@@ -65,11 +83,14 @@ def _prior(text: str) -> tuple[str, tuple[float, float] | None]:
     except ValueError:
         prior = ()
     if not sep or not name or prior == () or (prior is not None and not colon):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior) or NAME=none, "
-                                         "e.g. stiffness_scale=0.12:0.06")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior) or NAME=none, "
+            "e.g. stiffness_scale=0.12:0.06"
+        )
     if prior is not None and not all(map(math.isfinite, prior)):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite MEAN and SD, "
-                                         "e.g. stiffness_scale=0.12:0.06")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"
+        )
     return name.strip(), prior
 
 
@@ -81,48 +102,113 @@ def _fraction(text: str) -> float:
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("trace", metavar="TRACE", help="recording to fit (csv, mocap, forceplate or c3d)")
-    parser.add_argument("--format", choices=list(FORMATS), help="file format (default: from the header)")
-    parser.add_argument("--objective", choices=["trajectory", "stochastic"], default="trajectory",
-                        help="trajectory: release/perturbation response (3a); stochastic: spontaneous "
-                             "sway, noise-driven linear model by Kalman likelihood (3b)")
-    parser.add_argument("--free", type=_names, default=["stiffness_scale", "damping_scale"], metavar="NAME,...",
-                        help="free groups (default stiffness_scale,damping_scale); see docs/fitting.md")
-    parser.add_argument("--height", type=positive_float, metavar="M", help="subject height (force plates)")
-    parser.add_argument("--mass", type=positive_float, metavar="KG", help="subject mass (force plates)")
-    parser.add_argument("--sample-rate", type=positive_float, metavar="HZ",
-                        help="resample the trace (anti-aliased) before fitting, e.g. 20 for sway spectra")
-    parser.add_argument("--start", type=_assignment, nargs="+", default=[], metavar="NAME=VALUE",
-                        help="start values of free groups")
-    parser.add_argument("--bounds", type=_bound, nargs="+", default=[], metavar="NAME=LO:HI",
-                        help="bounds of free groups (e.g. measurement_noise=1e-6:1e-3 for low-passed traces)")
-    parser.add_argument("--prior", type=_prior, nargs="+", default=[], metavar="NAME=MEAN:SD",
-                        help="Gaussian priors of free groups; NAME=none removes a default one (active fits give "
-                             "stiffness_scale a passive stiffness of 0.6 +/- 0.3 m g h; docs/fitting.md)")
-    parser.add_argument("--initial", choices=["estimated", "first-sample", "free"], default="estimated",
-                        help="trajectory fits: release from rest in tendon balance at a fitted alpha0 "
-                             "(estimated, default), at the first sample, or with alpha0 and alpha_dot0 free")
-    parser.add_argument("--model", choices=list(MODELS), default="auto",
-                        help="trajectory fits: the quasi-static tendon model, checked against the full model at "
-                             "its estimate and refitted with the full model when they differ by more than 0.1 "
-                             "residual SD (auto, default), or one model only; see docs/fitting.md")
-    parser.add_argument("--seed", type=seed, default=0, metavar="N", help="PRNG seed of the restarts")
-    parser.add_argument("--restarts", type=int, default=1, metavar="N", help="optimisations from N starts")
+    parser.add_argument(
+        "trace", metavar="TRACE", help="recording to fit (csv, mocap, forceplate or c3d)"
+    )
+    parser.add_argument(
+        "--format", choices=list(FORMATS), help="file format (default: from the header)"
+    )
+    parser.add_argument(
+        "--objective",
+        choices=["trajectory", "stochastic"],
+        default="trajectory",
+        help="trajectory: release/perturbation response (3a); stochastic: spontaneous "
+        "sway, noise-driven linear model by Kalman likelihood (3b)",
+    )
+    parser.add_argument(
+        "--free",
+        type=_names,
+        default=["stiffness_scale", "damping_scale"],
+        metavar="NAME,...",
+        help="free groups (default stiffness_scale,damping_scale); see docs/fitting.md",
+    )
+    parser.add_argument(
+        "--height", type=positive_float, metavar="M", help="subject height (force plates)"
+    )
+    parser.add_argument(
+        "--mass", type=positive_float, metavar="KG", help="subject mass (force plates)"
+    )
+    parser.add_argument(
+        "--sample-rate",
+        type=positive_float,
+        metavar="HZ",
+        help="resample the trace (anti-aliased) before fitting, e.g. 20 for sway spectra",
+    )
+    parser.add_argument(
+        "--start",
+        type=_assignment,
+        nargs="+",
+        default=[],
+        metavar="NAME=VALUE",
+        help="start values of free groups",
+    )
+    parser.add_argument(
+        "--bounds",
+        type=_bound,
+        nargs="+",
+        default=[],
+        metavar="NAME=LO:HI",
+        help="bounds of free groups (e.g. measurement_noise=1e-6:1e-3 for low-passed traces)",
+    )
+    parser.add_argument(
+        "--prior",
+        type=_prior,
+        nargs="+",
+        default=[],
+        metavar="NAME=MEAN:SD",
+        help="Gaussian priors of free groups; NAME=none removes a default one (active fits give "
+        "stiffness_scale a passive stiffness of 0.6 +/- 0.3 m g h; docs/fitting.md)",
+    )
+    parser.add_argument(
+        "--initial",
+        choices=["estimated", "first-sample", "free"],
+        default="estimated",
+        help="trajectory fits: release from rest in tendon balance at a fitted alpha0 "
+        "(estimated, default), at the first sample, or with alpha0 and alpha_dot0 free",
+    )
+    parser.add_argument(
+        "--model",
+        choices=list(MODELS),
+        default="auto",
+        help="trajectory fits: the quasi-static tendon model, checked against the full model at "
+        "its estimate and refitted with the full model when they differ by more than 0.1 "
+        "residual SD (auto, default), or one model only; see docs/fitting.md",
+    )
+    parser.add_argument(
+        "--seed", type=seed, default=0, metavar="N", help="PRNG seed of the restarts"
+    )
+    parser.add_argument(
+        "--restarts", type=int, default=1, metavar="N", help="optimisations from N starts"
+    )
     add_controller_arguments(parser)
-    parser.add_argument("--compare", action="store_true",
-                        help="stochastic fits with a controller: also fit the passive model to the same samples "
-                             "and report log-likelihood, AIC, BIC and spectral misfit of both")
-    parser.add_argument("--likelihood-rate", type=positive_float, metavar="HZ",
-                        help="stochastic fits: sample rate of the likelihood (default: 5 Hz for active fits and "
-                             "comparisons, every sample for passive fits; docs/fitting.md)")
+    parser.add_argument(
+        "--compare",
+        action="store_true",
+        help="stochastic fits with a controller: also fit the passive model to the same samples "
+        "and report log-likelihood, AIC, BIC and spectral misfit of both",
+    )
+    parser.add_argument(
+        "--likelihood-rate",
+        type=positive_float,
+        metavar="HZ",
+        help="stochastic fits: sample rate of the likelihood (default: 5 Hz for active fits and "
+        "comparisons, every sample for passive fits; docs/fitting.md)",
+    )
     plates = parser.add_argument_group("force plates (--format forceplate; docs/io.md)")
-    plates.add_argument("--force-offset", choices=tuple(FORCE_OFFSETS),
-                        help="the plates' offset removed from the summed AP force: auto (its "
-                             "mean, and its trend where steeper than quiet stance produces; "
-                             "default), mean, linear or none")
-    plates.add_argument("--min-kept-fraction", type=_fraction, metavar="F",
-                        help="accept a recording when the zero-point integration keeps at "
-                             "least F of it (default 0.5; less than 0.5 kept still warns)")
+    plates.add_argument(
+        "--force-offset",
+        choices=tuple(FORCE_OFFSETS),
+        help="the plates' offset removed from the summed AP force: auto (its "
+        "mean, and its trend where steeper than quiet stance produces; "
+        "default), mean, linear or none",
+    )
+    plates.add_argument(
+        "--min-kept-fraction",
+        type=_fraction,
+        metavar="F",
+        help="accept a recording when the zero-point integration keeps at "
+        "least F of it (default 0.5; less than 0.5 kept still warns)",
+    )
     add_model_arguments(parser, scales=False)
     add_output_arguments(parser)
 
@@ -168,9 +254,14 @@ def _progress():
 def _public(result, trace) -> dict:
     """The JSON object printed: the report without the sampled curves (they are in fit.json), with
     what the reader kept of the recording, removed from it and warned about (docs/io.md)."""
-    reader = {"kept_fraction": trace.metadata.get("kept_fraction"), "warnings": trace.metadata.get("warnings", []),
-              "reader_removed": trace.metadata.get("removed", {})}
-    return json_ready({k: v for k, v in result.to_dict().items() if k != "curves"} | reader, nonfinite="string")
+    reader = {
+        "kept_fraction": trace.metadata.get("kept_fraction"),
+        "warnings": trace.metadata.get("warnings", []),
+        "reader_removed": trace.metadata.get("removed", {}),
+    }
+    return json_ready(
+        {k: v for k, v in result.to_dict().items() if k != "curves"} | reader, nonfinite="string"
+    )
 
 
 def _check_sample_rate(rate) -> None:
@@ -180,8 +271,10 @@ def _check_sample_rate(rate) -> None:
 
     low, high = RATE_RANGE_HZ
     if rate is not None and not low <= rate <= high:
-        raise CommandError(f"--sample-rate {rate:g} Hz: expected {low:g} to {high:g} Hz (below {low:g} Hz the "
-                           f"~1 Hz sway mode aliases; above {high:g} Hz lies beyond any stance recording)")
+        raise CommandError(
+            f"--sample-rate {rate:g} Hz: expected {low:g} to {high:g} Hz (below {low:g} Hz the "
+            f"~1 Hz sway mode aliases; above {high:g} Hz lies beyond any stance recording)"
+        )
 
 
 def _reader_options(args) -> dict:
@@ -194,8 +287,9 @@ def _reader_options(args) -> dict:
     kind = (args.format or infer_format(args.trace)) if options else "forceplate"
     if kind != "forceplate":
         given = ", ".join("--" + name.replace("_", "-") for name in options)
-        raise CommandError(f"{given}: options of the force-plate reader, but {args.trace} is "
-                           f"read as {kind}")
+        raise CommandError(
+            f"{given}: options of the force-plate reader, but {args.trace} is read as {kind}"
+        )
     return options
 
 
@@ -208,12 +302,20 @@ def run(args) -> int:
     _check_sample_rate(args.sample_rate)
     try:
         with _heartbeat(f"reading {args.trace}"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # in trace.metadata["warnings"]: printed below, one line each
-            trace = read_trace(args.trace, args.format, height_m=args.height, mass_kg=args.mass,
-                               sample_rate=args.sample_rate, **_reader_options(args))
+            warnings.simplefilter(
+                "ignore", UserWarning
+            )  # in trace.metadata["warnings"]: printed below, one line each
+            trace = read_trace(
+                args.trace,
+                args.format,
+                height_m=args.height,
+                mass_kg=args.mass,
+                sample_rate=args.sample_rate,
+                **_reader_options(args),
+            )
     except FileNotFoundError:
         raise CommandError(f"{args.trace}: no such file") from None
-    except (TraceError, ValueError) as error:   # in the command line's words
+    except (TraceError, ValueError) as error:  # in the command line's words
         message = str(error).replace("min_kept_fraction=", "--min-kept-fraction ")
         raise CommandError(message) from None
     for message in trace.metadata.get("warnings", []):
@@ -222,26 +324,43 @@ def run(args) -> int:
     controller = _controller(args)
     stochastic = {}
     if args.objective == "stochastic":
-        stochastic = {"controller": controller, "compare": args.compare,
-                      "sample_rate": args.likelihood_rate if args.likelihood_rate else "auto"}
+        stochastic = {
+            "controller": controller,
+            "compare": args.compare,
+            "sample_rate": args.likelihood_rate if args.likelihood_rate else "auto",
+        }
     elif controller is not None or args.compare or args.likelihood_rate:
-        raise CommandError("--controller pd, --compare and --likelihood-rate apply to --objective stochastic")
+        raise CommandError(
+            "--controller pd, --compare and --likelihood-rate apply to --objective stochastic"
+        )
     with output_folder(args, FILES) as staging:
         bar, update = _progress()
-        try:   # the fit's programs through exported copies in the cache: a warm run skips tracing
+        try:  # the fit's programs through exported copies in the cache: a warm run skips tracing
             exported = functools.partial(_exported.filter_call, cache_directory())
             with stored_by(exported), warnings_as_lines("fit"):
-                result = fit_trace(trace, args.free, args.objective, dict(args.start), args.seed, base=params,
-                                   restarts=args.restarts, bounds=dict(args.bounds), priors=dict(args.prior),
-                                   model=MODELS[args.model], progress=update,
-                                   **({"initial": args.initial} if args.objective == "trajectory" else stochastic))
+                result = fit_trace(
+                    trace,
+                    args.free,
+                    args.objective,
+                    dict(args.start),
+                    args.seed,
+                    base=params,
+                    restarts=args.restarts,
+                    bounds=dict(args.bounds),
+                    priors=dict(args.prior),
+                    model=MODELS[args.model],
+                    progress=update,
+                    **({"initial": args.initial} if args.objective == "trajectory" else stochastic),
+                )
         except FitError as error:
             raise CommandError(str(error)) from None
         finally:
             bar.close()
         if not result.converged:
             emit(_public(result, trace) | {"files": []}, args, result.summary())
-            raise CommandError(f"fit did not converge: {result.message}; no files written", status=1)
+            raise CommandError(
+                f"fit did not converge: {result.message}; no files written", status=1
+            )
         if staging is not None:
             from fit.plots import fit_figure  # matplotlib only when a figure is asked for
 

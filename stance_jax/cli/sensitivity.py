@@ -6,25 +6,64 @@ import pathlib
 from ..io.files import read_json
 from ..model.names import ParameterError
 from ..model.params import validate
-from ..sensitivity import (METRICS, REPORT_FILES, SensitivityError, make_experiment, save_report,
-                           sensitivities)
-from ._common import (CommandError, add_model_arguments, add_output_arguments, emit, model_parameters,
-                      output_folder, positive_float, progress, seed, warning)
+from ..sensitivity import (
+    METRICS,
+    REPORT_FILES,
+    SensitivityError,
+    make_experiment,
+    save_report,
+    sensitivities,
+)
+from ._common import (
+    CommandError,
+    add_model_arguments,
+    add_output_arguments,
+    emit,
+    model_parameters,
+    output_folder,
+    positive_float,
+    progress,
+    seed,
+    warning,
+)
 
 
 def add_arguments(parser) -> None:
     add_model_arguments(parser)
-    parser.add_argument("--metric", action="append", choices=list(METRICS), metavar="NAME",
-                        help=f"metric to differentiate (repeatable; default all): {', '.join(METRICS)}")
-    parser.add_argument("--from-fit", type=pathlib.Path, metavar="REPORT",
-                        help="evaluate at the estimates of a saved fit report (JSON with 'estimates')")
-    parser.add_argument("--trace", type=pathlib.Path, metavar="CSV",
-                        help="reference release trace (time_s, angle_rad|angle_deg) for the release "
-                             "metrics and fit_objective (default: a synthetic release, see docs)")
-    parser.add_argument("--duration", type=positive_float, default=10.0, metavar="S",
-                        help="simulated seconds of the synthetic release and the perturbed run (default 10)")
-    parser.add_argument("--seed", type=seed, default=0, metavar="N",
-                        help="seed of the perturbation torque, 0..2**32-1 (default 0)")
+    parser.add_argument(
+        "--metric",
+        action="append",
+        choices=list(METRICS),
+        metavar="NAME",
+        help=f"metric to differentiate (repeatable; default all): {', '.join(METRICS)}",
+    )
+    parser.add_argument(
+        "--from-fit",
+        type=pathlib.Path,
+        metavar="REPORT",
+        help="evaluate at the estimates of a saved fit report (JSON with 'estimates')",
+    )
+    parser.add_argument(
+        "--trace",
+        type=pathlib.Path,
+        metavar="CSV",
+        help="reference release trace (time_s, angle_rad|angle_deg) for the release "
+        "metrics and fit_objective (default: a synthetic release, see docs)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive_float,
+        default=10.0,
+        metavar="S",
+        help="simulated seconds of the synthetic release and the perturbed run (default 10)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=seed,
+        default=0,
+        metavar="N",
+        help="seed of the perturbation torque, 0..2**32-1 (default 0)",
+    )
     add_output_arguments(parser)
 
 
@@ -36,10 +75,18 @@ def fit_estimates(path: pathlib.Path) -> dict:
         raise CommandError(f"--from-fit: {error}") from None
     estimates = report.get("estimates") if isinstance(report, dict) else None
     if not isinstance(estimates, dict) or not estimates:
-        raise CommandError(f"--from-fit: {path}: expected an object with a non-empty 'estimates' {{name: value}}")
+        raise CommandError(
+            f"--from-fit: {path}: expected an object with a non-empty 'estimates' {{name: value}}"
+        )
     for name, value in estimates.items():
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            raise CommandError(f"--from-fit: {path}: estimate {name!r} = {value!r} is not a finite number")
+        if (
+            not isinstance(value, (int, float))
+            or isinstance(value, bool)
+            or not math.isfinite(value)
+        ):
+            raise CommandError(
+                f"--from-fit: {path}: estimate {name!r} = {value!r} is not a finite number"
+            )
     return report
 
 
@@ -63,18 +110,26 @@ def apply_estimates(params, estimates: dict, source):
 
 def run(args) -> int:
     params = model_parameters(args)
-    extra = {"condition": args.condition, "stiffness_scale": args.stiffness_scale,
-             "damping_scale": args.damping_scale}
+    extra = {
+        "condition": args.condition,
+        "stiffness_scale": args.stiffness_scale,
+        "damping_scale": args.damping_scale,
+    }
     curves = None
     if args.from_fit is not None:
         report = fit_estimates(args.from_fit)
         params, nuisances = apply_estimates(params, report["estimates"], args.from_fit)
-        extra["from_fit"] = {"report": str(args.from_fit), "estimates": report["estimates"],
-                             "ignored_nuisances": sorted(nuisances)}
+        extra["from_fit"] = {
+            "report": str(args.from_fit),
+            "estimates": report["estimates"],
+            "ignored_nuisances": sorted(nuisances),
+        }
         for key in ("objective", "std_errors", "identifiability", "correlation", "converged"):
             if key in report:
                 extra["from_fit"][key] = report[key]
-        if isinstance(report.get("curves"), dict) and {"time_s", "measured_rad"} <= set(report["curves"]):
+        if isinstance(report.get("curves"), dict) and {"time_s", "measured_rad"} <= set(
+            report["curves"]
+        ):
             curves = report["curves"]
     try:
         validate(params, source=str(args.from_fit or args.params or "parameters"))
@@ -90,11 +145,21 @@ def run(args) -> int:
             try:
                 experiment = make_experiment(args.duration, seed=args.seed, reference=reference)
             except SensitivityError as error:
-                source = (f"--trace {args.trace}" if args.trace else f"--from-fit {args.from_fit}: its curves"
-                          if curves is not None else "the synthetic release")
+                source = (
+                    f"--trace {args.trace}"
+                    if args.trace
+                    else f"--from-fit {args.from_fit}: its curves"
+                    if curves is not None
+                    else "the synthetic release"
+                )
                 raise CommandError(f"{source}: {error}") from None
-            extra["reference"] = (str(args.trace) if args.trace else "the fitted trace of --from-fit"
-                                  if curves is not None else "synthetic release (docs/sensitivity.md)")
+            extra["reference"] = (
+                str(args.trace)
+                if args.trace
+                else "the fitted trace of --from-fit"
+                if curves is not None
+                else "synthetic release (docs/sensitivity.md)"
+            )
         result = sensitivities(params, metrics, experiment=experiment, progress=progress)
         failed = {m: r for m, r in result.undefined.items() if "failed" in r}
         if failed:
@@ -105,11 +170,20 @@ def run(args) -> int:
             warning("sensitivity", message)
         if staging is not None:
             save_report(result, staging, extra)
-    out = {**result.to_json_dict(), **extra,
-           "files": [str(args.out / f) for f in REPORT_FILES] if args.out else []}
-    lines = [f"{m} = {result.value(m):.5g} {result.describe(m)[0]}{' (UNSTABLE)' if result.stable is False else ''}: "
-             + (", ".join(f"{p} {e:+.3f}" for p, e in result.ranked(m)[:3]) if m not in result.undefined
-                else f"undefined ({result.undefined[m]})") for m in result.metrics]
+    out = {
+        **result.to_json_dict(),
+        **extra,
+        "files": [str(args.out / f) for f in REPORT_FILES] if args.out else [],
+    }
+    lines = [
+        f"{m} = {result.value(m):.5g} {result.describe(m)[0]}{' (UNSTABLE)' if result.stable is False else ''}: "
+        + (
+            ", ".join(f"{p} {e:+.3f}" for p, e in result.ranked(m)[:3])
+            if m not in result.undefined
+            else f"undefined ({result.undefined[m]})"
+        )
+        for m in result.metrics
+    ]
     emit(out, args, "\n".join(lines))
     return 0
 

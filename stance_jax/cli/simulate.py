@@ -21,15 +21,30 @@ from ..model.conditions import condition
 from ..model.control import ClosedLoop, Passive, closed_loop_solver
 from ..model.falls import DEFAULT_FALLS, AngleLimit
 from ..model.inputs import ZeroTorque
-from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..model.names import STATE_NAMES, UNITS
+from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..simulate import Solution, SolverError, check_request, checked, sample_times, solve
 from ..solver import DEFAULT, SolverSettings, solver_settings
 from . import _exported
-from ._common import (CommandError, add_controller_arguments, add_model_arguments, add_output_arguments,
-                      cache_directory, controller_from_args, emit, finite_float, model_parameters,
-                      non_negative_float, output_folder, pade_disagreement, positive_float,
-                      positive_int, progress, seed, warning)
+from ._common import (
+    CommandError,
+    add_controller_arguments,
+    add_model_arguments,
+    add_output_arguments,
+    cache_directory,
+    controller_from_args,
+    emit,
+    finite_float,
+    model_parameters,
+    non_negative_float,
+    output_folder,
+    pade_disagreement,
+    positive_float,
+    positive_int,
+    progress,
+    seed,
+    warning,
+)
 
 FILES = ("trajectory.csv", "simulation.png")
 STEPS_PER_NOISE_SAMPLE = 50
@@ -43,35 +58,76 @@ steps stall (docs/model.md)."""
 
 def add_arguments(parser) -> None:
     add_model_arguments(parser)
-    parser.add_argument("--alpha0", type=finite_float, default=0.01, metavar="RAD",
-                        help="initial sway angle in radians (default 0.01)")
-    parser.add_argument("--duration", type=positive_float, default=100.0, metavar="S",
-                        help="simulated time in seconds (default 100)")
-    parser.add_argument("--sample-rate", type=positive_float, default=100.0, metavar="HZ",
-                        help="output samples per second (default 100)")
-    parser.add_argument("--friction", action="store_true", help="include ankle friction (5.1)-(5.3)")
+    parser.add_argument(
+        "--alpha0",
+        type=finite_float,
+        default=0.01,
+        metavar="RAD",
+        help="initial sway angle in radians (default 0.01)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=positive_float,
+        default=100.0,
+        metavar="S",
+        help="simulated time in seconds (default 100)",
+    )
+    parser.add_argument(
+        "--sample-rate",
+        type=positive_float,
+        default=100.0,
+        metavar="HZ",
+        help="output samples per second (default 100)",
+    )
+    parser.add_argument(
+        "--friction", action="store_true", help="include ankle friction (5.1)-(5.3)"
+    )
     parser.add_argument("--rtol", type=positive_float, default=DEFAULT.rtol, help="solver rtol")
-    parser.add_argument("--max-steps", type=positive_int, metavar="N",
-                        help=f"solver step limit; reaching it is an error (default "
-                             f"{DEFAULT.max_steps}, with --noise-torque {STEPS_PER_NOISE_SAMPLE} "
-                             "per noise sample if more)")
-    parser.add_argument("--fall-angle", type=positive_float, metavar="RAD",
-                        help="count |alpha| > RAD as a fall (default: the centre of mass past the toe or heel "
-                             "of the foot geometry, docs/model.md)")
+    parser.add_argument(
+        "--max-steps",
+        type=positive_int,
+        metavar="N",
+        help=f"solver step limit; reaching it is an error (default "
+        f"{DEFAULT.max_steps}, with --noise-torque {STEPS_PER_NOISE_SAMPLE} "
+        "per noise sample if more)",
+    )
+    parser.add_argument(
+        "--fall-angle",
+        type=positive_float,
+        metavar="RAD",
+        help="count |alpha| > RAD as a fall (default: the centre of mass past the toe or heel "
+        "of the foot geometry, docs/model.md)",
+    )
     add_controller_arguments(parser)
     noise = parser.add_argument_group("torque noise (drives noise-driven sway)")
-    noise.add_argument("--noise-torque", type=non_negative_float, default=0.0, metavar="SIGMA",
-                       help="torque noise intensity sigma_w in N m s^0.5 (default 0: none)")
-    noise.add_argument("--noise-corner-hz", type=positive_float, metavar="F",
-                       help="first-order low-pass corner of the torque noise in Hz (default: white noise)")
-    noise.add_argument("--seed", type=seed, default=0, metavar="N",
-                       help="seed of the torque noise, 0..2**32-1 (default 0)")
+    noise.add_argument(
+        "--noise-torque",
+        type=non_negative_float,
+        default=0.0,
+        metavar="SIGMA",
+        help="torque noise intensity sigma_w in N m s^0.5 (default 0: none)",
+    )
+    noise.add_argument(
+        "--noise-corner-hz",
+        type=positive_float,
+        metavar="F",
+        help="first-order low-pass corner of the torque noise in Hz (default: white noise)",
+    )
+    noise.add_argument(
+        "--seed",
+        type=seed,
+        default=0,
+        metavar="N",
+        help="seed of the torque noise, 0..2**32-1 (default 0)",
+    )
     add_output_arguments(parser)
 
 
 def _write_trajectory(solution, path) -> None:
     """The samples up to the fall, if there was one (later ones are not quiet stance)."""
-    solution = jax.tree.map(lambda x: x[np.asarray(solution.standing)] if jax.numpy.ndim(x) else x, solution)
+    solution = jax.tree.map(
+        lambda x: x[np.asarray(solution.standing)] if jax.numpy.ndim(x) else x, solution
+    )
     columns = {"time_s": solution.t, "alpha_rad": solution.alpha}
     for i, name in enumerate(STATE_NAMES[1:], start=1):
         columns[name] = solution.state[:, i]
@@ -83,11 +139,28 @@ def _write_trajectory(solution, path) -> None:
     np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="", fmt="%.12g")
 
 
-ARRAY_FIELDS = ("state", "unit_torque", "internal_torque", "gravity_torque", "fall_time", "num_steps")
+ARRAY_FIELDS = (
+    "state",
+    "unit_torque",
+    "internal_torque",
+    "gravity_torque",
+    "fall_time",
+    "num_steps",
+)
 
 
-def _solve_arrays(params, balance, alpha0, ts, controller=Passive(), torque=ZeroTorque(), *,
-                  model: FullModel, settings: SolverSettings, falls) -> dict:
+def _solve_arrays(
+    params,
+    balance,
+    alpha0,
+    ts,
+    controller=Passive(),
+    torque=ZeroTorque(),
+    *,
+    model: FullModel,
+    settings: SolverSettings,
+    falls,
+) -> dict:
     """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict), from
     the thesis initial state at ``alpha0`` with the tendon balance of ``balance`` (computed in the
     program rather than op by op before it: ``docs/benchmarks.md``, "Start-up").
@@ -103,7 +176,8 @@ def _solve_arrays(params, balance, alpha0, ts, controller=Passive(), torque=Zero
     z0 = model.initial_state(alpha0, balance)
     solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = {name: getattr(solution, name) for name in ARRAY_FIELDS} | {
-        "result": jax.tree_util.tree_leaves(solution.result)[0]}
+        "result": jax.tree_util.tree_leaves(solution.result)[0]
+    }
     if not isinstance(controller, Passive):
         out["max_real_part"] = max_real_part(state_space(params, model=model, throw=False))
         linear = cl.linear_plant(params, plant, throw=False)
@@ -119,8 +193,12 @@ def _noise(args):
         return ZeroTorque()
     key = jax.random.key(args.seed)
     if args.noise_corner_hz is None:  # white, band-limited to the output's sampling
-        return white_torque_noise(key, args.duration, intensity=args.noise_torque, sample_rate=args.sample_rate)
-    return lowpass_torque_noise(key, args.duration, intensity=args.noise_torque, corner_hz=args.noise_corner_hz)
+        return white_torque_noise(
+            key, args.duration, intensity=args.noise_torque, sample_rate=args.sample_rate
+        )
+    return lowpass_torque_noise(
+        key, args.duration, intensity=args.noise_torque, corner_hz=args.noise_corner_hz
+    )
 
 
 def _closed_loop_settings(settings: SolverSettings) -> SolverSettings:
@@ -128,8 +206,15 @@ def _closed_loop_settings(settings: SolverSettings) -> SolverSettings:
     return dataclasses.replace(settings, solver=closed_loop_solver(settings.solver))
 
 
-def _simulate(params, balance, args, settings: SolverSettings, controller=Passive(),
-              torque=ZeroTorque(), falls=DEFAULT_FALLS):
+def _simulate(
+    params,
+    balance,
+    args,
+    settings: SolverSettings,
+    controller=Passive(),
+    torque=ZeroTorque(),
+    falls=DEFAULT_FALLS,
+):
     """``stance_jax.simulate.simulate`` through an exported program (warm starts skip tracing);
     returns the checked ``Solution``, the Pade closed loop's largest eigenvalue real part (1/s) and
     the exact-delay loop's unstable roots (both None for the passive model).  At the step limit the
@@ -137,13 +222,28 @@ def _simulate(params, balance, args, settings: SolverSettings, controller=Passiv
     ts = sample_times(args.duration, args.sample_rate)
     plant = FullModel(friction=args.friction)
     passive = isinstance(controller, Passive)
-    model, settings = (plant, settings) if passive else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
+    model, settings = (
+        (plant, settings)
+        if passive
+        else (ClosedLoop(plant, controller), _closed_loop_settings(settings))
+    )
     arguments = (params, balance, np.asarray(args.alpha0, dtype=np.float64), ts, controller)
-    out = _exported.call(cache_directory(), "simulate", _solve_arrays, arguments + (torque,),
-                         model=plant, settings=settings, falls=falls)
-    result = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")])
-    growth, roots = (float(out.pop(name)) if name in out else None
-                     for name in ("max_real_part", "unstable_roots"))
+    out = _exported.call(
+        cache_directory(),
+        "simulate",
+        _solve_arrays,
+        arguments + (torque,),
+        model=plant,
+        settings=settings,
+        falls=falls,
+    )
+    result = jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(dfx.RESULTS.successful), [out.pop("result")]
+    )
+    growth, roots = (
+        float(out.pop(name)) if name in out else None
+        for name in ("max_real_part", "unstable_roots")
+    )
     solution = checked(Solution(t=ts, result=result, settings=settings, **out), model, params)
     return solution, growth, roots
 
@@ -158,8 +258,10 @@ def _closed_loop_warnings(controller, growth, roots) -> list[str]:
     disagreement = pade_disagreement(controller.pade_order, growth, roots)
     if disagreement or growth < 0:
         return disagreement
-    return [f"the closed loop is unstable at these gains (largest eigenvalue real part "
-            f"{growth:.4g} 1/s); the sway grows"]
+    return [
+        f"the closed loop is unstable at these gains (largest eigenvalue real part "
+        f"{growth:.4g} 1/s); the sway grows"
+    ]
 
 
 def _settings(args, torque) -> SolverSettings:
@@ -167,34 +269,47 @@ def _settings(args, torque) -> SolverSettings:
     or the step limit of :data:`STEPS_PER_NOISE_SAMPLE`."""
     stiffness = condition(args.condition).stiffness_scale * args.stiffness_scale
     samples = len(getattr(torque, "values", ()))
-    max_steps = (max(DEFAULT.max_steps, STEPS_PER_NOISE_SAMPLE * samples) if args.max_steps is None
-                 else args.max_steps)
-    return solver_settings("rodas5" if stiffness < LOW_STIFFNESS else DEFAULT.name, rtol=args.rtol,
-                           atol=args.rtol * 1e-3, max_steps=max_steps)
+    max_steps = (
+        max(DEFAULT.max_steps, STEPS_PER_NOISE_SAMPLE * samples)
+        if args.max_steps is None
+        else args.max_steps
+    )
+    return solver_settings(
+        "rodas5" if stiffness < LOW_STIFFNESS else DEFAULT.name,
+        rtol=args.rtol,
+        atol=args.rtol * 1e-3,
+        max_steps=max_steps,
+    )
 
 
 def _balance_parameters(args, params):
     """The parameters whose tendon balance starts the run: ``params``, or at ``--stiffness-scale 0``
     (a balance of 0/0) those at scale 1 (the balance is the same at every positive scale)."""
-    return params if args.stiffness_scale > 0 else model_parameters(argparse.Namespace(**{
-        **vars(args), "stiffness_scale": 1.0}))
+    return (
+        params
+        if args.stiffness_scale > 0
+        else model_parameters(argparse.Namespace(**{**vars(args), "stiffness_scale": 1.0}))
+    )
 
 
 def run(args) -> int:
     params = model_parameters(args)
     falls = DEFAULT_FALLS if args.fall_angle is None else AngleLimit(args.fall_angle)
-    try:   # before any work: sampling, memory, the parameter set and the start (status 2)
+    try:  # before any work: sampling, memory, the parameter set and the start (status 2)
         check_request(params, args.alpha0, args.duration, args.sample_rate, falls)
     except ValueError as error:
         raise CommandError(str(error)) from None
     controller, torque = controller_from_args(args), _noise(args)
     settings = _settings(args, torque)
     with output_folder(args, FILES) as staging:
-        progress(f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
-                 f"({args.condition}, {settings.name}, rtol {settings.rtol:g}) ...")
+        progress(
+            f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
+            f"({args.condition}, {settings.name}, rtol {settings.rtol:g}) ..."
+        )
         try:
-            solution, growth, roots = _simulate(params, _balance_parameters(args, params), args,
-                                                settings, controller, torque, falls)
+            solution, growth, roots = _simulate(
+                params, _balance_parameters(args, params), args, settings, controller, torque, falls
+            )
         except SolverError as error:
             raise CommandError(str(error), status=1) from None
         if staging is not None:
@@ -204,26 +319,42 @@ def run(args) -> int:
             simulation_figure(solution, staging / FILES[1])
     stable = None if roots is None else bool(roots == 0)
     result = {
-        "condition": args.condition, "stiffness_scale": args.stiffness_scale,
-        "damping_scale": args.damping_scale, "alpha0_rad": args.alpha0, "duration_s": args.duration,
-        "friction": args.friction, **solution.summary(), "falls": falls.describe(params),
+        "condition": args.condition,
+        "stiffness_scale": args.stiffness_scale,
+        "damping_scale": args.damping_scale,
+        "alpha0_rad": args.alpha0,
+        "duration_s": args.duration,
+        "friction": args.friction,
+        **solution.summary(),
+        "falls": falls.describe(params),
         "files": [str(args.out / f) for f in FILES] if args.out else [],
         "controller": _describe(controller, params),
         "closed_loop_stable": stable,
-        "closed_loop_unstable_roots_exact": (None if roots is None or not math.isfinite(roots)
-                                             else int(roots)),
+        "closed_loop_unstable_roots_exact": (
+            None if roots is None or not math.isfinite(roots) else int(roots)
+        ),
         "closed_loop_max_real_part_per_s": growth,
-        "noise": {"noise_torque_Nm_s05": args.noise_torque, "noise_corner_hz": args.noise_corner_hz,
-                  "kind": "none" if args.noise_torque == 0 else
-                  ("white" if args.noise_corner_hz is None else "lowpass"), "seed": args.seed},
+        "noise": {
+            "noise_torque_Nm_s05": args.noise_torque,
+            "noise_corner_hz": args.noise_corner_hz,
+            "kind": "none"
+            if args.noise_torque == 0
+            else ("white" if args.noise_corner_hz is None else "lowpass"),
+            "seed": args.seed,
+        },
         "warnings": _closed_loop_warnings(controller, growth, roots),
     }
-    end = (f"fell {result['fall_direction']} at t = {result['fall_time_s']:.4g} s, alpha = "
-           if solution.fell else f"alpha({args.duration:g} s) = ")
-    summary = (f"{end}{result['alpha_final_rad']:.4e} rad; internal torque "
-               f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, gravitational "
-               f"{result['gravity_torque_min_Nm']:.3f}..{result['gravity_torque_max_Nm']:.3f} N m per shank; "
-               f"{result['solver']['steps']} solver steps")
+    end = (
+        f"fell {result['fall_direction']} at t = {result['fall_time_s']:.4g} s, alpha = "
+        if solution.fell
+        else f"alpha({args.duration:g} s) = "
+    )
+    summary = (
+        f"{end}{result['alpha_final_rad']:.4e} rad; internal torque "
+        f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, gravitational "
+        f"{result['gravity_torque_min_Nm']:.3f}..{result['gravity_torque_max_Nm']:.3f} N m per shank; "
+        f"{result['solver']['steps']} solver steps"
+    )
     if stable is not None:
         summary += "; closed loop " + ("stable" if stable else "UNSTABLE") + " (exact delay)"
     for message in result["warnings"]:
@@ -237,5 +368,8 @@ def _describe(controller, params) -> dict:
     described = controller.describe()
     if "control_stiffness_Nm_per_rad" in described:
         mgh = float(2 * params.body.gravity_coefficient)
-        described |= {"mgh_Nm_per_rad": mgh, "control_stiffness_per_mgh": described["control_stiffness_Nm_per_rad"] / mgh}
+        described |= {
+            "mgh_Nm_per_rad": mgh,
+            "control_stiffness_per_mgh": described["control_stiffness_Nm_per_rad"] / mgh,
+        }
     return described

@@ -11,10 +11,20 @@ import importlib
 from typing import TYPE_CHECKING
 
 _PUBLIC = {
-    "read_c3d": "c3d", "read_csv_trace": "csv_trace", "write_csv_trace": "csv_trace",
-    "read_forceplate": "forceplate", "zero_point_com": "forceplate", "read_mocap": "mocap",
-    "sagittal_angle": "mocap", "MAX_ABS_ANGLE_RAD": "preprocess", "MIN_SAMPLES": "preprocess",
-    "FORMATS": "read", "infer_format": "read", "read_trace": "read", "TraceError": "table", "Trace": "trace",
+    "read_c3d": "c3d",
+    "read_csv_trace": "csv_trace",
+    "write_csv_trace": "csv_trace",
+    "read_forceplate": "forceplate",
+    "zero_point_com": "forceplate",
+    "read_mocap": "mocap",
+    "sagittal_angle": "mocap",
+    "MAX_ABS_ANGLE_RAD": "preprocess",
+    "MIN_SAMPLES": "preprocess",
+    "FORMATS": "read",
+    "infer_format": "read",
+    "read_trace": "read",
+    "TraceError": "table",
+    "Trace": "trace",
 }
 __all__ = sorted(_PUBLIC)
 

@@ -17,10 +17,18 @@ ANGLE_COLUMNS = ("angle_rad", "angle_deg")
 
 
 @preprocess.records_warnings
-def read_csv_trace(path, *, time_column: str = "time_s", height_m: float | None = None,
-                   mass_kg: float | None = None, sample_rate: float | None = None,
-                   lowpass_hz: float | None = None, detrend: str | None = None,
-                   max_gap_s: float = 0.0, max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD) -> Trace:
+def read_csv_trace(
+    path,
+    *,
+    time_column: str = "time_s",
+    height_m: float | None = None,
+    mass_kg: float | None = None,
+    sample_rate: float | None = None,
+    lowpass_hz: float | None = None,
+    detrend: str | None = None,
+    max_gap_s: float = 0.0,
+    max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
+) -> Trace:
     """Read a table with ``time_s`` and an explicit ``angle_rad`` or ``angle_deg`` column.
 
     Delimiter: comma, tab or semicolon (from the header); ``#`` lines are skipped; other columns
@@ -38,24 +46,49 @@ def read_csv_trace(path, *, time_column: str = "time_s", height_m: float | None 
     if len(present) != 1:
         found = "both" if present else "neither"
         hint = " (units are never guessed: rename it)" if "angle" in table.names else ""
-        raise TraceError(f"{table.source}: needs exactly one of the columns {list(ANGLE_COLUMNS)}, found "
-                         f"{found}{hint}; the header has {shown(list(table.names))}")
+        raise TraceError(
+            f"{table.source}: needs exactly one of the columns {list(ANGLE_COLUMNS)}, found "
+            f"{found}{hint}; the header has {shown(list(table.names))}"
+        )
     column = present[0]
     time, raw = table.require([time_column, column]).T
     preprocess.check_time(time, table.where, time_column)
     raw = preprocess.bridge_gaps(time, raw[:, None], [column], table.where, max_gap_s)[:, 0]
     if column == "angle_rad":
-        preprocess.check_angle(raw, table.where, f"column {column!r}", max_abs_angle_rad,
-                               "the column is labelled radians but looks like degrees: rename it angle_deg")
+        preprocess.check_angle(
+            raw,
+            table.where,
+            f"column {column!r}",
+            max_abs_angle_rad,
+            "the column is labelled radians but looks like degrees: rename it angle_deg",
+        )
         angle = raw
     else:
         angle = np.radians(raw)
-        preprocess.check_angle(angle, table.where, f"column {column!r}", max_abs_angle_rad,
-                               "not quiet standing sway (is the column in degrees?)")
-    time, angle, info = preprocess.condition(time, angle, table.where, sample_rate=sample_rate,
-                                             lowpass_hz=lowpass_hz, detrend_mode=detrend,
-                                             max_gap_s=max_gap_s, column=time_column)
-    metadata = {"format": "csv", "angle_column": column, "height_m": height_m, "mass_kg": mass_kg, **info}
+        preprocess.check_angle(
+            angle,
+            table.where,
+            f"column {column!r}",
+            max_abs_angle_rad,
+            "not quiet standing sway (is the column in degrees?)",
+        )
+    time, angle, info = preprocess.condition(
+        time,
+        angle,
+        table.where,
+        sample_rate=sample_rate,
+        lowpass_hz=lowpass_hz,
+        detrend_mode=detrend,
+        max_gap_s=max_gap_s,
+        column=time_column,
+    )
+    metadata = {
+        "format": "csv",
+        "angle_column": column,
+        "height_m": height_m,
+        "mass_kg": mass_kg,
+        **info,
+    }
     return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)
 
 
@@ -68,7 +101,9 @@ def write_csv_trace(trace: Trace, path, *, overwrite: bool = False) -> pathlib.P
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "w") as stream:
-            np.savetxt(stream, table, delimiter=",", header="time_s,angle_rad", comments="", fmt="%.17g")
+            np.savetxt(
+                stream, table, delimiter=",", header="time_s,angle_rad", comments="", fmt="%.17g"
+            )
         os.replace(temporary, path)
     except BaseException:
         os.unlink(temporary)

@@ -35,7 +35,7 @@ def exclusive_lock(folder: str | os.PathLike, name: str):
     try:
         yield path
     finally:
-        if _same_file(descriptor, path):   # gone already when the holder removed its folder
+        if _same_file(descriptor, path):  # gone already when the holder removed its folder
             path.unlink()
         os.close(descriptor)
 
@@ -48,8 +48,10 @@ def _acquire(path: pathlib.Path) -> int:
         except BlockingIOError:
             holder = _holder(descriptor)
             os.close(descriptor)
-            raise OutputLocked(f"{path.parent} is being written by {holder}; wait for it to finish "
-                               f"or choose another output") from None
+            raise OutputLocked(
+                f"{path.parent} is being written by {holder}; wait for it to finish "
+                f"or choose another output"
+            ) from None
         except BaseException:
             os.close(descriptor)
             raise
@@ -57,7 +59,9 @@ def _acquire(path: pathlib.Path) -> int:
             os.ftruncate(descriptor, 0)
             os.write(descriptor, f"{os.getpid()} {socket.gethostname()}\n".encode())
             return descriptor
-        os.close(descriptor)   # the previous holder removed this file as it finished: lock the new one
+        os.close(
+            descriptor
+        )  # the previous holder removed this file as it finished: lock the new one
 
 
 def _same_file(descriptor: int, path: pathlib.Path) -> bool:
@@ -85,8 +89,10 @@ def interrupts_deferred():
     Only the main thread receives signals in Python; elsewhere the block runs unguarded.  A SIGINT
     that the process ignores (inherited from ``nohup`` or a shell's background job) stays ignored.
     """
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    ):
         yield
         return
     received = []

@@ -21,8 +21,9 @@ import numpy as np
 NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
 
-def write_atomic(path: str | os.PathLike, write: Callable[[pathlib.Path], None], *,
-                 overwrite: bool = False) -> None:
+def write_atomic(
+    path: str | os.PathLike, write: Callable[[pathlib.Path], None], *, overwrite: bool = False
+) -> None:
     """Call ``write(temporary)`` beside ``path``, then rename it onto ``path`` in one step.
 
     Readers see the old file or the new one, never a half-written one; the temporary file is
@@ -48,7 +49,9 @@ def write_text_atomic(path: str | os.PathLike, text: str, *, overwrite: bool = F
 def read_json(path: str | os.PathLike, what: str, error: type[Exception] = ValueError):
     """The parsed JSON document at ``path``; ``error`` names the file and ``what`` it should be."""
     path = pathlib.Path(path)
-    if path.exists() and not path.is_dir() and not path.is_file():   # a device or pipe: never ends, or blocks
+    if (
+        path.exists() and not path.is_dir() and not path.is_file()
+    ):  # a device or pipe: never ends, or blocks
         raise error(f"{path}: not a regular file, expected a {what} (JSON file)")
     try:
         return json.loads(path.read_text())
@@ -56,12 +59,14 @@ def read_json(path: str | os.PathLike, what: str, error: type[Exception] = Value
         raise error(f"{path}: no such {what}") from None
     except IsADirectoryError:
         raise error(f"{path}: is a folder, expected a {what} (JSON file)") from None
-    except ValueError as exc:   # JSONDecodeError, UnicodeDecodeError, an integer of over 4300 digits
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, an integer of over 4300 digits
         raise error(f"{path}: not valid JSON, expected a {what} ({exc})") from None
     except RecursionError:
         raise error(f"{path}: nested too deeply to be a {what} (JSON file)") from None
     except OSError as exc:
-        raise error(f"{path}: cannot be read ({exc.strerror or exc}), expected a {what} (JSON file)") from None
+        raise error(
+            f"{path}: cannot be read ({exc.strerror or exc}), expected a {what} (JSON file)"
+        ) from None
 
 
 def json_ready(value, nonfinite: str = "null"):

@@ -38,8 +38,9 @@ DEAD_PLATE_FRACTION = 0.05
 _PLATE = re.compile(r"^(.*?)\s*Fap \(N\)$")
 
 
-def zero_point_com(time: Float[np.ndarray, "n"], acceleration: Float[np.ndarray, "n"],
-                   cop: Float[np.ndarray, "n"]):
+def zero_point_com(
+    time: Float[np.ndarray, "n"], acceleration: Float[np.ndarray, "n"], cop: Float[np.ndarray, "n"]
+):
     """Horizontal CoM position by zero-point-to-zero-point integration.
 
     Between consecutive instants ``t_i`` where the horizontal acceleration ``a = F / m``
@@ -53,11 +54,15 @@ def zero_point_com(time: Float[np.ndarray, "n"], acceleration: Float[np.ndarray,
     i = np.flatnonzero(sign[:-1] * sign[1:] < 0)
     exact = np.flatnonzero(sign == 0)
     with np.errstate(all="ignore"):
-        crossing = time[i] - acceleration[i] * (time[i + 1] - time[i]) / (acceleration[i + 1] - acceleration[i])
+        crossing = time[i] - acceleration[i] * (time[i + 1] - time[i]) / (
+            acceleration[i + 1] - acceleration[i]
+        )
     zeros = np.unique(np.concatenate([crossing, time[exact]]))
     if zeros.size < 2:
-        raise TraceError(f"the horizontal force crosses zero {zeros.size} time(s); the zero-point-to-"
-                         "zero-point integration needs at least two crossings")
+        raise TraceError(
+            f"the horizontal force crosses zero {zeros.size} time(s); the zero-point-to-"
+            "zero-point integration needs at least two crossings"
+        )
     velocity = scipy.integrate.cumulative_trapezoid(acceleration, time, initial=0.0)
     position = scipy.integrate.cumulative_trapezoid(velocity, time, initial=0.0)
     v_zero, p_zero, cop_zero = (np.interp(zeros, time, y) for y in (velocity, position, cop))
@@ -73,8 +78,9 @@ def zero_point_com(time: Float[np.ndarray, "n"], acceleration: Float[np.ndarray,
     return keep, cop_zero[k] + v[k] * (t - zeros[k]) + double_integral(t, k), zeros
 
 
-def remove_force_offset(time: Float[np.ndarray, "n"], force: Float[np.ndarray, "n"], mass: float,
-                        mode: str | None):
+def remove_force_offset(
+    time: Float[np.ndarray, "n"], force: Float[np.ndarray, "n"], mass: float, mode: str | None
+):
     """``(force, info)``: the total horizontal force less its mean (``"mean"``, ``"auto"``) and
     less its least-squares slope (``"linear"``; ``"auto"`` when the slope exceeds what a
     quiet-standing body can produce, ``quiet_force_trend_limit``); ``None`` removes nothing.
@@ -88,8 +94,13 @@ def remove_force_offset(time: Float[np.ndarray, "n"], force: Float[np.ndarray, "
     slope = float(np.dot(centred, force - force.mean()) / np.dot(centred, centred))
     offset = float(force.mean()) if mode is not None else 0.0
     trend = slope if mode == "linear" or (mode == "auto" and abs(slope) > limit) else 0.0
-    info = {"force_offset_removal": mode, "force_offset_n": offset, "force_trend_n_per_s": trend,
-            "force_trend_found_n_per_s": slope, "force_trend_limit_n_per_s": limit}
+    info = {
+        "force_offset_removal": mode,
+        "force_offset_n": offset,
+        "force_trend_n_per_s": trend,
+        "force_trend_found_n_per_s": slope,
+        "force_trend_limit_n_per_s": limit,
+    }
     return force - offset - trend * centred, info
 
 
@@ -97,10 +108,12 @@ def quiet_force_trend_limit(duration_s: float, mass: float) -> float:
     """The largest least-squares slope (N/s) of ``m x''`` over ``duration_s`` of quiet stance:
     ``12 m (T |v| + |dx|) / T^3`` with ``|v| <= QUIET_SPEED_M_S`` at both ends and the net shift
     ``|dx| <= QUIET_SHIFT_M`` (from ``int (t - T/2) x'' dt = T (v_0 + v_T) / 2 - dx``)."""
-    return 12 * mass * (duration_s * QUIET_SPEED_M_S + QUIET_SHIFT_M) / duration_s ** 3
+    return 12 * mass * (duration_s * QUIET_SPEED_M_S + QUIET_SHIFT_M) / duration_s**3
 
 
-def remove_com_drift(time: Float[np.ndarray, "n"], com: Float[np.ndarray, "n"], cop: Float[np.ndarray, "n"]):
+def remove_com_drift(
+    time: Float[np.ndarray, "n"], com: Float[np.ndarray, "n"], cop: Float[np.ndarray, "n"]
+):
     """``(com, drift_m, removed)``: the CoM oscillates about the CoP (their difference is
     ``h F / (m g)``, zero-mean), so a least-squares line through ``com - cop`` larger than
     ``COM_DRIFT_TOLERANCE_M`` anywhere is integration drift, and is removed."""
@@ -110,8 +123,13 @@ def remove_com_drift(time: Float[np.ndarray, "n"], com: Float[np.ndarray, "n"], 
     return (com - line if removed else com), drift, removed
 
 
-def check_plates(vertical: Float[np.ndarray, "n plates"], plates: list[str], names: list[str],
-                 time: Float[np.ndarray, "n"], where: Where) -> None:
+def check_plates(
+    vertical: Float[np.ndarray, "n plates"],
+    plates: list[str],
+    names: list[str],
+    time: Float[np.ndarray, "n"],
+    where: Where,
+) -> None:
     """``TraceError`` naming the first plate that carries less than :data:`DEAD_PLATE_FRACTION` of
     the median total vertical force while the total is at least a fifth of it (lighter totals are
     stepping off, refused later), with its samples."""
@@ -123,11 +141,12 @@ def check_plates(vertical: Float[np.ndarray, "n plates"], plates: list[str], nam
     for k in np.flatnonzero(light.any(axis=0)):
         i = np.flatnonzero(light[:, k])
         raise TraceError(
-            f"{where.source}: plate {plates[k]!r} (columns {shown(names[3 * k:3 * k + 3])}) "
+            f"{where.source}: plate {plates[k]!r} (columns {shown(names[3 * k : 3 * k + 3])}) "
             f"carries under {DEAD_PLATE_FRACTION:.0%} of the median total vertical force "
             f"({median:.4g} N) in {i.size} of {int(standing.sum())} samples, the first at "
             f"{where.at(i[0])} (t = {time[i[0]]:.4g} s): a dead or unloaded plate; if the subject "
-            f"stood on the other plate(s) alone, remove its columns")
+            f"stood on the other plate(s) alone, remove its columns"
+        )
 
 
 def height_from_file(path: pathlib.Path) -> float | None:
@@ -145,7 +164,9 @@ def height_from_file(path: pathlib.Path) -> float | None:
         try:
             table[fields[0]] = float(fields[1])
         except (IndexError, ValueError):
-            raise TraceError(f"{heights}: line {number}: expected '<subject> <height in m>'") from None
+            raise TraceError(
+                f"{heights}: line {number}: expected '<subject> <height in m>'"
+            ) from None
     matches = [s for s in table if path.stem == s or path.stem.startswith(s + "_")]
     if not matches:
         raise TraceError(f"{path}: no subject in {heights} matches the file name; pass height_m")
@@ -153,13 +174,25 @@ def height_from_file(path: pathlib.Path) -> float | None:
 
 
 @preprocess.records_warnings
-def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | None = None,
-                    ankle_height_m: float | None = None, ankle_ap_m: float | None = None,
-                    com_fraction: float = COM_FRACTION, force_sign: float = -1.0, g: float = G,
-                    time_column: str = "time (s)", sample_rate: float | None = None,
-                    lowpass_hz: float | None = 10.0, detrend: str | None = None, max_gap_s: float = 0.0,
-                    force_offset: str | None = "auto", min_kept_fraction: float = preprocess.MIN_KEPT_FRACTION,
-                    max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD) -> Trace:
+def read_forceplate(
+    path,
+    *,
+    height_m: float | None = None,
+    mass_kg: float | None = None,
+    ankle_height_m: float | None = None,
+    ankle_ap_m: float | None = None,
+    com_fraction: float = COM_FRACTION,
+    force_sign: float = -1.0,
+    g: float = G,
+    time_column: str = "time (s)",
+    sample_rate: float | None = None,
+    lowpass_hz: float | None = 10.0,
+    detrend: str | None = None,
+    max_gap_s: float = 0.0,
+    force_offset: str | None = "auto",
+    min_kept_fraction: float = preprocess.MIN_KEPT_FRACTION,
+    max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
+) -> Trace:
     """Read a force-plate table (the format of ``shared/data/forceplate``: one ``<plate> Fap (N)``,
     ``<plate> Fvert (N)``, ``<plate> CPap (m)`` triple per plate, e.g. ``dominant``/``non-dominant``)
     as the sagittal sway angle of the centre of mass about the ankles.
@@ -187,12 +220,15 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
     """
     path = pathlib.Path(path)
     if not 0 <= min_kept_fraction <= 1:
-        raise ValueError(f"min_kept_fraction = {min_kept_fraction!r}; expected a fraction from 0 "
-                         "to 1")
+        raise ValueError(
+            f"min_kept_fraction = {min_kept_fraction!r}; expected a fraction from 0 to 1"
+        )
     table = read_table(path)
     plates = [m.group(1) for m in map(_PLATE.match, table.names) if m]
     if not plates:
-        raise TraceError(f"{table.source}: no '<plate> Fap (N)' column; the header has {shown(list(table.names))}")
+        raise TraceError(
+            f"{table.source}: no '<plate> Fap (N)' column; the header has {shown(list(table.names))}"
+        )
     names = [f"{p} {q}".strip() for p in plates for q in ("Fap (N)", "Fvert (N)", "CPap (m)")]
     columns = table.require([time_column, *names])
     time, signals = columns[:, 0], columns[:, 1:]
@@ -202,73 +238,122 @@ def read_forceplate(path, *, height_m: float | None = None, mass_kg: float | Non
     if height_m is None:
         height_m, height_source = height_from_file(path), HEIGHTS_FILE
         if height_m is None:
-            raise TraceError(f"{table.source}: the subject's height is needed for the CoM height; "
-                             f"pass height_m (no {HEIGHTS_FILE} beside the file)")
+            raise TraceError(
+                f"{table.source}: the subject's height is needed for the CoM height; "
+                f"pass height_m (no {HEIGHTS_FILE} beside the file)"
+            )
     else:
         height_source = "height_m"
     if not HEIGHT_RANGE_M[0] <= height_m <= HEIGHT_RANGE_M[1]:
-        raise TraceError(f"{table.source}: height {height_m!r} m ({height_source}) is outside "
-                         f"{HEIGHT_RANGE_M} m for a standing adult")
+        raise TraceError(
+            f"{table.source}: height {height_m!r} m ({height_source}) is outside "
+            f"{HEIGHT_RANGE_M} m for a standing adult"
+        )
     ankle_height = ANKLE_FRACTION * height_m if ankle_height_m is None else ankle_height_m
     com_height = com_fraction * height_m - ankle_height
     if not com_height > 0:
         raise ValueError(f"CoM height above the ankle {com_height!r} m must be positive")
 
     def integrate(t, filtered):
-        shear, vertical, pressure = (filtered.reshape(len(t), len(plates), 3)[..., j] for j in range(3))
+        shear, vertical, pressure = (
+            filtered.reshape(len(t), len(plates), 3)[..., j] for j in range(3)
+        )
         load = vertical.sum(axis=1)
         with np.errstate(all="ignore"):
             light = np.flatnonzero(~(load > 0.2 * np.median(load)))
             if light.size or not np.median(load) > 0:
                 i = light[0] if light.size else 0
-                raise TraceError(f"{table.source}: total vertical force {load[i]:.4g} N at t = {t[i]:.4g} s "
-                                 f"is below a fifth of its median {np.median(load):.4g} N (stepping off the plates?)")
+                raise TraceError(
+                    f"{table.source}: total vertical force {load[i]:.4g} N at t = {t[i]:.4g} s "
+                    f"is below a fifth of its median {np.median(load):.4g} N (stepping off the plates?)"
+                )
             cop = (pressure * vertical).sum(axis=1) / load
             mass_force = float(np.mean(load) / g)
             if not MASS_RANGE_KG[0] <= mass_force <= MASS_RANGE_KG[1]:
-                raise TraceError(f"{table.source}: mean vertical force {np.mean(load):.4g} N gives a body mass "
-                                 f"of {mass_force:.4g} kg, outside {MASS_RANGE_KG} kg")
+                raise TraceError(
+                    f"{table.source}: mean vertical force {np.mean(load):.4g} N gives a body mass "
+                    f"of {mass_force:.4g} kg, outside {MASS_RANGE_KG} kg"
+                )
             mass = mass_force if mass_kg is None else float(mass_kg)
             if abs(mass - mass_force) > 0.1 * mass_force:
-                warnings.warn(f"{table.source}: mass_kg={mass_kg} differs by more than 10 % from the "
-                              f"{mass_force:.4g} kg implied by the vertical force", stacklevel=4)
-            force, offset_info = remove_force_offset(t, force_sign * shear.sum(axis=1), mass, force_offset)
+                warnings.warn(
+                    f"{table.source}: mass_kg={mass_kg} differs by more than 10 % from the "
+                    f"{mass_force:.4g} kg implied by the vertical force",
+                    stacklevel=4,
+                )
+            force, offset_info = remove_force_offset(
+                t, force_sign * shear.sum(axis=1), mass, force_offset
+            )
             try:
                 keep, com, zeros = zero_point_com(t, force / mass, cop)
             except TraceError as error:
                 raise TraceError(f"{table.source}: columns {shown(names[0::3])}: {error}") from None
             if keep.sum() < preprocess.MIN_SAMPLES:
-                raise TraceError(f"{table.source}: only {keep.sum()} samples lie between the first and last "
-                                 f"zero crossing of the AP force; at least {preprocess.MIN_SAMPLES} are needed")
+                raise TraceError(
+                    f"{table.source}: only {keep.sum()} samples lie between the first and last "
+                    f"zero crossing of the AP force; at least {preprocess.MIN_SAMPLES} are needed"
+                )
             com, drift, drift_removed = remove_com_drift(t[keep], com, cop[keep])
             ankle = float(np.mean(com)) if ankle_ap_m is None else float(ankle_ap_m)
             angle = np.arctan2(com - ankle, com_height)
             agreement = float(np.corrcoef(force[keep], com - cop[keep])[0, 1])
         if agreement < 0:
-            warnings.warn(f"{table.source}: the AP force pulls the CoM away from the CoP "
-                          f"(correlation {agreement:.2f}); is force_sign={force_sign} right?", stacklevel=4)
+            warnings.warn(
+                f"{table.source}: the AP force pulls the CoM away from the CoP "
+                f"(correlation {agreement:.2f}); is force_sign={force_sign} right?",
+                stacklevel=4,
+            )
         if drift_removed:
-            warnings.warn(f"{table.source}: the integrated CoM drifts up to {1e3 * drift:.3g} mm from the CoP; "
-                          "its linear trend was removed", stacklevel=4)
-        extra = dict(offset_info | {"com_drift_m": drift, "com_drift_removed": drift_removed},
-                     kept_reason=f"the horizontal force crosses zero only between t = {zeros[0]:.4g} and "
-                                 f"{zeros[-1]:.4g} s, and the zero-point integration fixes the CoM only there",
-                     longest_zero_interval_s=float(np.diff(zeros).max()),
-                     mass_kg=mass, mass_from_force_kg=mass_force, zero_points=int(zeros.size),
-                     trimmed_start_s=float(t[keep][0] - t[0]), trimmed_end_s=float(t[-1] - t[keep][-1]),
-                     ankle_ap_m=ankle, ankle_reference="ankle_ap_m" if ankle_ap_m is not None else "mean CoM",
-                     mean_cop_minus_com_m=float(np.mean(cop[keep] - com)),
-                     sd_com_m=float(np.std(com)), sd_cop_m=float(np.std(cop[keep])),
-                     force_cop_com_correlation=agreement if np.isfinite(agreement) else None)
+            warnings.warn(
+                f"{table.source}: the integrated CoM drifts up to {1e3 * drift:.3g} mm from the CoP; "
+                "its linear trend was removed",
+                stacklevel=4,
+            )
+        extra = dict(
+            offset_info | {"com_drift_m": drift, "com_drift_removed": drift_removed},
+            kept_reason=f"the horizontal force crosses zero only between t = {zeros[0]:.4g} and "
+            f"{zeros[-1]:.4g} s, and the zero-point integration fixes the CoM only there",
+            longest_zero_interval_s=float(np.diff(zeros).max()),
+            mass_kg=mass,
+            mass_from_force_kg=mass_force,
+            zero_points=int(zeros.size),
+            trimmed_start_s=float(t[keep][0] - t[0]),
+            trimmed_end_s=float(t[-1] - t[keep][-1]),
+            ankle_ap_m=ankle,
+            ankle_reference="ankle_ap_m" if ankle_ap_m is not None else "mean CoM",
+            mean_cop_minus_com_m=float(np.mean(cop[keep] - com)),
+            sd_com_m=float(np.std(com)),
+            sd_cop_m=float(np.std(cop[keep])),
+            force_cop_com_correlation=agreement if np.isfinite(agreement) else None,
+        )
         return t[keep], angle, extra
 
-    time, angle, info = preprocess.condition(time, signals, table.where, sample_rate=sample_rate,
-                                             lowpass_hz=lowpass_hz, detrend_mode=detrend,
-                                             max_gap_s=max_gap_s, column=time_column,
-                                             before_resample=integrate)
-    metadata = {"format": "forceplate", "plates": plates, "height_m": float(height_m),
-                "height_source": height_source, "com_height_m": float(com_height),
-                "ankle_height_m": float(ankle_height), "force_sign": force_sign, **info}
-    metadata["removed"] = {"force_offset_n": info["force_offset_n"], "force_trend_n_per_s": info["force_trend_n_per_s"],
-                           "com_drift_m": info["com_drift_m"] if info["com_drift_removed"] else 0.0}
-    return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad, min_kept_fraction)
+    time, angle, info = preprocess.condition(
+        time,
+        signals,
+        table.where,
+        sample_rate=sample_rate,
+        lowpass_hz=lowpass_hz,
+        detrend_mode=detrend,
+        max_gap_s=max_gap_s,
+        column=time_column,
+        before_resample=integrate,
+    )
+    metadata = {
+        "format": "forceplate",
+        "plates": plates,
+        "height_m": float(height_m),
+        "height_source": height_source,
+        "com_height_m": float(com_height),
+        "ankle_height_m": float(ankle_height),
+        "force_sign": force_sign,
+        **info,
+    }
+    metadata["removed"] = {
+        "force_offset_n": info["force_offset_n"],
+        "force_trend_n_per_s": info["force_trend_n_per_s"],
+        "com_drift_m": info["com_drift_m"] if info["com_drift_removed"] else 0.0,
+    }
+    return preprocess.finish(
+        time, angle, table.source, metadata, max_abs_angle_rad, min_kept_fraction
+    )

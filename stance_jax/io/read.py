@@ -12,7 +12,12 @@ from .mocap import read_mocap
 from .table import TraceError, header_names, shown
 from .trace import Trace
 
-READERS = {"csv": read_csv_trace, "mocap": read_mocap, "forceplate": read_forceplate, "c3d": read_c3d}
+READERS = {
+    "csv": read_csv_trace,
+    "mocap": read_mocap,
+    "forceplate": read_forceplate,
+    "c3d": read_c3d,
+}
 FORMATS = tuple(READERS)
 _FORMAT_DEFAULT = object()
 
@@ -40,14 +45,24 @@ def infer_format(path) -> str:
     if len(found) == 1:
         return found[0]
     what = "matches several formats " + str(found) if found else "matches no format"
-    raise TraceError(f"{path}: the header {shown(list(names))} {what}; pass format= one of {list(FORMATS)} "
-                     "(csv: time_s + angle_rad|angle_deg; mocap: <marker>_X/_Y columns with ankles; "
-                     "forceplate: '<plate> Fap (N)', '<plate> Fvert (N)', '<plate> CPap (m)')")
+    raise TraceError(
+        f"{path}: the header {shown(list(names))} {what}; pass format= one of {list(FORMATS)} "
+        "(csv: time_s + angle_rad|angle_deg; mocap: <marker>_X/_Y columns with ankles; "
+        "forceplate: '<plate> Fap (N)', '<plate> Fvert (N)', '<plate> CPap (m)')"
+    )
 
 
-def read_trace(path, format: str | None = None, *, height_m: float | None = None,
-               mass_kg: float | None = None, sample_rate: float | None = None,
-               lowpass_hz=_FORMAT_DEFAULT, detrend=_FORMAT_DEFAULT, **options) -> Trace:
+def read_trace(
+    path,
+    format: str | None = None,
+    *,
+    height_m: float | None = None,
+    mass_kg: float | None = None,
+    sample_rate: float | None = None,
+    lowpass_hz=_FORMAT_DEFAULT,
+    detrend=_FORMAT_DEFAULT,
+    **options,
+) -> Trace:
     """Read a sway recording as a :class:`Trace` with the reader of ``format``
     (``"csv"``, ``"mocap"``, ``"forceplate"``, ``"c3d"``; inferred by :func:`infer_format` when None).
 
@@ -62,4 +77,6 @@ def read_trace(path, format: str | None = None, *, height_m: float | None = None
         options["lowpass_hz"] = lowpass_hz
     if detrend is not _FORMAT_DEFAULT:
         options["detrend"] = detrend
-    return READERS[format](path, height_m=height_m, mass_kg=mass_kg, sample_rate=sample_rate, **options)
+    return READERS[format](
+        path, height_m=height_m, mass_kg=mass_kg, sample_rate=sample_rate, **options
+    )

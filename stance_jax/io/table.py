@@ -49,8 +49,10 @@ class Table:
         """The named columns as an (n_rows, k) array; one error lists every missing name."""
         missing = [n for n in names if n not in self.names]
         if missing:
-            raise TraceError(f"{self.source}: missing column(s) {shown(missing)}; "
-                             f"the header has {shown(list(self.names))}")
+            raise TraceError(
+                f"{self.source}: missing column(s) {shown(missing)}; "
+                f"the header has {shown(list(self.names))}"
+            )
         return self.data[:, [self.names.index(n) for n in names]]
 
 
@@ -68,7 +70,9 @@ def _field(text: str, source: str, line: int, name: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise TraceError(f"{source}: line {line}, column {shown(name, 60)}: {shown(text, 60)} is not a number") from None
+        raise TraceError(
+            f"{source}: line {line}, column {shown(name, 60)}: {shown(text, 60)} is not a number"
+        ) from None
 
 
 def read_table(path) -> Table:
@@ -87,7 +91,9 @@ def read_table(path) -> Table:
     except UnicodeDecodeError:
         text = raw.decode("latin-1")
     numbered = [(i + 1, line.rstrip("\r")) for i, line in enumerate(text.split("\n"))]
-    numbered = [(i, line) for i, line in numbered if line.strip() and not line.lstrip().startswith("#")]
+    numbered = [
+        (i, line) for i, line in numbered if line.strip() and not line.lstrip().startswith("#")
+    ]
     if not numbered:
         raise TraceError(f"{source}: empty file (no header row)")
     (_, header), body = numbered[0], numbered[1:]
@@ -95,12 +101,16 @@ def read_table(path) -> Table:
     names = tuple(n.strip().strip('"').strip() for n in header.split(delimiter))
     duplicated = sorted({n for n in names if names.count(n) > 1})
     if duplicated:
-        raise TraceError(f"{source}: column(s) {shown(duplicated)} appear more than once in the header")
+        raise TraceError(
+            f"{source}: column(s) {shown(duplicated)} appear more than once in the header"
+        )
     rows = []
     for line, content in body:
         fields = content.split(delimiter)
         if len(fields) != len(names):
-            raise TraceError(f"{source}: line {line} has {len(fields)} fields, the header has {len(names)}")
+            raise TraceError(
+                f"{source}: line {line} has {len(fields)} fields, the header has {len(names)}"
+            )
         rows.append([_field(f, source, line, n) for f, n in zip(fields, names)])
     data = np.array(rows, dtype=float).reshape(len(rows), len(names))
     return Table(source, names, data, Where(source, np.array([i for i, _ in body], dtype=int)))

@@ -10,13 +10,13 @@ unit, 2 states); :class:`Auto` lets sweeps and fits choose between them after a 
 from .base import AbstractAnkleModel as AbstractAnkleModel
 from .base import Auto as Auto
 from .conditions import CONDITIONS as CONDITIONS
+from .conditions import Condition as Condition
+from .conditions import condition as condition
 from .control import DEFAULT_PD as DEFAULT_PD
 from .control import AbstractController as AbstractController
 from .control import ClosedLoop as ClosedLoop
 from .control import DelayedPD as DelayedPD
 from .control import Passive as Passive
-from .conditions import Condition as Condition
-from .conditions import condition as condition
 from .full import FullModel as FullModel
 from .inputs import ConstantTorque as ConstantTorque
 from .inputs import TabulatedTorque as TabulatedTorque

@@ -24,9 +24,17 @@ from .inputs import ZeroTorque
 from .params import Params
 
 
-def sway_acceleration(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params,
-                      kin: geo.UnitKinematics, *, moving_mass: Float[Array, "4"], tissue_torque: Float[Array, ""],
-                      input_torque: Float[Array, ""], friction: bool) -> Float[Array, ""]:
+def sway_acceleration(
+    alpha: Float[Array, ""],
+    alpha_dot: Float[Array, ""],
+    params: Params,
+    kin: geo.UnitKinematics,
+    *,
+    moving_mass: Float[Array, "4"],
+    tissue_torque: Float[Array, ""],
+    input_torque: Float[Array, ""],
+    friction: bool,
+) -> Float[Array, ""]:
     """alpha'' of (3.15): ``M11(alpha) alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction``.
 
     ``moving_mass`` (4,) moves with each unit length in both legs, so
@@ -37,13 +45,17 @@ def sway_acceleration(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], para
     """
     inertia = 2 * params.body.inertia + 2 * jnp.sum(moving_mass * kin.arm**2)
     coriolis = 2 * jnp.sum(moving_mass * kin.arm * kin.slope) * alpha_dot**2
-    generalised = input_torque + 2 * params.body.gravity_coefficient * jnp.sin(alpha) - tissue_torque
+    generalised = (
+        input_torque + 2 * params.body.gravity_coefficient * jnp.sin(alpha) - tissue_torque
+    )
     if friction:
         generalised = generalised - 2 * friction_torque(alpha, alpha_dot, params)
     return (generalised - coriolis) / inertia
 
 
-def friction_torque(alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params) -> Float[Array, ""]:
+def friction_torque(
+    alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params
+) -> Float[Array, ""]:
     """Friction torque opposing the sway on each shank, tau_f = k_f l cos(alpha) alpha' (5.1)-(5.2)."""
     return params.friction.k_f * params.friction.lever * jnp.cos(alpha) * alpha_dot
 
@@ -83,15 +95,21 @@ class AbstractAnkleModel(eqx.Module):
         """The 18-entry state of the full model (3.15) that this state stands for."""
 
     @abc.abstractmethod
-    def unit_loads(self, z: Float[Array, " n"], params: Params,
-                   kin: geo.UnitKinematics) -> tuple[Float[Array, "2 4"], Float[Array, "4"]]:
+    def unit_loads(
+        self, z: Float[Array, " n"], params: Params, kin: geo.UnitKinematics
+    ) -> tuple[Float[Array, "2 4"], Float[Array, "4"]]:
         """``(forces, moving_mass)``: the spring and damper force of each unit on its length coordinate y
         (tension positive) and the mass moving with each unit length (muscle plus ligament, and what
         the model folds in)."""
 
     @abc.abstractmethod
-    def state_rate(self, z: Float[Array, " n"], params: Params, alpha_ddot: Float[Array, ""],
-                   kin: geo.UnitKinematics) -> Float[Array, " n"]:
+    def state_rate(
+        self,
+        z: Float[Array, " n"],
+        params: Params,
+        alpha_ddot: Float[Array, ""],
+        kin: geo.UnitKinematics,
+    ) -> Float[Array, " n"]:
         """dz/dt given the sway acceleration."""
 
     @abc.abstractmethod
@@ -112,24 +130,40 @@ class AbstractAnkleModel(eqx.Module):
         """The units' elongations, moment arms and their slopes at the state's sway angle."""
         return geo.kinematics(self.sway(z)[0], params.geometry)
 
-    def acceleration(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque(),
-                     kin: geo.UnitKinematics | None = None) -> Float[Array, ""]:
+    def acceleration(
+        self,
+        t,
+        z: Float[Array, " n"],
+        params: Params,
+        torque=ZeroTorque(),
+        kin: geo.UnitKinematics | None = None,
+    ) -> Float[Array, ""]:
         """alpha'' under the input torque ``torque(t)`` plus :meth:`feedback_torque` (N m, about
         both ankles together)."""
         kin = self.kinematics(z, params) if kin is None else kin
         alpha, alpha_dot = self.sway(z)
         forces, moving_mass = self.unit_loads(z, params, kin)
-        return sway_acceleration(alpha, alpha_dot, params, kin, moving_mass=moving_mass,
-                                 tissue_torque=jnp.sum(kin.arm * forces),
-                                 input_torque=torque(t) + self.feedback_torque(t, z),
-                                 friction=self.friction)
+        return sway_acceleration(
+            alpha,
+            alpha_dot,
+            params,
+            kin,
+            moving_mass=moving_mass,
+            tissue_torque=jnp.sum(kin.arm * forces),
+            input_torque=torque(t) + self.feedback_torque(t, z),
+            friction=self.friction,
+        )
 
-    def rhs(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, " n"]:
+    def rhs(
+        self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()
+    ) -> Float[Array, " n"]:
         """dz/dt: the right-hand side the solvers integrate."""
         kin = self.kinematics(z, params)
         return self.state_rate(z, params, self.acceleration(t, z, params, torque, kin), kin)
 
-    def unit_torques(self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()) -> Float[Array, "2 4"]:
+    def unit_torques(
+        self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()
+    ) -> Float[Array, "2 4"]:
         """Torque each unit applies to its shank about the ankle (N m, positive towards +alpha).
 
         The constraint force on a unit's length is its tissue force plus the inertia of the mass

@@ -37,9 +37,9 @@ import numpy as np
 from equinox import AbstractClassVar
 from jaxtyping import Array, ArrayLike, Float
 
-from . import geometry as geo
 from ..solver.exponential import ExpRK4
 from ..solver.rosenbrock import ArrowSolve, LUSolve, Rodas5
+from . import geometry as geo
 from .base import AbstractAnkleModel
 from .params import Params
 
@@ -47,8 +47,12 @@ from .params import Params
 def pade_coefficients(order: int) -> list[float]:
     """``c_0 .. c_n`` of the diagonal Pade approximant of ``exp(-p)`` (``D(p) = sum c_k p^k``)."""
     n = order
-    return [math.factorial(2 * n - k) * math.factorial(n)
-            / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k)) for k in range(n + 1)]
+    return [
+        math.factorial(2 * n - k)
+        * math.factorial(n)
+        / (math.factorial(2 * n) * math.factorial(k) * math.factorial(n - k))
+        for k in range(n + 1)
+    ]
 
 
 def pade_realisation(delay: Float[ArrayLike, ""], order: int):
@@ -56,7 +60,7 @@ def pade_realisation(delay: Float[ArrayLike, ""], order: int):
     delayed signal ``~ C x + D s`` (module docstring; differentiable in ``delay``)."""
     c = pade_coefficients(order)
     beta = (c[0] / c[-1]) ** (1.0 / order)
-    a = [c[k] * beta**k / (c[-1] * beta**order) for k in range(order)]   # monic denominator in q
+    a = [c[k] * beta**k / (c[-1] * beta**order) for k in range(order)]  # monic denominator in q
     sign = (-1.0) ** order
     companion = jnp.diag(jnp.ones(order - 1), 1).at[-1, :].set(-jnp.asarray(a))
     B = jnp.zeros((order, 1)).at[-1, 0].set(1.0)
@@ -136,13 +140,23 @@ class DelayedPD(AbstractController):
         if not isinstance(self.pade_order, int) or self.pade_order < 1:
             raise ValueError(f"pade_order = {self.pade_order!r}; expected a positive integer")
         # Only concrete Python/NumPy numbers are checked: under jit/vmap/grad the values are tracers.
-        for field, value in (("stiffness", self.stiffness), ("damping", self.damping), ("delay", self.delay),
-                             ("integral", self.integral)):
-            if isinstance(value, (int, float, np.number, np.ndarray)) and not np.all(np.isfinite(value)):
+        for field, value in (
+            ("stiffness", self.stiffness),
+            ("damping", self.damping),
+            ("delay", self.delay),
+            ("integral", self.integral),
+        ):
+            if isinstance(value, (int, float, np.number, np.ndarray)) and not np.all(
+                np.isfinite(value)
+            ):
                 raise ValueError(f"{field} = {value!r}; expected a finite number (SI units)")
-        if isinstance(self.delay, (int, float, np.number, np.ndarray)) and not np.all(np.asarray(self.delay) > 0):
-            raise ValueError(f"delay = {self.delay!r} s; expected a positive delay "
-                             "(the Pade realisation divides by it)")
+        if isinstance(self.delay, (int, float, np.number, np.ndarray)) and not np.all(
+            np.asarray(self.delay) > 0
+        ):
+            raise ValueError(
+                f"delay = {self.delay!r} s; expected a positive delay "
+                "(the Pade realisation divides by it)"
+            )
 
     @property
     def n_states(self) -> int:
@@ -167,10 +181,16 @@ class DelayedPD(AbstractController):
         return rate if self.integral is None else jnp.concatenate([rate, jnp.reshape(alpha, (1,))])
 
     def describe(self) -> dict:
-        return {"name": self.name, "control_stiffness_Nm_per_rad": float(self.stiffness),
-                "control_damping_Nms_per_rad": float(self.damping), "control_delay_s": float(self.delay),
-                "control_integral_Nm_per_rad_s": None if self.integral is None else float(self.integral),
-                "pade_order": self.pade_order}
+        return {
+            "name": self.name,
+            "control_stiffness_Nm_per_rad": float(self.stiffness),
+            "control_damping_Nms_per_rad": float(self.damping),
+            "control_delay_s": float(self.delay),
+            "control_integral_Nm_per_rad_s": None
+            if self.integral is None
+            else float(self.integral),
+            "pade_order": self.pade_order,
+        }
 
 
 DEFAULT_PD = DelayedPD(stiffness=640.0, damping=250.0, delay=0.15)
@@ -224,14 +244,18 @@ class ClosedLoop(AbstractAnkleModel):
         return dataclasses.replace(settings, solver=closed_loop_solver(settings.solver))
 
     def _split(self, z):
-        return z[: self.plant.n_states], z[self.plant.n_states:]
+        return z[: self.plant.n_states], z[self.plant.n_states :]
 
     def sway(self, z):
         return self.plant.sway(self._split(z)[0])
 
     def state_from_sway(self, alpha, alpha_dot, params: Params):
-        return jnp.concatenate([self.plant.state_from_sway(alpha, alpha_dot, params),
-                                self.controller.steady_state(alpha, alpha_dot)])
+        return jnp.concatenate(
+            [
+                self.plant.state_from_sway(alpha, alpha_dot, params),
+                self.controller.steady_state(alpha, alpha_dot),
+            ]
+        )
 
     def full_state(self, z, params: Params):
         return self.plant.full_state(self._split(z)[0], params)
@@ -243,11 +267,16 @@ class ClosedLoop(AbstractAnkleModel):
         """The plant's feedback torque plus the controller's torque u at state ``z`` (N m, about
         both ankles)."""
         plant, controller = self._split(z)
-        return (self.plant.feedback_torque(t, plant)
-                + self.controller.torque(controller, *self.plant.sway(plant)))
+        return self.plant.feedback_torque(t, plant) + self.controller.torque(
+            controller, *self.plant.sway(plant)
+        )
 
     def state_rate(self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics):
         plant, controller = self._split(z)
         alpha, alpha_dot = self.plant.sway(plant)
-        return jnp.concatenate([self.plant.state_rate(plant, params, alpha_ddot, kin),
-                                self.controller.state_rate(controller, alpha, alpha_dot)])
+        return jnp.concatenate(
+            [
+                self.plant.state_rate(plant, params, alpha_ddot, kin),
+                self.controller.state_rate(controller, alpha, alpha_dot),
+            ]
+        )

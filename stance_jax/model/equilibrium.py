@@ -9,8 +9,8 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from . import geometry as geo
-from .inputs import ConstantTorque
 from .full import FullModel
+from .inputs import ConstantTorque
 from .params import ANGLE_SIGN, Params
 
 
@@ -21,8 +21,9 @@ def static_residual(p: Float[Array, "9"], args) -> Float[Array, "9"]:
     return FullModel().rhs(0.0, z, params, ConstantTorque(torque))[9:]
 
 
-def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0, *,
-                throw: bool = True) -> Float[Array, "18"]:
+def equilibrium(
+    params: Params, alpha_guess: float = 0.0, torque: float = 0.0, *, throw: bool = True
+) -> Float[Array, "18"]:
     """The equilibrium state (velocities zero) nearest ``alpha_guess``.
 
     ``torque`` is a constant external torque about the left ankle (N m).  The static residual
@@ -33,10 +34,17 @@ def equilibrium(params: Params, alpha_guess: float = 0.0, torque: float = 0.0, *
     batched loops have been seen to deadlock JAX's CPU runtime).
     """
     p0 = FullModel().initial_state(alpha_guess, params)[:9]
-    sol = optx.least_squares(static_residual, optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14), p0,
-                             args=(params, jnp.asarray(torque, dtype=jnp.float64)), max_steps=200,
-                             throw=throw)
-    value = sol.value if throw else jnp.where(sol.result == optx.RESULTS.successful, sol.value, jnp.nan)
+    sol = optx.least_squares(
+        static_residual,
+        optx.LevenbergMarquardt(rtol=1e-12, atol=1e-14),
+        p0,
+        args=(params, jnp.asarray(torque, dtype=jnp.float64)),
+        max_steps=200,
+        throw=throw,
+    )
+    value = (
+        sol.value if throw else jnp.where(sol.result == optx.RESULTS.successful, sol.value, jnp.nan)
+    )
     return jnp.concatenate([value, jnp.zeros(9)])
 
 

@@ -60,7 +60,11 @@ class BaseOfSupport(AbstractFallCriterion):
         """``(toe, heel)``, both positive distances from the ankle (m)."""
         d = params.geometry.d
         toe = jnp.max(d[jnp.asarray(ANTERIOR_UNITS)]) if self.toe is None else jnp.asarray(self.toe)
-        heel = jnp.max(d[jnp.asarray(POSTERIOR_UNITS)]) if self.heel is None else jnp.asarray(self.heel)
+        heel = (
+            jnp.max(d[jnp.asarray(POSTERIOR_UNITS)])
+            if self.heel is None
+            else jnp.asarray(self.heel)
+        )
         return toe, heel
 
     def margin(self, alpha: Float[ArrayLike, ""], params: Params) -> Float[Array, ""]:
@@ -71,8 +75,13 @@ class BaseOfSupport(AbstractFallCriterion):
     def describe(self, params: Params) -> dict:
         toe, heel = (float(e) for e in _edges(self, params))
         h = float(params.body.h)
-        return {"kind": "base_of_support", "toe_m": toe, "heel_m": heel,
-                "forward_limit_rad": _lean_angle(toe, h), "backward_limit_rad": _lean_angle(heel, h)}
+        return {
+            "kind": "base_of_support",
+            "toe_m": toe,
+            "heel_m": heel,
+            "forward_limit_rad": _lean_angle(toe, h),
+            "backward_limit_rad": _lean_angle(heel, h),
+        }
 
 
 class AngleLimit(AbstractFallCriterion):
@@ -91,7 +100,11 @@ class AngleLimit(AbstractFallCriterion):
 
     def describe(self, params: Params) -> dict:
         backward = self.forward if self.backward is None else self.backward
-        return {"kind": "angle_limit", "forward_limit_rad": float(self.forward), "backward_limit_rad": float(backward)}
+        return {
+            "kind": "angle_limit",
+            "forward_limit_rad": float(self.forward),
+            "backward_limit_rad": float(backward),
+        }
 
 
 def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: Params) -> None:
@@ -101,9 +114,11 @@ def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: P
         return
     limits = falls.describe(params)
     if not -limits["backward_limit_rad"] < alpha0 < limits["forward_limit_rad"]:
-        raise ValueError(f"alpha0 = {alpha0!r} rad starts the body fallen; expected a lean between "
-                         f"-{limits['backward_limit_rad']:.4g} and {limits['forward_limit_rad']:.4g} rad "
-                         f"({limits['kind'].replace('_', ' ')})")
+        raise ValueError(
+            f"alpha0 = {alpha0!r} rad starts the body fallen; expected a lean between "
+            f"-{limits['backward_limit_rad']:.4g} and {limits['forward_limit_rad']:.4g} rad "
+            f"({limits['kind'].replace('_', ' ')})"
+        )
 
 
 @eqx.filter_jit

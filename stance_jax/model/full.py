@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from ..solver.settings import DEFAULT
 from . import geometry as geo
 from .base import AbstractAnkleModel, friction_torque
-from ..solver.settings import DEFAULT
 from .params import Params
 
 N_STATES = 18
@@ -38,8 +38,9 @@ def split_state(z: Float[Array, "18"]):
 
 def join_state(alpha, x, alpha_dot, x_dot) -> Float[Array, "18"]:
     """Inverse of :func:`split_state`."""
-    return jnp.concatenate([jnp.reshape(alpha, (1,)), jnp.ravel(x),
-                            jnp.reshape(alpha_dot, (1,)), jnp.ravel(x_dot)])
+    return jnp.concatenate(
+        [jnp.reshape(alpha, (1,)), jnp.ravel(x), jnp.reshape(alpha_dot, (1,)), jnp.ravel(x_dot)]
+    )
 
 
 def _mu(params: Params) -> Float[Array, "4"]:
@@ -79,16 +80,25 @@ class FullModel(AbstractAnkleModel):
         _, x, alpha_dot, x_dot = split_state(z)
         k, c = params.tissue.stiffness, params.tissue.damping
         y_dot = kin.arm * alpha_dot
-        forces = (k[:, 1] + k[:, 2]) * kin.elongation - k[:, 1] * x + (c[:, 1] + c[:, 2]) * y_dot - c[:, 1] * x_dot
+        forces = (
+            (k[:, 1] + k[:, 2]) * kin.elongation
+            - k[:, 1] * x
+            + (c[:, 1] + c[:, 2]) * y_dot
+            - c[:, 1] * x_dot
+        )
         return forces, _mu(params)
 
-    def state_rate(self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics) -> Float[Array, "18"]:
+    def state_rate(
+        self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics
+    ) -> Float[Array, "18"]:
         """Tendon equations (3.5): ``m_a x'' = -(c_a + c_b) x' - (k_a + k_b) x + c_b y' + k_b y``."""
         _, x, alpha_dot, x_dot = split_state(z)
         k, c, m = params.tissue.stiffness, params.tissue.damping, params.tissue.mass
         x_ddot = (
-            -(c[:, 0] + c[:, 1]) * x_dot - (k[:, 0] + k[:, 1]) * x
-            + c[:, 1] * kin.arm * alpha_dot + k[:, 1] * kin.elongation
+            -(c[:, 0] + c[:, 1]) * x_dot
+            - (k[:, 0] + k[:, 1]) * x
+            + c[:, 1] * kin.arm * alpha_dot
+            + k[:, 1] * kin.elongation
         ) / m[:, 0]
         return join_state(alpha_dot, x_dot, alpha_ddot, x_ddot)
 
@@ -115,10 +125,14 @@ def energy(z: Float[Array, "18"], params: Params) -> Float[Array, ""]:
     k, m = tissue.stiffness, tissue.mass
     y = geo.elongations(alpha, g)
     y_dot = geo.moment_arms(alpha, g) * alpha_dot
-    kinetic = (params.body.inertia * alpha_dot**2
-               + 0.5 * jnp.sum(m[:, 0] * x_dot**2) + jnp.sum(_mu(params) * y_dot**2))
-    potential = (2 * params.body.gravity_coefficient * jnp.cos(alpha)
-                 + 0.5 * jnp.sum(k[:, 0] * x**2 + k[:, 1] * (y - x) ** 2 + k[:, 2] * y**2))
+    kinetic = (
+        params.body.inertia * alpha_dot**2
+        + 0.5 * jnp.sum(m[:, 0] * x_dot**2)
+        + jnp.sum(_mu(params) * y_dot**2)
+    )
+    potential = 2 * params.body.gravity_coefficient * jnp.cos(alpha) + 0.5 * jnp.sum(
+        k[:, 0] * x**2 + k[:, 1] * (y - x) ** 2 + k[:, 2] * y**2
+    )
     return kinetic + potential
 
 

@@ -36,7 +36,9 @@ def elongations(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Arr
 
 def moment_arms(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Array, "..."]:
     """dy_i/dalpha = d_i r_i sin(alpha + s_i alpha_i) / ybar_i (the t_i of Appendix A)."""
-    return geometry.d * geometry.r * jnp.sin(_phase(alpha, geometry)) / unit_lengths(alpha, geometry)
+    return (
+        geometry.d * geometry.r * jnp.sin(_phase(alpha, geometry)) / unit_lengths(alpha, geometry)
+    )
 
 
 def moment_arm_slopes(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Float[Array, "..."]:
@@ -62,4 +64,6 @@ def kinematics(alpha: Float[ArrayLike, ""], geometry: Geometry) -> UnitKinematic
     cos = jnp.cos(phase)
     length = jnp.sqrt(geometry.d**2 + geometry.r**2 - 2 * dr * cos)
     arm = dr * jnp.sin(phase) / length
-    return UnitKinematics(elongation=length - natural_lengths(geometry), arm=arm, slope=(dr * cos - arm**2) / length)
+    return UnitKinematics(
+        elongation=length - natural_lengths(geometry), arm=arm, slope=(dr * cos - arm**2) / length
+    )

@@ -42,7 +42,8 @@ def split_name(name: str) -> tuple[str, int | None]:
     if unit in UNITS and (stem in GEOMETRY_STEMS or stem in TISSUE_STEMS):
         return stem, UNITS.index(unit)
     raise ParameterError(
-        f"unknown parameter name {name!r}; expected one of: {', '.join(PARAMETER_NAMES)}")
+        f"unknown parameter name {name!r}; expected one of: {', '.join(PARAMETER_NAMES)}"
+    )
 
 
 def describe_parameter(name: str) -> tuple[str, str]:

@@ -22,25 +22,58 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..io.files import read_json, write_text_atomic
-from .names import (BODY_NAMES, GEOMETRY_STEMS, PARAMETER_NAMES, SUBUNITS, TISSUE_STEMS, UNITS,
-                    ParameterError, split_name)
+from .names import (
+    BODY_NAMES,
+    GEOMETRY_STEMS,
+    PARAMETER_NAMES,
+    SUBUNITS,
+    TISSUE_STEMS,
+    UNITS,
+    ParameterError,
+    split_name,
+)
 
 ANGLE_SIGN = np.array([-1.0, 1.0, 1.0, 1.0])
 """Unit AB uses cos(alpha - alpha_1) (3.1); CD, EF and GH use cos(alpha + alpha_i) (3.2)."""
 
 _UNIT_FACTORS = {
-    "kg": 1.0, "m": 1.0, "mm": 1e-3, "kg m^2": 1.0, "m/s^2": 1.0, "N/m": 1.0,
-    "N s/m": 1.0, "N s": 1.0, "rad": 1.0, "deg": math.pi / 180.0,
+    "kg": 1.0,
+    "m": 1.0,
+    "mm": 1e-3,
+    "kg m^2": 1.0,
+    "m/s^2": 1.0,
+    "N/m": 1.0,
+    "N s/m": 1.0,
+    "N s": 1.0,
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
 }
 _EXPECTED_UNITS = {
-    "m": ("kg",), "h": ("m", "mm"), "I_zz": ("kg m^2",), "g": ("m/s^2",),
-    "foot_height": ("m", "mm"), "d": ("m", "mm"), "r": ("m", "mm"),
-    "alpha": ("deg", "rad"), "rest_angle": ("deg", "rad"), "m_a": ("kg",), "m_b": ("kg",),
-    "m_c": ("kg",), "k_a": ("N/m",), "k_b": ("N/m",), "k_c": ("N/m",), "c_a": ("N s/m",),
-    "c_b": ("N s/m",), "c_c": ("N s/m",), "k_f": ("N s",), "friction_lever": ("m", "mm"),
+    "m": ("kg",),
+    "h": ("m", "mm"),
+    "I_zz": ("kg m^2",),
+    "g": ("m/s^2",),
+    "foot_height": ("m", "mm"),
+    "d": ("m", "mm"),
+    "r": ("m", "mm"),
+    "alpha": ("deg", "rad"),
+    "rest_angle": ("deg", "rad"),
+    "m_a": ("kg",),
+    "m_b": ("kg",),
+    "m_c": ("kg",),
+    "k_a": ("N/m",),
+    "k_b": ("N/m",),
+    "k_c": ("N/m",),
+    "c_a": ("N s/m",),
+    "c_b": ("N s/m",),
+    "c_c": ("N s/m",),
+    "k_f": ("N s",),
+    "friction_lever": ("m", "mm"),
 }
-_SI_UNITS = {stem: units[0] if units[0] not in ("mm", "deg") else {"mm": "m", "deg": "rad"}[units[0]]
-             for stem, units in _EXPECTED_UNITS.items()}
+_SI_UNITS = {
+    stem: units[0] if units[0] not in ("mm", "deg") else {"mm": "m", "deg": "rad"}[units[0]]
+    for stem, units in _EXPECTED_UNITS.items()
+}
 
 
 class Body(eqx.Module):
@@ -101,8 +134,11 @@ class Params(eqx.Module):
 
     def scaled(self, stiffness_scale=1.0, damping_scale=1.0) -> Params:
         """Multiply every tissue stiffness and every tissue damping (the thesis' "% of K_o")."""
-        tissue = Tissue(self.tissue.mass, self.tissue.stiffness * stiffness_scale,
-                        self.tissue.damping * damping_scale)
+        tissue = Tissue(
+            self.tissue.mass,
+            self.tissue.stiffness * stiffness_scale,
+            self.tissue.damping * damping_scale,
+        )
         return eqx.tree_at(lambda p: p.tissue, self, tissue)
 
     def to_dict(self) -> dict[str, float]:
@@ -176,10 +212,13 @@ def _parse_entry(source: str, name: str, entry) -> float:
     expected = _EXPECTED_UNITS[stem]
     if unit not in expected:
         raise ParameterError(
-            f"{source}: parameter {name!r} has unit {unit!r}; expected one of {list(expected)}")
+            f"{source}: parameter {name!r} has unit {unit!r}; expected one of {list(expected)}"
+        )
     number = _as_float(value)
     if isinstance(value, bool) or not math.isfinite(number):
-        raise ParameterError(f"{source}: parameter {name!r} has value {value!r:.40}; expected a finite number")
+        raise ParameterError(
+            f"{source}: parameter {name!r} has value {value!r:.40}; expected a finite number"
+        )
     return number * _UNIT_FACTORS[unit]
 
 
@@ -189,7 +228,7 @@ def _as_float(value) -> float:
         return math.nan
     try:
         return float(value)
-    except OverflowError:   # 10**400 in the file
+    except OverflowError:  # 10**400 in the file
         return math.inf
 
 
@@ -216,7 +255,9 @@ def save(params: Params, path: str | pathlib.Path, *, overwrite: bool = False) -
     for name, value in params.to_dict().items():
         stem, _ = split_name(name)
         entries[name] = {"value": value, "unit": _SI_UNITS[stem]}
-    write_text_atomic(path, json.dumps({"parameters": entries}, indent=2) + "\n", overwrite=overwrite)
+    write_text_atomic(
+        path, json.dumps({"parameters": entries}, indent=2) + "\n", overwrite=overwrite
+    )
 
 
 def data_file(name: str) -> pathlib.Path:
@@ -236,8 +277,10 @@ def thesis_parameters() -> Params:
 def thesis_ranges() -> dict[str, tuple[float, float]]:
     """Table 3.3 literature ranges of the geometry, ``{name: (min, max)}`` in SI units."""
     ranges = json.loads(data_file("thesis_parameters.json").read_text())["ranges_table_3_3"]
-    return {name: (r["min"] * _UNIT_FACTORS[r["unit"]], r["max"] * _UNIT_FACTORS[r["unit"]])
-            for name, r in ranges.items()}
+    return {
+        name: (r["min"] * _UNIT_FACTORS[r["unit"]], r["max"] * _UNIT_FACTORS[r["unit"]])
+        for name, r in ranges.items()
+    }
 
 
 def _numpy_values(params: Params) -> dict[str, float]:
@@ -255,8 +298,9 @@ def is_concrete(params: Params) -> bool:
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(params))
 
 
-def validate(params: Params, *, angle_range: tuple[float, float] = (-0.5, 0.5),
-             source: str = "parameters") -> None:
+def validate(
+    params: Params, *, angle_range: tuple[float, float] = (-0.5, 0.5), source: str = "parameters"
+) -> None:
     """Raise ``ParameterError`` naming the first impossible value and what was expected.
 
     Checks that every value is finite; positive body mass, heights, inertia and tendon masses; non-negative tissue
@@ -269,20 +313,29 @@ def validate(params: Params, *, angle_range: tuple[float, float] = (-0.5, 0.5),
             raise ParameterError(f"{source}: {name} = {value!r} must be finite")
     for name in ("m", "h", "I_zz", "g"):
         if not values[name] > 0:
-            raise ParameterError(f"{source}: {name} = {values[name]!r} must be positive (expected > 0)")
+            raise ParameterError(
+                f"{source}: {name} = {values[name]!r} must be positive (expected > 0)"
+            )
     for name, value in values.items():
         stem, _ = split_name(name)
         if stem in ("d", "r", "m_a") and not value > 0:
             raise ParameterError(f"{source}: {name} = {value!r} must be positive (expected > 0)")
         if stem in TISSUE_STEMS + ("k_f", "friction_lever", "foot_height") and not value >= 0:
-            raise ParameterError(f"{source}: {name} = {value!r} must not be negative (expected >= 0)")
+            raise ParameterError(
+                f"{source}: {name} = {value!r} must not be negative (expected >= 0)"
+            )
     g = params.geometry
     angles = np.linspace(*angle_range, 201)[:, None]
     d, r = np.asarray(g.d), np.asarray(g.r)
     squared = d**2 + r**2 - 2 * d * r * np.cos(angles + ANGLE_SIGN * np.asarray(g.alpha))
-    rest = d**2 + r**2 - 2 * d * r * np.cos(np.asarray(g.rest_angle) + ANGLE_SIGN * np.asarray(g.alpha))
+    rest = (
+        d**2
+        + r**2
+        - 2 * d * r * np.cos(np.asarray(g.rest_angle) + ANGLE_SIGN * np.asarray(g.alpha))
+    )
     for i, unit in enumerate(UNITS):
         if not (np.all(squared[:, i] > 1e-12) and rest[i] > 1e-12):
             raise ParameterError(
                 f"{source}: unit {unit} (d={d[i]!r} m, r={r[i]!r} m, alpha={float(g.alpha[i])!r} rad) "
-                f"has no real positive length for sway angles in {angle_range} rad")
+                f"has no real positive length for sway angles in {angle_range} rad"
+            )

@@ -58,9 +58,15 @@ class PhaseNoiseTorque(eqx.Module):
         return self.amplitude * jnp.sin(2 * jnp.pi * self.frequency * t + self.phases[k])
 
 
-def thesis_perturbation(key: PRNGKeyArray, duration: float, *, amplitude: float = THESIS_AMPLITUDE,
-                        frequency: float = THESIS_FREQUENCY, variance: float = THESIS_PHASE_VARIANCE,
-                        redraw_period: float | None = None) -> PhaseNoiseTorque:
+def thesis_perturbation(
+    key: PRNGKeyArray,
+    duration: float,
+    *,
+    amplitude: float = THESIS_AMPLITUDE,
+    frequency: float = THESIS_FREQUENCY,
+    variance: float = THESIS_PHASE_VARIANCE,
+    redraw_period: float | None = None,
+) -> PhaseNoiseTorque:
     """The chapter 7 perturbation v over ``[0, duration]`` s (see the module docstring).
 
     ``redraw_period`` defaults to one period of the sine, ``1 / frequency``; ``math.inf``
@@ -79,8 +85,12 @@ def thesis_perturbation(key: PRNGKeyArray, duration: float, *, amplitude: float 
     n = 1 if math.isinf(period) else max(1, math.ceil(duration / period))
     phases = math.sqrt(variance) * jax.random.normal(key, (n,), dtype=jnp.float64)
     as_f64 = lambda x: jnp.asarray(x, dtype=jnp.float64)  # noqa: E731
-    return PhaseNoiseTorque(as_f64(amplitude), as_f64(frequency),
-                            as_f64(period if math.isfinite(period) else 2 * duration + 1.0), phases)
+    return PhaseNoiseTorque(
+        as_f64(amplitude),
+        as_f64(frequency),
+        as_f64(period if math.isfinite(period) else 2 * duration + 1.0),
+        phases,
+    )
 
 
 class BandLimitedNoiseTorque(eqx.Module):
@@ -93,8 +103,14 @@ class BandLimitedNoiseTorque(eqx.Module):
         return jnp.interp(t, self.times, self.values)
 
 
-def band_limited_noise(key: PRNGKeyArray, duration: float, *, std: float = THESIS_AMPLITUDE,
-                       cutoff_hz: float = 1.0, sample_rate: float = 20.0) -> BandLimitedNoiseTorque:
+def band_limited_noise(
+    key: PRNGKeyArray,
+    duration: float,
+    *,
+    std: float = THESIS_AMPLITUDE,
+    cutoff_hz: float = 1.0,
+    sample_rate: float = 20.0,
+) -> BandLimitedNoiseTorque:
     """Zero-mean Gaussian noise with a flat spectrum on ``(0, cutoff_hz]`` and none above.
 
     White Gaussian samples at ``sample_rate`` over ``[0, duration]`` are transformed with
@@ -104,20 +120,28 @@ def band_limited_noise(key: PRNGKeyArray, duration: float, *, std: float = THESI
     always gives the same torque.  Between samples the torque is interpolated linearly, so
     ``sample_rate`` should be several times ``cutoff_hz`` (checked: at least 2x).
     """
-    for name, value in (("duration", duration), ("cutoff_hz", cutoff_hz), ("sample_rate", sample_rate)):
+    for name, value in (
+        ("duration", duration),
+        ("cutoff_hz", cutoff_hz),
+        ("sample_rate", sample_rate),
+    ):
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"{name} = {value!r}; expected a positive finite number")
     if not (math.isfinite(std) and std >= 0):
         raise ValueError(f"std = {std!r} N m; expected a non-negative number")
     if sample_rate < 2 * cutoff_hz:
-        raise ValueError(f"sample_rate = {sample_rate!r} Hz must be at least twice cutoff_hz = {cutoff_hz!r} Hz")
+        raise ValueError(
+            f"sample_rate = {sample_rate!r} Hz must be at least twice cutoff_hz = {cutoff_hz!r} Hz"
+        )
     n = int(round(duration * sample_rate)) + 1
     frequencies = np.fft.rfftfreq(n, 1.0 / sample_rate)
     keep = (frequencies > 0) & (frequencies <= cutoff_hz)
     kept = int(np.sum(keep))
     if kept == 0:
-        raise ValueError(f"cutoff_hz = {cutoff_hz!r} Hz is below the frequency resolution "
-                         f"1/duration = {1 / duration:.3g} Hz; nothing would be left")
+        raise ValueError(
+            f"cutoff_hz = {cutoff_hz!r} Hz is below the frequency resolution "
+            f"1/duration = {1 / duration:.3g} Hz; nothing would be left"
+        )
     white = jax.random.normal(key, (n,), dtype=jnp.float64)
     spectrum = jnp.where(keep, jnp.fft.rfft(white), 0.0)
     values = std * math.sqrt(n / (2 * kept)) * jnp.fft.irfft(spectrum, n)
@@ -159,15 +183,30 @@ class NoisePerturbation(AbstractPerturbation):
     def __check_init__(self):
         if not (isinstance(self.std, (int, float)) and math.isfinite(self.std) and self.std >= 0):
             raise ValueError(f"std = {self.std!r} N m; expected a non-negative number")
-        if not (isinstance(self.cutoff_hz, (int, float)) and math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
-            raise ValueError(f"cutoff_hz = {self.cutoff_hz!r} Hz; expected a positive finite number")
+        if not (
+            isinstance(self.cutoff_hz, (int, float))
+            and math.isfinite(self.cutoff_hz)
+            and self.cutoff_hz > 0
+        ):
+            raise ValueError(
+                f"cutoff_hz = {self.cutoff_hz!r} Hz; expected a positive finite number"
+            )
 
     def torque(self, key: PRNGKeyArray, duration: float) -> BandLimitedNoiseTorque:
-        return band_limited_noise(key, duration, std=self.std, cutoff_hz=self.cutoff_hz,
-                                  sample_rate=max(20.0, 10 * self.cutoff_hz))
+        return band_limited_noise(
+            key,
+            duration,
+            std=self.std,
+            cutoff_hz=self.cutoff_hz,
+            sample_rate=max(20.0, 10 * self.cutoff_hz),
+        )
 
     def describe(self) -> dict:
-        return {"perturbation": self.name, "noise_std_Nm": float(self.std), "noise_cutoff_hz": float(self.cutoff_hz)}
+        return {
+            "perturbation": self.name,
+            "noise_std_Nm": float(self.std),
+            "noise_cutoff_hz": float(self.cutoff_hz),
+        }
 
 
 # ----------------------------------------------------------------- torque noise of the posture-control models
@@ -182,7 +221,9 @@ def _noise_grid(duration: float, sample_rate: float) -> tuple[int, float]:
 
 def _check_intensity(intensity) -> None:
     if not (isinstance(intensity, (int, float)) and math.isfinite(intensity) and intensity >= 0):
-        raise ValueError(f"intensity = {intensity!r} N m s^0.5; expected a non-negative finite number")
+        raise ValueError(
+            f"intensity = {intensity!r} N m s^0.5; expected a non-negative finite number"
+        )
 
 
 def _check_corner(corner_hz) -> None:
@@ -203,8 +244,9 @@ class SampledNoiseTorque(eqx.Module):
         return jnp.interp(t, times, self.values)
 
 
-def white_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float,
-                       sample_rate: float = 200.0) -> SampledNoiseTorque:
+def white_torque_noise(
+    key: PRNGKeyArray, duration: float, *, intensity: float, sample_rate: float = 200.0
+) -> SampledNoiseTorque:
     """White torque noise of intensity ``intensity`` = sigma_w (N m s^0.5), ``E w(t) w(s) = sigma_w^2
     delta(t - s)``: the convention of ``fit/stochastic.py`` (two-sided PSD sigma_w^2, one-sided 2 sigma_w^2).
 
@@ -218,8 +260,14 @@ def white_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float,
     return SampledNoiseTorque(jnp.asarray(dt, dtype=jnp.float64), values, "white")
 
 
-def lowpass_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float, corner_hz: float,
-                         sample_rate: float | None = None) -> SampledNoiseTorque:
+def lowpass_torque_noise(
+    key: PRNGKeyArray,
+    duration: float,
+    *,
+    intensity: float,
+    corner_hz: float,
+    sample_rate: float | None = None,
+) -> SampledNoiseTorque:
     """First-order low-pass torque noise (Maurer & Peterka 2005): white noise of intensity sigma_w
     (N m s^0.5, as :func:`white_torque_noise`) through ``H(s) = a / (s + a)``, ``a = 2 pi corner_hz``.
 
@@ -233,7 +281,9 @@ def lowpass_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float
     """
     _check_intensity(intensity)
     _check_corner(corner_hz)
-    n, dt = _noise_grid(duration, max(200.0, 20.0 * corner_hz) if sample_rate is None else sample_rate)
+    n, dt = _noise_grid(
+        duration, max(200.0, 20.0 * corner_hz) if sample_rate is None else sample_rate
+    )
     a = 2 * math.pi * corner_hz
     std, decay = intensity * math.sqrt(a / 2), math.exp(-a * dt)
     xi = jax.random.normal(key, (n,), dtype=jnp.float64)
@@ -244,7 +294,9 @@ def lowpass_torque_noise(key: PRNGKeyArray, duration: float, *, intensity: float
 
     first = std * xi[0]
     _, rest = jax.lax.scan(step, first, xi[1:])
-    return SampledNoiseTorque(jnp.asarray(dt, dtype=jnp.float64), jnp.concatenate([first[None], rest]), "lowpass")
+    return SampledNoiseTorque(
+        jnp.asarray(dt, dtype=jnp.float64), jnp.concatenate([first[None], rest]), "lowpass"
+    )
 
 
 class WhiteNoisePerturbation(AbstractPerturbation):
@@ -259,11 +311,16 @@ class WhiteNoisePerturbation(AbstractPerturbation):
         _noise_grid(1.0, self.sample_rate)
 
     def torque(self, key: PRNGKeyArray, duration: float) -> SampledNoiseTorque:
-        return white_torque_noise(key, duration, intensity=self.intensity, sample_rate=self.sample_rate)
+        return white_torque_noise(
+            key, duration, intensity=self.intensity, sample_rate=self.sample_rate
+        )
 
     def describe(self) -> dict:
-        return {"perturbation": self.name, "noise_torque_Nm_s05": float(self.intensity),
-                "noise_sample_rate_hz": float(self.sample_rate)}
+        return {
+            "perturbation": self.name,
+            "noise_torque_Nm_s05": float(self.intensity),
+            "noise_sample_rate_hz": float(self.sample_rate),
+        }
 
 
 class LowPassNoisePerturbation(AbstractPerturbation):
@@ -279,8 +336,13 @@ class LowPassNoisePerturbation(AbstractPerturbation):
         _check_corner(self.corner_hz)
 
     def torque(self, key: PRNGKeyArray, duration: float) -> SampledNoiseTorque:
-        return lowpass_torque_noise(key, duration, intensity=self.intensity, corner_hz=self.corner_hz)
+        return lowpass_torque_noise(
+            key, duration, intensity=self.intensity, corner_hz=self.corner_hz
+        )
 
     def describe(self) -> dict:
-        return {"perturbation": self.name, "noise_torque_Nm_s05": float(self.intensity),
-                "noise_corner_hz": float(self.corner_hz)}
+        return {
+            "perturbation": self.name,
+            "noise_torque_Nm_s05": float(self.intensity),
+            "noise_corner_hz": float(self.corner_hz),
+        }

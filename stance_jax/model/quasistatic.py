@@ -79,7 +79,9 @@ class QuasiStaticModel(AbstractAnkleModel):
         return w[0], w[1]
 
     def state_from_sway(self, alpha, alpha_dot, params: Params) -> Float[Array, "2"]:
-        return jnp.stack([jnp.asarray(alpha, dtype=jnp.float64), jnp.asarray(alpha_dot, dtype=jnp.float64)])
+        return jnp.stack(
+            [jnp.asarray(alpha, dtype=jnp.float64), jnp.asarray(alpha_dot, dtype=jnp.float64)]
+        )
 
     def full_state(self, w, params: Params) -> Float[Array, "18"]:
         """The 18-entry state with x, x' from the low-frequency expansion (module docstring)."""
@@ -91,7 +93,9 @@ class QuasiStaticModel(AbstractAnkleModel):
         y_dot = geo.moment_arms(alpha, g) * alpha_dot
         x = k[:, 1] / kab * y + (c[:, 1] * kab - k[:, 1] * cab) / kab**2 * y_dot
         x_dot = k[:, 1] / kab * y_dot
-        return full.join_state(alpha, jnp.broadcast_to(x, (2, 4)), alpha_dot, jnp.broadcast_to(x_dot, (2, 4)))
+        return full.join_state(
+            alpha, jnp.broadcast_to(x, (2, 4)), alpha_dot, jnp.broadcast_to(x_dot, (2, 4))
+        )
 
     def unit_loads(self, w, params: Params, kin: geo.UnitKinematics):
         """``N = K y + C y'`` of each unit (both legs alike) and muscle + ligament (3.15) plus the impedance term M."""
@@ -100,7 +104,9 @@ class QuasiStaticModel(AbstractAnkleModel):
         mass = params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + impedance.mass
         return jnp.broadcast_to(force, (2, 4)), mass
 
-    def state_rate(self, w, params: Params, alpha_ddot, kin: geo.UnitKinematics) -> Float[Array, "2"]:
+    def state_rate(
+        self, w, params: Params, alpha_ddot, kin: geo.UnitKinematics
+    ) -> Float[Array, "2"]:
         return jnp.stack([w[1], alpha_ddot])
 
     def feedback_torque(self, t, z) -> Float[Array, ""]:

@@ -32,14 +32,16 @@ def bode_figure(omega, responses: dict, path: PathLike | None = None) -> Figure:
     return fig
 
 
-def nyquist_figure(curves: dict, path: PathLike | None = None, title: str = "pseudo-open-loop (3.21)") -> Figure:
+def nyquist_figure(
+    curves: dict, path: PathLike | None = None, title: str = "pseudo-open-loop (3.21)"
+) -> Figure:
     """Nyquist plots ``{label: L(j omega)}`` (positive and mirrored negative frequencies), with -1."""
     fig = Figure(figsize=(11, 5))
     ax_full, ax_zoom = fig.subplots(1, 2)
     for label, g in curves.items():
         g = np.asarray(g)
         for ax in (ax_full, ax_zoom):
-            line, = ax.plot(g.real, g.imag, label=label)
+            (line,) = ax.plot(g.real, g.imag, label=label)
             ax.plot(g.real, -g.imag, color=line.get_color(), linestyle=":")
     for ax in (ax_full, ax_zoom):
         ax.plot([-1], [0], "r+", markersize=12, markeredgewidth=2)
@@ -83,8 +85,9 @@ def pole_map_figure(eigenvalues, path: PathLike | None = None, highlight=None) -
     return fig
 
 
-def response_comparison_figure(t, responses: dict, path: PathLike | None = None,
-                               title: str = "step response") -> Figure:
+def response_comparison_figure(
+    t, responses: dict, path: PathLike | None = None, title: str = "step response"
+) -> Figure:
     """Figure 5.10: the same response from several models ``{label: alpha(t)}`` and their differences."""
     t = np.asarray(t)
     labels = list(responses)

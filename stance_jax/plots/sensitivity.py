@@ -10,7 +10,13 @@ from matplotlib.patches import Rectangle
 from ..model.names import UNITS, describe_parameter
 from ._save import PathLike, save
 
-GROUP_COLOURS = {"body": "0.35", "AB": "tab:blue", "CD": "tab:red", "EF": "tab:green", "GH": "tab:purple"}
+GROUP_COLOURS = {
+    "body": "0.35",
+    "AB": "tab:blue",
+    "CD": "tab:red",
+    "EF": "tab:green",
+    "GH": "tab:purple",
+}
 _KIND_ORDER = ("m", "h", "I_zz", "d", "r", "alpha")
 _TISSUE_ORDER = ("tendon", "muscle", "ligament")
 _QUANTITY_ORDER = ("mass", "stiffness", "damping")
@@ -18,6 +24,7 @@ _QUANTITY_ORDER = ("mass", "stiffness", "damping")
 
 def grouped_order(parameters) -> list[int]:
     """Indices of ``parameters`` grouped: body first, then per unit geometry, then tissue by type."""
+
     def key(i):
         group, kind = describe_parameter(parameters[i])
         g = 0 if group == "body" else 1 + UNITS.index(group)
@@ -27,6 +34,7 @@ def grouped_order(parameters) -> list[int]:
             tissue, quantity = kind.split()
             k = 10 + 3 * _QUANTITY_ORDER.index(quantity) + _TISSUE_ORDER.index(tissue)
         return g, k
+
     return sorted(range(len(parameters)), key=key)
 
 
@@ -49,7 +57,7 @@ def bar_chart(result, path: PathLike | None = None, top: int = 12) -> Figure:
         ax.axvline(0, color="k", lw=0.6)
         ax.set_title(metric, fontsize=9)
         ax.tick_params(axis="x", labelsize=7)
-    for ax in axes.ravel()[len(metrics):]:
+    for ax in axes.ravel()[len(metrics) :]:
         ax.axis("off")
     handles = [Rectangle((0, 0), 1, 1, color=c) for c in GROUP_COLOURS.values()]
     fig.legend(handles, list(GROUP_COLOURS), loc="lower center", ncol=5, fontsize=8)
@@ -70,7 +78,9 @@ def heat_map(result, path: PathLike | None = None) -> Figure:
     fig = Figure(figsize=(1.6 + 0.55 * len(result.metrics), 0.19 * len(names) + 2.2))
     ax = fig.subplots()
     ax.set_facecolor("0.55")  # undefined (NaN) entries
-    image = ax.imshow(np.ma.masked_invalid(data), cmap="RdBu_r", vmin=-limit, vmax=limit, aspect="auto")
+    image = ax.imshow(
+        np.ma.masked_invalid(data), cmap="RdBu_r", vmin=-limit, vmax=limit, aspect="auto"
+    )
     ax.set_yticks(range(len(names)), names, fontsize=6)
     for label, name in zip(ax.get_yticklabels(), names):
         label.set_color(GROUP_COLOURS[describe_parameter(name)[0]])

@@ -20,8 +20,16 @@ from jaxtyping import Array, Float, Int
 
 from ..model.names import PARAMETER_NAMES
 from ..model.params import Params, get, is_concrete, validate
-from .metrics import (FAMILIES, METRICS, PARAMETERS, Experiment, SensitivityError, family_metrics,
-                      make_experiment, metric_names)
+from .metrics import (
+    FAMILIES,
+    METRICS,
+    PARAMETERS,
+    Experiment,
+    SensitivityError,
+    family_metrics,
+    make_experiment,
+    metric_names,
+)
 from .report import Sensitivities
 
 
@@ -39,7 +47,9 @@ def log_scaled(params: Params, where: Int[Array, " k"], s: Float[Array, " k"]) -
 
 
 @eqx.filter_jit
-def _family_jacobian(family: str, params: Params, experiment: Experiment | None, where: Int[Array, " k"]):
+def _family_jacobian(
+    family: str, params: Params, experiment: Experiment | None, where: Int[Array, " k"]
+):
     """Values, ``d values / d s`` at ``s = 0`` and validity of a family."""
     fn, mode = FAMILIES[family]
 
@@ -53,8 +63,13 @@ def _family_jacobian(family: str, params: Params, experiment: Experiment | None,
 
 
 @eqx.filter_jit
-def _family_values(family: str, params: Params, experiment: Experiment | None, where: Int[Array, " k"],
-                   s: Float[Array, "m k"]):
+def _family_values(
+    family: str,
+    params: Params,
+    experiment: Experiment | None,
+    where: Int[Array, " k"],
+    s: Float[Array, "m k"],
+):
     """Values and validity of a family at each row of log-scales ``s``."""
     return jax.vmap(lambda si: FAMILIES[family][0](log_scaled(params, where, si), experiment))(s)
 
@@ -78,9 +93,14 @@ def _needs_experiment(metrics: Sequence[str]) -> bool:
     return any(FAMILIES[METRICS[m].family][1] == "rev" for m in metrics)
 
 
-def sensitivities(params: Params, metrics: Sequence[str] | None = None, *,
-                  parameters: Sequence[str] = PARAMETERS, experiment: Experiment | None = None,
-                  progress: Callable[[str], None] | None = None) -> Sensitivities:
+def sensitivities(
+    params: Params,
+    metrics: Sequence[str] | None = None,
+    *,
+    parameters: Sequence[str] = PARAMETERS,
+    experiment: Experiment | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Sensitivities:
     """Elasticities of ``metrics`` (default all of :data:`METRICS`) w.r.t. ``parameters``.
 
     One Jacobian evaluation per family of metrics.  A metric whose solve failed, whose value is
@@ -129,10 +149,12 @@ def _sway_eigenvalue(modulus: float, damping_ratio: float) -> complex | None:
 
 def _undefined_reason(family: str, ok: bool, value: float, derivative: np.ndarray) -> str | None:
     if not ok:
-        return ("no stability boundary for stiffness scales in (0.001, 1): the set must be asymptotically "
-                "stable at scale 1 and unstable at 0.001 (an undamped set is only marginally stable)"
-                if family == "stability"
-                else "the solve failed or gave non-finite values")
+        return (
+            "no stability boundary for stiffness scales in (0.001, 1): the set must be asymptotically "
+            "stable at scale 1 and unstable at 0.001 (an undamped set is only marginally stable)"
+            if family == "stability"
+            else "the solve failed or gave non-finite values"
+        )
     if not math.isfinite(value):
         return f"the metric is not finite ({value!r})"
     if abs(value) < 1e-12:
@@ -142,8 +164,14 @@ def _undefined_reason(family: str, ok: bool, value: float, derivative: np.ndarra
     return None
 
 
-def finite_differences(params: Params, family: str, parameters: Sequence[str] = PARAMETERS, *,
-                       experiment: Experiment | None = None, step: float = 1e-3) -> np.ndarray:
+def finite_differences(
+    params: Params,
+    family: str,
+    parameters: Sequence[str] = PARAMETERS,
+    *,
+    experiment: Experiment | None = None,
+    step: float = 1e-3,
+) -> np.ndarray:
     """Central-difference elasticities of a family's metrics (rows as :func:`family_metrics`).
 
     The fourth-order stencil ``(8 [L(h) - L(-h)] - [L(2h) - L(-2h)]) / 12h`` of

@@ -45,16 +45,27 @@ from ..model.perturbation import thesis_perturbation
 from ..simulate import sample_times, simulate, solve
 from ..solver import SolverSettings
 
-PARAMETERS = tuple(name for name in PARAMETER_NAMES
-                   if split_name(name)[0] not in ("g", "foot_height", "rest_angle", *FRICTION_NAMES))
+PARAMETERS = tuple(
+    name
+    for name in PARAMETER_NAMES
+    if split_name(name)[0] not in ("g", "foot_height", "rest_angle", *FRICTION_NAMES)
+)
 """The 51 parameters of the report, spelled and ordered as in the parameter file: body mass, height
 and inertia, the unit geometry ``d``, ``r``, ``alpha`` and every tissue mass, stiffness and damping."""
 
-SETTINGS = SolverSettings(dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-11)),
-                          rtol=1e-8, atol=1e-11, max_steps=20_000)
+SETTINGS = SolverSettings(
+    dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-11)),
+    rtol=1e-8,
+    atol=1e-11,
+    max_steps=20_000,
+)
 """Solver settings of the release (reverse mode needs a finite ``max_steps``)."""
-PERTURBED_SETTINGS = SolverSettings(dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-15)),
-                                    rtol=1e-8, atol=1e-15, max_steps=20_000)
+PERTURBED_SETTINGS = SolverSettings(
+    dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-15)),
+    rtol=1e-8,
+    atol=1e-15,
+    max_steps=20_000,
+)
 """Solver settings of the perturbed run: its sway is ~5e-6 rad, so ``atol`` must be far below
 it (at 1e-11 the elasticities moved by 4e-4 and disagreed with finite differences by 1e-3)."""
 MODEL = FullModel()
@@ -76,20 +87,55 @@ def _metric(name, family, unit, description):
     return name, Metric(name, family, unit, description)
 
 
-METRICS = dict([
-    _metric("sway_frequency", "linear", "rad/s", "natural frequency |lambda| of the sway mode"),
-    _metric("sway_damping_ratio", "linear", "1", "damping ratio -Re(lambda)/|lambda| of the sway mode"),
-    _metric("static_stiffness", "linear", "N m/rad", "static ankle stiffness seen from the left-ankle torque"),
-    _metric("critical_stiffness_scale", "stability", "1", "stiffness scale below which stance is unstable"),
-    _metric("rms_sway_free", "release", "rad", "RMS sway of the free release"),
-    _metric("peak_sway_free", "release", "rad", "smooth peak sway of the free release"),
-    *(_metric(f"peak_torque_{u}", "release", "N m", f"smooth peak torque of unit {u} (left shank), release")
-      for u in UNITS),
-    _metric("fit_objective", "release", "rad^2",
-            "mean squared residual of the release against the reference trace"),
-    _metric("rms_sway_perturbed", "perturbed", "rad", "RMS sway under the chapter 7 perturbation"),
-    _metric("peak_sway_perturbed", "perturbed", "rad", "smooth peak sway under the chapter 7 perturbation"),
-])
+METRICS = dict(
+    [
+        _metric("sway_frequency", "linear", "rad/s", "natural frequency |lambda| of the sway mode"),
+        _metric(
+            "sway_damping_ratio",
+            "linear",
+            "1",
+            "damping ratio -Re(lambda)/|lambda| of the sway mode",
+        ),
+        _metric(
+            "static_stiffness",
+            "linear",
+            "N m/rad",
+            "static ankle stiffness seen from the left-ankle torque",
+        ),
+        _metric(
+            "critical_stiffness_scale",
+            "stability",
+            "1",
+            "stiffness scale below which stance is unstable",
+        ),
+        _metric("rms_sway_free", "release", "rad", "RMS sway of the free release"),
+        _metric("peak_sway_free", "release", "rad", "smooth peak sway of the free release"),
+        *(
+            _metric(
+                f"peak_torque_{u}",
+                "release",
+                "N m",
+                f"smooth peak torque of unit {u} (left shank), release",
+            )
+            for u in UNITS
+        ),
+        _metric(
+            "fit_objective",
+            "release",
+            "rad^2",
+            "mean squared residual of the release against the reference trace",
+        ),
+        _metric(
+            "rms_sway_perturbed", "perturbed", "rad", "RMS sway under the chapter 7 perturbation"
+        ),
+        _metric(
+            "peak_sway_perturbed",
+            "perturbed",
+            "rad",
+            "smooth peak sway under the chapter 7 perturbation",
+        ),
+    ]
+)
 """Every metric, by name, with the family that computes it."""
 
 
@@ -120,14 +166,25 @@ class Experiment(eqx.Module):
 
 def reference_release(duration: float = 10.0, sample_rate: float = 100.0, alpha0: float = 0.01):
     """The default reference trace: a release of the thesis set at :data:`REFERENCE_SCALES`."""
-    sol = simulate(thesis_parameters().scaled(*REFERENCE_SCALES), alpha0, duration,
-                   sample_rate=sample_rate, settings=SETTINGS)
+    sol = simulate(
+        thesis_parameters().scaled(*REFERENCE_SCALES),
+        alpha0,
+        duration,
+        sample_rate=sample_rate,
+        settings=SETTINGS,
+    )
     return np.asarray(sol.t), np.asarray(sol.alpha)
 
 
-def make_experiment(duration: float = 10.0, *, sample_rate: float = 100.0, seed: int = 0,
-                    reference=None, settings: SolverSettings = SETTINGS,
-                    perturbed_settings: SolverSettings = PERTURBED_SETTINGS) -> Experiment:
+def make_experiment(
+    duration: float = 10.0,
+    *,
+    sample_rate: float = 100.0,
+    seed: int = 0,
+    reference=None,
+    settings: SolverSettings = SETTINGS,
+    perturbed_settings: SolverSettings = PERTURBED_SETTINGS,
+) -> Experiment:
     """An :class:`Experiment`: release against ``reference`` (a ``Trace``, a ``(t, alpha)`` pair, or
     None for :func:`reference_release`) and ``duration`` s of the thesis perturbation (seed ``seed``)."""
     if not (math.isfinite(duration) and duration > 0):
@@ -139,12 +196,20 @@ def make_experiment(duration: float = 10.0, *, sample_rate: float = 100.0, seed:
     else:
         t, alpha = _arrays(reference)
     if t.ndim != 1 or t.shape != alpha.shape or t.size < 3 or not np.all(np.diff(t) > 0):
-        raise SensitivityError("reference trace: need >= 3 samples of increasing time and one angle each")
+        raise SensitivityError(
+            "reference trace: need >= 3 samples of increasing time and one angle each"
+        )
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(alpha))):
         raise SensitivityError("reference trace: time and angle must be finite")
     torque = thesis_perturbation(jax.random.key(seed), duration)
-    return Experiment(jnp.asarray(t - t[0]), jnp.asarray(alpha), torque,
-                      sample_times(duration, sample_rate), settings, perturbed_settings)
+    return Experiment(
+        jnp.asarray(t - t[0]),
+        jnp.asarray(alpha),
+        torque,
+        sample_times(duration, sample_rate),
+        settings,
+        perturbed_settings,
+    )
 
 
 def _arrays(reference) -> tuple[np.ndarray, np.ndarray]:
@@ -152,7 +217,9 @@ def _arrays(reference) -> tuple[np.ndarray, np.ndarray]:
     try:
         t, alpha = (np.asarray(x, float) for x in reference)
     except (TypeError, ValueError):
-        raise SensitivityError("reference trace: expected a (time, angle) pair of number sequences") from None
+        raise SensitivityError(
+            "reference trace: expected a (time, angle) pair of number sequences"
+        ) from None
     return t, alpha
 
 
@@ -194,17 +261,30 @@ def release_metrics(params: Params, experiment: Experiment) -> Values:
     t, y = experiment.reference_t, experiment.reference_alpha
     sol = solve(MODEL, params, MODEL.initial_state(y[0], params), t, settings=experiment.settings)
     sway = sol.alpha - alpha_eq
-    torques = jax.vmap(lambda x: smooth_peak(x, experiment.power), in_axes=1)(sol.unit_torque[:, 0, :])
-    values = jnp.concatenate([jnp.stack([_rms(sway), smooth_peak(sway, experiment.power)]), torques,
-                              jnp.mean((sol.alpha - y) ** 2)[None]])
+    torques = jax.vmap(lambda x: smooth_peak(x, experiment.power), in_axes=1)(
+        sol.unit_torque[:, 0, :]
+    )
+    values = jnp.concatenate(
+        [
+            jnp.stack([_rms(sway), smooth_peak(sway, experiment.power)]),
+            torques,
+            jnp.mean((sol.alpha - y) ** 2)[None],
+        ]
+    )
     return values, sol.ok
 
 
 def perturbed_metrics(params: Params, experiment: Experiment) -> Values:
     """RMS and smooth peak sway from the equilibrium at rest under the perturbation torque."""
     z_eq = equilibrium(params)
-    sol = solve(MODEL, params, z_eq, experiment.perturbation_t, experiment.perturbation,
-                settings=experiment.perturbed_settings)
+    sol = solve(
+        MODEL,
+        params,
+        z_eq,
+        experiment.perturbation_t,
+        experiment.perturbation,
+        settings=experiment.perturbed_settings,
+    )
     sway = sol.alpha - z_eq[0]
     return jnp.stack([_rms(sway), smooth_peak(sway, experiment.power)]), sol.ok
 
@@ -229,5 +309,7 @@ def metric_names(names: Sequence[str] | None = None) -> tuple[str, ...]:
         return tuple(METRICS)
     unknown = [n for n in names if n not in METRICS]
     if unknown:
-        raise SensitivityError(f"unknown metric(s) {unknown}; expected some of: {', '.join(METRICS)}")
+        raise SensitivityError(
+            f"unknown metric(s) {unknown}; expected some of: {', '.join(METRICS)}"
+        )
     return tuple(dict.fromkeys(names))

@@ -15,8 +15,13 @@ from ..io.files import json_ready, write_text_atomic
 from ..model.names import UNITS, describe_parameter
 from .metrics import METRICS
 
-REPORT_FILES = ("sensitivities.md", "sensitivities.csv", "sensitivities.json", "sensitivity_bars.png",
-                "sensitivity_heatmap.png")
+REPORT_FILES = (
+    "sensitivities.md",
+    "sensitivities.csv",
+    "sensitivities.json",
+    "sensitivity_bars.png",
+    "sensitivity_heatmap.png",
+)
 """The files :func:`save_report` writes."""
 
 
@@ -48,16 +53,24 @@ class Sensitivities:
             return []
         lam = self.sway_eigenvalue
         kind = "real" if lam.imag == 0 else "complex"
-        return [f"the set is unstable: the sway eigenvalue {lam.real:.4g}{lam.imag:+.4g}i is {kind} with a "
-                f"positive real part, so the upright stance falls; sway_frequency is |lambda| = {abs(lam):.4g} "
-                "1/s, a divergence rate rather than a frequency, and sway_damping_ratio is negative"]
+        return [
+            f"the set is unstable: the sway eigenvalue {lam.real:.4g}{lam.imag:+.4g}i is {kind} with a "
+            f"positive real part, so the upright stance falls; sway_frequency is |lambda| = {abs(lam):.4g} "
+            "1/s, a divergence rate rather than a frequency, and sway_damping_ratio is negative"
+        ]
 
     def describe(self, metric: str) -> tuple[str, str]:
         """(unit, description) of a metric, named for what it measures at this set (unstable sets)."""
         if self.stable is False and metric == "sway_frequency":
-            return "1/s", "|lambda| of the unstable sway eigenvalue: a divergence rate, not a frequency"
+            return (
+                "1/s",
+                "|lambda| of the unstable sway eigenvalue: a divergence rate, not a frequency",
+            )
         if self.stable is False and metric == "sway_damping_ratio":
-            return "1", "-Re(lambda)/|lambda| of the unstable sway eigenvalue (negative: the sway grows)"
+            return (
+                "1",
+                "-Re(lambda)/|lambda| of the unstable sway eigenvalue (negative: the sway grows)",
+            )
         return METRICS[metric].unit, METRICS[metric].description
 
     def value(self, metric: str) -> float:
@@ -94,14 +107,25 @@ class Sensitivities:
                 continue
             for rank, (p, e) in enumerate(self.ranked(m), start=1):
                 group, kind = describe_parameter(p)
-                out.append({"metric": m, "rank": rank, "parameter": p, "group": group, "kind": kind,
-                            "elasticity": e})
+                out.append(
+                    {
+                        "metric": m,
+                        "rank": rank,
+                        "parameter": p,
+                        "group": group,
+                        "kind": kind,
+                        "elasticity": e,
+                    }
+                )
         return out
 
     def to_csv(self) -> str:
         buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, ["metric", "rank", "parameter", "group", "kind", "elasticity"],
-                                lineterminator="\n")
+        writer = csv.DictWriter(
+            buffer,
+            ["metric", "rank", "parameter", "group", "kind", "elasticity"],
+            lineterminator="\n",
+        )
         writer.writeheader()
         for row in self.rows():
             writer.writerow({**row, "elasticity": f"{row['elasticity']:.10g}"})
@@ -110,11 +134,14 @@ class Sensitivities:
     def to_json_dict(self) -> dict:
         return {
             "sensitivities": self.as_dict(),
-            "metrics": {m: {"value": float(v), **dict(zip(("unit", "description"), self.describe(m)))}
-                        for m, v in zip(self.metrics, self.values)},
+            "metrics": {
+                m: {"value": float(v), **dict(zip(("unit", "description"), self.describe(m)))}
+                for m, v in zip(self.metrics, self.values)
+            },
             "stable": self.stable,
-            "sway_eigenvalue": None if self.sway_eigenvalue is None else [self.sway_eigenvalue.real,
-                                                                           self.sway_eigenvalue.imag],
+            "sway_eigenvalue": None
+            if self.sway_eigenvalue is None
+            else [self.sway_eigenvalue.real, self.sway_eigenvalue.imag],
             "warnings": self.warnings(),
             "undefined": dict(self.undefined),
             "parameters": list(self.parameters),
@@ -125,7 +152,9 @@ class Sensitivities:
     def to_markdown(self, top: int = 10) -> str:
         lines = ["# Sensitivities (elasticities d ln metric / d ln parameter)", ""]
         lines += ["| metric | value | unit |", "|---|---|---|"]
-        lines += [f"| {m} | {v:.6g} | {self.describe(m)[0]} |" for m, v in zip(self.metrics, self.values)]
+        lines += [
+            f"| {m} | {v:.6g} | {self.describe(m)[0]} |" for m, v in zip(self.metrics, self.values)
+        ]
         lines.append("")
         lines += [f"**Warning**: {w}." for w in self.warnings()] + ([""] if self.warnings() else [])
         for m in self.metrics:
@@ -159,13 +188,19 @@ class Sensitivities:
                 parts.append(
                     f"Of the summed stiffness elasticity of the sway frequency ({total:+.3f}), unit {lead} "
                     f"carries {by_unit[lead] / total:.0%} ("
-                    + ", ".join(f"{u} {by_unit[u]:+.3f}" for u in UNITS) + ").")
-        parts.append("An elasticity of +1 means a 1 % rise of the parameter raises the metric by 1 %; "
-                     "zero-valued parameters (the CD ligament of the thesis set) have elasticity 0 by definition.")
+                    + ", ".join(f"{u} {by_unit[u]:+.3f}" for u in UNITS)
+                    + ")."
+                )
+        parts.append(
+            "An elasticity of +1 means a 1 % rise of the parameter raises the metric by 1 %; "
+            "zero-valued parameters (the CD ligament of the thesis set) have elasticity 0 by definition."
+        )
         return " ".join(parts)
 
 
-def save_report(result: Sensitivities, folder: str | os.PathLike, extra: dict | None = None) -> list[str]:
+def save_report(
+    result: Sensitivities, folder: str | os.PathLike, extra: dict | None = None
+) -> list[str]:
     """Write :data:`REPORT_FILES` into ``folder`` (replacing them, each atomically); return the names.
 
     ``extra`` is merged into the JSON document; non-finite numbers are written as ``null``.

@@ -82,7 +82,9 @@ def split_phi_functions(z: Float[Array, "2 n"], kmax: int = 3) -> list[Float[Arr
 
 def phi_functions(z: Complex[Array, " n"], kmax: int = 3) -> list[Complex[Array, " n"]]:
     """:func:`split_phi_functions` for a complex array."""
-    return [jax.lax.complex(p[0], p[1]) for p in split_phi_functions(jnp.stack([z.real, z.imag]), kmax)]
+    return [
+        jax.lax.complex(p[0], p[1]) for p in split_phi_functions(jnp.stack([z.real, z.imag]), kmax)
+    ]
 
 
 def _hermite_birkhoff() -> np.ndarray:
@@ -130,16 +132,22 @@ class Linearisation(eqx.Module):
 
     @classmethod
     def of(cls, jac: Float[Array, "n n"]) -> Linearisation:
-        lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
+        lam, vectors = jax.lax.linalg.eig(
+            jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True
+        )
         inverse = jnp.linalg.inv(vectors)
         slowest = jnp.min(jnp.abs(lam))
         # From the complex quotient lam / slowest, split by phi_functions, not divided in the (2, n)
         # form, which XLA miscompiles under jax.vmap on jaxlib 0.10.2 (docs/troubleshooting.md,
         # "Vmapped ExpRK4 solves at loose tolerances: an outlier point").
         error_filter = phi_functions(lam / slowest, 1)[1]
-        return cls(jnp.stack([lam.real, lam.imag]), jnp.concatenate([vectors.real, -vectors.imag], axis=1),
-                   jnp.concatenate([inverse.real, inverse.imag], axis=0),
-                   jnp.stack([error_filter.real, error_filter.imag]), slowest)
+        return cls(
+            jnp.stack([lam.real, lam.imag]),
+            jnp.concatenate([vectors.real, -vectors.imag], axis=1),
+            jnp.concatenate([inverse.real, inverse.imag], axis=0),
+            jnp.stack([error_filter.real, error_filter.imag]),
+            slowest,
+        )
 
     def eigen(self, y: Float[Array, " n"]) -> Float[Array, "2 n"]:
         """``V^-1 y``."""
@@ -179,18 +187,23 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
 
     def init(self, terms, t0, t1, y0, args) -> Linearisation:
         flat0, unravel = fu.ravel_pytree(y0)
-        jac = equilibrium_jacobian(lambda y: fu.ravel_pytree(terms.vf(t0, unravel(y), args))[0], flat0,
-                                   self.newton_steps)
+        jac = equilibrium_jacobian(
+            lambda y: fu.ravel_pytree(terms.vf(t0, unravel(y), args))[0], flat0, self.newton_steps
+        )
         return Linearisation.of(jac)
 
     def func(self, terms, t0, y0, args):
         return terms.vf(t0, y0, args)
 
-    def propagators(self, solver_state: Linearisation, h) -> tuple[Linearisation, list[Float[Array, "2 m"]]]:
+    def propagators(
+        self, solver_state: Linearisation, h
+    ) -> tuple[Linearisation, list[Float[Array, "2 m"]]]:
         """The linearisation and ``phi_0..phi_3`` of ``c h lam`` for the step fractions ``c`` of
         :data:`_FRACTIONS`, concatenated (``m = 4 n``): evaluated for every step."""
         lin = solver_state
-        return lin, split_phi_functions(jnp.concatenate([c * h * lin.lam for c in _FRACTIONS], axis=1))
+        return lin, split_phi_functions(
+            jnp.concatenate([c * h * lin.lam for c in _FRACTIONS], axis=1)
+        )
 
     def step(self, terms, t0, t1, y0, args, solver_state: Linearisation, made_jump):
         del made_jump
@@ -206,7 +219,7 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
             """N at ``t0 + c h`` and the state of eigen-coordinates ``w``, in eigen-coordinates."""
             return lin.eigen(rhs(t0 + c * h, lin.real(w))) - cmul(lin.lam, w)
 
-        at = {c: [p[:, i * n:(i + 1) * n] for p in phis] for i, c in enumerate(_FRACTIONS)}
+        at = {c: [p[:, i * n : (i + 1) * n] for p in phis] for i, c in enumerate(_FRACTIONS)}
         (p0, p1, p2, p3), (q0, q1, q2, q3) = at[1.0], at[0.5]
         w0 = lin.eigen(flat0)
         f0 = rhs(t0, flat0)
@@ -224,8 +237,10 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
 
         def extension(theta):
             e0, e1, e2, e3 = at[theta]
-            return lin.real(cmul(e0, w0) + (h * theta) * (cmul(e1, n1) + theta * cmul(e2, d1)
-                                                          + 2 * theta**2 * cmul(e3, d2)))
+            return lin.real(
+                cmul(e0, w0)
+                + (h * theta) * (cmul(e1, n1) + theta * cmul(e2, d1) + 2 * theta**2 * cmul(e3, d2))
+            )
 
         y1 = extension(1.0)
         # The error estimate, filtered by phi1(T L) with T = 1 / min |lam|, the slowest time scale: the mean of
@@ -240,6 +255,14 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
         wall = jnp.maximum(1.0, h * lin.slowest / (2 * MAX_SLOW_PHASE)) ** 6 - 1.0
         estimate = h * lin.real(cmul(lin.error_filter, cmul(4 * p3 - 2 * p2, n1 - 2 * n5 + n4)))
         error = jax.lax.stop_gradient(inflation * jnp.abs(estimate) + wall * h * jnp.abs(f0))
-        values = jnp.stack([flat0, *[extension(theta) for theta in _NODES], y1, h * f0, h * rhs(t1, y1)])
+        values = jnp.stack(
+            [flat0, *[extension(theta) for theta in _NODES], y1, h * f0, h * rhs(t1, y1)]
+        )
         coeffs = jnp.asarray(_DENSE, dtype=values.dtype) @ values
-        return unravel(y1), unravel(error), dict(coeffs=coeffs), solver_state, dfx.RESULTS.successful
+        return (
+            unravel(y1),
+            unravel(error),
+            dict(coeffs=coeffs),
+            solver_state,
+            dfx.RESULTS.successful,
+        )

@@ -65,8 +65,10 @@ class RealEigenbasis(eqx.Module):
     @classmethod
     def of(cls, jac: Float[Array, "n n"]) -> RealEigenbasis:
         n = jac.shape[0]
-        lam, vectors = jax.lax.linalg.eig(jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True)
-        upper = lam.imag > 0           # one member of each pair; its conjugate's slot is its imaginary part
+        lam, vectors = jax.lax.linalg.eig(
+            jac, compute_left_eigenvectors=False, enable_eigvec_derivs=True
+        )
+        upper = lam.imag > 0  # one member of each pair; its conjugate's slot is its imaginary part
         order = jnp.argsort(jnp.where(upper, 0, jnp.where(lam.imag == 0, 1, 2)), stable=True)
         pairs = jnp.sum(upper)
         slot = jnp.arange(n)
@@ -75,8 +77,12 @@ class RealEigenbasis(eqx.Module):
         first = slot % 2 == 0
         v = vectors[:, mode]
         to_real = jnp.where(in_pair, jnp.where(first, 2 * v.real, -2 * v.imag), v.real)
-        return cls(jnp.stack([lam[mode].real, jnp.where(in_pair, lam[mode].imag, 0.0)]),
-                   jnp.where(first, -1.0, 1.0), to_real, jnp.linalg.inv(to_real))
+        return cls(
+            jnp.stack([lam[mode].real, jnp.where(in_pair, lam[mode].imag, 0.0)]),
+            jnp.where(first, -1.0, 1.0),
+            to_real,
+            jnp.linalg.inv(to_real),
+        )
 
     def apply(self, c: Float[Array, "2 n"], x: Float[Array, " n"]) -> Float[Array, " n"]:
         """Each mode's coefficient times ``c`` (per slot, complex as ``(real, imaginary)`` rows, a function
@@ -117,9 +123,17 @@ class ExpAB2(AbstractIntegrator):
 
     def __check_init__(self):
         if not (isinstance(self.samples_per_step, int) and self.samples_per_step >= 1):
-            raise ValueError(f"ExpAB2.samples_per_step = {self.samples_per_step!r}; expected an integer >= 1")
-        if not (isinstance(self.tolerance, (int, float)) and math.isfinite(self.tolerance) and self.tolerance > 0):
-            raise ValueError(f"ExpAB2.tolerance = {self.tolerance!r} rad; expected a positive finite number")
+            raise ValueError(
+                f"ExpAB2.samples_per_step = {self.samples_per_step!r}; expected an integer >= 1"
+            )
+        if not (
+            isinstance(self.tolerance, (int, float))
+            and math.isfinite(self.tolerance)
+            and self.tolerance > 0
+        ):
+            raise ValueError(
+                f"ExpAB2.tolerance = {self.tolerance!r} rad; expected a positive finite number"
+            )
 
     name = "expab2"
 
@@ -131,11 +145,18 @@ class ExpAB2(AbstractIntegrator):
     def describe(self) -> dict:
         """``name``, ``rtol`` and ``atol`` (None: the step is fixed), ``samples_per_step``,
         ``tolerance_rad`` and the fallback's :meth:`~SolverSettings.describe`."""
-        return {"name": self.name, "rtol": None, "atol": None, "samples_per_step": self.samples_per_step,
-                "tolerance_rad": self.tolerance, "fallback": self.fallback.describe()}
+        return {
+            "name": self.name,
+            "rtol": None,
+            "atol": None,
+            "samples_per_step": self.samples_per_step,
+            "tolerance_rad": self.tolerance,
+            "fallback": self.fallback.describe(),
+        }
 
-    def integrate(self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque,
-                  falls) -> Samples:
+    def integrate(
+        self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque, falls
+    ) -> Samples:
         """The fixed-step solve where it is trusted (error estimate of the sway angle within
         ``tolerance``, its lowest and highest sample standing by ``falls``, finite, uniform ``ts``),
         else the ``fallback``'s (see :meth:`AbstractIntegrator.integrate`).
@@ -147,24 +168,42 @@ class ExpAB2(AbstractIntegrator):
         watched.)
         """
         sway_angle = jax.grad(lambda z: model.sway(z)[0])(z0)
-        fixed_step = integrate(lambda t, z: model.rhs(t, z, params, torque), z0, ts, sway_angle,
-                               self.samples_per_step, self.newton_steps)
+        fixed_step = integrate(
+            lambda t, z: model.rhs(t, z, params, torque),
+            z0,
+            ts,
+            sway_angle,
+            self.samples_per_step,
+            self.newton_steps,
+        )
         ys, extremes = fixed_step.ys, fixed_step.observed_range
-        standing = True if falls is None else jnp.all(
-            jax.vmap(lambda a: falls.margin(a, params))(extremes) > 0)
-        trusted = (fixed_step.uniform & standing & jnp.all(jnp.isfinite(extremes))
-                   & (fixed_step.error <= self.tolerance))
+        standing = (
+            True
+            if falls is None
+            else jnp.all(jax.vmap(lambda a: falls.margin(a, params))(extremes) > 0)
+        )
+        trusted = (
+            fixed_step.uniform
+            & standing
+            & jnp.all(jnp.isfinite(extremes))
+            & (fixed_step.error <= self.tolerance)
+        )
         steps = step_count(ts.shape[0], self.samples_per_step)
         fixed = (ys, jnp.asarray(jnp.inf), jnp.asarray(steps, dtype=jnp.int32))
 
         def fallback():
             redone = self.fallback.integrate(model, params, z0, ts, torque, falls)
-            kept = [jnp.where(trusted, a, b.astype(a.dtype))
-                    for a, b in zip(fixed, (redone.ys, redone.fall_time, redone.num_steps))]
+            kept = [
+                jnp.where(trusted, a, b.astype(a.dtype))
+                for a, b in zip(fixed, (redone.ys, redone.fall_time, redone.num_steps))
+            ]
             return *kept, dfx.RESULTS.where(trusted, dfx.RESULTS.successful, redone.result)
 
-        return Samples(*jax.lax.cond(eqxi.unvmap_any(~trusted), fallback,
-                                     lambda: (*fixed, dfx.RESULTS.successful)))
+        return Samples(
+            *jax.lax.cond(
+                eqxi.unvmap_any(~trusted), fallback, lambda: (*fixed, dfx.RESULTS.successful)
+            )
+        )
 
 
 class FixedStepSolution(eqx.Module):
@@ -186,9 +225,14 @@ def step_count(samples: int, samples_per_step: int) -> int:
     return -(-(samples - 1) // samples_per_step)
 
 
-def integrate(rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array, " m"]], y0: Float[Array, " m"],
-              ts: Float[Array, " n"], observed: Float[Array, " m"], samples_per_step: int,
-              newton_steps: int) -> FixedStepSolution:
+def integrate(
+    rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array, " m"]],
+    y0: Float[Array, " m"],
+    ts: Float[Array, " n"],
+    observed: Float[Array, " m"],
+    samples_per_step: int,
+    newton_steps: int,
+) -> FixedStepSolution:
     """The fixed-step solve from ``y0`` at ``ts[0]``, sampled at ``ts``, watching ``observed . y``."""
     s = samples_per_step
     n = ts.shape[0]
@@ -200,7 +244,7 @@ def integrate(rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array,
     m = y0.size
     e0, e1, e2, e3 = split_phi_functions(h * basis.lam, 3)
     local = h * (e3 + 0.5 * e2)
-    watched = observed @ basis.to_real          # observed . y = watched . x
+    watched = observed @ basis.to_real  # observed . y = watched . x
     hermite = _hermite_weights(s)
     times = basis.apply
 
@@ -233,23 +277,54 @@ def integrate(rhs: Callable[[Float[Array, ""], Float[Array, " m"]], Float[Array,
         values = samples @ observed
         error = times(e0, error) + times(local, n_now - 2 * n_last + n_before)
         worst = jnp.maximum(worst, jnp.abs(watched @ error))
-        carry = (ys, x_next, y_next, f_next, n_next, n_now, n_last, error, worst,
-                 jnp.minimum(lowest, jnp.min(values)), jnp.maximum(highest, jnp.max(values)))
+        carry = (
+            ys,
+            x_next,
+            y_next,
+            f_next,
+            n_next,
+            n_now,
+            n_last,
+            error,
+            worst,
+            jnp.minimum(lowest, jnp.min(values)),
+            jnp.maximum(highest, jnp.max(values)),
+        )
         return carry, None
 
-    start = (jnp.zeros((steps * s + 1, m), y0.dtype), x0, y0, f0, n0, n0 - slope0, n0 - 2 * slope0,
-             jnp.zeros_like(x0), jnp.zeros(()), observed @ y0, observed @ y0)
+    start = (
+        jnp.zeros((steps * s + 1, m), y0.dtype),
+        x0,
+        y0,
+        f0,
+        n0,
+        n0 - slope0,
+        n0 - 2 * slope0,
+        jnp.zeros_like(x0),
+        jnp.zeros(()),
+        observed @ y0,
+        observed @ y0,
+    )
     (ys, _, y_end, *_, worst, lowest, highest), _ = jax.lax.scan(step, start, jnp.arange(steps))
     ys = ys if ys.shape[0] == n else ys[:n]
     first = advance(x0, n0, slope0) - predicted
     growth = jnp.exp(jnp.maximum(0.0, jnp.max(basis.lam[0])) * (ts[-1] - ts[0]))
     worst = worst + growth * jnp.abs(watched) @ jnp.abs(first)
     ends = observed @ y_end
-    return FixedStepSolution(ys, worst, jnp.stack([jnp.minimum(lowest, ends), jnp.maximum(highest, ends)]), uniform)
+    return FixedStepSolution(
+        ys, worst, jnp.stack([jnp.minimum(lowest, ends), jnp.maximum(highest, ends)]), uniform
+    )
 
 
 def _hermite_weights(samples_per_step: int) -> Float[Array, "s 4"]:
     """Rows: the cubic Hermite weights of ``(y0, h y0', y1, h y1')`` at ``theta = k / s``, ``k = 0..s-1``."""
     theta = jnp.arange(samples_per_step) / samples_per_step
-    return jnp.stack([2 * theta**3 - 3 * theta**2 + 1, theta**3 - 2 * theta**2 + theta, 3 * theta**2 - 2 * theta**3,
-                      theta**3 - theta**2], axis=1)
+    return jnp.stack(
+        [
+            2 * theta**3 - 3 * theta**2 + 1,
+            theta**3 - 2 * theta**2 + theta,
+            3 * theta**2 - 2 * theta**3,
+            theta**3 - theta**2,
+        ],
+        axis=1,
+    )

@@ -53,8 +53,15 @@ class AbstractIntegrator(eqx.Module):
         """The settings as JSON values, ``name`` among them."""
 
     @abc.abstractmethod
-    def integrate(self, model: "AbstractAnkleModel", params: "Params", z0: Float[Array, " m"],
-                  ts: Float[Array, " n"], torque, falls: "AbstractFallCriterion | None") -> Samples:
+    def integrate(
+        self,
+        model: "AbstractAnkleModel",
+        params: "Params",
+        z0: Float[Array, " m"],
+        ts: Float[Array, " n"],
+        torque,
+        falls: "AbstractFallCriterion | None",
+    ) -> Samples:
         """Integrate ``model.rhs(t, z, params, torque)`` from ``z0`` at ``ts[0]``, sampled at ``ts``
 
         Args:

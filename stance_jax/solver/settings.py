@@ -52,12 +52,21 @@ class SolverSettings(AbstractIntegrator):
     adjoint: dfx.AbstractAdjoint | None = eqx.field(static=True)
     dt0: float | None = eqx.field(static=True)
 
-    def __init__(self, solver: dfx.AbstractSolver = Rodas5(linear_solve=ArrowSolve()), rtol: float | None = None,
-                 atol: float | None = None, *, stepsize_controller: dfx.AbstractStepSizeController | None = None,
-                 max_steps: int = 100_000, adjoint: dfx.AbstractAdjoint | None = None, dt0: float | None = None):
+    def __init__(
+        self,
+        solver: dfx.AbstractSolver = Rodas5(linear_solve=ArrowSolve()),
+        rtol: float | None = None,
+        atol: float | None = None,
+        *,
+        stepsize_controller: dfx.AbstractStepSizeController | None = None,
+        max_steps: int = 100_000,
+        adjoint: dfx.AbstractAdjoint | None = None,
+        dt0: float | None = None,
+    ):
         if stepsize_controller is None:
-            stepsize_controller = dfx.PIDController(rtol=1e-7 if rtol is None else rtol,
-                                                    atol=1e-10 if atol is None else atol)
+            stepsize_controller = dfx.PIDController(
+                rtol=1e-7 if rtol is None else rtol, atol=1e-10 if atol is None else atol
+            )
         elif rtol is not None or atol is not None:
             raise ValueError("give rtol/atol or a stepsize_controller, not both")
         self.solver = solver
@@ -78,21 +87,28 @@ class SolverSettings(AbstractIntegrator):
 
     def adjoint_method(self) -> dfx.AbstractAdjoint:
         """The diffrax adjoint (see the class docstring)."""
-        return dfx.RecursiveCheckpointAdjoint(checkpoints=self.max_steps) if self.adjoint is None else self.adjoint
+        return (
+            dfx.RecursiveCheckpointAdjoint(checkpoints=self.max_steps)
+            if self.adjoint is None
+            else self.adjoint
+        )
 
     @property
     def name(self) -> str:
         """The solver's name on the command line and in JSON output (``"rodas5"``, ``"tsit5"``, ...)."""
         rtol, atol = self.rtol or 0.0, self.atol or 0.0
-        return next((name for name, make in _SOLVERS.items() if make(rtol, atol) == self.solver),
-                    type(self.solver).__name__)
+        return next(
+            (name for name, make in _SOLVERS.items() if make(rtol, atol) == self.solver),
+            type(self.solver).__name__,
+        )
 
     def describe(self) -> dict:
         """``name``, ``rtol`` and ``atol``."""
         return {"name": self.name, "rtol": self.rtol, "atol": self.atol}
 
-    def diffeqsolve(self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque,
-                    falls) -> dfx.Solution:
+    def diffeqsolve(
+        self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque, falls
+    ) -> dfx.Solution:
         """``diffrax.diffeqsolve`` of ``model.rhs`` from ``z0`` at ``ts[0]`` with these settings.
 
         ``ys`` and ``ts`` are pairs: the samples at ``ts`` and the state and time where the solve
@@ -100,20 +116,33 @@ class SolverSettings(AbstractIntegrator):
         located by a Newton root finder to :data:`FALL_TIME_TOLERANCE`; ``result`` is then
         ``event_occurred`` and later samples are ``inf``).  Failures are reported, not raised.
         """
-        event = None if falls is None else dfx.Event(
-            lambda t, y, args, **_: falls.margin(model.sway(y)[0], args[0]),
-            root_finder=optx.Newton(rtol=FALL_TIME_TOLERANCE, atol=FALL_TIME_TOLERANCE))
+        event = (
+            None
+            if falls is None
+            else dfx.Event(
+                lambda t, y, args, **_: falls.margin(model.sway(y)[0], args[0]),
+                root_finder=optx.Newton(rtol=FALL_TIME_TOLERANCE, atol=FALL_TIME_TOLERANCE),
+            )
+        )
         return dfx.diffeqsolve(
-            dfx.ODETerm(lambda t, z, args: model.rhs(t, z, args[0], args[1])), self.solver,
-            ts[0], ts[-1], model.initial_step if self.dt0 is None else self.dt0, z0,
+            dfx.ODETerm(lambda t, z, args: model.rhs(t, z, args[0], args[1])),
+            self.solver,
+            ts[0],
+            ts[-1],
+            model.initial_step if self.dt0 is None else self.dt0,
+            z0,
             args=(params, torque),
             saveat=dfx.SaveAt(subs=(dfx.SubSaveAt(ts=ts), dfx.SubSaveAt(t1=True))),
-            stepsize_controller=self.stepsize_controller, max_steps=self.max_steps,
-            adjoint=self.adjoint_method(), event=event, throw=False,
+            stepsize_controller=self.stepsize_controller,
+            max_steps=self.max_steps,
+            adjoint=self.adjoint_method(),
+            event=event,
+            throw=False,
         )
 
-    def integrate(self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque,
-                  falls) -> Samples:
+    def integrate(
+        self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque, falls
+    ) -> Samples:
         """:meth:`diffeqsolve`'s samples, NaN after a fall (:meth:`AbstractIntegrator.integrate`)."""
         sol = self.diffeqsolve(model, params, z0, ts, torque, falls)
         fell = sol.result == dfx.RESULTS.event_occurred

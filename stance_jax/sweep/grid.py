@@ -51,8 +51,10 @@ def _axis_values(name: str, values) -> np.ndarray:
     if name == CONDITION_AXIS:
         unknown = [v for v in values if v not in CONDITIONS]
         if unknown:
-            raise SweepError(f"axis 'condition': unknown condition(s) {unknown}; "
-                             f"expected names from: {', '.join(CONDITIONS)}")
+            raise SweepError(
+                f"axis 'condition': unknown condition(s) {unknown}; "
+                f"expected names from: {', '.join(CONDITIONS)}"
+            )
         array = np.asarray(list(values), dtype=object).astype(str)
     elif name == SEED_AXIS:
         array = np.asarray(values)
@@ -69,8 +71,10 @@ def _axis_values(name: str, values) -> np.ndarray:
         if name in SCALE_AXES and np.any(array < 0):
             raise SweepError(f"axis {name!r}: scales must not be negative, got {list(values)!r}")
     else:
-        raise SweepError(f"unknown sweep axis {name!r}; expected 'stiffness_scale', 'damping_scale', "
-                         f"'condition', 'seed' or a parameter name ({', '.join(PARAMETER_NAMES)})")
+        raise SweepError(
+            f"unknown sweep axis {name!r}; expected 'stiffness_scale', 'damping_scale', "
+            f"'condition', 'seed' or a parameter name ({', '.join(PARAMETER_NAMES)})"
+        )
     if len(np.unique(array)) != len(array):
         raise SweepError(f"axis {name!r}: repeated values in {list(values)!r}")
     return array
@@ -85,7 +89,9 @@ def linspace_axis(text: str, name: str = "range") -> np.ndarray:
         start, stop = float(parts[0]), float(parts[1])
         n = int(parts[2])
     except ValueError:
-        raise SweepError(f"{name}: {text!r} is not START:STOP:N with numbers START, STOP and an integer N") from None
+        raise SweepError(
+            f"{name}: {text!r} is not START:STOP:N with numbers START, STOP and an integer N"
+        ) from None
     if not (math.isfinite(start) and math.isfinite(stop)):
         raise SweepError(f"{name}: {text!r} has a non-finite bound")
     if n < 1:
@@ -103,18 +109,20 @@ def linspace_axis(text: str, name: str = "range") -> np.ndarray:
 class Plan:
     """The validated grid flattened to per-point numbers (host numpy arrays, row-major order)."""
 
-    axes: dict                # name -> checked values, in the order given
-    names: tuple              # the swept parameter names
-    values: np.ndarray        # (points, len(names)) parameter values, SI
-    stiffness: np.ndarray     # (points,) stiffness scale, conditions included
-    damping: np.ndarray       # (points,) damping scale, conditions included
-    seeds: np.ndarray         # (points,)
+    axes: dict  # name -> checked values, in the order given
+    names: tuple  # the swept parameter names
+    values: np.ndarray  # (points, len(names)) parameter values, SI
+    stiffness: np.ndarray  # (points,) stiffness scale, conditions included
+    damping: np.ndarray  # (points,) damping scale, conditions included
+    seeds: np.ndarray  # (points,)
 
     @classmethod
     def from_axes(cls, axes: Mapping[str, Sequence | np.ndarray], base: Params, seed: int) -> Plan:
         """Check ``axes`` and every point of their grid (see :func:`validate_axes`)."""
         if not isinstance(axes, Mapping) or not axes:
-            raise SweepError("a sweep needs at least one axis, e.g. {'stiffness_scale': [0.25, 0.5]}")
+            raise SweepError(
+                "a sweep needs at least one axis, e.g. {'stiffness_scale': [0.25, 0.5]}"
+            )
         axes = {name: _axis_values(name, values) for name, values in axes.items()}
         check_size(math.prod(len(v) for v in axes.values()))
         index = np.meshgrid(*(np.arange(len(v)) for v in axes.values()), indexing="ij")
@@ -123,8 +131,12 @@ class Plan:
         stiffness = flat.get("stiffness_scale", np.ones(n))
         damping = flat.get("damping_scale", np.ones(n))
         if CONDITION_AXIS in flat:
-            stiffness = stiffness * np.array([CONDITIONS[c].stiffness_scale for c in flat[CONDITION_AXIS]])
-            damping = damping * np.array([CONDITIONS[c].damping_scale for c in flat[CONDITION_AXIS]])
+            stiffness = stiffness * np.array(
+                [CONDITIONS[c].stiffness_scale for c in flat[CONDITION_AXIS]]
+            )
+            damping = damping * np.array(
+                [CONDITIONS[c].damping_scale for c in flat[CONDITION_AXIS]]
+            )
         names = tuple(name for name in axes if name in PARAMETER_NAMES)
         values = np.stack([flat[name] for name in names], axis=1) if names else np.zeros((n, 0))
         seeds = flat[SEED_AXIS] if SEED_AXIS in flat else np.full(n, seed, dtype=np.int64)
@@ -146,12 +158,16 @@ class Plan:
 
     def parameters(self, base: Params, index: np.ndarray) -> Params:
         """The batch of ``Params`` of the points at the flat indices ``index``."""
-        return _point_parameters(base, self.names, jnp.asarray(self.values[index]),
-                                 jnp.asarray(self.stiffness[index]), jnp.asarray(self.damping[index]))
+        return _point_parameters(
+            base,
+            self.names,
+            jnp.asarray(self.values[index]),
+            jnp.asarray(self.stiffness[index]),
+            jnp.asarray(self.damping[index]),
+        )
 
 
-def check_size(points: int, bytes_per_point: int = BYTES_PER_POINT,
-               what: str = "a sweep") -> None:
+def check_size(points: int, bytes_per_point: int = BYTES_PER_POINT, what: str = "a sweep") -> None:
     """:class:`~stance_jax.memory.MemoryLimitError` if ``points`` points of ``bytes_per_point``
     would not fit."""
     check_memory(f"{what} of {points:,} points", points * bytes_per_point)
@@ -169,40 +185,52 @@ GEOMETRY_BLOCK = 1024
 """Distinct geometries checked at once (about 20 kB each while checked)."""
 
 
-def _validate_points(base: Params, names: tuple[str, ...], values: np.ndarray,
-                     angle_range=(-0.5, 0.5)) -> None:
+def _validate_points(
+    base: Params, names: tuple[str, ...], values: np.ndarray, angle_range=(-0.5, 0.5)
+) -> None:
     """``params.validate`` for every point, vectorised: signs per value, unit lengths per distinct
     geometry (in blocks of :data:`GEOMETRY_BLOCK`)."""
     for j, name in enumerate(names):
         stem, _ = split_name(name)
         column = values[:, j]
         if stem in ("m", "h", "I_zz", "g", "d", "r", "m_a") and np.any(column <= 0):
-            raise ParameterError(f"sweep axis {name!r}: value {float(column[column <= 0][0])!r} must be positive")
+            raise ParameterError(
+                f"sweep axis {name!r}: value {float(column[column <= 0][0])!r} must be positive"
+            )
         if stem not in ("alpha", "rest_angle") and np.any(column < 0):
-            raise ParameterError(f"sweep axis {name!r}: value {float(column[column < 0][0])!r} must not be negative")
+            raise ParameterError(
+                f"sweep axis {name!r}: value {float(column[column < 0][0])!r} must not be negative"
+            )
     columns = [j for j, name in enumerate(names) if split_name(name)[0] in GEOMETRY_STEMS]
     if columns:
         rows, first = np.unique(values[:, columns], axis=0, return_index=True)
     else:
         rows, first = np.zeros((1, 0)), np.zeros(1, dtype=int)
     swept = [names[j] for j in columns]
-    bad = np.concatenate([_bad_units(base, swept, rows[k:k + GEOMETRY_BLOCK], angle_range)
-                          for k in range(0, len(rows), GEOMETRY_BLOCK)])
+    bad = np.concatenate(
+        [
+            _bad_units(base, swept, rows[k : k + GEOMETRY_BLOCK], angle_range)
+            for k in range(0, len(rows), GEOMETRY_BLOCK)
+        ]
+    )
     if np.any(bad):
-        row = min(np.flatnonzero(bad.any(axis=1)), key=lambda k: first[k])    # of the first point
+        row = min(np.flatnonzero(bad.any(axis=1)), key=lambda k: first[k])  # of the first point
         point, unit = int(first[row]), int(np.flatnonzero(bad[row])[0])
-        geometry = _geometry(base, swept, rows[row:row + 1])
+        geometry = _geometry(base, swept, rows[row : row + 1])
         d, r, alpha = (float(geometry[stem][0, unit]) for stem in ("d", "r", "alpha"))
         label = {n: float(v) for n, v in zip(names, values[point])}
         raise ParameterError(
             f"sweep point {label}: unit {UNITS[unit]} (d={d!r} m, r={r!r} m, alpha={alpha!r} rad) "
-            f"has no real positive length for sway angles in {angle_range} rad")
+            f"has no real positive length for sway angles in {angle_range} rad"
+        )
 
 
 def _geometry(base: Params, names: list[str], rows: np.ndarray) -> dict[str, np.ndarray]:
     """``{stem: (rows, 4)}``: the base geometry with ``names`` set to each row's values."""
-    geometry = {stem: np.tile(np.asarray(getattr(base.geometry, stem), dtype=float), (len(rows), 1))
-                for stem in GEOMETRY_STEMS}
+    geometry = {
+        stem: np.tile(np.asarray(getattr(base.geometry, stem), dtype=float), (len(rows), 1))
+        for stem in GEOMETRY_STEMS
+    }
     for j, name in enumerate(names):
         stem, unit = split_name(name)
         geometry[stem][:, unit] = rows[:, j]
@@ -214,14 +242,24 @@ def _bad_units(base: Params, names: list[str], rows: np.ndarray, angle_range) ->
     ``angle_range``."""
     geometry = _geometry(base, names, rows)
     d, r = geometry["d"], geometry["r"]
-    angles = np.concatenate([np.broadcast_to(np.linspace(*angle_range, 201)[:, None, None], (201,) + d.shape),
-                             geometry["rest_angle"][None]], axis=0)
+    angles = np.concatenate(
+        [
+            np.broadcast_to(np.linspace(*angle_range, 201)[:, None, None], (201,) + d.shape),
+            geometry["rest_angle"][None],
+        ],
+        axis=0,
+    )
     squared = d**2 + r**2 - 2 * d * r * np.cos(angles + ANGLE_SIGN * geometry["alpha"])
     return ~np.all(squared > 1e-12, axis=0)
 
 
-def point_parameters(base: Params, names: tuple[str, ...], values: Float[Array, "points k"],
-                     stiffness: Float[Array, " points"], damping: Float[Array, " points"]) -> Params:
+def point_parameters(
+    base: Params,
+    names: tuple[str, ...],
+    values: Float[Array, "points k"],
+    stiffness: Float[Array, " points"],
+    damping: Float[Array, " points"],
+) -> Params:
     """A batch of ``Params`` (leading axis = points): names set to ``values``, then scaled."""
 
     def one(v, s, c):

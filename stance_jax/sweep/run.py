@@ -29,10 +29,10 @@ import xarray as xr
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
-from ..analysis import simulation_metrics as mx
 from .. import processes
-from ..io.files import json_ready
+from ..analysis import simulation_metrics as mx
 from ..analysis.linear import StateSpace, state_space
+from ..io.files import json_ready
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.base import AbstractAnkleModel
 from ..model.equilibrium import equilibrium, static_residual
@@ -72,9 +72,16 @@ def point_torques(perturbation: AbstractPerturbation | None, seeds, duration: fl
     return jax.vmap(lambda k: perturbation.torque(k, duration))(keys)
 
 
-def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, model: AbstractAnkleModel,
-                   settings: AbstractIntegrator,
-                   falls: AbstractFallCriterion | None = DEFAULT_FALLS) -> dict[str, Array]:
+def evaluate_point(
+    params: Params,
+    torque,
+    alpha0,
+    ts: Float[Array, " n"],
+    *,
+    model: AbstractAnkleModel,
+    settings: AbstractIntegrator,
+    falls: AbstractFallCriterion | None = DEFAULT_FALLS,
+) -> dict[str, Array]:
     """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
 
     ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance), stopping at a fall
@@ -87,8 +94,16 @@ def evaluate_point(params: Params, torque, alpha0, ts: Float[Array, " n"], *, mo
     z0 = model.initial_state(alpha0, params)
     solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = mx.trajectory_metrics(solution, z_eq[0])
-    out.update(solve_ok=solution.ok, linear_ok=linear_ok, num_steps=solution.num_steps, fell=solution.fell,
-               fall_time_s=jnp.where(solution.fell, solution.fall_time, jnp.nan), A=ss.A, B=ss.B, z_eq=z_eq)
+    out.update(
+        solve_ok=solution.ok,
+        linear_ok=linear_ok,
+        num_steps=solution.num_steps,
+        fell=solution.fell,
+        fall_time_s=jnp.where(solution.fell, solution.fall_time, jnp.nan),
+        A=ss.A,
+        B=ss.B,
+        z_eq=z_eq,
+    )
     return out
 
 
@@ -97,8 +112,9 @@ _point_torques = eqx.filter_jit(point_torques)
 
 @eqx.filter_jit
 def _evaluate_local(params, torques, alpha0, ts, model, settings, falls):
-    return jax.vmap(lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings,
-                                                falls=falls))(params, torques)
+    return jax.vmap(
+        lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings, falls=falls)
+    )(params, torques)
 
 
 def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
@@ -116,22 +132,46 @@ def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
     devices = [shard.device for shard in leaves[0].addressable_shards]
 
     def local(tree, device):
-        return jax.tree.map(lambda x: next(s.data for s in x.addressable_shards if s.device == device), tree)
+        return jax.tree.map(
+            lambda x: next(s.data for s in x.addressable_shards if s.device == device), tree
+        )
 
-    outputs = [_evaluate_local(local(params, d), local(torques, d), jax.device_put(alpha0, d),
-                               jax.device_put(ts, d), model, settings, falls) for d in devices]
+    outputs = [
+        _evaluate_local(
+            local(params, d),
+            local(torques, d),
+            jax.device_put(alpha0, d),
+            jax.device_put(ts, d),
+            model,
+            settings,
+            falls,
+        )
+        for d in devices
+    ]
     n = leaves[0].shape[0]
-    return jax.tree.map(lambda *xs: jax.make_array_from_single_device_arrays(
-        (n,) + xs[0].shape[1:], sharding, list(xs)), *outputs)
+    return jax.tree.map(
+        lambda *xs: jax.make_array_from_single_device_arrays(
+            (n,) + xs[0].shape[1:], sharding, list(xs)
+        ),
+        *outputs,
+    )
 
 
 @jax.jit
 def _linear_chunk(A, B, z_eq, linear_ok):
     def one(a, b, z, good):
-        ss = StateSpace(A=jnp.where(good, a, -jnp.eye(a.shape[0])), B=b,
-                        C=jnp.zeros((1, a.shape[0])).at[0, 0].set(1.0), D=jnp.zeros((1, 1)), z_eq=z)
+        ss = StateSpace(
+            A=jnp.where(good, a, -jnp.eye(a.shape[0])),
+            B=b,
+            C=jnp.zeros((1, a.shape[0])).at[0, 0].set(1.0),
+            D=jnp.zeros((1, 1)),
+            z_eq=z,
+        )
         values = mx.linear_metrics(ss)
-        return {k: jnp.where(good, v, jnp.nan if k != "stable" else False) for k, v in values.items()}
+        return {
+            k: jnp.where(good, v, jnp.nan if k != "stable" else False) for k, v in values.items()
+        }
+
     return jax.vmap(one)(A, B, z_eq, linear_ok)
 
 
@@ -140,14 +180,30 @@ def _mesh(devices) -> NamedSharding:
     return NamedSharding(Mesh(np.asarray(devices), (POINT_AXIS,)), PartitionSpec(POINT_AXIS))
 
 
-def _run_chunk(plan: Plan, base: Params, start: int, stop: int, chunk: int, sharding, ts, alpha0, torques_of,
-               model, settings, falls) -> dict[str, np.ndarray]:
+def _run_chunk(
+    plan: Plan,
+    base: Params,
+    start: int,
+    stop: int,
+    chunk: int,
+    sharding,
+    ts,
+    alpha0,
+    torques_of,
+    model,
+    settings,
+    falls,
+) -> dict[str, np.ndarray]:
     index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
-    params, torques = jax.device_put((plan.parameters(base, index), torques_of(plan.seeds[index])), sharding)
+    params, torques = jax.device_put(
+        (plan.parameters(base, index), torques_of(plan.seeds[index])), sharding
+    )
     alpha0 = jnp.asarray(alpha0, dtype=jnp.float64)
     out = _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls)
     cpu = jax.local_devices(backend="cpu")[0]
-    linear_out = _linear_chunk(*jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu))
+    linear_out = _linear_chunk(
+        *jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu)
+    )
     out.update(linear_out)
     out = {k: np.asarray(v)[: stop - start] for k, v in out.items()}
     out["ok"] = out["solve_ok"] & out["linear_ok"]
@@ -170,37 +226,71 @@ def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
 def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settings, falls):
     """max |alpha_full - alpha_quasistatic| per point over the samples before either fell by
     ``falls`` (NaN where either solve failed, inf where only one fell)."""
+
     def one(p, u):
         a = solve(full, p, full.initial_state(alpha0, p), ts, u, falls=falls)
-        b = solve(quasistatic, p, quasistatic.initial_state(alpha0, p), ts, u, settings=qs_settings,
-                  falls=falls)
+        b = solve(
+            quasistatic,
+            p,
+            quasistatic.initial_state(alpha0, p),
+            ts,
+            u,
+            settings=qs_settings,
+            falls=falls,
+        )
         both = a.standing & b.standing
-        diff = jnp.where(a.fell == b.fell, jnp.max(jnp.where(both, jnp.abs(a.alpha - b.alpha), 0.0)), jnp.inf)
+        diff = jnp.where(
+            a.fell == b.fell, jnp.max(jnp.where(both, jnp.abs(a.alpha - b.alpha), 0.0)), jnp.inf
+        )
         return jnp.where(a.ok & b.ok, diff, jnp.nan)
+
     return jax.vmap(one)(params, torques)
 
 
-def _choose_model(model, plan: Plan, base: Params, torques_of, alpha0, ts,
-                  settings, falls) -> tuple[AbstractAnkleModel, dict]:
+def _choose_model(
+    model, plan: Plan, base: Params, torques_of, alpha0, ts, settings, falls
+) -> tuple[AbstractAnkleModel, dict]:
     """Which model simulates the sweep, and the record of the full-model check behind a quasi-static choice."""
     auto = model if isinstance(model, Auto) else QUASISTATIC_CHECK
-    full, quasistatic = FullModel(friction=model.friction), QuasiStaticModel(friction=model.friction)
-    record = {"requested": "auto" if isinstance(model, Auto) else model.name, "used": "full", "points": [],
-              "max_abs_diff_rad": None, "tolerance_rad": auto.tolerance}
+    full, quasistatic = (
+        FullModel(friction=model.friction),
+        QuasiStaticModel(friction=model.friction),
+    )
+    record = {
+        "requested": "auto" if isinstance(model, Auto) else model.name,
+        "used": "full",
+        "points": [],
+        "max_abs_diff_rad": None,
+        "tolerance_rad": auto.tolerance,
+    }
     if isinstance(model, FullModel):
         return full, record | {"reason": "full model requested"}
     if isinstance(model, Auto) and plan.size < model.min_points:
         return full, record | {"reason": f"{plan.size} points < {model.min_points}: full model"}
     index = np.asarray(check_points(plan))
     qs_settings = quasistatic.default_settings if settings is None else settings
-    diffs = np.asarray(_model_differences(plan.parameters(base, index), torques_of(plan.seeds[index]),
-                                          jnp.asarray(alpha0, dtype=jnp.float64), ts, full, quasistatic,
-                                          qs_settings, falls))
+    diffs = np.asarray(
+        _model_differences(
+            plan.parameters(base, index),
+            torques_of(plan.seeds[index]),
+            jnp.asarray(alpha0, dtype=jnp.float64),
+            ts,
+            full,
+            quasistatic,
+            qs_settings,
+            falls,
+        )
+    )
     worst = float(np.max(diffs)) if np.all(np.isfinite(diffs)) else math.inf
-    labels = [json_ready(plan.label(int(i)) | {"max_abs_diff_rad": d}, "string") for i, d in zip(index, diffs)]
+    labels = [
+        json_ready(plan.label(int(i)) | {"max_abs_diff_rad": d}, "string")
+        for i, d in zip(index, diffs)
+    ]
     within = worst <= auto.tolerance
-    reason = (f"checked {len(index)} point(s) against the full model: max |alpha_full - alpha_quasistatic| = "
-              f"{worst:.3g} rad {'<=' if within else '>'} {auto.tolerance:g} rad")
+    reason = (
+        f"checked {len(index)} point(s) against the full model: max |alpha_full - alpha_quasistatic| = "
+        f"{worst:.3g} rad {'<=' if within else '>'} {auto.tolerance:g} rad"
+    )
     record |= {"points": labels, "max_abs_diff_rad": worst}
     if within:
         return quasistatic, record | {"used": "quasistatic", "reason": reason}
@@ -214,61 +304,99 @@ def _choose_model(model, plan: Plan, base: Params, torques_of, alpha0, ts,
 # -------------------------------------------------------------------------------- sweeping
 
 
-def _check_options(model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size,
-                   seed) -> None:
+def _check_options(
+    model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size, seed
+) -> None:
     """Refuse wrong types and values with :class:`SweepError`, before anything is compiled."""
     if not isinstance(model, (Auto, FullModel, QuasiStaticModel)):
-        raise SweepError(f"model {model!r}; expected Auto(), FullModel() or QuasiStaticModel() "
-                         f"(stance_jax.model)")
+        raise SweepError(
+            f"model {model!r}; expected Auto(), FullModel() or QuasiStaticModel() "
+            f"(stance_jax.model)"
+        )
     if not (perturbation is None or isinstance(perturbation, AbstractPerturbation)):
-        raise SweepError(f"perturbation {perturbation!r}; expected None, ThesisPerturbation() or "
-                         f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)")
+        raise SweepError(
+            f"perturbation {perturbation!r}; expected None, ThesisPerturbation() or "
+            f"NoisePerturbation(std=..., cutoff_hz=...) (stance_jax.model.perturbation)"
+        )
     if not (settings is None or isinstance(settings, AbstractIntegrator)):
-        raise SweepError(f"settings {settings!r}; expected None, a stance_jax.solver.SolverSettings "
-                         "or ExpAB2 (an AbstractIntegrator)")
+        raise SweepError(
+            f"settings {settings!r}; expected None, a stance_jax.solver.SolverSettings "
+            "or ExpAB2 (an AbstractIntegrator)"
+        )
     if not (falls is None or isinstance(falls, AbstractFallCriterion)):
-        raise SweepError(f"falls {falls!r}; expected None, BaseOfSupport(...) or AngleLimit(...) "
-                         f"(stance_jax.model.falls)")
+        raise SweepError(
+            f"falls {falls!r}; expected None, BaseOfSupport(...) or AngleLimit(...) "
+            f"(stance_jax.model.falls)"
+        )
     if not math.isfinite(float(alpha0)):
         raise SweepError(f"alpha0 = {alpha0!r} rad; expected a finite number")
     if not (isinstance(chunk_size, int) and chunk_size >= 1):
         raise SweepError(f"chunk_size = {chunk_size!r}; expected an integer >= 1")
     try:
-        check_sampling(duration, sample_rate, trajectories=chunk_size)   # a chunk's trajectories are held at once
+        check_sampling(
+            duration, sample_rate, trajectories=chunk_size
+        )  # a chunk's trajectories are held at once
     except ValueError as error:
         raise SweepError(str(error)) from None
     if not (isinstance(seed, (int, np.integer)) and 0 <= seed < 2**32):
         raise SweepError(f"seed = {seed!r}; expected an integer in [0, 2**32)")
     if perturbation is not None:
         try:
-            perturbation.torque(jax.random.PRNGKey(0), float(duration))      # checks its options against the duration
+            perturbation.torque(
+                jax.random.PRNGKey(0), float(duration)
+            )  # checks its options against the duration
         except ValueError as error:
             raise SweepError(f"perturbation {perturbation!r}: {error}") from None
 
 
-def _options(perturbation, model, settings, falls, base, duration, alpha0, sample_rate, seed,
-             chunk) -> dict:
+def _options(
+    perturbation, model, settings, falls, base, duration, alpha0, sample_rate, seed, chunk
+) -> dict:
     """The specification's options, as before perturbations and models were values: the noise
     options are recorded (at :class:`NoisePerturbation`'s defaults) for every perturbation."""
-    noise = NoisePerturbation().describe() | ({} if perturbation is None else perturbation.describe())
-    return {"duration_s": float(duration), "alpha0_rad": float(alpha0), "sample_rate_hz": float(sample_rate),
-            "perturbation": "none" if perturbation is None else perturbation.name, "seed": int(seed),
-            "friction": bool(model.friction), "noise_std_Nm": noise["noise_std_Nm"],
-            "noise_cutoff_hz": noise["noise_cutoff_hz"], "model": model.name,
-            "solver": settings.describe() | {"max_steps": settings.max_steps},
-            "base_parameters": base.to_dict(), "chunk_points": chunk,
-            "falls": None if falls is None else falls.describe(base)}
+    noise = NoisePerturbation().describe() | (
+        {} if perturbation is None else perturbation.describe()
+    )
+    return {
+        "duration_s": float(duration),
+        "alpha0_rad": float(alpha0),
+        "sample_rate_hz": float(sample_rate),
+        "perturbation": "none" if perturbation is None else perturbation.name,
+        "seed": int(seed),
+        "friction": bool(model.friction),
+        "noise_std_Nm": noise["noise_std_Nm"],
+        "noise_cutoff_hz": noise["noise_cutoff_hz"],
+        "model": model.name,
+        "solver": settings.describe() | {"max_steps": settings.max_steps},
+        "base_parameters": base.to_dict(),
+        "chunk_points": chunk,
+        "falls": None if falls is None else falls.describe(base),
+    }
 
 
 @typing.no_type_check  # its options are checked by _check_options, whose SweepError names what was expected
-@store.one_writer   # holds <path>.partial/'s lock while it runs
-def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = None, duration: float = 20.0,
-          alpha0: float = 0.01, sample_rate: float = 100.0, perturbation: AbstractPerturbation | None = None,
-          seed: int | np.integer = 0, model: Auto | FullModel | QuasiStaticModel = Auto(), settings: AbstractIntegrator | None = None,
-          falls: AbstractFallCriterion | None = DEFAULT_FALLS,
-          chunk_size: int = 64, devices=None, path: str | os.PathLike | None = None, overwrite: bool = False,
-          progress: bool = True, process_index: int | None = None, process_count: int | None = None,
-          max_chunks: int | None = None) -> xr.Dataset | None:
+@store.one_writer  # holds <path>.partial/'s lock while it runs
+def sweep(
+    axes: Mapping[str, Sequence | np.ndarray],
+    *,
+    base: Params | None = None,
+    duration: float = 20.0,
+    alpha0: float = 0.01,
+    sample_rate: float = 100.0,
+    perturbation: AbstractPerturbation | None = None,
+    seed: int | np.integer = 0,
+    model: Auto | FullModel | QuasiStaticModel = Auto(),
+    settings: AbstractIntegrator | None = None,
+    falls: AbstractFallCriterion | None = DEFAULT_FALLS,
+    chunk_size: int = 64,
+    devices=None,
+    path: str | os.PathLike | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    process_index: int | None = None,
+    process_count: int | None = None,
+    max_chunks: int | None = None,
+) -> xr.Dataset | None:
     """Simulate and linearise every point of the grid ``axes``; return an ``xarray.Dataset``.
 
     Dimensions are the axis names (coordinates: the swept values) plus ``unit`` for
@@ -309,20 +437,25 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     compiled.
     """
     base = thesis_parameters() if base is None else base
-    _check_options(model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size,
-                   seed)
+    _check_options(
+        model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size, seed
+    )
     duration, sample_rate = float(duration), float(sample_rate)
     plan = Plan.from_axes(axes, base, int(seed))
     distributed = jax.process_count() > 1
     if distributed and (process_index, process_count) not in ((None, None), processes.layout()):
-        raise SweepError(f"process_index = {process_index!r}, process_count = {process_count!r}: under "
-                         f"jax.distributed they are JAX's ({jax.process_index()}, {jax.process_count()}); leave them out")
+        raise SweepError(
+            f"process_index = {process_index!r}, process_count = {process_count!r}: under "
+            f"jax.distributed they are JAX's ({jax.process_index()}, {jax.process_count()}); leave them out"
+        )
     process_index = jax.process_index() if process_index is None else process_index
     process_count = jax.process_count() if process_count is None else process_count
     path = None if path is None else store.check_path(path, overwrite)
     if path is None and process_count > 1 and not distributed:
-        raise SweepError("a sweep split by process_index/process_count without jax.distributed needs `path` on a "
-                         "shared file system")
+        raise SweepError(
+            "a sweep split by process_index/process_count without jax.distributed needs `path` on a "
+            "shared file system"
+        )
 
     ts = sample_times(duration, sample_rate)
     torques_of = functools.partial(_point_torques, perturbation, duration=duration)
@@ -333,12 +466,18 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     chunk = min(chunk_size, plan.size)
     chunk = n_devices * math.ceil(chunk / n_devices)
     n_chunks = math.ceil(plan.size / chunk)
-    options = _options(perturbation, used, settings, falls, base, duration, alpha0, sample_rate,
-                       seed, chunk)
+    options = _options(
+        perturbation, used, settings, falls, base, duration, alpha0, sample_rate, seed, chunk
+    )
     spec = store.specification(plan, options)
     partial = None if path is None else store.partial_folder(path)
-    if partial is not None and overwrite and partial.exists() and not store.same_sweep(partial, spec):
-        store.clear_partial(partial)            # asked to replace: stale chunks of another sweep go too
+    if (
+        partial is not None
+        and overwrite
+        and partial.exists()
+        and not store.same_sweep(partial, spec)
+    ):
+        store.clear_partial(partial)  # asked to replace: stale chunks of another sweep go too
     if distributed:
         processes.check_same(store.digest(spec), "sweeps")
     done = store.open_partial(partial, spec) if partial is not None else {}
@@ -346,27 +485,50 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
     mine = [i for i in range(n_chunks) if i % process_count == process_index]
     todo = [i for i in mine if i not in done]
     size = lambda i: min(chunk, plan.size - i * chunk)  # noqa: E731
-    bar = progress_bar(sum(map(size, mine)), "sweep" if process_count == 1 else f"sweep (process {process_index})",
-                       "points", enabled=progress, initial=sum(size(i) for i in mine if i in done))
+    bar = progress_bar(
+        sum(map(size, mine)),
+        "sweep" if process_count == 1 else f"sweep (process {process_index})",
+        "points",
+        enabled=progress,
+        initial=sum(size(i) for i in mine if i in done),
+    )
     try:
         for count, i in enumerate(todo):
             if max_chunks is not None and count >= max_chunks:
                 break
             start, stop = i * chunk, min((i + 1) * chunk, plan.size)
-            done[i] = _run_chunk(plan, base, start, stop, chunk, sharding, ts, alpha0, torques_of,
-                                 used, settings, falls)
+            done[i] = _run_chunk(
+                plan,
+                base,
+                start,
+                stop,
+                chunk,
+                sharding,
+                ts,
+                alpha0,
+                torques_of,
+                used,
+                settings,
+                falls,
+            )
             if partial is not None:
                 store.write_chunk(partial, i, done[i])
             bar.update(stop - start)
     finally:
         bar.close()
-    if distributed:     # every process's own chunks, on every process
-        done = {i: c for share in processes.allgather({i: done[i] for i in mine if i in done}) for i, c in share.items()}
+    if distributed:  # every process's own chunks, on every process
+        done = {
+            i: c
+            for share in processes.allgather({i: done[i] for i in mine if i in done})
+            for i, c in share.items()
+        }
     elif partial is not None:
         done.update(store.open_partial(partial, spec))
     if len(done) < n_chunks:
         return None
-    results = {name: np.concatenate([done[i][name] for i in range(n_chunks)], axis=0) for name in done[0]}
+    results = {
+        name: np.concatenate([done[i][name] for i in range(n_chunks)], axis=0) for name in done[0]
+    }
     dataset = store.dataset(plan, results, spec | {"model_check": check})
     dataset.attrs["devices"] = n_devices
     dataset.attrs["model"] = used.name
@@ -376,6 +538,8 @@ def sweep(axes: Mapping[str, Sequence | np.ndarray], *, base: Params | None = No
         if process_index == 0 or not distributed:
             store.save(dataset, path, overwrite=overwrite)
         if distributed:
-            processes.barrier("stance_jax.sweep: saved")      # the checkpoints go only once the file is there
+            processes.barrier(
+                "stance_jax.sweep: saved"
+            )  # the checkpoints go only once the file is there
         shutil.rmtree(partial, ignore_errors=True)
     return dataset

@@ -32,12 +32,14 @@ from ..io.files import json_ready, write_atomic, write_text_atomic
 from ..model.names import UNITS
 from .grid import Plan, SweepError
 
-FLAGS = {"ok": "solve and equilibrium succeeded and every value is finite",
-         "solve_ok": "diffrax reached the end or a fall and the states before it are finite",
-         "fell": "the body fell (centre of mass past the toe or heel): trajectory metrics are up to the fall",
-         "fall_time_s": "when the body fell (s; NaN if it did not)",
-         "linear_ok": "the equilibrium solve converged (static accelerations < 1e-8) and A is finite",
-         "stable": "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN"}
+FLAGS = {
+    "ok": "solve and equilibrium succeeded and every value is finite",
+    "solve_ok": "diffrax reached the end or a fall and the states before it are finite",
+    "fell": "the body fell (centre of mass past the toe or heel): trajectory metrics are up to the fall",
+    "fall_time_s": "when the body fell (s; NaN if it did not)",
+    "linear_ok": "the equilibrium solve converged (static accelerations < 1e-8) and A is finite",
+    "stable": "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN",
+}
 
 
 # ------------------------------------------------------------------------ chunks and resuming
@@ -113,8 +115,10 @@ def writer(path: str | os.PathLike, process_index: int | None = None):
         except OutputLocked as error:
             raise SweepError(f"output {path}: {error}") from None
         except OSError as error:
-            raise SweepError(f"output {path}: cannot write its checkpoints to {partial} "
-                             f"({error.strerror or error})") from None
+            raise SweepError(
+                f"output {path}: cannot write its checkpoints to {partial} "
+                f"({error.strerror or error})"
+            ) from None
         held.add(key)
         stack.callback(held.discard, key)
         yield
@@ -123,12 +127,14 @@ def writer(path: str | os.PathLike, process_index: int | None = None):
 def one_writer(sweep_function):
     """Decorate ``sweep``: with a ``path``, run it under :func:`writer` (one lock per process index:
     the hosts of a multi-process sweep share the folder)."""
+
     @functools.wraps(sweep_function)
     def locked(*args, path=None, **kwargs):
         if path is None:
             return sweep_function(*args, path=path, **kwargs)
         with writer(path, kwargs.get("process_index")):
             return sweep_function(*args, path=path, **kwargs)
+
     return locked
 
 
@@ -139,9 +145,11 @@ def _remove_if_empty(folder: pathlib.Path) -> None:
 
 def clear_partial(partial: pathlib.Path) -> None:
     """Remove every checkpoint in ``partial`` (the folder and its lock files stay)."""
-    for entry in partial.iterdir():     # tolerant of another process clearing the same folder
+    for entry in partial.iterdir():  # tolerant of another process clearing the same folder
         if not (entry.name.startswith("writer-") and entry.name.endswith(".lock")):
-            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(missing_ok=True)
+            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
+                missing_ok=True
+            )
 
 
 def _manifest_digest(partial: pathlib.Path) -> str | None:
@@ -166,22 +174,29 @@ def open_partial(partial: pathlib.Path, spec: dict) -> dict[int, dict[str, np.nd
     manifest = partial / "sweep.json"
     if not manifest.exists():
         partial.mkdir(parents=True, exist_ok=True)
-        with contextlib.suppress(FileExistsError):      # another process wrote it since: checked below
+        with contextlib.suppress(FileExistsError):  # another process wrote it since: checked below
             write_text_atomic(manifest, json.dumps({"digest": digest(spec), "spec": spec}))
     if _manifest_digest(partial) is None:
-        raise SweepError(f"{manifest}: unreadable manifest; delete {partial} or pass "
-                         "overwrite=True")
+        raise SweepError(
+            f"{manifest}: unreadable manifest; delete {partial} or pass overwrite=True"
+        )
     if not same_sweep(partial, spec):
-        raise SweepError(f"{partial} holds chunks of a different sweep; delete it, use another output "
-                         "name or pass overwrite=True")
+        raise SweepError(
+            f"{partial} holds chunks of a different sweep; delete it, use another output "
+            "name or pass overwrite=True"
+        )
     done = {}
     for file in sorted(partial.glob("chunk_*.npz")):
         try:
             with np.load(file) as data:
                 done[int(file.stem.split("_")[1])] = {k: data[k] for k in data.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
-            warnings.warn(f"{file}: unreadable checkpoint ({type(error).__name__}: {error}); its points are "
-                          f"computed again", CheckpointWarning, stacklevel=2)
+            warnings.warn(
+                f"{file}: unreadable checkpoint ({type(error).__name__}: {error}); its points are "
+                f"computed again",
+                CheckpointWarning,
+                stacklevel=2,
+            )
     return done
 
 
@@ -207,7 +222,10 @@ def dataset(plan: Plan, results: dict[str, np.ndarray], spec: dict) -> xr.Datase
     descriptions = mx.TRAJECTORY_METRICS | mx.LINEAR_METRICS | mx.UNIT_METRICS | FLAGS
     for name, values in results.items():
         if name in mx.UNIT_METRICS:
-            data[name] = (dims + ("unit",), np.where(ok[:, None], values, np.nan).reshape(shape + (4,)))
+            data[name] = (
+                dims + ("unit",),
+                np.where(ok[:, None], values, np.nan).reshape(shape + (4,)),
+            )
         elif values.dtype == bool or name == "num_steps":
             data[name] = (dims, values.reshape(shape))
         else:
@@ -215,10 +233,17 @@ def dataset(plan: Plan, results: dict[str, np.ndarray], spec: dict) -> xr.Datase
         data[name] += ({"description": descriptions.get(name, "solver steps")},)
     coords = {name: values for name, values in plan.axes.items()} | {"unit": list(UNITS)}
     failed = int(np.sum(~ok))
-    return xr.Dataset(data, coords=coords, attrs={
-        "metadata": json.dumps(spec), "failed_points": failed, "fallen_points": int(np.sum(results["fell"] & ok)),
-        "points": plan.size,
-        "stance_jax_version": __version__})
+    return xr.Dataset(
+        data,
+        coords=coords,
+        attrs={
+            "metadata": json.dumps(spec),
+            "failed_points": failed,
+            "fallen_points": int(np.sum(results["fell"] & ok)),
+            "points": plan.size,
+            "stance_jax_version": __version__,
+        },
+    )
 
 
 def metadata(dataset: xr.Dataset) -> dict:
@@ -231,7 +256,9 @@ def to_table(dataset: xr.Dataset):
     frame = dataset.drop_dims("unit").to_dataframe()
     for name in (v for v in dataset.data_vars if "unit" in dataset[v].dims):
         for unit in dataset.unit.values:
-            frame[f"{name.removesuffix('_Nm')}_{unit}_Nm"] = dataset[name].sel(unit=unit).to_dataframe()[name]
+            frame[f"{name.removesuffix('_Nm')}_{unit}_Nm"] = (
+                dataset[name].sel(unit=unit).to_dataframe()[name]
+            )
     return frame.reset_index()
 
 
@@ -251,15 +278,28 @@ def save(dataset: xr.Dataset, path: str | os.PathLike, *, overwrite: bool = Fals
     if path.suffix == ".nc":
         write_atomic(path, lambda p: dataset.to_netcdf(p, engine="h5netcdf"), overwrite=True)
     elif path.suffix == ".csv":
-        sidecar = {"attrs": dict(dataset.attrs),
-                   "dims": [d for d in dataset.dims if d != "unit"],
-                   "coords": {d: dataset[d].values.tolist() for d in dataset.dims if d != "unit"},
-                   "variables": {v: {"dims": list(dataset[v].dims), "dtype": str(dataset[v].dtype),
-                                     **dataset[v].attrs} for v in dataset.data_vars}}
-        with interrupts_deferred():     # Ctrl-C cannot leave the metadata without its table
-            write_text_atomic(path.with_name(path.name + ".json"), json.dumps(sidecar, indent=1), overwrite=True)
-            write_atomic(path, lambda p: to_table(dataset).to_csv(p, index=False, float_format="%.17g"),
-                         overwrite=True)
+        sidecar = {
+            "attrs": dict(dataset.attrs),
+            "dims": [d for d in dataset.dims if d != "unit"],
+            "coords": {d: dataset[d].values.tolist() for d in dataset.dims if d != "unit"},
+            "variables": {
+                v: {
+                    "dims": list(dataset[v].dims),
+                    "dtype": str(dataset[v].dtype),
+                    **dataset[v].attrs,
+                }
+                for v in dataset.data_vars
+            },
+        }
+        with interrupts_deferred():  # Ctrl-C cannot leave the metadata without its table
+            write_text_atomic(
+                path.with_name(path.name + ".json"), json.dumps(sidecar, indent=1), overwrite=True
+            )
+            write_atomic(
+                path,
+                lambda p: to_table(dataset).to_csv(p, index=False, float_format="%.17g"),
+                overwrite=True,
+            )
     else:
         raise SweepError(f"output {path}: expected a .nc or .csv file name")
 
@@ -283,7 +323,9 @@ def load(path: str | os.PathLike) -> xr.Dataset:
     dims, coords = sidecar["dims"], sidecar["coords"]
     shape = tuple(len(coords[d]) for d in dims)
     if len(frame) != int(np.prod(shape)):
-        raise SweepError(f"{path}: {len(frame)} rows; its metadata describes {int(np.prod(shape))} points")
+        raise SweepError(
+            f"{path}: {len(frame)} rows; its metadata describes {int(np.prod(shape))} points"
+        )
     data = {}
     for name, info in sidecar["variables"].items():
         attrs = {k: v for k, v in info.items() if k not in ("dims", "dtype")}
@@ -293,4 +335,6 @@ def load(path: str | os.PathLike) -> xr.Dataset:
         else:
             values = frame[name].to_numpy().astype(info["dtype"]).reshape(shape)
         data[name] = (tuple(info["dims"]), values, attrs)
-    return xr.Dataset(data, coords={d: coords[d] for d in dims} | {"unit": list(UNITS)}, attrs=sidecar["attrs"])
+    return xr.Dataset(
+        data, coords={d: coords[d] for d in dims} | {"unit": list(UNITS)}, attrs=sidecar["attrs"]
+    )

@@ -54,7 +54,9 @@ def constraints(q: Float[Array, "18"], params: Params) -> Float[Array, "9"]:
     y0 = geo.natural_lengths(g)
     y_l, y_r = q[2:9:2], q[11:18:2]
     alpha_r = q[9]
-    f_r = (y_r + y0) ** 2 - g.d**2 - g.r**2 + 2 * g.d * g.r * jnp.cos(alpha_r + ANGLE_SIGN * g.alpha)
+    f_r = (
+        (y_r + y0) ** 2 - g.d**2 - g.r**2 + 2 * g.d * g.r * jnp.cos(alpha_r + ANGLE_SIGN * g.alpha)
+    )
     return jnp.concatenate([(q[0] - alpha_r)[None], y_l - y_r, f_r])
 
 
@@ -107,8 +109,13 @@ def reduce(z: Float[Array, "18"], params: Params, torque: float = 0.0) -> Reduct
     projector = jnp.eye(18) - M @ Q1 @ jnp.linalg.solve(M1, Q1.T)
     C2 = Q2.T @ projector @ M @ Q1_dot + Q2.T @ C @ Q1 - Q2.T @ M @ Q1 @ jnp.linalg.solve(M1, C1)
     G2 = Q2.T @ projector @ G
-    return Reduction(p_ddot=p_ddot, lam=C2 @ p1_dot + G2, q=q, q_dot=Q1 @ p1_dot,
-                     q_ddot=Q1_dot @ p1_dot + Q1 @ p_ddot)
+    return Reduction(
+        p_ddot=p_ddot,
+        lam=C2 @ p1_dot + G2,
+        q=q,
+        q_dot=Q1 @ p1_dot,
+        q_ddot=Q1_dot @ p1_dot + Q1 @ p_ddot,
+    )
 
 
 def constraint_jacobian(q: Float[Array, "18"], params: Params) -> Float[Array, "9 18"]:
@@ -116,9 +123,10 @@ def constraint_jacobian(q: Float[Array, "18"], params: Params) -> Float[Array, "
     return jax.jacfwd(constraints)(q, params)
 
 
-def unit_torques_from_multipliers(z: Float[Array, "18"], lam: Float[Array, "9"], params: Params) -> Float[Array, "4"]:
+def unit_torques_from_multipliers(
+    z: Float[Array, "18"], lam: Float[Array, "9"], params: Params
+) -> Float[Array, "4"]:
     """Appendix D's ``zunits = -d_i r_i s_i lambda_{r,i}``: the torque of each unit per shank."""
     g = params.geometry
     s = jnp.sin(z[0] + ANGLE_SIGN * g.alpha)
     return -g.d * g.r * s * lam[5:9]
-

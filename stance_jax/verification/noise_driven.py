@@ -25,7 +25,11 @@ def simulate_noise_driven(params, noise, meas, dt, n, key, *, substeps: int = 12
     A, Bq = ss.A, ss.B * noise
     h = dt / 2**substeps
     Qc = Bq @ Bq.T
-    Q = h * Qc + 0.5 * h**2 * (A @ Qc + Qc @ A.T) + h**3 / 6 * (A @ A @ Qc + 2 * A @ Qc @ A.T + Qc @ A.T @ A.T)
+    Q = (
+        h * Qc
+        + 0.5 * h**2 * (A @ Qc + Qc @ A.T)
+        + h**3 / 6 * (A @ A @ Qc + 2 * A @ Qc @ A.T + Qc @ A.T @ A.T)
+    )
     E = jsl.expm(A * h)
     for _ in range(substeps):
         Q = Q + E @ Q @ E.T

@@ -48,7 +48,7 @@ def _blkdiag(*blocks):
     out = jnp.zeros((rows, cols))
     i = j = 0
     for b in blocks:  # a fixed handful of blocks (static structure, not a numerical loop)
-        out = out.at[i:i + b.shape[0], j:j + b.shape[1]].set(b)
+        out = out.at[i : i + b.shape[0], j : j + b.shape[1]].set(b)
         i, j = i + b.shape[0], j + b.shape[1]
     return out
 
@@ -74,21 +74,21 @@ def appendix_c_matrices(params: Params, *, literal: bool = True, length_angle: f
     if length_angle is None:
         length_angle = APPENDIX_D_ALPHA if literal else 0.0
     ybr = jnp.sqrt(d**2 + r**2 - 2 * dr * jnp.cos(length_angle + ANGLE_SIGN * a))
-    s = jnp.sin(ANGLE_SIGN * a)                      # s_i = sin(lalpha0 -+ alpha_i)
-    arm = dr * s / ybr                               # Ed' * id * e (the factor 2 cancels)
+    s = jnp.sin(ANGLE_SIGN * a)  # s_i = sin(lalpha0 -+ alpha_i)
+    arm = dr * s / ybr  # Ed' * id * e (the factor 2 cancels)
     lyr = dr * jnp.sin(a) / yro if literal else dr * s / yro
     gg = body.gravity_coefficient * (1.0 if literal else -1.0)
 
     # Q1: rows per leg are [alpha, (x_i, y_i) for i = 1..4]; columns p = [alpha, x_l(4), x_r(4)].
-    E = jnp.kron(jnp.eye(4), jnp.array([[1.0], [0.0]]))          # E'  (8 x 4): x_i rows
-    ed_arm = jnp.kron(arm[:, None], jnp.array([[0.0], [1.0]]))    # Ed' id e (8 x 1): y_i rows
+    E = jnp.kron(jnp.eye(4), jnp.array([[1.0], [0.0]]))  # E'  (8 x 4): x_i rows
+    ed_arm = jnp.kron(arm[:, None], jnp.array([[0.0], [1.0]]))  # Ed' id e (8 x 1): y_i rows
     leg_l = jnp.concatenate([ed_arm, E, jnp.zeros((8, 4))], axis=1)
     leg_r = jnp.concatenate([ed_arm, jnp.zeros((8, 4)), E], axis=1)
     first = jnp.zeros((1, 9)).at[0, 0].set(1.0)
-    Q1 = jnp.concatenate([first, leg_l, first, leg_r], axis=0)     # (18, 9)
+    Q1 = jnp.concatenate([first, leg_l, first, leg_r], axis=0)  # (18, 9)
 
     ed_lyr = jnp.kron(lyr[:, None], jnp.array([[0.0], [1.0]]))
-    QL = jnp.concatenate([ed_lyr, E, jnp.zeros((8, 4))], axis=1)   # (8, 9)
+    QL = jnp.concatenate([ed_lyr, E, jnp.zeros((8, 4))], axis=1)  # (8, 9)
     QR = jnp.concatenate([ed_lyr, jnp.zeros((8, 4)), E], axis=1)
 
     mo = jnp.stack([tissue.mass[:, 0], tissue.mass[:, 1] + tissue.mass[:, 2]], -1).ravel()
@@ -107,7 +107,9 @@ def appendix_c_matrices(params: Params, *, literal: bool = True, length_angle: f
     return Mb, Cb, Gb
 
 
-def appendix_c_state_space(params: Params, *, literal: bool = True, length_angle: float | None = None):
+def appendix_c_state_space(
+    params: Params, *, literal: bool = True, length_angle: float | None = None
+):
     """``(A, B, CC, D)`` of the Appendix D script: first-order form of (3.18)-(3.19).
 
     The state is ``[p, p_dot]`` with ``p = [alpha, x_l(4), x_r(4)]``, the same layout as
