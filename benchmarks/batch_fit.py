@@ -41,7 +41,7 @@ def synthetic_traces(n: int):
     import jax.numpy as jnp
 
     from fit import ParameterSpace, StochasticData, StochasticObjective
-    from fit.api import feedback_model
+    from fit.active import feedback_model
     from fit.kalman import discretise
     from stance_jax.io.trace import Trace
     from stance_jax.model.control import DelayedPD

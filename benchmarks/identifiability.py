@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import stance_jax
-from fit.api import ACTIVE_RATE_HZ, feedback_model
+from fit.active import ACTIVE_RATE_HZ, feedback_model
 from fit.groups import ParameterSpace
 from fit.kalman import discretise
 from fit.stochastic import StochasticData, StochasticObjective

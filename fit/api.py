@@ -19,32 +19,23 @@ import numpy as np
 from stance_jax import processes
 from stance_jax.model import AbstractAnkleModel, Auto, FullModel, QuasiStaticModel
 from stance_jax.model import params as P
-from stance_jax.model.control import DEFAULT_PD, ClosedLoop, DelayedPD, Passive
+from stance_jax.model.control import ClosedLoop
 
+from .active import ACTIVE_RATE_HZ, DELAY_RESTARTS, feedback_model, passive_stiffness_prior
 from .core import fit
-from .derived import gravitational_stiffness, passive_elastic_stiffness
-from .free import CONTROL, NOISE_NUISANCES, FitError
+from .free import NOISE_NUISANCES, FitError
 from .groups import ParameterSpace
 from .names import CONTROL_NAMES
 from .release import model_angle
 from .result import FitResult, attach_comparison
 from .solvers import FisherScoring
-from .stochastic import LowPassNoise, StochasticObjective, WhiteNoise
+from .stochastic import StochasticObjective
 from .traces import as_arrays
 from .trajectory import TrajectoryObjective
 
 OBJECTIVES = ("trajectory", "stochastic")
 INITIAL = {"estimated": ["alpha0"], "first-sample": [], "free": ["alpha0", "alpha_dot0"]}
 """Release start conditions and the nuisances each one fits."""
-ACTIVE_RATE_HZ = 5.0
-"""Likelihood sample rate of active fits and comparisons (the readers' 10 Hz low-pass; docs/fitting.md)."""
-PASSIVE_STIFFNESS_PRIOR_MGH = (0.6, 0.3)
-"""Default prior (mean, sd) of the passive elastic stiffness in active fits with ``stiffness_scale`` free, in
-m g h: quiet stance does not separate passive from neural stiffness (docs/fitting.md), and the literature puts
-the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007, small rotations) and 0.91 +/- 0.23
-m g h (Loram & Lakie 2002).  Also the start of ``stiffness_scale``."""
-DELAY_RESTARTS = (0.08, 0.25)
-"""Extra starts of the delay (s) in active fits, besides the controller's own."""
 
 
 def fit_trace(
@@ -397,63 +388,3 @@ def _fit_stochastic(
         )  # passive: white torque noise
         results = [attach_comparison(a, p) for a, p in zip(results, passive)]
     return results
-
-
-def passive_stiffness_prior(base: P.Params) -> tuple[float, float]:
-    """:data:`PASSIVE_STIFFNESS_PRIOR_MGH` as a prior (mean, sd) of ``stiffness_scale`` on ``base``."""
-    per_scale = float(passive_elastic_stiffness(base)) / float(gravitational_stiffness(base))
-    mean, sd = PASSIVE_STIFFNESS_PRIOR_MGH
-    return mean / per_scale, sd / per_scale
-
-
-def feedback_model(free, controller, noise_corner_hz=None):
-    """The model and torque noise of a stochastic fit of the free quantities named ``free``:
-    ``FullModel()`` and white noise without feedback, else ``ClosedLoop(QuasiStaticModel(),
-    controller)`` (``controller`` None: :data:`~stance_jax.model.control.DEFAULT_PD`, with the
-    default integral gain where ``control_integral`` is free) and low-pass noise where
-    ``noise_corner_hz`` is free or given."""
-    control_free = [n for n in free if n in CONTROL_NAMES]
-    if noise_corner_hz is not None and not (
-        np.isfinite(float(noise_corner_hz)) and float(noise_corner_hz) > 0
-    ):
-        raise FitError(
-            f"noise_corner_hz = {noise_corner_hz!r}: expected a positive finite frequency (Hz)"
-        )
-    if noise_corner_hz is not None and controller is None and not control_free:
-        raise FitError("noise_corner_hz applies to fits under neural feedback: give a controller")
-    if controller is None and not control_free:
-        return FullModel(), WhiteNoise()
-    if isinstance(controller, Passive):
-        if control_free:
-            raise FitError(
-                f"{control_free} are free but the controller is Passive(): use DelayedPD(...)"
-            )
-        return FullModel(), WhiteNoise()
-    if controller is None:
-        controller = DEFAULT_PD
-    if not isinstance(controller, DelayedPD):
-        raise FitError(f"controller {controller!r}; expected DelayedPD(...), Passive() or None")
-    if "control_integral" in control_free and controller.integral is None:
-        controller = dataclasses.replace(controller, integral=CONTROL["integral"][1])
-    gains = {
-        "control_stiffness": controller.stiffness,
-        "control_damping": controller.damping,
-        "control_delay": controller.delay,
-        "control_integral": controller.integral or 0.0,
-    }
-    for name, value in gains.items():
-        if (
-            not np.isfinite(float(value))
-            or float(value) < 0
-            or (name == "control_delay" and not float(value) > 0)
-        ):
-            raise FitError(
-                f"controller {name} = {float(value)!r}: expected a finite "
-                + ("positive" if name == "control_delay" else "non-negative")
-                + " number"
-            )
-    low_pass = "noise_corner_hz" in free or noise_corner_hz is not None
-    corner = 1.0 if "noise_corner_hz" in free or noise_corner_hz is None else float(noise_corner_hz)
-    return ClosedLoop(QuasiStaticModel(), controller), LowPassNoise(
-        corner
-    ) if low_pass else WhiteNoise()

@@ -20,7 +20,7 @@ Free: `stiffness_scale` (passive tissue), `control_stiffness` K_p, `control_damp
 `control_delay` tau, plus the nuisances `noise_torque` and `measurement_noise`.  Quiet stance does
 not separate passive from neural stiffness (their estimates are -0.999 correlated, *Identifiability*),
 so an active fit gives `stiffness_scale` its default prior: passive elastic stiffness 0.6 +/- 0.3 m g h
-(`fit.api.PASSIVE_STIFFNESS_PRIOR_MGH`, spanning the literature's 0.07-0.91 m g h).  The passive model
+(`fit.active.PASSIVE_STIFFNESS_PRIOR_MGH`, spanning the literature's 0.07-0.91 m g h).  The passive model
 (free `stiffness_scale`, no prior) is fitted to the same 5 Hz samples for the comparison.  m g h =
 640 N m/rad (the thesis body); the passive elastic stiffness is 3129 N m/rad x `stiffness_scale`
 (`FitResult.derived`, `fit.derived`).

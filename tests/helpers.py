@@ -94,7 +94,7 @@ def stochastic_objective(names, base, controller=None, *, data=None, noise_corne
     import jax.numpy as jnp
 
     from fit import ParameterSpace, StochasticData, StochasticObjective
-    from fit.api import feedback_model
+    from fit.active import feedback_model
 
     model, noise = feedback_model(names, controller, noise_corner_hz)
     data = StochasticData(jnp.zeros(20), jnp.asarray(0.05), jnp.ones(20)) if data is None else data

@@ -174,10 +174,10 @@ def test_the_solver_name_finder_finds_a_name(tmp_path):
 
 
 def test_the_fit_core_takes_no_strings_of_the_name_grammar():
-    """The fit layer's core sees values: only the conveniences (api.py) and the grammar (names.py)
-    import the grammar of free quantities by name."""
+    """The fit layer's core sees values: only the conveniences (api.py, active.py) and the space
+    (ParameterSpace.from_names) import the grammar of free quantities by name."""
     users = {m for m, deps in GRAPH.items() if "fit.names" in deps}
-    assert users <= {"fit.api", "fit.groups", "fit"}, users
+    assert users <= {"fit.api", "fit.active", "fit.groups", "fit"}, users
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

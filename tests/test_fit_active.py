@@ -20,7 +20,7 @@ import scipy.linalg as sla
 from scipy.integrate import quad_vec
 
 from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_trace
-from fit.api import feedback_model
+from fit.active import feedback_model
 from fit.stochastic import StochasticData
 from helpers import ACTIVE_TRUTH as TRUTH
 from helpers import linear_trace, pd_controller

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from fit import fit_trace
-from fit.api import PASSIVE_STIFFNESS_PRIOR_MGH
+from fit.active import PASSIVE_STIFFNESS_PRIOR_MGH
 from fit.derived import gravitational_stiffness, passive_elastic_stiffness
 from helpers import ACTIVE_TRUTH as TRUTH
 from helpers import linear_trace, pd_controller, stochastic_objective
