@@ -25,11 +25,11 @@ def test_readme_values_fit_runs_and_agrees_with_the_default_solver(monkeypatch, 
     monkeypatch.chdir(ROOT)
     namespace = {}
     exec(compile(readme_example(), "README.md", "exec"), namespace)
-    bfgs, adam = namespace["bfgs"], namespace["adam"]
+    bfgs, sgd = namespace["bfgs"], namespace["sgd"]
     assert "converged" in capsys.readouterr().out
-    assert adam.options["method"] == "optax" and bfgs.options["method"] == "bfgs"
+    assert sgd.options["method"] == "optax" and bfgs.options["method"] == "bfgs"
     for name, value in bfgs.estimates.items():
-        assert abs(adam.estimates[name] - value) < 0.05 * bfgs.std_errors[name], name
+        assert abs(sgd.estimates[name] - value) < 0.05 * bfgs.std_errors[name], name
     # the README's numbers: total stiffness 1.03 m g h, K_d about 200 N m s/rad, delay 0.186 s
-    assert adam.derived["total"]["per_mgh"] == pytest.approx(1.03, abs=0.01)
-    assert adam.estimates["control_delay"] == pytest.approx(0.186, abs=0.001)
+    assert sgd.derived["total"]["per_mgh"] == pytest.approx(1.03, abs=0.01)
+    assert sgd.estimates["control_delay"] == pytest.approx(0.186, abs=0.001)
