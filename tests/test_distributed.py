@@ -50,13 +50,13 @@ WORKER = textwrap.dedent("""
     from stance_jax.io.trace import Trace
     from stance_jax.model import FullModel
     from stance_jax.solver import SolverSettings
-    from stance_jax.sweep import run
+    from stance_jax.sweep import evaluate
     from stance_jax.verification.noise_driven import simulate_noise_driven
 
     chunks, batches, digests = [], [], []     # what this process evaluated, and digested
-    run_chunk, optimise, digest = run._run_chunk, spontaneous.optimise, processes.digest
+    run_chunk, optimise, digest = evaluate.run_chunk, spontaneous.optimise, processes.digest
     processes.digest = lambda *a: digests.append(len(a)) or digest(*a)
-    run._run_chunk = lambda plan, base, start, *a: chunks.append(start) or run_chunk(plan, base, start, *a)
+    evaluate.run_chunk = lambda plan, base, start, *a: chunks.append(start) or run_chunk(plan, base, start, *a)
     spontaneous.optimise = lambda objective, method, U0, **k: batches.append(len(U0)) or optimise(objective, method, U0, **k)
 
     # 6 points in chunks of 2: chunks 0 and 2 on process 0, chunk 1 on process 1; the stiffness-only

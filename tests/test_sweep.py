@@ -145,10 +145,10 @@ def test_chunks_are_checkpointed_and_a_rerun_resumes(tmp_path, monkeypatch):
     with pytest.raises(sw.SweepError, match="different sweep"):
         sw.sweep(axes, **(CHAPTER7 | {"seed": 8}), path=path)
     calls = []
-    original = sw.run._run_chunk
+    original = sw.evaluate.run_chunk
     monkeypatch.setattr(
-        sw.run,
-        "_run_chunk",
+        sw.evaluate,
+        "run_chunk",
         lambda plan, base, start, *a: calls.append(start) or original(plan, base, start, *a),
     )
     ds = sw.sweep(axes, **CHAPTER7, path=path)
@@ -230,7 +230,7 @@ def test_save_and_load_round_trip(tmp_path, suffix):
 )
 def test_bad_input_is_refused_before_compiling(monkeypatch, axes, error, message):
     monkeypatch.setattr(
-        sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep")
+        sw.evaluate, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep")
     )
     with pytest.raises(error, match=message):
         sw.sweep(axes, **CHAPTER7)
@@ -262,7 +262,7 @@ def test_options_that_are_not_values_of_the_right_type_are_refused_before_compil
     monkeypatch, options, message
 ):
     monkeypatch.setattr(
-        sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep")
+        sw.evaluate, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep")
     )
     with pytest.raises(sw.SweepError, match=message):
         sw.sweep({"stiffness_scale": STIFFNESS_LEVELS}, **(CHAPTER7 | options))
@@ -300,7 +300,7 @@ def test_ranges_are_checked(text, message):
 )
 def test_cli_bad_input_exits_2_with_one_line(capsys, monkeypatch, argv, message):
     monkeypatch.setattr(
-        sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep")
+        sw.evaluate, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled a bad sweep")
     )
     assert main(["sweep", *argv, "--json"]) == 2
     captured = capsys.readouterr()
@@ -359,7 +359,9 @@ def test_the_first_point_in_grid_order_with_an_impossible_geometry_is_named():
 
 
 def test_cli_refuses_an_existing_out_before_any_work_with_one_line(capsys, monkeypatch, tmp_path):
-    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("swept onto a file"))
+    monkeypatch.setattr(
+        sw.evaluate, "_evaluate_chunk", lambda *a, **k: pytest.fail("swept onto a file")
+    )
     out = tmp_path / "done.nc"
     out.write_text("a finished sweep")
     assert main(["sweep", "--stiffness-scale", "1:1:1", "--duration", "1", "--out", str(out)]) == 2
@@ -377,7 +379,7 @@ def test_cli_refuses_an_existing_out_before_any_work_with_one_line(capsys, monke
 
 def test_a_grid_too_large_to_hold_is_bad_input_with_its_estimate(capsys, monkeypatch):
     monkeypatch.setenv("STANCE_JAX_MEMORY_LIMIT", "1e9")
-    monkeypatch.setattr(sw.run, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled it"))
+    monkeypatch.setattr(sw.evaluate, "_evaluate_chunk", lambda *a, **k: pytest.fail("compiled it"))
     span = np.linspace(0.5, 1, 100000)
     axes = {"stiffness_scale": span, "damping_scale": span}
     with pytest.raises(

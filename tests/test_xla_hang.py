@@ -27,7 +27,7 @@ from stance_jax.analysis import closed_loop as cl
 from stance_jax.analysis import linear
 from stance_jax.model import DelayedPD, FullModel, QuasiStaticModel, ZeroTorque
 from stance_jax.model.equilibrium import equilibrium
-from stance_jax.sweep.run import evaluate_point
+from stance_jax.sweep.evaluate import evaluate_point
 from xla_hang_reproducer import POOL, bisect_max_real_part, pool_threads
 
 TESTS = pathlib.Path(__file__).resolve().parent

@@ -2,8 +2,9 @@
 
 A sweep is the outer product of named axes (:mod:`~stance_jax.sweep.grid`), evaluated chunk by
 chunk by one pure, ``vmap``-ed point function sharded over the local devices
-(:mod:`~stance_jax.sweep.run`), and stored as a labelled ``xarray.Dataset`` that is checkpointed
-while it runs and saved as NetCDF or CSV (:mod:`~stance_jax.sweep.store`)::
+(:mod:`~stance_jax.sweep.evaluate`) in the loop of :mod:`~stance_jax.sweep.run`, and stored as a
+labelled ``xarray.Dataset`` that is checkpointed while it runs and saved as NetCDF or CSV
+(:mod:`~stance_jax.sweep.store`)::
 
     from stance_jax import sweep as sw
     from stance_jax.model import Auto, FullModel
@@ -17,6 +18,8 @@ and NaN metrics; they are counted in ``attrs["failed_points"]``, never dropped. 
 ``docs/sweeps.md``.
 """
 
+from .evaluate import evaluate_point as evaluate_point
+from .evaluate import point_torques as point_torques
 from .grid import SweepError as SweepError
 from .grid import linspace_axis as linspace_axis
 from .grid import point_parameters as point_parameters
@@ -25,8 +28,6 @@ from .run import CHECK_POINTS as CHECK_POINTS
 from .run import QUASISTATIC_CHECK as QUASISTATIC_CHECK
 from .run import ModelCheckWarning as ModelCheckWarning
 from .run import check_points as check_points
-from .run import evaluate_point as evaluate_point
-from .run import point_torques as point_torques
 from .run import sweep as sweep
 from .store import FLAGS as FLAGS
 from .store import load as load

@@ -1,14 +1,11 @@
-"""Running a sweep: the point function, chunks sharded over devices, and the model choice.
+"""Running a sweep: the option checks, the model choice, and the loop over chunks.
 
-Every point is evaluated by the same pure function (equilibrium, ``jax.jacfwd`` state space,
-diffrax solve from the thesis initial condition, :mod:`stance_jax.analysis.simulation_metrics`),
-``vmap``-ed over a chunk of points.  The trajectory metrics come from the model given as a value —
+The points are evaluated chunk by chunk, sharded over the local devices, by
+:mod:`~stance_jax.sweep.evaluate`.  The trajectory metrics come from the model given as a value —
 :class:`~stance_jax.model.FullModel` (3.15), :class:`~stance_jax.model.QuasiStaticModel`, or
 :class:`~stance_jax.model.Auto` (quasi-static from ``min_points`` points on, checked against the
 full model at a few grid corners to ``tolerance`` rad); the linearisation always uses the full
-model.  Each chunk is padded to a multiple of the device count and sharded over the local devices
-along a 1-D mesh axis ``"points"``; every device runs the same jitted program on its shard (see
-:func:`_evaluate_chunk`), so the numbers do not depend on the device count.
+model.  The chunks are checkpointed, resumed, gathered and saved by :mod:`~stance_jax.sweep.store`.
 """
 
 from __future__ import annotations
@@ -26,24 +23,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
-from jaxtyping import Array, Float
 
 from .. import processes
-from ..analysis import simulation_metrics as mx
-from ..analysis.linear import StateSpace, state_space
 from ..io.files import json_ready
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.base import AbstractAnkleModel
-from ..model.equilibrium import equilibrium, static_residual
 from ..model.falls import DEFAULT_FALLS, AbstractFallCriterion
-from ..model.inputs import ZeroTorque
 from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
 from ..progress import progress_bar
 from ..simulate import check_sampling, sample_times, solve
 from ..solver import AbstractIntegrator
-from . import store
+from . import evaluate, store
 from .grid import Plan, SweepError
 
 CHECK_POINTS = 4
@@ -51,163 +42,10 @@ CHECK_POINTS = 4
 QUASISTATIC_CHECK = Auto()
 """The check an explicitly requested ``QuasiStaticModel()`` is held to (``tolerance`` rad); above it
 the sweep warns (:class:`ModelCheckWarning`) and keeps the quasi-static model."""
-POINT_AXIS = "points"
-"""Name of the 1-D device-mesh axis the points are sharded over."""
-EQUILIBRIUM_TOLERANCE = 1e-8
-"""Largest static acceleration (rad/s^2, m/s^2) accepted at a found equilibrium."""
 
 
 class ModelCheckWarning(UserWarning):
     """An explicitly requested quasi-static sweep failed its full-model check."""
-
-
-# ------------------------------------------------------------------------- the point function
-
-
-def point_torques(perturbation: AbstractPerturbation | None, seeds, duration: float):
-    """A batch of torque inputs, one per point, from ``jax.random.PRNGKey(seed)``."""
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, dtype=jnp.uint32))
-    if perturbation is None:
-        return jax.vmap(lambda k: ZeroTorque())(keys)
-    return jax.vmap(lambda k: perturbation.torque(k, duration))(keys)
-
-
-def evaluate_point(
-    params: Params,
-    torque,
-    alpha0,
-    ts: Float[Array, " n"],
-    *,
-    model: AbstractAnkleModel,
-    settings: AbstractIntegrator,
-    falls: AbstractFallCriterion | None = DEFAULT_FALLS,
-) -> dict[str, Array]:
-    """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
-
-    ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance), stopping at a fall
-    by ``falls``; the equilibrium and state space are the full model's.
-    """
-    z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
-    ss = state_space(params, z_eq, model=FullModel(friction=model.friction))
-    residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
-    linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
-    z0 = model.initial_state(alpha0, params)
-    solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
-    out = mx.trajectory_metrics(solution, z_eq[0])
-    out.update(
-        solve_ok=solution.ok,
-        linear_ok=linear_ok,
-        num_steps=solution.num_steps,
-        fell=solution.fell,
-        fall_time_s=jnp.where(solution.fell, solution.fall_time, jnp.nan),
-        A=ss.A,
-        B=ss.B,
-        z_eq=z_eq,
-    )
-    return out
-
-
-_point_torques = eqx.filter_jit(point_torques)
-
-
-@eqx.filter_jit
-def _evaluate_local(params, torques, alpha0, ts, model, settings, falls):
-    return jax.vmap(
-        lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings, falls=falls)
-    )(params, torques)
-
-
-def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
-    """Evaluate a chunk sharded over the mesh ``"points"`` axis, one local program per device.
-
-    Each addressable shard is ``vmap``-ed by the same jitted program on its own device; the
-    calls are dispatched asynchronously, so the devices run concurrently, and the outputs are
-    reassembled into arrays with the inputs' ``NamedSharding``.  Unlike one SPMD-partitioned
-    ``jit``, which XLA compiles differently from the one-device program (``docs/sweeps.md``,
-    "Devices"), this gives a device the program of a one-device run with the same per-device
-    batch: the numbers do not depend on the device count.
-    """
-    leaves = jax.tree.leaves((params, torques))
-    sharding = leaves[0].sharding
-    devices = [shard.device for shard in leaves[0].addressable_shards]
-
-    def local(tree, device):
-        return jax.tree.map(
-            lambda x: next(s.data for s in x.addressable_shards if s.device == device), tree
-        )
-
-    outputs = [
-        _evaluate_local(
-            local(params, d),
-            local(torques, d),
-            jax.device_put(alpha0, d),
-            jax.device_put(ts, d),
-            model,
-            settings,
-            falls,
-        )
-        for d in devices
-    ]
-    n = leaves[0].shape[0]
-    return jax.tree.map(
-        lambda *xs: jax.make_array_from_single_device_arrays(
-            (n,) + xs[0].shape[1:], sharding, list(xs)
-        ),
-        *outputs,
-    )
-
-
-@jax.jit
-def _linear_chunk(A, B, z_eq, linear_ok):
-    def one(a, b, z, good):
-        ss = StateSpace(
-            A=jnp.where(good, a, -jnp.eye(a.shape[0])),
-            B=b,
-            C=jnp.zeros((1, a.shape[0])).at[0, 0].set(1.0),
-            D=jnp.zeros((1, 1)),
-            z_eq=z,
-        )
-        values = mx.linear_metrics(ss)
-        return {
-            k: jnp.where(good, v, jnp.nan if k != "stable" else False) for k, v in values.items()
-        }
-
-    return jax.vmap(one)(A, B, z_eq, linear_ok)
-
-
-def _mesh(devices) -> NamedSharding:
-    devices = list(jax.local_devices() if devices is None else devices)
-    return NamedSharding(Mesh(np.asarray(devices), (POINT_AXIS,)), PartitionSpec(POINT_AXIS))
-
-
-def _run_chunk(
-    plan: Plan,
-    base: Params,
-    start: int,
-    stop: int,
-    chunk: int,
-    sharding,
-    ts,
-    alpha0,
-    torques_of,
-    model,
-    settings,
-    falls,
-) -> dict[str, np.ndarray]:
-    index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
-    params, torques = jax.device_put(
-        (plan.parameters(base, index), torques_of(plan.seeds[index])), sharding
-    )
-    alpha0 = jnp.asarray(alpha0, dtype=jnp.float64)
-    out = _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls)
-    cpu = jax.local_devices(backend="cpu")[0]
-    linear_out = _linear_chunk(
-        *jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu)
-    )
-    out.update(linear_out)
-    out = {k: np.asarray(v)[: stop - start] for k, v in out.items()}
-    out["ok"] = out["solve_ok"] & out["linear_ok"]
-    return out
 
 
 # ------------------------------------------------------------------------------ the model choice
@@ -374,6 +212,9 @@ def _options(
     }
 
 
+_point_torques = eqx.filter_jit(evaluate.point_torques)
+
+
 @typing.no_type_check  # its options are checked by _check_options, whose SweepError names what was expected
 @store.one_writer  # holds <path>.partial/'s lock while it runs
 def sweep(
@@ -461,7 +302,7 @@ def sweep(
     torques_of = functools.partial(_point_torques, perturbation, duration=duration)
     used, check = _choose_model(model, plan, base, torques_of, alpha0, ts, settings, falls)
     settings = used.default_settings if settings is None else settings
-    sharding = _mesh(devices)
+    sharding = evaluate.points_sharding(devices)
     n_devices = sharding.mesh.size
     chunk = min(chunk_size, plan.size)
     chunk = n_devices * math.ceil(chunk / n_devices)
@@ -497,7 +338,7 @@ def sweep(
             if max_chunks is not None and count >= max_chunks:
                 break
             start, stop = i * chunk, min((i + 1) * chunk, plan.size)
-            done[i] = _run_chunk(
+            done[i] = evaluate.run_chunk(
                 plan,
                 base,
                 start,
