@@ -107,8 +107,8 @@ def stochastic_objective(names, base, controller=None, *, data=None, noise_corne
 
 
 def linear_trace(sde, noise, meas, dt, n, seed):
-    """Exact samples of the linear SDE (a stable closed loop), started from rest, 200 samples discarded,
-    plus white measurement noise of SD ``meas``."""
+    """Exact samples of the linear SDE (a stable closed loop), started from rest, 200 samples
+    discarded, plus white measurement noise of SD ``meas``."""
     from fit.kalman import discretise
 
     Ad, Qd = (np.asarray(x) for x in discretise(sde, noise, dt))

@@ -65,7 +65,8 @@ def _find_cycle():
         state[node] = "open"
         stack.append(node)
         for nxt in sorted(GRAPH[node]):
-            # a submodule importing its own package's __init__ is how Python resolves `from . import`
+            # a submodule importing its own package's __init__ is how Python resolves
+            # `from . import`
             if node.startswith(nxt + "."):
                 continue
             if state.get(nxt) == "open":
@@ -207,7 +208,8 @@ def test_the_public_api_resolves_and_imports_lazily():
 
     code = (
         "import sys, stance_jax as sj; assert 'equinox' not in sys.modules, 'eager import'; "
-        "missing = [n for n in sj.__all__ if getattr(sj, n, None) is None]; assert not missing, missing; "
+        "missing = [n for n in sj.__all__ if getattr(sj, n, None) is None]; "
+        "assert not missing, missing; "
         "print(len(sj.__all__))"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

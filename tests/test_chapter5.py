@@ -1,6 +1,7 @@
 """Chapter 5 reproduced: Figure 5.2, Table 5.1, Figures 5.4-5.6 and 5.7.
 
-Reference values are those of an independent calculation of this model (per shank, 100 s from alpha(0) = 0.01 rad, thesis parameters)."""
+Reference values are those of an independent calculation of this model (per shank, 100 s from
+alpha(0) = 0.01 rad, thesis parameters)."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -42,7 +43,8 @@ def test_internal_torque_is_the_inertial_balance(run100, thesis):
     alpha_ddot = np.gradient(np.gradient(np.asarray(run100.alpha), t), t)
     mu = thesis.tissue.mass[:, 1] + thesis.tissue.mass[:, 2]
     arms = np.asarray(geo.moment_arms(run100.alpha[:, None], thesis.geometry))
-    # the shank carries I-bar; the unit masses ride on the unit lengths (their inertia is in the unit torque)
+    # the shank carries I-bar; the unit masses ride on the unit lengths (their inertia is in the
+    # unit torque)
     needed = float(thesis.body.inertia) * alpha_ddot
     total = np.asarray(run100.internal_torque[:, 0] + run100.gravity_torque)
     window = slice(50, 2000)
@@ -70,7 +72,8 @@ def test_figures_5_4_to_5_6_ligament_free_units(thesis, unit, reduction):
 
 
 def test_figure_5_7_friction_is_a_small_extra_damping(thesis):
-    """Friction (5.1)-(5.2) adds damping 2 k_f l to the sway; first order: alpha_f = alpha e^(-dt)."""
+    """Friction (5.1)-(5.2) adds damping 2 k_f l to the sway; first order:
+    alpha_f = alpha e^(-dt)."""
     plain = simulate(thesis, 0.01, 20.0)
     rubbing = simulate(thesis, 0.01, 20.0, model=FullModel(friction=True))
     mu = thesis.tissue.mass[:, 1] + thesis.tissue.mass[:, 2]

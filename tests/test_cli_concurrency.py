@@ -1,10 +1,10 @@
 """One writer per output: ``--out`` folders and a sweep's ``.partial/`` are
-locked, a second writer is refused naming the first's pid, a killed holder releases its lock; ``--out``
-somewhere unwritable is one line and exit 2; an unreadable checkpoint is computed again.
+locked, a second writer is refused naming the first's pid, a killed holder releases its lock;
+``--out`` somewhere unwritable is one line and exit 2; an unreadable checkpoint is computed again.
 
-The holder is a second real process (``fcntl.flock`` locks belong to an open file of a process): a small
-script (:data:`HOLD`) that takes the lock exactly as a run does and writes a file, so the second
-writer meets it at a known moment.
+The holder is a second real process (``fcntl.flock`` locks belong to an open file of a process): a
+small script (:data:`HOLD`) that takes the lock exactly as a run does and writes a file, so the
+second writer meets it at a known moment.
 """
 
 import json
@@ -116,7 +116,8 @@ def test_a_second_writer_of_a_sweep_is_refused_from_python_and_the_command_line(
 
 
 def test_a_second_lock_within_one_process_is_refused_and_a_released_lock_is_taken_again(tmp_path):
-    """flock belongs to an open file, so a second ``exclusive_lock`` in the same process is refused too."""
+    """flock belongs to an open file, so a second ``exclusive_lock`` in the same process is refused
+    too."""
     from stance_jax.io.exclusive import OutputLocked, exclusive_lock
 
     with exclusive_lock(tmp_path, "x.lock"):
@@ -172,7 +173,8 @@ SMALL = [
     "--model",
     "full",
 ]
-"""A three-chunk sweep; tests/test_cli_interrupt.py uses the same compiled chunk (size 1, 1 s, full model)."""
+"""A three-chunk sweep; tests/test_cli_interrupt.py uses the same compiled chunk (size 1, 1 s, \
+full model)."""
 
 
 def test_a_truncated_checkpoint_is_computed_again_with_a_warning(tmp_path, capsys, monkeypatch):
@@ -197,7 +199,8 @@ def test_a_truncated_checkpoint_is_computed_again_with_a_warning(tmp_path, capsy
     assert main(SMALL + ["--out", str(path), "--json", "--quiet"]) == 0
     captured = capsys.readouterr()
     assert captured.err.strip().splitlines() == [
-        f"stance sweep: warning: {chunk}: unreadable checkpoint (BadZipFile: File is not a zip file); "
+        f"stance sweep: warning: {chunk}: unreadable checkpoint "
+        "(BadZipFile: File is not a zip file); "
         f"its points are computed again"
     ]
     assert json.loads(captured.out)["points"] == fresh  # the numbers of an undamaged run

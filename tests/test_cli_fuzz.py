@@ -1,14 +1,15 @@
 """Property-based test of the command line's contract, with hypothesis.
 
-Every command's parser is driven with random option values: numbers from 1e-300 to 1e300 of both signs,
-``nan``/``inf`` spellings, garbage text, and paths to a folder, a binary file and a missing file.
-Whatever the input: the exit status is 0, 1 or 2; a refusal (1 or 2) is at most one line on stderr
-(``--quiet`` silences progress) and leaves no ``--out`` folder behind; a success with ``--json`` prints
-one JSON object with no ``NaN`` or ``Infinity``.  The commands run in this process (``stance_jax.cli.main``).
+Every command's parser is driven with random option values: numbers from 1e-300 to 1e300 of both
+signs, ``nan``/``inf`` spellings, garbage text, and paths to a folder, a binary file and a missing
+file. Whatever the input: the exit status is 0, 1 or 2; a refusal (1 or 2) is at most one line on
+stderr (``--quiet`` silences progress) and leaves no ``--out`` folder behind; a success with
+``--json`` prints one JSON object with no ``NaN`` or ``Infinity``.  The commands run in this process
+(``stance_jax.cli.main``).
 
 Cost is bounded by the strategies: linearise, sensitivity, sweep and fit always get an unusable
-``--params`` (so they stop before any compilation, after every check that precedes it); simulate also
-gets cheap valid runs (<= 2 s at 20-200 Hz), and sweep two 1 s points (marked slow).
+``--params`` (so they stop before any compilation, after every check that precedes it); simulate
+also gets cheap valid runs (<= 2 s at 20-200 Hz), and sweep two 1 s points (marked slow).
 """
 
 import contextlib
@@ -68,7 +69,8 @@ SPECS = st.sampled_from(
 
 
 def values(paths):
-    """Any value an option may be given: mostly numbers, also non-finite spellings, text and paths."""
+    """Any value an option may be given: mostly numbers, also non-finite spellings, text and
+    paths."""
     return st.one_of(
         NUMBERS, NUMBERS, NONFINITE, GARBAGE, st.sampled_from([str(p) for p in paths.values()])
     )

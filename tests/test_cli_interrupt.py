@@ -7,8 +7,8 @@
   fits, and ``--quiet`` turns it off (fits here; sweeps in test_cli_concurrency's checkpoint test).
 
 The tests set the SIGINT disposition they need themselves, so that they test the command and not the
-shell that started pytest (a background job of a non-interactive shell, ``nohup`` and some CI runners
-start it with SIGINT ignored, which every child inherits).
+shell that started pytest (a background job of a non-interactive shell, ``nohup`` and some CI
+runners start it with SIGINT ignored, which every child inherits).
 """
 
 import os
@@ -26,7 +26,8 @@ from stance_jax.progress import INTERVAL_VARIABLE, Heartbeat, on_terminal
 
 
 def _small(points=3):
-    """A sweep of ``points`` one-point chunks (1 s, full model: the compiled chunk of test_cli_concurrency)."""
+    """A sweep of ``points`` one-point chunks (1 s, full model: the compiled chunk of
+    test_cli_concurrency)."""
     return [
         "sweep",
         "--stiffness-scale",
@@ -137,7 +138,8 @@ def test_an_ignored_sigint_stays_ignored_inside_interrupts_deferred():
 
 
 def test_a_command_started_with_sigint_ignored_honours_it(tmp_path):
-    """What ``nohup`` asks for: SIGINT does not stop the command, which finishes and writes its files."""
+    """What ``nohup`` asks for: SIGINT does not stop the command, which finishes and writes its
+    files."""
     out = tmp_path / "run"
     proc = _start(["simulate", "--duration", "1", "--out", str(out)], sigint="SIG_IGN")
     _signal_when(proc, lambda line: line.startswith("simulating"))
@@ -192,8 +194,8 @@ def test_heartbeat_lines_count_elapsed_and_left():
 
 
 def test_starting_a_kernel_does_not_make_a_pipe_a_notebook(monkeypatch):
-    """``jupyter_client`` imports ``ipykernel`` when it looks up the kernel a notebook test starts; the
-    test process is still no notebook, and its progress goes to a pipe as heartbeat lines."""
+    """``jupyter_client`` imports ``ipykernel`` when it looks up the kernel a notebook test starts;
+    the test process is still no notebook, and its progress goes to a pipe as heartbeat lines."""
     import io
     import types
 

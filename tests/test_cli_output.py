@@ -1,8 +1,8 @@
 """``--out`` after a failure and after a killed run.
 
 * a run that fails leaves no ``--out`` folder it created;
-* staging folders ``.stance-<pid>-*`` of processes that no longer run are removed by the next run into the
-  same folder; those of a running process are kept.
+* staging folders ``.stance-<pid>-*`` of processes that no longer run are removed by the next run
+  into the same folder; those of a running process are kept.
 """
 
 import os

@@ -1,7 +1,7 @@
 """No traceback reaches a user: one input per test that a command must refuse or flag.
 
-Each input ends in one line on stderr and exit 2 (bad input) or 1 (a computation that cannot be done),
-or in a flagged result.
+Each input ends in one line on stderr and exit 2 (bad input) or 1 (a computation that cannot be
+done), or in a flagged result.
 """
 
 import json
@@ -27,7 +27,8 @@ def run(capsys, *argv):
 
 
 def refused(capsys, *argv, status=2):
-    """The one error line of a refused command (asserting the status and that nothing else was said)."""
+    """The one error line of a refused command (asserting the status and that nothing else was
+    said)."""
     code, out, err = run(capsys, *argv, "--quiet")
     assert code == status, (code, err)
     errors = [line for line in err if "error:" in line]
@@ -133,8 +134,8 @@ def test_fit_of_a_constant_angle_is_refused_before_fitting(capsys, tmp_path, obj
     np.savetxt(trace, np.c_[t, 0 * t], delimiter=",", header="time_s,angle_rad", comments="")
     line = refused(capsys, "fit", trace, "--objective", objective)
     assert (
-        line
-        == f"stance fit: error: {trace}: the angle is constant (0 rad at all 1000 samples): there is no sway to fit"
+        line == f"stance fit: error: {trace}: the angle is constant (0 rad at all 1000 samples): "
+        "there is no sway to fit"
     )
 
 

@@ -123,8 +123,8 @@ def test_zero_stiffness_is_a_fall(capsys):
 
 
 def test_noise_sets_the_step_limit(capsys):
-    """3 s of white noise sampled at 2 kHz takes ~115,000 steps, beyond a fixed limit of 100,000: the
-    limit grows with the noise samples (50 steps per noise sample)."""
+    """3 s of white noise sampled at 2 kHz takes ~115,000 steps, beyond a fixed limit of 100,000:
+    the limit grows with the noise samples (50 steps per noise sample)."""
     out = _json(
         capsys,
         [
@@ -154,7 +154,8 @@ def test_console_script_entry_point():
 
 
 def test_console_script_ends_with_the_commands_status_and_its_whole_output(tmp_path):
-    """The script ends with os._exit after flushing (cli._exit): the status, the output and the files survive it."""
+    """The script ends with os._exit after flushing (cli._exit): the status, the output and the
+    files survive it."""
     bad = subprocess.run(
         [sys.executable, "-m", "stance_jax", "simulate", "--duration", "-1"],
         capture_output=True,

@@ -1,5 +1,6 @@
-"""Start-up of the ``stance`` console script (docs/benchmarks.md, "Start-up"): its programs, the simulation's and the
-fit's, are exported and compiled once, then reused from the persistent cache by later runs."""
+"""Start-up of the ``stance`` console script (docs/benchmarks.md, "Start-up"): its programs, the
+simulation's and the fit's, are exported and compiled once, then reused from the persistent cache by
+later runs."""
 
 import json
 import os
@@ -24,7 +25,8 @@ FIT_PROGRAMS = {
     "fit.release._residuals",
     "fit.release._prior_terms",
 }
-"""The programs of a release fit with the default Auto() model (quasi-static fit, full-model check)."""
+"""The programs of a release fit with the default Auto() model (quasi-static fit, \
+full-model check)."""
 
 
 def _stance(args, cache):
@@ -93,8 +95,9 @@ def _mtimes(cache):
 
 @pytest.mark.slow  # a cold fit, a warm one and the library's own
 def test_second_fit_run_loads_its_exported_programs(tmp_path):
-    """The README's fit twice in one cache: the second run exports and compiles nothing (no file is added
-    or rewritten) and prints the same JSON, with the numbers of the library's own jitted path."""
+    """The README's fit twice in one cache: the second run exports and compiles nothing (no file is
+    added or rewritten) and prints the same JSON, with the numbers of the library's own jitted
+    path."""
     args = [
         "fit",
         str(SAMPLE),

@@ -27,8 +27,9 @@ def plant(request, thesis):
 
 
 def oracle_loop(plant, kp, kd, tau, order, ki=None):
-    """python-control: plant with outputs (alpha, alpha'), controller = control.pade delay of K_p alpha + K_d alpha'
-    (+ an undelayed K_i int alpha state); returns (plant ss, controller ss)."""
+    """python-control: plant with outputs (alpha, alpha'), controller = control.pade delay of
+    K_p alpha + K_d alpha' (+ an undelayed K_i int alpha state); returns
+    (plant ss, controller ss)."""
     A, B = np.asarray(plant.A), np.asarray(plant.B)
     C2 = np.stack([np.asarray(plant.alpha_row), np.asarray(plant.rate_row)])
     P2 = control.ss(A, B, C2, np.zeros((2, 1)))
@@ -195,9 +196,9 @@ def test_critical_delay_rejects_integral(plant, mgh):
 
 
 def test_stiff_plant_unstable_controller_and_unbracketed_bisection(thesis, mgh):
-    """At 100 % stiffness the typical controller's delay exceeds the critical one (python-control agrees);
-    the smallest stabilising K_p is then found from K_p = 0 (the stable passive plant), and a
-    bisection that is not bracketed returns NaN instead of raising."""
+    """At 100 % stiffness the typical controller's delay exceeds the critical one (python-control
+    agrees); the smallest stabilising K_p is then found from K_p = 0 (the stable passive plant), and
+    a bisection that is not bracketed returns NaN instead of raising."""
     pl = jax.jit(cl.linear_plant, static_argnums=1)(thesis, QuasiStaticModel())
     c = DelayedPD(stiffness=1.3 * mgh, damping=0.3 * mgh, delay=0.15)
     P2, K = oracle_loop(pl, 1.3 * mgh, 0.3 * mgh, 0.15, 4)

@@ -78,9 +78,10 @@ def test_passive_closed_loop_is_the_plant(plant):
 
 
 def _method_of_steps(params, kp, kd, tau, alpha0, duration, dt=1e-4):
-    """RK4 at ``dt`` of the full model with the exact delay: u(t) = -(kp alpha(t - tau) + kd alpha'(t - tau)),
-    the delayed (alpha, alpha') read from the stored history (Hermite-interpolated at the RK4 midpoints),
-    constant (alpha0, 0) before release.  Returns alpha on the 1e-4 s grid."""
+    """RK4 at ``dt`` of the full model with the exact delay:
+    u(t) = -(kp alpha(t - tau) + kd alpha'(t - tau)), the delayed (alpha, alpha') read from the
+    stored history (Hermite-interpolated at the RK4 midpoints), constant (alpha0, 0) before
+    release.  Returns alpha on the 1e-4 s grid."""
     plant, lag, n = FullModel(), int(round(tau / dt)), int(round(duration / dt))
     assert abs(lag * dt - tau) < 1e-12
 
