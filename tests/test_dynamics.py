@@ -74,7 +74,8 @@ def test_reduced_accelerations_satisfy_constrained_form(thesis):
 
 
 def test_unit_torques_balance_the_shank_equation(thesis):
-    """Sum over shanks of I alpha'' = g-bar sin(alpha) + unit torques + u (the (3.10) alpha rows)."""
+    """Sum over shanks of I alpha'' = g-bar sin(alpha) + unit torques + u (the (3.10) alpha
+    rows)."""
     torque = -0.4
     for z in _random_states(thesis, 3, seed=1):
         alpha_ddot, _ = _accelerations(z, thesis, torque)
@@ -152,8 +153,8 @@ def eqx_replace_friction(params, k_f):
 def test_legs_stay_identical_from_symmetric_start(thesis):
     solution = simulate(thesis, 0.01, 3.0)
     x = solution.state[:, 1:9].reshape(-1, 2, 4)
-    # The default solver (ExpRK4) propagates the state through the eigenbasis of the Jacobian, which mixes
-    # the legs at round-off: measured 1.2e-13 of the amplitude over 3 s (Rodas5: 0).
+    # The default solver (ExpRK4) propagates the state through the eigenbasis of the Jacobian, which
+    # mixes the legs at round-off: measured 1.2e-13 of the amplitude over 3 s (Rodas5: 0).
     assert float(jnp.max(jnp.abs(x[:, 0] - x[:, 1]))) <= 1e-12 * float(jnp.max(jnp.abs(x)))
     np.testing.assert_allclose(solution.unit_torque[:, 0], solution.unit_torque[:, 1], rtol=1e-11)
 

@@ -1,5 +1,6 @@
-"""ExpRK4 (stance_jax.solver.exponential): phi-functions, accuracy on the model against a tight Rodas5
-reference, the fall event, exact gradients (reverse = forward mode = central differences), vmap."""
+"""ExpRK4 (stance_jax.solver.exponential): phi-functions, accuracy on the model against a tight
+Rodas5 reference, the fall event, exact gradients (reverse = forward mode = central differences),
+vmap."""
 
 import diffrax as dfx
 import jax
@@ -52,7 +53,8 @@ def test_phi_functions_match_their_definitions():
 
 @pytest.mark.parametrize("h, bound", [(0.1, 3e-7), (0.05, 4e-8)])
 def test_fixed_steps_follow_the_reference(thesis, reference, h, bound):
-    """Measured: 1.4e-7 rad at 0.1 s steps over 20 s, 1.75e-8 at 0.05 s over 100 s (order ~3); dense output included."""
+    """Measured: 1.4e-7 rad at 0.1 s steps over 20 s, 1.75e-8 at 0.05 s over 100 s (order ~3); dense
+    output included."""
     settings = SolverSettings(
         ExpRK4(), stepsize_controller=dfx.ConstantStepSize(), dt0=h, max_steps=10_000
     )
@@ -130,8 +132,9 @@ def test_vmap_over_parameters_equals_single_solves(thesis):
 
 def test_a_step_of_one_sway_period_is_refused_at_every_phase(thesis):
     """Regression: over one period of the slowest mode the step's end can be accurate and the error
-    estimate's samples of the remainder alias; at one of 40 phases the estimate was 4e-6 of an rtol-1e-3
-    tolerance, so a vmapped sweep at rtol 3e-4 took a 1.05 s step whose dense output was 1.4e-4 rad off."""
+    estimate's samples of the remainder alias; at one of 40 phases the estimate was 4e-6 of an
+    rtol-1e-3 tolerance, so a vmapped sweep at rtol 3e-4 took a 1.05 s step whose dense output was
+    1.4e-4 rad off."""
     args = (thesis, ZeroTorque())
     term = dfx.ODETerm(lambda t, z, a: MODEL.rhs(t, z, a[0], a[1]))
     z0 = MODEL.initial_state(0.01, thesis)
@@ -157,9 +160,10 @@ def test_a_step_of_one_sway_period_is_refused_at_every_phase(thesis):
 
 @pytest.mark.slow
 def test_vmapped_error_control_is_the_single_solves(thesis):
-    """Regression: with its error filter computed in (2, n) real arithmetic, the vmapped program (jaxlib 0.10.2)
-    came out with the slow mode's filter wrong, and the batched solve at stiffness x0.9639 took 614 steps
-    where the single solve takes 1,117, 6.4e-5 rad off; 100x the median error over a 64-point sweep."""
+    """Regression: with its error filter computed in (2, n) real arithmetic, the vmapped program
+    (jaxlib 0.10.2) came out with the slow mode's filter wrong, and the batched solve at
+    stiffness x0.9639 took 614 steps where the single solve takes 1,117, 6.4e-5 rad off; 100x the
+    median error over a 64-point sweep."""
     settings = solver_settings("exprk4", rtol=1e-4, atol=1e-7)
     ts = sample_times(100.0, 100.0)
 

@@ -1,6 +1,7 @@
 """ExpAB2 (stance_jax.solver.exponential_adams): exact on a linear system, second order on the model
 against a tight Rodas5 reference, an error estimate that bounds the error it estimates, and the
-adaptive fallback for falls, untrusted estimates and non-uniform samples, point by point under vmap."""
+adaptive fallback for falls, untrusted estimates and non-uniform samples, point by point under
+vmap."""
 
 import json
 
@@ -32,7 +33,8 @@ def thesis():
 
 @pytest.fixture(scope="module")
 def reference(thesis):
-    """Rodas5 at rtol 1e-11 over 100 s (agrees with CVODES at 1e-12 to ~1e-10 rad, docs/benchmarks.md)."""
+    """Rodas5 at rtol 1e-11 over 100 s (agrees with CVODES at 1e-12 to ~1e-10 rad,
+    docs/benchmarks.md)."""
     return np.asarray(
         solve(MODEL, thesis, MODEL.initial_state(0.01, thesis), TS, settings=TIGHT).alpha
     )
@@ -50,7 +52,8 @@ def _fixed_step(params, samples_per_step, ts=TS):
 
 
 def _with_modes(size, pairs, rng):
-    """A random real matrix with ``pairs`` conjugate pairs and ``size - 2 pairs`` real eigenvalues."""
+    """A random real matrix with ``pairs`` conjugate pairs and ``size - 2 pairs`` real
+    eigenvalues."""
     blocks = np.diag(-rng.uniform(0.5, 3.0, size))
     for k in range(pairs):
         i = size - 2 * k - 2
@@ -62,8 +65,9 @@ def _with_modes(size, pairs, rng):
 
 @pytest.mark.parametrize("size", [5, 6, 18])
 def test_the_real_eigenbasis_holds_the_matrix_and_its_exponential(size):
-    """T diag-blocks(lam) T^-1 is the matrix and T diag-blocks(exp(h lam)) T^-1 is scipy's expm, for a mix of
-    real modes and conjugate pairs, an odd size included, and under vmap for matrices with different mixes."""
+    """T diag-blocks(lam) T^-1 is the matrix and T diag-blocks(exp(h lam)) T^-1 is scipy's expm, for
+    a mix of real modes and conjugate pairs, an odd size included, and under vmap for matrices with
+    different mixes."""
     rng = np.random.default_rng(size)
     matrices = np.stack([_with_modes(size, 1, rng), _with_modes(size, size // 2, rng)])
     assert [int(np.sum(np.linalg.eigvals(a).imag != 0)) for a in matrices] == [2, 2 * (size // 2)]
@@ -97,7 +101,8 @@ def test_a_linear_system_is_propagated_exactly():
 
 
 def test_thesis_sway_within_its_error_estimate(thesis, reference):
-    """Measured over 100 s at 40 ms steps: 2.0e-6 rad off, estimate 2.5e-6 rad (20 ms: 5.2e-7, 5.9e-7)."""
+    """Measured over 100 s at 40 ms steps: 2.0e-6 rad off, estimate 2.5e-6 rad (20 ms: 5.2e-7,
+    5.9e-7)."""
     solved = _fixed_step(thesis, 4)
     actual = np.abs(np.asarray(solved.ys)[:, 0] - reference).max()
     assert actual < 5e-6
@@ -110,8 +115,8 @@ def test_the_method_is_second_order(thesis, reference):
 
 
 def test_each_point_keeps_the_solve_it_can_trust(thesis):
-    """Under vmap: a standing point keeps the fixed step; a falling one (stiffness x0.1, at 1.43 s) and one whose
-    estimate exceeds its tolerance are the fallback's solves, fall time included."""
+    """Under vmap: a standing point keeps the fixed step; a falling one (stiffness x0.1, at 1.43 s)
+    and one whose estimate exceeds its tolerance are the fallback's solves, fall time included."""
     points = jax.tree.map(lambda *xs: jnp.stack(xs), thesis, thesis.scaled(0.1, 1.0))
     z0 = jax.vmap(lambda p: MODEL.initial_state(0.01, p))(points)
 
@@ -167,7 +172,8 @@ def test_a_sweep_with_the_fixed_step_matches_the_default(fixed_step_sweep):
 
 
 def test_the_command_line_sweeps_with_the_fixed_step(fixed_step_sweep, capsys):
-    """``stance sweep --solver expab2`` is ``sweep(..., settings=ExpAB2())`` and says how many points kept the fixed step."""
+    """``stance sweep --solver expab2`` is ``sweep(..., settings=ExpAB2())`` and says how many
+    points kept the fixed step."""
     assert (
         main(
             [
@@ -205,7 +211,8 @@ def test_bad_options_are_refused(options, message):
 
 
 def test_gradients_pass_through_the_fixed_step(thesis):
-    """d(sum alpha)/d(stiffness scale) through the kept fixed step equals central differences (7e-9 measured)."""
+    """d(sum alpha)/d(stiffness scale) through the kept fixed step equals central differences
+    (7e-9 measured)."""
     ts = sample_times(2.0, 100.0)
 
     def sway(scale):

@@ -1,5 +1,6 @@
-"""Falls as events (docs/model.md, "Falls"): a simulation stops where the centre of mass leaves the base
-of support, says when, and reports metrics up to the fall; a fall is a result, not a failure."""
+"""Falls as events (docs/model.md, "Falls"): a simulation stops where the centre of mass leaves the
+base of support, says when, and reports metrics up to the fall; a fall is a result, not a
+failure."""
 
 import json
 import math

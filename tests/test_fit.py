@@ -91,7 +91,8 @@ def test_a_batch_on_one_process_computes_no_cross_process_digest(release, monkey
 
 
 def test_objective_gradient_matches_finite_differences(release, thesis):
-    """Item 6c for 3a: J (forward mode through diffrax) and the NLL gradient vs central differences."""
+    """Item 6c for 3a: J (forward mode through diffrax) and the NLL gradient vs central
+    differences."""
     objective = TrajectoryObjective(
         ParameterSpace.from_names(["stiffness_scale", "damping_scale", "alpha0"]),
         thesis,
@@ -113,7 +114,8 @@ def test_objective_gradient_matches_finite_differences(release, thesis):
     u = jnp.concatenate([u, jnp.array([0.0101])])
     value, grad, info, r, J, ok = value_info(u)
     assert bool(ok)
-    # steps large enough that the adaptive solver's ~1e-9 rad jitter (~1e-8 rad) stays well below the tolerance
+    # steps large enough that the adaptive solver's ~1e-9 rad jitter (~1e-8 rad) stays well below
+    # the tolerance
     for i, h in enumerate([1e-3, 1e-3, 1e-4]):
         e = jnp.zeros(3).at[i].set(h)
         plus, minus = value_info(u + e), value_info(u - e)

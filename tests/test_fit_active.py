@@ -77,12 +77,14 @@ def test_passive_closed_loop_equals_modal_truncation(thesis, mocap_like):
         u = space.to_internal(dict(zip(PASSIVE, values)))
         modal = float(StochasticObjective(space, thesis, data).value(u))
         quasi = float(StochasticObjective(space, thesis, data, model=passive_loop).value(u))
-        # the two differ only by the fast tendon modes' quasi-static share of the output (< 1e-3 of the gain)
+        # the two differ only by the fast tendon modes' quasi-static share of the output (< 1e-3 of
+        # the gain)
         assert abs(quasi - modal) < 1e-6 * abs(modal), (values, modal, quasi)
 
 
 def _scipy_nll(A, B, noise, meas, dt, y, x0, P0, burn_in=2):
-    """The Kalman NLL written out with scipy: Ad = expm(A dt), Qd by quadrature of e^{As} B B' e^{A's}."""
+    """The Kalman NLL written out with scipy: Ad = expm(A dt), Qd by quadrature of
+    e^{As} B B' e^{A's}."""
     Ad = sla.expm(A * dt)
     Qd = (
         noise**2
@@ -209,7 +211,7 @@ def test_cli_bad_controller_input(tmp_path, mocap_like, capsys):
     assert len(err) == 3 and all(("delay" in e or "lqr" in e or "stiffness" in e) for e in err), err
 
 
-# ----------------------------------------------------------------- the slow ones: fits under feedback
+# --------------------------------------------------------------- the slow ones: fits under feedback
 
 
 @pytest.fixture(scope="module")
@@ -265,8 +267,9 @@ def test_cli_active_fit_json(tmp_path, active_trace, capsys):
 
 @pytest.mark.slow
 def test_real_forceplate_active_beats_passive_and_measurement_noise_is_interior(shared_data):
-    """At the active fits' 5 Hz, with low-pass torque noise, the measurement noise of a force-plate trial is
-    determined (estimate > 2 standard errors), where the passive 100 Hz fit drives it to its bound."""
+    """At the active fits' 5 Hz, with low-pass torque noise, the measurement noise of a force-plate
+    trial is determined (estimate > 2 standard errors), where the passive 100 Hz fit drives it to
+    its bound."""
     from stance_jax.io import read_trace
 
     trace = read_trace(shared_data / "forceplate" / "control_1_trial_0.tsv", "forceplate")

@@ -1,9 +1,10 @@
 """Passive, neural and total stiffness of active fits, and their default prior.
 
-* the passive elastic stiffness equals m g h exactly at the critical stiffness scale (found independently by
-  bisection on the eigenvalues) and is linear in the stiffness scale;
-* an active fit of a synthetic closed loop gives ``stiffness_scale`` the documented default prior, reports
-  total = passive + K_p with the delta-method standard error written out here, and recovers the true total;
+* the passive elastic stiffness equals m g h exactly at the critical stiffness scale (found
+  independently by bisection on the eigenvalues) and is linear in the stiffness scale;
+* an active fit of a synthetic closed loop gives ``stiffness_scale`` the documented default prior,
+  reports total = passive + K_p with the delta-method standard error written out here, and recovers
+  the true total;
 * ``--prior`` parses NAME=MEAN:SD and NAME=none and refuses anything else with exit status 2.
 """
 

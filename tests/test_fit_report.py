@@ -43,7 +43,8 @@ def _oscillator(f0=0.5, zeta=0.3):
 
 
 def _euler_maruyama(A, B, noise, dt, n, substeps, count, rng):
-    """``count`` traces of ``x' = A x + B noise w`` by Euler-Maruyama at ``dt / substeps``, after a 60 s run-in."""
+    """``count`` traces of ``x' = A x + B noise w`` by Euler-Maruyama at ``dt / substeps``, after a
+    60 s run-in."""
     h = dt / substeps
     x = np.zeros((count, A.shape[0]))
     out = np.empty((count, n))
@@ -56,7 +57,8 @@ def _euler_maruyama(A, B, noise, dt, n, substeps, count, rng):
 
 
 def _mean_removed_variance(acov, n):
-    """E mean_k (x_k - xbar)^2 of n samples of a stationary sequence with autocovariance ``acov(lag)``."""
+    """E mean_k (x_k - xbar)^2 of n samples of a stationary sequence with autocovariance
+    ``acov(lag)``."""
     lags = np.arange(n)
     r = acov(lags)
     return r[0] - (n * r[0] + 2 * np.sum((n - lags[1:]) * r[1:])) / n**2
@@ -101,7 +103,8 @@ def test_model_rms_is_the_stationary_sd(kind):
 
 
 def test_model_metrics_at_the_truth_agree_with_simulated_recordings():
-    """Recordings from an independent simulator (Euler-Maruyama at 1 ms) of the SDE the model samples exactly."""
+    """Recordings from an independent simulator (Euler-Maruyama at 1 ms) of the SDE the model
+    samples exactly."""
     sde, _, _ = _oscillator(0.4, 0.25)
     fs, n, noise, meas, count = 100.0, 6000, 0.01, 5e-5, 20
     rng = np.random.default_rng(11)
@@ -152,8 +155,8 @@ def _ar1_traces(dt, n, count, corner_hz, rng):
 
 def test_floor_is_the_misfit_of_the_true_spectrum():
     """60 s at 5 Hz: the mean square of the rms log10 misfit below 1 Hz of the TRUE
-    spectrum is the floor squared; longer traces (180 s): the same at the bins above the first, which
-    each segment's mean removal biases low (docs)."""
+    spectrum is the floor squared; longer traces (180 s): the same at the bins above the first,
+    which each segment's mean removal biases low (docs)."""
     rng = np.random.default_rng(7)
     dt, n = 0.2, 300
     x, S = _ar1_traces(dt, n, 3000, 0.3, rng)
@@ -180,12 +183,13 @@ def test_floor_is_the_misfit_of_the_true_spectrum():
     assert np.mean(inner) == pytest.approx(log10_chi2_rms(welch_dof(900, 100)) ** 2, rel=0.03)
 
 
-# ---------------------------------------------------------------------------------- in a fit and its figure
+# -------------------------------------------------------------------------- in a fit and its figure
 
 
 @pytest.fixture(scope="module")
 def passive_fit(thesis):
-    """A passive fit (likelihood at 10 Hz) of 60 s of a stable passive-model trace sampled at 20 Hz."""
+    """A passive fit (likelihood at 10 Hz) of 60 s of a stable passive-model trace
+    sampled at 20 Hz."""
     from fit.stochastic import sway_model
 
     m = sway_model(thesis.scaled(0.3, 5.0))
@@ -215,7 +219,8 @@ def test_fit_reports_metrics_of_the_full_rate_recording(passive_fit, tmp_path, t
         10
     )
     assert g["spectrum_log10_rms_floor_below_1Hz"] == pytest.approx(floor, rel=1e-12)
-    # the model's RMS: the stationary SD of the fitted SDE (continuous Lyapunov equation) and the measurement noise
+    # the model's RMS: the stationary SD of the fitted SDE (continuous Lyapunov equation) and the
+    # measurement noise
     space = ParameterSpace.from_names(result.free)
     v = jnp.asarray([result.estimates[k] for k in space.names])
     sde = stochastic_objective(list(space.names), thesis).sde(v)
@@ -270,7 +275,8 @@ def test_figure_of_a_comparison_draws_the_results_numbers(passive_fit):
 
 
 def test_figure_reads_the_passive_model_from_the_result(passive_fit):
-    """What ``attach_comparison`` is to carry: the passive PSD in ``curves``, its metrics in ``comparison``."""
+    """What ``attach_comparison`` is to carry: the passive PSD in ``curves``, its metrics in
+    ``comparison``."""
     _, passive = passive_fit
     active = attach_comparison(copy.deepcopy(passive), passive)
     active.curves["passive_model_psd"] = [3 * p for p in passive.curves["model_psd"]]
@@ -283,8 +289,9 @@ def test_figure_reads_the_passive_model_from_the_result(passive_fit):
 
 @pytest.mark.slow
 def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
-    """``stance fit --controller pd --compare --out``: a closed-loop trace (exact samples, 60 s at 20 Hz); the
-    model at the estimate reproduces the recording's sway metrics within the replicates' spread."""
+    """``stance fit --controller pd --compare --out``: a closed-loop trace (exact samples,
+    60 s at 20 Hz); the model at the estimate reproduces the recording's sway metrics within the
+    replicates' spread."""
     from helpers import ACTIVE_TRUTH, pd_controller
     from stance_jax.cli import main
     from stance_jax.io import write_csv_trace
@@ -306,8 +313,8 @@ def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
         Trace(np.arange(1200) * 0.05, y, "closed-loop synthetic"), tmp_path / "x.csv"
     )
     out = tmp_path / "out"
-    # measurement noise bounded around its truth (1e-4): unbounded, it ran off towards 0 on one processor (AMD EPYC,
-    # 18 December 2026) though not on another, from the same samples
+    # measurement noise bounded around its truth (1e-4): unbounded, it ran off towards 0 on one
+    # processor (AMD EPYC, 18 December 2026) though not on another, from the same samples
     code = main(
         [
             "fit",

@@ -34,7 +34,7 @@ MOCAP_HEADER = (
 )
 
 
-# ---------------------------------------------------------------- builders (also used by the property tests)
+# ------------------------------------------------------- builders (also used by the property tests)
 
 
 def write_table(path, header, rows, delimiter=",", fmt="%.10g"):
@@ -47,7 +47,8 @@ def write_table(path, header, rows, delimiter=",", fmt="%.10g"):
 
 
 def sway(t, seed=0, amplitude=3e-3):
-    """A known smooth CoM AP trajectory (m) and its exact second derivative: five sines below 1 Hz."""
+    """A known smooth CoM AP trajectory (m) and its exact second derivative: five sines
+    below 1 Hz."""
     rng = np.random.default_rng(seed)
     f = np.array([0.05, 0.13, 0.31, 0.55, 0.9])
     a = amplitude * np.array([1.0, 0.7, 0.4, 0.17, 0.07])
@@ -70,7 +71,8 @@ def forceplate_rows(t, x, acc, mass=72.0, height=1.70, force_sign=-1.0):
 
 
 def mocap_rows(t, angle, length=0.88, ankle_x=0.155, scale=1.0):
-    """Marker table whose sagittal angle is exactly ``angle`` (COG at ``length`` from the mean ankle)."""
+    """Marker table whose sagittal angle is exactly ``angle`` (COG at ``length`` from the mean
+    ankle)."""
     n = len(t)
     ankle_r = np.column_stack([np.full(n, ankle_x - 0.005), np.full(n, 0.0705), np.full(n, 0.115)])
     ankle_l = np.column_stack([np.full(n, ankle_x + 0.005), np.full(n, 0.0685), np.full(n, -0.114)])
@@ -177,7 +179,8 @@ def test_lowpass_is_zero_phase_and_resampling_anti_aliases(tmp_path):
     down = io.read_csv_trace(tmp_path / "f.csv", sample_rate=50.0)
     assert down.sample_rate == pytest.approx(50.0) and down.metadata["anti_alias"]
     assert down.metadata["lowpass_hz"] == pytest.approx(20.0)
-    # 30 Hz would alias to 20 Hz at 50 Hz sampling; the 20 Hz anti-alias filter (order 4) removes most of it
+    # 30 Hz would alias to 20 Hz at 50 Hz sampling; the 20 Hz anti-alias filter (order 4) removes
+    # most of it
     alias = down.angle_rad - 0.01 * np.sin(2 * np.pi * 0.2 * down.time_s)
     assert np.abs(alias[50:-50]).max() < 0.6 * 0.002
 
@@ -208,11 +211,13 @@ def _csv(tmp_path, t, angle, column="angle_rad", name="bad.csv"):
         ("backwards", r"'time_s', line 12: time goes backwards"),
         (
             "nan",
-            r"column 'angle_rad' has 2 missing .*; line 22: a gap of 0\.03 s \(pass max_gap_s >= 0\.03",
+            r"column 'angle_rad' has 2 missing .*; line 22: a gap of 0\.03 s "
+            r"\(pass max_gap_s >= 0\.03",
         ),
         (
             "nan_at_end",
-            r"'angle_rad' has 2 missing .*; line 101: a gap at the start or end .* cannot be bridged",
+            r"'angle_rad' has 2 missing .*; line 101: a gap at the start or end .* "
+            r"cannot be bridged",
         ),
         (
             "degrees",
@@ -361,7 +366,8 @@ def test_forceplate_recovers_a_known_com_trajectory(synthetic_forceplate):
     assert meta["height_m"] == 1.70 and meta["com_height_m"] == pytest.approx(h)
     assert meta["mass_kg"] == pytest.approx(72.0, rel=1e-6)  # mean vertical force / g
     truth = np.arctan2(np.interp(trace.time_s, t, x), h)
-    # the default removes the force's mean, here the body's own m (v_end - v_start) / T: 2e-3 SD of error
+    # the default removes the force's mean, here the body's own m (v_end - v_start) / T: 2e-3 SD of
+    # error
     velocity = np.gradient(x, t)
     assert meta["force_offset_n"] == pytest.approx(
         72.0 * (velocity[-1] - velocity[0]) / 60.0, rel=0.1

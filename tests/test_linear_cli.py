@@ -91,7 +91,8 @@ def test_notebook_02_runs():
 
 
 def test_linearise_closed_loop_against_python_control(thesis, capsys):
-    """``--controller pd``: the closed_loop object (keys added only) against python-control's Pade loop."""
+    """``--controller pd``: the closed_loop object (keys added only) against python-control's Pade
+    loop."""
     import control
     import jax
 
@@ -140,7 +141,8 @@ def test_linearise_closed_loop_against_python_control(thesis, capsys):
         sorted(np.abs(slow)), sorted(np.hypot(*np.array(c["eigenvalues_slowest"]).T)), rtol=1e-7
     )
     np.testing.assert_allclose(c["max_real_part"], np.max(poles.real), rtol=1e-7)
-    # Exact-delay margins: the critical delay is tau + delay margin; static divergence bounds K_p below.
+    # Exact-delay margins: the critical delay is tau + delay margin; static divergence bounds K_p
+    # below.
     np.testing.assert_allclose(
         c["critical_delay_s"], tau + c["margins"]["delay_margin_s"], rtol=1e-6
     )
@@ -217,9 +219,9 @@ def test_linearise_controller_bad_input_exits_2(extra, match, capsys):
 
 @pytest.mark.parametrize("order, pade_stable", [(4, True), (12, False)])
 def test_linearise_long_delay_verdict_is_the_exact_delays(capsys, order, pade_stable):
-    """tau = 5 s, far beyond the exact-delay critical delay of 0.143 s, may look stable at a low Pade
-    order (order 4: largest real part -0.284 1/s); the verdict is the exact delay's, a disagreement a
-    warning."""
+    """tau = 5 s, far beyond the exact-delay critical delay of 0.143 s, may look stable at a low
+    Pade order (order 4: largest real part -0.284 1/s); the verdict is the exact delay's, a
+    disagreement a warning."""
     argv = [
         "linearise",
         "--json",

@@ -74,7 +74,8 @@ def test_white_noise_has_intensity_sigma_w():
 
 
 def test_lowpass_noise_tends_to_the_white_noise_of_the_same_intensity():
-    """Var int_0^T n = sigma_w^2 (T - (1 - e^{-aT}) / a) for the OU process, -> sigma_w^2 T (white)."""
+    """Var int_0^T n = sigma_w^2 (T - (1 - e^{-aT}) / a) for the OU process, -> sigma_w^2 T
+    (white)."""
     T = 5.0
     integral = {}
     for corner in (0.05, 2.0, 20.0):
@@ -91,7 +92,8 @@ def test_lowpass_noise_tends_to_the_white_noise_of_the_same_intensity():
     assert (
         integral[0.05] < 0.6 * SIGMA_W**2 * T
     )  # far from white at a low corner: the test can tell
-    # The one-sided PSD far below the corner is the white noise's 2 sigma_w^2 (stochastic.py's convention).
+    # The one-sided PSD far below the corner is the white noise's 2 sigma_w^2 (stochastic.py's
+    # convention).
     noise = _batch(
         lambda k: lowpass_torque_noise(k, DURATION, intensity=SIGMA_W, corner_hz=50.0), seeds=40
     )

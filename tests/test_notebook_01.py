@@ -1,4 +1,5 @@
-"""notebooks/01_chapter5_simulation.ipynb runs top to bottom (its cells assert chapter 5's numbers)."""
+"""notebooks/01_chapter5_simulation.ipynb runs top to bottom (its cells assert chapter 5's
+numbers)."""
 
 from notebooks import run_notebook
 

@@ -1,7 +1,8 @@
 """Notebook 06 fits the real recordings, passive and active (its cells assert the findings).
 
-Checked here against independent computations: the AIC difference from the printed log-likelihoods and
-the free-parameter counts of the two models, and the mocap trial's RMS sway from the raw marker table."""
+Checked here against independent computations: the AIC difference from the printed log-likelihoods
+and the free-parameter counts of the two models, and the mocap trial's RMS sway from the raw marker
+table."""
 
 import re
 
@@ -18,7 +19,8 @@ K_ACTIVE = 6  # stiffness_scale, K_p, K_d, tau + the same two nuisances
 
 
 def _raw_mocap_rms_deg(path):
-    """RMS of atan2(COG_X - ankle_X, COG_Y - ankle_Y), ankle the mean of both ankle centres (data README)."""
+    """RMS of atan2(COG_X - ankle_X, COG_Y - ankle_Y), ankle the mean of both ankle centres (data
+    README)."""
     table = np.genfromtxt(path, delimiter=",", names=True)
     ankle_x = 0.5 * (table["RAnkle_X"] + table["LAnkle_X"])
     ankle_y = 0.5 * (table["RAnkle_Y"] + table["LAnkle_Y"])
