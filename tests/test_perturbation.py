@@ -1,4 +1,5 @@
-"""The chapter 7 perturbation and the band-limited noise torque; Figures 7.1-7.4 from alpha(0) = 0.0002 rad."""
+"""The chapter 7 perturbation and the band-limited noise torque; Figures 7.1-7.4 from
+alpha(0) = 0.0002 rad."""
 
 import jax
 import jax.numpy as jnp

@@ -24,7 +24,8 @@ for info in pkgutil.walk_packages(package.__path__, package.__name__ + "."):
 import numpy as np
 from stance_jax.plots import bode_figure, pole_map_figure
 
-bode_figure(np.logspace(-1, 2, 50), {"G": 1 / (1j * np.logspace(-1, 2, 50) + 1)}, sys.argv[2] + "/bode.png")
+bode_figure(np.logspace(-1, 2, 50), {"G": 1 / (1j * np.logspace(-1, 2, 50) + 1)}, \
+sys.argv[2] + "/bode.png")
 figure = pole_map_figure(np.array([-1 + 2j, -1 - 2j]))
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 assert "matplotlib.pyplot" not in sys.modules, "pyplot was imported"

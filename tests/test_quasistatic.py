@@ -1,4 +1,5 @@
-"""The quasi-static tendon model against the full 18-state model (docs/model.md, "Solver choice")."""
+"""The quasi-static tendon model against the full 18-state model (docs/model.md, "Solver
+choice")."""
 
 import jax
 import jax.numpy as jnp

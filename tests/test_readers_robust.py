@@ -1,5 +1,5 @@
-"""Readers on bad input: truncated C3D files, time units against the sample rate, error messages that
-quote at most 200 characters of a line, force-plate offsets and drift, and the fraction of a
+"""Readers on bad input: truncated C3D files, time units against the sample rate, error messages
+that quote at most 200 characters of a line, force-plate offsets and drift, and the fraction of a
 recording kept (stance_jax.io; real recordings from ../shared/data, skipped when absent)."""
 
 import json
@@ -75,12 +75,14 @@ def _csv(path, t):
     [
         (
             1e6,
-            r"sample rate of 0\.0001 Hz, outside the 2-10000 Hz .*times look like microseconds \(that would make "
+            r"sample rate of 0\.0001 Hz, outside the 2-10000 Hz .*times look like microseconds "
+            r"\(that would make "
             r"it a 100 Hz recording\); convert the time column to seconds",
         ),
         (
             1e3,
-            r"sample rate of 0\.1 Hz, .*times look like milliseconds \(that would make it a 100 Hz recording\)",
+            r"sample rate of 0\.1 Hz, .*times look like milliseconds "
+            r"\(that would make it a 100 Hz recording\)",
         ),
         (1e-3, r"sample rate of 1e\+05 Hz, outside the 2-10000 Hz"),
     ],
@@ -172,7 +174,8 @@ def test_a_plate_offset_is_removed_and_the_angle_is_unchanged(shared_data, tmp_p
         io.read_forceplate(path, height_m=1.7, force_offset=None)
     original = io.read_forceplate(source, height_m=1.7)
     trace = io.read_forceplate(path, height_m=1.7)
-    # the file's own summed force has zero mean, so removing the mean restores it: measured 4e-16 rad
+    # the file's own summed force has zero mean, so removing the mean restores it:
+    # measured 4e-16 rad
     assert len(trace.time_s) == len(original.time_s)
     assert np.abs(trace.angle_rad - original.angle_rad).max() < 1e-9
     removed = trace.metadata["removed"]
@@ -224,7 +227,8 @@ def test_synthetic_offset_and_drift_on_a_known_trajectory(tmp_path):
     path = write_table(tmp_path / "s.tsv", FORCEPLATE_HEADER, rows, "\t", "%.9f")
     trace = io.read_forceplate(path, height_m=1.7, ankle_ap_m=0.0)
     truth = np.arctan2(np.interp(trace.time_s, t, x), h)
-    # what is removed beyond the added drift is the trajectory's own mean force and slope: measured 0.016 SD
+    # what is removed beyond the added drift is the trajectory's own mean force and slope: measured
+    # 0.016 SD
     assert np.abs(trace.angle_rad - truth).max() < 0.03 * truth.std()
     removed = trace.metadata["removed"]
     assert removed["force_offset_n"] == pytest.approx(-(1.5 + 2.0), abs=0.01)
@@ -295,7 +299,8 @@ def _issue_case(shared_data, tmp_path):
 def test_keeping_less_than_half_is_refused_or_warned(shared_data, tmp_path):
     path = _issue_case(shared_data, tmp_path)
     pattern = (
-        r"settling\.tsv: only 1\.\d+ s of the 15 s recording \(\d %\) can be used: the horizontal force "
+        r"settling\.tsv: only 1\.\d+ s of the 15 s recording \(\d %\) can be used: "
+        r"the horizontal force "
         r"crosses zero only between t = 0\.\d+ and 1\.\d+ s"
     )
     with pytest.raises(

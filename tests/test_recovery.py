@@ -1,12 +1,13 @@
 """Synthetic recovery under delayed neural feedback (docs/fitting.md, "Active control").
 
-Traces simulated by the project's own nonlinear FULL model (18 states) closed by ``DelayedPD`` and driven by
-first-order low-pass torque noise (``lowpass_torque_noise``), plus white measurement noise, all seeds in one
-vmapped diffrax solve; fitted by the stochastic objective (the linear quasi-static closed loop, Kalman
-likelihood at 5 Hz) as one vmapped batch (``fit_batch``), with the passive stiffness and the noise corner known
-(quiet stance does not separate passive from neural stiffness: docs/fitting.md, "Identifiability").  The truth
-is known, so every assertion is against it: 2-sigma coverage per free group and the total stiffness (passive
-elastic 3129 x stiffness_scale + K_p).  ``benchmarks/recovery.py`` runs the full table (20 seeds, 600 s).
+Traces simulated by the project's own nonlinear FULL model (18 states) closed by ``DelayedPD`` and
+driven by first-order low-pass torque noise (``lowpass_torque_noise``), plus white measurement
+noise, all seeds in one vmapped diffrax solve; fitted by the stochastic objective (the linear
+quasi-static closed loop, Kalman likelihood at 5 Hz) as one vmapped batch (``fit_batch``), with the
+passive stiffness and the noise corner known (quiet stance does not separate passive from neural
+stiffness: docs/fitting.md, "Identifiability").  The truth is known, so every assertion is against
+it: 2-sigma coverage per free group and the total stiffness (passive elastic 3129 x
+stiffness_scale + K_p).  ``benchmarks/recovery.py`` runs the full table (20 seeds, 600 s).
 """
 
 import warnings
@@ -35,8 +36,9 @@ NOISE_RATE_HZ = 100.0
 
 @eqx.filter_jit
 def _solve_seeds(model, params, z0, ts, knots, torques, max_steps):
-    """The full model's sway angle for every noise torque, one vmapped solve stepping to every knot of the
-    torque (its kinks), rtol 1e-4: 8e-7 rad from rtol 1e-8 over 60 s (benchmarks/recovery.py)."""
+    """The full model's sway angle for every noise torque, one vmapped solve stepping to every knot
+    of the torque (its kinks), rtol 1e-4: 8e-7 rad from rtol 1e-8 over 60 s
+    (benchmarks/recovery.py)."""
     with (
         warnings.catch_warnings()
     ):  # SolverSettings holds its controller as static; here it is built under jit
@@ -93,10 +95,11 @@ def _full_model_traces(thesis, seeds, duration):
 
 
 def _fit(params, traces):
-    """Started away from the truth; Fisher scoring, as the passive stiffness is known and the information well
-    conditioned: the same estimates as the active default optx.BFGS to 1e-5 relative, 50x faster (4 seeds x
-    300 s).  It can stall where BFGS does not (seed 1 at 600 s: tau 0.071 s, iteration cap), which the
-    convergence test reports (benchmarks/recovery.py --method)."""
+    """Started away from the truth; Fisher scoring, as the passive stiffness is known and the
+    information well conditioned: the same estimates as the active default optx.BFGS to 1e-5
+    relative, 50x faster (4 seeds x 300 s).  It can stall where BFGS does not (seed 1 at 600 s:
+    tau 0.071 s, iteration cap), which the convergence test reports
+    (benchmarks/recovery.py --method)."""
     return fit_batch(
         traces,
         FREE,
@@ -124,9 +127,10 @@ def recovery(thesis):
 @pytest.mark.slow
 def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
     """The 2-sigma intervals cover the truth in >= 16 of 20 seeds for each free group,
-    misses including fits that did not converge (measured at 300 s: K_p 19, K_d 18, tau 19, sigma_w 18,
-    measurement noise 18).  19 of 20 converge: seed 18's maximum likelihood has measurement noise 0 (the
-    same optimum, to 1e-9 of the likelihood, from a start at the truth), where the convergence test stops."""
+    misses including fits that did not converge (measured at 300 s: K_p 19, K_d 18, tau 19,
+    sigma_w 18, measurement noise 18).  19 of 20 converge: seed 18's maximum likelihood has
+    measurement noise 0 (the same optimum, to 1e-9 of the likelihood, from a start at the truth),
+    where the convergence test stops."""
     assert sum(r.converged for r in recovery) >= 19, [
         r.message for r in recovery if not r.converged
     ]
@@ -137,9 +141,10 @@ def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
 @pytest.mark.slow
 def test_recovery_total_stiffness_within_5_percent_in_every_seed(recovery):
     """Total stiffness (passive elastic + K_p) within 5 % of the truth in every one of the 20
-    seeds (measured at 300 s: at most 4.3 %, rms 2.3 %, its s.e. 2.3 %), and K_p unbiased and its standard
-    errors calibrated: the mean of the 20 estimates within 3 standard errors of that mean, their scatter within
-    a factor 1.5 of the median reported standard error (measured 399.4 N m/rad, 20.9 against 20.5)."""
+    seeds (measured at 300 s: at most 4.3 %, rms 2.3 %, its s.e. 2.3 %), and K_p unbiased and its
+    standard errors calibrated: the mean of the 20 estimates within 3 standard errors of that mean,
+    their scatter within a factor 1.5 of the median reported standard error (measured 399.4 N m/rad,
+    20.9 against 20.5)."""
     kp = np.array([r.estimates["control_stiffness"] for r in recovery])
     errors = (3129.0 * TRUTH["stiffness_scale"] + kp) / TOTAL - 1
     assert np.max(np.abs(errors)) < 0.05, errors

@@ -1,4 +1,5 @@
-"""Rodas4/Rodas5 (stance_jax.solver.rosenbrock): convergence order, dense output, the stiff model."""
+"""Rodas4/Rodas5 (stance_jax.solver.rosenbrock): convergence order, dense output, the stiff
+model."""
 
 import diffrax as dfx
 import jax.numpy as jnp

@@ -1,5 +1,6 @@
 """Elasticities d ln metric / d ln parameter: against finite differences, exact scaling identities
-(dimensional analysis) and the thesis' facts; report files and the ``stance sensitivity`` command."""
+(dimensional analysis) and the thesis' facts; report files and the ``stance sensitivity``
+command."""
 
 import json
 
@@ -58,7 +59,8 @@ def test_values_match_the_verified_linear_facts(result, thesis):
     )
     assert result.value("sway_damping_ratio") == pytest.approx(0.013727 / 6.51395, rel=1e-4)
     assert result.value("static_stiffness") == pytest.approx(2489.08, rel=2e-6)
-    # with equilibrium at alpha = 0 the stiffness is s K_el - m g h, so it vanishes at s* = mgh / K_el
+    # with equilibrium at alpha = 0 the stiffness is s K_el - m g h, so it vanishes at
+    # s* = mgh / K_el
     mgh = float(thesis.body.m * thesis.body.g * thesis.body.h)
     k_el = result.value("static_stiffness") + mgh
     assert result.value("critical_stiffness_scale") == pytest.approx(mgh / k_el, rel=1e-9)
@@ -83,7 +85,8 @@ def test_linear_elasticities_agree_with_finite_differences(thesis, result):
 
 
 def test_release_elasticities_agree_with_finite_differences(thesis, experiment, result):
-    # one parameter of each kind: body, geometry of two units, tendon stiffness and damping, ligament
+    # one parameter of each kind: body, geometry of two units, tendon stiffness and damping,
+    # ligament
     names = ("h", "d_CD", "r_AB", "k_a_CD", "c_a_CD", "k_c_EF")
     fd = S.finite_differences(thesis, "release", names, experiment=experiment, step=1e-3)
     checked = 0
@@ -157,8 +160,8 @@ def test_scaling_identities(result, thesis):
     # the scaling identity: every stiffness x lambda divides the critical scale by lambda
     assert _sum(result, "critical_stiffness_scale", is_stiffness) == pytest.approx(-1.0, abs=1e-9)
     # through the solver: a mass-scaled model follows the same trajectory with lambda-fold torques;
-    # under a fixed perturbation torque it sees the torque / lambda, so its sway (5e-6 rad, linear up
-    # to relative terms of order alpha) shrinks by 1/lambda
+    # under a fixed perturbation torque it sees the torque / lambda, so its sway (5e-6 rad, linear
+    # up to relative terms of order alpha) shrinks by 1/lambda
     for metric in ("rms_sway_free", "peak_sway_free", "fit_objective"):
         assert mass(metric) == pytest.approx(0.0, abs=1e-6), metric
     for unit in UNITS:
@@ -170,7 +173,8 @@ def test_scaling_identities(result, thesis):
 def test_unit_cd_dominates_the_sway_frequency(result, thesis):
     by_unit = {u: result.group_sum("sway_frequency", unit=u, kind="stiffness") for u in UNITS}
     total = result.group_sum("sway_frequency", kind="stiffness")
-    # independently: unit i's share of the elastic ankle stiffness arm_i^2 (k_a k_b / (k_a + k_b) + k_c)
+    # independently: unit i's share of the elastic ankle stiffness
+    # arm_i^2 (k_a k_b / (k_a + k_b) + k_c)
     k = np.asarray(thesis.tissue.stiffness)
     arm = np.asarray(geometry.moment_arms(0.0, thesis.geometry))
     share = arm**2 * (k[:, 0] * k[:, 1] / (k[:, 0] + k[:, 1]) + k[:, 2])
@@ -246,7 +250,8 @@ def test_command_line(result, tmp_path, capsys):
 
 
 def test_command_line_at_a_fitted_parameter_set(result, tmp_path, capsys):
-    # the minimal fit-report contract: estimates of fit groups (nuisances ignored), identifiability passed on
+    # the minimal fit-report contract: estimates of fit groups (nuisances ignored), identifiability
+    # passed on
     report = {
         "estimates": {"stiffness_scale": 0.5, "damping_scale": 3.0, "alpha0": 0.01},
         "identifiability": [
@@ -268,7 +273,8 @@ def test_command_line_at_a_fitted_parameter_set(result, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["from_fit"]["ignored_nuisances"] == ["alpha0"]
     assert out["from_fit"]["identifiability"] == report["identifiability"]
-    # at half stiffness: K = K_el / 2 - mgh and s* doubles; stiffness elasticities of s* still sum to -1
+    # at half stiffness: K = K_el / 2 - mgh and s* doubles; stiffness elasticities of s* still sum
+    # to -1
     mgh = 75 * 9.81 * 0.87
     k_el = result.value("static_stiffness") + mgh
     assert out["metrics"]["static_stiffness"]["value"] == pytest.approx(0.5 * k_el - mgh, rel=1e-9)

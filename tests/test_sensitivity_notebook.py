@@ -1,4 +1,5 @@
-"""notebooks/05_sensitivity.ipynb runs top to bottom (quick settings); its cells assert the numbers."""
+"""notebooks/05_sensitivity.ipynb runs top to bottom (quick settings); its cells assert the
+numbers."""
 
 from notebooks import run_notebook
 

@@ -1,8 +1,10 @@
-"""The optimistix driver of fit.solvers: the Newton decrement, and re-whitening until the optimum is reached.
+"""The optimistix driver of fit.solvers: the Newton decrement, and re-whitening until the optimum is
+reached.
 
-A negative log-likelihood of a Gaussian with known precision F and mean m is ``0.5 (u - m)' F (u - m)``:
-its Newton decrement at u is ``sqrt((u - m)' F (u - m))``, the distance to the optimum in standard errors.
-BFGS, whitened at distant starts in the Rosenbrock valley, must end within the decrement tolerance.
+A negative log-likelihood of a Gaussian with known precision F and mean m is
+``0.5 (u - m)' F (u - m)``: its Newton decrement at u is ``sqrt((u - m)' F (u - m))``, the distance
+to the optimum in standard errors.  BFGS, whitened at distant starts in the Rosenbrock valley, must
+end within the decrement tolerance.
 """
 
 import equinox as eqx

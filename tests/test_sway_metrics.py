@@ -44,7 +44,8 @@ def test_band_limited_white_noise():
     sos = butter(12, band, fs=FS, output="sos")
     x = 1e-3 * sosfiltfilt(sos, rng.standard_normal(int(600 * FS)))
     m = sway_metrics(x, FS)
-    # White noise through the zero-phase filter: power |H(f)|^4; F50 and F95 from that analytic spectrum.
+    # White noise through the zero-phase filter: power |H(f)|^4; F50 and F95 from that analytic
+    # spectrum.
     f, h = sosfreqz(sos, worN=200000, fs=FS)
     cumulative = np.cumsum(np.abs(h) ** 4)
     for key, fraction in (("median_frequency", 0.5), ("frequency_95", 0.95)):

@@ -1,4 +1,5 @@
-"""notebooks/03_sweeps_and_perturbation.ipynb runs top to bottom (quick settings) and its assertions hold."""
+"""notebooks/03_sweeps_and_perturbation.ipynb runs top to bottom (quick settings) and its assertions
+hold."""
 
 from notebooks import run_notebook
 

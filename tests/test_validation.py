@@ -2,8 +2,8 @@
 
 The inputs checked include ``simulate(P.set(base, "m", -75.0), duration=5)``, ``k_b_CD = -1e5`` and
 ``scaled(nan, 1)`` (what they gave before the check: docs/troubleshooting.md).  Each raises
-``ParameterError`` (a ``ValueError``) naming the parameter, its value and what was expected, before anything
-is solved; traced parameters (under ``jit``/``vmap``) are left to the caller.
+``ParameterError`` (a ``ValueError``) naming the parameter, its value and what was expected, before
+anything is solved; traced parameters (under ``jit``/``vmap``) are left to the caller.
 """
 
 import json
@@ -47,7 +47,8 @@ def test_impossible_parameters_are_refused_at_every_entry_point(thesis, make, me
 
 
 def test_traced_parameters_are_not_checked(thesis):
-    """Under jit the values are not known: the check is the caller's (vmapped sweeps validate their points)."""
+    """Under jit the values are not known: the check is the caller's (vmapped sweeps validate their
+    points)."""
     a = jax.jit(lambda p: state_space(p).A)(thesis)
     assert a.shape == (18, 18)
 

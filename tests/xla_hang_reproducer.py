@@ -8,8 +8,9 @@ blocked in jaxlib's batched LU, ``ParallelBatchMap``) with JAX's defaults and no
 ``--pjrt-nproc 1`` (benchmarks/xla_hang.py); ``lapack-pair`` (two batched LU solves per call),
 ``eig-bisect`` (a vmapped ``lax.while_loop`` bisection on ``eigvals``, with ``--callback`` in the
 loop) and ``callback-loop`` (jax-ml/jax#25861 in small), candidates that did not deadlock; ``lu``
-(one batched LU) measures the pool's share of LAPACK work: the ``done`` line gives the pool's threads and their CPU time.  Many calls are dispatched
-before blocking.  The configuration is applied *before* jax is imported:
+(one batched LU) measures the pool's share of LAPACK work: the ``done`` line gives the pool's
+threads and their CPU time.  Many calls are dispatched before blocking.  The configuration is
+applied *before* jax is imported:
 
 ``--config package``  OPENBLAS_NUM_THREADS=1, ``--xla_cpu_multi_thread_eigen=false``, synchronous
                       CPU dispatch, PJRT_NPROC=1 (what tests/conftest.py sets);
@@ -132,7 +133,8 @@ def bisect_max_real_part(callback, iterations=60):
 
 
 def run_lapack_pair(args, check):
-    """Two independent batched LU solves in one program (the thunks XLA runs side by side), many calls."""
+    """Two independent batched LU solves in one program (the thunks XLA runs side by side), many
+    calls."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -177,7 +179,8 @@ def run_eig_bisect(args, check):
 
 
 def run_callback_loop(args, check):
-    """jax-ml/jax#25861 in small: a while_loop with jax.debug.callback, dispatched without blocking."""
+    """jax-ml/jax#25861 in small: a while_loop with jax.debug.callback, dispatched without
+    blocking."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -288,7 +291,8 @@ def main(argv=None):
         print(f"round {repeat}: {time.perf_counter() - t0:.2f} s", flush=True)
     pool = pool_threads()
     print(
-        f"done in {time.perf_counter() - start:.1f} s, {sum(failures)} wrong results; {len(pool)} {POOL} "
+        f"done in {time.perf_counter() - start:.1f} s, {sum(failures)} wrong results; "
+        f"{len(pool)} {POOL} "
         f"thread(s), {sum(pool.values()):.2f} s CPU",
         flush=True,
     )
