@@ -39,7 +39,8 @@ WORKER = textwrap.dedent("""
     import jax
     address, process_id, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
     if address != "none":
-        jax.distributed.initialize(coordinator_address=address, num_processes=2, process_id=process_id)
+        jax.distributed.initialize(coordinator_address=address, num_processes=2, \
+process_id=process_id)
     jax.config.update("jax_compilation_cache_dir", os.environ["STANCE_JAX_CACHE"])
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     import numpy as np
@@ -56,8 +57,10 @@ WORKER = textwrap.dedent("""
     chunks, batches, digests = [], [], []     # what this process evaluated, and digested
     run_chunk, optimise, digest = evaluate.run_chunk, spontaneous.optimise, processes.digest
     processes.digest = lambda *a: digests.append(len(a)) or digest(*a)
-    evaluate.run_chunk = lambda plan, base, start, *a: chunks.append(start) or run_chunk(plan, base, start, *a)
-    spontaneous.optimise = lambda objective, method, U0, **k: batches.append(len(U0)) or optimise(objective, method, U0, **k)
+    evaluate.run_chunk = lambda plan, base, start, *a: chunks.append(start) \
+or run_chunk(plan, base, start, *a)
+    spontaneous.optimise = lambda objective, method, U0, **k: batches.append(len(U0)) \
+or optimise(objective, method, U0, **k)
 
     # 6 points in chunks of 2: chunks 0 and 2 on process 0, chunk 1 on process 1; the stiffness-only
     # point runs out of steps (a failing point must stay in its place)
@@ -81,10 +84,13 @@ WORKER = textwrap.dedent("""
             results["mismatch"] = str(error)
 
     p = stance_jax.thesis_parameters().scaled(1.0, 10.0)
-    ys = jax.vmap(lambda k: simulate_noise_driven(p, 1.0, 2e-4, 0.05, 700, k))(jax.random.split(jax.random.PRNGKey(0), 3))
-    traces = [Trace(np.arange(n) * 0.05, np.asarray(y[:n]), f"seed {s}") for s, (y, n) in enumerate(zip(ys, [500, 700, 600]))]
+    ys = jax.vmap(lambda k: simulate_noise_driven(p, 1.0, 2e-4, 0.05, 700, k))(\
+jax.random.split(jax.random.PRNGKey(0), 3))
+    traces = [Trace(np.arange(n) * 0.05, np.asarray(y[:n]), f"seed {s}") \
+for s, (y, n) in enumerate(zip(ys, [500, 700, 600]))]
     fits = fit.fit_batch(traces, ["stiffness_scale", "damping_scale"], "stochastic")
-    results["fits"] = [(r.source, r.estimates, r.std_errors, r.log_likelihood, r.iterations) for r in fits]
+    results["fits"] = [(r.source, r.estimates, r.std_errors, r.log_likelihood, r.iterations) \
+for r in fits]
     results["fit_batches"], results["digests"] = batches, len(digests)
 
     import contextlib, io
@@ -94,7 +100,8 @@ WORKER = textwrap.dedent("""
         status = main(["sweep", "--stiffness-scale", "0.8:1.2:3", "--duration", "1",
                        "--chunk-size", "1", "--model", "full", "--json", "--quiet"])
     results["cli"] = (status, stdout.getvalue(), stderr.getvalue())
-    with open(os.path.join(out, f"results_{process_id if address != 'none' else 'one'}.pkl"), "wb") as f:
+    with open(os.path.join(out, f"results_{process_id if address != 'none' else 'one'}.pkl"), \
+"wb") as f:
         pickle.dump(results, f)
 """)
 
@@ -184,7 +191,8 @@ def test_every_process_returns_the_one_process_numbers(runs):
             "seed 1",
             "seed 2",
         ]  # the original order
-        # a share of one recording is a vmapped batch of one, compiled apart: equal to rounding (~3e-14)
+        # a share of one recording is a vmapped batch of one, compiled apart: equal to rounding
+        # (~3e-14)
         numbers = lambda fits: [list(f[1].values()) + list(f[2].values()) + [f[3]] for f in fits]  # noqa: E731
         np.testing.assert_allclose(
             numbers(process["fits"]), numbers(one["fits"]), rtol=1e-12, atol=0

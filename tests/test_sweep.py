@@ -1,4 +1,5 @@
-"""Vectorised sweeps: one vmapped call against a loop, labelled results, failures, chunks, files, CLI."""
+"""Vectorised sweeps: one vmapped call against a loop, labelled results, failures, chunks, files,
+CLI."""
 
 import json
 import re
@@ -121,7 +122,8 @@ def test_failed_points_are_flagged_with_nan_metrics():
         assert np.isnan(float(bad[name])), name
         assert np.isfinite(float(good[name])), name
     assert np.all(np.isnan(bad.peak_unit_torque_Nm.values))
-    # the noise torque moved the damped points off the unperturbed free response, reproducibly per seed
+    # the noise torque moved the damped points off the unperturbed free response, reproducibly per
+    # seed
     assert (
         sw.metadata(ds)["perturbation"] == "noise" and sw.metadata(ds)["seed"] == CHAPTER7["seed"]
     )
@@ -168,9 +170,10 @@ def test_chunks_are_checkpointed_and_a_rerun_resumes(tmp_path, monkeypatch):
 
 
 def test_a_manifest_another_process_wrote_first_is_checked_not_fatal(tmp_path, monkeypatch):
-    """The processes of a jax.distributed sweep open ``<path>.partial/`` at once: one that finds the manifest
-    written between its look and its own write checks that manifest (it raised FileExistsError and died, and
-    the other process waited in the all-gather until jax.distributed's shutdown barrier gave up)."""
+    """The processes of a jax.distributed sweep open ``<path>.partial/`` at once: one that finds the
+    manifest written between its look and its own write checks that manifest (it raised
+    FileExistsError and died, and the other process waited in the all-gather until jax.distributed's
+    shutdown barrier gave up)."""
     from stance_jax.sweep import store
 
     partial = tmp_path / "grid.nc.partial"

@@ -184,7 +184,8 @@ def test_stance_vmap_finishes_with_one_pool_thread():
     """The variant that deadlocked (stance-vmap: 1 in 4 runs, then 5 of 6, with JAX's defaults on
     2 cores; benchmarks/xla_hang.json has today's counts) under JAX's defaults but PJRT_NPROC=1, one
     run of two rounds (~100 s).  A pass alone is weak evidence (a hang is a matter of timing); the
-    counts with and without it are the evidence, and this fails if the hang comes back under the fix."""
+    counts with and without it are the evidence, and this fails if the hang comes back under the
+    fix."""
     out = run_reproducer(
         "--variant",
         "stance-vmap",
