@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit, fsolve
 
+from stance_jax.analysis import frequency_domain as fd
 from stance_jax.analysis import linear as lin
 from stance_jax.model import FullModel
 from stance_jax.model import params as P
@@ -93,10 +94,10 @@ def test_sway_pair_modes_and_static_stiffness(thesis, ss):
 
 
 def test_frequency_response_matches_python_control(ss, oracle):
-    g = np.asarray(lin.frequency_response(ss, OMEGA))
+    g = np.asarray(fd.frequency_response(ss, OMEGA))
     g_ref = oracle(1j * OMEGA).ravel()
     np.testing.assert_allclose(g, g_ref, rtol=1e-8)
-    mag, phase = lin.bode(ss, OMEGA)
+    mag, phase = fd.bode(ss, OMEGA)
     mag_ref, phase_ref, _ = control.frequency_response(oracle, OMEGA)
     np.testing.assert_allclose(np.asarray(mag), 20 * np.log10(mag_ref.ravel()), atol=1e-7)
     np.testing.assert_allclose(np.asarray(phase), np.degrees(phase_ref.ravel()), atol=1e-6)
@@ -116,9 +117,9 @@ def test_hankel_singular_values_match_python_control(ss, oracle):
 def test_balanced_reduction_matches_python_control(ss, oracle, method):
     reduced = lin.balanced_reduction(ss, 2, method)
     ref = control.balred(oracle, 2, method=method)
-    g, g_ref = np.asarray(lin.frequency_response(reduced, OMEGA)), ref(1j * OMEGA).ravel()
+    g, g_ref = np.asarray(fd.frequency_response(reduced, OMEGA)), ref(1j * OMEGA).ravel()
     np.testing.assert_allclose(g, g_ref, rtol=1e-6)
-    num, den = (np.asarray(c) for c in lin.tf_coefficients(reduced))
+    num, den = (np.asarray(c) for c in fd.tf_coefficients(reduced))
     # 0.01705 / (s^2 + 0.02745 s + 42.43): the independently computed reduced model.
     np.testing.assert_allclose(den, [1.0, 0.02745, 42.43], rtol=2e-4)
     np.testing.assert_allclose(num[-1], 0.01705, rtol=2e-4)
@@ -134,7 +135,7 @@ def test_balanced_reduction_matches_python_control(ss, oracle, method):
 
 
 def test_full_transfer_function_coefficients_match_python_control(ss, oracle):
-    num, den = (np.asarray(c) for c in lin.tf_coefficients(ss))
+    num, den = (np.asarray(c) for c in fd.tf_coefficients(ss))
     tf = control.ss2tf(oracle)
     np.testing.assert_allclose(den, tf.den[0][0], rtol=1e-6)
     ref = tf.num[0][0]
@@ -145,7 +146,7 @@ def test_full_transfer_function_coefficients_match_python_control(ss, oracle):
     np.testing.assert_allclose(num[-ref.size :], ref, rtol=1e-4)
     band = OMEGA[OMEGA <= 100.0]
     s = 1j * band
-    exact = np.asarray(lin.frequency_response(ss, band))
+    exact = np.asarray(fd.frequency_response(ss, band))
     np.testing.assert_allclose(np.polyval(num, s) / np.polyval(den, s), exact, rtol=1e-7)
     # relative degree 2: the s^17 coefficient cancels, to round-off of the trace it is the difference of
     assert np.all(num[: -ref.size] == 0) or abs(num[0]) < 1e-15 * abs(den[1])
@@ -154,17 +155,17 @@ def test_full_transfer_function_coefficients_match_python_control(ss, oracle):
 def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
     reduced = lin.balanced_reduction(ss, 2)
     poles = jnp.array([-1.0, -1.0], dtype=jnp.complex128)
-    _, den = lin.tf_coefficients(reduced)
-    pnum, pden = (np.asarray(c) for c in lin.pseudo_open_loop_tf(den, poles))
+    _, den = fd.tf_coefficients(reduced)
+    pnum, pden = (np.asarray(c) for c in fd.pseudo_open_loop_tf(den, poles))
     np.testing.assert_allclose(pden, [1.0, 2.0, 1.0])
     tf = control.tf(pnum, pden)
     np.testing.assert_allclose(
-        np.asarray(lin.pseudo_open_loop(reduced, poles, OMEGA)),
+        np.asarray(fd.pseudo_open_loop(reduced, poles, OMEGA)),
         tf(1j * OMEGA),
         rtol=1e-9,
         atol=1e-12,
     )
-    m = lin.margins(lambda w: lin.pseudo_open_loop(reduced, poles, w))
+    m = fd.margins(lambda w: fd.pseudo_open_loop(reduced, poles, w))
     gm, pm, wg, wp = control.margin(tf)
     np.testing.assert_allclose(
         [
@@ -178,7 +179,7 @@ def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
     )
     # 1 + Dbar vanishes at the system's poles: Dbar(j w) = D(j w) / P(j w) - 1, with D = det(sI - A).
     lam = complex(lin.sway_mode(ss))
-    full = lin.pseudo_open_loop(ss, jnp.full(18, -1.0 + 0j), jnp.array([6.0]))
+    full = fd.pseudo_open_loop(ss, jnp.full(18, -1.0 + 0j), jnp.array([6.0]))
     d_over_p = np.prod((6j - np.linalg.eigvals(np.asarray(ss.A))) / (6j + 1.0))
     np.testing.assert_allclose(complex(full[0]), d_over_p - 1, rtol=1e-9)
     assert lam.imag > 0
@@ -186,12 +187,12 @@ def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
 
 def test_margins_of_the_full_model_match_python_control(ss, oracle):
     # T(s) itself: |T| < 1 everywhere, so no gain crossover; python-control agrees.
-    m = lin.margins(lambda w: lin.frequency_response(ss, w))
+    m = fd.margins(lambda w: fd.frequency_response(ss, w))
     gm, pm, _, _ = control.margin(oracle)
     assert np.isinf(float(m.phase_margin_deg)) and np.isinf(pm)
     # A loop gain of 30 N m/rad around T has crossings; both margins against python-control.
     k = 30.0
-    m = lin.margins(lambda w: k * lin.frequency_response(ss, w))
+    m = fd.margins(lambda w: k * fd.frequency_response(ss, w))
     gm, pm, wg, wp = control.margin(k * oracle)
     np.testing.assert_allclose(float(m.phase_margin_deg), pm, rtol=1e-6)
     np.testing.assert_allclose(float(m.gain_crossover), wp, rtol=1e-6)

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from stance_jax.analysis import frequency_domain as fd
 from stance_jax.analysis import linear as lin
 from stance_jax.verification import thesis_appendix_c as tc
 
@@ -62,7 +63,7 @@ def test_literal_appendix_c_recovers_the_thesis_sway_frequency(thesis, length_an
     w2 = _sway_w2(A)
     np.testing.assert_allclose(w2, expected, atol=0.01)  # before reduction
     reduced = lin.balanced_reduction(lin.LinearSystem(*(jnp.asarray(m) for m in (A, B, C, D))), 2)
-    num, den = (np.asarray(c) for c in lin.tf_coefficients(reduced))
+    num, den = (np.asarray(c) for c in fd.tf_coefficients(reduced))
     ref = control.ss2tf(control.balred(control.ss(A, B, C, D), 2, method="matchdc"))
     np.testing.assert_allclose(den, ref.den[0][0], rtol=1e-6)
     # After reduction, against the thesis' (5.5): 0.01705 exactly, omega^2 within 1.5 %, and the

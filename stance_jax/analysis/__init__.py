@@ -1,7 +1,9 @@
 """Analysis of the models and their trajectories.
 
 * :mod:`.linear`: the ``jax.jacfwd`` state space of any model (3.18)-(3.19), modes, stability,
-  frequency responses, margins of (3.21), balanced reduction, the thesis stability table;
+  balanced reduction, the thesis stability table, step responses;
+* :mod:`.frequency_domain`: frequency responses, transfer functions, the pseudo-open-loop (3.21)
+  and gain and phase margins of a linear system or loop;
 * :mod:`.closed_loop`: the loop under ``DelayedPD`` with the exact delay: margins, critical delay
   and K_p, elasticities;
 * :mod:`.simulation_metrics`: scalar metrics of one simulated trajectory and of its

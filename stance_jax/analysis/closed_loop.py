@@ -9,10 +9,9 @@ feeds back ``u = -((K_p + K_d s) e^{-s tau} + K_i / s) alpha`` (the integral is 
 
 and the closed loop from a disturbance torque d to alpha is ``T_d(s) = P(s) / (1 + L(s))``.
 
-* **Eigenvalues** of the Pade closed loop: ``closed_loop_state_space`` is ``linear.state_space`` of the
-  ``ClosedLoop`` model (jacfwd of the simulated right-hand side); :func:`assemble` builds the same matrix
-  from the plant's (A, B) and ``pade_realisation`` (used inside bisections and grids; the tests check
-  that the two agree).
+* **Eigenvalues** of the Pade closed loop: ``closed_loop_state_space`` (jacfwd of ``ClosedLoop``'s
+  simulated right-hand side), or the same matrix built by :func:`assemble` from the plant's (A, B) and
+  ``pade_realisation`` (used inside bisections and grids; the tests check that the two agree).
 * **Exact-delay margins** from ``L(j w)`` with ``e^{-j w tau}`` itself; the delay margin is
   ``phase margin / gain crossover``.
 * **Critical delay** (exact): with the loop stable at ``tau = 0``, the roots of
@@ -44,6 +43,7 @@ from ..model.base import AbstractAnkleModel
 from ..model.control import ClosedLoop, DelayedPD, pade_coefficients, pade_realisation
 from ..model.full import FullModel
 from ..model.params import Params
+from . import frequency_domain as fd
 from . import linear as lin
 
 
@@ -76,24 +76,18 @@ def closed_loop_state_space(
     *,
     throw: bool = True,
 ) -> lin.StateSpace:
-    """``linear.state_space`` of ``ClosedLoop(plant, controller)``: the Pade closed loop, input a disturbance
-    torque, output alpha."""
-    return lin.state_space(
-        params, model=ClosedLoop(plant=plant, controller=controller), throw=throw
-    )
+    """``linear.state_space`` of ``ClosedLoop(plant, controller)``: the Pade closed loop, d to alpha."""
+    model = ClosedLoop(plant=plant, controller=controller)
+    return lin.state_space(params, model=model, throw=throw)
 
 
 def _gains(controller: DelayedPD):
-    integral = (
-        jnp.zeros(())
-        if controller.integral is None
-        else jnp.asarray(controller.integral, jnp.float64)
-    )
+    ki = controller.integral
     return (
         jnp.asarray(controller.stiffness, jnp.float64),
         jnp.asarray(controller.damping, jnp.float64),
         jnp.asarray(controller.delay, jnp.float64),
-        integral,
+        jnp.zeros(()) if ki is None else jnp.asarray(ki, jnp.float64),
     )
 
 
@@ -188,7 +182,7 @@ def loop_response(
     omega = jnp.asarray(omega, jnp.float64)
     s = 1j * omega
     delay = delay_response(controller, omega, pade_order) if delayed else jnp.ones_like(s)
-    return ((kp + kd * s) * delay + ki / s) * lin.frequency_response(plant.state_space, omega)
+    return ((kp + kd * s) * delay + ki / s) * fd.frequency_response(plant.state_space, omega)
 
 
 def disturbance_response(
@@ -198,12 +192,12 @@ def disturbance_response(
     pade_order: int | None = None,
 ) -> Complex[Array, " k"]:
     """Closed-loop response from a disturbance torque to alpha, ``P / (1 + L)`` (rad / N m)."""
-    P = lin.frequency_response(plant.state_space, omega)
+    P = fd.frequency_response(plant.state_space, omega)
     return P / (1.0 + loop_response(plant, controller, omega, pade_order))
 
 
 class LoopMargins(eqx.Module):
-    """Margins of ``L`` (as ``linear.Margins``) and the delay margin ``phase margin / gain crossover`` (s)."""
+    """Margins of ``L`` (as ``frequency_domain.Margins``) and the delay margin ``phase margin / gain crossover`` (s)."""
 
     gain_margin: Float[Array, "*b"]
     gain_margin_db: Float[Array, "*b"]
@@ -222,7 +216,7 @@ def loop_margins(
     points: int = 6000,
 ) -> LoopMargins:
     """Gain, phase and delay margins of ``L`` (exact delay unless ``pade_order``), ``control.margin``'s rules."""
-    m = lin.margins(
+    m = fd.margins(
         lambda w: loop_response(plant, controller, w, pade_order), omega_min, omega_max, points
     )
     delay_margin = jnp.radians(m.phase_margin_deg) / m.gain_crossover
@@ -273,14 +267,14 @@ def _crossovers(plant, controller, omega_min, omega_max, points, max_crossings):
 
     def loop0(u):  # L_d at omega = e^u, u of any shape
         w = jnp.exp(jnp.ravel(u))
-        P = lin.frequency_response(plant.state_space, w)
+        P = fd.frequency_response(plant.state_space, w)
         return ((kp + kd * 1j * w) * P / (1.0 + ki * P / (1j * w))).reshape(jnp.shape(u))
 
     def log_gain(u):
         return jnp.log(jnp.abs(loop0(u)))
 
     grid = jnp.linspace(jnp.log(omega_min), jnp.log(omega_max), points)
-    u, valid = lin._bisect_crossings(log_gain, grid, log_gain(grid), max_crossings, 60)
+    u, valid = fd._bisect_crossings(log_gain, grid, log_gain(grid), max_crossings, 60)
     u = jax.lax.stop_gradient(u)
     value, slope = jax.jvp(log_gain, (u,), (jnp.ones_like(u),))
     u = u - value / jnp.where(valid, slope, 1.0)
@@ -303,8 +297,7 @@ def exact_unstable_roots(
     The undelayed loop's unstable roots, plus 2 for every delay ``tau_k + 2 pi m / w_k < tau``
     (m = 0, 1, ...) at which a pair crosses the imaginary axis at a crossover of
     :func:`_crossovers`: rightwards where ``|L_d|`` falls through 1, leftwards where it rises
-    (Cooke & van den Driessche 1986).
-    Crossovers outside ``[omega_min, omega_max]`` are not seen.
+    (Cooke & van den Driessche 1986).  Crossovers outside ``[omega_min, omega_max]`` are not seen.
     """
     w, taus, rising = _crossovers(plant, controller, omega_min, omega_max, points, max_crossings)
     tau = _gains(controller)[2]
@@ -348,8 +341,7 @@ def _bisect(f, lower, upper, tol):
     def safe(x, args):
         return jnp.where(bracketed, rising * f(x, args), x - mid)
 
-    # safe rises, so flip=False: flip="detect" would add an error callback to the batched program
-    # (docs/troubleshooting.md)
+    # safe rises, so flip=False: flip="detect" would add an error callback under vmap (docs/troubleshooting.md)
     sol = optx.root_find(
         safe,
         optx.Bisection(rtol=tol, atol=tol, flip=False),
@@ -377,9 +369,8 @@ def critical_stiffness(
     """
     k_static = lin.static_stiffness(plant.state_space)
     kp = _gains(controller)[0]
-    if (
-        upper is None
-    ):  # the given K_p if it is stable, else K_p = 0 (K_d and the delay kept) if that is
+    # upper: the given K_p if it is stable, else K_p = 0 (K_d and the delay kept) if that is stable
+    if upper is None:
         stable_at = lambda k: _max_real(plant, dataclasses.replace(controller, stiffness=k)) < 0  # noqa: E731
         upper = jnp.where(stable_at(kp) | ~stable_at(jnp.zeros(())), kp, 0.0)
     lower = -k_static - 0.25 * (jnp.abs(k_static) + jnp.abs(kp)) if lower is None else lower
@@ -404,12 +395,8 @@ def stability_region(
     """``(stable, max_real_part)`` of the Pade closed loop on the grid ``K_p x K_d x tau`` (vmapped)."""
 
     def one(kp, kd, tau):
-        return _max_real(
-            plant,
-            DelayedPD(
-                stiffness=kp, damping=kd, delay=tau, integral=integral, pade_order=pade_order
-            ),
-        )
+        c = DelayedPD(stiffness=kp, damping=kd, delay=tau, integral=integral, pade_order=pade_order)
+        return _max_real(plant, c)
 
     f = jax.vmap(jax.vmap(jax.vmap(one, (None, None, 0)), (None, 0, None)), (0, None, None))
     re = f(

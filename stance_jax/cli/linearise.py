@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..analysis import closed_loop as cl
+from ..analysis import frequency_domain as fd
 from ..analysis import linear as lin
 from ..io.files import json_ready
 from ..model.conditions import condition
@@ -66,8 +67,8 @@ def _critical(params):
 
 def _reduced(ss, order, poles):
     reduced = lin.balanced_reduction(ss, order)
-    num, den = lin.tf_coefficients(reduced)
-    pseudo = lin.margins(lambda w: lin.pseudo_open_loop(reduced, poles, w))
+    num, den = fd.tf_coefficients(reduced)
+    pseudo = fd.margins(lambda w: fd.pseudo_open_loop(reduced, poles, w))
     return lin.hankel_singular_values(ss), reduced, num, den, pseudo
 
 
@@ -76,19 +77,19 @@ _reduced_jit = jax.jit(_reduced, static_argnums=1)
 
 @jax.jit
 def _full_pseudo(ss, poles):
-    return lin.margins(lambda w: lin.pseudo_open_loop(ss, poles, w))
+    return fd.margins(lambda w: fd.pseudo_open_loop(ss, poles, w))
 
 
 @jax.jit
 def _plain(ss):
-    num, den = lin.tf_coefficients(ss)
+    num, den = fd.tf_coefficients(ss)
     lam = jnp.linalg.eigvals(ss.A)
-    conditions = jax.vmap(lambda r: lin.root_condition(den, r))(lam)
+    conditions = jax.vmap(lambda r: fd.root_condition(den, r))(lam)
     return (
-        lin.margins(lambda w: lin.frequency_response(ss, w)),
+        fd.margins(lambda w: fd.frequency_response(ss, w)),
         num,
         den,
-        lin.root_condition(den, lin.sway_mode(ss)),
+        fd.root_condition(den, lin.sway_mode(ss)),
         jnp.max(conditions),
     )
 
@@ -363,13 +364,13 @@ def _figures(folder, ss, reduced, poles, modes, sway, order) -> None:
         pole_map_figure,
     )
 
-    responses = {"full (18 states)": lin.frequency_response(ss, OMEGA)}
+    responses = {"full (18 states)": fd.frequency_response(ss, OMEGA)}
     nyquist = {}
     if reduced is not None:
-        responses[f"balanced, order {order}"] = lin.frequency_response(reduced, OMEGA)
-        nyquist[f"(3.21), order {order}"] = lin.pseudo_open_loop(reduced, poles, OMEGA)
+        responses[f"balanced, order {order}"] = fd.frequency_response(reduced, OMEGA)
+        nyquist[f"(3.21), order {order}"] = fd.pseudo_open_loop(reduced, poles, OMEGA)
     else:
-        nyquist["(3.21), full order"] = lin.pseudo_open_loop(ss, poles, OMEGA)
+        nyquist["(3.21), full order"] = fd.pseudo_open_loop(ss, poles, OMEGA)
     bode_figure(OMEGA, responses, folder / FILES[0])
     nyquist_figure(nyquist, folder / FILES[1])
     pole_map_figure(modes.eigenvalues, folder / FILES[2], highlight=sway)
