@@ -7,7 +7,8 @@ tendon modes are five orders of magnitude faster than its sway mode and the thes
 The public API is the table below.  Its names are imported on first use, so that the ``stance``
 command can configure equinox before equinox is imported (``stance_jax.cli``) and a command
 loads only what it runs; type checkers and IDEs see them through the ``TYPE_CHECKING`` imports.
-``simulate`` and ``sweep`` are modules (``stance_jax.simulate.simulate``, ``stance_jax.sweep.sweep``).
+``simulate`` and ``sweep`` are modules (``stance_jax.simulate.simulate``,
+``stance_jax.sweep.sweep``).
 """
 
 import importlib

@@ -52,7 +52,8 @@ LINEAR_METRICS = {
 
 
 def dominant_frequency(t: Float[Array, "n"], x: Float[Array, "n"]) -> Float[Array, ""]:
-    """Frequency (Hz) of the largest non-zero bin of the Hann-windowed spectrum, log-parabola refined."""
+    """Frequency (Hz) of the largest non-zero bin of the Hann-windowed spectrum, log-parabola
+    refined."""
     n = x.shape[-1]
     window = 0.5 - 0.5 * jnp.cos(2 * jnp.pi * jnp.arange(n) / (n - 1))
     magnitude = jnp.abs(jnp.fft.rfft((x - jnp.mean(x)) * window))
@@ -79,7 +80,8 @@ def envelope_decay_rate(t: Float[Array, "n"], x: Float[Array, "n"]) -> Float[Arr
 
 
 def trajectory_metrics(solution: Solution, alpha_eq: Float[Array, ""] = 0.0) -> dict[str, Array]:
-    """The metrics of :data:`TRAJECTORY_METRICS` and :data:`UNIT_METRICS`, NaN where the solve failed.
+    """The metrics of :data:`TRAJECTORY_METRICS` and :data:`UNIT_METRICS`, NaN where the solve
+    failed.
 
     After a fall (``solution.fell``) they describe the trajectory up to the fall: averages and
     extremes over the samples before it, the spectrum of those samples zero-padded to the full
@@ -116,7 +118,8 @@ def trajectory_metrics(solution: Solution, alpha_eq: Float[Array, ""] = 0.0) -> 
 
 
 def linear_metrics(ss: linear.StateSpace) -> dict[str, Array]:
-    """The metrics of :data:`LINEAR_METRICS` plus ``stable`` (bool), from the eigenvalues of ``ss.A``."""
+    """The metrics of :data:`LINEAR_METRICS` plus ``stable`` (bool), from the eigenvalues of
+    ``ss.A``."""
     lam = linear.sway_mode(ss)
     max_real = linear.max_real_part(ss)
     return {

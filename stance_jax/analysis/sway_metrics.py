@@ -2,18 +2,22 @@
 
 For a trace ``x_k`` (rad) sampled at ``fs`` Hz, about its mean ``d_k = x_k - mean(x)``:
 
-* ``rms`` = sqrt(mean d^2), ``mean_distance`` = mean |d| (Prieto's MDIST), ``range`` = max x - min x;
-* ``mean_velocity`` = sum |x_{k+1} - x_k| / T, ``T = (N - 1) / fs`` (Prieto's MVELO: path length / time);
-* ``mean_frequency`` = MVELO / (4 sqrt(2) MDIST), Prieto's MFREQ for one direction (AP or ML).  For a
-  sine of frequency f it is ``pi f / (2 sqrt 2) = 1.1107 f``, since MDIST = 2A/pi; the RMS form
+* ``rms`` = sqrt(mean d^2), ``mean_distance`` = mean |d| (Prieto's MDIST),
+  ``range`` = max x - min x;
+* ``mean_velocity`` = sum |x_{k+1} - x_k| / T, ``T = (N - 1) / fs``
+  (Prieto's MVELO: path length / time);
+* ``mean_frequency`` = MVELO / (4 sqrt(2) MDIST), Prieto's MFREQ for one direction (AP or ML).  For
+  a sine of frequency f it is ``pi f / (2 sqrt 2) = 1.1107 f``, since MDIST = 2A/pi; the RMS form
   ``mean_frequency_rms`` = MVELO / (4 sqrt(2) RMS) is exactly f for a sine (RMS = A / sqrt 2,
   MVELO = 4 A f).  Both are reported; ``mean_frequency`` follows the paper's formula as it is
   commonly reproduced (check against the paper before quoting it as Prieto's number);
-* ``median_frequency`` (F50) and ``frequency_95`` (F95): the frequencies below which 50 % and 95 % of
-  the power lies, from the Welch spectrum (Hann windows of ``segment_s`` seconds, half overlap,
-  detrended by the mean), the cumulative bin power (bin k spanning f_k +- df/2) interpolated linearly, the DC bin excluded (so within one bin, 1 / ``segment_s`` Hz, of the exact value).
+* ``median_frequency`` (F50) and ``frequency_95`` (F95): the frequencies below which 50 % and 95 %
+  of the power lies, from the Welch spectrum (Hann windows of ``segment_s`` seconds, half overlap,
+  detrended by the mean), the cumulative bin power (bin k spanning f_k +- df/2) interpolated
+  linearly, the DC bin excluded (so within one bin, 1 / ``segment_s`` Hz, of the exact value).
 
-Pure numpy/scipy: the metrics describe a recording or a simulated trace, they are not differentiated.
+Pure numpy/scipy: the metrics describe a recording or a simulated trace, they are not
+differentiated.
 """
 
 from __future__ import annotations
@@ -54,7 +58,8 @@ def _check(trace, fs):
 
 
 def power_fraction_frequency(freqs: np.ndarray, power: np.ndarray, fraction: float) -> float:
-    """The frequency below which ``fraction`` of the power lies (cumulative power, linear interpolation)."""
+    """The frequency below which ``fraction`` of the power lies (cumulative power, linear
+    interpolation)."""
     keep = freqs > 0
     f, p = freqs[keep], power[keep]
     half = 0.5 * (freqs[1] - freqs[0])
@@ -66,7 +71,8 @@ def power_fraction_frequency(freqs: np.ndarray, power: np.ndarray, fraction: flo
 
 
 def sway_metrics(trace, fs: float, segment_s: float = 20.0) -> dict[str, float]:
-    """Prieto et al. (1996) metrics of the angle trace ``trace`` (rad) at ``fs`` Hz (module docstring)."""
+    """Prieto et al. (1996) metrics of the angle trace ``trace`` (rad) at ``fs`` Hz (module
+    docstring)."""
     x = _check(trace, fs)
     if not (math.isfinite(segment_s) and segment_s > 0):
         raise ValueError(f"sway_metrics: segment_s = {segment_s!r}; expected a positive length (s)")

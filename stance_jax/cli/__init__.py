@@ -14,8 +14,9 @@ reports as a failure (non-finite states are never returned as results).  It also
 pool, so that jaxlib 0.10's batched LAPACK kernels cannot deadlock (``docs/troubleshooting.md``;
 importing the package sets neither).  When the command is done
 it flushes its output, runs the ``atexit`` handlers and ends the process with ``os._exit``, which
-skips tearing down JAX's runtime and its modules (what that saves: ``docs/benchmarks.md``, "Start-up").  :func:`main` (the same command, e.g. from tests) leaves the process's
-configuration alone and returns.
+skips tearing down JAX's runtime and its modules (what that saves: ``docs/benchmarks.md``,
+"Start-up").  :func:`main` (the same command, e.g. from tests) leaves the process's configuration
+alone and returns.
 """
 
 import atexit
@@ -44,7 +45,8 @@ def configure_process() -> None:
 
 
 def console() -> typing.NoReturn:
-    """Entry point of the ``stance`` script and of ``python -m stance_jax``: runs :func:`main` and exits with its status."""
+    """Entry point of the ``stance`` script and of ``python -m stance_jax``: runs :func:`main` and
+    exits with its status."""
     configure_process()
     try:
         status = main()
@@ -55,8 +57,9 @@ def console() -> typing.NoReturn:
 
 
 def _exit(status: int) -> typing.NoReturn:
-    """End the process with ``status`` once its output and ``atexit`` handlers are done, skipping the
-    interpreter's teardown (every file the commands write is closed and renamed into place before this)."""
+    """End the process with ``status`` once its output and ``atexit`` handlers are done, skipping
+    the interpreter's teardown (every file the commands write is closed and renamed into place
+    before this)."""
     sys.stdout.flush()
     sys.stderr.flush()
     atexit._run_exitfuncs()
@@ -102,7 +105,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"stance {args.command}: interrupted; nothing half-written is left", file=sys.stderr)
         return 130
-    except Exception as error:  # noqa: BLE001 - the last line of defence: no traceback reaches a user
+    except Exception as error:  # noqa: BLE001 - the last line of defence: no traceback
+        # reaches a user
         if os.environ.get("STANCE_DEBUG") == "1":
             raise
         status, message = unexpected_error(error)
@@ -115,17 +119,19 @@ MESSAGE_LIMIT = 300
 
 
 def unexpected_error(error: Exception) -> tuple[int, str]:
-    """Exit status and one-line message of an exception no sub-command turned into a ``CommandError``.
+    """Exit status and one-line message of an exception no sub-command turned into a
+    ``CommandError``.
 
     A ``ValueError`` subclass of this project (``TraceError``, ``FitError``, ``SweepError``,
-    ``MemoryLimitError``, ...) is bad input (2); an ``OSError`` naming a file is a file that cannot be
-    used (2); ``MemoryError`` is a computation that ran out of memory (1); anything else is an
+    ``MemoryLimitError``, ...) is bad input (2); an ``OSError`` naming a file is a file that cannot
+    be used (2); ``MemoryError`` is a computation that ran out of memory (1); anything else is an
     internal error (1), its traceback shown with ``STANCE_DEBUG=1``."""
     text = (str(error).strip().splitlines() or [""])[0][:MESSAGE_LIMIT]
     if isinstance(error, MemoryError):
         return (
             1,
-            "out of memory: the request needs more memory than this machine has (ask for fewer samples or points)",
+            "out of memory: the request needs more memory than this machine has (ask for fewer "
+            "samples or points)",
         )
     if isinstance(error, ValueError) and type(error).__module__.split(".")[0] in (
         "stance_jax",

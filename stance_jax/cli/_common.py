@@ -192,7 +192,8 @@ def add_quiet_argument(parser) -> None:
 
 
 def set_quiet(quiet: bool) -> None:
-    """Turn :func:`progress` (and the commands' progress bars and heartbeats) off for ``--quiet``."""
+    """Turn :func:`progress` (and the commands' progress bars and heartbeats) off for
+    ``--quiet``."""
     _QUIET["on"] = bool(quiet)
 
 
@@ -208,7 +209,8 @@ def progress(message: str) -> None:
 
 
 def warning(command: str, message) -> None:
-    """One line ``stance <command>: warning: <message>`` on stderr (printed even with ``--quiet``)."""
+    """One line ``stance <command>: warning: <message>`` on stderr (printed even with
+    ``--quiet``)."""
     print(f"stance {command}: warning: {message}", file=sys.stderr, flush=True)
 
 
@@ -225,12 +227,14 @@ def warnings_as_lines(command: str):
 
 
 def emit(result: dict, args, summary: str) -> None:
-    """Print ``result`` as one JSON object (non-finite numbers as ``null``) with ``--json``, else ``summary``."""
+    """Print ``result`` as one JSON object (non-finite numbers as ``null``) with ``--json``, else
+    ``summary``."""
     print(json.dumps(json_ready(result, "null")) if args.json else summary)
 
 
 STAGING_PREFIX = ".stance-"
-"""Staging folders in ``--out`` are named ``.stance-<pid>-<random>``: a later run removes those of dead processes."""
+"""Staging folders in ``--out`` are named ``.stance-<pid>-<random>``: a later run removes those of \
+dead processes."""
 
 
 LOCK_NAME = ".stance.lock"
@@ -279,7 +283,8 @@ def output_folder(args, names):
 
 
 def _make_folder(out: pathlib.Path) -> bool:
-    """Create ``--out`` (and its parents); whether it was created.  An impossible place: status 2."""
+    """Create ``--out`` (and its parents); whether it was created.
+    An impossible place: status 2."""
     try:  # exists() too can fail, e.g. in a folder the user may not read
         blocking = next((p for p in (out, *out.parents) if p.exists() and not p.is_dir()), None)
         if blocking is not None:
@@ -304,7 +309,8 @@ def _lock(stack: ExitStack, out: pathlib.Path) -> None:
 
 
 def _remove_dead_staging(out: pathlib.Path) -> None:
-    """Remove ``out/.stance-<pid>-*`` folders whose process no longer runs (a killed run's leftovers)."""
+    """Remove ``out/.stance-<pid>-*`` folders whose process no longer runs (a killed run's
+    leftovers)."""
     for folder in out.glob(f"{STAGING_PREFIX}*"):
         pid = folder.name[len(STAGING_PREFIX) :].split("-", 1)[0]
         if folder.is_dir() and (not pid.isdigit() or not _alive(int(pid))):

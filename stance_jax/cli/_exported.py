@@ -114,9 +114,10 @@ _UNEXPORTABLE: set = set()
 
 
 def _run(directory, stem, flat, leaves, fallback):
-    """The program named ``stem()`` in ``directory`` on ``leaves``; ``fallback()`` where it cannot be
-    exported (equinox's checks on: they would be host callbacks; no stable key; an export that failed).
-    ``stem`` is called only when checks are off: the key reads the package's source and prints the options."""
+    """The program named ``stem()`` in ``directory`` on ``leaves``; ``fallback()`` where it cannot
+    be exported (equinox's checks on: they would be host callbacks; no stable key; an export that
+    failed). ``stem`` is called only when checks are off: the key reads the package's source and
+    prints the options."""
     if os.environ.get("EQX_ON_ERROR", "raise") in ("raise", "breakpoint"):
         return fallback()
     name = stem()

@@ -222,7 +222,8 @@ def _controller(args):
 
 
 def _heartbeat(status: str):
-    """A line every few seconds while the block runs, where no bar is drawn (not a terminal; not --quiet)."""
+    """A line every few seconds while the block runs, where no bar is drawn (not a terminal; not
+    --quiet)."""
     return Silent() if quiet() or on_terminal() else Heartbeat("fit", status)
 
 
@@ -265,8 +266,9 @@ def _public(result, trace) -> dict:
 
 
 def _check_sample_rate(rate) -> None:
-    """``--sample-rate`` within the rates of quiet-stance recordings (``io.preprocess.RATE_RANGE_HZ``),
-    checked before the trace is read: 1e9 Hz would resample a 10 s trace to 1e10 samples (160 GB)."""
+    """``--sample-rate`` within the rates of quiet-stance recordings
+    (``io.preprocess.RATE_RANGE_HZ``), checked before the trace is read: 1e9 Hz would resample a
+    10 s trace to 1e10 samples (160 GB)."""
     from ..io.preprocess import RATE_RANGE_HZ
 
     low, high = RATE_RANGE_HZ

@@ -91,7 +91,8 @@ def fit_estimates(path: pathlib.Path) -> dict:
 
 
 def apply_estimates(params, estimates: dict, source):
-    """``params`` with the model groups of a fit applied (``fit.groups``); nuisances are returned apart."""
+    """``params`` with the model groups of a fit applied (``fit.groups``); nuisances are returned
+    apart."""
     from fit import FitError, ParameterSpace
     from fit.free import NUISANCES
 
@@ -176,7 +177,8 @@ def run(args) -> int:
         "files": [str(args.out / f) for f in REPORT_FILES] if args.out else [],
     }
     lines = [
-        f"{m} = {result.value(m):.5g} {result.describe(m)[0]}{' (UNSTABLE)' if result.stable is False else ''}: "
+        f"{m} = {result.value(m):.5g} "
+        f"{result.describe(m)[0]}{' (UNSTABLE)' if result.stable is False else ''}: "
         + (
             ", ".join(f"{p} {e:+.3f}" for p, e in result.ranked(m)[:3])
             if m not in result.undefined
@@ -189,7 +191,8 @@ def run(args) -> int:
 
 
 def _reference(args, curves=None):
-    """The release reference: ``--trace``, else the measured curve of a trajectory fit, else None."""
+    """The release reference: ``--trace``, else the measured curve of a trajectory fit, else
+    None."""
     if args.trace is None:
         return None if curves is None else (curves["time_s"], curves["measured_rad"])
     from ..io.csv_trace import read_csv_trace

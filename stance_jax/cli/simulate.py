@@ -161,9 +161,9 @@ def _solve_arrays(
     settings: SolverSettings,
     falls,
 ) -> dict:
-    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict), from
-    the thesis initial state at ``alpha0`` with the tendon balance of ``balance`` (computed in the
-    program rather than op by op before it: ``docs/benchmarks.md``, "Start-up").
+    """The array fields of :func:`stance_jax.simulate.solve`'s ``Solution`` (exportable: a dict),
+    from the thesis initial state at ``alpha0`` with the tendon balance of ``balance`` (computed in
+    the program rather than op by op before it: ``docs/benchmarks.md``, "Start-up").
 
     ``model`` is the plant (a static option); a ``controller`` other than ``Passive()`` (an
     argument, so one program serves every gain) closes the loop, and then the Pade closed loop's
@@ -351,8 +351,9 @@ def run(args) -> int:
     )
     summary = (
         f"{end}{result['alpha_final_rad']:.4e} rad; internal torque "
-        f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, gravitational "
-        f"{result['gravity_torque_min_Nm']:.3f}..{result['gravity_torque_max_Nm']:.3f} N m per shank; "
+        f"{result['internal_torque_min_Nm']:.3f}..{result['internal_torque_max_Nm']:.3f} N m, "
+        f"gravitational {result['gravity_torque_min_Nm']:.3f}.."
+        f"{result['gravity_torque_max_Nm']:.3f} N m per shank; "
         f"{result['solver']['steps']} solver steps"
     )
     if stable is not None:

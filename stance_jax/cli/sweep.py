@@ -153,7 +153,8 @@ def _axes(args) -> dict:
                 raise SweepError(f"--param {text!r}: expected NAME=START:STOP:N")
             if name not in PARAMETER_NAMES:
                 raise SweepError(
-                    f"--param: unknown parameter {name!r}; expected one of: {', '.join(PARAMETER_NAMES)}"
+                    f"--param: unknown parameter {name!r}; expected one of: "
+                    f"{', '.join(PARAMETER_NAMES)}"
                 )
             if name in axes:
                 raise SweepError(f"--param: {name!r} given twice")
@@ -258,7 +259,8 @@ def run(args) -> int:
     rms = np.asarray([r["rms_sway_rad"] for r in records], dtype=float)
     summary = (
         (
-            f"{size} point(s), {failed} failed, {fallen} fell (metrics up to the fall); RMS sway {np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
+            f"{size} point(s), {failed} failed, {fallen} fell (metrics up to the fall); RMS sway "
+            f"{np.nanmin(rms):.4g}..{np.nanmax(rms):.4g} rad; "
             f"{sum(bool(r['stable']) for r in records)} linearly stable"
             + (f"; written to {args.out}" if args.out else "")
         )

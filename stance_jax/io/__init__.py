@@ -4,7 +4,8 @@ Every reader returns a :class:`Trace` (uniformly sampled sagittal angle in radia
 :class:`TraceError` (a ``ValueError``) naming the file, column and line. See ``docs/io.md``.
 
 Its names are imported on first use (as in ``stance_jax``): a command that reads no trace does not
-pay for the readers' imports (what ``scipy.signal`` costs a warm start: docs/benchmarks.md, "Start-up").
+pay for the readers' imports (what ``scipy.signal`` costs a warm start: docs/benchmarks.md,
+"Start-up").
 """
 
 import importlib

@@ -91,8 +91,8 @@ def _analog(c3d, source: str, channel: str | None, unit: str | None):
         word = unit or (units[k] if k < len(units) else "")
         if word.lower() not in UNIT_WORDS:
             raise TraceError(
-                f"{source}: analog channel {shown(channel)} has unit {shown(word)}; name it angle_rad or "
-                f"angle_deg, or pass angle_unit='rad'|'deg' (units are never guessed)"
+                f"{source}: analog channel {shown(channel)} has unit {shown(word)}; name it "
+                "angle_rad or angle_deg, or pass angle_unit='rad'|'deg' (units are never guessed)"
             )
         scale = UNIT_WORDS[word.lower()]
     rate = float(_value(group, "RATE", [0.0])[0])

@@ -25,7 +25,8 @@ class OutputLocked(RuntimeError):
 
 @contextlib.contextmanager
 def exclusive_lock(folder: str | os.PathLike, name: str):
-    """Hold an exclusive lock on the existing ``folder`` (lock file ``folder/name``) while the block runs.
+    """Hold an exclusive lock on the existing ``folder`` (lock file ``folder/name``) while the block
+    runs.
 
     Raises :class:`OutputLocked` naming the holder if another process holds it, ``OSError`` if
     the lock file cannot be created (an unwritable folder).

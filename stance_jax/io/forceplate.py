@@ -194,8 +194,9 @@ def read_forceplate(
     max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
 ) -> Trace:
     """Read a force-plate table (the format of ``shared/data/forceplate``: one ``<plate> Fap (N)``,
-    ``<plate> Fvert (N)``, ``<plate> CPap (m)`` triple per plate, e.g. ``dominant``/``non-dominant``)
-    as the sagittal sway angle of the centre of mass about the ankles.
+    ``<plate> Fvert (N)``, ``<plate> CPap (m)`` triple per plate, e.g.
+    ``dominant``/``non-dominant``) as the sagittal sway angle of the centre of mass about the
+    ankles.
 
     1. Total AP force ``F = force_sign * sum(Fap)`` (the default -1: this format's Fap is the
        shear the feet apply to the plates, so the force on the body is its negative), total
@@ -227,7 +228,8 @@ def read_forceplate(
     plates = [m.group(1) for m in map(_PLATE.match, table.names) if m]
     if not plates:
         raise TraceError(
-            f"{table.source}: no '<plate> Fap (N)' column; the header has {shown(list(table.names))}"
+            f"{table.source}: no '<plate> Fap (N)' column; the header has "
+            f"{shown(list(table.names))}"
         )
     names = [f"{p} {q}".strip() for p in plates for q in ("Fap (N)", "Fvert (N)", "CPap (m)")]
     columns = table.require([time_column, *names])
@@ -265,7 +267,8 @@ def read_forceplate(
                 i = light[0] if light.size else 0
                 raise TraceError(
                     f"{table.source}: total vertical force {load[i]:.4g} N at t = {t[i]:.4g} s "
-                    f"is below a fifth of its median {np.median(load):.4g} N (stepping off the plates?)"
+                    f"is below a fifth of its median {np.median(load):.4g} N "
+                    "(stepping off the plates?)"
                 )
             cop = (pressure * vertical).sum(axis=1) / load
             mass_force = float(np.mean(load) / g)
@@ -305,8 +308,8 @@ def read_forceplate(
             )
         if drift_removed:
             warnings.warn(
-                f"{table.source}: the integrated CoM drifts up to {1e3 * drift:.3g} mm from the CoP; "
-                "its linear trend was removed",
+                f"{table.source}: the integrated CoM drifts up to {1e3 * drift:.3g} mm from the "
+                "CoP; its linear trend was removed",
                 stacklevel=4,
             )
         extra = dict(

@@ -42,9 +42,11 @@ TIME_UNITS = {
     "hours": 3600.0,
 }
 TYPICAL_RATE_HZ = (10.0, 5000.0)
-"""The rates a unit hint aims at: a time unit is suggested when it turns the file's rate into one of these."""
+"""The rates a unit hint aims at: a time unit is suggested when it turns the file's rate into one \
+of these."""
 MIN_KEPT_FRACTION = 0.5
-"""A reader that would keep less of the recording's duration than this refuses (``min_kept_fraction``)."""
+"""A reader that would keep less of the recording's duration than this refuses \
+(``min_kept_fraction``)."""
 
 
 def check_time(time: np.ndarray, where: Where, column: str) -> None:
@@ -54,7 +56,8 @@ def check_time(time: np.ndarray, where: Where, column: str) -> None:
     bad = np.flatnonzero(~np.isfinite(time))
     if bad.size:
         raise TraceError(
-            f"{where.source}: column {shown(column)}, {where.at(bad[0])}: time is not a finite number"
+            f"{where.source}: column {shown(column)}, {where.at(bad[0])}: time is not a "
+            "finite number"
         )
     step = np.diff(time)
     bad = np.flatnonzero(step <= 0)
@@ -69,7 +72,8 @@ def check_time(time: np.ndarray, where: Where, column: str) -> None:
 
 
 def check_rate(rate: float, source: str, column: str) -> None:
-    """Refuse a sample rate outside ``RATE_RANGE_HZ``, naming the time unit that would explain it."""
+    """Refuse a sample rate outside ``RATE_RANGE_HZ``, naming the time unit that would explain
+    it."""
     low, high = RATE_RANGE_HZ
     if low <= rate <= high:
         return
@@ -108,8 +112,8 @@ def bridge_gaps(
             extent = (
                 "a gap at the start or end of the recording, which cannot be bridged"
                 if edge.any()
-                else f"a gap of {spans[worst]:.3g} s (pass max_gap_s >= {spans[worst]:.3g} to bridge "
-                "gaps by linear interpolation)"
+                else f"a gap of {spans[worst]:.3g} s (pass max_gap_s >= {spans[worst]:.3g} to "
+                "bridge gaps by linear interpolation)"
             )
             raise TraceError(
                 f"{where.source}: column {shown(names[k])} has {rows.size} missing or non-finite "
@@ -158,7 +162,8 @@ def uniform_grid(time: np.ndarray, values: np.ndarray, where: Where, column: str
         raise TraceError(
             f"{where.source}: column {shown(column)}: time jumps from {float(time[i])!r} to "
             f"{float(time[i + 1])!r} s between {where.at(i)} and {where.at(i + 1)} "
-            f"(median step {median:.4g} s); pass max_gap_s >= {step[i]:.3g} to interpolate across it"
+            f"(median step {median:.4g} s); pass max_gap_s >= {step[i]:.3g} to interpolate "
+            "across it"
         )
     if np.all(np.abs(step - median) <= UNIFORM_TOLERANCE * median):
         grid = time[0] + np.arange(len(time)) * ((time[-1] - time[0]) / (len(time) - 1))
@@ -195,7 +200,8 @@ def resample(time: np.ndarray, values: np.ndarray, rate: float):
 
 
 def detrend(values: np.ndarray, mode: str | None) -> np.ndarray:
-    """None/"none": unchanged; "constant": minus the mean; "linear": minus the least-squares line."""
+    """None/"none": unchanged; "constant": minus the mean; "linear": minus the least-squares
+    line."""
     if mode not in DETRENDS:
         raise ValueError(f"detrend must be one of {DETRENDS}, got {mode!r}")
     if mode in (None, "none"):
@@ -268,12 +274,14 @@ def check_kept(metadata: dict, source: str, min_kept_fraction: float) -> None:
     if fraction >= max(min_kept_fraction, MIN_KEPT_FRACTION):
         return
     what = (
-        f"{source}: only {metadata['kept_duration_s']:.4g} s of the {metadata['recording_duration_s']:.4g} s "
-        f"recording ({100 * fraction:.3g} %) can be used: {metadata.get('kept_reason', 'trimmed')}"
+        f"{source}: only {metadata['kept_duration_s']:.4g} s of the "
+        f"{metadata['recording_duration_s']:.4g} s recording ({100 * fraction:.3g} %) can be used: "
+        f"{metadata.get('kept_reason', 'trimmed')}"
     )
     if fraction < min_kept_fraction:
         raise TraceError(
-            f"{what}; pass min_kept_fraction={np.floor(100 * fraction) / 100:.2f} or less to accept it"
+            f"{what}; pass min_kept_fraction={np.floor(100 * fraction) / 100:.2f} or less "
+            "to accept it"
         )
     warnings.warn(f"{what}; less than {MIN_KEPT_FRACTION:.0%} is kept", stacklevel=3)
 
