@@ -64,7 +64,8 @@ def read_trace(
     **options,
 ) -> Trace:
     """Read a sway recording as a :class:`Trace` with the reader of ``format``
-    (``"csv"``, ``"mocap"``, ``"forceplate"``, ``"c3d"``; inferred by :func:`infer_format` when None).
+    (``"csv"``, ``"mocap"``, ``"forceplate"``, ``"c3d"``; inferred by :func:`infer_format` when
+    None).
 
     ``lowpass_hz`` and ``detrend`` default to the reader's own defaults (csv: no filter;
     mocap, forceplate, c3d: 10 Hz; detrend None everywhere); ``sample_rate=None`` keeps the

@@ -35,13 +35,15 @@ def sway_acceleration(
     input_torque: Float[Array, ""],
     friction: bool,
 ) -> Float[Array, ""]:
-    """alpha'' of (3.15): ``M11(alpha) alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction``.
+    """alpha'' of (3.15):
+    ``M11(alpha) alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction``.
 
     ``moving_mass`` (4,) moves with each unit length in both legs, so
     ``M11 = 2 I-bar + 2 sum_i mu_i (dy_i/dalpha)^2`` and the Coriolis term is
     ``2 sum_i mu_i (dy_i/dalpha)(d^2 y_i/dalpha^2) alpha'^2``; ``tissue_torque`` is
     ``sum_{legs, units} (dy/dalpha) N`` of the units' forces N on their lengths; with ``friction``
-    each shank adds ``k_f l cos(alpha) alpha'`` (5.1)-(5.2); ``kin`` holds the units' kinematics at alpha.
+    each shank adds ``k_f l cos(alpha) alpha'`` (5.1)-(5.2); ``kin`` holds the units' kinematics at
+    alpha.
     """
     inertia = 2 * params.body.inertia + 2 * jnp.sum(moving_mass * kin.arm**2)
     coriolis = 2 * jnp.sum(moving_mass * kin.arm * kin.slope) * alpha_dot**2
@@ -56,7 +58,8 @@ def sway_acceleration(
 def friction_torque(
     alpha: Float[Array, ""], alpha_dot: Float[Array, ""], params: Params
 ) -> Float[Array, ""]:
-    """Friction torque opposing the sway on each shank, tau_f = k_f l cos(alpha) alpha' (5.1)-(5.2)."""
+    """Friction torque opposing the sway on each shank, tau_f = k_f l cos(alpha) alpha'
+    (5.1)-(5.2)."""
     return params.friction.k_f * params.friction.lever * jnp.cos(alpha) * alpha_dot
 
 
@@ -88,7 +91,8 @@ class AbstractAnkleModel(eqx.Module):
 
     @abc.abstractmethod
     def state_from_sway(self, alpha, alpha_dot, params: Params) -> Float[Array, " n"]:
-        """The state at sway angle ``alpha`` and rate ``alpha_dot`` with the tendons in static balance."""
+        """The state at sway angle ``alpha`` and rate ``alpha_dot`` with the tendons in static
+        balance."""
 
     @abc.abstractmethod
     def full_state(self, z: Float[Array, " n"], params: Params) -> Float[Array, "18"]:
@@ -98,9 +102,9 @@ class AbstractAnkleModel(eqx.Module):
     def unit_loads(
         self, z: Float[Array, " n"], params: Params, kin: geo.UnitKinematics
     ) -> tuple[Float[Array, "2 4"], Float[Array, "4"]]:
-        """``(forces, moving_mass)``: the spring and damper force of each unit on its length coordinate y
-        (tension positive) and the mass moving with each unit length (muscle plus ligament, and what
-        the model folds in)."""
+        """``(forces, moving_mass)``: the spring and damper force of each unit on its length
+        coordinate y (tension positive) and the mass moving with each unit length (muscle plus
+        ligament, and what the model folds in)."""
 
     @abc.abstractmethod
     def state_rate(
@@ -120,7 +124,8 @@ class AbstractAnkleModel(eqx.Module):
     @property
     @abc.abstractmethod
     def default_settings(self):
-        """The :class:`~stance_jax.solver.SolverSettings` this model is integrated with by default."""
+        """The :class:`~stance_jax.solver.SolverSettings` this model is integrated with by
+        default."""
 
     def initial_state(self, alpha0, params: Params) -> Float[Array, " n"]:
         """The thesis initial condition: alpha(0) = ``alpha0``, static tendon balance, at rest."""

@@ -56,8 +56,9 @@ def pade_coefficients(order: int) -> list[float]:
 
 
 def pade_realisation(delay: Float[ArrayLike, ""], order: int):
-    """``(A, B, C, D)`` of the order-``order`` Pade approximation of ``exp(-s delay)``: ``x' = A x + B s``,
-    delayed signal ``~ C x + D s`` (module docstring; differentiable in ``delay``)."""
+    """``(A, B, C, D)`` of the order-``order`` Pade approximation of ``exp(-s delay)``:
+    ``x' = A x + B s``, delayed signal ``~ C x + D s`` (module docstring; differentiable in
+    ``delay``)."""
     c = pade_coefficients(order)
     beta = (c[0] / c[-1]) ** (1.0 / order)
     a = [c[k] * beta**k / (c[-1] * beta**order) for k in range(order)]  # monic denominator in q
@@ -70,7 +71,8 @@ def pade_realisation(delay: Float[ArrayLike, ""], order: int):
 
 
 class AbstractController(eqx.Module):
-    """Feedback from the sway ``(alpha, alpha')`` to a torque about both ankles, with internal states."""
+    """Feedback from the sway ``(alpha, alpha')`` to a torque about both ankles, with internal
+    states."""
 
     name: AbstractClassVar[str]
     """The controller's name in reports and JSON."""
@@ -82,7 +84,8 @@ class AbstractController(eqx.Module):
 
     @abc.abstractmethod
     def steady_state(self, alpha, alpha_dot) -> Float[Array, " c"]:
-        """The controller state after a long hold at ``(alpha, alpha_dot)`` (a release's history)."""
+        """The controller state after a long hold at ``(alpha, alpha_dot)`` (a release's
+        history)."""
 
     @abc.abstractmethod
     def torque(self, x: Float[Array, " c"], alpha, alpha_dot) -> Float[Array, ""]:
@@ -122,7 +125,8 @@ class Passive(AbstractController):
 
 @final
 class DelayedPD(AbstractController):
-    """``u = -(K_p alpha(t - tau) + K_d alpha'(t - tau) + K_i int alpha)`` with a Pade delay (module docstring).
+    """``u = -(K_p alpha(t - tau) + K_d alpha'(t - tau) + K_i int alpha)`` with a Pade delay (module
+    docstring).
 
     ``stiffness`` K_p (N m/rad), ``damping`` K_d (N m s/rad), ``delay`` tau (s), ``integral`` K_i
     (N m/(rad s)) or None for none; states: the ``pade_order`` delay states, then ``int alpha`` when
@@ -139,7 +143,8 @@ class DelayedPD(AbstractController):
     def __check_init__(self):
         if not isinstance(self.pade_order, int) or self.pade_order < 1:
             raise ValueError(f"pade_order = {self.pade_order!r}; expected a positive integer")
-        # Only concrete Python/NumPy numbers are checked: under jit/vmap/grad the values are tracers.
+        # Only concrete Python/NumPy numbers are checked: under jit/vmap/grad the values are
+        # tracers.
         for field, value in (
             ("stiffness", self.stiffness),
             ("damping", self.damping),
@@ -200,10 +205,10 @@ order 4.  The command line's ``--controller pd`` fills the options not given fro
 
 
 def closed_loop_solver(solver):
-    """The solver a closed loop uses for a plant integrated by ``solver``: Rodas5 with dense LU where the
-    plant uses the arrow solve (the controller's states couple to alpha and its rate, which breaks the
-    arrow structure) or ExpRK4 (under noise forcing and ``DelayedPD`` Rodas5 takes fewer steps
-    for the same error: ``docs/model.md``, "Solver choice")."""
+    """The solver a closed loop uses for a plant integrated by ``solver``: Rodas5 with dense LU
+    where the plant uses the arrow solve (the controller's states couple to alpha and its rate,
+    which breaks the arrow structure) or ExpRK4 (under noise forcing and ``DelayedPD`` Rodas5 takes
+    fewer steps for the same error: ``docs/model.md``, "Solver choice")."""
     if isinstance(getattr(solver, "linear_solve", None), ArrowSolve):
         return dataclasses.replace(solver, linear_solve=LUSolve())
     if isinstance(solver, ExpRK4):

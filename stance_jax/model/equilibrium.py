@@ -49,7 +49,8 @@ def equilibrium(
 
 
 def thesis_angle_residual(alpha, params: Params):
-    """``A sin(alpha) + B cos(alpha)`` of section 5.3.1, tendon balance substituted, both legs alike."""
+    """``A sin(alpha) + B cos(alpha)`` of section 5.3.1, tendon balance substituted, both legs
+    alike."""
     g, k = params.geometry, params.tissue.stiffness
     ybar = geo.unit_lengths(alpha, g)
     y = ybar - geo.natural_lengths(g)

@@ -85,7 +85,8 @@ class BaseOfSupport(AbstractFallCriterion):
 
 
 class AngleLimit(AbstractFallCriterion):
-    """A fall is the sway angle leaving ``[-backward, forward]`` (rad; ``backward`` defaults to ``forward``)."""
+    """A fall is the sway angle leaving ``[-backward, forward]`` (rad; ``backward`` defaults to
+    ``forward``)."""
 
     forward: float
     backward: float | None = None
@@ -123,7 +124,8 @@ def check_standing(falls: AbstractFallCriterion | None, alpha0: float, params: P
 
 @eqx.filter_jit
 def _edges(criterion: BaseOfSupport, params: Params) -> tuple[Float[Array, ""], Float[Array, ""]]:
-    """``criterion.edges(params)`` as one compiled program (op by op it is ten, each a program to load)."""
+    """``criterion.edges(params)`` as one compiled program (op by op it is ten, each a program to
+    load)."""
     return criterion.edges(params)
 
 

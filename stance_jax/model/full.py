@@ -13,7 +13,8 @@ The equations are Lagrange's with generalised coordinates ``p = (alpha, x_l, x_r
 (I-bar and g-bar of (3.8)), which reproduce (3.5)-(3.6) for each unit and M1, C1, G1 of
 Appendix A for alpha, including the Coriolis term of the angle-dependent inertia
 ``M11(alpha) = 2 I + 2 sum_i (m_b,i + m_c,i) (dy_i/dalpha)^2``.  Ankle friction (5.1)-(5.3)
-and an external torque u(t) enter the alpha equation (:func:`~stance_jax.model.base.sway_acceleration`).
+and an external torque u(t) enter the alpha equation
+(:func:`~stance_jax.model.base.sway_acceleration`).
 """
 
 from typing import ClassVar, final
@@ -76,7 +77,8 @@ class FullModel(AbstractAnkleModel):
         return z
 
     def unit_loads(self, z, params: Params, kin: geo.UnitKinematics):
-        """Forces (3.6), ``(k_b + k_c) y - k_b x + (c_b + c_c) y' - c_b x'`` per leg and unit, and m_b + m_c."""
+        """Forces (3.6), ``(k_b + k_c) y - k_b x + (c_b + c_c) y' - c_b x'`` per leg and unit, and
+        m_b + m_c."""
         _, x, alpha_dot, x_dot = split_state(z)
         k, c = params.tissue.stiffness, params.tissue.damping
         y_dot = kin.arm * alpha_dot
@@ -91,7 +93,8 @@ class FullModel(AbstractAnkleModel):
     def state_rate(
         self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics
     ) -> Float[Array, "18"]:
-        """Tendon equations (3.5): ``m_a x'' = -(c_a + c_b) x' - (k_a + k_b) x + c_b y' + k_b y``."""
+        """Tendon equations (3.5):
+        ``m_a x'' = -(c_a + c_b) x' - (k_a + k_b) x + c_b y' + k_b y``."""
         _, x, alpha_dot, x_dot = split_state(z)
         k, c, m = params.tissue.stiffness, params.tissue.damping, params.tissue.mass
         x_ddot = (

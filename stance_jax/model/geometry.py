@@ -49,7 +49,8 @@ def moment_arm_slopes(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Flo
 
 
 class UnitKinematics(eqx.Module):
-    """Elongation ``y``, moment arm ``dy/dalpha`` and its slope ``d^2 y/dalpha^2`` of each unit at one angle."""
+    """Elongation ``y``, moment arm ``dy/dalpha`` and its slope ``d^2 y/dalpha^2`` of each unit at
+    one angle."""
 
     elongation: Float[Array, "4"]
     arm: Float[Array, "4"]

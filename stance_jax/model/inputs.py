@@ -26,7 +26,8 @@ class ConstantTorque(eqx.Module):
 
 
 class TabulatedTorque(eqx.Module):
-    """A sampled torque ``values`` at increasing ``times``, linearly interpolated, held at the ends."""
+    """A sampled torque ``values`` at increasing ``times``, linearly interpolated, held at the
+    ends."""
 
     times: Float[Array, "n"]
     values: Float[Array, "n"]

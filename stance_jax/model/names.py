@@ -47,8 +47,8 @@ def split_name(name: str) -> tuple[str, int | None]:
 
 
 def describe_parameter(name: str) -> tuple[str, str]:
-    """``(group, kind)``: group ``body`` or a unit; kind ``m``/``h``/``I_zz``, ``d``/``r``/``alpha``,
-    or ``<tendon|muscle|ligament> <mass|stiffness|damping>``."""
+    """``(group, kind)``: group ``body`` or a unit; kind ``m``/``h``/``I_zz``,
+    ``d``/``r``/``alpha``, or ``<tendon|muscle|ligament> <mass|stiffness|damping>``."""
     stem, unit = split_name(name)
     if unit is None:
         return "body", name

@@ -223,7 +223,8 @@ def _parse_entry(source: str, name: str, entry) -> float:
 
 
 def _as_float(value) -> float:
-    """``value`` as a float if it is a JSON number; NaN otherwise, and infinity for an integer too large for a float."""
+    """``value`` as a float if it is a JSON number; NaN otherwise, and infinity for an integer too
+    large for a float."""
     if not isinstance(value, (int, float)):
         return math.nan
     try:
@@ -270,7 +271,8 @@ def data_file(name: str) -> pathlib.Path:
 
 
 def thesis_parameters() -> Params:
-    """The thesis parameter set (Appendix D = Table 4.4), loaded from ``data/thesis_parameters.json``."""
+    """The thesis parameter set (Appendix D = Table 4.4), loaded from
+    ``data/thesis_parameters.json``."""
     return load(data_file("thesis_parameters.json"))
 
 
@@ -284,7 +286,8 @@ def thesis_ranges() -> dict[str, tuple[float, float]]:
 
 
 def _numpy_values(params: Params) -> dict[str, float]:
-    """``params.to_dict()`` read with numpy only (no JAX operation, so nothing is staged under ``jit``)."""
+    """``params.to_dict()`` read with numpy only (no JAX operation, so nothing is staged under
+    ``jit``)."""
     out = {}
     for name in PARAMETER_NAMES:
         leaf, index = _locate(params, name)
@@ -303,9 +306,9 @@ def validate(
 ) -> None:
     """Raise ``ParameterError`` naming the first impossible value and what was expected.
 
-    Checks that every value is finite; positive body mass, heights, inertia and tendon masses; non-negative tissue
-    masses, stiffnesses, dampings and friction; and that every unit length (3.1)-(3.2) is
-    real and positive for sway angles in ``angle_range`` (radians).
+    Checks that every value is finite; positive body mass, heights, inertia and tendon masses;
+    non-negative tissue masses, stiffnesses, dampings and friction; and that every unit length
+    (3.1)-(3.2) is real and positive for sway angles in ``angle_range`` (radians).
     """
     values = _numpy_values(params)
     for name, value in values.items():
@@ -336,6 +339,6 @@ def validate(
     for i, unit in enumerate(UNITS):
         if not (np.all(squared[:, i] > 1e-12) and rest[i] > 1e-12):
             raise ParameterError(
-                f"{source}: unit {unit} (d={d[i]!r} m, r={r[i]!r} m, alpha={float(g.alpha[i])!r} rad) "
-                f"has no real positive length for sway angles in {angle_range} rad"
+                f"{source}: unit {unit} (d={d[i]!r} m, r={r[i]!r} m, alpha={float(g.alpha[i])!r} "
+                f"rad) has no real positive length for sway angles in {angle_range} rad"
             )

@@ -1,8 +1,9 @@
 """Internal perturbation torques of chapter 7, reproducible from a JAX PRNG key.
 
 Both inputs are ``equinox.Module`` torques ``u(t) -> N m`` like those of
-:mod:`stance_jax.model.inputs`, so they are passed as ``torque=`` to :func:`stance_jax.simulate.solve`
-and batched with ``jax.vmap`` over keys (one perturbation per sweep point).
+:mod:`stance_jax.model.inputs`, so they are passed as ``torque=`` to
+:func:`stance_jax.simulate.solve` and batched with ``jax.vmap`` over keys (one perturbation per
+sweep point).
 
 **Where v enters.**  The thesis adds ``v = 0.01 sin(2 pi f_g t + w)`` (f_g = 0.3 Hz,
 w ~ N(0, 0.5)) "into the mass-spring-damper system" without saying where.  Here v is a torque
@@ -155,7 +156,8 @@ class AbstractPerturbation(eqx.Module):
 
     @abc.abstractmethod
     def torque(self, key: PRNGKeyArray, duration: float) -> eqx.Module:
-        """The torque ``u(t)`` (N m, about both ankles) over ``[0, duration]`` s drawn from ``key``."""
+        """The torque ``u(t)`` (N m, about both ankles) over ``[0, duration]`` s drawn from
+        ``key``."""
 
     def describe(self) -> dict:
         """The options as JSON (a sweep's metadata; a subclass with options adds them)."""
@@ -173,8 +175,8 @@ class ThesisPerturbation(AbstractPerturbation):
 
 
 class NoisePerturbation(AbstractPerturbation):
-    """Band-limited Gaussian noise of ``std`` N m on ``(0, cutoff_hz]`` (:func:`band_limited_noise`),
-    sampled at ten times the cutoff and at least 20 Hz."""
+    """Band-limited Gaussian noise of ``std`` N m on ``(0, cutoff_hz]``
+    (:func:`band_limited_noise`), sampled at ten times the cutoff and at least 20 Hz."""
 
     std: float = eqx.field(static=True, default=THESIS_AMPLITUDE)
     cutoff_hz: float = eqx.field(static=True, default=1.0)
@@ -209,7 +211,7 @@ class NoisePerturbation(AbstractPerturbation):
         }
 
 
-# ----------------------------------------------------------------- torque noise of the posture-control models
+# ------------------------------------------------------- torque noise of the posture-control models
 
 
 def _noise_grid(duration: float, sample_rate: float) -> tuple[int, float]:
@@ -232,8 +234,9 @@ def _check_corner(corner_hz) -> None:
 
 
 class SampledNoiseTorque(eqx.Module):
-    """A noise torque sampled every ``dt`` s from ``t = 0`` (``values``, N m), linearly interpolated and held
-    after the last sample; ``kind`` says how it was drawn (``"white"`` or ``"lowpass"``)."""
+    """A noise torque sampled every ``dt`` s from ``t = 0`` (``values``, N m), linearly interpolated
+    and held after the last sample; ``kind`` says how it was drawn (``"white"`` or
+    ``"lowpass"``)."""
 
     dt: Float[Array, ""]
     values: Float[Array, "n"]
@@ -247,11 +250,12 @@ class SampledNoiseTorque(eqx.Module):
 def white_torque_noise(
     key: PRNGKeyArray, duration: float, *, intensity: float, sample_rate: float = 200.0
 ) -> SampledNoiseTorque:
-    """White torque noise of intensity ``intensity`` = sigma_w (N m s^0.5), ``E w(t) w(s) = sigma_w^2
-    delta(t - s)``: the convention of ``fit/stochastic.py`` (two-sided PSD sigma_w^2, one-sided 2 sigma_w^2).
+    """White torque noise of intensity ``intensity`` = sigma_w (N m s^0.5),
+    ``E w(t) w(s) = sigma_w^2 delta(t - s)``: the convention of ``fit/stochastic.py`` (two-sided PSD
+    sigma_w^2, one-sided 2 sigma_w^2).
 
-    Drawn as independent ``N(0, sigma_w^2 / dt)`` samples every ``dt = 1 / sample_rate`` s, so that the
-    integral over ``[0, T]`` has variance ``sigma_w^2 T`` and the spectrum is flat well below
+    Drawn as independent ``N(0, sigma_w^2 / dt)`` samples every ``dt = 1 / sample_rate`` s, so that
+    the integral over ``[0, T]`` has variance ``sigma_w^2 T`` and the spectrum is flat well below
     ``sample_rate`` (the linear interpolation rolls it off as ``sinc^4(f dt)``).
     """
     _check_intensity(intensity)
@@ -269,15 +273,17 @@ def lowpass_torque_noise(
     sample_rate: float | None = None,
 ) -> SampledNoiseTorque:
     """First-order low-pass torque noise (Maurer & Peterka 2005): white noise of intensity sigma_w
-    (N m s^0.5, as :func:`white_torque_noise`) through ``H(s) = a / (s + a)``, ``a = 2 pi corner_hz``.
+    (N m s^0.5, as :func:`white_torque_noise`) through ``H(s) = a / (s + a)``,
+    ``a = 2 pi corner_hz``.
 
-    That is the Ornstein-Uhlenbeck process ``dn = -a n dt + a sigma_w dW`` = ``-a n dt + sqrt(2 a var) dW``
-    with stationary variance ``var = a sigma_w^2 / 2 = pi corner_hz sigma_w^2``, autocorrelation
-    ``var exp(-a |t|)`` and two-sided PSD ``sigma_w^2 a^2 / (omega^2 + a^2)``: for ``omega << a`` it is
-    the white noise of intensity sigma_w (the white-noise limit, ``corner_hz -> inf``).  It is sampled
-    exactly on a grid of ``dt = 1 / sample_rate`` (default ``max(200, 20 corner_hz)`` Hz):
-    ``n_0 ~ N(0, var)`` (stationary from the start), ``n_{k+1} = e^{-a dt} n_k + sqrt(var (1 - e^{-2 a dt}))
-    xi_k``, and interpolated linearly in between.
+    That is the Ornstein-Uhlenbeck process ``dn = -a n dt + a sigma_w dW`` =
+    ``-a n dt + sqrt(2 a var) dW`` with stationary variance
+    ``var = a sigma_w^2 / 2 = pi corner_hz sigma_w^2``, autocorrelation ``var exp(-a |t|)`` and
+    two-sided PSD ``sigma_w^2 a^2 / (omega^2 + a^2)``: for ``omega << a`` it is the white noise of
+    intensity sigma_w (the white-noise limit, ``corner_hz -> inf``).  It is sampled exactly on a
+    grid of ``dt = 1 / sample_rate`` (default ``max(200, 20 corner_hz)`` Hz): ``n_0 ~ N(0, var)``
+    (stationary from the start), ``n_{k+1} = e^{-a dt} n_k + sqrt(var (1 - e^{-2 a dt})) xi_k``, and
+    interpolated linearly in between.
     """
     _check_intensity(intensity)
     _check_corner(corner_hz)

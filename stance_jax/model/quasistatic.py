@@ -21,12 +21,13 @@ K is exact for static balance with the nonlinear geometry, so equilibria and the
 stiffness are those of the full model; the neglected terms are O((s C_ab / K_ab)^3), which at
 the sway frequency is ~1e-8.  The muscle and ligament masses move with y as in (3.15).  The
 tendon coordinates are reconstructed from the same expansion,
-``x = (k_b / K_ab) y + ((c_b K_ab - k_b C_ab) / K_ab^2) y'``, so a :class:`~stance_jax.simulate.Solution`
-with the full 18-entry state can be returned.  The sway-angle equation is the full model's
-(:func:`~stance_jax.model.base.sway_acceleration`).  Error and speed against the full model:
-``docs/benchmarks.md``.  It is used where that error is below the data's noise, always checked
-against the full model and saying so in the output: trajectory fits and sweeps of >= 256 points
-choose it through :class:`~stance_jax.model.base.Auto` (``docs/fitting.md``, ``docs/sweeps.md``).
+``x = (k_b / K_ab) y + ((c_b K_ab - k_b C_ab) / K_ab^2) y'``, so a
+:class:`~stance_jax.simulate.Solution` with the full 18-entry state can be returned.  The sway-angle
+equation is the full model's (:func:`~stance_jax.model.base.sway_acceleration`).  Error and speed
+against the full model: ``docs/benchmarks.md``.  It is used where that error is below the data's
+noise, always checked against the full model and saying so in the output: trajectory fits and sweeps
+of >= 256 points choose it through :class:`~stance_jax.model.base.Auto` (``docs/fitting.md``,
+``docs/sweeps.md``).
 """
 
 from __future__ import annotations
@@ -98,7 +99,8 @@ class QuasiStaticModel(AbstractAnkleModel):
         )
 
     def unit_loads(self, w, params: Params, kin: geo.UnitKinematics):
-        """``N = K y + C y'`` of each unit (both legs alike) and muscle + ligament (3.15) plus the impedance term M."""
+        """``N = K y + C y'`` of each unit (both legs alike) and muscle + ligament (3.15) plus the
+        impedance term M."""
         impedance = unit_impedance(params)
         force = impedance.stiffness * kin.elongation + impedance.damping * kin.arm * w[1]
         mass = params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + impedance.mass

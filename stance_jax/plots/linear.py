@@ -35,7 +35,8 @@ def bode_figure(omega, responses: dict, path: PathLike | None = None) -> Figure:
 def nyquist_figure(
     curves: dict, path: PathLike | None = None, title: str = "pseudo-open-loop (3.21)"
 ) -> Figure:
-    """Nyquist plots ``{label: L(j omega)}`` (positive and mirrored negative frequencies), with -1."""
+    """Nyquist plots ``{label: L(j omega)}`` (positive and mirrored negative
+    frequencies), with -1."""
     fig = Figure(figsize=(11, 5))
     ax_full, ax_zoom = fig.subplots(1, 2)
     for label, g in curves.items():
@@ -60,7 +61,8 @@ def nyquist_figure(
 
 
 def pole_map_figure(eigenvalues, path: PathLike | None = None, highlight=None) -> Figure:
-    """Eigenvalues of A in the complex plane (symmetric-log real axis); ``highlight`` the sway pair."""
+    """Eigenvalues of A in the complex plane (symmetric-log real axis); ``highlight`` the sway
+    pair."""
     lam = np.asarray(eigenvalues)
     fig = Figure(figsize=(7, 5))
     ax = fig.subplots()
@@ -88,7 +90,8 @@ def pole_map_figure(eigenvalues, path: PathLike | None = None, highlight=None) -
 def response_comparison_figure(
     t, responses: dict, path: PathLike | None = None, title: str = "step response"
 ) -> Figure:
-    """Figure 5.10: the same response from several models ``{label: alpha(t)}`` and their differences."""
+    """Figure 5.10: the same response from several models ``{label: alpha(t)}`` and their
+    differences."""
     t = np.asarray(t)
     labels = list(responses)
     ref = np.asarray(responses[labels[0]])
