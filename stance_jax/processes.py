@@ -28,7 +28,8 @@ def layout() -> tuple[int, int]:
 
 
 def allgather(obj) -> list:
-    """``obj`` of every process, in process order, on every process (a collective: every process calls it).
+    """``obj`` of every process, in process order, on every process (a collective: every process
+    calls it).
 
     Pickled to bytes, then two all-gathers: the sizes, then the bytes padded to the largest.
     """
@@ -62,7 +63,8 @@ def digest(*arrays) -> str:
 
 
 def check_same(key, what: str) -> None:
-    """Raise :class:`ProcessMismatch` unless every process of the job passes the same ``key`` (a collective)."""
+    """Raise :class:`ProcessMismatch` unless every process of the job passes the same ``key`` (a
+    collective)."""
     keys = allgather(key)
     if len(set(keys)) > 1:
         raise ProcessMismatch(

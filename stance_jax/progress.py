@@ -20,7 +20,8 @@ DEFAULT_INTERVAL_S = 5.0
 
 
 def interval_s() -> float:
-    """Seconds between two progress lines: ``$STANCE_PROGRESS_INTERVAL`` if a positive number, else 5."""
+    """Seconds between two progress lines: ``$STANCE_PROGRESS_INTERVAL`` if a positive
+    number, else 5."""
     try:
         value = float(os.environ.get(INTERVAL_VARIABLE, DEFAULT_INTERVAL_S))
     except ValueError:
@@ -37,8 +38,8 @@ def on_terminal(stream=None) -> bool:
 def in_notebook() -> bool:
     """Whether this process is a Jupyter kernel (an IPython shell started by ``IPKernelApp``).
 
-    Not whether ``ipykernel`` is imported: ``jupyter_client`` imports it in the process that starts a
-    kernel, e.g. one that runs a notebook with ``nbclient``."""
+    Not whether ``ipykernel`` is imported: ``jupyter_client`` imports it in the process that starts
+    a kernel, e.g. one that runs a notebook with ``nbclient``."""
     ipython = sys.modules.get("IPython")
     shell = getattr(ipython, "get_ipython", lambda: None)()
     return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
@@ -111,7 +112,8 @@ class Heartbeat:
 
 
 class Silent:
-    """No progress (``--quiet``): counts nothing, prints nothing; a context manager like the others."""
+    """No progress (``--quiet``): counts nothing, prints nothing; a context manager like the
+    others."""
 
     def update(self, count: int = 1) -> None:
         pass

@@ -80,8 +80,9 @@ class Solution(eqx.Module):
         return ((self.result == dfx.RESULTS.successful) | self.fell) & finite
 
     def summary(self) -> dict:
-        """Extremes and time averages (trapezoidal, uniform in time) of the left-shank torques, up to
-        the fall if there was one; ``fell``, ``fall_time_s`` (None without a fall) and ``fall_direction``."""
+        """Extremes and time averages (trapezoidal, uniform in time) of the left-shank torques, up
+        to the fall if there was one; ``fell``, ``fall_time_s`` (None without a fall) and
+        ``fall_direction``."""
         # NumPy from here on: every operation on the arrays would be one more program to load.
         keep = np.asarray(self.t) <= float(self.fall_time)
         t = np.asarray(self.t)[keep]
@@ -221,21 +222,22 @@ MIN_SAMPLE_RATE_HZ = 2.0
 so a rate under 2 Hz (Nyquist) would alias the very motion it reports."""
 BYTES_PER_SAMPLE = 3 * 8 * (18 + 8 + 2 + 1)
 """Memory an output sample takes while a solution is built: its 29 float64 values (states, unit,
-internal and gravity torques), about three copies at the peak (solver output, full state, torques)."""
+internal and gravity torques), about three copies at the peak (solver output, full state, \
+torques)."""
 
 
 def check_sampling(duration: float | int, sample_rate: float | int, trajectories: int = 1) -> int:
-    """The number of output samples of ``duration`` s at ``sample_rate`` Hz, after refusing (``ValueError``)
-    non-finite or non-positive values, rates under :data:`MIN_SAMPLE_RATE_HZ`, fewer than two samples,
-    and output that ``trajectories`` solves held at once could not fit in memory
-    (:class:`~stance_jax.memory.MemoryLimitError`)."""
+    """The number of output samples of ``duration`` s at ``sample_rate`` Hz, after refusing
+    (``ValueError``) non-finite or non-positive values, rates under :data:`MIN_SAMPLE_RATE_HZ`,
+    fewer than two samples, and output that ``trajectories`` solves held at once could not fit in
+    memory (:class:`~stance_jax.memory.MemoryLimitError`)."""
     for name, value, unit in (("duration", duration, "s"), ("sample_rate", sample_rate, "Hz")):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise ValueError(f"{name} = {value!r} {unit}; expected a positive finite number")
     if sample_rate < MIN_SAMPLE_RATE_HZ:
         raise ValueError(
-            f"sample_rate = {sample_rate!r} Hz is coarser than the sway it would report; expected at "
-            f"least {MIN_SAMPLE_RATE_HZ:g} Hz (quiet sway lies below 1 Hz)"
+            f"sample_rate = {sample_rate!r} Hz is coarser than the sway it would report; expected "
+            f"at least {MIN_SAMPLE_RATE_HZ:g} Hz (quiet sway lies below 1 Hz)"
         )
     n = round(duration * sample_rate) + 1
     if n < 2:
@@ -290,9 +292,9 @@ def check_request(
     sample_rate: float | int,
     falls: AbstractFallCriterion | None,
 ) -> None:
-    """Refuse what :func:`simulate` cannot do before anything is compiled: an impossible parameter set
-    (``ParameterError``), sampling :func:`check_sampling` refuses, a non-finite ``alpha0`` or a start
-    that is already a fall (``ValueError``)."""
+    """Refuse what :func:`simulate` cannot do before anything is compiled: an impossible parameter
+    set (``ParameterError``), sampling :func:`check_sampling` refuses, a non-finite ``alpha0`` or a
+    start that is already a fall (``ValueError``)."""
     if is_concrete(params):
         validate(params, source="simulate")
     check_sampling(duration, sample_rate)
@@ -303,7 +305,8 @@ def check_request(
 
 
 def checked(solution: Solution, model: AbstractAnkleModel, params: Params) -> Solution:
-    """``solution.check()``, naming the likely cause (:func:`step_limit_cause`) if the step limit was reached."""
+    """``solution.check()``, naming the likely cause (:func:`step_limit_cause`) if the step limit
+    was reached."""
     reached_limit = _verdict(solution)[2]
     return solution.check(step_limit_cause(model, params) if reached_limit else "")
 
@@ -322,7 +325,7 @@ def step_limit_cause(model: AbstractAnkleModel, params: Params) -> str:
         )
     if growth > -STABILITY_MARGIN:
         return (
-            f"the parameter set has undamped modes (largest eigenvalue real part {growth:.2g} 1/s): "
-            "its fast tendon modes never decay, so the steps stay small; raise max_steps"
+            f"the parameter set has undamped modes (largest eigenvalue real part {growth:.2g} "
+            "1/s): its fast tendon modes never decay, so the steps stay small; raise max_steps"
         )
     return ""

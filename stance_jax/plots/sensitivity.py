@@ -1,5 +1,6 @@
 """Figures of a sensitivity report (``stance_jax.sensitivity.Sensitivities``): ranked bars and a
-parameter x metric heat map.  Each function returns the figure and writes it to ``path`` when given."""
+parameter x metric heat map.  Each function returns the figure and writes it to ``path`` when
+given."""
 
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ _QUANTITY_ORDER = ("mass", "stiffness", "damping")
 
 
 def grouped_order(parameters) -> list[int]:
-    """Indices of ``parameters`` grouped: body first, then per unit geometry, then tissue by type."""
+    """Indices of ``parameters`` grouped: body first, then per unit geometry, then tissue by
+    type."""
 
     def key(i):
         group, kind = describe_parameter(parameters[i])

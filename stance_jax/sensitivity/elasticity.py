@@ -105,8 +105,8 @@ def sensitivities(
 
     One Jacobian evaluation per family of metrics.  A metric whose solve failed, whose value is
     not finite or is zero, or whose derivative is not finite is listed in ``undefined`` with
-    the reason, and its row is NaN.  ``progress(message)`` is called before each family.  An impossible
-    parameter set raises ``ParameterError`` (:func:`~stance_jax.model.params.validate`).
+    the reason, and its row is NaN.  ``progress(message)`` is called before each family.  An
+    impossible parameter set raises ``ParameterError`` (:func:`~stance_jax.model.params.validate`).
     """
     if is_concrete(params):
         validate(params, source="sensitivities")
@@ -140,7 +140,8 @@ def sensitivities(
 
 
 def _sway_eigenvalue(modulus: float, damping_ratio: float) -> complex | None:
-    """The sway eigenvalue (upper half plane) from |lambda| and -Re(lambda)/|lambda|; None if not finite."""
+    """The sway eigenvalue (upper half plane) from |lambda| and -Re(lambda)/|lambda|; None if not
+    finite."""
     if not (math.isfinite(modulus) and math.isfinite(damping_ratio)):
         return None
     real = -damping_ratio * modulus
@@ -150,8 +151,9 @@ def _sway_eigenvalue(modulus: float, damping_ratio: float) -> complex | None:
 def _undefined_reason(family: str, ok: bool, value: float, derivative: np.ndarray) -> str | None:
     if not ok:
         return (
-            "no stability boundary for stiffness scales in (0.001, 1): the set must be asymptotically "
-            "stable at scale 1 and unstable at 0.001 (an undamped set is only marginally stable)"
+            "no stability boundary for stiffness scales in (0.001, 1): the set must be "
+            "asymptotically stable at scale 1 and unstable at 0.001 (an undamped set is only "
+            "marginally stable)"
             if family == "stability"
             else "the solve failed or gave non-finite values"
         )

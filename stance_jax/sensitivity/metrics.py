@@ -51,7 +51,8 @@ PARAMETERS = tuple(
     if split_name(name)[0] not in ("g", "foot_height", "rest_angle", *FRICTION_NAMES)
 )
 """The 51 parameters of the report, spelled and ordered as in the parameter file: body mass, height
-and inertia, the unit geometry ``d``, ``r``, ``alpha`` and every tissue mass, stiffness and damping."""
+and inertia, the unit geometry ``d``, ``r``, ``alpha`` and every tissue mass, stiffness and \
+damping."""
 
 SETTINGS = SolverSettings(
     dfx.Kvaerno5(root_finder=optx.Newton(rtol=1e-8, atol=1e-11)),
@@ -186,7 +187,8 @@ def make_experiment(
     perturbed_settings: SolverSettings = PERTURBED_SETTINGS,
 ) -> Experiment:
     """An :class:`Experiment`: release against ``reference`` (a ``Trace``, a ``(t, alpha)`` pair, or
-    None for :func:`reference_release`) and ``duration`` s of the thesis perturbation (seed ``seed``)."""
+    None for :func:`reference_release`) and ``duration`` s of the thesis perturbation (seed
+    ``seed``)."""
     if not (math.isfinite(duration) and duration > 0):
         raise SensitivityError(f"duration = {duration!r} s; expected a positive finite number")
     if reference is None:
@@ -213,7 +215,8 @@ def make_experiment(
 
 
 def _arrays(reference) -> tuple[np.ndarray, np.ndarray]:
-    """A ``(t, alpha)`` pair as float arrays (SensitivityError if it is not two sequences of numbers)."""
+    """A ``(t, alpha)`` pair as float arrays (SensitivityError if it is not two sequences of
+    numbers)."""
     try:
         t, alpha = (np.asarray(x, float) for x in reference)
     except (TypeError, ValueError):
@@ -227,7 +230,8 @@ def _arrays(reference) -> tuple[np.ndarray, np.ndarray]:
 
 
 Values = tuple[Float[Array, " k"], Bool[Array, ""]]
-"""What a family of metrics returns: its values and whether they are valid (solve succeeded, finite)."""
+"""What a family of metrics returns: its values and whether they are valid (solve succeeded, \
+finite)."""
 
 
 def smooth_peak(x: Float[Array, " n"], power: int = SMOOTH_MAX_POWER) -> Float[Array, ""]:

@@ -1,4 +1,5 @@
-"""The result of a sensitivity computation and its report: tables (Markdown, CSV, JSON) and figures."""
+"""The result of a sensitivity computation and its report: tables (Markdown, CSV, JSON) and
+figures."""
 
 from __future__ import annotations
 
@@ -54,13 +55,15 @@ class Sensitivities:
         lam = self.sway_eigenvalue
         kind = "real" if lam.imag == 0 else "complex"
         return [
-            f"the set is unstable: the sway eigenvalue {lam.real:.4g}{lam.imag:+.4g}i is {kind} with a "
-            f"positive real part, so the upright stance falls; sway_frequency is |lambda| = {abs(lam):.4g} "
-            "1/s, a divergence rate rather than a frequency, and sway_damping_ratio is negative"
+            f"the set is unstable: the sway eigenvalue {lam.real:.4g}{lam.imag:+.4g}i is {kind} "
+            "with a positive real part, so the upright stance falls; sway_frequency is |lambda| = "
+            f"{abs(lam):.4g} 1/s, a divergence rate rather than a frequency, and "
+            "sway_damping_ratio is negative"
         ]
 
     def describe(self, metric: str) -> tuple[str, str]:
-        """(unit, description) of a metric, named for what it measures at this set (unstable sets)."""
+        """(unit, description) of a metric, named for what it measures at this set (unstable
+        sets)."""
         if self.stable is False and metric == "sway_frequency":
             return (
                 "1/s",
@@ -186,14 +189,15 @@ class Sensitivities:
             lead = max(by_unit, key=lambda u: abs(by_unit[u]))
             if total != 0:
                 parts.append(
-                    f"Of the summed stiffness elasticity of the sway frequency ({total:+.3f}), unit {lead} "
-                    f"carries {by_unit[lead] / total:.0%} ("
+                    f"Of the summed stiffness elasticity of the sway frequency ({total:+.3f}), "
+                    f"unit {lead} carries {by_unit[lead] / total:.0%} ("
                     + ", ".join(f"{u} {by_unit[u]:+.3f}" for u in UNITS)
                     + ")."
                 )
         parts.append(
             "An elasticity of +1 means a 1 % rise of the parameter raises the metric by 1 %; "
-            "zero-valued parameters (the CD ligament of the thesis set) have elasticity 0 by definition."
+            "zero-valued parameters (the CD ligament of the thesis set) have elasticity 0 "
+            "by definition."
         )
         return " ".join(parts)
 
@@ -201,7 +205,8 @@ class Sensitivities:
 def save_report(
     result: Sensitivities, folder: str | os.PathLike, extra: dict | None = None
 ) -> list[str]:
-    """Write :data:`REPORT_FILES` into ``folder`` (replacing them, each atomically); return the names.
+    """Write :data:`REPORT_FILES` into ``folder`` (replacing them, each atomically); return the
+    names.
 
     ``extra`` is merged into the JSON document; non-finite numbers are written as ``null``.
     """

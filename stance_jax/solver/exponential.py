@@ -8,7 +8,8 @@ approximated.  The method is Hochbruck & Ostermann's five-stage exponential Rung
 stiff order four (SIAM J. Numer. Anal. 43 (2005), eq. (5.19); Acta Numerica 19 (2010), sec. 2.3):
 
     U_j = exp(c_j h L) y0 + h sum_k a_jk(h L) N_k,   N_k = N(t0 + c_k h, U_k),
-    y1  = exp(h L) y0 + h [(phi1 - 3 phi2 + 4 phi3) N_1 + (4 phi3 - phi2) N_4 + (4 phi2 - 8 phi3) N_5],
+    y1  = exp(h L) y0 + h [(phi1 - 3 phi2 + 4 phi3) N_1 + (4 phi3 - phi2) N_4
+                           + (4 phi2 - 8 phi3) N_5],
 
 ``c = (0, 1/2, 1/2, 1, 1/2)``, ``phi_k(z) = sum_j z^j / (j + k)!``.  ``y1`` is the quadrature of the
 quadratic through ``N_1, N_5, N_4`` at ``0, 1/2, 1``; the error estimate is its difference from the
@@ -17,10 +18,10 @@ linear through ``N_1, N_4``, ``h (4 phi3 - 2 phi2)(N_1 - 2 N_5 + N_4)`` (local o
 The phi-functions act through the eigendecomposition ``L = V diag(lam) V^-1`` (once per
 trajectory, ``jax.lax.linalg.eig`` with eigenvector derivatives, so gradients are those of the
 discrete solution), elementwise in the eigenbasis: per step five right-hand sides, a dozen
-18 x 36 real matrix-vector products and one evaluation of ``phi_0..phi_3`` at the four step fractions
-``1, 1/2, 1/4, 3/4`` at once, no Jacobian and no factorisation.  Complex numbers are carried as
-``(2, n)`` real arrays (real and imaginary rows), which XLA's CPU backend runs faster than complex
-arithmetic (``docs/benchmarks.md``, "What made trajectories faster").
+18 x 36 real matrix-vector products and one evaluation of ``phi_0..phi_3`` at the four step
+fractions ``1, 1/2, 1/4, 3/4`` at once, no Jacobian and no factorisation.  Complex numbers are
+carried as ``(2, n)`` real arrays (real and imaginary rows), which XLA's CPU backend runs faster
+than complex arithmetic (``docs/benchmarks.md``, "What made trajectories faster").
 Dense output: the degree-6 polynomial through ``y0``, ``y1``, ``h f(y0)``, ``h f(y1)`` and the
 method's own continuous extension at ``theta = 1/4, 1/2, 3/4`` (exact for the linear part).
 """
@@ -46,8 +47,10 @@ _NODES = (0.25, 0.5, 0.75)
 _FRACTIONS = (1.0, 0.5, 0.25, 0.75)
 """Step fractions whose phi-functions a step uses: the stages (1, 1/2) and the dense output."""
 MAX_SLOW_PHASE = 1.5
-"""``h |lam|`` of the slowest mode beyond which a step's error estimate is inflated, and twice which a
-step is refused (measured: fixed steps of ``h |lam| = 1.3`` follow the thesis sway to 1.5e-6 rad over
+"""``h |lam|`` of the slowest mode beyond which a step's error estimate is inflated, \
+and twice which a
+step is refused (measured: fixed steps of ``h |lam| = 1.3`` follow the thesis sway \
+to 1.5e-6 rad over
 100 s)."""
 
 
@@ -59,9 +62,9 @@ def cmul(a: Float[Array, "2 ..."], b: Float[Array, "2 ..."]) -> Float[Array, "2 
 def split_phi_functions(z: Float[Array, "2 n"], kmax: int = 3) -> list[Float[Array, "2 n"]]:
     """``[phi_0(z), ..., phi_kmax(z)]`` elementwise for complex ``z`` as ``(real, imaginary)`` rows.
 
-    ``|z| >= 1``: the recurrence ``phi_k = (phi_(k-1) - 1/(k-1)!) / z`` from ``exp(z)``; ``|z| < 1``, where
-    it cancels: the Taylor series of ``phi_kmax`` and the stable downward recurrence
-    ``phi_(k-1) = z phi_k + 1/(k-1)!``."""
+    ``|z| >= 1``: the recurrence ``phi_k = (phi_(k-1) - 1/(k-1)!) / z`` from ``exp(z)``;
+    ``|z| < 1``, where it cancels: the Taylor series of ``phi_kmax`` and the stable downward
+    recurrence ``phi_(k-1) = z phi_k + 1/(k-1)!``."""
     small = z[0] ** 2 + z[1] ** 2 < 1.0
     big = jnp.stack([jnp.where(small, 1.0, z[0]), jnp.where(small, 0.0, z[1])])
     inverse = jnp.stack([big[0], -big[1]]) / (big[0] ** 2 + big[1] ** 2)
@@ -159,8 +162,8 @@ class Linearisation(eqx.Module):
 
 
 def equilibrium_jacobian(f, y0: Float[Array, " n"], newton_steps: int) -> Float[Array, "n n"]:
-    """Jacobian of ``f`` at the root of ``f`` that ``newton_steps`` Newton steps from ``y0`` reach, or at
-    ``y0`` if they do not reduce ``|f|`` by 1e-6 (no equilibrium nearby)."""
+    """Jacobian of ``f`` at the root of ``f`` that ``newton_steps`` Newton steps from ``y0`` reach,
+    or at ``y0`` if they do not reduce ``|f|`` by 1e-6 (no equilibrium nearby)."""
     y = y0
     for _ in range(newton_steps):
         y = y - jnp.linalg.solve(jax.jacfwd(f)(y), f(y))
@@ -243,13 +246,14 @@ class ExpRK4(dfx.AbstractAdaptiveSolver):
             )
 
         y1 = extension(1.0)
-        # The error estimate, filtered by phi1(T L) with T = 1 / min |lam|, the slowest time scale: the mean of
-        # each mode's propagated error over that time; slow modes' errors stay, stiff ones' shrink ~1/(T |lam|).
-        # Beyond |h lam| = MAX_SLOW_PHASE for the slowest mode the estimate is inflated, so that the controller
-        # refuses such steps smoothly. That alone is not enough: over a period of the sway mode the step's end
-        # can be accurate and the three samples of N alias, so the estimate can vanish (measured: 4e-6 of an
-        # rtol-1e-3 tolerance at one phase), while the dense output, a polynomial, is ~(h |lam|)^7 off within
-        # the step (1.4e-4 rad for a 1.05 s step). Beyond twice MAX_SLOW_PHASE a step also gets
+        # The error estimate, filtered by phi1(T L) with T = 1 / min |lam|, the slowest time scale:
+        # the mean of each mode's propagated error over that time; slow modes' errors stay, stiff
+        # ones' shrink ~1/(T |lam|). Beyond |h lam| = MAX_SLOW_PHASE for the slowest mode the
+        # estimate is inflated, so that the controller refuses such steps smoothly. That alone is
+        # not enough: over a period of the sway mode the step's end can be accurate and the three
+        # samples of N alias, so the estimate can vanish (measured: 4e-6 of an rtol-1e-3 tolerance
+        # at one phase), while the dense output, a polynomial, is ~(h |lam|)^7 off within the step
+        # (1.4e-4 rad for a 1.05 s step). Beyond twice MAX_SLOW_PHASE a step also gets
         # ``wall * h |f(y0)|``, which no tolerance accepts.
         inflation = jnp.maximum(1.0, h * lin.slowest / MAX_SLOW_PHASE) ** 6
         wall = jnp.maximum(1.0, h * lin.slowest / (2 * MAX_SLOW_PHASE)) ** 6 - 1.0

@@ -4,9 +4,9 @@ phi-function per step, and an estimate of its own error.
 As in :mod:`~stance_jax.solver.exponential`, write ``f(t, y) = L y + N(t, y)`` with ``L`` the
 Jacobian at the equilibrium nearest ``y0``, ``L = V diag(lam) V^-1``, and propagate the linear
 part exactly in the eigenbasis ``w = V^-1 y``, held in real form (:class:`RealEigenbasis`: one real
-coordinate per state, a conjugate pair's two being its real and imaginary parts).  With one step length ``h`` per trajectory the
-phi-functions are evaluated once, and a step is the exponential Adams-Bashforth method of order
-two ("ETD2" of Cox and Matthews, J. Comput. Phys. 176 (2002) 430),
+coordinate per state, a conjugate pair's two being its real and imaginary parts).  With one step
+length ``h`` per trajectory the phi-functions are evaluated once, and a step is the exponential
+Adams-Bashforth method of order two ("ETD2" of Cox and Matthews, J. Comput. Phys. 176 (2002) 430),
 
     w_(n+1) = e^(h lam) w_n + h [phi_1 N_n + phi_2 (N_n - N_(n-1))],   phi_k = phi_k(h lam),
 
@@ -44,14 +44,14 @@ from .settings import DEFAULT, SolverSettings
 
 class RealEigenbasis(eqx.Module):
     """``L = V diag(lam) V^-1`` in real coordinates ``x = T^-1 y``: a conjugate pair ``(v, conj v)``
-    takes two adjacent slots, the real and imaginary parts of its coefficient (columns ``2 Re v`` and
-    ``-2 Im v`` of ``T``), a real mode one slot (column ``v``), pairs first.  Multiplying a mode's
-    coefficient by a complex function of its eigenvalue (``exp(h lam)``, ``phi_k(h lam)``) is then a
-    2 x 2 rotation-scaling of its slots, :meth:`apply`.
+    takes two adjacent slots, the real and imaginary parts of its coefficient (columns ``2 Re v``
+    and ``-2 Im v`` of ``T``), a real mode one slot (column ``v``), pairs first.  Multiplying a
+    mode's coefficient by a complex function of its eigenvalue (``exp(h lam)``, ``phi_k(h lam)``) is
+    then a 2 x 2 rotation-scaling of its slots, :meth:`apply`.
 
-    Against the complex eigenbasis of :class:`~stance_jax.solver.exponential.Linearisation`, which holds
-    both members of a pair (18 x 36 real changes of basis), this halves the work per step, with
-    the same samples to round-off (``docs/benchmarks.md``, "What took it past 10x").  The slots
+    Against the complex eigenbasis of :class:`~stance_jax.solver.exponential.Linearisation`, which
+    holds both members of a pair (18 x 36 real changes of basis), this halves the work per step,
+    with the same samples to round-off (``docs/benchmarks.md``, "What took it past 10x").  The slots
     are ordered per point (a sort of the eigenvalues, once per trajectory), so any mix of real and
     complex modes vmaps.  Eigenvector derivatives are on, as in ``Linearisation``, so gradients
     pass through it.
@@ -85,8 +85,9 @@ class RealEigenbasis(eqx.Module):
         )
 
     def apply(self, c: Float[Array, "2 n"], x: Float[Array, " n"]) -> Float[Array, " n"]:
-        """Each mode's coefficient times ``c`` (per slot, complex as ``(real, imaginary)`` rows, a function
-        of the slot's eigenvalue): ``(c_r x_0 - c_i x_1, c_i x_0 + c_r x_1)`` on a pair's slots."""
+        """Each mode's coefficient times ``c`` (per slot, complex as ``(real, imaginary)`` rows, a
+        function of the slot's eigenvalue): ``(c_r x_0 - c_i x_1, c_i x_0 + c_r x_1)`` on a pair's
+        slots."""
         return c[0] * x + self.sign * c[1] * _swap_pairs(x)
 
     def eigen(self, y: Float[Array, " n"]) -> Float[Array, " n"]:
@@ -111,9 +112,9 @@ class ExpAB2(AbstractIntegrator):
     A step is ``samples_per_step`` sample intervals (4: 40 ms at 100 Hz); sample times must be
     uniform.  A solve whose estimated sway-angle error exceeds ``tolerance`` (rad), that falls, or
     that is not finite is re-solved with ``fallback`` (with the fall event); under ``jax.vmap`` the
-    fallback runs for the batch when any point needs it, and each point keeps the solve it can trust.
-    ``newton_steps`` find the equilibrium where ``L`` is taken, as for ExpRK4.  Made for many solves at
-    once (sweeps, ``docs/benchmarks.md``).
+    fallback runs for the batch when any point needs it, and each point keeps the solve it can
+    trust. ``newton_steps`` find the equilibrium where ``L`` is taken, as for ExpRK4.  Made for many
+    solves at once (sweeps, ``docs/benchmarks.md``).
     """
 
     samples_per_step: int = eqx.field(static=True, default=4)
@@ -210,8 +211,9 @@ class FixedStepSolution(eqx.Module):
     """A fixed-step solve: ``ys`` at the sample times and what says whether to trust it.
 
     ``observed`` is a linear functional of the state (e.g. the sway angle): ``error`` estimates its
-    largest error over the step ends, ``observed_range`` is its (lowest, highest) sample.  ``uniform``
-    is False where the sample times are not equally spaced (``ys`` then are not at them).
+    largest error over the step ends, ``observed_range`` is its (lowest, highest) sample.
+    ``uniform`` is False where the sample times are not equally spaced (``ys`` then are not at
+    them).
     """
 
     ys: Float[Array, "n m"]
@@ -221,7 +223,8 @@ class FixedStepSolution(eqx.Module):
 
 
 def step_count(samples: int, samples_per_step: int) -> int:
-    """Steps of a fixed-step solve sampled ``samples`` times (the last may end past the last sample)."""
+    """Steps of a fixed-step solve sampled ``samples`` times (the last may end past the last
+    sample)."""
     return -(-(samples - 1) // samples_per_step)
 
 
@@ -233,7 +236,8 @@ def integrate(
     samples_per_step: int,
     newton_steps: int,
 ) -> FixedStepSolution:
-    """The fixed-step solve from ``y0`` at ``ts[0]``, sampled at ``ts``, watching ``observed . y``."""
+    """The fixed-step solve from ``y0`` at ``ts[0]``, sampled at ``ts``, watching
+    ``observed . y``."""
     s = samples_per_step
     n = ts.shape[0]
     steps = step_count(n, s)
@@ -249,7 +253,8 @@ def integrate(
     times = basis.apply
 
     def advance(x, n_now, slope):
-        """``x`` one step on with ``N ~ n_now + theta slope`` over the step (the Adams quadrature)."""
+        """``x`` one step on with ``N ~ n_now + theta slope`` over the step (the Adams
+        quadrature)."""
         return times(e0, x) + h * (times(e1, n_now) + times(e2, slope))
 
     def evaluate(t, x):
@@ -270,8 +275,9 @@ def integrate(
         ys, x, y, f, n_now, n_last, n_before, error, worst, lowest, highest = carry
         x_next = advance(x, n_now, n_now - n_last)
         y_next, f_next, n_next = evaluate(ts[0] + (k + 1) * h, x_next)
-        # Samples within the step: the cubic Hermite interpolant of y and h f at its ends; they and the
-        # step's end are written into the output in place (stacking and appending the end copied it).
+        # Samples within the step: the cubic Hermite interpolant of y and h f at its ends; they and
+        # the step's end are written into the output in place (stacking and
+        # appending the end copied it).
         samples = hermite @ jnp.stack([y, h * f, y_next, h * f_next])
         ys = jax.lax.dynamic_update_slice(ys, jnp.concatenate([samples, y_next[None]]), (k * s, 0))
         values = samples @ observed
@@ -317,7 +323,8 @@ def integrate(
 
 
 def _hermite_weights(samples_per_step: int) -> Float[Array, "s 4"]:
-    """Rows: the cubic Hermite weights of ``(y0, h y0', y1, h y1')`` at ``theta = k / s``, ``k = 0..s-1``."""
+    """Rows: the cubic Hermite weights of ``(y0, h y0', y1, h y1')`` at ``theta = k / s``,
+    ``k = 0..s-1``."""
     theta = jnp.arange(samples_per_step) / samples_per_step
     return jnp.stack(
         [

@@ -250,7 +250,8 @@ class RodasInterpolation(dfx.AbstractLocalInterpolation):
 
 
 class ArrowSolve(eqx.Module):
-    """Solve ``W = c I - J`` with the arrow structure of second-order systems ``z = (q, v)``, ``q' = v``.
+    """Solve ``W = c I - J`` with the arrow structure of second-order systems ``z = (q, v)``,
+    ``q' = v``.
 
     The acceleration Jacobians ``A_q``, ``A_v`` must couple the first coordinate to all others and
     every other coordinate only to itself and the first, as the reduced dynamics (3.15) do.

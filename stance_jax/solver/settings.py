@@ -27,7 +27,8 @@ FALL_TIME_TOLERANCE = 1e-9
 
 
 class SolverSettings(AbstractIntegrator):
-    """A diffrax ``solver``, a ``stepsize_controller``, a step limit and an ``adjoint`` (all static under ``jit``).
+    """A diffrax ``solver``, a ``stepsize_controller``, a step limit and an ``adjoint`` (all static
+    under ``jit``).
 
     ``SolverSettings(rtol=..., atol=...)`` is shorthand for a ``diffrax.PIDController`` at those
     tolerances (the default, rtol 1e-7, atol 1e-10); pass ``stepsize_controller`` for any other
@@ -35,15 +36,15 @@ class SolverSettings(AbstractIntegrator):
     cheaper method under ``jax.grad``; the models' own default, :data:`DEFAULT`, is ExpRK4.
 
     ``adjoint`` is how gradients go through the solve: ``None`` (the default) is exact reverse mode
-    for ``jax.grad`` and ``jax.jacrev``, diffrax's ``RecursiveCheckpointAdjoint`` with one checkpoint
-    per step; ``diffrax.ForwardMode()`` serves ``jax.jvp`` and ``jax.jacfwd`` (cheaper for a few
-    parameters); any other diffrax adjoint is used as given.  One checkpoint per step, because
-    with diffrax's default ~log(max_steps) the backward pass recomputes steps, XLA compiles that
-    recomputation separately, and on this stiff system its round-off can accept a step the forward
-    pass rejected, so the gradient belongs to another trajectory: measured over 20 s, 4-84 % off
-    CVODES' forward sensitivities, against 1e-7 with a checkpoint per step (``docs/benchmarks.md``,
-    ``tests/test_rosenbrock.py``).  ``dt0`` is the first step tried (``None``: the model's
-    ``initial_step``).
+    for ``jax.grad`` and ``jax.jacrev``, diffrax's ``RecursiveCheckpointAdjoint`` with one
+    checkpoint per step; ``diffrax.ForwardMode()`` serves ``jax.jvp`` and ``jax.jacfwd`` (cheaper
+    for a few parameters); any other diffrax adjoint is used as given.  One checkpoint per step,
+    because with diffrax's default ~log(max_steps) the backward pass recomputes steps, XLA compiles
+    that recomputation separately, and on this stiff system its round-off can accept a step the
+    forward pass rejected, so the gradient belongs to another trajectory: measured over 20 s, 4-84 %
+    off CVODES' forward sensitivities, against 1e-7 with a checkpoint per step
+    (``docs/benchmarks.md``, ``tests/test_rosenbrock.py``).  ``dt0`` is the first step tried
+    (``None``: the model's ``initial_step``).
     """
 
     solver: dfx.AbstractSolver = eqx.field(static=True)
@@ -95,7 +96,8 @@ class SolverSettings(AbstractIntegrator):
 
     @property
     def name(self) -> str:
-        """The solver's name on the command line and in JSON output (``"rodas5"``, ``"tsit5"``, ...)."""
+        """The solver's name on the command line and in JSON output (``"rodas5"``,
+        ``"tsit5"``, ...)."""
         rtol, atol = self.rtol or 0.0, self.atol or 0.0
         return next(
             (name for name, make in _SOLVERS.items() if make(rtol, atol) == self.solver),
@@ -143,7 +145,8 @@ class SolverSettings(AbstractIntegrator):
     def integrate(
         self, model, params, z0: Float[Array, " m"], ts: Float[Array, " n"], torque, falls
     ) -> Samples:
-        """:meth:`diffeqsolve`'s samples, NaN after a fall (:meth:`AbstractIntegrator.integrate`)."""
+        """:meth:`diffeqsolve`'s samples, NaN after a fall
+        (:meth:`AbstractIntegrator.integrate`)."""
         sol = self.diffeqsolve(model, params, z0, ts, torque, falls)
         fell = sol.result == dfx.RESULTS.event_occurred
         fall_time = jnp.where(fell, sol.ts[1][0], jnp.inf)

@@ -5,8 +5,8 @@ A sweep is the outer product of named axes, in the order given (row-major):
 * ``"stiffness_scale"``, ``"damping_scale"``: multiply every tissue stiffness / damping;
 * ``"condition"``: names of :data:`stance_jax.model.conditions.CONDITIONS` (their scales multiply
   the two above);
-* any name of :data:`stance_jax.model.names.PARAMETER_NAMES` (``"k_b_CD"``, ``"m"``, ``"d_AB"``, ...):
-  the value replaces the base value, *before* the scales (so ``k_b_CD`` = 1e5 at stiffness
+* any name of :data:`stance_jax.model.names.PARAMETER_NAMES` (``"k_b_CD"``, ``"m"``, ``"d_AB"``,
+  ...): the value replaces the base value, *before* the scales (so ``k_b_CD`` = 1e5 at stiffness
   scale 0.5 simulates 5e4);
 * ``"seed"``: integer seeds of the perturbation torque (``jax.random.PRNGKey(seed)``).
 

@@ -35,7 +35,9 @@ from .grid import Plan, SweepError
 FLAGS = {
     "ok": "solve and equilibrium succeeded and every value is finite",
     "solve_ok": "diffrax reached the end or a fall and the states before it are finite",
-    "fell": "the body fell (centre of mass past the toe or heel): trajectory metrics are up to the fall",
+    "fell": (
+        "the body fell (centre of mass past the toe or heel): trajectory metrics are up to the fall"
+    ),
     "fall_time_s": "when the body fell (s; NaN if it did not)",
     "linear_ok": "the equilibrium solve converged (static accelerations < 1e-8) and A is finite",
     "stable": "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN",
@@ -271,7 +273,8 @@ def points(dataset: xr.Dataset) -> list[dict]:
 
 
 def save(dataset: xr.Dataset, path: str | os.PathLike, *, overwrite: bool = False) -> None:
-    """Write a sweep as NetCDF (``.nc``, h5netcdf) or as CSV plus ``<path>.json`` metadata; atomic."""
+    """Write a sweep as NetCDF (``.nc``, h5netcdf) or as CSV plus ``<path>.json`` metadata;
+    atomic."""
     path = pathlib.Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")

@@ -4,8 +4,9 @@
   reduction (section 3.4), against which the reduced dynamics of ``stance_jax.model.full`` and
   its unit torques are checked (``tests/test_dynamics.py``);
 * :mod:`.thesis_appendix_c`: the thesis' hand linearisation (Appendix C) rebuilt literally from
-  its Appendix D code, which settles where it differs from ``stance_jax.analysis.linear.state_space``
-  (``tests/test_linear_thesis.py``, ``docs/linearisation.md``).
+  its Appendix D code, which settles where it differs from
+  ``stance_jax.analysis.linear.state_space`` (``tests/test_linear_thesis.py``,
+  ``docs/linearisation.md``).
 
 Use :mod:`stance_jax.model` and :mod:`stance_jax.analysis.linear` for analysis.
 """

@@ -1,4 +1,5 @@
-"""Test oracle of the stochastic fits: noise-driven sway sampled exactly from the full linearisation.
+"""Test oracle of the stochastic fits: noise-driven sway sampled exactly from the full
+linearisation.
 
 The fits' likelihood (``fit.stochastic``) uses a 2-mode truncation of the linearisation
 (3.18)-(3.19); this oracle keeps all 18 states, so a fit of its traces tests the truncation too.
