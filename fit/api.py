@@ -83,10 +83,10 @@ def fit_trace(
     (Hz) subsamples the trace for the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active
     fits and comparisons, every sample for passive ones; ``None``: every sample); ``compare=True``
     also fits the passive model to the same samples and fills ``comparison``.  The torque noise
-    is white unless ``noise_corner_hz`` is free or given (a fixed corner, Hz: low-pass noise).  A free
-    ``stiffness_scale`` of an active fit gets the prior :data:`PASSIVE_STIFFNESS_PRIOR_MGH` unless ``priors``
-    names it (``priors={"stiffness_scale": None}``: none), and ``derived`` reports the passive, neural and
-    total stiffness (:func:`fit.derived.stiffness_decomposition`).
+    is white unless ``noise_corner_hz`` is free or given (a fixed corner, Hz: low-pass noise).  A
+    free ``stiffness_scale`` of an active fit gets the prior :data:`PASSIVE_STIFFNESS_PRIOR_MGH`
+    unless ``priors`` names it (``priors={"stiffness_scale": None}``: none), and ``derived`` reports
+    the passive, neural and total stiffness (:func:`fit.derived.stiffness_decomposition`).
     """
     if objective not in OBJECTIVES:
         raise FitError(f"objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
@@ -179,8 +179,8 @@ def _auto(objective_of, space, method, model, options) -> FitResult:
     }
     within = diff <= fraction * sd
     reason = (
-        f"full-model check at the quasi-static estimate: max |alpha_full - alpha_quasistatic| = {diff:.3g} "
-        f"rad {'<=' if within else '>'} {fraction:g} x residual SD {sd:.3g} rad"
+        "full-model check at the quasi-static estimate: max |alpha_full - alpha_quasistatic| = "
+        f"{diff:.3g} rad {'<=' if within else '>'} {fraction:g} x residual SD {sd:.3g} rad"
     )
     quasistatic.options["model"] = check | {"reason": reason}
     if not quasistatic.converged:

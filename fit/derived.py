@@ -5,9 +5,10 @@ passive tissue and the neural feedback (``docs/fitting.md``, Identifiability), s
 the three side by side, in N m/rad and as multiples of the gravitational stiffness m g h:
 
 * ``passive_elastic``: the tissues' static stiffness about upright, ``K_static + m g h``, where
-  ``K_static`` is the net stiffness a static torque meets (:func:`stance_jax.analysis.linear.static_stiffness`
-  of the quasi-static model, which equals the full model's) and m g h = 2 g-bar (the ``2 g-bar sin alpha``
-  of the sway equation (3.15)); 3129 N m/rad for the thesis set, m g h at the critical stiffness;
+  ``K_static`` is the net stiffness a static torque meets
+  (:func:`stance_jax.analysis.linear.static_stiffness` of the quasi-static model, which equals the
+  full model's) and m g h = 2 g-bar (the ``2 g-bar sin alpha`` of the sway equation (3.15));
+  3129 N m/rad for the thesis set, m g h at the critical stiffness;
 * ``control``: the neural K_p; ``total``: their sum, the stiffness that holds the body up against
   m g h; ``control_damping``: K_d (reported in m g h s).
 

@@ -1,8 +1,8 @@
 """Goodness of a stochastic fit beyond its likelihood: sway metrics and the spectrum's noise floor.
 
 Sway metrics, model vs recording.  The Prieto et al. (1996) metrics of
-:func:`stance_jax.analysis.sway_metrics.sway_metrics` are computed for the recording as fitted (its own
-sample rate, before the likelihood's subsampling) and for ``replicates`` traces of the fitted
+:func:`stance_jax.analysis.sway_metrics.sway_metrics` are computed for the recording as fitted (its
+own sample rate, before the likelihood's subsampling) and for ``replicates`` traces of the fitted
 linear SDE of the same length and sampling.  The model traces are exact samples,
 ``x_{k+1} = Ad x_k + L z_k`` with ``Ad = expm(A dt)``, ``L L' = Qd`` (Van Loan,
 :func:`fit.kalman.discretise`) and ``z_k`` standard normal, started from the stationary
@@ -42,15 +42,17 @@ from .kalman import LinearSDE, discretise
 REPLICATES = 20
 """Model traces per fit whose sway metrics are averaged."""
 SEGMENT_S = 20.0
-"""Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half overlap."""
+"""Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half \
+overlap."""
 MEASUREMENT_NOTE = (
-    "model_*: simulated with the fitted white measurement noise (SD measurement_noise at every sample "
-    "of the recording's rate); latent_*: the sway angle alone, without it"
+    "model_*: simulated with the fitted white measurement noise (SD measurement_noise at every "
+    "sample of the recording's rate); latent_*: the sway angle alone, without it"
 )
 
 
 def _sqrt_psd(M: np.ndarray) -> np.ndarray:
-    """A square root ``L L' = M`` of a symmetric positive semidefinite matrix (eigenvalues clipped at 0)."""
+    """A square root ``L L' = M`` of a symmetric positive semidefinite matrix (eigenvalues clipped
+    at 0)."""
     w, V = np.linalg.eigh(0.5 * (M + M.T))
     return V * np.sqrt(np.clip(w, 0.0, None))
 
@@ -65,7 +67,8 @@ def exact_samples(
     chunk: int = 4096,
 ) -> np.ndarray | None:
     """``(replicates, n)`` exact samples of ``alpha = x[0]`` of a stable ``sde`` at interval ``dt``,
-    started from the stationary distribution (module docstring); None where the model is unstable."""
+    started from the stationary distribution (module docstring); None where the model is
+    unstable."""
     Ad, Qd = (np.asarray(x, dtype=np.float64) for x in discretise(sde, noise, dt))
     if np.max(np.abs(np.linalg.eigvals(Ad))) >= 1.0:
         return None
@@ -146,14 +149,16 @@ def sway_comparison(
 
 
 def welch_segments(n: int, dt: float, segment_s: float = SEGMENT_S) -> tuple[int, int]:
-    """``(nperseg, K)``: segment length and count of :func:`fit.spontaneous.welch_spectrum` for ``n`` samples."""
+    """``(nperseg, K)``: segment length and count of :func:`fit.spontaneous.welch_spectrum` for
+    ``n`` samples."""
     nper = int(min(n, round(segment_s / float(dt))))
     return nper, (n - nper) // (nper - nper // 2) + 1
 
 
 def welch_dof(n: int, nperseg: int) -> float:
-    """Equivalent degrees of freedom ``nu`` of a Hann, half-overlap Welch estimate from ``n`` samples in
-    segments of ``nperseg`` (module docstring; exact overlap correlations of the periodic Hann window)."""
+    """Equivalent degrees of freedom ``nu`` of a Hann, half-overlap Welch estimate from ``n``
+    samples in segments of ``nperseg`` (module docstring; exact overlap correlations of the periodic
+    Hann window)."""
     step = nperseg - nperseg // 2
     K = (n - nperseg) // step + 1
     w = get_window("hann", nperseg)
@@ -166,14 +171,16 @@ def welch_dof(n: int, nperseg: int) -> float:
 
 
 def log10_chi2_rms(nu: float) -> float:
-    """``sqrt(E (log10 X)^2)`` for ``X ~ chi^2_nu / nu``: the rms log10 ratio of a Welch bin to the true spectrum."""
+    """``sqrt(E (log10 X)^2)`` for ``X ~ chi^2_nu / nu``: the rms log10 ratio of a Welch bin to the
+    true spectrum."""
     h = 0.5 * nu
     return math.sqrt(float(polygamma(1, h)) + (float(digamma(h)) - math.log(h)) ** 2) / math.log(10)
 
 
 def spectrum_floor(n: int, dt: float, f_max: float = 1.0, segment_s: float = SEGMENT_S) -> float:
-    """The expected rms log10 misfit (root of the mean square) between the Welch spectrum of ``n`` samples
-    at interval ``dt`` and the TRUE spectrum over the bins ``0 < f < f_max`` (module docstring)."""
+    """The expected rms log10 misfit (root of the mean square) between the Welch spectrum of ``n``
+    samples at interval ``dt`` and the TRUE spectrum over the bins ``0 < f < f_max`` (module
+    docstring)."""
     nper, _ = welch_segments(n, dt, segment_s)
     f = np.fft.rfftfreq(nper, dt)[1:]
     f = f[f < f_max]

@@ -1,7 +1,7 @@
 """The interface of fit objectives: a negative log-likelihood in unconstrained coordinates ``u``.
 An objective holds its data, its model and its free groups (a :class:`~fit.groups.ParameterSpace`
-mapping ``u`` to values) as fields; the solvers of :mod:`fit.solvers` see only this interface, so a new
-objective (a new experiment's likelihood) plugs in by subclassing :class:`AbstractObjective`, or
+mapping ``u`` to values) as fields; the solvers of :mod:`fit.solvers` see only this interface, so a
+new objective (a new experiment's likelihood) plugs in by subclassing :class:`AbstractObjective`, or
 :class:`AbstractLeastSquaresObjective` where its likelihood is a sum of squares.
 """
 

@@ -12,12 +12,12 @@ from stance_jax.analysis.sway_metrics import METRICS
 
 
 def fit_figure(result, path=None, *, passive=None) -> Figure:
-    """Trajectory fits: trace, model and residuals; stochastic fits: Welch and model spectra, their log
-    ratio and the sway metrics of the model over the recording's (``goodness["sway_metrics"]``).  For an
-    active fit with a ``comparison``, the passive model's spectrum and metrics are drawn too: from the
-    passive :class:`~fit.result.FitResult` ``passive`` when given, else from ``curves["passive_model_psd"]``
-    and ``comparison["passive"]["sway_metrics"]`` where the result carries them.  The last panel is the
-    objective per iteration.  Saved to ``path`` when given."""
+    """Trajectory fits: trace, model and residuals; stochastic fits: Welch and model spectra, their
+    log ratio and the sway metrics of the model over the recording's (``goodness["sway_metrics"]``).
+    For an active fit with a ``comparison``, the passive model's spectrum and metrics are drawn too:
+    from the passive :class:`~fit.result.FitResult` ``passive`` when given, else from
+    ``curves["passive_model_psd"]`` and ``comparison["passive"]["sway_metrics"]`` where the result
+    carries them.  The last panel is the objective per iteration.  Saved to ``path`` when given."""
     metrics = result.goodness.get("sway_metrics") if result.objective == "stochastic" else None
     fig = Figure(figsize=(8, 12 if metrics else 9))
     axes = fig.subplots(4 if metrics else 3, 1)
@@ -41,7 +41,8 @@ def fit_figure(result, path=None, *, passive=None) -> Figure:
 
 
 def _passive_parts(result, passive):
-    """The passive model's PSD and sway metrics of a comparison (None, None where there are none)."""
+    """The passive model's PSD and sway metrics of a comparison (None, None where there are
+    none)."""
     if not result.comparison:
         return None, None
     if passive is not None:
@@ -90,7 +91,8 @@ def _spectra(top, bottom, result, passive_psd):
 
 
 def _sway_metrics(ax, metrics, passive_metrics, label):
-    """Grouped bars: each model's mean metric over the recording's (error bars: SD over the replicates)."""
+    """Grouped bars: each model's mean metric over the recording's (error bars: SD over the
+    replicates)."""
     recording = metrics["recording"]
     models = [(label, metrics)] + ([("passive model", passive_metrics)] if passive_metrics else [])
     x = np.arange(len(METRICS))

@@ -84,7 +84,8 @@ def _prior_terms(objective, u):
 
 
 def sample_residuals(r, n, segments):
-    """Residuals of the samples in sample order (dropping multiple shooting's continuity defects)."""
+    """Residuals of the samples in sample order (dropping multiple shooting's continuity
+    defects)."""
     length = (n - 1) // segments
     body = r[: segments * length + 1]
     return np.pad(body, (0, n - len(body)))

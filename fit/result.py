@@ -31,10 +31,11 @@ class FitResult:
     ``curves`` the measured and model trace or spectrum; ``options["model"]`` says which model
     produced the estimates and why (``docs/fitting.md``).  ``converged`` is False, and
     ``message`` says why, whenever the optimiser did not reach a stationary point.
-    Stochastic fits carry ``log_likelihood`` (at the estimate, without priors), ``aic = 2 k - 2 log L``
-    and ``bic = k log n - 2 log L`` (k free groups, nuisances included; n samples in the likelihood);
-    ``comparison`` holds a passive-vs-active comparison (:func:`compare`) where one was made, ``derived`` the
-    passive, neural and total stiffness of an active fit (:func:`fit.derived.stiffness_decomposition`).
+    Stochastic fits carry ``log_likelihood`` (at the estimate, without priors),
+    ``aic = 2 k - 2 log L`` and ``bic = k log n - 2 log L`` (k free groups, nuisances included; n
+    samples in the likelihood); ``comparison`` holds a passive-vs-active comparison
+    (:func:`compare`) where one was made, ``derived`` the passive, neural and total stiffness of an
+    active fit (:func:`fit.derived.stiffness_decomposition`).
     """
 
     objective: str
@@ -73,7 +74,8 @@ class FitResult:
         return self
 
     def interval(self, name: str, z: float = 2.0) -> tuple[float, float]:
-        """``estimate -/+ z`` standard errors, computed in the fitted (log) scale for positive groups."""
+        """``estimate -/+ z`` standard errors, computed in the fitted (log) scale for positive
+        groups."""
         value, se = self.estimates[name], self.std_errors[name]
         group = next((g for g in self.groups if g["name"] == name), None)
         if group is not None and group["transform"] == "log" and value > 0:
@@ -131,25 +133,28 @@ class FitResult:
             )
         else:
             lines.append(
-                f"  spectrum misfit (rms log10 ratio) {self.goodness['spectrum_log10_rms_ratio']:.2f}; "
-                f"upright {'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}"
+                "  spectrum misfit (rms log10 ratio) "
+                f"{self.goodness['spectrum_log10_rms_ratio']:.2f}; upright "
+                f"{'stable' if self.goodness['upright_stable'] else 'UNSTABLE'}"
             )
             floor = self.goodness.get("spectrum_log10_rms_floor_below_1Hz")
             if floor is not None:
                 lines.append(
-                    f"  spectrum misfit below 1 Hz {self.goodness['spectrum_log10_rms_ratio_below_1Hz']:.2f} "
+                    "  spectrum misfit below 1 Hz "
+                    f"{self.goodness['spectrum_log10_rms_ratio_below_1Hz']:.2f} "
                     f"(Welch scatter floor {floor:.2f})"
                 )
             lines += _sway_lines(self.goodness.get("sway_metrics"))
             if self.log_likelihood is not None:
                 lines.append(
-                    f"  log-likelihood {self.log_likelihood:.6g}, AIC {self.aic:.6g}, BIC {self.bic:.6g}"
+                    f"  log-likelihood {self.log_likelihood:.6g}, AIC {self.aic:.6g}, BIC "
+                    f"{self.bic:.6g}"
                 )
             if self.derived:
                 d = self.derived
                 lines.append(
-                    "  stiffness / m g h: total {:.3g} +/- {:.2g} = passive {:.3g} +/- {:.2g} + neural "
-                    "{:.3g} +/- {:.2g} (m g h = {:.4g} N m/rad)".format(
+                    "  stiffness / m g h: total {:.3g} +/- {:.2g} = passive {:.3g} +/- {:.2g} + "
+                    "neural {:.3g} +/- {:.2g} (m g h = {:.4g} N m/rad)".format(
                         *(
                             d[k][f]
                             for k in ("total", "passive_elastic", "control")
@@ -161,7 +166,8 @@ class FitResult:
             if self.comparison:
                 p, a = self.comparison["passive"], self.comparison["active"]
                 lines.append(
-                    f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC {a['bic'] - p['bic']:.4g}"
+                    f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC "
+                    f"{a['bic'] - p['bic']:.4g}"
                 )
         if "warning" in self.options:
             lines.append(f"  WARNING: {self.options['warning']}")
@@ -181,7 +187,8 @@ class FitResult:
 
 
 def _sway_lines(sway: dict | None) -> list[str]:
-    """The summary's sway-metric lines: recording | model mean +/- SD | model without measurement noise."""
+    """The summary's sway-metric lines: recording | model mean +/- SD | model without measurement
+    noise."""
     if not sway:
         return []
     if sway["model_mean"] is None:
@@ -193,7 +200,8 @@ def _sway_lines(sway: dict | None) -> list[str]:
         sway["latent_mean"],
     )
     lines = [
-        f"  sway metrics: recording | model, mean +/- SD of {sway['replicates']} | without measurement noise"
+        f"  sway metrics: recording | model, mean +/- SD of {sway['replicates']} | without "
+        "measurement noise"
     ]
     for k in (
         "rms",
@@ -319,12 +327,13 @@ def _comparison_entry(result: FitResult) -> dict:
 
 
 def compare(passive: FitResult, active: FitResult) -> dict:
-    """``{passive: {...}, active: {...}, delta_aic, delta_bic, preferred}`` of two stochastic fits of the same
-    samples (``delta`` = active - passive: negative favours the active model)."""
+    """``{passive: {...}, active: {...}, delta_aic, delta_bic, preferred}`` of two stochastic fits
+    of the same samples (``delta`` = active - passive: negative favours the active model)."""
     for r in (passive, active):
         if r.log_likelihood is None:
             raise ValueError(
-                f"fit of {r.source} has no likelihood (a {r.objective} fit): compare stochastic fits"
+                f"fit of {r.source} has no likelihood (a {r.objective} fit): "
+                "compare stochastic fits"
             )
     rates = [r.options.get("likelihood_sample_rate_Hz") for r in (passive, active)]
     samples = [r.options.get("samples") for r in (passive, active)]
@@ -344,8 +353,9 @@ def compare(passive: FitResult, active: FitResult) -> dict:
 
 
 def attach_comparison(active: FitResult, passive: FitResult) -> FitResult:
-    """``active`` with ``comparison`` filled from :func:`compare` and the passive model's spectrum in ``curves``
-    (``passive_model_psd``, on the same frequencies: the fits used the same samples)."""
+    """``active`` with ``comparison`` filled from :func:`compare` and the passive model's spectrum
+    in ``curves`` (``passive_model_psd``, on the same frequencies: the fits used the same
+    samples)."""
     active.comparison = compare(passive, active)
     active.curves["passive_model_psd"] = passive.curves["model_psd"]
     return active

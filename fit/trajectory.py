@@ -161,7 +161,8 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
         return jax.vmap(self.model.sway)(zs)[0], ok
 
     def _segment_residuals(self, u):
-        """Multiple shooting: ``segments`` vmapped solves plus 2 (segments - 1) continuity residuals.
+        """Multiple shooting: ``segments`` vmapped solves plus 2 (segments - 1) continuity
+        residuals.
 
         ``u`` ends with the 2 (segments - 1) free segment states (alpha, alpha_dot) after the
         groups of ``space``; the first segment starts as the single-shooting fit does.
