@@ -139,16 +139,18 @@ def test_full_transfer_function_coefficients_match_python_control(ss, oracle):
     tf = control.ss2tf(oracle)
     np.testing.assert_allclose(den, tf.den[0][0], rtol=1e-6)
     ref = tf.num[0][0]
-    # num = det(sI - A + BC) - det(sI - A): its leading coefficients are differences of much larger ones, so
-    # they carry the eigenvalues' rounding, which depends on the processor's LAPACK kernels (the first two
-    # were 3.4e-5 and 1.5e-5 off slycot's, which equal C A B and C A^2 B + a_1 C A B, on an AMD EPYC; within
-    # 1e-5 on the machine before); the transfer function they give is accurate over the body's band
+    # num = det(sI - A + BC) - det(sI - A): its leading coefficients are differences of much larger
+    # ones, so they carry the eigenvalues' rounding, which depends on the processor's LAPACK kernels
+    # (the first two were 3.4e-5 and 1.5e-5 off slycot's, which equal C A B and C A^2 B + a_1 C A B,
+    # on an AMD EPYC; within 1e-5 on the machine before); the transfer function they give is
+    # accurate over the body's band
     np.testing.assert_allclose(num[-ref.size :], ref, rtol=1e-4)
     band = OMEGA[OMEGA <= 100.0]
     s = 1j * band
     exact = np.asarray(fd.frequency_response(ss, band))
     np.testing.assert_allclose(np.polyval(num, s) / np.polyval(den, s), exact, rtol=1e-7)
-    # relative degree 2: the s^17 coefficient cancels, to round-off of the trace it is the difference of
+    # relative degree 2: the s^17 coefficient cancels, to round-off of the trace it is the
+    # difference of
     assert np.all(num[: -ref.size] == 0) or abs(num[0]) < 1e-15 * abs(den[1])
 
 
@@ -177,7 +179,8 @@ def test_pseudo_open_loop_and_margins_match_python_control(ss, oracle):
         [gm, pm, wg, wp],
         rtol=1e-7,
     )
-    # 1 + Dbar vanishes at the system's poles: Dbar(j w) = D(j w) / P(j w) - 1, with D = det(sI - A).
+    # 1 + Dbar vanishes at the system's poles: Dbar(j w) = D(j w) / P(j w) - 1, with
+    # D = det(sI - A).
     lam = complex(lin.sway_mode(ss))
     full = fd.pseudo_open_loop(ss, jnp.full(18, -1.0 + 0j), jnp.array([6.0]))
     d_over_p = np.prod((6j - np.linalg.eigvals(np.asarray(ss.A))) / (6j + 1.0))

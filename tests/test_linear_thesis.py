@@ -1,5 +1,5 @@
-"""The thesis discrepancy (docs/linearisation.md): the Appendix C matrices rebuilt literally from the
-Appendix D code reproduce the thesis' (5.5) and Tables 5.2-5.3; with its two sign slips
+"""The thesis discrepancy (docs/linearisation.md): the Appendix C matrices rebuilt literally from
+the Appendix D code reproduce the thesis' (5.5) and Tables 5.2-5.3; with its two sign slips
 corrected they equal the jax.jacfwd linearisation, whose numbers differ."""
 
 import control
@@ -124,7 +124,8 @@ def test_each_slip_alone(thesis):
     k = np.asarray(thesis.tissue.stiffness)
     y0 = np.sqrt(d**2 + r**2 - 2 * d * r * np.cos(a))
     arm_ab = d[0] * r[0] * np.sin(a[0]) / y0[0]
-    # AB's tissue term (k_b + k_c) arm^2 per leg flips sign, and gravity's -gbar becomes +gbar per leg.
+    # AB's tissue term (k_b + k_c) arm^2 per leg flips sign, and gravity's -gbar becomes +gbar per
+    # leg.
     predicted = 4 * float(thesis.body.gravity_coefficient) - 4 * (k[0, 1] + k[0, 2]) * arm_ab**2
     np.testing.assert_allclose(diff[0, 0], predicted, rtol=1e-9)
     # AB's tendon sees the muscle stretch -k_b y through the same flipped lyr1.
