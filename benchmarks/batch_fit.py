@@ -1,13 +1,13 @@
 """The ``batchfit`` case of benchmarks/run.py: the 30-trial batch fit of spontaneous sway,
 active (delayed PD, :mod:`fit.stochastic`) against passive, in the same process.
 
-Traces: the 30 force-plate trials of ../shared/data where present, else 30 synthetic closed-loop traces of
-60 s at 100 Hz (exact samples of the linear SDE at a physiological truth); ``quick``: the first 6.
-Each fit is one ``fit.fit_batch`` call, compilation included (what a user waits for), timed once per
-model in the order passive, active, passive at the active fits' 5 Hz:
+Traces: the 30 force-plate trials of ../shared/data where present, else 30 synthetic closed-loop
+traces of 60 s at 100 Hz (exact samples of the linear SDE at a physiological truth); ``quick``: the
+first 6. Each fit is one ``fit.fit_batch`` call, compilation included (what a user waits for), timed
+once per model in the order passive, active, passive at the active fits' 5 Hz:
 
-* passive: free stiffness_scale and damping_scale, every sample, Fisher scoring, the bounds of the passive
-  real-recordings table of docs/fitting.md (today's passive batch);
+* passive: free stiffness_scale and damping_scale, every sample, Fisher scoring, the bounds of the
+  passive real-recordings table of docs/fitting.md (today's passive batch);
 * active: free stiffness_scale (default prior), K_p, K_d, tau, 5 Hz, BFGS, three delay starts;
 * passive at 5 Hz: the passive half of ``compare=True``.
 """

@@ -115,8 +115,8 @@ def measure(rounds: int) -> dict:
             )
             rows[name]["probe"].append(json.loads(probe.stdout.strip().splitlines()[-1]))
             log(
-                f"{name}: cold {rows[name]['cold_cli_s'][-1]:.2f} s, warm {rows[name]['warm_cli_s'][-1]:.2f} s, "
-                f"probe {rows[name]['probe'][-1]}"
+                f"{name}: cold {rows[name]['cold_cli_s'][-1]:.2f} s, warm "
+                f"{rows[name]['warm_cli_s'][-1]:.2f} s, probe {rows[name]['probe'][-1]}"
             )
     reference = rows["default"]["probe"][0]
     for row in rows.values():
@@ -146,15 +146,16 @@ def main(argv=None):
     }
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(
-        "| variant | cold `stance simulate` (s) | warm (s) | compile, 100-s solve (s) | its run (ms) | "
-        "compile, 64-point sweep (s) | its run (ms) | checksum difference |"
+        "| variant | cold `stance simulate` (s) | warm (s) | compile, 100-s solve (s) | "
+        "its run (ms) | compile, 64-point sweep (s) | its run (ms) | checksum difference |"
     )
     print("|---|---|---|---|---|---|---|---|")
     for name, row in rows.items():
         m = row["median"]
         print(
-            f"| {name} | {m['cold_cli_s']:.2f} | {m['warm_cli_s']:.2f} | {m['single_compile_s']:.2f} | "
-            f"{1e3 * m['single_run_s']:.1f} | {m['sweep_64_compile_s']:.2f} | {1e3 * m['sweep_64_run_s']:.0f} | "
+            f"| {name} | {m['cold_cli_s']:.2f} | {m['warm_cli_s']:.2f} | "
+            f"{m['single_compile_s']:.2f} | {1e3 * m['single_run_s']:.1f} | "
+            f"{m['sweep_64_compile_s']:.2f} | {1e3 * m['sweep_64_run_s']:.0f} | "
             f"{max(row['single_checksum_difference'], row['sweep_64_checksum_difference']):.1e} |"
         )
 

@@ -1,24 +1,27 @@
-"""Fit solvers against each other, in one process: Fisher scoring, optimistix and optax on the same fits.
+"""Fit solvers against each other, in one process: Fisher scoring, optimistix and optax on the same
+fits.
 
 Two problems, each fitted by every solver with ``fit.fit(objective, free, solver)`` (the fit API of
 ``docs/fitting.md``):
 
-* ``release``: the README quick-start trace (``sample_release.csv``, a release response), quasi-static
-  model, free stiffness_scale, damping_scale and the nuisance alpha0, the objective's default max_steps;
+* ``release``: the README quick-start trace (``sample_release.csv``, a release response),
+  quasi-static model, free stiffness_scale, damping_scale and the nuisance alpha0, the objective's
+  default max_steps;
 * ``active``: the README's active fit of the force-plate recording ``control_1_trial_0`` of
-  ../shared/data (skipped where it is absent): closed loop of the quasi-static model under the default
-  delayed PD, 5 Hz, free stiffness_scale (passive-stiffness prior, started at its mean), K_p, K_d, tau
-  (and the noise nuisances the objective adds), max_steps 2000.
+  ../shared/data (skipped where it is absent): closed loop of the quasi-static model under the
+  default delayed PD, 5 Hz, free stiffness_scale (passive-stiffness prior, started at its mean),
+  K_p, K_d, tau (and the noise nuisances the objective adds), max_steps 2000.
 
-Solvers: the objective's default (``solver=None``: Fisher scoring for the release, BFGS for the active
-fit), ``fit.FisherScoring()``, ``optx.BFGS(rtol=1e-8, atol=1e-3)``, ``fit.levenberg_marquardt()``
-(release only: a least-squares solver), ``optax.sgd(0.5)``, ``optax.sgd(0.3, momentum=0.5)`` and
-``optax.adam(0.1)`` (optax steps in coordinates whitened by the Fisher information at the current
-point: learning rates are in standard errors).  For each: the wall time of a first call (JAX's caches
-cleared before it with ``jax.clear_caches()``, so it includes every compilation, as in a fresh process)
-and of a second identical call (warm), the iterations, whether it converged, and each estimate with its
-distance from the default solver's estimate in the default's standard errors.  Ratios are against the
-default solver.  Prints markdown tables and writes ``benchmarks/fit_solvers.json`` (not with ``--quick``).
+Solvers: the objective's default (``solver=None``: Fisher scoring for the release, BFGS for the
+active fit), ``fit.FisherScoring()``, ``optx.BFGS(rtol=1e-8, atol=1e-3)``,
+``fit.levenberg_marquardt()`` (release only: a least-squares solver), ``optax.sgd(0.5)``,
+``optax.sgd(0.3, momentum=0.5)`` and ``optax.adam(0.1)`` (optax steps in coordinates whitened by the
+Fisher information at the current point: learning rates are in standard errors).  For each: the wall
+time of a first call (JAX's caches cleared before it with ``jax.clear_caches()``, so it includes
+every compilation, as in a fresh process) and of a second identical call (warm), the iterations,
+whether it converged, and each estimate with its distance from the default solver's estimate in the
+default's standard errors.  Ratios are against the default solver.  Prints markdown tables and
+writes ``benchmarks/fit_solvers.json`` (not with ``--quick``).
 
     python benchmarks/fit_solvers.py [--quick]    # --quick: the release problem only
 """
@@ -163,8 +166,8 @@ def measure(problem: str, run) -> list[dict]:
             "second_call_identical": same,
         }
         log(
-            f"{problem} {label}: cold {cold:.1f} s, warm {warm:.1f} s, {first.iterations} iterations, "
-            f"converged {first.converged} ({first.message})"
+            f"{problem} {label}: cold {cold:.1f} s, warm {warm:.1f} s, {first.iterations} "
+            f"iterations, converged {first.converged} ({first.message})"
         )
         rows.append(row)
     reference = rows[0]
@@ -188,7 +191,8 @@ def measure(problem: str, run) -> list[dict]:
 def markdown(problem: str, rows: list[dict]) -> str:
     names = next((list(r["estimates"]) for r in rows if "estimates" in r), [])
     head = (
-        "| solver | cold (s) | warm (s) | warm / default | iterations | iterations / default | converged | "
+        "| solver | cold (s) | warm (s) | warm / default | iterations | iterations / default | "
+        "converged | "
         + " | ".join(f"{n} (distance, s.e.)" for n in names)
         + " | objective - default |"
     )

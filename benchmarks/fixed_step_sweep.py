@@ -8,12 +8,12 @@ one fixed step per trajectory they can be evaluated once, in ``init``, which is 
 ETD2 scheme does.  ``FixedStepExpRK4`` below is that variant (``diffrax.ConstantStepSize``; it
 has no error control: its error is measured here against Rodas5 at rtol 1e-10).  ``ExpAB2``
 (``stance_jax.solver``) is that scheme made a solver: one right-hand side per step, an error
-estimate and a fallback; its step is a whole number of sample intervals, so it runs at 100 Hz only.  Timed in one
-process on the benchmark's sweep (the thesis set, stiffness 0.6-1.4, 100 s from 0.01 rad,
-``jax.vmap`` over a jitted ``solve``), interleaved with the adaptive default at the sweep case's
-tolerance (rtol 3e-4) and serial CVODES at its own (rtol 1e-6), at 100 Hz output (the benchmark's)
-and 1 Hz (what the output costs).  Results: ``benchmarks/fixed_step_sweep.json``; discussed in
-``docs/benchmarks.md`` ("What bounds the sweep").
+estimate and a fallback; its step is a whole number of sample intervals, so it runs at 100 Hz only.
+Timed in one process on the benchmark's sweep (the thesis set, stiffness 0.6-1.4, 100 s from 0.01
+rad, ``jax.vmap`` over a jitted ``solve``), interleaved with the adaptive default at the sweep
+case's tolerance (rtol 3e-4) and serial CVODES at its own (rtol 1e-6), at 100 Hz output (the
+benchmark's) and 1 Hz (what the output costs).  Results: ``benchmarks/fixed_step_sweep.json``;
+discussed in ``docs/benchmarks.md`` ("What bounds the sweep").
 """
 
 from __future__ import annotations
@@ -40,13 +40,15 @@ from stance_jax.solver.exponential import _FRACTIONS, split_phi_functions
 from stance_jax.solver.exponential_adams import step_count
 
 ADAPTIVE_RTOL = 3e-4
-"""The sweep case's ExpRK4 tolerance of the full run (its fastest with a sim-case error under 1e-5 rad)."""
+"""The sweep case's ExpRK4 tolerance of the full run (its fastest with a sim-case error under 1e-5 \
+rad)."""
 CVODES_RTOL = 1e-6
 """The sweep case's CVODES tolerance, chosen the same way."""
 
 
 class FixedStepExpRK4(ExpRK4):
-    """ExpRK4 whose phi-functions are evaluated once, for steps of ``step_size`` (only such steps)."""
+    """ExpRK4 whose phi-functions are evaluated once, for steps of ``step_size`` (only such
+    steps)."""
 
     step_size: float = eqx.field(static=True, default=0.2)
 

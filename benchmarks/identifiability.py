@@ -1,5 +1,5 @@
-"""Identifiability of passive stiffness, neural stiffness, delay, damping and noise from quiet stance:
-the Fisher information of the closed-loop likelihood (fit/stochastic.py) at a
+"""Identifiability of passive stiffness, neural stiffness, delay, damping and noise from quiet
+stance: the Fisher information of the closed-loop likelihood (fit/stochastic.py) at a
 physiological truth, for 60, 180 and 600 s of sway sampled at the active fits' 5 Hz.
 
 The expected information is the mean of the Kalman filter's information
@@ -40,7 +40,8 @@ TRUTH = {
     "noise_torque": 3.0,
     "measurement_noise": 1e-4,
 }
-"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad (0.63 m g h): total 1.36 m g h."""
+"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad (0.63 m g h): total \
+1.36 m g h."""
 PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis set)
 MGH = 640.0
 DURATIONS = (60.0, 180.0, 600.0)

@@ -1,13 +1,13 @@
 """Sweeps at scale, cases of benchmarks/run.py (docs/benchmarks.md, "Sweeps at scale").
 
 * ``multiprocess``: one full-model sweep run by one process and by two local processes on
-  ``jax.distributed`` (gloo collectives), interleaved; each process first sweeps a warm-up grid of the
-  same chunk shape (tracing and compiling), then the timed sweep (its chunks, the all-gather,
+  ``jax.distributed`` (gloo collectives), interleaved; each process first sweeps a warm-up grid of
+  the same chunk shape (tracing and compiling), then the timed sweep (its chunks, the all-gather,
   the Dataset).  ``multiprocess_sweep_speedup`` = one-process time / two-process time (process 0,
-  medians); the wall times from start to exit (imports, ``jax.distributed.initialize``, warm-up) too.
-  What bounds it: each process's CPU time over the timed sweep (all its threads; ``cores_busy`` is
-  the processes' CPU seconds over the sweep's seconds), and the same runs with each process held to
-  a core of its own (``sched_setaffinity`` before jax loads, so XLA sizes its thread pool to it).
+  medians); the wall times from start to exit (imports, ``jax.distributed.initialize``, warm-up)
+  too. What bounds it: each process's CPU time over the timed sweep (all its threads; ``cores_busy``
+  is the processes' CPU seconds over the sweep's seconds), and the same runs with each process held
+  to a core of its own (``sched_setaffinity`` before jax loads, so XLA sizes its thread pool to it).
 * ``bigsweep``: ``stance sweep --model quasistatic --out`` of 10^5 points (10^4 with ``--quick``),
   interrupted by SIGINT once its first chunk is checkpointed (SIGINT's default action restored in
   the child, which a background start may have told to ignore it) and resumed: time per point,
@@ -34,23 +34,28 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-SWEEP_SCRIPT = r"""
+SWEEP_SCRIPT = """
 import json, os, sys, time
-address, process_id, count, n, duration, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
+address, process_id, count, n, duration, chunk = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), \
+int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
 if sys.argv[7] == "one-core":   # process i on the i-th core it may use
-    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[process_id % len(os.sched_getaffinity(0))]})
+    os.sched_setaffinity(0, \
+{sorted(os.sched_getaffinity(0))[process_id % len(os.sched_getaffinity(0))]})
 import jax
 if count > 1:
-    jax.distributed.initialize(coordinator_address=address, num_processes=count, process_id=process_id)
+    jax.distributed.initialize(coordinator_address=address, num_processes=count, \
+process_id=process_id)
 import numpy as np
 from stance_jax import sweep as sw
 from stance_jax.model import FullModel
 options = dict(duration=duration, model=FullModel(), chunk_size=chunk, progress=False)
-sw.sweep({"stiffness_scale": np.linspace(0.5, 0.6, chunk * count)}, **options)       # warm-up: trace, compile
+sw.sweep({"stiffness_scale": np.linspace(0.5, 0.6, chunk * count)}, **options)       \
+# warm-up: trace, compile
 t0, cpu0 = time.perf_counter(), time.process_time()
 ds = sw.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, **options)
 elapsed, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-print(json.dumps({"sweep_s": elapsed, "cpu_s": cpu, "ok": int(ds.ok.sum()), "rms_sum": float(ds.rms_sway_rad.sum())}))
+print(json.dumps({"sweep_s": elapsed, "cpu_s": cpu, "ok": int(ds.ok.sum()), \
+"rms_sum": float(ds.rms_sway_rad.sum())}))
 """
 
 
@@ -61,7 +66,8 @@ def _free_port() -> int:
 
 
 def _sweep_processes(count: int, n: int, duration: float, chunk: int, cores: str = "all") -> dict:
-    """``count`` processes sweep ``n`` points: process 0's result and times, every process's CPU seconds."""
+    """``count`` processes sweep ``n`` points: process 0's result and times, every process's CPU
+    seconds."""
     address = f"localhost:{_free_port()}"
     start = time.perf_counter()
     procs = [
@@ -147,8 +153,9 @@ def _stance():
 
 
 def _high_water_mb(pid: int) -> float:
-    """``VmHWM`` of ``pid`` (MB; 0 once it has exited).  Not ``wait4``'s ``ru_maxrss``: a child forked from
-    this process starts with this process's peak, so every child reported the benchmark's own 3.4 GB."""
+    """``VmHWM`` of ``pid`` (MB; 0 once it has exited).  Not ``wait4``'s ``ru_maxrss``: a child
+    forked from this process starts with this process's peak, so every child reported the
+    benchmark's own 3.4 GB."""
     try:
         with open(f"/proc/{pid}/status") as status:
             return next(int(line.split()[1]) / 1024 for line in status if line.startswith("VmHWM:"))
@@ -199,13 +206,14 @@ def _run(cmd, env, stop_when=None) -> dict:
     )
 
 
-MEMORY_SCRIPT = r"""
+MEMORY_SCRIPT = """
 import json, sys
 import numpy as np
 from stance_jax import sweep as sw
 from stance_jax.model import FullModel
 n, duration, chunk = int(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
-ds = sw.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, model=FullModel(), chunk_size=chunk,
+ds = sw.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, \
+model=FullModel(), chunk_size=chunk,
               progress=False)
 print(json.dumps({"ok": int(ds.ok.sum())}))
 """

@@ -1,17 +1,19 @@
 """Passive and active fits of the real recordings in ../shared/data.
 
 The 30 force-plate trials (10 subjects x 3) and the motion-capture trial, each model as ONE vmapped
-batch (``fit.fit_batch`` with ``compare=True``: the active batch, then the passive batch of the same 5 Hz
-samples).  Active: free stiffness_scale (with its default prior), K_p, K_d, tau, the noise intensity and
-the measurement noise; ``--noise lowpass`` also frees the corner of low-pass torque noise.  Passive:
-stiffness_scale and the nuisances.  Prints the markdown tables of ``docs/fitting.md`` (per trial; per
-subject the between-trial reproducibility) and writes ``benchmarks/real_recordings[_lowpass].json``.
+batch (``fit.fit_batch`` with ``compare=True``: the active batch, then the passive batch of the same
+5 Hz samples).  Active: free stiffness_scale (with its default prior), K_p, K_d, tau, the noise
+intensity and the measurement noise; ``--noise lowpass`` also frees the corner of low-pass torque
+noise.  Passive: stiffness_scale and the nuisances.  Prints the markdown tables of
+``docs/fitting.md`` (per trial; per subject the between-trial reproducibility) and writes
+``benchmarks/real_recordings[_lowpass].json``.
 
     python benchmarks/real_recordings.py [--noise white|lowpass] [--trials N]
-    python benchmarks/real_recordings.py --report benchmarks/real_recordings.json   # the tables again
+    python benchmarks/real_recordings.py --report benchmarks/real_recordings.json
+                                                             # the tables again
 
-Data: CC-BY 4.0 -- BMClab "BMC" teaching repository (M. Duarte, UFABC), and dos Santos, Fukuchi, Fukuchi &
-Duarte (2017), PeerJ 5:e3626, as re-exported by rikasd/zIP_poststroke.
+Data: CC-BY 4.0 -- BMClab "BMC" teaching repository (M. Duarte, UFABC), and dos Santos, Fukuchi,
+Fukuchi & Duarte (2017), PeerJ 5:e3626, as re-exported by rikasd/zIP_poststroke.
 """
 
 from __future__ import annotations
@@ -39,12 +41,14 @@ LITERATURE = {
     "control_damping_per_mgh_s": (0.3, 0.77),
     "control_delay_s": (0.1, 0.35),
 }
-"""Peterka 2002 as used by Peterka-model toolboxes (../shared/LITERATURE.md): K_p 1.2-1.7 m g h (with a small
+"""Peterka 2002 as used by Peterka-model toolboxes (../shared/LITERATURE.md): K_p 1.2-1.7 m g h \
+(with a small
 passive share, i.e. total stiffness), K_d 0.3-0.77 m g h s, tau 0.1-0.35 s."""
 
 
 def recordings(trials: int | None = None):
-    """The mocap trial and the force-plate trials (sorted by subject and trial), read by stance_jax.io."""
+    """The mocap trial and the force-plate trials (sorted by subject and trial), read by
+    stance_jax.io."""
     from stance_jax.io import read_trace
 
     if not SHARED.is_dir():
@@ -72,7 +76,8 @@ def fit_all(traces, lowpass: bool):
 
 
 def at_bound(result) -> list[str]:
-    """Free groups within 0.02 % of a bound's log-range, or run to 0 (estimate below 1e-3 standard errors)."""
+    """Free groups within 0.02 % of a bound's log-range, or run to 0 (estimate below 1e-3 standard
+    errors)."""
     out = []
     for g in result.groups:
         value, se = result.estimates[g["name"]], result.std_errors[g["name"]]
@@ -121,9 +126,10 @@ def row(result) -> dict:
 
 
 def reproducibility(rows: list[dict]) -> dict:
-    """Per quantity over the force-plate subjects: the between-trial SD within a subject against the median
-    standard error of one trial, and the intraclass correlation ICC(1) = (MSB - MSW) / (MSB + (k - 1) MSW),
-    over the fits that converged with no group at a bound (subjects with at least two)."""
+    """Per quantity over the force-plate subjects: the between-trial SD within a subject against the
+    median standard error of one trial, and the intraclass correlation
+    ICC(1) = (MSB - MSW) / (MSB + (k - 1) MSW), over the fits that converged with no group at a
+    bound (subjects with at least two)."""
     subjects: dict[str, list[dict]] = {}
     for r in (r for r in rows if r["converged"] and not r["at_bound"]):
         m = re.match(r"control_(\d+)_trial_\d+", r["trial"])

@@ -1,17 +1,20 @@
 """Synthetic recovery under delayed neural feedback: traces simulated by the nonlinear FULL
-model closed by ``DelayedPD`` and driven by low-pass torque noise, fitted by the stochastic objective.
+model closed by ``DelayedPD`` and driven by low-pass torque noise, fitted by the stochastic
+objective.
 
-All seeds are simulated in one vmapped solve (``stance_jax.simulate.solve`` under ``eqx.filter_vmap`` over the
-noise torques) and fitted as one vmapped batch (``fit.fit_batch``).  Per seed it records the estimates, their
-standard errors, whether each 2-sigma interval covers the truth and the error of the total stiffness
-(passive elastic 3129 x stiffness_scale + K_p); it writes them, the settings, the machine and the wall times to
-JSON and prints a markdown table (docs/fitting.md, "Synthetic recovery").
+All seeds are simulated in one vmapped solve (``stance_jax.simulate.solve`` under
+``eqx.filter_vmap`` over the noise torques) and fitted as one vmapped batch (``fit.fit_batch``).
+Per seed it records the estimates, their standard errors, whether each 2-sigma interval covers the
+truth and the error of the total stiffness (passive elastic 3129 x stiffness_scale + K_p); it writes
+them, the settings, the machine and the wall times to JSON and prints a markdown table
+(docs/fitting.md, "Synthetic recovery").
 
     python benchmarks/recovery.py --seeds 20 --duration 600 --json benchmarks/recovery.json
 
-The passive stiffness is known (fixed at the truth), as quiet stance needs (docs/fitting.md, "Identifiability");
-``--prior`` also fits the same traces with it free under the prior ``stiffness_scale ~ N(0.15, 0.06)``
-(JSON key ``prior_fit``; the fixed stiffness_scale of ``settings`` then applies to the first fit only).
+The passive stiffness is known (fixed at the truth), as quiet stance needs (docs/fitting.md,
+"Identifiability"); ``--prior`` also fits the same traces with it free under the prior
+``stiffness_scale ~ N(0.15, 0.06)`` (JSON key ``prior_fit``; the fixed stiffness_scale of
+``settings`` then applies to the first fit only).
 """
 
 from __future__ import annotations
@@ -60,7 +63,8 @@ TRUTH = {
     "noise_torque": 3.0,
     "measurement_noise": 1e-4,
 }
-"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad: total 869 N m/rad (1.36 m g h)."""
+"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad: total 869 N m/rad \
+(1.36 m g h)."""
 PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis set)
 TOTAL = PASSIVE_ELASTIC_AT_SCALE_1 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]
 START = DelayedPD(600.0, 200.0, 0.12)
@@ -68,15 +72,17 @@ START = DelayedPD(600.0, 200.0, 0.12)
 CONTROL_FREE = ["control_stiffness", "control_damping", "control_delay"]
 PRIOR = {"stiffness_scale": (0.15, 0.06)}
 NOISE_RATE_HZ = 100.0
-"""The noise torque's grid (exact OU samples, linearly interpolated; the solver steps to every knot)."""
+"""The noise torque's grid (exact OU samples, linearly interpolated; the solver steps to every \
+knot)."""
 TRACE_RATE_HZ = 100.0
 
 
 def simulate_traces(seeds, duration: float, rtol: float = 1e-4, atol: float = 1e-8):
-    """Sway angles (rad) of the full model under ``DelayedPD`` at the truth, one per seed, from one vmapped solve;
-    the solver steps to every knot of the noise torque (``diffrax.ClipStepSizeController``), which measured 2.3x
-    fewer steps than stepping across the knots at rtol 1e-5 and 1/6 of its error (8e-7 rad over 60 s against
-    rtol 1e-8).  White measurement noise of ``TRUTH["measurement_noise"]`` is added per seed (numpy, seeded)."""
+    """Sway angles (rad) of the full model under ``DelayedPD`` at the truth, one per seed, from one
+    vmapped solve; the solver steps to every knot of the noise torque
+    (``diffrax.ClipStepSizeController``), which measured 2.3x fewer steps than stepping across the
+    knots at rtol 1e-5 and 1/6 of its error (8e-7 rad over 60 s against rtol 1e-8).  White
+    measurement noise of ``TRUTH["measurement_noise"]`` is added per seed (numpy, seeded)."""
     params = ParameterSpace.from_names(["stiffness_scale"]).apply(
         stance_jax.thesis_parameters(), jnp.array([TRUTH["stiffness_scale"]])
     )
@@ -125,8 +131,8 @@ def simulate_traces(seeds, duration: float, rtol: float = 1e-4, atol: float = 1e
 
 @eqx.filter_jit
 def _solve_seeds(model, params, z0, ts, knots, torques, rtol, atol, max_steps):
-    """``solve`` vmapped over the noise torques; the knots are traced (as a static constant XLA would spend
-    seconds constant-folding diffrax's sort of them)."""
+    """``solve`` vmapped over the noise torques; the knots are traced (as a static constant XLA
+    would spend seconds constant-folding diffrax's sort of them)."""
     with (
         warnings.catch_warnings()
     ):  # SolverSettings holds its controller as static; here it is built under jit
@@ -142,10 +148,11 @@ def _solve_seeds(model, params, z0, ts, knots, torques, rtol, atol, max_steps):
 
 
 def fit_traces(params, traces, prior: bool = False, method: str = "fisher"):
-    """One vmapped stochastic fit of all traces: K_p, K_d, tau free (+ the nuisances), the corner known; the
-    passive stiffness known, or free under :data:`PRIOR`.  ``method``: ``"fisher"`` (``FisherScoring()``: with
-    the passive stiffness known the information is well conditioned) or ``"bfgs"`` (the active fits' default
-    ``optx.BFGS``, always used under the prior: Fisher scoring stalls on the near-singular information there)."""
+    """One vmapped stochastic fit of all traces: K_p, K_d, tau free (+ the nuisances), the corner
+    known; the passive stiffness known, or free under :data:`PRIOR`.  ``method``: ``"fisher"``
+    (``FisherScoring()``: with the passive stiffness known the information is well conditioned) or
+    ``"bfgs"`` (the active fits' default ``optx.BFGS``, always used under the prior: Fisher scoring
+    stalls on the near-singular information there)."""
     free = (["stiffness_scale"] if prior else []) + CONTROL_FREE
     base = (
         stance_jax.thesis_parameters() if prior else params
@@ -212,20 +219,23 @@ def table(s) -> str:
         "measurement_noise": " rad",
     }
     lines = [
-        f"converged: {s['converged']} / {s['seeds']} (coverage counts a fit that did not converge as a miss)",
+        f"converged: {s['converged']} / {s['seeds']} (coverage counts a fit that did not converge "
+        "as a miss)",
         "",
-        "| group (truth) | 2-sigma covers truth | mean of estimates | SD of estimates | median s.e. |",
+        "| group (truth) | 2-sigma covers truth | mean of estimates | SD of estimates | "
+        "median s.e. |",
         "| --- | --- | --- | --- | --- |",
     ]
     for n, k in s["covered_2sigma"].items():
         lines.append(
-            f"| `{n}` ({TRUTH[n]:g}{units[n]}) | {k} / {s['seeds']} | {s['mean'][n]:.4g} | {s['sd'][n]:.3g} "
-            f"| {s['median_se'][n]:.3g} |"
+            f"| `{n}` ({TRUTH[n]:g}{units[n]}) | {k} / {s['seeds']} | {s['mean'][n]:.4g} | "
+            f"{s['sd'][n]:.3g} | {s['median_se'][n]:.3g} |"
         )
     lines.append(
-        f"| total stiffness ({TOTAL:.0f} N m/rad) | within 5 %: {s['total_within_5_percent']} / {s['seeds']} "
-        f"| mean error {100 * s['total_mean_relative_error']:+.2f} % | rms error "
-        f"{100 * s['total_rms_relative_error']:.2f} % | max error {100 * s['total_max_abs_relative_error']:.2f} % |"
+        f"| total stiffness ({TOTAL:.0f} N m/rad) | within 5 %: {s['total_within_5_percent']} / "
+        f"{s['seeds']} | mean error {100 * s['total_mean_relative_error']:+.2f} % | rms error "
+        f"{100 * s['total_rms_relative_error']:.2f} % | max error "
+        f"{100 * s['total_max_abs_relative_error']:.2f} % |"
     )
     return "\n".join(lines)
 
@@ -255,7 +265,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1 or not args.duration > 0 or not args.rtol > 0:
         print(
-            f"error: seeds = {args.seeds}, duration = {args.duration}, rtol = {args.rtol}: expected positive values",
+            f"error: seeds = {args.seeds}, duration = {args.duration}, rtol = {args.rtol}: "
+            "expected positive values",
             file=sys.stderr,
         )
         return 2

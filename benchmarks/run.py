@@ -58,9 +58,12 @@ DEFAULT_KIND = f"jax-{DEFAULT.name}"
 """The row of the full model's default solver: the headline ratios are its."""
 ALPHA0 = 0.01
 EXPAB2_SAMPLES_PER_STEP = 5
-"""ExpAB2's step in the sweep case, in 100-Hz sample intervals: 50 ms, its fastest step within 1e-5 rad over the
-sweep's points (4.4e-6 rad, every point kept; at 80 ms 169 of 256 estimates exceed 1e-5 rad and the fallback
-re-solves them: `benchmarks/fixed_step_sweep.json`), as the other solvers run at their fastest tolerance within
+"""ExpAB2's step in the sweep case, in 100-Hz sample intervals: 50 ms, its fastest step within \
+1e-5 rad over the
+sweep's points (4.4e-6 rad, every point kept; at 80 ms 169 of 256 estimates exceed 1e-5 rad and \
+the fallback
+re-solves them: `benchmarks/fixed_step_sweep.json`), as the other solvers run at their fastest \
+tolerance within
 1e-5 rad."""
 
 
@@ -120,7 +123,8 @@ def jax_alpha_function(method: str, rtol: float, ts):
 
 
 def expab2_alpha_function(samples_per_step: int, ts):
-    """Jitted ``params -> (alpha, steps, ok)``: ``solve`` with ``ExpAB2`` (its fallback: the default ExpRK4)."""
+    """Jitted ``params -> (alpha, steps, ok)``: ``solve`` with ``ExpAB2`` (its fallback: the default
+    ExpRK4)."""
     settings = ExpAB2(samples_per_step=samples_per_step)
 
     @jax.jit
@@ -166,12 +170,20 @@ def make_runner(kind: str, rtol: float, params, ts):
 
 
 SOLVER_LABELS = {
-    "jax-rodas5": "JAX diffrax + Rodas5, arrow linear solve (SolverSettings(); the reverse-mode choice)",
+    "jax-rodas5": (
+        "JAX diffrax + Rodas5, arrow linear solve (SolverSettings(); the reverse-mode choice)"
+    ),
     "jax-rodas5-lu": "JAX diffrax + Rodas5, dense LU (solver_settings('rodas5-lu'))",
     "jax-rodas5-filtered": "JAX diffrax + Rodas5, Shampine-filtered error estimate",
     "jax-kvaerno5": "JAX diffrax Kvaerno5 + optx.Newton (the previous default)",
-    "jax-exprk4": "JAX diffrax + ExpRK4, exponential Runge-Kutta, one linearisation per trajectory (the default)",
-    "jax-expab2": "JAX ExpAB2, fixed-step exponential Adams-Bashforth 2 with an error estimate and an ExpRK4 fallback",
+    "jax-exprk4": (
+        "JAX diffrax + ExpRK4, exponential Runge-Kutta, one linearisation per trajectory "
+        "(the default)"
+    ),
+    "jax-expab2": (
+        "JAX ExpAB2, fixed-step exponential Adams-Bashforth 2 with an error estimate and an "
+        "ExpRK4 fallback"
+    ),
     "jax-qs": "JAX quasi-static 2-state model, Tsit5",
     "scipy-BDF": "scipy solve_ivp BDF",
     "scipy-LSODA": "scipy solve_ivp LSODA",
@@ -181,9 +193,9 @@ SOLVER_LABELS = {
 
 
 def at_error(points, target):
-    """Time at ``target`` error by log-log interpolation of (error, time) points on their Pareto front
-    (a point both slower and less accurate than another is dropped: a tolerance whose rejected steps
-    cost more than a tighter one's is not what a user would choose).
+    """Time at ``target`` error by log-log interpolation of (error, time) points on their Pareto
+    front (a point both slower and less accurate than another is dropped: a tolerance whose rejected
+    steps cost more than a tighter one's is not what a user would choose).
 
     Returns (time, how) where how is "interpolated", "extrapolated" (beyond the tightest point,
     from the last two) or "upper bound" (even the loosest point is more accurate).
@@ -292,7 +304,8 @@ def case_sim(quick: bool) -> dict:
 
 def _choose_rtol(sim: dict, kind: str, target: float = 1e-5):
     """The tolerance of ``kind`` with the shortest sim-case time among those whose error is at most
-    ``target`` (the loosest is not always the fastest: ExpRK4 rejects more steps at rtol 1e-3 than 3e-4)."""
+    ``target`` (the loosest is not always the fastest: ExpRK4 rejects more steps at rtol 1e-3 than
+    3e-4)."""
     ok = [r for r in sim["rows"] if r["solver"] == kind and r["max_alpha_error_rad"] <= target]
     return (
         min(ok, key=lambda r: r["time_s"])["rtol"]
@@ -574,16 +587,16 @@ def case_fit(quick: bool) -> dict:
         truth=list(truth),
         noise_std_rad=1e-4,
         free=["stiffness_scale", "damping_scale"],
-        jax="fit.fit_trace (Gauss-Newton, forward-mode sensitivities): model='full', and the default "
-        "model='auto' (quasi-static model, checked against the full model at the estimate)",
+        jax="fit.fit_trace (Gauss-Newton, forward-mode sensitivities): model='full', and the "
+        "default model='auto' (quasi-static model, checked against the full model at the estimate)",
         jax_first_call_s=first_s,
         jax_auto_first_call_s=first_auto_s,
         jax_converged=bool(result.converged),
         jax_std_errors=dict(result.std_errors),
         jax_auto_model=auto.options["model"],
         jax_auto_std_errors=dict(auto.std_errors),
-        least_squares="scipy.optimize.least_squares (trf, log scales, 2-point FD Jacobian, step 1e-3)"
-        "; model by scipy BDF rtol 1e-8 or CVODES rtol 1e-10",
+        least_squares="scipy.optimize.least_squares (trf, log scales, 2-point FD Jacobian, step "
+        "1e-3); model by scipy BDF rtol 1e-8 or CVODES rtol 1e-10",
         nfev=nfev,
         least_squares_status={k: int(outs[k].status) for k in nfev},
         estimates=estimates,
@@ -612,8 +625,8 @@ FIT_COMMAND = [
 
 
 def case_startup(quick: bool) -> dict:
-    """Wall time of ``stance simulate --json`` and of the README's ``stance fit --json``: per round a
-    fresh ``STANCE_JAX_CACHE``, one cold run then two warm runs of each command; medians."""
+    """Wall time of ``stance simulate --json`` and of the README's ``stance fit --json``: per round
+    a fresh ``STANCE_JAX_CACHE``, one cold run then two warm runs of each command; medians."""
     commands = {"simulate": ["simulate", "--json"], "fit": FIT_COMMAND + ["--json"]}
     times = {name: {"cold": [], "warm": []} for name in commands}
     out = {}
@@ -665,7 +678,7 @@ def peak_rss_mb():
 
 MEMORY_SCRIPT = (
     PEAK_RSS
-    + r"""
+    + """
 import json, sys, time
 import numpy as np, jax, jax.numpy as jnp
 import stance_jax
@@ -687,12 +700,16 @@ if kind == "vmap":
     ok = bool(np.all(ok))
 else:
     from stance_jax import sweep
-    ds = sweep.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, chunk_size=chunk,
-                     progress=False)  # default model=Auto(): the quasi-static model for large sweeps
+    ds = sweep.sweep({"stiffness_scale": np.linspace(0.6, 1.4, n)}, duration=duration, \
+chunk_size=chunk,
+                     progress=False)  \
+# default model=Auto(): the quasi-static model for large sweeps
     ok = bool(ds["ok"].all())
-    model = {"model": ds.attrs["model"], "model_check_max_abs_diff_rad": ds.attrs.get("model_check_max_abs_diff_rad")}
+    model = {"model": ds.attrs["model"], \
+"model_check_max_abs_diff_rad": ds.attrs.get("model_check_max_abs_diff_rad")}
 print(json.dumps({"peak_rss_mb": peak_rss_mb(),
-                  "wall_s": time.perf_counter() - t0, "ok": ok, **(model if kind != "vmap" else {})}))
+                  "wall_s": time.perf_counter() - t0, "ok": ok, \
+**(model if kind != "vmap" else {})}))
 """
 )
 
@@ -742,9 +759,9 @@ def case_memory(quick: bool) -> dict:
 
 
 def cpu_model() -> str:
-    """The processor as /proc/cpuinfo names it, with its family and model numbers (peers' speeds differ by
-    processor: serial CVODES took 1.4-2.3x longer on one 2-core machine than on another, single JAX
-    trajectories 1.2-1.5x, vmapped JAX programs no longer)."""
+    """The processor as /proc/cpuinfo names it, with its family and model numbers (peers' speeds
+    differ by processor: serial CVODES took 1.4-2.3x longer on one 2-core machine than on another,
+    single JAX trajectories 1.2-1.5x, vmapped JAX programs no longer)."""
     try:
         info = dict(
             line.split(":", 1)
@@ -754,7 +771,10 @@ def cpu_model() -> str:
     except OSError:
         return platform.processor() or platform.machine()
     fields = {k.strip(): v.strip() for k, v in info.items()}
-    return f"{fields.get('model name', '?')} (family {fields.get('cpu family', '?')}, model {fields.get('model', '?')})"
+    return (
+        f"{fields.get('model name', '?')} (family {fields.get('cpu family', '?')}, model "
+        f"{fields.get('model', '?')})"
+    )
 
 
 def machine() -> dict:
@@ -871,12 +891,12 @@ def markdown(results: dict) -> str:
     lines = [
         "<!-- generated by benchmarks/run.py: do not edit by hand -->",
         "",
-        f"Run {results['finished']} on {m['platform']}, {m.get('cpu_model', m['processor'])}, {m['cpus']} CPUs "
-        f"(shared: load average "
-        f"{m['load_average_start'][0]:.1f} at start, {results['load_average_end'][0]:.1f} at end), "
-        f"jax {m['jax']}, diffrax {m['diffrax']}, scipy {m['scipy']}, casadi {m['casadi']}, "
-        f"numpy {m['numpy']}, PJRT_NPROC={m.get('pjrt_nproc', 'unset')}. "
-        "Medians of interleaved repeats; ratios are the meaningful numbers.",
+        f"Run {results['finished']} on {m['platform']}, {m.get('cpu_model', m['processor'])}, "
+        f"{m['cpus']} CPUs (shared: load average {m['load_average_start'][0]:.1f} at start, "
+        f"{results['load_average_end'][0]:.1f} at end), jax {m['jax']}, diffrax {m['diffrax']}, "
+        f"scipy {m['scipy']}, casadi {m['casadi']}, numpy {m['numpy']}, "
+        f"PJRT_NPROC={m.get('pjrt_nproc', 'unset')}. Medians of interleaved repeats; ratios are "
+        "the meaningful numbers.",
         "",
     ]
     for case, message in results.get("errors", {}).items():
@@ -906,7 +926,8 @@ def markdown(results: dict) -> str:
         ]
         for r in sim["rows"]:
             lines.append(
-                f"| {r['solver']} | {r['rtol']:g} | {r['max_alpha_error_rad']:.2e} | {r['time_s']:.4f} |"
+                f"| {r['solver']} | {r['rtol']:g} | {r['max_alpha_error_rad']:.2e} | "
+                f"{r['time_s']:.4f} |"
             )
         lines += [
             "",
@@ -922,8 +943,8 @@ def markdown(results: dict) -> str:
     sw = results.get("sweep")
     if sw:
         lines += [
-            f"### Sweep: {sw['points']} stiffness levels {sw['stiffness_scale'][0]}–{sw['stiffness_scale'][1]}"
-            f" x 100 s",
+            f"### Sweep: {sw['points']} stiffness levels "
+            f"{sw['stiffness_scale'][0]}–{sw['stiffness_scale'][1]} x 100 s",
             "",
             "Each solver at its fastest tolerance with error <= 1e-5 rad in the simulation "
             "case. Peers run serially on a subset of the points (counted).",
@@ -947,9 +968,11 @@ def markdown(results: dict) -> str:
     g = results.get("grad")
     if g:
         lines += [
-            f"### Gradient of a trajectory loss w.r.t. the 36 tissue parameters ({g['duration_s']:g} s)",
+            "### Gradient of a trajectory loss w.r.t. the 36 tissue parameters "
+            f"({g['duration_s']:g} s)",
             "",
-            f"Loss: {g['loss']}. JAX: {g['jax_solver']}; CasADi: {g['casadi']}; FD: {g['fd_step']}.",
+            f"Loss: {g['loss']}. JAX: {g['jax_solver']}; CasADi: {g['casadi']}; "
+            f"FD: {g['fd_step']}.",
             "",
             "| task | time (s) |",
             "|---|---|",
@@ -963,8 +986,8 @@ def markdown(results: dict) -> str:
     f = results.get("fit")
     if f:
         lines += [
-            f"### Release fit of stiffness and damping scales ({f['duration_s']:g} s, truth {f['truth']}, "
-            f"noise {f['noise_std_rad']:g} rad)",
+            f"### Release fit of stiffness and damping scales ({f['duration_s']:g} s, truth "
+            f"{f['truth']}, noise {f['noise_std_rad']:g} rad)",
             "",
             "| fit | time (s) | estimates |",
             "|---|---|---|",
@@ -974,8 +997,9 @@ def markdown(results: dict) -> str:
         lines += [
             "",
             f"JAX first calls (compiling) {f['jax_first_call_s']:.1f} s (full), "
-            f"{f['jax_auto_first_call_s']:.1f} s (auto); auto used {json.dumps(f['jax_auto_model'])}; "
-            f"least_squares function evaluations {json.dumps(f['nfev'])}.",
+            f"{f['jax_auto_first_call_s']:.1f} s (auto); auto used "
+            f"{json.dumps(f['jax_auto_model'])}; least_squares function evaluations "
+            f"{json.dumps(f['nfev'])}.",
             "",
         ]
     s = results.get("startup")
@@ -990,16 +1014,16 @@ def markdown(results: dict) -> str:
         if "fit_warm_s" in s:
             lines += [
                 "",
-                f"`{s['fit_command']}`: cold cache {s['fit_cold_s']:.1f} s, warm {s['fit_warm_s']:.1f} s "
-                f"(all: cold {[round(x, 1) for x in s['fit_cold_all']]}, warm "
-                f"{[round(x, 1) for x in s['fit_warm_all']]}; {s['fit_model']} model).",
+                f"`{s['fit_command']}`: cold cache {s['fit_cold_s']:.1f} s, warm "
+                f"{s['fit_warm_s']:.1f} s (all: cold {[round(x, 1) for x in s['fit_cold_all']]}, "
+                f"warm {[round(x, 1) for x in s['fit_warm_all']]}; {s['fit_model']} model).",
             ]
         lines.append("")
     b = results.get("batchfit")
     if b:
         lines += [
-            f"### Batch fit of spontaneous sway: {b['n_traces']} {b['traces']}, one `fit_batch` call each "
-            "(compilation included)",
+            f"### Batch fit of spontaneous sway: {b['n_traces']} {b['traces']}, one `fit_batch` "
+            "call each (compilation included)",
             "",
             "| fit | time (s) | converged |",
             "|---|---|---|",
@@ -1034,8 +1058,8 @@ def markdown(results: dict) -> str:
     mp = results.get("multiprocess")
     if mp:
         lines += [
-            f"### Across processes: {mp['points']} points x {mp['duration_s']:g} s, {mp['model']}, chunks of "
-            f"{mp['chunk']}",
+            f"### Across processes: {mp['points']} points x {mp['duration_s']:g} s, {mp['model']}, "
+            f"chunks of {mp['chunk']}",
             "",
             f"{mp['how']}.",
             "",
@@ -1052,10 +1076,12 @@ def markdown(results: dict) -> str:
         ]
         lines += [
             "",
-            f"Speedup {mp['speedup']:.2f} (sweep), {mp['wall_speedup']:.2f} (wall); identical Datasets."
+            f"Speedup {mp['speedup']:.2f} (sweep), {mp['wall_speedup']:.2f} (wall); "
+            "identical Datasets."
             + (
-                f" Held to one core, one process took {mp['one_core_slowdown']:.2f}x its time on both cores; "
-                f"two processes held to a core each were {mp['pinned_speedup']:.2f}x one held to one core."
+                f" Held to one core, one process took {mp['one_core_slowdown']:.2f}x its time on "
+                f"both cores; two processes held to a core each were {mp['pinned_speedup']:.2f}x "
+                "one held to one core."
                 if "pinned_speedup" in mp
                 else ""
             ),
@@ -1068,16 +1094,17 @@ def markdown(results: dict) -> str:
             [
                 f"### {bs['points']}-point quasi-static sweep with --out, interrupted and resumed",
                 "",
-                f"`{bs['command']}`: SIGINT after {bs['interrupted_after_chunks']} chunks of {bs['chunk']} (exit "
-                f"{bs['first_run']['returncode']}), resumed ({bs['resumed_points']} points, "
-                f"{bs['resumed_run']['wall_s']:.0f} s, {bs['time_per_point_ms']:.2f} ms per point with start-up); "
-                f"peak RSS {bs['first_run']['peak_rss_mb']:.0f} / {bs['resumed_run']['peak_rss_mb']:.0f} MB; "
-                f"{bs['resumed_run']['progress_lines']} progress lines; {bs['ok_points']} / {bs['file_points']} ok, "
-                f"{bs['file_mb']:.1f} MB file.",
+                f"`{bs['command']}`: SIGINT after {bs['interrupted_after_chunks']} chunks of "
+                f"{bs['chunk']} (exit {bs['first_run']['returncode']}), resumed "
+                f"({bs['resumed_points']} points, {bs['resumed_run']['wall_s']:.0f} s, "
+                f"{bs['time_per_point_ms']:.2f} ms per point with start-up); peak RSS "
+                f"{bs['first_run']['peak_rss_mb']:.0f} / {bs['resumed_run']['peak_rss_mb']:.0f} "
+                f"MB; {bs['resumed_run']['progress_lines']} progress lines; {bs['ok_points']} / "
+                f"{bs['file_points']} ok, {bs['file_mb']:.1f} MB file.",
                 "",
-                f"Chunked full-model sweeps ({fm['duration_s']:g} s): peak RSS per point of a chunk "
-                f"{fm['mb_per_point_of_chunk']:.2f} MB, per point of the grid {fm['mb_per_point_of_grid']:.4f} MB "
-                f"(import {fm['import_peak_rss_mb']:.0f} MB).",
+                f"Chunked full-model sweeps ({fm['duration_s']:g} s): peak RSS per point of a "
+                f"chunk {fm['mb_per_point_of_chunk']:.2f} MB, per point of the grid "
+                f"{fm['mb_per_point_of_grid']:.4f} MB (import {fm['import_peak_rss_mb']:.0f} MB).",
                 "",
                 "| chunk | points | peak RSS (MB) | wall (s) |",
                 "|---|---|---|---|",

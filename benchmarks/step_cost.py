@@ -3,8 +3,8 @@
     python benchmarks/step_cost.py
 
 Why the gradient case of ``docs/benchmarks.md`` costs ~10 forward solves: every piece of a step
-(right-hand side, its ``jacfwd``, the arrow factorisation and a stage solve) is timed alone, forward and under
-``jax.grad`` w.r.t. the state and the 36 tissue parameters, in ``lax.scan`` loops of 200
+(right-hand side, its ``jacfwd``, the arrow factorisation and a stage solve) is timed alone, forward
+and under ``jax.grad`` w.r.t. the state and the 36 tissue parameters, in ``lax.scan`` loops of 200
 steps (no diffrax machinery, no checkpointing: what remains is XLA's cost of the backward ops).
 """
 
@@ -97,7 +97,8 @@ def main() -> None:
             "ratio": reverse / forward,
         }
         print(
-            f"{name:24s} forward {forward * 1e6:7.1f} us  grad {reverse * 1e6:7.1f} us  ratio {reverse / forward:5.1f}"
+            f"{name:24s} forward {forward * 1e6:7.1f} us  grad {reverse * 1e6:7.1f} us  ratio "
+            f"{reverse / forward:5.1f}"
         )
     print(json.dumps(rows))
 
