@@ -1,28 +1,30 @@
 """Closed-loop linear analysis of ``ClosedLoop(plant, DelayedPD(...))``.
 
 The passive plant ``P(s)`` is the jacfwd linearisation of the ankle model (``linear.state_space``):
-input the torque about the ankles (the channel the control torque uses), output alpha.  ``DelayedPD``
-feeds back ``u = -((K_p + K_d s) e^{-s tau} + K_i / s) alpha`` (the integral is not delayed, as in
-``model/control.py``), so the loop transfer function (negative feedback) is
+input the torque about the ankles (the channel the control torque uses), output alpha.
+``DelayedPD`` feeds back ``u = -((K_p + K_d s) e^{-s tau} + K_i / s) alpha`` (the integral is not
+delayed, as in ``model/control.py``), so the loop transfer function (negative feedback) is
 
     L(s) = ((K_p + K_d s) e^{-s tau} + K_i / s) P(s)      (= C(s) e^{-s tau} P(s) for K_i = 0),
 
 and the closed loop from a disturbance torque d to alpha is ``T_d(s) = P(s) / (1 + L(s))``.
 
 * **Eigenvalues** of the Pade closed loop: ``closed_loop_state_space`` (jacfwd of ``ClosedLoop``'s
-  simulated right-hand side), or the same matrix built by :func:`assemble` from the plant's (A, B) and
-  ``pade_realisation`` (used inside bisections and grids; the tests check that the two agree).
+  simulated right-hand side), or the same matrix built by :func:`assemble` from the plant's (A, B)
+  and ``pade_realisation`` (used inside bisections and grids; the tests check that the two agree).
 * **Exact-delay margins** from ``L(j w)`` with ``e^{-j w tau}`` itself; the delay margin is
   ``phase margin / gain crossover``.
 * **Critical delay** (exact): with the loop stable at ``tau = 0``, the roots of
   ``1 + L_0(s) e^{-s tau}`` reach the imaginary axis only at frequencies where ``|L_0(j w)| = 1``
-  (``L_0`` = the loop without delay), at ``tau_k = ((arg L_0(j w_k) + pi) mod 2 pi) / w_k``; the smallest
-  is the critical delay.  Each crossover is bisected on a log grid and then corrected by one Newton step
-  taken from a ``stop_gradient`` point, so the result is differentiable (implicit function theorem).
+  (``L_0`` = the loop without delay), at ``tau_k = ((arg L_0(j w_k) + pi) mod 2 pi) / w_k``; the
+  smallest is the critical delay.  Each crossover is bisected on a log grid and then corrected by
+  one Newton step taken from a ``stop_gradient`` point, so the result is differentiable (implicit
+  function theorem).
 * **Critical K_p**: bisection (optimistix, implicit adjoint) on the largest real part of the Pade
   closed loop's eigenvalues as a function of K_p, between an unstable lower and a stable upper K_p.
   For a PD loop without integral the lower boundary is the static divergence
-  ``K_p = -1 / P(0) = m g h - K_passive`` at any delay, as long as the oscillatory boundary lies above.
+  ``K_p = -1 / P(0) = m g h - K_passive`` at any delay, as long as the oscillatory boundary lies
+  above.
 * **Elasticities** ``d ln m / d ln p`` of the largest real part, the dominant oscillatory mode's
   natural frequency and damping ratio w.r.t. ``(K_p, K_d, tau)`` by ``jax.jacfwd``.
 
@@ -48,7 +50,8 @@ from . import linear as lin
 
 
 class LinearPlant(eqx.Module):
-    """The passive plant linearised: ``x' = A x + B (d + u)``, ``alpha = alpha_row x``, ``alpha' = rate_row x``."""
+    """The passive plant linearised: ``x' = A x + B (d + u)``, ``alpha = alpha_row x``,
+    ``alpha' = rate_row x``."""
 
     A: Float[Array, "n n"]
     B: Float[Array, "n 1"]
@@ -63,7 +66,8 @@ class LinearPlant(eqx.Module):
 def linear_plant(
     params: Params, plant: AbstractAnkleModel = FullModel(), *, throw: bool = True
 ) -> LinearPlant:
-    """The plant's jacfwd state space about its static equilibrium, with the rows that read alpha, alpha'."""
+    """The plant's jacfwd state space about its static equilibrium, with the rows that read alpha,
+    alpha'."""
     ss = lin.state_space(params, model=plant, throw=throw)
     rows = jax.jacfwd(lambda z: jnp.stack(plant.sway(z)))(ss.z_eq)
     return LinearPlant(A=ss.A, B=ss.B, alpha_row=rows[0], rate_row=rows[1])
@@ -76,7 +80,8 @@ def closed_loop_state_space(
     *,
     throw: bool = True,
 ) -> lin.StateSpace:
-    """``linear.state_space`` of ``ClosedLoop(plant, controller)``: the Pade closed loop, d to alpha."""
+    """``linear.state_space`` of ``ClosedLoop(plant, controller)``: the Pade closed loop, d to
+    alpha."""
     model = ClosedLoop(plant=plant, controller=controller)
     return lin.state_space(params, model=model, throw=throw)
 
@@ -94,8 +99,9 @@ def _gains(controller: DelayedPD):
 def assemble(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
     """The Pade closed loop built from the plant's matrices (state ``[plant, Pade, (int alpha)]``).
 
-    ``u = -(C_p xi + D_p g x + K_i w)``, ``xi' = A_p xi + B_p g x``, ``w' = alpha``, ``g = K_p alpha_row
-    + K_d rate_row``: the linearisation of ``ClosedLoop``'s right-hand side (tests compare the two).
+    ``u = -(C_p xi + D_p g x + K_i w)``, ``xi' = A_p xi + B_p g x``, ``w' = alpha``,
+    ``g = K_p alpha_row + K_d rate_row``: the linearisation of ``ClosedLoop``'s right-hand side
+    (tests compare the two).
     """
     kp, kd, tau, ki = _gains(controller)
     Ap, Bp, Cp, Dp = pade_realisation(tau, controller.pade_order)
@@ -120,7 +126,8 @@ def assemble(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
 
 
 def undelayed(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
-    """The closed loop at ``tau = 0`` (no Pade states): ``u = -(K_p alpha + K_d alpha' + K_i int alpha)``."""
+    """The closed loop at ``tau = 0`` (no Pade states):
+    ``u = -(K_p alpha + K_d alpha' + K_i int alpha)``."""
     kp, kd, _, ki = _gains(controller)
     g = (kp * plant.alpha_row + kd * plant.rate_row)[None, :]
     A = plant.A - plant.B @ g
@@ -158,8 +165,9 @@ def delay_response(
     omega = jnp.asarray(omega, jnp.float64)
     if pade_order is None:
         return jnp.exp(-1j * omega * tau)
-    # N(p) / D(p), p = j w tau, from the coefficients (no vmapped solve: a vmapped solve inside the margins'
-    # bisection loop has deadlocked XLA's CPU runtime: docs/troubleshooting.md); equals pade_realisation's.
+    # N(p) / D(p), p = j w tau, from the coefficients (no vmapped solve: a vmapped solve inside the
+    # margins' bisection loop has deadlocked XLA's CPU runtime: docs/troubleshooting.md); equals
+    # pade_realisation's.
     c = jnp.asarray(pade_coefficients(pade_order))[::-1]
     p = 1j * omega * tau
     return jnp.polyval(c, -p) / jnp.polyval(c, p)
@@ -175,8 +183,9 @@ def loop_response(
 ) -> Complex[Array, " k"]:
     """Loop transfer function ``L(j w)`` (negative feedback).
 
-    PD part delayed, integral part not (as ``DelayedPD``): ``L = ((K_p + K_d s) e^{-s tau} + K_i / s) P``.
-    ``pade_order=None``: the exact delay; ``delayed=False``: ``L_0``, without the delay.
+    PD part delayed, integral part not (as ``DelayedPD``):
+    ``L = ((K_p + K_d s) e^{-s tau} + K_i / s) P``. ``pade_order=None``: the exact delay;
+    ``delayed=False``: ``L_0``, without the delay.
     """
     kp, kd, _, ki = _gains(controller)
     omega = jnp.asarray(omega, jnp.float64)
@@ -197,7 +206,8 @@ def disturbance_response(
 
 
 class LoopMargins(eqx.Module):
-    """Margins of ``L`` (as ``frequency_domain.Margins``) and the delay margin ``phase margin / gain crossover`` (s)."""
+    """Margins of ``L`` (as ``frequency_domain.Margins``) and the delay margin
+    ``phase margin / gain crossover`` (s)."""
 
     gain_margin: Float[Array, "*b"]
     gain_margin_db: Float[Array, "*b"]
@@ -215,7 +225,8 @@ def loop_margins(
     omega_max: float = 1e3,
     points: int = 6000,
 ) -> LoopMargins:
-    """Gain, phase and delay margins of ``L`` (exact delay unless ``pade_order``), ``control.margin``'s rules."""
+    """Gain, phase and delay margins of ``L`` (exact delay unless ``pade_order``),
+    ``control.margin``'s rules."""
     m = fd.margins(
         lambda w: loop_response(plant, controller, w, pade_order), omega_min, omega_max, points
     )
@@ -241,12 +252,14 @@ def critical_delay(
     points: int = 6000,
     max_crossings: int = 8,
 ) -> Float[Array, ""]:
-    """The smallest delay at which the exact-delay closed loop loses stability, for the controller's gains.
+    """The smallest delay at which the exact-delay closed loop loses stability, for the controller's
+    gains.
 
     0 where the loop is unstable already without delay; ``inf`` where ``|L_0| = 1`` nowhere in
-    ``[omega_min, omega_max]`` (stable for every delay).  Differentiable in the gains (module docstring);
-    the controller's own ``delay`` is not used.  Needs ``integral=None`` (with an undelayed integral the
-    delay is not a pure phase shift of the loop: use :func:`critical_delay_pade`).
+    ``[omega_min, omega_max]`` (stable for every delay).  Differentiable in the gains (module
+    docstring); the controller's own ``delay`` is not used.  Needs ``integral=None`` (with an
+    undelayed integral the delay is not a pure phase shift of the loop: use
+    :func:`critical_delay_pade`).
     """
     if controller.integral is not None:
         raise ValueError(
@@ -329,8 +342,8 @@ def critical_delay_pade(
 
 
 def _bisect(f, lower, upper, tol):
-    """Root of ``f`` in ``[lower, upper]``; NaN where the signs at the ends do not differ (no error raised:
-    an unbracketed call bisects a stand-in line instead, so it also runs under vmap)."""
+    """Root of ``f`` in ``[lower, upper]``; NaN where the signs at the ends do not differ (no error
+    raised: an unbracketed call bisects a stand-in line instead, so it also runs under vmap)."""
     lower = jnp.asarray(lower, jnp.float64)
     upper = jnp.asarray(upper, jnp.float64)
     f_lower, f_upper = f(lower, None), f(upper, None)
@@ -341,7 +354,8 @@ def _bisect(f, lower, upper, tol):
     def safe(x, args):
         return jnp.where(bracketed, rising * f(x, args), x - mid)
 
-    # safe rises, so flip=False: flip="detect" would add an error callback under vmap (docs/troubleshooting.md)
+    # safe rises, so flip=False: flip="detect" would add an error callback under vmap
+    # (docs/troubleshooting.md)
     sol = optx.root_find(
         safe,
         optx.Bisection(rtol=tol, atol=tol, flip=False),
@@ -361,11 +375,12 @@ def critical_stiffness(
     upper: Float[ArrayLike, ""] | None = None,
     tol: float = 1e-11,
 ) -> Float[Array, ""]:
-    """The smallest stabilising K_p (N m/rad) for the controller's K_d, tau, K_i: bisection on the Pade closed loop.
+    """The smallest stabilising K_p (N m/rad) for the controller's K_d, tau, K_i: bisection on the
+    Pade closed loop.
 
-    ``upper`` must be stable (default: the controller's K_p where that is stable, else 0); ``lower`` (default ``-1/P(0) - (|1/P(0)|
-    + K_p) / 4``, below the static divergence of a PD loop) unstable; NaN otherwise.  Differentiable
-    (optimistix's implicit adjoint).
+    ``upper`` must be stable (default: the controller's K_p where that is stable, else 0);
+    ``lower`` (default ``-1/P(0) - (|1/P(0)| + K_p) / 4``, below the static divergence of a PD
+    loop) unstable; NaN otherwise.  Differentiable (optimistix's implicit adjoint).
     """
     k_static = lin.static_stiffness(plant.state_space)
     kp = _gains(controller)[0]
@@ -392,7 +407,8 @@ def stability_region(
     integral: float | None = None,
     pade_order: int = 4,
 ) -> tuple[Bool[Array, "i j k"], Float[Array, "i j k"]]:
-    """``(stable, max_real_part)`` of the Pade closed loop on the grid ``K_p x K_d x tau`` (vmapped)."""
+    """``(stable, max_real_part)`` of the Pade closed loop on the grid ``K_p x K_d x tau``
+    (vmapped)."""
 
     def one(kp, kd, tau):
         c = DelayedPD(stiffness=kp, damping=kd, delay=tau, integral=integral, pade_order=pade_order)
@@ -416,7 +432,8 @@ GAINS = ("control_stiffness", "control_damping", "control_delay")
 
 
 def dominant_mode(sys: lin.LinearSystem) -> Complex[Array, ""]:
-    """The oscillatory eigenvalue (imag > 0) with the largest real part: the closed loop's sway mode."""
+    """The oscillatory eigenvalue (imag > 0) with the largest real part: the closed loop's sway
+    mode."""
     lam = jnp.linalg.eigvals(sys.A)
     return lam[jnp.argmax(jnp.where(lam.imag > 1e-9, lam.real, -jnp.inf))]
 
@@ -431,8 +448,8 @@ def stability_metrics(plant: LinearPlant, controller: DelayedPD) -> Float[Array,
 
 
 def elasticities(plant: LinearPlant, controller: DelayedPD) -> Float[Array, "3 3"]:
-    """``E[i, j] = d ln m_i / d ln p_j`` for the metrics :data:`METRICS` and gains ``(K_p, K_d, tau)``
-    (``(p_j / m_i) dm_i/dp_j``, signed), by ``jax.jacfwd``."""
+    """``E[i, j] = d ln m_i / d ln p_j`` for the metrics :data:`METRICS` and gains
+    ``(K_p, K_d, tau)`` (``(p_j / m_i) dm_i/dp_j``, signed), by ``jax.jacfwd``."""
     p0 = jnp.stack(_gains(controller)[:3])
 
     def metrics(logp):

@@ -33,7 +33,8 @@ class LinearSystem(eqx.Module):
 
 
 class StateSpace(eqx.Module):
-    """``dz = A z + B u``, ``y = C z + D u`` about an equilibrium ``z_eq`` (names as python-control)."""
+    """``dz = A z + B u``, ``y = C z + D u`` about an equilibrium ``z_eq`` (names as
+    python-control)."""
 
     A: Float[Array, "n n"]
     B: Float[Array, "n 1"]
@@ -136,7 +137,8 @@ def is_stable(ss: StateSpace | LinearSystem) -> jax.Array:
 
 
 def dc_gain(ss: StateSpace | LinearSystem) -> Float[Array, ""]:
-    """Static gain ``D - C A^-1 B`` of alpha per left-ankle torque (rad / N m), by a linear solve."""
+    """Static gain ``D - C A^-1 B`` of alpha per left-ankle torque (rad / N m), by a linear
+    solve."""
     return (ss.D - ss.C @ jnp.linalg.solve(ss.A, ss.B))[0, 0]
 
 
@@ -312,7 +314,8 @@ def stability_table(
         )
 
     # lax.map, not vmap: the batched form of this program (eigenvalues and margins inside
-    # loops) has deadlocked XLA's CPU runtime on jaxlib 0.10 (docs/troubleshooting.md); a few rows cost nothing.
+    # loops) has deadlocked XLA's CPU runtime on jaxlib 0.10 (docs/troubleshooting.md); a few rows
+    # cost nothing.
     return jax.lax.map(one, jnp.asarray(scales, dtype=jnp.float64))
 
 

@@ -120,24 +120,29 @@ def _check_finite(name, *arrays):
 
 
 RESOLUTION = 1e3
-"""The sway eigenvalue must exceed the state matrix's rounding error (eps x ||A||) this many times."""
+"""The sway eigenvalue must exceed the state matrix's rounding error (eps x ||A||) this many \
+times."""
 SWAY_RANGE_HZ = (0.01, 10.0)
-"""Natural frequencies of a stable sway mode that are not flagged: quiet-stance sway lies below ~2 Hz
-(the thesis set's mode is 1.04 Hz); below 0.01 Hz (periods over 100 s) lies only next to the stability
+"""Natural frequencies of a stable sway mode that are not flagged: \
+quiet-stance sway lies below ~2 Hz
+(the thesis set's mode is 1.04 Hz); below 0.01 Hz (periods over 100 s) \
+lies only next to the stability
 boundary."""
 
 
 def _check_resolved(A, sway: complex, args) -> None:
-    """Refuse (status 1) a sway eigenvalue below the rounding error of the eigenvalues of ``A``: with
-    stiffness x1e300 the tendon modes reach 1e150 rad/s and the sway pair computed is noise (1e-19 Hz)."""
+    """Refuse (status 1) a sway eigenvalue below the rounding error of the eigenvalues of ``A``:
+    with stiffness x1e300 the tendon modes reach 1e150 rad/s and the sway pair computed is noise
+    (1e-19 Hz)."""
     scale = float(np.max(np.abs(A)))
     with np.errstate(over="ignore"):
         rounding = np.finfo(float).eps * scale * float(np.linalg.norm(A / scale))
     if not abs(sway) > RESOLUTION * rounding:
         raise CommandError(
-            f"the linearisation cannot resolve the sway mode at stiffness x{args.stiffness_scale:g}, damping "
-            f"x{args.damping_scale:g}: |lambda| = {abs(sway):.3g} rad/s is below {RESOLUTION:g} x the rounding "
-            f"error of the state matrix's eigenvalues ({rounding:.3g} rad/s); scale the parameters less",
+            "the linearisation cannot resolve the sway mode at stiffness "
+            f"x{args.stiffness_scale:g}, damping x{args.damping_scale:g}: |lambda| = "
+            f"{abs(sway):.3g} rad/s is below {RESOLUTION:g} x the rounding error of the state "
+            f"matrix's eigenvalues ({rounding:.3g} rad/s); scale the parameters less",
             status=1,
         )
 
@@ -148,8 +153,8 @@ def _frequency_warnings(stable: bool, frequency_hz: float) -> list[str]:
     if not stable or low <= frequency_hz <= high:
         return []
     return [
-        f"the sway mode's natural frequency {frequency_hz:.4g} Hz lies outside {low:g}-{high:g} Hz, "
-        "the range of quiet stance (docs/linearisation.md)"
+        f"the sway mode's natural frequency {frequency_hz:.4g} Hz "
+        f"lies outside {low:g}-{high:g} Hz, the range of quiet stance (docs/linearisation.md)"
     ]
 
 
@@ -197,7 +202,9 @@ def run(args) -> int:
             "stable": stable,
             "max_real_part": float(max_re),
             "critical_stiffness_scale": float(s_crit),
-            "critical_stiffness_scale_relative_to": "the parameter file's stiffness, at this damping",
+            "critical_stiffness_scale_relative_to": (
+                "the parameter file's stiffness, at this damping"
+            ),
             "plain_margins": _margins_dict(plain),
             "full_tf": {
                 "num": np.asarray(full_num).tolist(),
@@ -260,7 +267,8 @@ def run(args) -> int:
         result["critical_stiffness_scale"],
     )
     summary = (
-        f"sway mode {sway.real:.5f} {sway.imag:+.5f}i rad/s ({result['natural_frequency_hz']:.4f} Hz, "
+        f"sway mode {sway.real:.5f} {sway.imag:+.5f}i rad/s "
+        f"({result['natural_frequency_hz']:.4f} Hz, "
         f"damping ratio {result['damping_ratio']:.5f}); {'stable' if stable else 'UNSTABLE'}; "
         f"static stiffness {k_static:.2f} N m/rad; critical stiffness scale "
         f"{'none in [0.001, 10]' if sc is None else f'{sc:.5f}'}; (3.21) margins "
@@ -295,7 +303,8 @@ def _closed(params, controller):
     margins = cl.loop_margins(plant, controller)
     if controller.integral is None:
         tau_c = cl.critical_delay(plant, controller)
-    else:  # an undelayed integral: the exact crossover formula does not apply; a high-order Pade bisection
+    else:  # an undelayed integral: the exact crossover formula does not apply; a high-order
+        # Pade bisection
         tau_c = cl.critical_delay_pade(plant, controller, 10)
     k_c = cl.critical_stiffness(plant, controller)
     return (
@@ -312,7 +321,8 @@ def _closed(params, controller):
 
 
 def _closed_loop_dict(params, controller) -> dict:
-    """The ``closed_loop`` object of the JSON (keys only added; SI units, and multiples of m g h)."""
+    """The ``closed_loop`` object of the JSON (keys only added; SI units, and
+    multiples of m g h)."""
     lam, dominant, max_re, m, tau_c, k_c, elasticity, k_static, roots = _closed(params, controller)
     mgh = 2 * float(params.body.gravity_coefficient)
     lam = np.asarray(lam)
@@ -347,8 +357,10 @@ def _closed_loop_dict(params, controller) -> dict:
         ),
         "critical_control_stiffness_Nm_per_rad": float(k_c),
         "critical_control_stiffness_mgh": float(k_c) / mgh,
-        "critical_control_stiffness_note": "smallest stabilising K_p at this K_d, tau (bisection, Pade closed loop); "
-        "null if the given K_p is unstable",
+        "critical_control_stiffness_note": (
+            "smallest stabilising K_p at this K_d, tau (bisection, Pade closed loop); "
+            "null if the given K_p is unstable"
+        ),
         "passive_static_stiffness_Nm_per_rad": float(k_static),
         "elasticities": {
             metric: dict(zip(cl.GAINS, map(float, row)))

@@ -55,7 +55,8 @@ def evaluate_point(
     settings: AbstractIntegrator,
     falls: AbstractFallCriterion | None = DEFAULT_FALLS,
 ) -> dict[str, Array]:
-    """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by sweeps).
+    """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by
+    sweeps).
 
     ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance), stopping at a fall
     by ``falls``; the equilibrium and state space are the full model's.
@@ -146,7 +147,8 @@ def _linear_chunk(A, B, z_eq, linear_ok):
 
 
 def points_sharding(devices) -> NamedSharding:
-    """Shard along a 1-D mesh axis :data:`POINT_AXIS` of ``devices`` (default: every local device)."""
+    """Shard along a 1-D mesh axis :data:`POINT_AXIS` of ``devices`` (default: every local
+    device)."""
     devices = list(jax.local_devices() if devices is None else devices)
     return NamedSharding(Mesh(np.asarray(devices), (POINT_AXIS,)), PartitionSpec(POINT_AXIS))
 

@@ -53,7 +53,8 @@ class ModelCheckWarning(UserWarning):
 
 def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
     """Flat indices of the points a quasi-static sweep is checked at: the first and last point, then
-    those with the smallest and largest damping scale, stiffness scale and swept parameter values."""
+    those with the smallest and largest damping scale, stiffness scale and swept parameter
+    values."""
     picks = [0, plan.size - 1]
     for column in (plan.damping, plan.stiffness, *plan.values.T):
         picks += [int(np.argmin(column)), int(np.argmax(column))]
@@ -88,7 +89,8 @@ def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settin
 def _choose_model(
     model, plan: Plan, base: Params, torques_of, alpha0, ts, settings, falls
 ) -> tuple[AbstractAnkleModel, dict]:
-    """Which model simulates the sweep, and the record of the full-model check behind a quasi-static choice."""
+    """Which model simulates the sweep, and the record of the full-model check behind a quasi-static
+    choice."""
     auto = model if isinstance(model, Auto) else QUASISTATIC_CHECK
     full, quasistatic = (
         FullModel(friction=model.friction),
@@ -126,8 +128,9 @@ def _choose_model(
     ]
     within = worst <= auto.tolerance
     reason = (
-        f"checked {len(index)} point(s) against the full model: max |alpha_full - alpha_quasistatic| = "
-        f"{worst:.3g} rad {'<=' if within else '>'} {auto.tolerance:g} rad"
+        f"checked {len(index)} point(s) against the full model: "
+        f"max |alpha_full - alpha_quasistatic| = {worst:.3g} rad "
+        f"{'<=' if within else '>'} {auto.tolerance:g} rad"
     )
     record |= {"points": labels, "max_abs_diff_rad": worst}
     if within:
@@ -215,7 +218,8 @@ def _options(
 _point_torques = eqx.filter_jit(evaluate.point_torques)
 
 
-@typing.no_type_check  # its options are checked by _check_options, whose SweepError names what was expected
+@typing.no_type_check  # its options are checked by _check_options, whose SweepError names
+# what was expected
 @store.one_writer  # holds <path>.partial/'s lock while it runs
 def sweep(
     axes: Mapping[str, Sequence | np.ndarray],
@@ -266,9 +270,9 @@ def sweep(
     over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
     result is also saved there, chunks are checkpointed in ``<path>.partial/`` and a rerun
     resumes; an existing ``path`` is refused unless ``overwrite``.  Under ``jax.distributed``
-    (``jax.process_count() > 1``) process *i* of *n* evaluates the chunks *k* with *k* mod *n* = *i*;
-    the chunks are all-gathered (:mod:`stance_jax.processes`) and every process returns the same
-    Dataset as one process would; process 0 writes ``path``.  Without it, explicit
+    (``jax.process_count() > 1``) process *i* of *n* evaluates the chunks *k* with
+    *k* mod *n* = *i*; the chunks are all-gathered (:mod:`stance_jax.processes`) and every process
+    returns the same Dataset as one process would; process 0 writes ``path``.  Without it, explicit
     ``process_index`` / ``process_count`` split the chunks between independent jobs sharing
     ``<path>.partial/``; a job returns ``None`` while other jobs' chunks are missing.
     ``max_chunks`` stops after evaluating that many chunks (returns ``None`` if unfinished).
@@ -287,15 +291,16 @@ def sweep(
     if distributed and (process_index, process_count) not in ((None, None), processes.layout()):
         raise SweepError(
             f"process_index = {process_index!r}, process_count = {process_count!r}: under "
-            f"jax.distributed they are JAX's ({jax.process_index()}, {jax.process_count()}); leave them out"
+            f"jax.distributed they are JAX's ({jax.process_index()}, {jax.process_count()}); "
+            "leave them out"
         )
     process_index = jax.process_index() if process_index is None else process_index
     process_count = jax.process_count() if process_count is None else process_count
     path = None if path is None else store.check_path(path, overwrite)
     if path is None and process_count > 1 and not distributed:
         raise SweepError(
-            "a sweep split by process_index/process_count without jax.distributed needs `path` on a "
-            "shared file system"
+            "a sweep split by process_index/process_count without jax.distributed needs `path` on "
+            "a shared file system"
         )
 
     ts = sample_times(duration, sample_rate)
