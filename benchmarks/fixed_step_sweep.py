@@ -40,7 +40,7 @@ from stance_jax.solver.exponential import _FRACTIONS, split_phi_functions
 from stance_jax.solver.exponential_adams import step_count
 
 ADAPTIVE_RTOL = 3e-4
-"""The sweep case's ExpRK4 tolerance of the full run (its fastest with a sim-case error under 1e-5 \
+"""The sweep case's ExpRK4 tolerance of the full run (its fastest with a sim-case error under 1e-5
 rad)."""
 CVODES_RTOL = 1e-6
 """The sweep case's CVODES tolerance, chosen the same way."""

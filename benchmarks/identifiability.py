@@ -40,7 +40,7 @@ TRUTH = {
     "noise_torque": 3.0,
     "measurement_noise": 1e-4,
 }
-"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad (0.63 m g h): total \
+"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad (0.63 m g h): total
 1.36 m g h."""
 PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis set)
 MGH = 640.0

@@ -41,7 +41,7 @@ LITERATURE = {
     "control_damping_per_mgh_s": (0.3, 0.77),
     "control_delay_s": (0.1, 0.35),
 }
-"""Peterka 2002 as used by Peterka-model toolboxes (../shared/LITERATURE.md): K_p 1.2-1.7 m g h \
+"""Peterka 2002 as used by Peterka-model toolboxes (../shared/LITERATURE.md): K_p 1.2-1.7 m g h
 (with a small
 passive share, i.e. total stiffness), K_d 0.3-0.77 m g h s, tau 0.1-0.35 s."""
 

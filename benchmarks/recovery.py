@@ -63,7 +63,7 @@ TRUTH = {
     "noise_torque": 3.0,
     "measurement_noise": 1e-4,
 }
-"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad: total 869 N m/rad \
+"""Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad: total 869 N m/rad
 (1.36 m g h)."""
 PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis set)
 TOTAL = PASSIVE_ELASTIC_AT_SCALE_1 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]
@@ -72,7 +72,7 @@ START = DelayedPD(600.0, 200.0, 0.12)
 CONTROL_FREE = ["control_stiffness", "control_damping", "control_delay"]
 PRIOR = {"stiffness_scale": (0.15, 0.06)}
 NOISE_RATE_HZ = 100.0
-"""The noise torque's grid (exact OU samples, linearly interpolated; the solver steps to every \
+"""The noise torque's grid (exact OU samples, linearly interpolated; the solver steps to every
 knot)."""
 TRACE_RATE_HZ = 100.0
 

@@ -58,11 +58,11 @@ DEFAULT_KIND = f"jax-{DEFAULT.name}"
 """The row of the full model's default solver: the headline ratios are its."""
 ALPHA0 = 0.01
 EXPAB2_SAMPLES_PER_STEP = 5
-"""ExpAB2's step in the sweep case, in 100-Hz sample intervals: 50 ms, its fastest step within \
+"""ExpAB2's step in the sweep case, in 100-Hz sample intervals: 50 ms, its fastest step within
 1e-5 rad over the
-sweep's points (4.4e-6 rad, every point kept; at 80 ms 169 of 256 estimates exceed 1e-5 rad and \
+sweep's points (4.4e-6 rad, every point kept; at 80 ms 169 of 256 estimates exceed 1e-5 rad and
 the fallback
-re-solves them: `benchmarks/fixed_step_sweep.json`), as the other solvers run at their fastest \
+re-solves them: `benchmarks/fixed_step_sweep.json`), as the other solvers run at their fastest
 tolerance within
 1e-5 rad."""
 

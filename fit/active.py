@@ -16,14 +16,14 @@ from .names import CONTROL_NAMES
 from .stochastic import LowPassNoise, WhiteNoise
 
 ACTIVE_RATE_HZ = 5.0
-"""Likelihood sample rate of active fits and comparisons (the readers' 10 Hz low-pass; \
+"""Likelihood sample rate of active fits and comparisons (the readers' 10 Hz low-pass;
 docs/fitting.md)."""
 PASSIVE_STIFFNESS_PRIOR_MGH = (0.6, 0.3)
-"""Default prior (mean, sd) of the passive elastic stiffness in active fits with \
+"""Default prior (mean, sd) of the passive elastic stiffness in active fits with
 ``stiffness_scale`` free, in
-m g h: quiet stance does not separate passive from neural stiffness (docs/fitting.md), and the \
+m g h: quiet stance does not separate passive from neural stiffness (docs/fitting.md), and the
 literature puts
-the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007, small rotations) and \
+the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007, small rotations) and
 0.91 +/- 0.23
 m g h (Loram & Lakie 2002).  Also the start of ``stiffness_scale``."""
 DELAY_RESTARTS = (0.08, 0.25)

@@ -42,7 +42,7 @@ from .kalman import LinearSDE, discretise
 REPLICATES = 20
 """Model traces per fit whose sway metrics are averaged."""
 SEGMENT_S = 20.0
-"""Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half \
+"""Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half
 overlap."""
 MEASUREMENT_NOTE = (
     "model_*: simulated with the fitted white measurement noise (SD measurement_noise at every "

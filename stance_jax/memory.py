@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 
 MEMORY_FRACTION = 0.5
-"""The share of physical memory one request may take, unless ``$STANCE_JAX_MEMORY_LIMIT`` says \
+"""The share of physical memory one request may take, unless ``$STANCE_JAX_MEMORY_LIMIT`` says
 otherwise."""
 
 

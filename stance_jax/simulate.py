@@ -222,7 +222,7 @@ MIN_SAMPLE_RATE_HZ = 2.0
 so a rate under 2 Hz (Nyquist) would alias the very motion it reports."""
 BYTES_PER_SAMPLE = 3 * 8 * (18 + 8 + 2 + 1)
 """Memory an output sample takes while a solution is built: its 29 float64 values (states, unit,
-internal and gravity torques), about three copies at the peak (solver output, full state, \
+internal and gravity torques), about three copies at the peak (solver output, full state,
 torques)."""
 
 

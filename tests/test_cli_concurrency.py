@@ -173,7 +173,7 @@ SMALL = [
     "--model",
     "full",
 ]
-"""A three-chunk sweep; tests/test_cli_interrupt.py uses the same compiled chunk (size 1, 1 s, \
+"""A three-chunk sweep; tests/test_cli_interrupt.py uses the same compiled chunk (size 1, 1 s,
 full model)."""
 
 

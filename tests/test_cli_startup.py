@@ -25,7 +25,7 @@ FIT_PROGRAMS = {
     "fit.release._residuals",
     "fit.release._prior_terms",
 }
-"""The programs of a release fit with the default Auto() model (quasi-static fit, \
+"""The programs of a release fit with the default Auto() model (quasi-static fit,
 full-model check)."""
 
 

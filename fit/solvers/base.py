@@ -12,7 +12,7 @@ import numpy as np
 from .. import programs
 
 DECREMENT_TOL = 0.05
-"""The convergence test of :func:`fit.result.fit_result`: the optimum within 0.05 standard \
+"""The convergence test of :func:`fit.result.fit_result`: the optimum within 0.05 standard
 errors."""
 
 

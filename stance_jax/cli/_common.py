@@ -233,7 +233,7 @@ def emit(result: dict, args, summary: str) -> None:
 
 
 STAGING_PREFIX = ".stance-"
-"""Staging folders in ``--out`` are named ``.stance-<pid>-<random>``: a later run removes those of \
+"""Staging folders in ``--out`` are named ``.stance-<pid>-<random>``: a later run removes those of
 dead processes."""
 
 

@@ -120,12 +120,12 @@ def _check_finite(name, *arrays):
 
 
 RESOLUTION = 1e3
-"""The sway eigenvalue must exceed the state matrix's rounding error (eps x ||A||) this many \
+"""The sway eigenvalue must exceed the state matrix's rounding error (eps x ||A||) this many
 times."""
 SWAY_RANGE_HZ = (0.01, 10.0)
-"""Natural frequencies of a stable sway mode that are not flagged: \
+"""Natural frequencies of a stable sway mode that are not flagged:
 quiet-stance sway lies below ~2 Hz
-(the thesis set's mode is 1.04 Hz); below 0.01 Hz (periods over 100 s) \
+(the thesis set's mode is 1.04 Hz); below 0.01 Hz (periods over 100 s)
 lies only next to the stability
 boundary."""
 

@@ -42,10 +42,10 @@ TIME_UNITS = {
     "hours": 3600.0,
 }
 TYPICAL_RATE_HZ = (10.0, 5000.0)
-"""The rates a unit hint aims at: a time unit is suggested when it turns the file's rate into one \
+"""The rates a unit hint aims at: a time unit is suggested when it turns the file's rate into one
 of these."""
 MIN_KEPT_FRACTION = 0.5
-"""A reader that would keep less of the recording's duration than this refuses \
+"""A reader that would keep less of the recording's duration than this refuses
 (``min_kept_fraction``)."""
 
 

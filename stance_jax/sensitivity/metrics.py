@@ -51,7 +51,7 @@ PARAMETERS = tuple(
     if split_name(name)[0] not in ("g", "foot_height", "rest_angle", *FRICTION_NAMES)
 )
 """The 51 parameters of the report, spelled and ordered as in the parameter file: body mass, height
-and inertia, the unit geometry ``d``, ``r``, ``alpha`` and every tissue mass, stiffness and \
+and inertia, the unit geometry ``d``, ``r``, ``alpha`` and every tissue mass, stiffness and
 damping."""
 
 SETTINGS = SolverSettings(
@@ -230,7 +230,7 @@ def _arrays(reference) -> tuple[np.ndarray, np.ndarray]:
 
 
 Values = tuple[Float[Array, " k"], Bool[Array, ""]]
-"""What a family of metrics returns: its values and whether they are valid (solve succeeded, \
+"""What a family of metrics returns: its values and whether they are valid (solve succeeded,
 finite)."""
 
 

@@ -47,9 +47,9 @@ _NODES = (0.25, 0.5, 0.75)
 _FRACTIONS = (1.0, 0.5, 0.25, 0.75)
 """Step fractions whose phi-functions a step uses: the stages (1, 1/2) and the dense output."""
 MAX_SLOW_PHASE = 1.5
-"""``h |lam|`` of the slowest mode beyond which a step's error estimate is inflated, \
+"""``h |lam|`` of the slowest mode beyond which a step's error estimate is inflated,
 and twice which a
-step is refused (measured: fixed steps of ``h |lam| = 1.3`` follow the thesis sway \
+step is refused (measured: fixed steps of ``h |lam| = 1.3`` follow the thesis sway
 to 1.5e-6 rad over
 100 s)."""
 
