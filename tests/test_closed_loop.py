@@ -11,6 +11,7 @@ import pytest
 
 from stance_jax.analysis import closed_loop as cl
 from stance_jax.analysis import linear as lin
+from stance_jax.analysis import loop_sensitivity as ls
 from stance_jax.model import FullModel, QuasiStaticModel
 from stance_jax.model.control import DelayedPD
 
@@ -169,8 +170,8 @@ def test_stability_region_against_python_control(plant, mgh):
 def test_elasticities_against_central_differences(plant, mgh):
     _, pl = plant
     c = DelayedPD(stiffness=1.3 * mgh, damping=0.3 * mgh, delay=0.15)
-    E = np.asarray(jax.jit(cl.elasticities)(pl, c))
-    metrics = jax.jit(cl.stability_metrics)
+    E = np.asarray(jax.jit(ls.elasticities)(pl, c))
+    metrics = jax.jit(ls.stability_metrics)
     m0 = np.asarray(metrics(pl, c))
     assert m0[0] < 0 and 0 < m0[2] < 1 and 0.1 < m0[1] < 3  # stable, damped sway in Hz
     h = 1e-5

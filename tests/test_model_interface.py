@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stance_jax.cli._common import PD_DEFAULTS, controller_from_args
+from stance_jax.cli._controller import PD_DEFAULTS, controller_from_args
 from stance_jax.model import DEFAULT_PD, AbstractAnkleModel, FullModel, QuasiStaticModel
 from stance_jax.model import geometry as geo
 from stance_jax.model.control import ClosedLoop, DelayedPD, Passive

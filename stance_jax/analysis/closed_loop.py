@@ -86,7 +86,8 @@ def closed_loop_state_space(
     return lin.state_space(params, model=model, throw=throw)
 
 
-def _gains(controller: DelayedPD):
+def controller_gains(controller: DelayedPD):
+    """``(K_p, K_d, tau, K_i)`` of ``controller`` as float64 arrays (K_i 0 without an integral)."""
     ki = controller.integral
     return (
         jnp.asarray(controller.stiffness, jnp.float64),
@@ -103,7 +104,7 @@ def assemble(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
     ``g = K_p alpha_row + K_d rate_row``: the linearisation of ``ClosedLoop``'s right-hand side
     (tests compare the two).
     """
-    kp, kd, tau, ki = _gains(controller)
+    kp, kd, tau, ki = controller_gains(controller)
     Ap, Bp, Cp, Dp = pade_realisation(tau, controller.pade_order)
     g = (kp * plant.alpha_row + kd * plant.rate_row)[None, :]
     m = controller.pade_order
@@ -128,7 +129,7 @@ def assemble(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
 def undelayed(plant: LinearPlant, controller: DelayedPD) -> lin.LinearSystem:
     """The closed loop at ``tau = 0`` (no Pade states):
     ``u = -(K_p alpha + K_d alpha' + K_i int alpha)``."""
-    kp, kd, _, ki = _gains(controller)
+    kp, kd, _, ki = controller_gains(controller)
     g = (kp * plant.alpha_row + kd * plant.rate_row)[None, :]
     A = plant.A - plant.B @ g
     B, C = plant.B, plant.alpha_row[None, :]
@@ -152,7 +153,7 @@ def controller_response(
     controller: DelayedPD, omega: Float[ArrayLike, " k"]
 ) -> Complex[Array, " k"]:
     """``C(j w) = K_p + K_d j w + K_i / (j w)`` (no delay)."""
-    kp, kd, _, ki = _gains(controller)
+    kp, kd, _, ki = controller_gains(controller)
     s = 1j * jnp.asarray(omega, jnp.float64)
     return kp + kd * s + ki / s
 
@@ -161,7 +162,7 @@ def delay_response(
     controller: DelayedPD, omega: Float[ArrayLike, " k"], pade_order: int | None = None
 ) -> Complex[Array, " k"]:
     """``e^{-j w tau}`` exactly (``pade_order=None``) or its Pade approximation of that order."""
-    tau = _gains(controller)[2]
+    tau = controller_gains(controller)[2]
     omega = jnp.asarray(omega, jnp.float64)
     if pade_order is None:
         return jnp.exp(-1j * omega * tau)
@@ -187,7 +188,7 @@ def loop_response(
     ``L = ((K_p + K_d s) e^{-s tau} + K_i / s) P``. ``pade_order=None``: the exact delay;
     ``delayed=False``: ``L_0``, without the delay.
     """
-    kp, kd, _, ki = _gains(controller)
+    kp, kd, _, ki = controller_gains(controller)
     omega = jnp.asarray(omega, jnp.float64)
     s = 1j * omega
     delay = delay_response(controller, omega, pade_order) if delayed else jnp.ones_like(s)
@@ -276,7 +277,7 @@ def _crossovers(plant, controller, omega_min, omega_max, points, max_crossings):
     seen by the undelayed rest (``(K_p + K_d s) P / (1 + K_i P / s)``, ``L_0`` without integral),
     ``tau_k`` the smallest delay putting a root at ``j w_k``, ``rising_k`` whether ``|L_d|`` rises
     there; ``tau_k = inf`` in unused slots."""
-    kp, kd, _, ki = _gains(controller)
+    kp, kd, _, ki = controller_gains(controller)
 
     def loop0(u):  # L_d at omega = e^u, u of any shape
         w = jnp.exp(jnp.ravel(u))
@@ -313,7 +314,7 @@ def exact_unstable_roots(
     (Cooke & van den Driessche 1986).  Crossovers outside ``[omega_min, omega_max]`` are not seen.
     """
     w, taus, rising = _crossovers(plant, controller, omega_min, omega_max, points, max_crossings)
-    tau = _gains(controller)[2]
+    tau = controller_gains(controller)[2]
     passed = jnp.where(tau > taus, jnp.floor((tau - taus) * w / (2 * jnp.pi)) + 1, 0.0)
     lam = lin.eigenvalues(undelayed(plant, controller))
     count = jnp.sum(lam.real > 0) + 2 * jnp.sum(jnp.where(rising, -passed, passed))
@@ -383,7 +384,7 @@ def critical_stiffness(
     loop) unstable; NaN otherwise.  Differentiable (optimistix's implicit adjoint).
     """
     k_static = lin.static_stiffness(plant.state_space)
-    kp = _gains(controller)[0]
+    kp = controller_gains(controller)[0]
     # upper: the given K_p if it is stable, else K_p = 0 (K_d and the delay kept) if that is stable
     if upper is None:
         stable_at = lambda k: _max_real(plant, dataclasses.replace(controller, stiffness=k)) < 0  # noqa: E731
@@ -421,40 +422,3 @@ def stability_region(
         jnp.asarray(delay, jnp.float64),
     )
     return re < 0, re
-
-
-# ------------------------------------------------------------------ metrics and elasticities
-
-
-METRICS = ("max_real_part", "natural_frequency_hz", "damping_ratio")
-"""The stability metrics of :func:`stability_metrics`, in order."""
-GAINS = ("control_stiffness", "control_damping", "control_delay")
-
-
-def dominant_mode(sys: lin.LinearSystem) -> Complex[Array, ""]:
-    """The oscillatory eigenvalue (imag > 0) with the largest real part: the closed loop's sway
-    mode."""
-    lam = jnp.linalg.eigvals(sys.A)
-    return lam[jnp.argmax(jnp.where(lam.imag > 1e-9, lam.real, -jnp.inf))]
-
-
-def stability_metrics(plant: LinearPlant, controller: DelayedPD) -> Float[Array, "3"]:
-    """``[max real part (1/s), natural frequency of the dominant mode (Hz), its damping ratio]``."""
-    sys = assemble(plant, controller)
-    lam = dominant_mode(sys)
-    return jnp.stack(
-        [lin.max_real_part(sys), jnp.abs(lam) / (2 * jnp.pi), -lam.real / jnp.abs(lam)]
-    )
-
-
-def elasticities(plant: LinearPlant, controller: DelayedPD) -> Float[Array, "3 3"]:
-    """``E[i, j] = d ln m_i / d ln p_j`` for the metrics :data:`METRICS` and gains
-    ``(K_p, K_d, tau)`` (``(p_j / m_i) dm_i/dp_j``, signed), by ``jax.jacfwd``."""
-    p0 = jnp.stack(_gains(controller)[:3])
-
-    def metrics(logp):
-        p = jnp.exp(logp)
-        c = dataclasses.replace(controller, stiffness=p[0], damping=p[1], delay=p[2])
-        return stability_metrics(plant, c)
-
-    return jax.jacfwd(metrics)(jnp.log(p0)) / metrics(jnp.log(p0))[:, None]

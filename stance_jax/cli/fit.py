@@ -14,11 +14,9 @@ from . import _exported
 from ._common import (
     MODELS,
     CommandError,
-    add_controller_arguments,
     add_model_arguments,
     add_output_arguments,
     cache_directory,
-    controller_from_args,
     emit,
     finite_float,
     model_parameters,
@@ -29,6 +27,7 @@ from ._common import (
     warning,
     warnings_as_lines,
 )
+from ._controller import add_controller_arguments, controller_from_args
 
 FILES = ("fit.json", "fit.png")
 FORCE_OFFSETS = {"auto": "auto", "mean": "mean", "linear": "linear", "none": None}

@@ -7,6 +7,7 @@ import numpy as np
 from ..analysis import closed_loop as cl
 from ..analysis import frequency_domain as fd
 from ..analysis import linear as lin
+from ..analysis import loop_sensitivity as ls
 from ..io.files import json_ready
 from ..model.conditions import condition
 from ..model.control import Passive
@@ -15,18 +16,16 @@ from ..model.names import ParameterError
 from ..model.params import load, thesis_parameters
 from ._common import (
     CommandError,
-    add_controller_arguments,
     add_model_arguments,
     add_output_arguments,
-    controller_from_args,
     emit,
     finite_float,
     model_parameters,
     output_folder,
-    pade_disagreement,
     progress,
     warning,
 )
+from ._controller import add_controller_arguments, controller_from_args, pade_disagreement
 
 FILES = ("bode.png", "nyquist.png", "poles.png")
 OMEGA = np.logspace(-2, 4, 1200)
@@ -299,7 +298,7 @@ def _closed(params, controller):
     plant = cl.linear_plant(params, throw=False)
     sys = cl.assemble(plant, controller)
     lam = lin.eigenvalues(sys)
-    dominant = cl.dominant_mode(sys)
+    dominant = ls.dominant_mode(sys)
     margins = cl.loop_margins(plant, controller)
     if controller.integral is None:
         tau_c = cl.critical_delay(plant, controller)
@@ -314,7 +313,7 @@ def _closed(params, controller):
         margins,
         tau_c,
         k_c,
-        cl.elasticities(plant, controller),
+        ls.elasticities(plant, controller),
         lin.static_stiffness(plant.state_space),
         cl.exact_unstable_roots(plant, controller),
     )
@@ -363,8 +362,8 @@ def _closed_loop_dict(params, controller) -> dict:
         ),
         "passive_static_stiffness_Nm_per_rad": float(k_static),
         "elasticities": {
-            metric: dict(zip(cl.GAINS, map(float, row)))
-            for metric, row in zip(cl.METRICS, np.asarray(elasticity))
+            metric: dict(zip(ls.GAINS, map(float, row)))
+            for metric, row in zip(ls.METRICS, np.asarray(elasticity))
         },
     }
 

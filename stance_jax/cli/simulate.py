@@ -28,23 +28,21 @@ from ..solver import DEFAULT, SolverSettings, solver_settings
 from . import _exported
 from ._common import (
     CommandError,
-    add_controller_arguments,
     add_model_arguments,
     add_output_arguments,
     cache_directory,
-    controller_from_args,
     emit,
     finite_float,
     model_parameters,
     non_negative_float,
     output_folder,
-    pade_disagreement,
     positive_float,
     positive_int,
     progress,
     seed,
     warning,
 )
+from ._controller import add_controller_arguments, controller_from_args, pade_disagreement
 
 FILES = ("trajectory.csv", "simulation.png")
 STEPS_PER_NOISE_SAMPLE = 50
@@ -250,7 +248,7 @@ def _simulate(
 
 def _closed_loop_warnings(controller, growth, roots) -> list[str]:
     """What the closed loop's linearisation says against the run: unstable, undetermined, or a Pade
-    approximation that disagrees with the exact delay (:func:`._common.pade_disagreement`)."""
+    approximation that disagrees with the exact delay (:func:`._controller.pade_disagreement`)."""
     if growth is None:
         return []
     if not math.isfinite(growth):

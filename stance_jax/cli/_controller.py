@@ -1,0 +1,131 @@
+"""The ``--controller`` options of the sub-commands: their defaults, parsing and the controller
+value they ask for."""
+
+from __future__ import annotations
+
+from ..model.control import DEFAULT_PD
+from ._common import CommandError, finite_float, integer
+
+CONTROLLERS = ("passive", "pd")
+"""The command line's ``--controller`` names."""
+
+PD_DEFAULTS = {
+    "control_stiffness": float(DEFAULT_PD.stiffness),
+    "control_damping": float(DEFAULT_PD.damping),
+    "control_delay": float(DEFAULT_PD.delay),
+}
+"""SI values of ``--controller pd`` options not given, those of
+:data:`~stance_jax.model.control.DEFAULT_PD` (K_p N m/rad, K_d N m s/rad, tau s); a command may
+read them as starts."""
+
+_CONTROL_OPTIONS = ("control_stiffness", "control_damping", "control_delay", "control_integral")
+
+PADE_ORDERS = range(1, 13)
+"""``--pade-order`` values: from order 13 on, the Pade coefficients span more than 1e16, beyond
+double precision."""
+
+
+def pade_order(text: str) -> int:
+    """A Pade order in :data:`PADE_ORDERS`."""
+    value = integer(text)
+    if value not in PADE_ORDERS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is outside {PADE_ORDERS.start}..{PADE_ORDERS.stop - 1}"
+        )
+    return value
+
+
+def add_controller_arguments(parser) -> None:
+    """``--controller``, ``--control-stiffness``, ``--control-damping``, ``--control-delay``,
+    ``--control-integral``, ``--pade-order`` (read back by :func:`controller_from_args`)."""
+    group = parser.add_argument_group("active control (delayed feedback on the sway angle)")
+    group.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        default="passive",
+        metavar="NAME",
+        help="passive (no feedback, the default) or pd: u = -(K_p alpha(t - tau) + "
+        "K_d alpha'(t - tau) + K_i int alpha), a torque about both ankles",
+    )
+    group.add_argument(
+        "--control-stiffness",
+        type=finite_float,
+        metavar="NM_PER_RAD",
+        help=f"K_p in N m/rad (default {PD_DEFAULTS['control_stiffness']:g})",
+    )
+    group.add_argument(
+        "--control-damping",
+        type=finite_float,
+        metavar="NMS_PER_RAD",
+        help=f"K_d in N m s/rad (default {PD_DEFAULTS['control_damping']:g})",
+    )
+    group.add_argument(
+        "--control-delay",
+        type=finite_float,
+        metavar="S",
+        help=f"feedback delay tau in s, positive (default {PD_DEFAULTS['control_delay']:g})",
+    )
+    group.add_argument(
+        "--control-integral",
+        type=finite_float,
+        metavar="X",
+        help="K_i in N m/(rad s) (default: no integral term)",
+    )
+    group.add_argument(
+        "--pade-order",
+        type=pade_order,
+        metavar="N",
+        help=f"order of the Pade approximation of the delay, {PADE_ORDERS.start}.."
+        f"{PADE_ORDERS.stop - 1} (default 4)",
+    )
+
+
+def pade_disagreement(order: int, growth: float, roots: float | int) -> list[str]:
+    """The warning, if any, that the order-``order`` Pade closed loop (largest real part ``growth``,
+    1/s) and the exact delay (``roots`` in the right half-plane) disagree on stability."""
+    if not (math.isfinite(growth) and math.isfinite(roots)) or (growth < 0) == (roots == 0):
+        return []
+    exact = "stable" if roots == 0 else f"unstable ({roots:.0f} roots in the right half-plane)"
+    return [
+        f"the order-{order} Pade closed loop is {'stable' if growth < 0 else 'unstable'} "
+        f"(largest real part {growth:.4g} 1/s) but with the exact delay it is {exact}: the "
+        "verdict is the exact delay's, and a simulation runs the Pade loop; a higher "
+        "--pade-order (at most 12) comes closer"
+    ]
+
+
+def controller_from_args(args, defaults=None):
+    """The controller value the arguments ask for: :class:`~stance_jax.model.control.Passive` or
+    :class:`~stance_jax.model.control.DelayedPD` (bad values: :class:`CommandError`, status 2).
+
+    ``defaults`` (keys as :data:`PD_DEFAULTS`) replaces :data:`PD_DEFAULTS` for options not given,
+    e.g. a fit's start values."""
+    defaults = PD_DEFAULTS if defaults is None else defaults
+    from ..model.control import DelayedPD, Passive
+
+    given = [
+        name for name in _CONTROL_OPTIONS + ("pade_order",) if getattr(args, name, None) is not None
+    ]
+    if args.controller == "passive":
+        if given:
+            options = ", ".join("--" + name.replace("_", "-") for name in given)
+            raise CommandError(f"{options} need(s) --controller pd (the controller is passive)")
+        return Passive()
+    values = {
+        name: getattr(args, name) if getattr(args, name) is not None else defaults.get(name)
+        for name in _CONTROL_OPTIONS
+    }
+    if not values["control_delay"] > 0:
+        raise CommandError(
+            f"--control-delay = {values['control_delay']!r} s; expected a positive delay"
+        )
+    try:
+        return DelayedPD(
+            stiffness=values["control_stiffness"],
+            damping=values["control_damping"],
+            delay=values["control_delay"],
+            integral=values["control_integral"],
+            **({} if args.pade_order is None else {"pade_order": args.pade_order}),
+        )
+    except ValueError as error:
+        raise CommandError(f"--controller pd: {error}") from None
