@@ -8,10 +8,10 @@ with a solver value (:mod:`fit.solvers`, optimistix, optax) and returns a :class
 
 import stance_jax  # noqa: F401  (float64)
 
+from .active import passive_stiffness_prior as passive_stiffness_prior
 from .api import OBJECTIVES as OBJECTIVES
 from .api import fit_batch as fit_batch
 from .api import fit_trace as fit_trace
-from .api import passive_stiffness_prior as passive_stiffness_prior
 from .core import fit as fit
 from .free import Bounded as Bounded
 from .free import ControlGain as ControlGain

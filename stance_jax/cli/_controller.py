@@ -3,6 +3,9 @@ value they ask for."""
 
 from __future__ import annotations
 
+import argparse
+import math
+
 from ..model.control import DEFAULT_PD
 from ._common import CommandError, finite_float, integer
 
