@@ -44,7 +44,8 @@ def fit(
     (None: the objective's default).  ``start`` maps names to start values (others: the
     objective's defaults); ``restarts - 1`` further starts perturb it with PRNG ``seed``, and
     each of ``start_variants`` is one more start, ``start`` with those values replaced.
-    ``progress(label, iterations, value)`` reports after every step.  ``throw=True`` raises
+    ``progress(label, iterations, value)`` reports after every step, ``label`` (``"start"``)
+    naming the start in those reports.  ``throw=True`` raises
     :class:`~fit.result.NotConvergedError` for a fit that did not converge.  A sequence of
     objectives gives a list of results; ``pad_to`` pads a stackable batch to that many samples
     (a share of a larger batch gets the numbers of the whole).

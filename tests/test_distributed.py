@@ -46,7 +46,7 @@ process_id=process_id)
     import numpy as np
     import stance_jax
     import fit
-    from fit import spontaneous
+    from fit import core
     from stance_jax import processes, sweep as sw
     from stance_jax.io.trace import Trace
     from stance_jax.model import FullModel
@@ -55,11 +55,11 @@ process_id=process_id)
     from stance_jax.verification.noise_driven import simulate_noise_driven
 
     chunks, batches, digests = [], [], []     # what this process evaluated, and digested
-    run_chunk, optimise, digest = evaluate.run_chunk, spontaneous.optimise, processes.digest
+    run_chunk, optimise, digest = evaluate.run_chunk, core.optimise, processes.digest
     processes.digest = lambda *a: digests.append(len(a)) or digest(*a)
     evaluate.run_chunk = lambda plan, base, start, *a: chunks.append(start) \
 or run_chunk(plan, base, start, *a)
-    spontaneous.optimise = lambda objective, method, U0, **k: batches.append(len(U0)) \
+    core.optimise = lambda objective, method, U0, **k: batches.append(len(U0)) \
 or optimise(objective, method, U0, **k)
 
     # 6 points in chunks of 2: chunks 0 and 2 on process 0, chunk 1 on process 1; the stiffness-only
