@@ -82,12 +82,16 @@ class ParameterSpace:
                 out[g.name] = math.sqrt(lo * hi) if g.positive else 0.5 * (lo + hi)
         return out
 
-    def to_internal(self, values: Mapping[str, float]) -> Float[Array, " p"]:
-        unknown = [k for k in values if k not in self.names]
+    def check_start(self, names, also: Sequence[str] = ()) -> None:
+        """:class:`FitError` unless every name of ``names`` is free (or one of ``also``)."""
+        unknown = [k for k in names if k not in self.names and k not in also]
         if unknown:
             raise FitError(
                 f"start value(s) for {unknown}, which are not free ({', '.join(self.names)})"
             )
+
+    def to_internal(self, values: Mapping[str, float]) -> Float[Array, " p"]:
+        self.check_start(values)
         return jnp.asarray([g.to_internal(values[g.name]) for g in self.groups])
 
     def to_values(self, u: Float[Array, " p"]) -> Float[Array, " p"]:

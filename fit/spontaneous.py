@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .derived import stiffness_decomposition
-from .free import ControlGain, FitError
+from .free import ControlGain
 from .goodness import spectrum_floor, sway_comparison
 from .kalman import LinearSDE, spectrum
 from .objective import Report
@@ -45,11 +45,7 @@ def start_values(objective, given) -> dict[str, float]:
 
 def _merged(space, base, extra, given):
     values = space.default_start(base) | extra
-    unknown = [k for k in (given or {}) if k not in space.names]
-    if unknown:
-        raise FitError(
-            f"start value(s) for {unknown}, which are not free ({', '.join(space.names)})"
-        )
+    space.check_start(given or {})
     return values | {k: float(v) for k, v in (given or {}).items()}
 
 

@@ -251,11 +251,7 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
         values = self.space.default_start(self.base)
         if "alpha0" in self.space.names:
             values["alpha0"] = float(self.data.y[0])
-        unknown = [k for k in given if k not in self.space.names and k not in self.segment_names()]
-        if unknown:
-            raise FitError(
-                f"start value(s) for {unknown}, which are not free ({', '.join(self.space.names)})"
-            )
+        self.space.check_start(given, also=self.segment_names())
         return values | {k: float(v) for k, v in given.items()}
 
     def segment_names(self) -> list[str]:

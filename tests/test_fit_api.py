@@ -266,6 +266,21 @@ def test_fit_on_a_trajectory_objective_is_fit_traces_fit():
     assert direct.estimates["stiffness_scale"] == pytest.approx(0.8, rel=1e-4)  # the trace's truth
 
 
+def test_a_least_squares_solver_fits_a_trajectory_as_fisher_scoring_does():
+    """Levenberg-Marquardt on the residuals reaches Fisher scoring's estimate, and the history it
+    reports is the objective's value (converted back from the residuals' sum of squares)."""
+    objective = fit.TrajectoryObjective.from_trace(
+        read_trace(data_file("sample_release.csv")), model=QuasiStaticModel()
+    )
+    free = [fit.Scale("stiffness"), fit.Scale("damping"), fit.Nuisance("alpha0")]
+    scoring = fit.fit(objective, free, throw=True)
+    lm = fit.fit(objective, free, fit.levenberg_marquardt(), throw=True)
+    assert lm.options["method"] == "levenberg-marquardt"
+    for name, value in scoring.estimates.items():
+        assert abs(lm.estimates[name] - value) < 0.05 * scoring.std_errors[name], name
+    assert lm.history[-1] == pytest.approx(lm.objective_value, rel=1e-6, abs=1e-6)
+
+
 def test_the_log_likelihood_leaves_the_prior_out(thesis):
     """With a prior on ``stiffness_scale``, the reported log-likelihood is minus the objective
     *without* the prior at the estimate (an objective built here without priors)."""

@@ -20,6 +20,7 @@ class _OptimistixState:
     V: Any
     state: Any
     args: tuple
+    n_eff: np.ndarray
     done: np.ndarray
     success: np.ndarray
     accepted: np.ndarray
@@ -72,10 +73,16 @@ class Optimistix(AbstractFitSolver):
         args = (objective, U0, L, scale)
         V = jnp.zeros_like(U0)
         state = _optx_init(self.solver, self._fn, V, args, self._options)
+        n_eff = (
+            np.asarray(eqx.filter_vmap(lambda obj: obj.n_eff())(objective))
+            if self.least_squares
+            else np.ones(R)
+        )
         return _OptimistixState(
             V,
             state,
             args,
+            n_eff,
             np.zeros(R, bool),
             np.zeros(R, bool),
             np.zeros(R, int),
@@ -100,7 +107,7 @@ class Optimistix(AbstractFitSolver):
         accepted = np.asarray(state.num_accepted_steps)
         values = np.asarray(loss)
         if self.least_squares:  # back from the residuals' half sum of squares to the NLL
-            n = np.asarray(eqx.filter_vmap(lambda obj: obj.n_eff())(objective))
+            n = s.n_eff
             values = 0.5 * n * np.log(2 * values * np.asarray(s.args[3]) ** 2 / n)
         for r in np.flatnonzero((accepted > s.accepted) & (s.accepted > 0)):
             s.history[r].append(float(values[r]))
