@@ -42,7 +42,8 @@ def test_a_passive_closed_loop_has_the_plants_state_rate(plant):
     np.testing.assert_array_equal(
         loop.rhs(0.3, z, PARAMS, TORQUE), plant.rhs(0.3, z, PARAMS, TORQUE)
     )
-    assert float(plant.feedback_torque(0.3, z)) == 0.0 == float(loop.feedback_torque(0.3, z))
+    level = TORQUE.surroundings(0.3)
+    assert float(plant.feedback_torque(z, level)) == 0.0 == float(loop.feedback_torque(z, level))
 
 
 @pytest.mark.parametrize("plant", [FullModel(), QuasiStaticModel()])
@@ -64,11 +65,14 @@ def test_a_pd_closed_loop_adds_the_controllers_torque_over_the_sway_inertia(plan
 
         mu = mu + np.asarray(unit_impedance(PARAMS).mass)
     inertia = 2 * float(PARAMS.body.inertia) + 2 * np.sum(mu * arm**2)
-    difference = float(
-        loop.acceleration(0.3, z, PARAMS, TORQUE) - plant.acceleration(0.3, z_plant, PARAMS, TORQUE)
-    )
+    level = TORQUE.surroundings(0.3)
+
+    def acceleration(model, z):
+        return model.acceleration(z, PARAMS, level, model.kinematics(z, PARAMS, level))
+
+    difference = float(acceleration(loop, z) - acceleration(plant, z_plant))
     assert difference == pytest.approx(u / inertia, rel=1e-10)
-    assert float(loop.feedback_torque(0.3, z)) == pytest.approx(u, rel=1e-10)
+    assert float(loop.feedback_torque(z, level)) == pytest.approx(u, rel=1e-10)
 
 
 def test_the_base_is_abstract_and_the_feedback_hook_is_required():
@@ -93,7 +97,7 @@ def test_the_base_is_abstract_and_the_feedback_hook_is_required():
         def unit_loads(self, z, params, kin):
             return jnp.zeros((2, 4)), jnp.zeros(4)
 
-        def state_rate(self, z, params, alpha_ddot, kin):
+        def state_rate(self, z, params, alpha_ddot, kin, surroundings):
             return jnp.stack([z[1], alpha_ddot])
 
         @property

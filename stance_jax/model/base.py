@@ -4,12 +4,15 @@ A model is a value (an ``equinox.Module``): what varies between models is the st
 units' tissue forces follow from it; the sway-angle equation of (3.15) — inertia, Coriolis,
 gravity, ankle friction (5.1)-(5.3) and the input torque — is written once, in
 :func:`sway_acceleration`, and used by both.  Parameters (:class:`~stance_jax.model.params.Params`)
-and the input torque ``u(t)`` are arguments, so ``jit``, ``vmap`` and ``grad`` apply to them.
+and the input (:class:`~stance_jax.model.inputs.AbstractInput`: an external torque ``u(t)`` or a
+stimulus that tilts the support surface or the visual scene) are arguments, so ``jit``, ``vmap``
+and ``grad`` apply to them.  On a tilted surface the units follow the body-to-foot angle and
+gravity the body-in-space angle (:func:`sway_acceleration`).
 
-A controller plugs in at the input: the sway equation's input torque is ``torque(t)`` plus the
-model's :meth:`~AbstractAnkleModel.feedback_torque`, zero for the two ankle models; a closed loop
-is a model that wraps another one, appends its controller's states and returns the controller's
-torque there (``docs/architecture.md``).
+A controller plugs in at the input: the sway equation's input torque is the external torque plus
+the model's :meth:`~AbstractAnkleModel.feedback_torque`, zero for the two ankle models; a closed
+loop is a model that wraps another one, appends its controller's states and returns the
+controller's torque there (``docs/architecture.md``).
 """
 
 import abc
@@ -20,7 +23,7 @@ from equinox import AbstractVar
 from jaxtyping import Array, Float
 
 from . import geometry as geo
-from .inputs import ZeroTorque
+from .inputs import AbstractInput, Surroundings, ZeroTorque
 from .params import Params
 
 
@@ -32,26 +35,39 @@ def sway_acceleration(
     *,
     moving_mass: Float[Array, "4"],
     tissue_torque: Float[Array, ""],
-    input_torque: Float[Array, ""],
+    surroundings: Surroundings,
+    feedback_torque: Float[Array, ""],
     friction: bool,
 ) -> Float[Array, ""]:
     """alpha'' of (3.15):
-    ``M11(alpha) alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction``.
+    ``M11 alpha'' = u + 2 g-bar sin(alpha) - tissue - Coriolis - friction + surface inertia``.
 
     ``moving_mass`` (4,) moves with each unit length in both legs, so
-    ``M11 = 2 I-bar + 2 sum_i mu_i (dy_i/dalpha)^2`` and the Coriolis term is
-    ``2 sum_i mu_i (dy_i/dalpha)(d^2 y_i/dalpha^2) alpha'^2``; ``tissue_torque`` is
-    ``sum_{legs, units} (dy/dalpha) N`` of the units' forces N on their lengths; with ``friction``
-    each shank adds ``k_f l cos(alpha) alpha'`` (5.1)-(5.2); ``kin`` holds the units' kinematics at
-    alpha.
+    ``M11 = 2 I-bar + 2 sum_i mu_i (dy_i/dalpha)^2``; ``tissue_torque`` is
+    ``sum_{legs, units} (dy/dalpha) N`` of the units' forces N on their lengths; ``u`` is the
+    surroundings' external torque plus ``feedback_torque``; with ``friction`` each shank adds
+    ``k_f l cos(alpha - s) (alpha' - s')`` (5.1)-(5.2).  On a surface tilted by ``s(t)`` (the feet
+    and the attachments rotate about the ankle axis) the units follow the body-to-foot angle
+    ``alpha - s`` (``kin`` holds their kinematics there), gravity the body-in-space angle alpha:
+    with ``y' = (dy/dalpha)(alpha' - s')`` Lagrange's equation gives the Coriolis term
+    ``2 sum_i mu_i (dy_i/dalpha)(d^2 y_i/dalpha^2)(alpha' - s')^2`` and the surface inertia
+    ``2 sum_i mu_i (dy_i/dalpha)^2 s''``; on a level surface these are (3.15)'s terms.
     """
+    relative_rate = alpha_dot - surroundings.surface_rate
     inertia = 2 * params.body.inertia + 2 * jnp.sum(moving_mass * kin.arm**2)
-    coriolis = 2 * jnp.sum(moving_mass * kin.arm * kin.slope) * alpha_dot**2
+    coriolis = 2 * jnp.sum(moving_mass * kin.arm * kin.slope) * relative_rate**2
+    surface_inertia = 2 * jnp.sum(moving_mass * kin.arm**2) * surroundings.surface_acceleration
     generalised = (
-        input_torque + 2 * params.body.gravity_coefficient * jnp.sin(alpha) - tissue_torque
+        surroundings.torque
+        + feedback_torque
+        + 2 * params.body.gravity_coefficient * jnp.sin(alpha)
+        - tissue_torque
+        + surface_inertia
     )
     if friction:
-        generalised = generalised - 2 * friction_torque(alpha, alpha_dot, params)
+        generalised = generalised - 2 * friction_torque(
+            alpha - surroundings.surface, relative_rate, params
+        )
     return (generalised - coriolis) / inertia
 
 
@@ -113,13 +129,16 @@ class AbstractAnkleModel(eqx.Module):
         params: Params,
         alpha_ddot: Float[Array, ""],
         kin: geo.UnitKinematics,
+        surroundings: Surroundings,
     ) -> Float[Array, " n"]:
-        """dz/dt given the sway acceleration."""
+        """dz/dt given the sway acceleration, the units' kinematics and the surroundings."""
 
     @abc.abstractmethod
-    def feedback_torque(self, t, z: Float[Array, " n"]) -> Float[Array, ""]:
-        """The feedback torque at time ``t`` and state ``z`` (N m, about both ankles), added to the
-        input torque in (3.15): zero without a controller."""
+    def feedback_torque(
+        self, z: Float[Array, " n"], surroundings: Surroundings
+    ) -> Float[Array, ""]:
+        """The feedback torque at state ``z`` in ``surroundings`` (N m, about both ankles), added to
+        the input torque in (3.15): zero without a controller."""
 
     @property
     @abc.abstractmethod
@@ -131,21 +150,27 @@ class AbstractAnkleModel(eqx.Module):
         """The thesis initial condition: alpha(0) = ``alpha0``, static tendon balance, at rest."""
         return self.state_from_sway(jnp.asarray(alpha0, dtype=jnp.float64), jnp.zeros(()), params)
 
-    def kinematics(self, z: Float[Array, " n"], params: Params) -> geo.UnitKinematics:
-        """The units' elongations, moment arms and their slopes at the state's sway angle."""
-        return geo.kinematics(self.sway(z)[0], params.geometry)
+    def kinematics(
+        self, z: Float[Array, " n"], params: Params, surroundings: Surroundings
+    ) -> geo.UnitKinematics:
+        """The units' elongations, moment arms, their slopes and elongation rates at the state's
+        body-to-foot angle ``alpha - s`` and rate ``alpha' - s'``."""
+        alpha, alpha_dot = self.sway(z)
+        return geo.kinematics(
+            alpha - surroundings.surface,
+            params.geometry,
+            alpha_dot - surroundings.surface_rate,
+        )
 
     def acceleration(
         self,
-        t,
         z: Float[Array, " n"],
         params: Params,
-        torque=ZeroTorque(),
-        kin: geo.UnitKinematics | None = None,
+        surroundings: Surroundings,
+        kin: geo.UnitKinematics,
     ) -> Float[Array, ""]:
-        """alpha'' under the input torque ``torque(t)`` plus :meth:`feedback_torque` (N m, about
-        both ankles together)."""
-        kin = self.kinematics(z, params) if kin is None else kin
+        """alpha'' in ``surroundings`` (external torque plus :meth:`feedback_torque`, surface tilt)
+        with the units' kinematics ``kin``."""
         alpha, alpha_dot = self.sway(z)
         forces, moving_mass = self.unit_loads(z, params, kin)
         return sway_acceleration(
@@ -155,30 +180,39 @@ class AbstractAnkleModel(eqx.Module):
             kin,
             moving_mass=moving_mass,
             tissue_torque=jnp.sum(kin.arm * forces),
-            input_torque=torque(t) + self.feedback_torque(t, z),
+            surroundings=surroundings,
+            feedback_torque=self.feedback_torque(z, surroundings),
             friction=self.friction,
         )
 
     def rhs(
-        self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()
+        self, t, z: Float[Array, " n"], params: Params, torque: AbstractInput = ZeroTorque()
     ) -> Float[Array, " n"]:
-        """dz/dt: the right-hand side the solvers integrate."""
-        kin = self.kinematics(z, params)
-        return self.state_rate(z, params, self.acceleration(t, z, params, torque, kin), kin)
+        """dz/dt under the input ``torque`` (an external torque or a stimulus of
+        :mod:`stance_jax.stimulus`): the right-hand side the solvers integrate."""
+        surroundings = torque.surroundings(t)
+        kin = self.kinematics(z, params, surroundings)
+        alpha_ddot = self.acceleration(z, params, surroundings, kin)
+        return self.state_rate(z, params, alpha_ddot, kin, surroundings)
 
     def unit_torques(
-        self, t, z: Float[Array, " n"], params: Params, torque=ZeroTorque()
+        self, t, z: Float[Array, " n"], params: Params, torque: AbstractInput = ZeroTorque()
     ) -> Float[Array, "2 4"]:
         """Torque each unit applies to its shank about the ankle (N m, positive towards +alpha).
 
         The constraint force on a unit's length is its tissue force plus the inertia of the mass
         moving with it, ``(F' lambda)_y = N + mu y''``; its torque on the shank is
-        ``-(dy/dalpha) (F' lambda)_y``.
+        ``-(dy/dalpha) (F' lambda)_y``, with ``y'' = (d^2 y/dalpha^2)(alpha' - s')^2 +
+        (dy/dalpha)(alpha'' - s'')`` on a surface tilted by ``s``.
         """
         _, alpha_dot = self.sway(z)
-        kin = self.kinematics(z, params)
-        alpha_ddot = self.acceleration(t, z, params, torque, kin)
-        y_ddot = kin.slope * alpha_dot**2 + kin.arm * alpha_ddot
+        surroundings = torque.surroundings(t)
+        kin = self.kinematics(z, params, surroundings)
+        alpha_ddot = self.acceleration(z, params, surroundings, kin)
+        relative_rate = alpha_dot - surroundings.surface_rate
+        y_ddot = kin.slope * relative_rate**2 + kin.arm * (
+            alpha_ddot - surroundings.surface_acceleration
+        )
         forces, moving_mass = self.unit_loads(z, params, kin)
         return -kin.arm * (forces + moving_mass * y_ddot)
 

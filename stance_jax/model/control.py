@@ -41,7 +41,13 @@ from ..solver.exponential import ExpRK4
 from ..solver.rosenbrock import ArrowSolve, LUSolve, Rodas5
 from . import geometry as geo
 from .base import AbstractAnkleModel
+from .inputs import Surroundings
 from .params import Params
+
+
+def _concrete(value) -> bool:
+    """Whether ``value`` is a concrete number (not a tracer under jit/vmap/grad) to check."""
+    return isinstance(value, (int, float, np.number, np.ndarray))
 
 
 def pade_coefficients(order: int) -> list[float]:
@@ -71,8 +77,8 @@ def pade_realisation(delay: Float[ArrayLike, ""], order: int):
 
 
 class AbstractController(eqx.Module):
-    """Feedback from the sway ``(alpha, alpha')`` to a torque about both ankles, with internal
-    states."""
+    """Feedback from the sensed orientation ``(theta, theta')`` (:meth:`sensed`) to a torque about
+    both ankles, with internal states."""
 
     name: AbstractClassVar[str]
     """The controller's name in reports and JSON."""
@@ -83,17 +89,24 @@ class AbstractController(eqx.Module):
         """How many states the controller adds to the plant's."""
 
     @abc.abstractmethod
-    def steady_state(self, alpha, alpha_dot) -> Float[Array, " c"]:
-        """The controller state after a long hold at ``(alpha, alpha_dot)`` (a release's
+    def sensed(
+        self, alpha, alpha_dot, surroundings: Surroundings
+    ) -> tuple[Float[Array, ""], Float[Array, ""]]:
+        """The orientation angle and rate the controller acts on, from the body-in-space sway
+        ``(alpha, alpha')`` and the surface's and the visual scene's tilts."""
+
+    @abc.abstractmethod
+    def steady_state(self, theta, theta_dot) -> Float[Array, " c"]:
+        """The controller state after a long hold at ``(theta, theta')`` (a release's
         history)."""
 
     @abc.abstractmethod
-    def torque(self, x: Float[Array, " c"], alpha, alpha_dot) -> Float[Array, ""]:
-        """The control torque u (N m, total about both ankles)."""
+    def torque(self, x: Float[Array, " c"], theta, theta_dot) -> Float[Array, ""]:
+        """The control torque u (N m, total about both ankles) at the sensed ``(theta, theta')``."""
 
     @abc.abstractmethod
-    def state_rate(self, x: Float[Array, " c"], alpha, alpha_dot) -> Float[Array, " c"]:
-        """dx/dt of the controller's states."""
+    def state_rate(self, x: Float[Array, " c"], theta, theta_dot) -> Float[Array, " c"]:
+        """dx/dt of the controller's states at the sensed ``(theta, theta')``."""
 
     @abc.abstractmethod
     def describe(self) -> dict:
@@ -110,6 +123,9 @@ class Passive(AbstractController):
     def n_states(self) -> int:
         return 0
 
+    def sensed(self, alpha, alpha_dot, surroundings: Surroundings):
+        return alpha, alpha_dot
+
     def steady_state(self, alpha, alpha_dot):
         return jnp.zeros(0)
 
@@ -125,18 +141,25 @@ class Passive(AbstractController):
 
 @final
 class DelayedPD(AbstractController):
-    """``u = -(K_p alpha(t - tau) + K_d alpha'(t - tau) + K_i int alpha)`` with a Pade delay (module
-    docstring).
+    """``u = -(K_p theta(t - tau) + K_d theta'(t - tau) + K_i int theta)`` with a Pade delay
+    (module docstring), on the sensed orientation ``theta`` of Peterka's independent-channel model.
 
     ``stiffness`` K_p (N m/rad), ``damping`` K_d (N m s/rad), ``delay`` tau (s), ``integral`` K_i
-    (N m/(rad s)) or None for none; states: the ``pade_order`` delay states, then ``int alpha`` when
-    there is an integral term (without one, no integrator state: it would add an eigenvalue at 0).
+    (N m/(rad s)) or None for none; states: the ``pade_order`` delay states, then ``int theta``
+    when there is an integral term (without one, no integrator state: it would add an eigenvalue
+    at 0).  ``proprioceptive_weight`` W_P and ``visual_weight`` W_V weigh the body-to-surface and
+    body-to-visual-scene angles, the vestibular body-in-space angle takes ``W_G = 1 - W_P - W_V``:
+    ``theta = W_G alpha + W_P (alpha - s) + W_V (alpha - v) = alpha - W_P s - W_V v`` (Peterka
+    2002, J Neurophysiol 88:1097).  On a level surface before a still scene theta is the sway
+    angle whatever the weights.
     """
 
     stiffness: Float[ArrayLike, ""]
     damping: Float[ArrayLike, ""]
     delay: Float[ArrayLike, ""]
     integral: Float[ArrayLike, ""] | None = None
+    proprioceptive_weight: Float[ArrayLike, ""] = 0.0
+    visual_weight: Float[ArrayLike, ""] = 0.0
     pade_order: int = eqx.field(static=True, default=4)
     name: ClassVar[str] = "pd"
 
@@ -150,22 +173,39 @@ class DelayedPD(AbstractController):
             ("damping", self.damping),
             ("delay", self.delay),
             ("integral", self.integral),
+            ("proprioceptive_weight", self.proprioceptive_weight),
+            ("visual_weight", self.visual_weight),
         ):
-            if isinstance(value, (int, float, np.number, np.ndarray)) and not np.all(
-                np.isfinite(value)
-            ):
+            if _concrete(value) and not np.all(np.isfinite(value)):
                 raise ValueError(f"{field} = {value!r}; expected a finite number (SI units)")
-        if isinstance(self.delay, (int, float, np.number, np.ndarray)) and not np.all(
-            np.asarray(self.delay) > 0
-        ):
+        if _concrete(self.delay) and not np.all(np.asarray(self.delay) > 0):
             raise ValueError(
                 f"delay = {self.delay!r} s; expected a positive delay "
                 "(the Pade realisation divides by it)"
+            )
+        weights = (self.proprioceptive_weight, self.visual_weight)
+        for field, value in zip(("proprioceptive_weight", "visual_weight"), weights):
+            if _concrete(value) and not np.all((0 <= np.asarray(value)) & (value <= 1)):
+                raise ValueError(f"{field} = {value!r}; expected a sensory weight in [0, 1]")
+        if all(map(_concrete, weights)) and not np.all(np.add(*weights) <= 1):
+            raise ValueError(
+                f"proprioceptive_weight + visual_weight = {np.add(*weights)!r}; expected at most 1 "
+                "(the vestibular weight is 1 minus their sum)"
             )
 
     @property
     def n_states(self) -> int:
         return self.pade_order + (self.integral is not None)
+
+    def sensed(self, alpha, alpha_dot, surroundings: Surroundings):
+        return (
+            alpha
+            - self.proprioceptive_weight * surroundings.surface
+            - self.visual_weight * surroundings.visual,
+            alpha_dot
+            - self.proprioceptive_weight * surroundings.surface_rate
+            - self.visual_weight * surroundings.visual_rate,
+        )
 
     def _signal(self, alpha, alpha_dot):
         return self.stiffness * alpha + self.damping * alpha_dot
@@ -194,6 +234,8 @@ class DelayedPD(AbstractController):
             "control_integral_Nm_per_rad_s": None
             if self.integral is None
             else float(self.integral),
+            "proprioceptive_weight": float(self.proprioceptive_weight),
+            "visual_weight": float(self.visual_weight),
             "pade_order": self.pade_order,
         }
 
@@ -268,20 +310,23 @@ class ClosedLoop(AbstractAnkleModel):
     def unit_loads(self, z, params: Params, kin: geo.UnitKinematics):
         return self.plant.unit_loads(self._split(z)[0], params, kin)
 
-    def feedback_torque(self, t, z) -> Float[Array, ""]:
+    def feedback_torque(self, z, surroundings: Surroundings) -> Float[Array, ""]:
         """The plant's feedback torque plus the controller's torque u at state ``z`` (N m, about
-        both ankles)."""
+        both ankles), the controller acting on its sensed orientation."""
         plant, controller = self._split(z)
-        return self.plant.feedback_torque(t, plant) + self.controller.torque(
-            controller, *self.plant.sway(plant)
+        sensed = self.controller.sensed(*self.plant.sway(plant), surroundings)
+        return self.plant.feedback_torque(plant, surroundings) + self.controller.torque(
+            controller, *sensed
         )
 
-    def state_rate(self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics):
+    def state_rate(
+        self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics, surroundings: Surroundings
+    ):
         plant, controller = self._split(z)
-        alpha, alpha_dot = self.plant.sway(plant)
+        sensed = self.controller.sensed(*self.plant.sway(plant), surroundings)
         return jnp.concatenate(
             [
-                self.plant.state_rate(plant, params, alpha_ddot, kin),
-                self.controller.state_rate(controller, alpha, alpha_dot),
+                self.plant.state_rate(plant, params, alpha_ddot, kin, surroundings),
+                self.controller.state_rate(controller, *sensed),
             ]
         )

@@ -27,6 +27,7 @@ from jaxtyping import Array, Float
 from ..solver.settings import DEFAULT
 from . import geometry as geo
 from .base import AbstractAnkleModel, friction_torque
+from .inputs import Surroundings
 from .params import Params
 
 N_STATES = 18
@@ -79,9 +80,9 @@ class FullModel(AbstractAnkleModel):
     def unit_loads(self, z, params: Params, kin: geo.UnitKinematics):
         """Forces (3.6), ``(k_b + k_c) y - k_b x + (c_b + c_c) y' - c_b x'`` per leg and unit, and
         m_b + m_c."""
-        _, x, alpha_dot, x_dot = split_state(z)
+        _, x, _, x_dot = split_state(z)
         k, c = params.tissue.stiffness, params.tissue.damping
-        y_dot = kin.arm * alpha_dot
+        y_dot = kin.rate
         forces = (
             (k[:, 1] + k[:, 2]) * kin.elongation
             - k[:, 1] * x
@@ -91,7 +92,7 @@ class FullModel(AbstractAnkleModel):
         return forces, _mu(params)
 
     def state_rate(
-        self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics
+        self, z, params: Params, alpha_ddot, kin: geo.UnitKinematics, surroundings: Surroundings
     ) -> Float[Array, "18"]:
         """Tendon equations (3.5):
         ``m_a x'' = -(c_a + c_b) x' - (k_a + k_b) x + c_b y' + k_b y``."""
@@ -100,12 +101,12 @@ class FullModel(AbstractAnkleModel):
         x_ddot = (
             -(c[:, 0] + c[:, 1]) * x_dot
             - (k[:, 0] + k[:, 1]) * x
-            + c[:, 1] * kin.arm * alpha_dot
+            + c[:, 1] * kin.rate
             + k[:, 1] * kin.elongation
         ) / m[:, 0]
         return join_state(alpha_dot, x_dot, alpha_ddot, x_ddot)
 
-    def feedback_torque(self, t, z) -> Float[Array, ""]:
+    def feedback_torque(self, z, surroundings: Surroundings) -> Float[Array, ""]:
         """Zero: no controller."""
         return jnp.zeros(())
 

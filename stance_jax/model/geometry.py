@@ -49,22 +49,30 @@ def moment_arm_slopes(alpha: Float[ArrayLike, "..."], geometry: Geometry) -> Flo
 
 
 class UnitKinematics(eqx.Module):
-    """Elongation ``y``, moment arm ``dy/dalpha`` and its slope ``d^2 y/dalpha^2`` of each unit at
-    one angle."""
+    """Elongation ``y``, moment arm ``dy/dalpha``, its slope ``d^2 y/dalpha^2`` and the elongation
+    rate ``y'`` of each unit at one body-to-foot angle and rate."""
 
     elongation: Float[Array, "4"]
     arm: Float[Array, "4"]
     slope: Float[Array, "4"]
+    rate: Float[Array, "4"]
 
 
-def kinematics(alpha: Float[ArrayLike, ""], geometry: Geometry) -> UnitKinematics:
-    """:func:`elongations`, :func:`moment_arms` and :func:`moment_arm_slopes` at once (one cosine,
-    one sine and one square root per unit: the right-hand sides evaluate them once per call)."""
+def kinematics(
+    alpha: Float[ArrayLike, ""], geometry: Geometry, alpha_dot: Float[ArrayLike, ""] = 0.0
+) -> UnitKinematics:
+    """:func:`elongations`, :func:`moment_arms`, :func:`moment_arm_slopes` and the rates
+    ``y' = (dy/dalpha) alpha'`` at once (one cosine, one sine and one square root per unit: the
+    right-hand sides evaluate them once per call).  ``alpha`` is the angle of the shank to the
+    foot: the sway angle on a level surface, ``alpha - s`` on a surface tilted by ``s``."""
     phase = _phase(alpha, geometry)
     dr = geometry.d * geometry.r
     cos = jnp.cos(phase)
     length = jnp.sqrt(geometry.d**2 + geometry.r**2 - 2 * dr * cos)
     arm = dr * jnp.sin(phase) / length
     return UnitKinematics(
-        elongation=length - natural_lengths(geometry), arm=arm, slope=(dr * cos - arm**2) / length
+        elongation=length - natural_lengths(geometry),
+        arm=arm,
+        slope=(dr * cos - arm**2) / length,
+        rate=arm * alpha_dot,
     )

@@ -34,6 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from .inputs import AbstractTorque
+
 THESIS_AMPLITUDE = 0.01
 """Amplitude of v, N m (section 7.2)."""
 THESIS_FREQUENCY = 0.3
@@ -42,7 +44,7 @@ THESIS_PHASE_VARIANCE = 0.5
 """Variance of the phase w, rad^2 (section 7.2)."""
 
 
-class PhaseNoiseTorque(eqx.Module):
+class PhaseNoiseTorque(AbstractTorque):
     """``v(t) = amplitude sin(2 pi frequency t + w_k)`` with ``w_k = phases[floor(t / period)]``.
 
     The last phase is held after ``len(phases) * period``.
@@ -94,7 +96,7 @@ def thesis_perturbation(
     )
 
 
-class BandLimitedNoiseTorque(eqx.Module):
+class BandLimitedNoiseTorque(AbstractTorque):
     """A Gaussian noise torque sampled at ``times`` and linearly interpolated (N m)."""
 
     times: Float[Array, "n"]
@@ -233,7 +235,7 @@ def _check_corner(corner_hz) -> None:
         raise ValueError(f"corner_hz = {corner_hz!r} Hz; expected a positive finite number")
 
 
-class SampledNoiseTorque(eqx.Module):
+class SampledNoiseTorque(AbstractTorque):
     """A noise torque sampled every ``dt`` s from ``t = 0`` (``values``, N m), linearly interpolated
     and held after the last sample; ``kind`` says how it was drawn (``"white"`` or
     ``"lowpass"``)."""

@@ -42,6 +42,7 @@ from ..solver.settings import QUASISTATIC
 from . import full
 from . import geometry as geo
 from .base import AbstractAnkleModel
+from .inputs import Surroundings
 from .params import Params
 
 N_STATES = 2
@@ -102,16 +103,16 @@ class QuasiStaticModel(AbstractAnkleModel):
         """``N = K y + C y'`` of each unit (both legs alike) and muscle + ligament (3.15) plus the
         impedance term M."""
         impedance = unit_impedance(params)
-        force = impedance.stiffness * kin.elongation + impedance.damping * kin.arm * w[1]
+        force = impedance.stiffness * kin.elongation + impedance.damping * kin.rate
         mass = params.tissue.mass[:, 1] + params.tissue.mass[:, 2] + impedance.mass
         return jnp.broadcast_to(force, (2, 4)), mass
 
     def state_rate(
-        self, w, params: Params, alpha_ddot, kin: geo.UnitKinematics
+        self, w, params: Params, alpha_ddot, kin: geo.UnitKinematics, surroundings: Surroundings
     ) -> Float[Array, "2"]:
         return jnp.stack([w[1], alpha_ddot])
 
-    def feedback_torque(self, t, z) -> Float[Array, ""]:
+    def feedback_torque(self, z, surroundings: Surroundings) -> Float[Array, ""]:
         """Zero: no controller."""
         return jnp.zeros(())
 
