@@ -1,6 +1,7 @@
 """Readers for recorded sway traces: CSV, motion-capture markers, force plates, C3D.
 
-Every reader returns a :class:`Trace` (uniformly sampled sagittal angle in radians) or raises
+Every reader returns a :class:`Trace` (uniformly sampled sagittal angle in radians, with its
+:class:`StimulusRecord` when the recording has a known stimulus) or raises
 :class:`TraceError` (a ``ValueError``) naming the file, column and line. See ``docs/io.md``.
 
 Its names are imported on first use (as in ``stance_jax``): a command that reads no trace does not
@@ -24,7 +25,11 @@ _PUBLIC = {
     "FORMATS": "read",
     "infer_format": "read",
     "read_trace": "read",
+    "STIMULUS_COLUMNS": "stimulus_columns",
+    "read_stimulus": "stimulus_columns",
     "TraceError": "table",
+    "STIMULUS_KINDS": "trace",
+    "StimulusRecord": "trace",
     "Trace": "trace",
 }
 __all__ = sorted(_PUBLIC)
@@ -42,7 +47,11 @@ if TYPE_CHECKING:
     from .read import FORMATS as FORMATS
     from .read import infer_format as infer_format
     from .read import read_trace as read_trace
+    from .stimulus_columns import STIMULUS_COLUMNS as STIMULUS_COLUMNS
+    from .stimulus_columns import read_stimulus as read_stimulus
     from .table import TraceError as TraceError
+    from .trace import STIMULUS_KINDS as STIMULUS_KINDS
+    from .trace import StimulusRecord as StimulusRecord
     from .trace import Trace as Trace
 
 

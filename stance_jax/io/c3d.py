@@ -7,7 +7,7 @@ import struct
 
 import numpy as np
 
-from . import preprocess
+from . import preprocess, stimulus_columns
 from .mocap import marker_angle
 from .preprocess import MAX_ABS_ANGLE_RAD
 from .table import QUOTE_LIMIT, TraceError, Where, shown
@@ -125,6 +125,8 @@ def read_c3d(
     detrend: str | None = None,
     max_gap_s: float = 0.0,
     max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
+    stimulus=None,
+    stimulus_kind: str | None = None,
 ) -> Trace:
     """Read a C3D file (ezc3d) as the sagittal sway angle.
 
@@ -139,6 +141,10 @@ def read_c3d(
 
     Defaults: ``sample_rate=None`` (the file's rate), ``lowpass_hz=10`` (4th-order zero-phase
     Butterworth on the angle), ``detrend=None``, ``max_gap_s=0`` (any missing point is an error).
+
+    Stimulus: ``stimulus=PATH``, a separate file with ``time_s`` (the trace's clock) and one of
+    ``torque_Nm``, ``surface_tilt_rad|deg``, ``visual_tilt_rad|deg`` (``stimulus_kind`` picks a
+    kind), becomes ``Trace.stimulus`` on the trace's grid (docs/io.md, "Stimulus columns").
     """
     if use not in ("auto", "markers", "analog"):
         raise ValueError(f"use must be 'auto', 'markers' or 'analog', got {use!r}")
@@ -232,4 +238,6 @@ def read_c3d(
         "mass_kg": mass_kg,
         **info,
     }
-    return preprocess.finish(time, angle, source, metadata, max_abs_angle_rad)
+    trace = preprocess.finish(time, angle, source, metadata, max_abs_angle_rad)
+    samples = stimulus_columns.file_samples(stimulus, stimulus_kind, source)
+    return stimulus_columns.attach(trace, samples, max_gap_s)

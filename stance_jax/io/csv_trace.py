@@ -1,4 +1,5 @@
-"""Angle tables: a ``time_s`` column and exactly one of ``angle_rad`` / ``angle_deg``."""
+"""Angle tables: a ``time_s`` column, exactly one of ``angle_rad`` / ``angle_deg``, and at most
+one stimulus column (:mod:`.stimulus_columns`)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import tempfile
 
 import numpy as np
 
-from . import preprocess
+from . import preprocess, stimulus_columns
 from .preprocess import MAX_ABS_ANGLE_RAD
 from .table import TraceError, read_table, shown
 from .trace import Trace
@@ -28,6 +29,8 @@ def read_csv_trace(
     detrend: str | None = None,
     max_gap_s: float = 0.0,
     max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
+    stimulus=None,
+    stimulus_kind: str | None = None,
 ) -> Trace:
     """Read a table with ``time_s`` and an explicit ``angle_rad`` or ``angle_deg`` column.
 
@@ -40,6 +43,10 @@ def read_csv_trace(
     rate (a uniform grid at the median step if the time stamps are irregular by more than 1 %),
     ``lowpass_hz=None`` (no filter), ``detrend=None``, ``max_gap_s=0`` (any NaN is an error).
     ``height_m`` and ``mass_kg`` are only recorded in ``metadata``.
+
+    Stimulus: one of the columns ``torque_Nm``, ``surface_tilt_rad|deg``, ``visual_tilt_rad|deg``
+    (``stimulus_kind`` picks a kind), or a separate file ``stimulus=PATH`` (``time_s`` and one
+    such column), becomes ``Trace.stimulus`` (docs/io.md, "Stimulus columns").
     """
     table = read_table(path)
     present = [c for c in ANGLE_COLUMNS if c in table.names]
@@ -89,20 +96,27 @@ def read_csv_trace(
         "mass_kg": mass_kg,
         **info,
     }
-    return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)
+    trace = preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)
+    samples = stimulus_columns.csv_samples(table, time_column, stimulus, stimulus_kind)
+    return stimulus_columns.attach(trace, samples, max_gap_s)
 
 
 def write_csv_trace(trace: Trace, path, *, overwrite: bool = False) -> pathlib.Path:
-    """Write ``time_s,angle_rad`` (17 significant digits) atomically; refuses to overwrite."""
+    """Write ``time_s,angle_rad`` (17 significant digits) atomically, and the stimulus as its SI
+    column (``torque_Nm``, ``surface_tilt_rad`` or ``visual_tilt_rad``); refuses to overwrite."""
     path = pathlib.Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
-    table = np.column_stack([trace.time_s, trace.angle_rad])
+    columns, names = [trace.time_s, trace.angle_rad], ["time_s", "angle_rad"]
+    if trace.stimulus is not None:
+        columns.append(trace.stimulus.values)
+        names.append(stimulus_columns.WRITTEN_COLUMNS[trace.stimulus.kind])
+    table = np.column_stack(columns)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "w") as stream:
             np.savetxt(
-                stream, table, delimiter=",", header="time_s,angle_rad", comments="", fmt="%.17g"
+                stream, table, delimiter=",", header=",".join(names), comments="", fmt="%.17g"
             )
         os.replace(temporary, path)
     except BaseException:

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.integrate
 from jaxtyping import Float
 
-from . import preprocess
+from . import preprocess, stimulus_columns
 from .preprocess import MAX_ABS_ANGLE_RAD
 from .table import TraceError, Where, read_table, shown
 from .trace import Trace
@@ -192,6 +192,8 @@ def read_forceplate(
     force_offset: str | None = "auto",
     min_kept_fraction: float = preprocess.MIN_KEPT_FRACTION,
     max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
+    stimulus=None,
+    stimulus_kind: str | None = None,
 ) -> Trace:
     """Read a force-plate table (the format of ``shared/data/forceplate``: one ``<plate> Fap (N)``,
     ``<plate> Fvert (N)``, ``<plate> CPap (m)`` triple per plate, e.g.
@@ -218,6 +220,10 @@ def read_forceplate(
     integration), ``sample_rate=None`` (the file's rate), ``detrend=None``, ``max_gap_s=0``.
     A warning is given when the force does not push the CoM towards the CoP
     (``corr(F, x_com - cop) < 0``: ``force_sign`` is probably wrong).
+
+    Stimulus: ``stimulus=PATH``, a separate file with ``time_s`` (the trace's clock) and one of
+    ``torque_Nm``, ``surface_tilt_rad|deg``, ``visual_tilt_rad|deg`` (``stimulus_kind`` picks a
+    kind), becomes ``Trace.stimulus`` on the trace's grid (docs/io.md, "Stimulus columns").
     """
     path = pathlib.Path(path)
     if not 0 <= min_kept_fraction <= 1:
@@ -357,6 +363,8 @@ def read_forceplate(
         "force_trend_n_per_s": info["force_trend_n_per_s"],
         "com_drift_m": info["com_drift_m"] if info["com_drift_removed"] else 0.0,
     }
-    return preprocess.finish(
+    trace = preprocess.finish(
         time, angle, table.source, metadata, max_abs_angle_rad, min_kept_fraction
     )
+    samples = stimulus_columns.file_samples(stimulus, stimulus_kind, table.source)
+    return stimulus_columns.attach(trace, samples, max_gap_s)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from jaxtyping import Float
 
-from . import preprocess
+from . import preprocess, stimulus_columns
 from .preprocess import MAX_ABS_ANGLE_RAD
 from .table import TraceError, Where, read_table
 from .trace import Trace
@@ -66,6 +66,8 @@ def read_mocap(
     detrend: str | None = None,
     max_gap_s: float = 0.0,
     max_abs_angle_rad: float = MAX_ABS_ANGLE_RAD,
+    stimulus=None,
+    stimulus_kind: str | None = None,
 ) -> Trace:
     """Read a marker table (columns ``<marker>_<axis>``, e.g. ``COG_X``, ``R.Ankle_Y``) as the
     sagittal sway angle ``atan2(COG_X - ankle_X, COG_Y - ankle_Y)``, ankle = mean of the ankle
@@ -75,6 +77,10 @@ def read_mocap(
     Butterworth on the angle; sway lies below 2 Hz), ``detrend=None`` (the mean lean is kept),
     ``max_gap_s=0`` (any missing marker value is an error). ``metadata["com_height_m"]`` is the
     mean CoM height above the ankles (``length_unit`` scales it; the angle does not depend on it).
+
+    Stimulus: ``stimulus=PATH``, a separate file with ``time_s`` (the trace's clock) and one of
+    ``torque_Nm``, ``surface_tilt_rad|deg``, ``visual_tilt_rad|deg`` (``stimulus_kind`` picks a
+    kind), becomes ``Trace.stimulus`` on the trace's grid (docs/io.md, "Stimulus columns").
     """
     table = read_table(path)
     markers = (com_marker, *ankle_markers)
@@ -110,4 +116,6 @@ def read_mocap(
         "mass_kg": mass_kg,
         **info,
     }
-    return preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)
+    trace = preprocess.finish(time, angle, table.source, metadata, max_abs_angle_rad)
+    samples = stimulus_columns.file_samples(stimulus, stimulus_kind, table.source)
+    return stimulus_columns.attach(trace, samples, max_gap_s)

@@ -61,6 +61,8 @@ def read_trace(
     sample_rate: float | None = None,
     lowpass_hz=_FORMAT_DEFAULT,
     detrend=_FORMAT_DEFAULT,
+    stimulus=None,
+    stimulus_kind: str | None = None,
     **options,
 ) -> Trace:
     """Read a sway recording as a :class:`Trace` with the reader of ``format``
@@ -69,7 +71,10 @@ def read_trace(
 
     ``lowpass_hz`` and ``detrend`` default to the reader's own defaults (csv: no filter;
     mocap, forceplate, c3d: 10 Hz; detrend None everywhere); ``sample_rate=None`` keeps the
-    file's rate. Other keyword options go to the reader (e.g. ``max_gap_s``, ``ankle_ap_m``)."""
+    file's rate. ``stimulus=PATH`` (a ``time_s`` column and one stimulus column) and
+    ``stimulus_kind`` give the trace its ``stimulus``; a CSV trace may carry its own stimulus
+    column instead (docs/io.md, "Stimulus columns"). Other keyword options go to the reader
+    (e.g. ``max_gap_s``, ``ankle_ap_m``)."""
     if format is None:
         format = infer_format(path)
     if format not in READERS:
@@ -79,5 +84,11 @@ def read_trace(
     if detrend is not _FORMAT_DEFAULT:
         options["detrend"] = detrend
     return READERS[format](
-        path, height_m=height_m, mass_kg=mass_kg, sample_rate=sample_rate, **options
+        path,
+        height_m=height_m,
+        mass_kg=mass_kg,
+        sample_rate=sample_rate,
+        stimulus=stimulus,
+        stimulus_kind=stimulus_kind,
+        **options,
     )
