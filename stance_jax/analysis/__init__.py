@@ -8,7 +8,10 @@
   and K_p, elasticities;
 * :mod:`.simulation_metrics`: scalar metrics of one simulated trajectory and of its
   linearisation (the variables of a sweep);
-* :mod:`.sway_metrics`: sway metrics of a 1-D angle trace (Prieto et al. 1996).
+* :mod:`.sway_metrics`: sway metrics of a 1-D angle trace (Prieto et al. 1996);
+* :mod:`.frf`: nonparametric closed-loop frequency responses to a periodic stimulus (joint
+  input-output and direct plant estimates, confidence bands) and a state-space model's response
+  with its delta-method band.
 
 Nothing is imported here: ``stance_jax.simulate`` imports :mod:`.linear` and
 :mod:`.simulation_metrics` imports ``stance_jax.simulate``.
