@@ -44,6 +44,13 @@ _PUBLIC = {
     "NoisePerturbation": "model.perturbation",
     "thesis_perturbation": "model.perturbation",
     "band_limited_noise": "model.perturbation",
+    # stimuli (stance_jax.stimulus)
+    "PRTS": "stimulus",
+    "Multisine": "stimulus",
+    "RecordedSignal": "stimulus",
+    "ExternalTorque": "stimulus",
+    "SurfaceTilt": "stimulus",
+    "VisualTilt": "stimulus",
     # integration (stance_jax.simulate, stance_jax.solver)
     "solve": "simulate",
     "Solution": "simulate",
@@ -70,6 +77,7 @@ _SUBPACKAGES = (
     "sensitivity",
     "simulate",
     "solver",
+    "stimulus",
     "sweep",
     "verification",
 )
@@ -111,6 +119,12 @@ if TYPE_CHECKING:
     from .simulate import solve as solve
     from .solver import SolverSettings as SolverSettings
     from .solver import solver_settings as solver_settings
+    from .stimulus import PRTS as PRTS
+    from .stimulus import ExternalTorque as ExternalTorque
+    from .stimulus import Multisine as Multisine
+    from .stimulus import RecordedSignal as RecordedSignal
+    from .stimulus import SurfaceTilt as SurfaceTilt
+    from .stimulus import VisualTilt as VisualTilt
 
 
 def __getattr__(name: str):
