@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from real_recordings import FREE, SHARED, recordings
+from real_recordings import SHARED, active_free, recordings
 
 TRUTH = {
     "stiffness_scale": 0.15,
@@ -34,29 +34,38 @@ TRUTH = {
 }
 
 
-PASSIVE_BOUNDS = {"damping_scale": (0.01, 1000.0), "measurement_noise": (1e-6, 1e-3)}
+def passive_bounded() -> list:
+    """The passive fit's free quantities: damping and measurement noise bounded (notebook 04)."""
+    import fit
+
+    return [
+        fit.Scale("stiffness"),
+        fit.Scale("damping").bounded(0.01, 1000.0),
+        fit.Nuisance("noise_torque"),
+        fit.Nuisance("measurement_noise").bounded(1e-6, 1e-3),
+    ]
 
 
 def synthetic_traces(n: int):
     import jax.numpy as jnp
 
-    from fit import ParameterSpace, StochasticData, StochasticObjective
+    from fit import Nuisance, ParameterSpace, StochasticData, StochasticObjective
     from fit.active import feedback_model
     from fit.kalman import discretise
     from stance_jax.io.trace import Trace
     from stance_jax.model.control import DelayedPD
     from stance_jax.model.params import thesis_parameters
 
-    names = FREE + ["noise_torque", "measurement_noise"]
-    model, noise = feedback_model(names, DelayedPD(400.0, 250.0, 0.15))
+    free = active_free() + [Nuisance("noise_torque"), Nuisance("measurement_noise")]
+    model, noise = feedback_model(free, DelayedPD(400.0, 250.0, 0.15))
     objective = StochasticObjective(
-        ParameterSpace.from_names(names),
+        ParameterSpace(free),
         thesis_parameters(),
         StochasticData(jnp.zeros(20), jnp.asarray(0.01), jnp.ones(20)),
         model=model,
         noise=noise,
     )
-    v = jnp.asarray([TRUTH[k] for k in names])
+    v = jnp.asarray([TRUTH[q.name] for q in free])
     Ad, Qd = (np.asarray(x) for x in discretise(objective.sde(v), TRUTH["noise_torque"], 0.01))
     w, V = np.linalg.eigh(Qd)
     L = V * np.sqrt(np.clip(w, 0.0, None))
@@ -80,14 +89,12 @@ def case_batchfit(quick: bool) -> dict:
     real = SHARED.is_dir()
     traces = recordings(n)[1:] if real else synthetic_traces(n)
     runs = {
-        "passive": lambda: fit.fit_batch(
-            traces, ["stiffness_scale", "damping_scale"], "stochastic", bounds=PASSIVE_BOUNDS
-        ),
+        "passive": lambda: fit.fit_batch(traces, passive_bounded(), "stochastic"),
         "active": lambda: fit.fit_batch(
-            traces, FREE, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15)
+            traces, active_free(), "stochastic", controller=DelayedPD(600.0, 200.0, 0.15)
         ),
         "passive_5Hz": lambda: fit.fit_batch(
-            traces, ["stiffness_scale"], "stochastic", sample_rate=5.0
+            traces, [fit.Scale("stiffness")], "stochastic", sample_rate=5.0
         ),
     }
     times, converged = {}, {}

@@ -26,6 +26,7 @@ import numpy as np
 
 import stance_jax
 from fit.active import ACTIVE_RATE_HZ, feedback_model
+from fit.free import ControlGain, NoiseCorner, Nuisance, Scale
 from fit.groups import ParameterSpace
 from fit.kalman import discretise
 from fit.stochastic import StochasticData, StochasticObjective
@@ -42,6 +43,16 @@ TRUTH = {
 }
 """Passive elastic 0.15 x 3129 = 469 N m/rad (0.73 m g h), K_p 400 N m/rad (0.63 m g h): total
 1.36 m g h."""
+FREE = [
+    Scale("stiffness"),
+    ControlGain("stiffness"),
+    ControlGain("damping"),
+    ControlGain("delay"),
+    NoiseCorner(),
+    Nuisance("noise_torque"),
+    Nuisance("measurement_noise"),
+]
+"""The free quantities, those of :data:`TRUTH` in its order."""
 PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis set)
 MGH = 640.0
 DURATIONS = (60.0, 180.0, 600.0)
@@ -65,10 +76,11 @@ def simulate_linear(sde, noise, meas, dt, n, key):
 
 def main() -> dict:
     base = stance_jax.thesis_parameters()
-    names = list(TRUTH)
-    space = ParameterSpace.from_names(names)
+    space = ParameterSpace(FREE)
+    names = list(space.names)
+    assert names == list(TRUTH)
     model, noise = feedback_model(
-        names,
+        FREE,
         DelayedPD(TRUTH["control_stiffness"], TRUTH["control_damping"], TRUTH["control_delay"]),
     )
     v = jnp.asarray([TRUTH[n] for n in names])

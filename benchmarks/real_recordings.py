@@ -35,7 +35,19 @@ import numpy as np
 
 HERE = pathlib.Path(__file__).resolve().parent
 SHARED = HERE.parent.parent / "shared" / "data"
-FREE = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
+FREE_NAMES = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
+"""The names of :func:`active_free`'s quantities (as the results report them)."""
+
+
+def active_free(lowpass: bool = False) -> list:
+    """The free quantities of the active fits: the passive stiffness scale, K_p, K_d and tau, and
+    with low-pass torque noise its corner."""
+    import fit
+
+    gains = [fit.ControlGain(g) for g in ("stiffness", "damping", "delay")]
+    return [fit.Scale("stiffness"), *gains] + ([fit.NoiseCorner()] if lowpass else [])
+
+
 LITERATURE = {
     "total_per_mgh": (1.2, 1.7),
     "control_damping_per_mgh_s": (0.3, 0.77),
@@ -67,7 +79,7 @@ def fit_all(traces, lowpass: bool):
     import fit
     from stance_jax.model.control import DelayedPD
 
-    free = FREE + (["noise_corner_hz"] if lowpass else [])
+    free = active_free(lowpass)
     start = time.perf_counter()
     results = fit.fit_batch(
         traces, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15), compare=True
@@ -254,7 +266,7 @@ def main(argv=None) -> None:
             "noise": args.noise,
             "wall_s": wall,
             "machine": f"{platform.machine()}, {platform.processor() or ''}",
-            "free": FREE,
+            "free": FREE_NAMES,
             "summary": summary(rows),
             "reproducibility": reproducibility(rows),
             "trials": rows,

@@ -46,7 +46,7 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 import stance_jax  # noqa: E402
-from fit import FisherScoring, ParameterSpace, fit_batch  # noqa: E402
+from fit import ControlGain, FisherScoring, ParameterSpace, Scale, fit_batch  # noqa: E402
 from stance_jax.io.trace import Trace  # noqa: E402
 from stance_jax.model import FullModel  # noqa: E402
 from stance_jax.model.control import ClosedLoop, DelayedPD  # noqa: E402
@@ -69,8 +69,9 @@ PASSIVE_ELASTIC_AT_SCALE_1 = 3129.0  # N m/rad: static 2489 + 2 g-bar (thesis se
 TOTAL = PASSIVE_ELASTIC_AT_SCALE_1 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]
 START = DelayedPD(600.0, 200.0, 0.12)
 """The fit's start controller (the truth is not the start)."""
-CONTROL_FREE = ["control_stiffness", "control_damping", "control_delay"]
-PRIOR = {"stiffness_scale": (0.15, 0.06)}
+CONTROL_FREE = [ControlGain("stiffness"), ControlGain("damping"), ControlGain("delay")]
+PRIOR = (0.15, 0.06)
+"""The prior (mean, sd) of ``stiffness_scale`` in the fit where it is free."""
 NOISE_RATE_HZ = 100.0
 """The noise torque's grid (exact OU samples, linearly interpolated; the solver steps to every
 knot)."""
@@ -83,7 +84,7 @@ def simulate_traces(seeds, duration: float, rtol: float = 1e-4, atol: float = 1e
     (``diffrax.ClipStepSizeController``), which measured 2.3x fewer steps than stepping across the
     knots at rtol 1e-5 and 1/6 of its error (8e-7 rad over 60 s against rtol 1e-8).  White
     measurement noise of ``TRUTH["measurement_noise"]`` is added per seed (numpy, seeded)."""
-    params = ParameterSpace.from_names(["stiffness_scale"]).apply(
+    params = ParameterSpace([Scale("stiffness")]).apply(
         stance_jax.thesis_parameters(), jnp.array([TRUTH["stiffness_scale"]])
     )
     model = ClosedLoop(
@@ -149,22 +150,22 @@ def _solve_seeds(model, params, z0, ts, knots, torques, rtol, atol, max_steps):
 
 def fit_traces(params, traces, prior: bool = False, method: str = "fisher"):
     """One vmapped stochastic fit of all traces: K_p, K_d, tau free (+ the nuisances), the corner
-    known; the passive stiffness known, or free under :data:`PRIOR`.  ``method``: ``"fisher"``
+    known; the passive stiffness known, or free under :data:`PRIOR`; returns the names of the free
+    quantities and the results.  ``method``: ``"fisher"``
     (``FisherScoring()``: with the passive stiffness known the information is well conditioned) or
     ``"bfgs"`` (the active fits' default ``optx.BFGS``, always used under the prior: Fisher scoring
     stalls on the near-singular information there)."""
-    free = (["stiffness_scale"] if prior else []) + CONTROL_FREE
+    free = ([Scale("stiffness").with_prior(*PRIOR)] if prior else []) + CONTROL_FREE
     base = (
         stance_jax.thesis_parameters() if prior else params
     )  # stiffness_scale multiplies the base's stiffness
-    return free, fit_batch(
+    return [q.name for q in free], fit_batch(
         traces,
         free,
         "stochastic",
         controller=START,
         base=base,
         noise_corner_hz=TRUTH["noise_corner_hz"],
-        priors=PRIOR if prior else None,
         method=FisherScoring() if method == "fisher" and not prior else None,
     )
 
@@ -290,7 +291,7 @@ def main(argv=None) -> int:
             "summary": s,
             "seeds": rows,
             "free": free + ["noise_torque", "measurement_noise"],
-            "priors": PRIOR if prior else {},
+            "priors": {"stiffness_scale": PRIOR} if prior else {},
         }
         document |= {"prior_fit": part} if prior else part
     print(

@@ -534,7 +534,9 @@ def case_fit(quick: bool) -> dict:
     trace = Trace(np.asarray(ts), data, "synthetic release (benchmarks/run.py)", {})
 
     def jax_fit(model=FULL):
-        return fit.fit_trace(trace, free=("stiffness_scale", "damping_scale"), model=model)
+        return fit.fit_trace(
+            trace, free=(fit.Scale("stiffness"), fit.Scale("damping")), model=model
+        )
 
     z0 = np.asarray(FULL.initial_state(float(data[0]), params))
 

@@ -3,7 +3,9 @@
 ``fit(objective, free, solver)`` fits the free quantities (:mod:`fit.free`) of an objective
 (:class:`TrajectoryObjective` of a release, :class:`StochasticObjective` of spontaneous sway)
 with a solver value (:mod:`fit.solvers`, optimistix, optax) and returns a :class:`FitResult`;
-``fit_trace`` and ``fit_batch`` fit recorded traces by name.  See ``docs/fitting.md``.
+``fit_trace`` and ``fit_batch`` fit recorded traces, free quantities given as values too
+(``stance fit --free NAME,...`` is the command line's grammar of their names).
+See ``docs/fitting.md``.
 """
 
 import stance_jax  # noqa: F401  (float64)
@@ -16,6 +18,7 @@ from .core import fit as fit
 from .free import Bounded as Bounded
 from .free import ControlGain as ControlGain
 from .free import FitError as FitError
+from .free import Flat as Flat
 from .free import Identity as Identity
 from .free import Log as Log
 from .free import LogBounded as LogBounded
@@ -25,7 +28,6 @@ from .free import Nuisance as Nuisance
 from .free import Parameter as Parameter
 from .free import Scale as Scale
 from .groups import ParameterSpace as ParameterSpace
-from .names import parse_free as parse_free
 from .objective import AbstractLeastSquaresObjective as AbstractLeastSquaresObjective
 from .objective import AbstractObjective as AbstractObjective
 from .objective import Linearisation as Linearisation

@@ -1,5 +1,5 @@
 """What fits under neural feedback start from: the model and noise of the free quantities
-named, the default prior of the passive stiffness, the delay's extra starts, the likelihood's
+given, the default prior of the passive stiffness, the delay's extra starts, the likelihood's
 sample rate."""
 
 import dataclasses
@@ -11,8 +11,7 @@ from stance_jax.model import params as P
 from stance_jax.model.control import DEFAULT_PD, ClosedLoop, DelayedPD, Passive
 
 from .derived import gravitational_stiffness, passive_elastic_stiffness
-from .free import CONTROL, FitError
-from .names import CONTROL_NAMES
+from .free import CONTROL, ControlGain, FitError, NoiseCorner
 from .stochastic import LowPassNoise, WhiteNoise
 
 ACTIVE_RATE_HZ = 5.0
@@ -39,12 +38,15 @@ def passive_stiffness_prior(base: P.Params) -> tuple[float, float]:
 
 
 def feedback_model(free, controller, noise_corner_hz=None):
-    """The model and torque noise of a stochastic fit of the free quantities named ``free``:
-    ``FullModel()`` and white noise without feedback, else ``ClosedLoop(QuasiStaticModel(),
-    controller)`` (``controller`` None: :data:`~stance_jax.model.control.DEFAULT_PD`, with the
-    default integral gain where ``control_integral`` is free) and low-pass noise where
-    ``noise_corner_hz`` is free or given."""
-    control_free = [n for n in free if n in CONTROL_NAMES]
+    """The model and torque noise of a stochastic fit of the free quantities ``free`` (values of
+    :mod:`fit.free`): ``FullModel()`` and white noise without feedback (no controller, no free
+    :class:`~fit.free.ControlGain` or :class:`~fit.free.NoiseCorner`), else
+    ``ClosedLoop(QuasiStaticModel(), controller)`` (``controller`` None:
+    :data:`~stance_jax.model.control.DEFAULT_PD`, with the default integral gain where
+    ``ControlGain("integral")`` is free) and low-pass noise where ``NoiseCorner()`` is free or
+    ``noise_corner_hz`` given."""
+    control_free = [q.name for q in free if isinstance(q, (ControlGain, NoiseCorner))]
+    corner_free = any(isinstance(q, NoiseCorner) for q in free)
     if noise_corner_hz is not None and not (
         np.isfinite(float(noise_corner_hz)) and float(noise_corner_hz) > 0
     ):
@@ -65,7 +67,8 @@ def feedback_model(free, controller, noise_corner_hz=None):
         controller = DEFAULT_PD
     if not isinstance(controller, DelayedPD):
         raise FitError(f"controller {controller!r}; expected DelayedPD(...), Passive() or None")
-    if "control_integral" in control_free and controller.integral is None:
+    integral_free = any(isinstance(q, ControlGain) and q.gain == "integral" for q in free)
+    if integral_free and controller.integral is None:
         controller = dataclasses.replace(controller, integral=CONTROL["integral"][1])
     gains = {
         "control_stiffness": controller.stiffness,
@@ -84,8 +87,8 @@ def feedback_model(free, controller, noise_corner_hz=None):
                 + ("positive" if name == "control_delay" else "non-negative")
                 + " number"
             )
-    low_pass = "noise_corner_hz" in free or noise_corner_hz is not None
-    corner = 1.0 if "noise_corner_hz" in free or noise_corner_hz is None else float(noise_corner_hz)
+    low_pass = corner_free or noise_corner_hz is not None
+    corner = 1.0 if corner_free or noise_corner_hz is None else float(noise_corner_hz)
     return ClosedLoop(QuasiStaticModel(), controller), LowPassNoise(
         corner
     ) if low_pass else WhiteNoise()

@@ -1,8 +1,9 @@
-"""``fit_trace`` and ``fit_batch``: fits of recorded traces, by name, on :func:`fit.fit`.
+"""``fit_trace`` and ``fit_batch``: fits of recorded traces on :func:`fit.fit`.
 
 They build the objective of each trace (:class:`~fit.trajectory.TrajectoryObjective` of a
 release or perturbation, :class:`~fit.stochastic.StochasticObjective` of spontaneous sway), the
-free quantities from their names (:mod:`fit.names`) and the model of a fit under feedback, then
+nuisances it needs and the model of a fit under feedback around the free quantities given as
+values (:mod:`fit.free`; their names are the command line's grammar, ``stance_jax/cli/``), then
 call :func:`fit.fit`.  ``Auto()`` fits the quasi-static model first and checks it against the
 full model (``docs/fitting.md``); active fits get their default prior, delay restarts and
 likelihood sample rate here.
@@ -23,9 +24,8 @@ from stance_jax.model.control import ClosedLoop
 
 from .active import ACTIVE_RATE_HZ, DELAY_RESTARTS, feedback_model, passive_stiffness_prior
 from .core import fit
-from .free import NOISE_NUISANCES, FitError
+from .free import AbstractFree, ControlGain, FitError, NoiseCorner, Normal, Nuisance, Scale
 from .groups import ParameterSpace
-from .names import CONTROL_NAMES
 from .release import model_angle
 from .result import FitResult, attach_comparison
 from .solvers import FisherScoring
@@ -34,13 +34,47 @@ from .traces import as_arrays
 from .trajectory import TrajectoryObjective
 
 OBJECTIVES = ("trajectory", "stochastic")
-INITIAL = {"estimated": ["alpha0"], "first-sample": [], "free": ["alpha0", "alpha_dot0"]}
-"""Release start conditions and the nuisances each one fits."""
+INITIAL = {
+    "estimated": (Nuisance("alpha0"),),
+    "first-sample": (),
+    "free": (Nuisance("alpha0"), Nuisance("alpha_dot0")),
+}
+"""Release start conditions and the nuisances each one fits (unless ``free`` has them)."""
+DEFAULT_FREE = (Scale("stiffness"), Scale("damping"))
+"""The free quantities of a fit unless told: the scales of all stiffness and all damping."""
+
+
+def _values(free) -> list[AbstractFree]:
+    """``free`` without repeats, or :class:`FitError` for anything but free quantity values."""
+    free = list(dict.fromkeys(free))
+    wrong = [q for q in free if not isinstance(q, AbstractFree)]
+    if wrong:
+        raise FitError(
+            f"{wrong[0]!r} is not a free quantity: expected values such as Scale('stiffness'), "
+            "Parameter('k_b_CD'), ControlGain('delay'), NoiseCorner() or Nuisance('alpha0') "
+            "from fit (names such as 'stiffness_scale' are the command line's, stance fit --free)"
+        )
+    return free
+
+
+def _with(free, extra) -> list[AbstractFree]:
+    """``free`` followed by those of ``extra`` whose names it lacks."""
+    names = {q.name for q in free}
+    return list(free) + [q for q in extra if q.name not in names]
+
+
+def _is_control(q) -> bool:
+    return isinstance(q, (ControlGain, NoiseCorner))
+
+
+def _is_total_stiffness(q) -> bool:
+    """``q`` is ``Scale("stiffness")`` of every tissue entry (any transform and prior)."""
+    return isinstance(q, Scale) and q.field == "stiffness" and q.tissue is q.unit_row is None
 
 
 def fit_trace(
     trace,
-    free: Sequence[str] = ("stiffness_scale", "damping_scale"),
+    free: Sequence[AbstractFree] = DEFAULT_FREE,
     objective: str = "trajectory",
     start: Mapping[str, float] | None = None,
     seed: int = 0,
@@ -49,8 +83,6 @@ def fit_trace(
     method=None,
     restarts: int = 1,
     base: P.Params | None = None,
-    bounds: Mapping | None = None,
-    priors: Mapping | None = None,
     torque=None,
     segments: int = 1,
     maxiter: int | None = None,
@@ -62,7 +94,9 @@ def fit_trace(
     sample_rate: float | None | str = "auto",
     noise_corner_hz: float | None = None,
 ) -> FitResult:
-    """Fit the free groups to one trace (anything with ``time_s``, ``angle_rad`` and ``source``).
+    """Fit the free quantities ``free`` (values of :mod:`fit.free`, with their bounds and priors:
+    ``Scale("stiffness").bounded(0.1, 10)``, ``Nuisance("measurement_noise").bounded(1e-6, 1e-3)``)
+    to one trace (anything with ``time_s``, ``angle_rad`` and ``source``).
 
     ``objective="trajectory"`` (3a: release/perturbation responses; known input ``torque`` as a
     ``TabulatedTorque`` or ``(times, values)``; ``segments > 1`` for multiple shooting) or
@@ -71,22 +105,25 @@ def fit_trace(
     ``"first-sample"`` takes the first sample, ``"free"`` fits ``alpha0`` and ``alpha_dot0``.
     ``model`` is ``Auto()`` (quasi-static, checked against and if need be refitted with the full
     model), ``QuasiStaticModel()`` or ``FullModel()``; ``method`` a solver object (None: the
-    objective's default).  ``start``, ``bounds`` and ``priors`` map groups to start values,
-    ``(lo, hi)`` and ``(mean, sd)``; ``restarts`` runs also start from 30 % log-scale perturbations
-    drawn with PRNG ``seed``, the best kept.  ``progress(label, iterations, value)`` reports.
+    objective's default).  ``start`` maps quantity names (those of the result) to start values;
+    a value in ``free`` of a nuisance the fit adds (``alpha0``, ``noise_torque``, ...) replaces
+    the default one, with its bounds and prior.  ``restarts`` runs also start from 30 % log-scale
+    perturbations drawn with PRNG ``seed``, the best kept.  ``progress(label, iterations, value)``
+    reports.
 
     Stochastic fits under neural feedback (:mod:`fit.stochastic`): ``controller`` is a
-    ``DelayedPD`` (its fields are the start values, or the fixed values of control groups that
-    are not free) or None; free control groups (``control_stiffness``, ``control_damping``,
-    ``control_delay``, ``control_integral``, ``noise_corner_hz``) without a controller close the
-    loop with ``DelayedPD`` at the default starts of :data:`fit.free.CONTROL`.  ``sample_rate``
-    (Hz) subsamples the trace for the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active
-    fits and comparisons, every sample for passive ones; ``None``: every sample); ``compare=True``
-    also fits the passive model to the same samples and fills ``comparison``.  The torque noise
-    is white unless ``noise_corner_hz`` is free or given (a fixed corner, Hz: low-pass noise).  A
-    free ``stiffness_scale`` of an active fit gets the prior :data:`PASSIVE_STIFFNESS_PRIOR_MGH`
-    unless ``priors`` names it (``priors={"stiffness_scale": None}``: none), and ``derived`` reports
-    the passive, neural and total stiffness (:func:`fit.derived.stiffness_decomposition`).
+    ``DelayedPD`` (its fields are the start values, or the fixed values of control gains that
+    are not free) or None; free control quantities (:class:`~fit.free.ControlGain`,
+    :class:`~fit.free.NoiseCorner`) without a controller close the loop with ``DelayedPD`` at the
+    default starts of :data:`fit.free.CONTROL`.  ``sample_rate`` (Hz) subsamples the trace for
+    the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active fits and comparisons, every
+    sample for passive ones; ``None``: every sample); ``compare=True`` also fits the passive
+    model to the same samples and fills ``comparison``.  The torque noise is white unless
+    ``NoiseCorner()`` is free or ``noise_corner_hz`` given (a fixed corner, Hz: low-pass noise).
+    A free ``Scale("stiffness")`` of an active fit gets the prior
+    :data:`PASSIVE_STIFFNESS_PRIOR_MGH` unless it carries one (``prior=Flat()``: none), and
+    ``derived`` reports the passive, neural and total stiffness
+    (:func:`fit.derived.stiffness_decomposition`).
     """
     if objective not in OBJECTIVES:
         raise FitError(f"objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
@@ -97,7 +134,7 @@ def fit_trace(
         )
     base = P.thesis_parameters() if base is None else base
     P.validate(base, source="fit: base parameters")
-    free = list(dict.fromkeys(free))
+    free = _values(free)
     if objective == "stochastic":
         if torque is not None or segments != 1:
             raise FitError("torque and segments apply to trajectory fits only")
@@ -113,8 +150,6 @@ def fit_trace(
             seed,
             restarts=restarts,
             base=base,
-            bounds=bounds,
-            priors=priors,
             maxiter=maxiter,
             method=method,
             progress=progress,
@@ -128,7 +163,7 @@ def fit_trace(
         raise FitError("controller, compare and sample_rate apply to stochastic fits only")
     if initial not in INITIAL:
         raise FitError(f"initial {initial!r}; expected one of {', '.join(INITIAL)}")
-    free = free + [n for n in INITIAL[initial] if n not in free]
+    free = _with(free, INITIAL[initial])
     options = dict(
         start=start,
         restarts=restarts,
@@ -136,7 +171,7 @@ def fit_trace(
         max_steps=50 if maxiter is None else maxiter,
         progress=progress,
     )
-    space = ParameterSpace.from_names(free, bounds, priors)
+    space = ParameterSpace(free)
 
     def objective_of(model):
         return TrajectoryObjective.from_trace(
@@ -222,15 +257,13 @@ def _auto(objective_of, space, method, model, options) -> FitResult:
 
 def fit_batch(
     traces: Sequence,
-    free: Sequence[str] = ("stiffness_scale", "damping_scale"),
+    free: Sequence[AbstractFree] = DEFAULT_FREE,
     objective: str = "stochastic",
     start: Mapping[str, float] | None = None,
     seed: int = 0,
     *,
     restarts: int = 1,
     base: P.Params | None = None,
-    bounds: Mapping | None = None,
-    priors: Mapping | None = None,
     maxiter: int | None = None,
     method=None,
     progress=None,
@@ -249,6 +282,7 @@ def fit_batch(
         raise FitError("fit_batch needs at least one trace")
     base = P.thesis_parameters() if base is None else base
     P.validate(base, source="fit: base parameters")
+    free = _values(free)
     if objective != "stochastic":
         maxiter = 50 if maxiter is None else maxiter
         if controller is not None or compare or sample_rate != "auto":
@@ -263,8 +297,6 @@ def fit_batch(
                     seed,
                     restarts=restarts,
                     base=base,
-                    bounds=bounds,
-                    priors=priors,
                     maxiter=maxiter,
                     method=method,
                     progress=progress,
@@ -283,8 +315,6 @@ def fit_batch(
     options = dict(
         restarts=restarts,
         base=base,
-        bounds=bounds,
-        priors=priors,
         maxiter=maxiter,
         method=method,
         progress=progress,
@@ -296,7 +326,7 @@ def fit_batch(
     return processes.shared(
         lambda share: _fit_stochastic(
             [traces[i] for i in share],
-            list(dict.fromkeys(free)),
+            free,
             start,
             seed,
             pad_to=pad,
@@ -315,8 +345,6 @@ def _fit_stochastic(
     *,
     restarts,
     base,
-    bounds,
-    priors,
     maxiter,
     method,
     progress,
@@ -334,26 +362,25 @@ def _fit_stochastic(
             "compare=True compares a passive fit with an active one: give a controller or free "
             "control groups"
         )
-    user_priors = priors
-    stiffness_prior = passive_stiffness_prior(base) if active else None
-    if active and "stiffness_scale" in free and "stiffness_scale" not in (priors or {}):
-        priors = dict(priors or {}) | {"stiffness_scale": stiffness_prior}
+    stiffness = [q for q in free if _is_total_stiffness(q)] if active else []
+    stiffness_prior = passive_stiffness_prior(base) if stiffness else None
+    given = {stiffness[0].name: stiffness_prior[0]} if stiffness else {}
+    active_free = [
+        dataclasses.replace(q, prior=Normal(*stiffness_prior))
+        if stiffness and q is stiffness[0] and q.prior is None
+        else q
+        for q in free
+    ]
     rate = (ACTIVE_RATE_HZ if active or compare else None) if sample_rate == "auto" else sample_rate
     objectives = [
         StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=base)
         for x in traces
     ]
-    # the noise nuisances join by name, so that bounds and priors may name them
-    space = ParameterSpace.from_names(
-        free + [n for n in NOISE_NUISANCES if n not in free], bounds, priors
-    )
-    given = {"stiffness_scale": stiffness_prior[0]} if active and "stiffness_scale" in free else {}
-    variants = (
-        [{"control_delay": d} for d in DELAY_RESTARTS] if active and "control_delay" in free else []
-    )
-    results = fit(
+    delay = [q for q in free if isinstance(q, ControlGain) and q.gain == "delay"] if active else []
+    variants = [{delay[0].name: d} for d in DELAY_RESTARTS] if delay else []
+    results = fit(  # the objective adds the noise nuisances free lacks
         objectives,
-        space.groups,
+        active_free,
         method,
         start=given | dict(start or {}),
         start_variants=variants,
@@ -364,19 +391,15 @@ def _fit_stochastic(
         pad_to=pad_to,
     )
     if compare:
-        passive_free = [n for n in free if n not in CONTROL_NAMES]
-        passive_bounds = {k: v for k, v in (bounds or {}).items() if k not in CONTROL_NAMES}
-        passive_priors = {k: v for k, v in (user_priors or {}).items() if k not in CONTROL_NAMES}
-        passive_start = {k: v for k, v in (start or {}).items() if k not in CONTROL_NAMES}
+        control = {q.name for q in free if _is_control(q)}
+        passive_start = {k: v for k, v in (start or {}).items() if k not in control}
         passive = _fit_stochastic(
             traces,
-            passive_free,
+            [q for q in free if not _is_control(q)],
             passive_start,
             seed,
             restarts=restarts,
             base=base,
-            bounds=passive_bounds,
-            priors=passive_priors,
             maxiter=maxiter,
             method=method,
             progress=None,

@@ -13,7 +13,7 @@ user file):
 Each carries a transform to unconstrained coordinates ``u`` (:class:`Log`: ``u = log value``;
 :class:`LogBounded`: ``log value = log lo + (log hi - log lo) sigmoid(u)``; :class:`Identity`
 and :class:`Bounded` for signed quantities) and an optional Gaussian :class:`Normal` prior on
-the value.
+the value (``Scale("stiffness").bounded(0.1, 10).with_prior(1.0, 0.5)``).
 """
 
 import abc
@@ -51,6 +51,15 @@ class Normal:
 
     def log_density(self, value):
         return -0.5 * ((value - self.mean) / self.sd) ** 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Flat:
+    """No prior term; as a quantity's prior it also keeps off a default one (``fit_trace`` gives
+    ``Scale("stiffness")`` of an active fit a prior unless the value carries one)."""
+
+    def log_density(self, value):
+        return jnp.zeros_like(value)
 
 
 class AbstractTransform(abc.ABC):
@@ -186,8 +195,8 @@ class AbstractFree(abc.ABC):
 
     @property
     @abc.abstractmethod
-    def prior(self) -> Normal | None:
-        """The Gaussian prior of the value, or None."""
+    def prior(self) -> Normal | Flat | None:
+        """The Gaussian prior of the value, :class:`Flat` or None (no prior)."""
 
     @abc.abstractmethod
     def default_start(self, base: P.Params) -> float:
@@ -222,6 +231,16 @@ class AbstractFree(abc.ABC):
     def to_value(self, u):
         return self.transform.to_value(u)
 
+    def bounded(self, lo: float, hi: float) -> "AbstractFree":
+        """This quantity within ``(lo, hi)``: :class:`LogBounded` if positive, else
+        :class:`Bounded`."""
+        transform = LogBounded(lo, hi) if self.positive else Bounded(lo, hi)
+        return dataclasses.replace(self, transform=transform)
+
+    def with_prior(self, mean: float, sd: float) -> "AbstractFree":
+        """This quantity with the Gaussian prior ``Normal(mean, sd)``."""
+        return dataclasses.replace(self, prior=Normal(mean, sd))
+
 
 TISSUES = {"tendon": 0, "muscle": 1, "ligament": 2, "a": 0, "b": 1, "c": 2}
 """The sub-unit columns of the tissue tables, by tissue and by thesis letter."""
@@ -237,7 +256,7 @@ class Scale(AbstractFree):
     tissue: str | None = None
     unit_row: str | None = None
     transform: AbstractTransform = Log()
-    prior: Normal | None = None
+    prior: Normal | Flat | None = None
     kind = "scale"
     unit = "1"
 
@@ -285,7 +304,7 @@ class Parameter(AbstractFree):
 
     parameter: str
     transform: AbstractTransform | None = None
-    prior: Normal | None = None
+    prior: Normal | Flat | None = None
     kind = "parameter"
     unit = "SI"
 
@@ -341,7 +360,7 @@ class Nuisance(_ObjectiveQuantity):
 
     quantity: str
     transform: AbstractTransform | None = None
-    prior: Normal | None = None
+    prior: Normal | Flat | None = None
     kind = "nuisance"
 
     def __post_init__(self):
@@ -382,7 +401,7 @@ class ControlGain(_ObjectiveQuantity):
 
     gain: str
     transform: AbstractTransform | None = None
-    prior: Normal | None = None
+    prior: Normal | Flat | None = None
     kind = "control"
 
     def __post_init__(self):
@@ -411,7 +430,7 @@ class NoiseCorner(_ObjectiveQuantity):
     """The corner frequency (Hz) of first-order low-pass torque noise."""
 
     transform: AbstractTransform | None = None
-    prior: Normal | None = None
+    prior: Normal | Flat | None = None
     kind = "control"
     unit = "Hz"
     name = "noise_corner_hz"

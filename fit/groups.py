@@ -16,7 +16,7 @@ from jaxtyping import Array, Float
 
 from stance_jax.model import params as P
 
-from .free import AbstractFree, FitError, Scale
+from .free import AbstractFree, FitError, Normal, Scale
 
 
 class ParameterSpace:
@@ -35,26 +35,11 @@ class ParameterSpace:
         if len(set(names)) != len(names):
             raise FitError(f"free groups repeat a name: {names}")
         if not groups:
-            raise FitError("no free groups: name at least one (e.g. stiffness_scale)")
+            raise FitError("no free quantities: give at least one (e.g. Scale('stiffness'))")
         self.groups = tuple(groups)
         self.names = tuple(names)
         # scales multiply first; a parameter given by value is then set over them
         self._order = sorted(range(len(groups)), key=lambda i: not isinstance(groups[i], Scale))
-
-    @classmethod
-    def from_names(
-        cls, names: Sequence[str], bounds: Mapping | None = None, priors: Mapping | None = None
-    ) -> ParameterSpace:
-        """The space of the free quantities called ``names`` (:func:`fit.names.parse_free`)."""
-        from .names import parse_free
-
-        bounds, priors = dict(bounds or {}), dict(priors or {})
-        for extra in set(bounds) | set(priors):
-            if extra not in names:
-                raise FitError(
-                    f"bound or prior given for {extra!r}, which is not free ({', '.join(names)})"
-                )
-        return cls([parse_free(n, bounds=bounds.get(n), prior=priors.get(n)) for n in names])
 
     def __len__(self) -> int:
         return len(self.groups)
@@ -125,7 +110,7 @@ class ParameterSpace:
                 "unit": g.unit,
                 "transform": "log" if g.positive else "identity",
                 "bounds": g.bounds,
-                "prior": None if g.prior is None else (g.prior.mean, g.prior.sd),
+                "prior": (g.prior.mean, g.prior.sd) if isinstance(g.prior, Normal) else None,
             }
             for g in self.groups
         ]

@@ -30,17 +30,19 @@ import matplotlib.pyplot as plt
 
 from stance_jax.cli._common import setup_compilation_cache
 from stance_jax.io import read_trace
-from fit import fit_trace, fit_batch
+from fit import Nuisance, Scale, fit_trace, fit_batch
 
 setup_compilation_cache()
 QUICK = os.environ.get("STANCE_QUICK") == "1"
 DATA = pathlib.Path.cwd().resolve().parent.parent / "shared" / "data"
 assert DATA.is_dir(), f"real recordings not found at {DATA}"
 RATE = 20.0  # Hz: resampled (anti-aliased) -- the sway lives below 2 Hz
-FREE = ["stiffness_scale", "damping_scale"]
+FREE = [Scale("stiffness"), Scale("damping")]
 # the readers low-pass the angle (8-10 Hz), so white measurement noise is not identifiable and
 # runs to zero; bound it (and the damping) so the fit ends at a stated bound, not at log(0)
-BOUNDS = {"damping_scale": (0.01, 1000.0), "measurement_noise": (1e-6, 1e-3)}"""),
+MEASUREMENT_NOISE = Nuisance("measurement_noise").bounded(1e-6, 1e-3)
+BOUNDED = [Scale("stiffness"), Scale("damping").bounded(0.01, 1000.0), Nuisance("noise_torque"),
+           MEASUREMENT_NOISE]"""),
     nbf.v4.new_markdown_cell("""## Motion capture: both scales free
 
 The sagittal angle of the centre of mass about the mean ankle centre; its mean (4.2 deg
@@ -50,7 +52,7 @@ converged when a group runs off to zero or infinity."""),
 unbounded = fit_trace(mocap, FREE, objective="stochastic")
 print(unbounded.summary())
 assert unbounded.converged or "ran off" in unbounded.message
-free_fit = fit_trace(mocap, FREE, objective="stochastic", bounds=BOUNDS)
+free_fit = fit_trace(mocap, BOUNDED, objective="stochastic")
 print(free_fit.summary())
 assert free_fit.converged, free_fit.message
 g = free_fit.goodness
@@ -64,8 +66,8 @@ assert free_fit.estimates["stiffness_scale"] < 0.4"""),
 With damping held at 100 % and the measurement noise bounded to (1e-6, 1e-3) rad, the fit of
 stiffness and noise intensity converges; its spectrum shows what the passive model can and
 cannot do."""),
-    nbf.v4.new_code_cell("""fixed = fit_trace(mocap, ["stiffness_scale"], objective="stochastic",
-                  bounds={"measurement_noise": BOUNDS["measurement_noise"]})
+    nbf.v4.new_code_cell("""fixed = fit_trace(mocap, [Scale("stiffness"), Nuisance("noise_torque"), MEASUREMENT_NOISE],
+                  objective="stochastic")
 print(fixed.summary())
 assert fixed.converged, fixed.message
 lo, hi = fixed.interval("stiffness_scale")
@@ -88,7 +90,7 @@ optimisation."""),
 if QUICK:
     files = files[:3]
 traces = [read_trace(f, sample_rate=RATE) for f in files]
-batch = fit_batch(traces, FREE, objective="stochastic", bounds=BOUNDS)
+batch = fit_batch(traces, BOUNDED, objective="stochastic")
 rows = []
 for f, r in zip(files, batch):
     rows.append((pathlib.Path(f).stem, r.converged, r.estimates["stiffness_scale"], r.std_errors["stiffness_scale"],

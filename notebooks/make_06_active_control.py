@@ -53,7 +53,8 @@ setup_compilation_cache()
 QUICK = os.environ.get("STANCE_QUICK") == "1"
 DATA = pathlib.Path.cwd().resolve().parent.parent / "shared" / "data"
 assert DATA.is_dir(), f"real recordings not found at {DATA}: this notebook needs ../shared/data"
-FREE = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
+FREE = [fit.Scale("stiffness"), fit.ControlGain("stiffness"), fit.ControlGain("damping"),
+        fit.ControlGain("delay")]
 CONTROLLER = DelayedPD(600.0, 200.0, 0.15)   # the start values of K_p, K_d, tau"""),
     nbf.v4.new_markdown_cell("""## The recordings
 
@@ -78,7 +79,7 @@ must reproduce the comparison's passive log-likelihood."""),
     nbf.v4.new_code_cell("""t0 = time.perf_counter()
 active = fit.fit_batch(traces, FREE, "stochastic", controller=CONTROLLER, compare=True)
 print(f"active + passive batch fits of {len(traces)} traces: {time.perf_counter() - t0:.0f} s")
-passive = fit.fit_batch(traces, ["stiffness_scale"], "stochastic", sample_rate=5.0)
+passive = fit.fit_batch(traces, [fit.Scale("stiffness")], "stochastic", sample_rate=5.0)
 for a, p in zip(active, passive):
     assert abs(a.options["likelihood_sample_rate_Hz"] - 5.0) < 1e-6 and a.options["samples"] == p.options["samples"]
     assert abs(p.log_likelihood - a.comparison["passive"]["log_likelihood"]) < 1e-6 * abs(p.log_likelihood)

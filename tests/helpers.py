@@ -87,8 +87,9 @@ def _objectives():
     }
 
 
-def stochastic_objective(names, base, controller=None, *, data=None, noise_corner_hz=None):
-    """The :class:`fit.StochasticObjective` of the free quantities ``names`` under ``controller``
+def stochastic_objective(free, base, controller=None, *, data=None, noise_corner_hz=None):
+    """The :class:`fit.StochasticObjective` of the free quantities ``free`` (values, the noise
+    nuisances among them) under ``controller``
     (None: passive; ``data``: 20 samples of zeros at 20 Hz where only the model matters), as
     ``fit_trace`` builds it."""
     import jax.numpy as jnp
@@ -96,11 +97,9 @@ def stochastic_objective(names, base, controller=None, *, data=None, noise_corne
     from fit import ParameterSpace, StochasticData, StochasticObjective
     from fit.active import feedback_model
 
-    model, noise = feedback_model(names, controller, noise_corner_hz)
+    model, noise = feedback_model(free, controller, noise_corner_hz)
     data = StochasticData(jnp.zeros(20), jnp.asarray(0.05), jnp.ones(20)) if data is None else data
-    return StochasticObjective(
-        ParameterSpace.from_names(names), base, data, model=model, noise=noise
-    )
+    return StochasticObjective(ParameterSpace(list(free)), base, data, model=model, noise=noise)
 
 
 # ------------------------------------------------------------------------------------ helpers

@@ -174,11 +174,25 @@ def test_the_solver_name_finder_finds_a_name(tmp_path):
     assert _solvers_by_name(path) == [2]
 
 
-def test_the_fit_core_takes_no_strings_of_the_name_grammar():
-    """The fit layer's core sees values: only the conveniences (api.py, active.py) and the space
-    (ParameterSpace.from_names) import the grammar of free quantities by name."""
-    users = {m for m, deps in GRAPH.items() if "fit.names" in deps}
-    assert users <= {"fit.api", "fit.active", "fit.groups", "fit"}, users
+def _defines_parse_free(path: pathlib.Path) -> bool:
+    return any(
+        isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name == "parse_free"
+        for node in ast.walk(ast.parse(path.read_text()))
+    )
+
+
+def test_the_free_name_grammar_lives_only_in_the_command_line():
+    """The library takes free quantities as values (``Scale("stiffness")``); the grammar of their
+    names (``stiffness_scale``, ``control_delay``) is the command line's: only modules of
+    ``stance_jax.cli`` import ``stance_jax.cli._free_names`` or define a ``parse_free``."""
+    outside = {
+        name
+        for name, path in MODULES.items()
+        if not name.startswith("stance_jax.cli")
+        and ("stance_jax.cli._free_names" in GRAPH[name] or _defines_parse_free(path))
+    }
+    assert outside == set()
+    assert _defines_parse_free(MODULES["stance_jax.cli._free_names"])
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

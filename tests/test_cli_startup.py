@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import fit_trace, programs
+from fit import Scale, fit_trace, programs
 from stance_jax.cli import _exported
 from stance_jax.io import read_trace
 from stance_jax.model.params import data_file, thesis_parameters
@@ -117,7 +117,7 @@ def test_second_fit_run_loads_its_exported_programs(tmp_path):
     assert second == first
     assert _mtimes(tmp_path) == files
     reference = fit_trace(
-        read_trace(SAMPLE), ["stiffness_scale", "damping_scale"]
+        read_trace(SAMPLE), [Scale("stiffness"), Scale("damping")]
     )  # eqx.filter_jit, no store
     for name, value in reference.estimates.items():
         assert first["estimates"][name] == pytest.approx(value, rel=1e-12, abs=1e-15)

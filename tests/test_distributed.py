@@ -88,7 +88,7 @@ or optimise(objective, method, U0, **k)
 jax.random.split(jax.random.PRNGKey(0), 3))
     traces = [Trace(np.arange(n) * 0.05, np.asarray(y[:n]), f"seed {s}") \
 for s, (y, n) in enumerate(zip(ys, [500, 700, 600]))]
-    fits = fit.fit_batch(traces, ["stiffness_scale", "damping_scale"], "stochastic")
+    fits = fit.fit_batch(traces, [fit.Scale("stiffness"), fit.Scale("damping")], "stochastic")
     results["fits"] = [(r.source, r.estimates, r.std_errors, r.log_likelihood, r.iterations) \
 for r in fits]
     results["fit_batches"], results["digests"] = batches, len(digests)

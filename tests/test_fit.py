@@ -13,7 +13,17 @@ import numpy as np
 import optimistix as optx
 import pytest
 
-from fit import FitError, FitResult, ParameterSpace, TrajectoryData, TrajectoryObjective, fit_trace
+from fit import (
+    FitError,
+    FitResult,
+    Nuisance,
+    Parameter,
+    ParameterSpace,
+    Scale,
+    TrajectoryData,
+    TrajectoryObjective,
+    fit_trace,
+)
 from fit import trajectory as tr
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
@@ -21,6 +31,7 @@ from stance_jax.model import FullModel
 from stance_jax.model import params as P
 from stance_jax.simulate import simulate
 
+FREE = [Scale("stiffness"), Scale("damping")]
 TRUE = {"stiffness_scale": 0.7, "damping_scale": 4.0}
 NOISE = 1e-5
 DURATION = 6.0
@@ -37,7 +48,7 @@ def release(thesis):
 
 @pytest.fixture(scope="module")
 def release_fit(release):
-    return fit_trace(release, ["stiffness_scale", "damping_scale"], "trajectory", start=START)
+    return fit_trace(release, FREE, "trajectory", start=START)
 
 
 def test_release_fit_recovers_scales_from_30_percent_off(release_fit):
@@ -56,16 +67,12 @@ def test_release_fit_recovers_scales_from_30_percent_off(release_fit):
 
 
 def test_same_start_same_result(release, release_fit):
-    again = fit_trace(
-        release, ["stiffness_scale", "damping_scale"], "trajectory", start=dict(START)
-    )
+    again = fit_trace(release, FREE, "trajectory", start=dict(START))
     assert again.estimates == release_fit.estimates
 
 
 def test_iteration_cap_is_reported_not_converged(release):
-    r = fit_trace(
-        release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": 0.91}, maxiter=1
-    )
+    r = fit_trace(release, FREE, start={"stiffness_scale": 0.91}, maxiter=1)
     assert not r.converged and "cap" in r.message
     with pytest.raises(RuntimeError, match="did not converge"):
         r.check()
@@ -80,7 +87,7 @@ def test_a_batch_on_one_process_computes_no_cross_process_digest(release, monkey
     monkeypatch.setattr(processes, "digest", lambda *a: pytest.fail("a digest on one process"))
     [r] = fit_batch(
         [release],
-        ["stiffness_scale", "damping_scale"],
+        FREE,
         "trajectory",
         start={"stiffness_scale": 0.91},
         maxiter=1,
@@ -94,7 +101,7 @@ def test_objective_gradient_matches_finite_differences(release, thesis):
     """Item 6c for 3a: J (forward mode through diffrax) and the NLL gradient vs central
     differences."""
     objective = TrajectoryObjective(
-        ParameterSpace.from_names(["stiffness_scale", "damping_scale", "alpha0"]),
+        ParameterSpace(FREE + [Nuisance("alpha0")]),
         thesis,
         TrajectoryData(
             jnp.asarray(release.time_s),
@@ -128,16 +135,14 @@ def test_objective_gradient_matches_finite_differences(release, thesis):
 
 
 def test_groups_apply_and_transform(thesis):
-    space = ParameterSpace.from_names(
+    space = ParameterSpace(
         [
-            "stiffness_scale",
-            "stiffness_scale_tendon",
-            "damping_scale_CD",
-            "k_b_GH",
-            "rest_angle_AB",
-        ],
-        bounds={"stiffness_scale": (0.1, 10.0)},
-        priors={"damping_scale_CD": (1.0, 0.5)},
+            Scale("stiffness").bounded(0.1, 10.0),
+            Scale("stiffness", tissue="tendon"),
+            Scale("damping", unit_row="CD").with_prior(1.0, 0.5),
+            Parameter("k_b_GH"),
+            Parameter("rest_angle_AB"),
+        ]
     )
     v = jnp.array([2.0, 3.0, 5.0, 1234.0, 0.01])
     p = space.apply(thesis, v)
@@ -162,28 +167,22 @@ def test_groups_apply_and_transform(thesis):
     assert float(space.log_prior(v)) == pytest.approx(-0.5 * (4.0 / 0.5) ** 2)
     with pytest.raises(FitError, match="outside its bounds"):
         space.to_internal(values | {"stiffness_scale": 20.0})
-    with pytest.raises(FitError, match="unknown free group 'stiffnes_scale'"):
-        ParameterSpace.from_names(["stiffnes_scale"])
     with pytest.raises(FitError, match="must be positive"):
-        ParameterSpace.from_names(["damping_scale"]).to_internal({"damping_scale": -1.0})
+        ParameterSpace([Scale("damping")]).to_internal({"damping_scale": -1.0})
 
 
 def test_non_finite_starts_bounds_and_priors_are_refused(release):
     inf = float("inf")
     with pytest.raises(FitError, match=r"^stiffness_scale = inf: expected a finite start value$"):
-        fit_trace(release, ["stiffness_scale", "damping_scale"], start={"stiffness_scale": inf})
+        fit_trace(release, FREE, start={"stiffness_scale": inf})
     with pytest.raises(FitError, match=r"^damping_scale = nan: expected a finite start value$"):
-        ParameterSpace.from_names(["damping_scale"]).to_internal({"damping_scale": float("nan")})
+        ParameterSpace([Scale("damping")]).to_internal({"damping_scale": float("nan")})
+    with pytest.raises(FitError, match=r"^bounds \(0\.1, inf\) must be finite$"):
+        Scale("stiffness").bounded(0.1, inf)
     with pytest.raises(
-        FitError, match=r"^bounds of stiffness_scale: \(0\.1, inf\) must be finite$"
+        FitError, match=r"^prior mean 1\.0 and standard deviation inf must be finite$"
     ):
-        ParameterSpace.from_names(["stiffness_scale"], bounds={"stiffness_scale": (0.1, inf)})
-    with pytest.raises(
-        FitError,
-        match=r"^prior of stiffness_scale: mean 1\.0 and standard "
-        r"deviation inf must be finite$",
-    ):
-        ParameterSpace.from_names(["stiffness_scale"], priors={"stiffness_scale": (1.0, inf)})
+        Scale("stiffness").with_prior(1.0, inf)
 
 
 @pytest.mark.parametrize(
@@ -217,7 +216,7 @@ def test_standard_errors_of_an_infinite_derivative_give_no_runtime_warning():
     undetermined direction (se = inf) at an estimate whose dv/du is infinite (exp(1000))."""
     from fit.uncertainty import summarise
 
-    space = ParameterSpace.from_names(["stiffness_scale"])
+    space = ParameterSpace([Scale("stiffness")])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         out = summarise(
@@ -287,7 +286,7 @@ def test_lbfgs_reaches_the_same_fit(release, release_fit):
     """optimistix L-BFGS (``method=optx.LBFGS(...)``) agrees with the default Fisher scoring."""
     r = fit_trace(
         release,
-        ["stiffness_scale", "damping_scale"],
+        FREE,
         "trajectory",
         start=START,
         method=optx.LBFGS(rtol=1e-8, atol=1e-3),

@@ -19,7 +19,17 @@ import pytest
 import scipy.linalg as sla
 from scipy.integrate import quad_vec
 
-from fit import FitResult, ParameterSpace, StochasticObjective, compare, fit_trace
+from fit import (
+    ControlGain,
+    FitResult,
+    NoiseCorner,
+    Nuisance,
+    ParameterSpace,
+    Scale,
+    StochasticObjective,
+    compare,
+    fit_trace,
+)
 from fit.active import feedback_model
 from fit.stochastic import StochasticData
 from helpers import ACTIVE_TRUTH as TRUTH
@@ -30,16 +40,10 @@ from stance_jax.io.trace import Trace
 from stance_jax.model import QuasiStaticModel
 from stance_jax.model.control import ClosedLoop, DelayedPD, Passive
 
-PASSIVE = ["stiffness_scale", "damping_scale", "noise_torque", "measurement_noise"]
-ACTIVE = [
-    "stiffness_scale",
-    "control_stiffness",
-    "control_damping",
-    "control_delay",
-    "noise_corner_hz",
-    "noise_torque",
-    "measurement_noise",
-]
+NOISE = [Nuisance("noise_torque"), Nuisance("measurement_noise")]
+PASSIVE = [Scale("stiffness"), Scale("damping"), *NOISE]
+CONTROL = [ControlGain("stiffness"), ControlGain("damping"), ControlGain("delay")]
+ACTIVE = [Scale("stiffness"), *CONTROL, NoiseCorner(), *NOISE]
 
 
 def _data(y, dt):
@@ -47,12 +51,10 @@ def _data(y, dt):
     return StochasticData(jnp.asarray(y), jnp.asarray(dt), jnp.ones(len(y)))
 
 
-def _closed_loop(names, controller, thesis, data, noise_corner_hz=None):
-    """The stochastic objective of the free quantities ``names`` under ``controller``."""
-    model, noise = feedback_model(names, controller, noise_corner_hz)
-    return StochasticObjective(
-        ParameterSpace.from_names(names), thesis, data, model=model, noise=noise
-    )
+def _closed_loop(free, controller, thesis, data, noise_corner_hz=None):
+    """The stochastic objective of the free quantities ``free`` under ``controller``."""
+    model, noise = feedback_model(free, controller, noise_corner_hz)
+    return StochasticObjective(ParameterSpace(free), thesis, data, model=model, noise=noise)
 
 
 @pytest.fixture(scope="module")
@@ -67,14 +69,14 @@ def mocap_like(thesis):
 
 def test_passive_closed_loop_equals_modal_truncation(thesis, mocap_like):
     data = _data(mocap_like, 0.05)
-    space = ParameterSpace.from_names(PASSIVE)
+    space = ParameterSpace(PASSIVE)
     passive_loop = ClosedLoop(QuasiStaticModel(), Passive())
     for values in (
         [0.3, 5.0, 2.0, 2e-4],
         [0.19, 1.0, 1.0, 1e-3],
         [1.0, 10.0, 0.5, 1e-4],
     ):  # 0.19: unstable
-        u = space.to_internal(dict(zip(PASSIVE, values)))
+        u = space.to_internal(dict(zip(space.names, values)))
         modal = float(StochasticObjective(space, thesis, data).value(u))
         quasi = float(StochasticObjective(space, thesis, data, model=passive_loop).value(u))
         # the two differ only by the fast tendon modes' quasi-static share of the output (< 1e-3 of
@@ -112,10 +114,10 @@ def _scipy_nll(A, B, noise, meas, dt, y, x0, P0, burn_in=2):
 @pytest.mark.parametrize("kp, label", [(400.0, "stable"), (60.0, "unstable")])
 def test_closed_loop_likelihood_against_scipy_filter(thesis, mocap_like, kp, label):
     data = _data(mocap_like[:200], 0.05)
-    space = ParameterSpace.from_names(ACTIVE)
+    space = ParameterSpace(ACTIVE)
     objective = _closed_loop(ACTIVE, DelayedPD(kp, 250.0, 0.15), thesis, data)
     values = TRUTH | {"control_stiffness": kp}
-    v = jnp.asarray([values[n] for n in ACTIVE])
+    v = jnp.asarray([values[n] for n in space.names])
     sde = objective.sde(v)
     eig = np.linalg.eigvals(np.asarray(sde.A))
     assert (eig.real.max() > 0) == (label == "unstable")
@@ -148,11 +150,11 @@ def test_closed_loop_likelihood_against_scipy_filter(thesis, mocap_like, kp, lab
 
 def test_lowpass_noise_keeps_white_noise_convention(thesis, mocap_like):
     data = _data(mocap_like, 0.05)
-    names = ACTIVE[:4] + ["noise_torque", "measurement_noise"]
-    space = ParameterSpace.from_names(names)
-    u = space.to_internal({n: TRUTH[n] for n in names})
-    objectives = {"white": _closed_loop(names, pd_controller(), thesis, data)} | {
-        fc: _closed_loop(names, pd_controller(), thesis, data, noise_corner_hz=fc)
+    free = ACTIVE[:4] + NOISE
+    space = ParameterSpace(free)
+    u = space.to_internal({n: TRUTH[n] for n in space.names})
+    objectives = {"white": _closed_loop(free, pd_controller(), thesis, data)} | {
+        fc: _closed_loop(free, pd_controller(), thesis, data, noise_corner_hz=fc)
         for fc in (0.5, 5.0, 20.0)
     }
     value = {k: float(o.value(u)) for k, o in objectives.items()}
@@ -165,22 +167,23 @@ def test_lowpass_noise_keeps_white_noise_convention(thesis, mocap_like):
 
 def test_aic_bic_and_compare(thesis, mocap_like):
     trace = Trace(np.arange(len(mocap_like)) * 0.05, mocap_like, "passive synthetic")
-    passive = fit_trace(trace, ["stiffness_scale"], "stochastic", sample_rate=None)
+    passive = fit_trace(trace, [Scale("stiffness")], "stochastic", sample_rate=None)
     k, n = 3, len(mocap_like) - 2
     assert passive.aic == pytest.approx(2 * k - 2 * passive.log_likelihood, rel=1e-12)
     assert passive.bic == pytest.approx(k * math.log(n) - 2 * passive.log_likelihood, rel=1e-12)
-    space = ParameterSpace.from_names(passive.free)
+    space = ParameterSpace([Scale("stiffness"), *NOISE])
+    assert list(space.names) == passive.free
     u = space.to_internal(passive.estimates)
     nll = float(StochasticObjective(space, thesis, _data(mocap_like, 0.05)).value(u))
     assert passive.log_likelihood == pytest.approx(-nll, rel=1e-9)
     with pytest.raises(ValueError, match="different samples"):
-        other = fit_trace(trace, ["stiffness_scale"], "stochastic", sample_rate=10.0)
+        other = fit_trace(trace, [Scale("stiffness")], "stochastic", sample_rate=10.0)
         compare(passive, other)
 
 
 def test_old_reports_still_load(tmp_path, mocap_like):
     trace = Trace(np.arange(len(mocap_like)) * 0.05, mocap_like, "passive synthetic")
-    result = fit_trace(trace, ["stiffness_scale"], "stochastic")
+    result = fit_trace(trace, [Scale("stiffness")], "stochastic")
     document = json.loads(result.to_json())
     for key in ("log_likelihood", "aic", "bic", "comparison"):
         document.pop(key)
@@ -218,7 +221,7 @@ def test_cli_bad_controller_input(tmp_path, mocap_like, capsys):
 def active_trace(thesis):
     """A stable closed loop sampled exactly (linear, fast): 120 s at 20 Hz."""
     objective = _closed_loop(ACTIVE, pd_controller(), thesis, _data(np.zeros(20), 0.05))
-    v = jnp.asarray([TRUTH[n] for n in ACTIVE])
+    v = jnp.asarray([TRUTH[q.name] for q in ACTIVE])
     sde = objective.sde(v)
     y = linear_trace(sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.05, 2400, 7)
     return Trace(np.arange(2400) * 0.05, y, "closed-loop synthetic")
@@ -273,13 +276,7 @@ def test_real_forceplate_active_beats_passive_and_measurement_noise_is_interior(
     from stance_jax.io import read_trace
 
     trace = read_trace(shared_data / "forceplate" / "control_1_trial_0.tsv", "forceplate")
-    free = [
-        "stiffness_scale",
-        "control_stiffness",
-        "control_damping",
-        "control_delay",
-        "noise_corner_hz",
-    ]
+    free = [Scale("stiffness"), *CONTROL, NoiseCorner()]
     r = fit_trace(trace, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15), compare=True)
     assert r.options["likelihood_sample_rate_Hz"] == pytest.approx(5.0)
     assert r.estimates["measurement_noise"] > 2 * r.std_errors["measurement_noise"]

@@ -2,9 +2,9 @@
 
 * a new objective plugs in by subclassing ``AbstractObjective``: the Gaussian mean of samples with
   known SD is recovered with its textbook standard error ``sigma / sqrt(n)``, by every solver;
-* free quantities are values: the names of the command line's grammar parse to them, a tissue
-  scale multiplies exactly its column of the thesis table, transforms invert and priors add their
-  log-density;
+* free quantities are values, their bounds and priors given on them (names are the command
+  line's grammar, tests/test_free_names.py): a tissue scale multiplies exactly its column of the
+  thesis table, transforms invert and priors add their log-density;
 * a solver written outside the library (plain gradient descent) plugs into the one loop;
 * outcomes are ``fit.RESULTS``; ``throw=True`` raises for a fit that did not converge;
 * ``fit.fit`` on a ``TrajectoryObjective`` gives ``fit_trace``'s estimates, and a single stochastic
@@ -200,14 +200,11 @@ def test_outcomes_are_results_and_throw_raises():
     assert ACTIVE < min(fit.RESULTS)
 
 
-def test_free_quantities_parse_from_names_and_apply_exactly(thesis):
-    assert fit.parse_free("stiffness_scale_tendon") == fit.Scale("stiffness", tissue="tendon")
-    assert fit.parse_free("damping_scale_CD") == fit.Scale("damping", unit_row="CD")
-    assert fit.parse_free("control_delay") == fit.ControlGain("delay")
-    assert fit.parse_free("k_b_CD") == fit.Parameter("k_b_CD")
-    assert fit.parse_free("noise_torque").transform == fit.Log()
-    assert fit.parse_free("alpha0").transform == fit.Identity()
-    bounded = fit.parse_free("stiffness_scale", bounds=(0.1, 10.0), prior=(1.0, 0.5))
+def test_free_quantities_take_bounds_and_priors_and_apply_exactly(thesis):
+    assert fit.Nuisance("noise_torque").transform == fit.Log()
+    assert fit.Nuisance("alpha0").transform == fit.Identity()
+    assert fit.Nuisance("alpha0").bounded(-0.1, 0.1).transform == fit.Bounded(-0.1, 0.1)
+    bounded = fit.Scale("stiffness").bounded(0.1, 10.0).with_prior(1.0, 0.5)
     assert bounded == fit.Scale(
         "stiffness", transform=fit.LogBounded(0.1, 10.0), prior=fit.Normal(1.0, 0.5)
     )
@@ -229,6 +226,8 @@ def test_free_quantities_parse_from_names_and_apply_exactly(thesis):
     assert float(prior_space.log_prior(jnp.array([2.0]))) == pytest.approx(
         -0.5 * ((2.0 - 1.0) / 0.5) ** 2
     )
+    flat = fit.ParameterSpace([fit.Scale("stiffness", prior=fit.Flat())])  # no prior term
+    assert float(flat.log_prior(jnp.array([2.0]))) == 0.0 and flat.describe()[0]["prior"] is None
 
 
 @pytest.mark.parametrize(
@@ -241,15 +240,21 @@ def test_free_quantities_parse_from_names_and_apply_exactly(thesis):
         (lambda: fit.Normal(0.0, -1.0), "positive"),
         (lambda: fit.ControlGain("gain"), "control gain"),
         (lambda: fit.ParameterSpace(["stiffness_scale"]), "not a free quantity"),
-        (
-            lambda: fit.parse_free("stiffness_scale_bone"),
-            "after stiffness_scale_ expected a tissue",
-        ),
+        (lambda: fit.Scale("stiffness").bounded(0.0, 10.0), "positive"),
     ],
 )
 def test_bad_free_quantities_are_refused_by_name(bad, match):
     with pytest.raises(fit.FitError, match=match):
         bad()
+
+
+def test_names_are_refused_where_free_quantities_are_expected():
+    """Names (``"stiffness_scale"``) are the command line's grammar; the conveniences take values
+    (a type error under the tests' runtime type checks, else a FitError that says so)."""
+    with pytest.raises((fit.FitError, TypeError), match="stiffness_scale"):
+        fit.fit_trace(None, ["stiffness_scale"])
+    with pytest.raises(fit.FitError, match="names such as 'stiffness_scale' are the command"):
+        fit.api._values(["stiffness_scale"])
 
 
 def test_fit_on_a_trajectory_objective_is_fit_traces_fit():
@@ -258,7 +263,7 @@ def test_fit_on_a_trajectory_objective_is_fit_traces_fit():
     free = [fit.Scale("stiffness"), fit.Scale("damping"), fit.Nuisance("alpha0")]
     direct = fit.fit(objective, free, throw=True)
     convenience = fit.fit_trace(
-        trace, ["stiffness_scale", "damping_scale"], model=QuasiStaticModel()
+        trace, [fit.Scale("stiffness"), fit.Scale("damping")], model=QuasiStaticModel()
     )
     for name in direct.estimates:
         assert direct.estimates[name] == pytest.approx(convenience.estimates[name], rel=1e-12)
@@ -287,15 +292,15 @@ def test_the_log_likelihood_leaves_the_prior_out(thesis):
     rng = np.random.default_rng(5)
     y = np.cumsum(rng.normal(size=400)) * 1e-4
     trace = Trace(np.arange(400) * 0.05, y - y.mean(), "random walk")
-    result = fit.fit_trace(
-        trace, ["stiffness_scale"], "stochastic", priors={"stiffness_scale": (0.5, 0.05)}
-    )
+    noise = [fit.Nuisance("noise_torque"), fit.Nuisance("measurement_noise")]
+    result = fit.fit_trace(trace, [fit.Scale("stiffness").with_prior(0.5, 0.05)], "stochastic")
+    assert result.free == ["stiffness_scale", "noise_torque", "measurement_noise"]
     plain = fit.StochasticObjective.from_trace(trace).bind(
-        fit.ParameterSpace.from_names(result.free)
+        fit.ParameterSpace([fit.Scale("stiffness"), *noise])
     )
     u = plain.space.to_internal(result.estimates)
     assert result.log_likelihood == pytest.approx(-float(plain.value(u)), rel=1e-9)
-    with_prior = fit.ParameterSpace.from_names(result.free, priors={"stiffness_scale": (0.5, 0.05)})
+    with_prior = fit.ParameterSpace([fit.Scale("stiffness").with_prior(0.5, 0.05), *noise])
     prior_term = -float(with_prior.log_prior(with_prior.to_values(u)))
     assert prior_term > 1e-3  # the prior does pull: the two differ by more than rounding
 
@@ -349,6 +354,6 @@ def test_a_single_stochastic_fit_does_not_enter_the_distributed_machinery(monkey
     monkeypatch.setattr(processes, "shared", refuse)
     y = np.asarray(SAMPLES[:200]) * 1e-3
     result = fit.fit_trace(
-        Trace(np.arange(200) * 0.05, y - y.mean(), "noise"), ["stiffness_scale"], "stochastic"
+        Trace(np.arange(200) * 0.05, y - y.mean(), "noise"), [fit.Scale("stiffness")], "stochastic"
     )
     assert result.objective == "stochastic"

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import fit_trace
+from fit import ControlGain, Nuisance, Scale, fit_trace
 from fit.active import PASSIVE_STIFFNESS_PRIOR_MGH
 from fit.derived import gravitational_stiffness, passive_elastic_stiffness
 from helpers import ACTIVE_TRUTH as TRUTH
@@ -40,10 +40,15 @@ def test_passive_elastic_stiffness_is_mgh_at_the_critical_scale(thesis):
 
 @pytest.mark.slow
 def test_active_fit_reports_total_stiffness_with_default_prior(thesis):
-    free = ["stiffness_scale", "control_stiffness", "control_damping", "control_delay"]
-    names = free + ["noise_torque", "measurement_noise"]
-    v = jnp.asarray([TRUTH[n] for n in names])
-    sde = stochastic_objective(names, thesis, pd_controller()).sde(v)
+    free = [
+        Scale("stiffness"),
+        ControlGain("stiffness"),
+        ControlGain("damping"),
+        ControlGain("delay"),
+    ]
+    with_noise = free + [Nuisance("noise_torque"), Nuisance("measurement_noise")]
+    v = jnp.asarray([TRUTH[q.name] for q in with_noise])
+    sde = stochastic_objective(with_noise, thesis, pd_controller()).sde(v)
     y = linear_trace(
         sde, TRUTH["noise_torque"], TRUTH["measurement_noise"], 0.2, 900, 3
     )  # 180 s at 5 Hz

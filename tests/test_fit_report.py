@@ -21,7 +21,7 @@ from scipy.linalg import solve_continuous_lyapunov
 from scipy.signal import lfilter, welch
 from scipy.special import digamma, polygamma
 
-from fit import FitResult, fit_trace
+from fit import ControlGain, FitResult, Nuisance, Scale, fit_trace
 from fit.goodness import exact_samples, log10_chi2_rms, spectrum_floor, sway_comparison, welch_dof
 from fit.groups import ParameterSpace
 from fit.kalman import LinearSDE
@@ -198,7 +198,7 @@ def passive_fit(thesis):
     y = y + 2e-4 * rng.standard_normal(y.shape) + 0.01
     trace = Trace(np.arange(1200) * 0.05 + 3.0, y, "passive synthetic")
     return trace, fit_trace(
-        trace, ["stiffness_scale", "damping_scale"], "stochastic", sample_rate=10.0
+        trace, [Scale("stiffness"), Scale("damping")], "stochastic", sample_rate=10.0
     )
 
 
@@ -221,9 +221,11 @@ def test_fit_reports_metrics_of_the_full_rate_recording(passive_fit, tmp_path, t
     assert g["spectrum_log10_rms_floor_below_1Hz"] == pytest.approx(floor, rel=1e-12)
     # the model's RMS: the stationary SD of the fitted SDE (continuous Lyapunov equation) and the
     # measurement noise
-    space = ParameterSpace.from_names(result.free)
+    noise = [Nuisance("noise_torque"), Nuisance("measurement_noise")]
+    space = ParameterSpace([Scale("stiffness"), Scale("damping"), *noise])
+    assert list(space.names) == result.free
     v = jnp.asarray([result.estimates[k] for k in space.names])
-    sde = stochastic_objective(list(space.names), thesis).sde(v)
+    sde = stochastic_objective(space.groups, thesis).sde(v)
     B = np.asarray(sde.B) * result.estimates["noise_torque"]
     P = solve_continuous_lyapunov(np.asarray(sde.A), -B @ B.T)
     expected = math.sqrt(P[0, 0] + result.estimates["measurement_noise"] ** 2)
@@ -296,17 +298,18 @@ def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
     from stance_jax.cli import main
     from stance_jax.io import write_csv_trace
 
-    names = [
-        "stiffness_scale",
-        "control_stiffness",
-        "control_damping",
-        "control_delay",
-        "noise_torque",
-        "measurement_noise",
+    free = [
+        Scale("stiffness"),
+        ControlGain("stiffness"),
+        ControlGain("damping"),
+        ControlGain("delay"),
+        Nuisance("noise_torque"),
+        Nuisance("measurement_noise"),
     ]
+    names = [q.name for q in free]
     truth = [ACTIVE_TRUTH[n] for n in names]
     v = jnp.asarray(truth)
-    sde = stochastic_objective(names, thesis, pd_controller()).sde(v)
+    sde = stochastic_objective(free, thesis, pd_controller()).sde(v)
     y = exact_samples(sde, 3.0, 0.05, 1200, 1, np.random.default_rng(9))[0]
     y = y + 1e-4 * np.random.default_rng(10).standard_normal(y.shape)
     path = write_csv_trace(

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import ParameterSpace, StochasticObjective, fit_batch, fit_trace
+from fit import Nuisance, ParameterSpace, Scale, StochasticObjective, fit_batch, fit_trace
 from fit import stochastic as st
 from stance_jax.analysis.linear import state_space
 from stance_jax.io.trace import Trace
@@ -20,7 +20,7 @@ from stance_jax.verification.noise_driven import simulate_noise_driven
 TRUE = {"stiffness_scale": 1.0, "damping_scale": 10.0, "noise_torque": 1.0}
 MEAS = 2e-4
 DT, N, SEEDS = 0.05, 2400, 20
-FREE = ["stiffness_scale", "damping_scale"]
+FREE = [Scale("stiffness"), Scale("damping")]
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,7 @@ def test_sway_model_keeps_the_slow_pair_exactly(thesis):
 def test_likelihood_gradient_and_unstable_parameters(traces, thesis):
     """6c for 3b: forward-mode and reverse-mode gradients vs central differences, at a stable
     and at an unstable parameter set (stiffness scale 0.2: upright equilibrium unstable)."""
-    space = ParameterSpace.from_names(FREE + ["noise_torque", "measurement_noise"])
+    space = ParameterSpace(FREE + [Nuisance("noise_torque"), Nuisance("measurement_noise")])
     y = traces[0].angle_rad
     data = st.StochasticData(jnp.asarray(y - y.mean()), jnp.asarray(DT), jnp.ones(N))
     objective = StochasticObjective(space, thesis, data)

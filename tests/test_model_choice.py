@@ -13,7 +13,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import FitError, FitResult, ParameterSpace, TrajectoryData, TrajectoryObjective, fit_trace
+from fit import (
+    FitError,
+    FitResult,
+    Nuisance,
+    ParameterSpace,
+    Scale,
+    TrajectoryData,
+    TrajectoryObjective,
+    fit_trace,
+)
 from fit import trajectory as tr
 from stance_jax import sweep as sw
 from stance_jax.cli import main
@@ -25,7 +34,8 @@ from stance_jax.simulate import sample_times, simulate, solve
 
 TRUE = {"stiffness_scale": 0.7, "damping_scale": 4.0}
 START = {"stiffness_scale": 0.91, "damping_scale": 2.8}
-FREE = ["stiffness_scale", "damping_scale"]
+FREE = [Scale("stiffness"), Scale("damping")]
+NAMES = ["stiffness_scale", "damping_scale"]
 GRID = {"stiffness_scale": [0.5, 1.0], "damping_scale": [1.0, 4.0]}
 SWEEP = {
     "duration": 5.0,
@@ -63,7 +73,7 @@ def fits(release):
 
 def test_quasistatic_fit_equals_the_full_fit_within_a_small_fraction_of_a_standard_error(fits):
     q, f = fits["quasistatic"], fits["full"]
-    for name in FREE + ["alpha0"]:
+    for name in NAMES + ["alpha0"]:
         assert abs(q.estimates[name] - f.estimates[name]) < 0.05 * f.std_errors[name], (
             name
         )  # measured <= 0.02
@@ -164,7 +174,7 @@ def test_multiple_shooting_with_a_known_torque_on_the_quasistatic_model(thesis):
 
 def test_quasistatic_objective_jacobian_matches_finite_differences(release, thesis):
     objective = TrajectoryObjective(
-        ParameterSpace.from_names(FREE + ["alpha0"]),
+        ParameterSpace(FREE + [Nuisance("alpha0")]),
         thesis,
         TrajectoryData(
             jnp.asarray(release.time_s),
@@ -311,7 +321,7 @@ def test_cli_model_round_trip(fits, sweeps, release, tmp_path, capsys):
     assert main(base + ["--model", "quasistatic", "--json", "--out", str(tmp_path / "q")]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["options"]["model"]["used"] == "quasistatic"
-    for name in FREE:
+    for name in NAMES:
         assert out["estimates"][name] == pytest.approx(
             fits["quasistatic"].estimates[name], rel=1e-9
         )

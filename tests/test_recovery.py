@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fit import FisherScoring, ParameterSpace, fit_batch
+from fit import ControlGain, FisherScoring, ParameterSpace, Scale, fit_batch
 from helpers import ACTIVE_TRUTH as TRUTH
 from stance_jax.io.trace import Trace
 from stance_jax.model import FullModel
@@ -29,8 +29,8 @@ from stance_jax.simulate import sample_times, solve
 from stance_jax.solver.settings import SolverSettings
 
 TOTAL = 3129.0 * TRUTH["stiffness_scale"] + TRUTH["control_stiffness"]  # 869 N m/rad = 1.36 m g h
-FREE = ["control_stiffness", "control_damping", "control_delay"]
-REPORTED = FREE + ["noise_torque", "measurement_noise"]  # the nuisances are free too
+FREE = [ControlGain("stiffness"), ControlGain("damping"), ControlGain("delay")]
+REPORTED = [q.name for q in FREE] + ["noise_torque", "measurement_noise"]  # nuisances free too
 NOISE_RATE_HZ = 100.0
 
 
@@ -54,7 +54,7 @@ def _solve_seeds(model, params, z0, ts, knots, torques, max_steps):
 
 
 def _full_model_traces(thesis, seeds, duration):
-    params = ParameterSpace.from_names(["stiffness_scale"]).apply(
+    params = ParameterSpace([Scale("stiffness")]).apply(
         thesis, jnp.array([TRUTH["stiffness_scale"]])
     )
     model = ClosedLoop(

@@ -294,6 +294,23 @@ def _reader_options(args) -> dict:
     return options
 
 
+def _free(args):
+    """The free quantities of ``--free``, ``--bounds`` and ``--prior`` as values
+    (:mod:`._free_names`), followed by the nuisances the fit adds itself (a release's ``alpha0``,
+    the stochastic noise), so that bounds and priors may name them."""
+    from fit.api import INITIAL
+    from fit.free import NOISE_NUISANCES
+
+    from ._free_names import parse_free_list
+
+    implicit = (
+        NOISE_NUISANCES
+        if args.objective == "stochastic"
+        else [q.name for q in INITIAL.get(args.initial, ())]
+    )
+    return parse_free_list(args.free, dict(args.bounds), dict(args.prior), implicit)
+
+
 def run(args) -> int:
     from fit import FitError, fit_trace  # keeps `stance --help` light
     from fit.programs import stored_by
@@ -341,14 +358,12 @@ def run(args) -> int:
             with stored_by(exported), warnings_as_lines("fit"):
                 result = fit_trace(
                     trace,
-                    args.free,
+                    _free(args),
                     args.objective,
                     dict(args.start),
                     args.seed,
                     base=params,
                     restarts=args.restarts,
-                    bounds=dict(args.bounds),
-                    priors=dict(args.prior),
                     model=MODELS[args.model],
                     progress=update,
                     **({"initial": args.initial} if args.objective == "trajectory" else stochastic),

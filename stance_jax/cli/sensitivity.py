@@ -100,8 +100,10 @@ def apply_estimates(params, estimates: dict, source):
     nuisances = {k: float(v) for k, v in estimates.items() if k in NUISANCES}
     if not model:
         return params, nuisances
+    from ._free_names import parse_free
+
     try:
-        space = ParameterSpace.from_names(list(model))
+        space = ParameterSpace([parse_free(n) for n in model])
     except FitError as error:
         raise CommandError(f"--from-fit: {source}: {error}") from None
     import jax.numpy as jnp

@@ -1,4 +1,7 @@
-"""Free quantities by name: the grammar of ``fit_trace(free=[...])`` and ``stance fit --free``.
+"""Free quantities by name: the grammar of ``stance fit --free``, ``--bounds`` and ``--prior``.
+
+The library takes free quantities as values (:mod:`fit.free`); this is the command line's
+grammar that turns names into those values:
 
 * ``stiffness_scale``, ``damping_scale``: :class:`~fit.free.Scale` of every tissue entry;
 * ``stiffness_scale_<tissue>``, ``damping_scale_<tissue>`` with tissue ``tendon``/``a``,
@@ -11,10 +14,9 @@
 
 import dataclasses
 import math
+from collections.abc import Mapping, Sequence
 
-from stance_jax.model import params as P
-
-from .free import (
+from fit.free import (
     CONTROL,
     NUISANCES,
     TISSUES,
@@ -22,6 +24,7 @@ from .free import (
     Bounded,
     ControlGain,
     FitError,
+    Flat,
     LogBounded,
     NoiseCorner,
     Normal,
@@ -29,6 +32,8 @@ from .free import (
     Parameter,
     Scale,
 )
+
+from ..model import params as P
 
 CONTROL_NAMES = tuple(f"control_{g}" for g in CONTROL) + ("noise_corner_hz",)
 """The names of the controller's free quantities."""
@@ -62,6 +67,33 @@ def parse_free(name: str, *, bounds=None, prior=None) -> AbstractFree:
         transform = LogBounded(*bounds) if free.positive else Bounded(*bounds)
         free = dataclasses.replace(free, transform=transform)
     return free if prior is None else dataclasses.replace(free, prior=prior)
+
+
+def parse_free_list(
+    names: Sequence[str],
+    bounds: Mapping | None = None,
+    priors: Mapping | None = None,
+    implicit: Sequence[str] = (),
+) -> list[AbstractFree]:
+    """The free quantities called ``names`` with ``bounds`` ``{name: (lo, hi)}`` and ``priors``
+    ``{name: (mean, sd)}`` (``None``: :class:`~fit.free.Flat`, no prior, not even a default one).
+    ``implicit`` names the quantities the fit adds itself (a release's ``alpha0``, the stochastic
+    noise): bounds and priors may name them too, and they follow ``names`` in the list."""
+    names = list(dict.fromkeys(names))
+    names += [n for n in implicit if n not in names]
+    bounds, priors = dict(bounds or {}), dict(priors or {})
+    for extra in set(bounds) | set(priors):
+        if extra not in names:
+            raise FitError(
+                f"bound or prior given for {extra!r}, which is not free ({', '.join(names)})"
+            )
+    free = []
+    for n in names:
+        q = parse_free(n, bounds=bounds.get(n), prior=priors.get(n))
+        free.append(
+            dataclasses.replace(q, prior=Flat()) if n in priors and priors[n] is None else q
+        )
+    return free
 
 
 def _unconstrained(name: str) -> AbstractFree:
