@@ -17,6 +17,10 @@ from .stochastic import LowPassNoise, WhiteNoise
 ACTIVE_RATE_HZ = 5.0
 """Likelihood sample rate of active fits and comparisons (the readers' 10 Hz low-pass;
 docs/fitting.md)."""
+STIMULUS_RATE_HZ = 10.0
+"""Likelihood sample rate of fits of a trace that carries a known stimulus: its Nyquist frequency
+(5 Hz) lies above the 0.5-3 Hz band where the feedback delay's phase tells the passive from the
+neural stiffness (``docs/fitting.md``)."""
 PASSIVE_STIFFNESS_PRIOR_MGH = (0.6, 0.3)
 """Default prior (mean, sd) of the passive elastic stiffness in active fits with
 ``stiffness_scale`` free, in

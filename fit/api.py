@@ -22,7 +22,13 @@ from stance_jax.model import AbstractAnkleModel, Auto, FullModel, QuasiStaticMod
 from stance_jax.model import params as P
 from stance_jax.model.control import ClosedLoop
 
-from .active import ACTIVE_RATE_HZ, DELAY_RESTARTS, feedback_model, passive_stiffness_prior
+from .active import (
+    ACTIVE_RATE_HZ,
+    DELAY_RESTARTS,
+    STIMULUS_RATE_HZ,
+    feedback_model,
+    passive_stiffness_prior,
+)
 from .core import fit
 from .free import AbstractFree, ControlGain, FitError, NoiseCorner, Normal, Nuisance, Scale
 from .groups import ParameterSpace
@@ -116,14 +122,17 @@ def fit_trace(
     are not free) or None; free control quantities (:class:`~fit.free.ControlGain`,
     :class:`~fit.free.NoiseCorner`) without a controller close the loop with ``DelayedPD`` at the
     default starts of :data:`fit.free.CONTROL`.  ``sample_rate`` (Hz) subsamples the trace for
-    the likelihood (``"auto"``: :data:`ACTIVE_RATE_HZ` for active fits and comparisons, every
-    sample for passive ones; ``None``: every sample); ``compare=True`` also fits the passive
+    the likelihood (``"auto"``: :data:`STIMULUS_RATE_HZ` for a trace that carries a stimulus,
+    :data:`ACTIVE_RATE_HZ` for other active fits and comparisons, every sample for passive ones;
+    ``None``: every sample); ``compare=True`` also fits the passive
     model to the same samples and fills ``comparison``.  The torque noise is white unless
     ``NoiseCorner()`` is free or ``noise_corner_hz`` given (a fixed corner, Hz: low-pass noise).
     A free ``Scale("stiffness")`` of an active fit gets the prior
     :data:`PASSIVE_STIFFNESS_PRIOR_MGH` unless it carries one (``prior=Flat()``: none), and
     ``derived`` reports the passive, neural and total stiffness
-    (:func:`fit.derived.stiffness_decomposition`).
+    (:func:`fit.derived.stiffness_decomposition`).  A trace's ``stimulus`` (a
+    :class:`~stance_jax.io.trace.StimulusRecord`) is the known input of the likelihood
+    (:mod:`fit.perturbed`); a passive fit of such a trace uses the quasi-static plant.
     """
     if objective not in OBJECTIVES:
         raise FitError(f"objective {objective!r}; expected one of {', '.join(OBJECTIVES)}")
@@ -337,6 +346,18 @@ def fit_batch(
     )
 
 
+def _stimulus_kinds(traces) -> set[str]:
+    """The stimulus kinds the traces carry; a batch mixes neither kinds nor traces with and
+    without a stimulus (their objectives are stacked)."""
+    kinds = {getattr(getattr(x, "stimulus", None), "kind", None) for x in traces}
+    if len(kinds) > 1:
+        raise FitError(
+            f"a batch of traces with stimulus kinds {sorted(map(str, kinds))}: fit traces with "
+            "one stimulus kind (or none) together"
+        )
+    return kinds - {None}
+
+
 def _fit_stochastic(
     traces,
     free,
@@ -371,7 +392,11 @@ def _fit_stochastic(
         else q
         for q in free
     ]
-    rate = (ACTIVE_RATE_HZ if active or compare else None) if sample_rate == "auto" else sample_rate
+    stimuli = _stimulus_kinds(traces)
+    if stimuli and isinstance(model, FullModel):
+        model = QuasiStaticModel()  # the full model's modal truncation has no stimulus entry
+    auto_rate = STIMULUS_RATE_HZ if stimuli else ACTIVE_RATE_HZ if active or compare else None
+    rate = auto_rate if sample_rate == "auto" else sample_rate
     objectives = [
         StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=base)
         for x in traces

@@ -385,19 +385,23 @@ CONTROL = {
     "damping": ("N m s/rad", float(DEFAULT_PD.damping), (1.0, 3000.0)),
     "delay": ("s", float(DEFAULT_PD.delay), (0.02, 0.4)),
     "integral": ("N m/(rad s)", 10.0, (0.01, 2000.0)),
+    "proprioceptive_weight": ("1", 0.5, (0.0, 1.0)),
+    "visual_weight": ("1", 0.1, (0.0, 1.0)),
 }
 """Controller gains: unit, default start (those of
 :data:`~stance_jax.model.control.DEFAULT_PD`; K_i where the integral is free) and default bounds
 for a 75 kg adult (m g h ~ 640 N m/rad): total stiffness 1.2-1.7 m g h with passive 0.1-0.9
 m g h (Peterka 2002; Loram & Lakie 2002), K_d a few hundred N m s/rad, tau 0.1-0.2 s (Pasma et
-al. 2017); the bounds are wide."""
+al. 2017); the bounds are wide.  The sensory weights W_P and W_V (start 0.5 and 0.1: Peterka
+2002's eyes-open firm-surface range) are fitted in (0, 1) on a logistic scale."""
 
 
 @dataclasses.dataclass(frozen=True)
 class ControlGain(_ObjectiveQuantity):
     """A gain of the objective's :class:`~stance_jax.model.control.DelayedPD`: ``"stiffness"``
-    K_p (N m/rad), ``"damping"`` K_d (N m s/rad), ``"delay"`` tau (s) or ``"integral"`` K_i
-    (N m/(rad s)); bounded by default (:data:`CONTROL`), so a fit of a recording needs none."""
+    K_p (N m/rad), ``"damping"`` K_d (N m s/rad), ``"delay"`` tau (s), ``"integral"`` K_i
+    (N m/(rad s)), or a sensory weight ``"proprioceptive_weight"`` W_P or ``"visual_weight"`` W_V;
+    bounded by default (:data:`CONTROL`), so a fit of a recording needs none."""
 
     gain: str
     transform: AbstractTransform | None = None
@@ -407,7 +411,8 @@ class ControlGain(_ObjectiveQuantity):
     def __post_init__(self):
         if self.gain not in CONTROL:
             raise FitError(f"control gain {self.gain!r}; expected one of {', '.join(CONTROL)}")
-        _default_transform(self, LogBounded(*CONTROL[self.gain][2]))
+        lo, hi = CONTROL[self.gain][2]
+        _default_transform(self, LogBounded(lo, hi) if lo > 0 else Bounded(lo, hi))
 
     @property
     def name(self):

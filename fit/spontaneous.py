@@ -22,7 +22,7 @@ from .uncertainty import summarise
 
 def start_values(objective, given) -> dict[str, float]:
     """Start values of a :class:`~fit.stochastic.StochasticObjective`: the space's defaults, the
-    noise guesses above, the controller's gains, then ``given``."""
+    noise guesses above, the controller's gains that lie inside their bounds, then ``given``."""
     space = objective.space
     var, dt = float(jnp.var(objective.data.y)), float(objective.data.dt)
     guess = {"noise_torque": 1.0, "measurement_noise": max(0.05 * math.sqrt(var), 1e-8)}
@@ -31,7 +31,8 @@ def start_values(objective, given) -> dict[str, float]:
         q.name: float(getattr(controller, q.gain))
         for q in space.groups
         if isinstance(q, ControlGain)
-    }
+        and q.transform.check(float(getattr(controller, q.gain))) is None
+    }  # a controller's value on a bound (a sensory weight of 0) starts from the default instead
 
     def merged():
         return _merged(space, objective.base, guess | gains, given)

@@ -49,6 +49,7 @@ from .free import NOISE_NUISANCES, ControlGain, FitError, NoiseCorner, Nuisance
 from .groups import ParameterSpace
 from .kalman import LinearSDE, discretise, kalman, sway_prior
 from .objective import AbstractObjective, Linearisation
+from .perturbed import KnownInput, input_matrix, known_input, residual
 from .solvers import FisherScoring
 from .spontaneous import report, start_values
 from .traces import as_arrays, subsample
@@ -164,6 +165,7 @@ class StochasticObjective(AbstractObjective):
     model: AbstractAnkleModel = FullModel()
     noise: WhiteNoise | LowPassNoise = WhiteNoise()
     recording: StochasticData | None = None
+    stimulus: KnownInput | None = None
     source: str = eqx.field(static=True, default="trace")
     subsampled: bool = eqx.field(static=True, default=False)
     name = "stochastic"
@@ -177,6 +179,11 @@ class StochasticObjective(AbstractObjective):
                 "stochastic fits under feedback take ClosedLoop(QuasiStaticModel(), "
                 "controller): the full model's tendon states relax far faster than the "
                 "sway and its controller states"
+            )
+        if self.stimulus is not None and isinstance(self.model, FullModel):
+            raise FitError(
+                "a known stimulus takes QuasiStaticModel() or ClosedLoop(QuasiStaticModel(), "
+                "controller): the full model's modal truncation has no stimulus entry"
             )
         if not isinstance(self.model, (ClosedLoop, FullModel)) and self.model.n_states != 2:
             raise FitError(
@@ -208,21 +215,33 @@ class StochasticObjective(AbstractObjective):
             return None
         return self.space.value(v, NoiseCorner.name, self.noise.corner_hz)
 
+    def model_at(self, v: Float[Array, " p"]) -> tuple[Params, AbstractAnkleModel]:
+        """The parameters and the model (its controller's free gains set) at the values ``v``."""
+        params = self.space.apply(self.base, v)
+        if self.controller is None:
+            return params, self.model
+        return params, ClosedLoop(self.model.plant, self.controller_at(v))
+
     def sde(self, v: Float[Array, " p"]) -> LinearSDE:
         """The linear SDE at the values ``v`` of the free quantities."""
-        params = self.space.apply(self.base, v)
-        if isinstance(self.model, FullModel):
+        params, model = self.model_at(v)
+        if isinstance(model, FullModel):
             sde = sway_model(params)
         else:
-            model = (
-                self.model
-                if self.controller is None
-                else ClosedLoop(self.model.plant, self.controller_at(v))
-            )
             ss = state_space(params, jnp.zeros(model.n_states), model=model)  # upright
             sde = LinearSDE(ss.A, ss.B)
         corner = self.corner_at(v)
         return sde if corner is None else _low_pass(sde, corner)
+
+    def sway(self, v: Float[Array, " p"], sde: LinearSDE) -> Float[Array, " n"]:
+        """The sway the filter of ``sde`` (:meth:`sde` at ``v``) sees: the data, less the response
+        to the known stimulus (:mod:`fit.perturbed`) where there is one."""
+        if self.stimulus is None:
+            return self.data.y
+        params, model = self.model_at(v)
+        m = model.n_states  # low-pass noise appends its state after the model's
+        G = input_matrix(model, params, self.stimulus.kind)
+        return residual(self.data.y, self.data.weight, sde.A[:m, :m], G, self.stimulus)
 
     def _filter_start(self, v, noise, n):
         """The filter's start: the data's broad prior on the sway, the controller held, the noise
@@ -251,7 +270,8 @@ class StochasticObjective(AbstractObjective):
         noise, meas = (v[self.space.index(n)] for n in NOISE_NUISANCES)
         sde = self.sde(v)
         Ad, Qd = discretise(sde, noise, self.data.dt)
-        return kalman(Ad, Qd, meas**2, *self._filter_start(v, noise, sde.A.shape[0]), self.data.y)
+        x0, P0 = self._filter_start(v, noise, sde.A.shape[0])
+        return kalman(Ad, Qd, meas**2, x0, P0, self.sway(v, sde))
 
     def weights(self) -> Float[Array, " n"]:
         return self.data.weight * (jnp.arange(self.data.y.shape[0]) >= self.burn_in)
@@ -293,8 +313,9 @@ class StochasticObjective(AbstractObjective):
         sample_rate: float | None = None,
         base: Params | None = None,
     ) -> "StochasticObjective":
-        """The objective of ``trace`` (``time_s``, ``angle_rad``, ``source``), its mean removed,
-        every k-th sample with ``k = round(fs / sample_rate)`` (None: every sample)."""
+        """The objective of ``trace`` (``time_s``, ``angle_rad``, ``source``; a ``stimulus``
+        record, if it carries one, is its known input), its mean removed, every k-th sample with
+        ``k = round(fs / sample_rate)`` (None: every sample)."""
         source = str(getattr(trace, "source", "trace"))
         t, y = as_arrays(trace)
         base = P.thesis_parameters() if base is None else base
@@ -307,6 +328,9 @@ class StochasticObjective(AbstractObjective):
             model=model,
             noise=noise,
             recording=_data(t, y),
+            stimulus=known_input(
+                getattr(trace, "stimulus", None), t, round((ts[1] - ts[0]) / (t[1] - t[0]))
+            ),
             source=source,
             subsampled=sample_rate is not None,
         )
@@ -358,7 +382,10 @@ class StochasticObjective(AbstractObjective):
         return int(self.data.y.shape[-1])
 
     def optimised_form(self, length):
-        return dataclasses.replace(self, data=self.data.padded(length), recording=None, source="")
+        stimulus = None if self.stimulus is None else self.stimulus.padded(length)
+        return dataclasses.replace(
+            self, data=self.data.padded(length), recording=None, stimulus=stimulus, source=""
+        )
 
     def report(self, u, lin, *, value, seed):
         return report(self, u, lin, value, seed)

@@ -14,6 +14,7 @@ the surface and the scene level; the stimuli of :mod:`stance_jax.stimulus` tilt 
 import abc
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -93,3 +94,16 @@ class HeldSurroundings(AbstractInput):
 
     def surroundings(self, t) -> Surroundings:
         return self.value
+
+
+class SummedInputs(AbstractInput):
+    """The sum of ``parts``: their torques add, and so do their tilts (e.g. a stimulus and a noise
+    torque)."""
+
+    parts: tuple[AbstractInput, ...]
+
+    def __call__(self, t) -> Float[Array, ""]:
+        return sum(part(t) for part in self.parts)
+
+    def surroundings(self, t) -> Surroundings:
+        return jax.tree.map(lambda *x: sum(x), *(part.surroundings(t) for part in self.parts))

@@ -13,6 +13,7 @@ Each is an :class:`~stance_jax.model.inputs.AbstractInput`: ``stimulus(t)`` is t
 torque (zero for the tilts), ``stimulus.surroundings(t)`` everything it does at ``t``.
 """
 
+import abc
 from typing import ClassVar, final
 
 import equinox as eqx
@@ -30,6 +31,17 @@ class AbstractStimulus(AbstractInput):
     name: eqx.AbstractClassVar[str]
     unit: eqx.AbstractClassVar[str]
 
+    @classmethod
+    @abc.abstractmethod
+    def surroundings_of(cls, value, rate, acceleration) -> Surroundings:
+        """The surroundings where this kind's signal has ``value``, ``rate`` and ``acceleration``
+        (how the kind enters the model; its Jacobian is the linearisation's input matrix)."""
+
+    def surroundings(self, t) -> Surroundings:
+        return self.surroundings_of(
+            self.signal(t), self.signal.rate(t), self.signal.acceleration(t)
+        )
+
     def describe(self) -> dict:
         """The kind, its unit and the signal's description, as JSON values."""
         return {"kind": self.name, "unit": self.unit, "signal": self.signal.describe()}
@@ -46,8 +58,9 @@ class ExternalTorque(AbstractStimulus):
     def __call__(self, t: Real[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         return self.signal(t)
 
-    def surroundings(self, t) -> Surroundings:
-        return Surroundings.of_torque(self.signal(t))
+    @classmethod
+    def surroundings_of(cls, value, rate, acceleration) -> Surroundings:
+        return Surroundings.of_torque(value)
 
 
 @final
@@ -62,10 +75,10 @@ class SurfaceTilt(AbstractStimulus):
     def __call__(self, t: Real[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         return jnp.zeros_like(self.signal(t))
 
-    def surroundings(self, t) -> Surroundings:
-        s = self.signal(t)
-        zero = jnp.zeros_like(s)
-        return Surroundings(zero, s, self.signal.rate(t), self.signal.acceleration(t), zero, zero)
+    @classmethod
+    def surroundings_of(cls, value, rate, acceleration) -> Surroundings:
+        zero = jnp.zeros_like(value)
+        return Surroundings(zero, value, rate, acceleration, zero, zero)
 
 
 @final
@@ -80,10 +93,10 @@ class VisualTilt(AbstractStimulus):
     def __call__(self, t: Real[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
         return jnp.zeros_like(self.signal(t))
 
-    def surroundings(self, t) -> Surroundings:
-        v = self.signal(t)
-        zero = jnp.zeros_like(v)
-        return Surroundings(zero, zero, zero, zero, v, self.signal.rate(t))
+    @classmethod
+    def surroundings_of(cls, value, rate, acceleration) -> Surroundings:
+        zero = jnp.zeros_like(value)
+        return Surroundings(zero, zero, zero, zero, value, rate)
 
 
 KINDS: dict[str, type[AbstractStimulus]] = {
