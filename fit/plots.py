@@ -1,5 +1,5 @@
-"""Figures of a fit: measured vs model (trace or spectrum), the sway metrics of a stochastic fit and
-the convergence history.
+"""Figures of a fit: measured vs model (trace or spectrum), the sway metrics of a stochastic fit,
+the Bode plot of a fit with a periodic stimulus and the convergence history.
 
 Built on ``matplotlib.figure.Figure`` directly (no pyplot), so no backend is chosen or changed.
 """
@@ -17,10 +17,14 @@ def fit_figure(result, path=None, *, passive=None) -> Figure:
     For an active fit with a ``comparison``, the passive model's spectrum and metrics are drawn too:
     from the passive :class:`~fit.result.FitResult` ``passive`` when given, else from
     ``curves["passive_model_psd"]`` and ``comparison["passive"]["sway_metrics"]`` where the result
-    carries them.  The last panel is the objective per iteration.  Saved to ``path`` when given."""
+    carries them.  A fit with a frequency response (``result.frf``) adds its Bode plot
+    (:func:`bode`).  The last panel is the objective per iteration.  Saved to ``path`` when
+    given."""
     metrics = result.goodness.get("sway_metrics") if result.objective == "stochastic" else None
-    fig = Figure(figsize=(8, 12 if metrics else 9))
-    axes = fig.subplots(4 if metrics else 3, 1)
+    frf = getattr(result, "frf", None)
+    rows = (4 if metrics else 3) + (2 if frf else 0)
+    fig = Figure(figsize=(8, 3 * rows))
+    axes = fig.subplots(rows, 1)
     if result.objective == "trajectory":
         _trajectory(axes[0], axes[1], result)
     else:
@@ -30,6 +34,8 @@ def fit_figure(result, path=None, *, passive=None) -> Figure:
             _sway_metrics(
                 axes[2], metrics, passive_metrics, "active model" if result.comparison else "model"
             )
+        if frf:
+            bode(axes[-3], axes[-2], frf)
     _history(axes[-1], result)
     parts = [f"{n} = {result.estimates[n]:.4g} ± {result.std_errors[n]:.2g}" for n in result.free]
     text = "\n".join(", ".join(parts[i : i + 3]) for i in range(0, len(parts), 3))
@@ -131,6 +137,32 @@ def _sway_metrics(ax, metrics, passive_metrics, label):
         "over the recording's",
         fontsize=9,
     )
+
+
+def bode(gain_ax, phase_ax, frf: dict):
+    """Gain and phase of ``frf`` (a report's) against log frequency: the nonparametric estimate
+    with its confidence disc's bands as error bars, the model's curve with its delta-method
+    band shaded."""
+    f = np.asarray(frf["frequency_hz"])
+    level = f"{100 * frf['confidence']:.0f} %"
+    for ax, key, low, high in (
+        (gain_ax, "gain", "gain_low", "gain_high"),
+        (phase_ax, "phase_deg", "phase_low_deg", "phase_high_deg"),
+    ):
+        value = np.asarray(frf[key])
+        spread = [value - np.asarray(frf[low]), np.asarray(frf[high]) - value]
+        ax.errorbar(f, value, yerr=spread, fmt="o", ms=3, capsize=2, label=f"measured ({level})")
+        ax.plot(f, frf[f"model_{key}"], "-", label="model")
+        ax.fill_between(f, frf[f"model_{low}"], frf[f"model_{high}"], alpha=0.3, label=level)
+        ax.set_xscale("log")
+        for axis in (ax.xaxis.set_major_formatter, ax.xaxis.set_minor_formatter):
+            axis(FuncFormatter(lambda value, _: f"{value:g}"))
+        ax.set_xlabel("frequency (Hz)")
+    gain_ax.set_yscale("log")
+    gain_ax.set_ylabel(f"gain ({frf['unit']})")
+    gain_ax.legend(loc="lower left", fontsize=7)
+    gain_ax.set_title(f"sway per stimulus over {frf['n_cycles']} cycles", fontsize=9)
+    phase_ax.set_ylabel("phase (deg)")
 
 
 def _history(ax, result):

@@ -35,7 +35,9 @@ class FitResult:
     ``aic = 2 k - 2 log L`` and ``bic = k log n - 2 log L`` (k free groups, nuisances included; n
     samples in the likelihood); ``comparison`` holds a passive-vs-active comparison
     (:func:`compare`) where one was made, ``derived`` the passive, neural and total stiffness of an
-    active fit (:func:`fit.derived.stiffness_decomposition`).
+    active fit (:func:`fit.derived.stiffness_decomposition`), ``frf`` the measured and model
+    frequency response of a fit with a known periodic stimulus (:mod:`fit.frf_report`; None, and
+    ``options["stimulus"]["frf_reason"]`` says why, where the stimulus does not repeat).
     """
 
     objective: str
@@ -66,6 +68,7 @@ class FitResult:
     bic: float | None = None
     comparison: dict | None = None
     derived: dict | None = None
+    frf: dict | None = None
 
     def check(self) -> FitResult:
         """Return ``self`` if converged, else raise :class:`NotConvergedError` with the reason."""
@@ -85,6 +88,8 @@ class FitResult:
 
     def to_dict(self) -> dict:
         out = {"format": FORMAT, **dataclasses.asdict(self)}
+        if "stimulus" not in self.options:
+            del out["frf"]  # only a fit with a known stimulus has a frequency response
         if self.objective == "trajectory":
             out["rmse_rad"] = self.goodness["rmse_rad"]
         return out

@@ -4,7 +4,9 @@ Starts: the measurement noise at 5 % of the trace's SD, the torque noise that gi
 model the trace's variance, the controller's gains from the objective's controller.  Report:
 standard errors from the Fisher information, the measured and model spectra, the sway metrics
 of the recording and of the model, the log-likelihood with AIC and BIC, and, under feedback,
-the passive, neural and total stiffness (:mod:`fit.derived`).
+the passive, neural and total stiffness (:mod:`fit.derived`); with a known stimulus, the spectra
+are of the angle less the model's response to it, and the frequency response of
+:mod:`fit.frf_report` is added.
 """
 
 import math
@@ -14,6 +16,7 @@ import numpy as np
 
 from .derived import stiffness_decomposition
 from .free import ControlGain
+from .frf_report import frf_report
 from .goodness import spectrum_floor, sway_comparison
 from .kalman import LinearSDE, spectrum
 from .objective import Report
@@ -78,7 +81,7 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
     data = objective.data
     dt = float(data.dt)
     y = np.asarray(data.y)
-    f, pxx = welch_spectrum(y, dt)
+    f, pxx = welch_spectrum(np.asarray(objective.sway(v, sde)), dt)
     noise, meas = float(v[space.index("noise_torque")]), float(v[space.index("measurement_noise")])
     psd = np.asarray(spectrum(sde, noise, meas, dt, jnp.asarray(f)))
     eig = np.linalg.eigvals(np.asarray(sde.A))
@@ -135,4 +138,7 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
         extras["derived"] = stiffness_decomposition(
             objective, u, stats["covariance_internal"], stats["identifiability"]
         )
+    if objective.stimulus is not None:  # the spectrum above is of the angle less the response
+        options["spectrum_of"] = "the angle less the model's response to the stimulus"
+        options["stimulus"], extras["frf"] = frf_report(objective, u, stats["covariance_internal"])
     return Report(stats, goodness, curves, options, extras)
