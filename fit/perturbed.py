@@ -1,4 +1,4 @@
-"""A known stimulus in the closed-loop likelihood: its input matrix and its deterministic response.
+"""A known stimulus in the closed-loop likelihood: its input matrix and its forced response.
 
 About the upright equilibrium the closed loop is ``x' = A x + B sigma_w w + G [u, u', u'']`` with
 ``G`` the Jacobian (``jax.jacfwd``) of the model's right-hand side with respect to the stimulus,
@@ -8,13 +8,18 @@ surface tilt through the body-to-foot angle and rate (tissue, friction, the sens
 the proprioceptive channel) and the surface inertia, a visual tilt through the sensed orientation
 of the visual channel.
 
-The system is linear, so ``x = x_u + x_w``: the response ``x_u`` to the known stimulus and the
-stochastic sway ``x_w``.  The response is computed on the recording's own grid (interval ``dt``)
-by the exact first-order-hold recursion of :mod:`fit.known_input` (the readers interpolate a
-stimulus linearly, so this is the signal the angle responded to, filtered alike), from rest; the
-Kalman filter of :mod:`fit.kalman` then runs on ``y - alpha_u`` at the likelihood's coarser grid,
-which gives the same innovations as a filter with the input term.  Both are taken about their
-weighted means (the mean angle of a recording is an offset of the measurement).
+The system is linear, so ``x = x_u + x_w``: the forced response ``x_u`` to the known stimulus and
+the stochastic sway ``x_w``.  The forced response is computed on the recording's own grid
+(interval ``dt``) by the exact first-order-hold recursion of :mod:`fit.known_input` (the readers
+interpolate a stimulus linearly, so this is the signal the angle responded to, filtered alike),
+from rest; the Kalman filter of :mod:`fit.kalman` then runs on ``y - alpha_u`` at the
+likelihood's coarser grid, which gives the same innovations as a filter with the input term.
+Both series are taken about their weighted means (the mean angle of a recording is an offset of
+the measurement).  At 0.44 deg rms of forced sway the linear response differs from the nonlinear
+model's by 1 % of its rms (``tests/test_fit_perturbed.py``); replacing it by the nonlinear
+model's own response (RK4 on the recording's grid) moved a 120 s fit's estimates by less than
+0.01 standard errors at twice the cost (``docs/fitting.md``), so the likelihood keeps the linear
+one.
 """
 
 from typing import final
@@ -89,8 +94,8 @@ def input_matrix(
 def response(
     A: Float[Array, "n n"], G: Float[Array, "n 3"], stimulus: KnownInput
 ) -> Float[Array, " m"]:
-    """The sway ``alpha_u`` of ``x' = A x + G [u, u', u'']`` from rest, at every recording
-    sample."""
+    """The sway ``alpha_u`` of ``x' = A x + G [u, u', u'']`` from rest at every recording sample:
+    the exact first-order-hold recursion of :mod:`fit.known_input`."""
     Ad = jsl.expm(A * stimulus.dt)
     d = drive(stimulus.hold.gains(A, G, stimulus.dt), stimulus.values)
 
@@ -103,8 +108,8 @@ def response(
 def residual(
     y: Float[Array, " n"],
     weight: Float[Array, " n"],
-    A: Float[Array, "n n"],
-    G: Float[Array, "n 3"],
+    A: Float[Array, "s s"],
+    G: Float[Array, "s 3"],
     stimulus: KnownInput,
 ) -> Float[Array, " n"]:
     """``y - alpha_u`` at the likelihood's samples, both about their ``weight``-ed means."""

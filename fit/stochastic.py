@@ -234,8 +234,8 @@ class StochasticObjective(AbstractObjective):
         return sde if corner is None else _low_pass(sde, corner)
 
     def sway(self, v: Float[Array, " p"], sde: LinearSDE) -> Float[Array, " n"]:
-        """The sway the filter of ``sde`` (:meth:`sde` at ``v``) sees: the data, less the response
-        to the known stimulus (:mod:`fit.perturbed`) where there is one."""
+        """The sway the filter of ``sde`` (:meth:`sde` at ``v``) sees: the data, less the forced
+        response to the known stimulus (:mod:`fit.perturbed`) where there is one."""
         if self.stimulus is None:
             return self.data.y
         params, model = self.model_at(v)
