@@ -22,6 +22,8 @@ PD_DEFAULTS = {
 read them as starts."""
 
 _CONTROL_OPTIONS = ("control_stiffness", "control_damping", "control_delay", "control_integral")
+_WEIGHT_OPTIONS = ("proprioceptive_weight", "visual_weight")
+"""Sensory weights, W_P and W_V of ``DelayedPD`` (default 0: the sensed angle is the sway angle)."""
 
 PADE_ORDERS = range(1, 13)
 """``--pade-order`` values: from order 13 on, the Pade coefficients span more than 1e16, beyond
@@ -40,7 +42,8 @@ def pade_order(text: str) -> int:
 
 def add_controller_arguments(parser) -> None:
     """``--controller``, ``--control-stiffness``, ``--control-damping``, ``--control-delay``,
-    ``--control-integral``, ``--pade-order`` (read back by :func:`controller_from_args`)."""
+    ``--control-integral``, ``--proprioceptive-weight``, ``--visual-weight``, ``--pade-order``
+    (read back by :func:`controller_from_args`)."""
     group = parser.add_argument_group("active control (delayed feedback on the sway angle)")
     group.add_argument(
         "--controller",
@@ -75,6 +78,19 @@ def add_controller_arguments(parser) -> None:
         help="K_i in N m/(rad s) (default: no integral term)",
     )
     group.add_argument(
+        "--proprioceptive-weight",
+        type=finite_float,
+        metavar="W_P",
+        help="weight of the body-to-surface angle in the sensed angle alpha - W_P s - W_V v, "
+        "0..1 (default 0)",
+    )
+    group.add_argument(
+        "--visual-weight",
+        type=finite_float,
+        metavar="W_V",
+        help="weight of the body-to-scene angle, 0..1, W_P + W_V at most 1 (default 0)",
+    )
+    group.add_argument(
         "--pade-order",
         type=pade_order,
         metavar="N",
@@ -106,9 +122,8 @@ def controller_from_args(args, defaults=None):
     defaults = PD_DEFAULTS if defaults is None else defaults
     from ..model.control import DelayedPD, Passive
 
-    given = [
-        name for name in _CONTROL_OPTIONS + ("pade_order",) if getattr(args, name, None) is not None
-    ]
+    options = _CONTROL_OPTIONS + _WEIGHT_OPTIONS + ("pade_order",)
+    given = [name for name in options if getattr(args, name, None) is not None]
     if args.controller == "passive":
         if given:
             options = ", ".join("--" + name.replace("_", "-") for name in given)
@@ -122,13 +137,32 @@ def controller_from_args(args, defaults=None):
         raise CommandError(
             f"--control-delay = {values['control_delay']!r} s; expected a positive delay"
         )
+    weights = _sensory_weights(args)
     try:
         return DelayedPD(
             stiffness=values["control_stiffness"],
             damping=values["control_damping"],
             delay=values["control_delay"],
             integral=values["control_integral"],
+            **weights,
             **({} if args.pade_order is None else {"pade_order": args.pade_order}),
         )
     except ValueError as error:
         raise CommandError(f"--controller pd: {error}") from None
+
+
+def _sensory_weights(args) -> dict:
+    """``--proprioceptive-weight`` and ``--visual-weight`` as ``DelayedPD`` keywords (those given),
+    each in [0, 1] and their sum at most 1 (else :class:`CommandError`, status 2)."""
+    weights = {name: getattr(args, name, None) for name in _WEIGHT_OPTIONS}
+    weights = {name: value for name, value in weights.items() if value is not None}
+    for name, value in weights.items():
+        if not 0 <= value <= 1:
+            option = "--" + name.replace("_", "-")
+            raise CommandError(f"{option} {value:g}: expected a sensory weight from 0 to 1")
+    if sum(weights.values()) > 1:
+        raise CommandError(
+            f"--proprioceptive-weight + --visual-weight = {sum(weights.values()):g}: expected at "
+            "most 1 (the vestibular weight is 1 minus their sum)"
+        )
+    return weights

@@ -22,12 +22,14 @@ from ._common import (
     model_parameters,
     output_folder,
     positive_float,
+    progress,
     quiet,
     seed,
     warning,
     warnings_as_lines,
 )
 from ._controller import add_controller_arguments, controller_from_args
+from ._stimulus import add_recorded_stimulus_arguments, record_report, record_words
 
 FILES = ("fit.json", "fit.png")
 FORCE_OFFSETS = {"auto": "auto", "mean": "mean", "linear": "linear", "none": None}
@@ -180,6 +182,7 @@ def add_arguments(parser) -> None:
         "--restarts", type=int, default=1, metavar="N", help="optimisations from N starts"
     )
     add_controller_arguments(parser)
+    add_recorded_stimulus_arguments(parser)
     parser.add_argument(
         "--compare",
         action="store_true",
@@ -253,15 +256,17 @@ def _progress():
 
 def _public(result, trace) -> dict:
     """The JSON object printed: the report without the sampled curves (they are in fit.json), with
-    what the reader kept of the recording, removed from it and warned about (docs/io.md)."""
+    what the reader kept of the recording, removed from it and warned about (docs/io.md), and the
+    trace's known stimulus."""
     reader = {
         "kept_fraction": trace.metadata.get("kept_fraction"),
         "warnings": trace.metadata.get("warnings", []),
         "reader_removed": trace.metadata.get("removed", {}),
     }
-    return json_ready(
-        {k: v for k, v in result.to_dict().items() if k != "curves"} | reader, nonfinite="string"
-    )
+    report = {k: v for k, v in result.to_dict().items() if k != "curves"}
+    if trace.stimulus is not None and "stimulus" not in report:
+        report["stimulus"] = record_report(trace.stimulus, result.options)
+    return json_ready(report | reader, nonfinite="string")
 
 
 def _check_sample_rate(rate) -> None:
@@ -279,7 +284,9 @@ def _check_sample_rate(rate) -> None:
 
 
 def _reader_options(args) -> dict:
-    """The force-plate reader's options given; refused (status 2) for a trace of another format."""
+    """The readers' stimulus options and the force-plate reader's options given; the latter
+    refused (status 2) for a trace of another format."""
+    stimulus = {"stimulus": args.stimulus, "stimulus_kind": args.stimulus_kind}
     options = {}
     if args.force_offset is not None:
         options["force_offset"] = FORCE_OFFSETS[args.force_offset]
@@ -291,7 +298,25 @@ def _reader_options(args) -> dict:
         raise CommandError(
             f"{given}: options of the force-plate reader, but {args.trace} is read as {kind}"
         )
-    return options
+    return options | stimulus
+
+
+def _announce_stimulus(args, trace) -> None:
+    """One line on stderr for a trace with a known stimulus: the stochastic likelihood's input, or
+    a warning that a trajectory fit leaves it out."""
+    from fit.active import STIMULUS_RATE_HZ
+
+    if trace.stimulus is None:
+        return
+    if args.objective == "stochastic":
+        rate = args.likelihood_rate or STIMULUS_RATE_HZ
+        progress(f"{record_words(trace.stimulus)}; likelihood at {rate:g} Hz")
+    else:
+        warning(
+            "fit",
+            f"{record_words(trace.stimulus)} is not used by --objective trajectory "
+            "(--objective stochastic takes it as the known input)",
+        )
 
 
 def _free(args):
@@ -335,9 +360,11 @@ def run(args) -> int:
         raise CommandError(f"{args.trace}: no such file") from None
     except (TraceError, ValueError) as error:  # in the command line's words
         message = str(error).replace("min_kept_fraction=", "--min-kept-fraction ")
-        raise CommandError(message) from None
+        message = message.replace("stimulus_kind=", "--stimulus-kind ")
+        raise CommandError(message.replace("stimulus=", "--stimulus ")) from None
     for message in trace.metadata.get("warnings", []):
         warning("fit", message)
+    _announce_stimulus(args, trace)
     params = model_parameters(args)
     controller = _controller(args)
     stochastic = {}

@@ -4,6 +4,8 @@ With ``--controller pd`` the full model runs under the delayed feedback of
 :mod:`stance_jax.model.control`; with ``--noise-torque`` > 0 a torque noise (low-pass with
 ``--noise-corner-hz``, white otherwise; :mod:`stance_jax.model.perturbation`) drives it.  The
 closed loop's stability comes from its linearisation, computed in the same exported program.
+With ``--stimulus`` a known stimulus (:mod:`._stimulus`) adds to the noise, and the trajectory
+file carries it beside the angle, so that ``stance fit`` reads it back.
 """
 
 import argparse
@@ -20,7 +22,7 @@ from ..model import FullModel
 from ..model.conditions import condition
 from ..model.control import ClosedLoop, Passive, closed_loop_solver
 from ..model.falls import DEFAULT_FALLS, AngleLimit
-from ..model.inputs import ZeroTorque
+from ..model.inputs import SummedInputs, ZeroTorque
 from ..model.names import STATE_NAMES, UNITS
 from ..model.perturbation import lowpass_torque_noise, white_torque_noise
 from ..simulate import Solution, SolverError, check_request, checked, sample_times, solve
@@ -43,6 +45,7 @@ from ._common import (
     warning,
 )
 from ._controller import add_controller_arguments, controller_from_args, pade_disagreement
+from ._stimulus import add_stimulus_arguments, stimulus_column, stimulus_from_args, stimulus_words
 
 FILES = ("trajectory.csv", "simulation.png")
 STEPS_PER_NOISE_SAMPLE = 50
@@ -118,11 +121,13 @@ def add_arguments(parser) -> None:
         metavar="N",
         help="seed of the torque noise, 0..2**32-1 (default 0)",
     )
+    add_stimulus_arguments(parser)
     add_output_arguments(parser)
 
 
-def _write_trajectory(solution, path) -> None:
-    """The samples up to the fall, if there was one (later ones are not quiet stance)."""
+def _write_trajectory(solution, path, stimulus=None) -> None:
+    """The samples up to the fall, if there was one (later ones are not quiet stance); the angle
+    also as ``angle_rad`` and the stimulus in its SI column, the names the trace readers take."""
     solution = jax.tree.map(
         lambda x: x[np.asarray(solution.standing)] if jax.numpy.ndim(x) else x, solution
     )
@@ -133,6 +138,8 @@ def _write_trajectory(solution, path) -> None:
         columns[f"torque_{unit}_Nm"] = solution.unit_torque[:, 0, i]
     columns["internal_torque_Nm"] = solution.internal_torque[:, 0]
     columns["gravity_torque_Nm"] = solution.gravity_torque
+    columns["angle_rad"] = solution.alpha
+    columns |= stimulus_column(stimulus, solution.t)
     table = np.column_stack([np.asarray(c) for c in columns.values()])
     np.savetxt(path, table, delimiter=",", header=",".join(columns), comments="", fmt="%.12g")
 
@@ -262,11 +269,11 @@ def _closed_loop_warnings(controller, growth, roots) -> list[str]:
     ]
 
 
-def _settings(args, torque) -> SolverSettings:
+def _settings(args, noise) -> SolverSettings:
     """The default solver (Rodas5 below :data:`LOW_STIFFNESS`) at ``--rtol``, with ``--max-steps``
     or the step limit of :data:`STEPS_PER_NOISE_SAMPLE`."""
     stiffness = condition(args.condition).stiffness_scale * args.stiffness_scale
-    samples = len(getattr(torque, "values", ()))
+    samples = len(getattr(noise, "values", ()))
     max_steps = (
         max(DEFAULT.max_steps, STEPS_PER_NOISE_SAMPLE * samples)
         if args.max_steps is None
@@ -297,8 +304,10 @@ def run(args) -> int:
         check_request(params, args.alpha0, args.duration, args.sample_rate, falls)
     except ValueError as error:
         raise CommandError(str(error)) from None
-    controller, torque = controller_from_args(args), _noise(args)
-    settings = _settings(args, torque)
+    controller, noise = controller_from_args(args), _noise(args)
+    stimulus = stimulus_from_args(args, args.duration)
+    torque = noise if stimulus is None else SummedInputs((stimulus, noise))
+    settings = _settings(args, noise)
     with output_folder(args, FILES) as staging:
         progress(
             f"simulating {args.duration:g} s from alpha0 = {args.alpha0:g} rad "
@@ -313,7 +322,7 @@ def run(args) -> int:
         if staging is not None:
             from ..plots import simulation_figure  # matplotlib only when a figure is asked for
 
-            _write_trajectory(solution, staging / FILES[0])
+            _write_trajectory(solution, staging / FILES[0], stimulus)
             simulation_figure(solution, staging / FILES[1])
     stable = None if roots is None else bool(roots == 0)
     result = {
@@ -340,6 +349,7 @@ def run(args) -> int:
             else ("white" if args.noise_corner_hz is None else "lowpass"),
             "seed": args.seed,
         },
+        "stimulus": None if stimulus is None else stimulus.describe(),
         "warnings": _closed_loop_warnings(controller, growth, roots),
     }
     end = (
@@ -354,6 +364,8 @@ def run(args) -> int:
         f"{result['gravity_torque_max_Nm']:.3f} N m per shank; "
         f"{result['solver']['steps']} solver steps"
     )
+    if stimulus is not None:
+        summary += f"; stimulus: {stimulus_words(stimulus)}"
     if stable is not None:
         summary += "; closed loop " + ("stable" if stable else "UNSTABLE") + " (exact delay)"
     for message in result["warnings"]:
