@@ -55,6 +55,8 @@ def test_pd_closed_loop_is_the_librarys_and_reported_stable(capsys):
         "control_damping_Nms_per_rad": 250.0,
         "control_delay_s": 0.12,
         "control_integral_Nm_per_rad_s": None,
+        "proprioceptive_weight": 0.0,
+        "visual_weight": 0.0,
         "pade_order": 3,
         "mgh_Nm_per_rad": pytest.approx(640.1, abs=0.1),
         "control_stiffness_per_mgh": pytest.approx(400 / 640.1, rel=1e-4),

@@ -28,8 +28,11 @@ def test_names_parse_to_their_values():
         "control_damping",
         "control_delay",
         "control_integral",
+        "control_proprioceptive_weight",
+        "control_visual_weight",
         "noise_corner_hz",
     )
+    assert parse_free("control_visual_weight").transform == fit.Bounded(0.0, 1.0)
     bounded = parse_free("stiffness_scale", bounds=(0.1, 10.0), prior=(1.0, 0.5))
     assert bounded == fit.Scale(
         "stiffness", transform=fit.LogBounded(0.1, 10.0), prior=fit.Normal(1.0, 0.5)
