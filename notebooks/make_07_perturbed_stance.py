@@ -153,7 +153,10 @@ likelihood at 10 Hz: the Kalman filter runs on the angle less the model's forced
 the stiffness scale (with a flat prior, `Scale("stiffness", prior=Flat())`, so that the data and not
 the active fits' default prior decide the split), K_p, K_d, tau and W_P, plus the noise nuisances.
 The controller gives the start values (not the truth).  Standard errors from the Fisher information;
-`derived` gives the passive elastic stiffness and K_p in m g h."""),
+`derived` gives the passive elastic stiffness and K_p in m g h.  This is one noise realisation
+(seed 8), in which every estimate lies within one standard error of the truth; another (seed 7)
+puts W_P 2.9 and K_d 2.2 standard errors off.  How often the intervals cover the truth over many
+seeds is measured by `benchmarks/perturbed_recovery.py`."""),
     nbf.v4.new_code_cell("""FREE = [fit.Scale("stiffness", prior=fit.Flat()), fit.ControlGain("stiffness"), fit.ControlGain("damping"),
         fit.ControlGain("delay"), fit.ControlGain("proprioceptive_weight")]
 START = DelayedPD(600.0, 200.0, 0.12, proprioceptive_weight=0.5)
