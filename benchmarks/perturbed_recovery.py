@@ -50,6 +50,7 @@ jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 import stance_jax  # noqa: E402
 from fit import ControlGain, FisherScoring, Flat, Scale, fit_batch  # noqa: E402
+from fit.active import STIMULUS_RATE_HZ  # noqa: E402
 from fit.derived import gravitational_stiffness, passive_elastic_stiffness  # noqa: E402
 from fit.perturbed import KnownInput, input_matrix, response  # noqa: E402
 from stance_jax.analysis.linear import state_space  # noqa: E402
@@ -346,6 +347,31 @@ def main(argv=None) -> int:
         "truth": TRUTH,
         "passive_elastic_mgh": passive_truth,
         "mgh_Nm_per_rad": mgh,
+        "settings": {
+            "seeds": seeds,
+            "duration_s": args.duration,
+            "forced_sway_rms_deg": FORCED_SWAY_DEG,
+            "trace_rate_Hz": TRACE_RATE_HZ,
+            "noise_rate_Hz": NOISE_RATE_HZ,
+            "solver": {
+                "name": "rodas5-lu (ClosedLoop default)",
+                "rtol": 1e-4,
+                "atol": 1e-8,
+                "step_to_noise_knots": True,
+            },
+            "fixed": {"noise_corner_hz": TRUTH["noise_corner_hz"]},
+            "priors": "none (stiffness_scale Flat())",
+            "start": START.describe(),
+            "method": args.method,
+            "likelihood_sample_rate_Hz": STIMULUS_RATE_HZ,
+        },
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "jax": jax.__version__,
+            "device": str(jax.devices()[0]),
+        },
         "kinds": {},
     }
     for kind_name in kinds:
@@ -375,35 +401,15 @@ def main(argv=None) -> int:
             "solver_steps_per_seed": steps.tolist(),
             "wall_s": wall,
         }
-    document |= {
-        "settings": {
-            "seeds": seeds,
-            "duration_s": args.duration,
-            "forced_sway_rms_deg": FORCED_SWAY_DEG,
-            "trace_rate_Hz": TRACE_RATE_HZ,
-            "noise_rate_Hz": NOISE_RATE_HZ,
-            "solver": {
-                "name": "rodas5-lu (ClosedLoop default)",
-                "rtol": 1e-4,
-                "atol": 1e-8,
-                "step_to_noise_knots": True,
-            },
-            "fixed": {"noise_corner_hz": TRUTH["noise_corner_hz"]},
-            "priors": "none (stiffness_scale Flat())",
-            "start": START.describe(),
-            "method": args.method,
-            "likelihood_sample_rate_Hz": results[0].options["likelihood_sample_rate_Hz"],
-        },
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(),
-            "jax": jax.__version__,
-            "device": str(jax.devices()[0]),
-        },
-    }
-    args.json.write_text(json.dumps(document, indent=1) + "\n")
+        _write(args.json, document)  # after each kind: an interrupted run keeps the kinds done
     return 0
+
+
+def _write(path: pathlib.Path, document: dict) -> None:
+    """Write the JSON whole or not at all (a temporary file renamed over the target)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(document, indent=1) + "\n")
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
