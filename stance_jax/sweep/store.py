@@ -76,10 +76,13 @@ SUFFIXES = (".nc", ".csv")
 
 def check_path(path: str | os.PathLike, overwrite: bool) -> pathlib.Path:
     """``path`` as a ``Path``, after refusing (:class:`SweepError`) a suffix not in
-    :data:`SUFFIXES` and, unless ``overwrite``, an existing file."""
+    :data:`SUFFIXES`, a directory (``overwrite`` or not: it cannot be replaced by a file) and,
+    unless ``overwrite``, an existing file."""
     path = pathlib.Path(path)
     if path.suffix not in SUFFIXES:
         raise SweepError(f"output {path}: expected a .nc (NetCDF) or .csv file name")
+    if path.is_dir():
+        raise SweepError(f"output {path} is a directory; expected a .nc or .csv file name")
     if path.exists() and not overwrite:
         raise SweepError(f"output {path} exists; pass overwrite=True to replace it")
     return path
