@@ -95,7 +95,7 @@ def test_bad_parameter_file_exit_2(tmp_path, capsys, thesis):
 def test_step_limit_is_a_failure_not_a_result(capsys):
     assert main(["simulate", "--duration", "5", "--max-steps", "50", "--json"]) == 1
     captured = capsys.readouterr()
-    assert captured.out == "" and "max_steps=50" in captured.err
+    assert captured.out == "" and "(--max-steps 50)" in captured.err
 
 
 @pytest.mark.parametrize("alpha0", ["3", "3.14159", "-3.14159", "6.3", "0.1483", "-0.0919"])

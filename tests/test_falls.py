@@ -175,7 +175,7 @@ def test_the_step_limit_message_names_an_unstable_set(capsys):
     assert code == 1
     line = err.strip().splitlines()[-1]
     assert (
-        "max_steps=100" in line
+        "(--max-steps 100)" in line
         and "the parameter set is unstable (largest eigenvalue real part 2.3" in line
     )
 

@@ -130,6 +130,37 @@ def seed(text: str) -> int:
     return value
 
 
+def bounded(
+    low: float | int, high: float | int, unit: str = "", why: str = "", *, whole: bool = False
+):
+    """An argparse type: a finite number (an integer if ``whole``) in ``low..high``, ends included;
+    outside it the one line names the range, its unit and ``why`` (status 2)."""
+
+    def parse(text: str):
+        value = integer(text) if whole else finite_float(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is outside {_number(low, whole)}..{_number(high, whole)}"
+                + (f" {unit}" if unit else "")
+                + (f" ({why})" if why else "")
+            )
+        return value
+
+    parse.__name__ = "bounded number"
+    return parse
+
+
+def _number(value: float | int, whole: bool) -> str:
+    return str(value) if whole else f"{value:g}"
+
+
+MAX_STEPS_LIMIT = 2**31 - 1
+"""``--max-steps`` takes 1..2**31-1 (a solver's step counter; 1e20 overflowed it)."""
+
+max_steps = bounded(1, MAX_STEPS_LIMIT, whole=True)
+"""A solver step limit in ``1..``:data:`MAX_STEPS_LIMIT`."""
+
+
 def add_model_arguments(parser, *, scales: bool = True) -> None:
     """``--condition``, ``--stiffness-scale``, ``--damping-scale``, ``--params``."""
     parser.add_argument(

@@ -7,7 +7,7 @@ import argparse
 import math
 
 from ..model.control import DEFAULT_PD
-from ._common import CommandError, finite_float, integer
+from ._common import CommandError, bounded, finite_float, integer
 
 CONTROLLERS = ("passive", "pd")
 """The command line's ``--controller`` names."""
@@ -24,6 +24,19 @@ read them as starts."""
 _CONTROL_OPTIONS = ("control_stiffness", "control_damping", "control_delay", "control_integral")
 _WEIGHT_OPTIONS = ("proprioceptive_weight", "visual_weight")
 """Sensory weights, W_P and W_V of ``DelayedPD`` (default 0: the sensed angle is the sway angle)."""
+
+GAIN_LIMIT = 1e5
+"""``--control-stiffness`` and ``--control-integral`` lie in 0..1e5 (SI; 156 m g h for the thesis
+body): at 1e300 a simulation ran 57 s to its step limit and the linearisation reported rounding
+noise."""
+DAMPING_LIMIT = 1e4
+"""``--control-damping`` at most 1e4 N m s/rad: the loop's gain crossover, near K_d / I (176 rad/s
+for the thesis body), stays inside the 1e-2..1e3 rad/s that the exact-delay analysis searches
+(:func:`~stance_jax.analysis.closed_loop.exact_unstable_roots`); at 1e5 it lies beyond and the loop
+was called stable."""
+DELAY_LIMIT = 10.0
+"""``--control-delay`` at most 10 s (neural delays are 0.1-0.2 s; at 5 s the loop has 10 unstable
+roots)."""
 
 PADE_ORDERS = range(1, 13)
 """``--pade-order`` values: from order 13 on, the Pade coefficients span more than 1e16, beyond
@@ -55,27 +68,28 @@ def add_controller_arguments(parser) -> None:
     )
     group.add_argument(
         "--control-stiffness",
-        type=finite_float,
+        type=bounded(0.0, GAIN_LIMIT, "N m/rad"),
         metavar="NM_PER_RAD",
-        help=f"K_p in N m/rad (default {PD_DEFAULTS['control_stiffness']:g})",
+        help=f"K_p in N m/rad, 0..{GAIN_LIMIT:g} (default {PD_DEFAULTS['control_stiffness']:g})",
     )
     group.add_argument(
         "--control-damping",
-        type=finite_float,
+        type=bounded(0.0, DAMPING_LIMIT, "N m s/rad"),
         metavar="NMS_PER_RAD",
-        help=f"K_d in N m s/rad (default {PD_DEFAULTS['control_damping']:g})",
+        help=f"K_d in N m s/rad, 0..{DAMPING_LIMIT:g} (default {PD_DEFAULTS['control_damping']:g})",
     )
     group.add_argument(
         "--control-delay",
-        type=finite_float,
+        type=bounded(0.0, DELAY_LIMIT, "s"),
         metavar="S",
-        help=f"feedback delay tau in s, positive (default {PD_DEFAULTS['control_delay']:g})",
+        help=f"feedback delay tau in s, above 0 and at most {DELAY_LIMIT:g} (default "
+        f"{PD_DEFAULTS['control_delay']:g})",
     )
     group.add_argument(
         "--control-integral",
-        type=finite_float,
+        type=bounded(0.0, GAIN_LIMIT, "N m/(rad s)"),
         metavar="X",
-        help="K_i in N m/(rad s) (default: no integral term)",
+        help=f"K_i in N m/(rad s), 0..{GAIN_LIMIT:g} (default: no integral term)",
     )
     group.add_argument(
         "--proprioceptive-weight",

@@ -11,6 +11,7 @@ file carries it beside the angle, so that ``stance fit`` reads it back.
 import argparse
 import dataclasses
 import math
+import re
 
 import diffrax as dfx
 import jax
@@ -32,14 +33,14 @@ from ._common import (
     CommandError,
     add_model_arguments,
     add_output_arguments,
+    bounded,
     cache_directory,
     emit,
     finite_float,
+    max_steps,
     model_parameters,
-    non_negative_float,
     output_folder,
     positive_float,
-    positive_int,
     progress,
     seed,
     warning,
@@ -55,6 +56,23 @@ LOW_STIFFNESS = 1e-2
 """Below this tissue stiffness (a multiple of the parameter file's, condition included) the run uses
 Rodas5: ExpRK4 linearises once about the upright equilibrium, which barely exists there, and its
 steps stall (docs/model.md)."""
+RTOL_RANGE = (1e-12, 0.1)
+"""``--rtol``: tighter than 1e-12 lies at double precision's rounding; looser than 0.1 is no
+solution (at 1e300 a run took 5 steps and reported its samples)."""
+NOISE_LIMIT = 1000.0
+"""``--noise-torque`` at most this (N m s^0.5): at 1000 the thesis body falls within 0.1 s (at
+1e300 the solve overflowed to the step limit)."""
+
+
+def fall_angle(text: str) -> float:
+    """A ``--fall-angle`` above 0 and below pi/2: within it a start is a lean, not upside down."""
+    value = positive_float(text)
+    if not value < math.pi / 2:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not below pi/2 = 1.5708 rad (the body horizontal: a start beyond it "
+            "is upside down)"
+        )
+    return value
 
 
 def add_arguments(parser) -> None:
@@ -83,36 +101,42 @@ def add_arguments(parser) -> None:
     parser.add_argument(
         "--friction", action="store_true", help="include ankle friction (5.1)-(5.3)"
     )
-    parser.add_argument("--rtol", type=positive_float, default=DEFAULT.rtol, help="solver rtol")
+    parser.add_argument(
+        "--rtol",
+        type=bounded(*RTOL_RANGE),
+        default=DEFAULT.rtol,
+        help=f"solver rtol, {RTOL_RANGE[0]:g}..{RTOL_RANGE[1]:g} (default {DEFAULT.rtol:g})",
+    )
     parser.add_argument(
         "--max-steps",
-        type=positive_int,
+        type=max_steps,
         metavar="N",
-        help=f"solver step limit; reaching it is an error (default "
+        help=f"solver step limit, 1..2**31-1; reaching it is an error (default "
         f"{DEFAULT.max_steps}, with --noise-torque {STEPS_PER_NOISE_SAMPLE} "
         "per noise sample if more)",
     )
     parser.add_argument(
         "--fall-angle",
-        type=positive_float,
+        type=fall_angle,
         metavar="RAD",
-        help="count |alpha| > RAD as a fall (default: the centre of mass past the toe or heel "
-        "of the foot geometry, docs/model.md)",
+        help="count |alpha| > RAD as a fall, 0 < RAD < pi/2 (default: the centre of mass past "
+        "the toe or heel of the foot geometry, docs/model.md)",
     )
     add_controller_arguments(parser)
     noise = parser.add_argument_group("torque noise (drives noise-driven sway)")
     noise.add_argument(
         "--noise-torque",
-        type=non_negative_float,
+        type=bounded(0.0, NOISE_LIMIT, "N m s^0.5", "at 1000 the body falls within 0.1 s"),
         default=0.0,
         metavar="SIGMA",
-        help="torque noise intensity sigma_w in N m s^0.5 (default 0: none)",
+        help=f"torque noise intensity sigma_w in N m s^0.5, 0..{NOISE_LIMIT:g} (default 0: none)",
     )
     noise.add_argument(
         "--noise-corner-hz",
         type=positive_float,
         metavar="F",
-        help="first-order low-pass corner of the torque noise in Hz (default: white noise)",
+        help="first-order low-pass corner of the torque noise in Hz, at most half "
+        "--sample-rate (default: white noise)",
     )
     noise.add_argument(
         "--seed",
@@ -196,6 +220,12 @@ def _noise(args):
         if args.noise_corner_hz is not None:
             raise CommandError("--noise-corner-hz needs --noise-torque > 0")
         return ZeroTorque()
+    if args.noise_corner_hz is not None and not args.noise_corner_hz <= args.sample_rate / 2:
+        raise CommandError(
+            f"--noise-corner-hz {args.noise_corner_hz:g}: expected at most half --sample-rate "
+            f"({args.sample_rate / 2:g} Hz); above it the noise is white at the output's sampling "
+            "(leave --noise-corner-hz out)"
+        )
     key = jax.random.key(args.seed)
     if args.noise_corner_hz is None:  # white, band-limited to the output's sampling
         return white_torque_noise(
@@ -318,7 +348,7 @@ def run(args) -> int:
                 params, _balance_parameters(args, params), args, settings, controller, torque, falls
             )
         except SolverError as error:
-            raise CommandError(str(error), status=1) from None
+            raise CommandError(_option_words(str(error)), status=1) from None
         if staging is not None:
             from ..plots import simulation_figure  # matplotlib only when a figure is asked for
 
@@ -372,6 +402,14 @@ def run(args) -> int:
         warning("simulate", message)
     emit(result, args, summary)
     return 0
+
+
+def _option_words(message: str) -> str:
+    """A solver error in the command line's words: the library's ``max_steps`` (``max_steps=N``,
+    "Try increasing `max_steps`") is the option ``--max-steps``."""
+    return re.sub(
+        r"`?\bmax_steps\b`?(=?)", lambda m: "--max-steps" + (" " if m.group(1) else ""), message
+    )
 
 
 def _describe(controller, params) -> dict:
