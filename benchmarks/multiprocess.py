@@ -163,12 +163,15 @@ def _high_water_mb(pid: int) -> float:
         return 0.0
 
 
-def _default_sigint() -> None:
-    """In the child before ``exec``: SIGINT's default action.  A process started in the background
-    by a non-interactive shell (``cmd &``, ``nohup cmd &``) ignores SIGINT, its children inherit
-    that, and Python then never raises KeyboardInterrupt: the sweep to be interrupted ran to its
-    end."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+DEFAULT_SIGINT = (
+    "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+    "os.execvp(sys.argv[1], sys.argv[1:])"
+)
+"""Run as ``python -c DEFAULT_SIGINT CMD...``: SIGINT's default action, then ``exec`` of ``CMD``.
+A process started in the background by a non-interactive shell (``cmd &``, ``nohup cmd &``)
+ignores SIGINT, its children inherit that, and Python then never raises KeyboardInterrupt: the
+sweep to be interrupted ran to its end.  Not a ``preexec_fn``: that forks this multithreaded JAX
+process (JAX's RuntimeWarning, and a child that can deadlock before its ``exec``)."""
 
 
 def _run(cmd, env, stop_when=None) -> dict:
@@ -179,13 +182,12 @@ def _run(cmd, env, stop_when=None) -> dict:
     peak = 0.0
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(
-            cmd,
+            [sys.executable, "-c", DEFAULT_SIGINT, *cmd],
             env=env,
             stdout=subprocess.DEVNULL,
             stderr=err,
             text=True,
             cwd=ROOT,
-            preexec_fn=_default_sigint,
         )
         interrupted_at = None
         while proc.poll() is None:

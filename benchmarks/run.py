@@ -33,7 +33,6 @@ HERE = pathlib.Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-import casadi  # noqa: E402
 import diffrax as dfx  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
@@ -41,8 +40,27 @@ import jax.numpy as jnp  # noqa: E402
 import scipy  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
-import peers  # noqa: E402
 import stance_jax  # noqa: E402
+
+
+class _Missing:
+    """Stands in for a peer's module that is not installed: the cases that use it fail (recorded
+    in ``errors``, the other cases run; ``--cases bigsweep`` needs no peer)."""
+
+    def __init__(self, error: ImportError):
+        self.error = error
+
+    def __getattr__(self, name):
+        raise RuntimeError(f"{self.error} (the peers: pip install -r benchmarks/requirements.txt)")
+
+
+try:
+    import casadi  # noqa: E402
+
+    import peers  # noqa: E402
+except ImportError as error:
+    casadi = peers = _Missing(error)
+
 from batch_fit import case_batchfit  # noqa: E402,F401 (a case, called by name)
 from multiprocess import case_bigsweep, case_multiprocess  # noqa: E402,F401 (cases, called by name)
 from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
@@ -789,7 +807,7 @@ def machine() -> dict:
         jax=jax.__version__,
         diffrax=dfx.__version__,
         scipy=scipy.__version__,
-        casadi=casadi.__version__,
+        casadi=None if isinstance(casadi, _Missing) else casadi.__version__,
         numpy=np.__version__,
         stance_jax=stance_jax.__version__,
         jax_backend=jax.default_backend(),
@@ -1198,17 +1216,24 @@ def main(argv=None) -> int:
     results["load_average_end"] = os.getloadavg()
     results["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     results["headline"] = headline(results)
+    try:
+        text = markdown(results)
+    except Exception as error:  # noqa: BLE001 - recorded; the results and headline are kept
+        errors["markdown"] = f"{type(error).__name__}: {error}"
+        log(traceback.format_exc().rstrip())
+        results["headline"] = headline(results)
+        text = None
     tmp = out.with_name(out.name + ".partial")
     tmp.write_text(json.dumps(results, indent=1, default=_jsonable) + "\n")
     tmp.replace(out)
-    if not args.quick and set(cases) == set(CASES) and not errors:
-        write_doc(markdown(results), ROOT / "docs" / "benchmarks.md")
-    else:
-        (out.with_suffix(".md")).write_text(markdown(results) + "\n")
-    if args.json:
+    if text is not None and not args.quick and set(cases) == set(CASES) and not errors:
+        write_doc(text, ROOT / "docs" / "benchmarks.md")
+    elif text is not None:
+        (out.with_suffix(".md")).write_text(text + "\n")
+    if args.json or text is None:
         print(json.dumps(results["headline"]))
     else:
-        print(markdown(results))
+        print(text)
     for case, message in errors.items():
         log(f"run.py: case {case} failed: {message}")
     return 1 if errors else 0
