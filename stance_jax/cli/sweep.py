@@ -1,5 +1,6 @@
 """``stance sweep``: simulate and linearise a grid of conditions and parameters in one vmap."""
 
+import argparse
 import contextlib
 import math
 import pathlib
@@ -10,6 +11,7 @@ import numpy as np
 
 from .. import processes
 from ..model import CONDITIONS, PARAMETER_NAMES, ParameterError, load, thesis_parameters
+from ..model.falls import DEFAULT_FALLS, AngleLimit
 from ..model.perturbation import NoisePerturbation, ThesisPerturbation
 from ..simulate import check_sampling
 from ..solver import ExpAB2
@@ -21,9 +23,9 @@ from ..sweep import (
     metadata,
     points,
     sweep,
-    validate_axes,
 )
-from ..sweep.grid import BYTES_PER_POINT, check_size
+from ..sweep.grid import BYTES_PER_POINT, Plan, check_size
+from ..sweep.run import check_start
 from ..sweep.store import check_path, partial_folder, writer
 from ._common import (
     MODELS,
@@ -90,6 +92,13 @@ def add_arguments(parser) -> None:
         help="initial sway angle in radians (default 0.01)",
     )
     parser.add_argument(
+        "--fall-angle",
+        type=fall_angle,
+        metavar="RAD",
+        help="count |alpha| > RAD as a fall, 0 < RAD < pi/2 (default: the centre of mass past "
+        "the toe or heel of each point's foot geometry, docs/model.md)",
+    )
+    parser.add_argument(
         "--perturbation",
         choices=tuple(PERTURBATIONS),
         default="none",
@@ -136,6 +145,17 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def fall_angle(text: str) -> float:
+    """A ``--fall-angle`` above 0 and below pi/2 (as ``stance simulate`` takes it)."""
+    value = positive_float(text)
+    if not value < math.pi / 2:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not below pi/2 = 1.5708 rad (the body horizontal: a start beyond it "
+            "is upside down)"
+        )
+    return value
 
 
 def _axes(args) -> dict:
@@ -193,10 +213,13 @@ def run(args) -> int:
         base = load(args.params) if args.params is not None else thesis_parameters()
     except ParameterError as error:
         raise CommandError(str(error)) from None
-    try:  # before any work: the grid, its memory and the sampling (status 2)
+    falls = DEFAULT_FALLS if args.fall_angle is None else AngleLimit(args.fall_angle)
+    try:  # before any work: the grid, its memory, the start and the sampling (status 2)
         count = math.prod(len(v) for v in axes.values())
         check_size(count, BYTES_PER_POINT + RECORD_BYTES, "stance sweep")
-        size = validate_axes(axes, base)
+        plan = Plan.from_axes(axes, base, args.seed)
+        check_start(plan, base, args.alpha0, falls)
+        size = plan.size
         check_sampling(args.duration, SAMPLE_RATE_HZ, trajectories=min(args.chunk_size, size))
     except (ValueError, ParameterError) as error:
         raise CommandError(str(error)) from None
@@ -222,6 +245,7 @@ def run(args) -> int:
                 seed=args.seed,
                 model=MODELS[args.model],
                 settings=SOLVERS[args.solver],
+                falls=falls,
                 chunk_size=args.chunk_size,
                 path=args.out,
                 overwrite=args.overwrite,
@@ -246,6 +270,7 @@ def run(args) -> int:
         "points": records,
         "model": check,
         "solver": solver,
+        "falls": metadata(dataset)["falls"],
         "file": str(args.out) if args.out else None,
     }
     fixed = SOLVERS[args.solver]

@@ -28,14 +28,14 @@ from .. import processes
 from ..io.files import json_ready
 from ..model import Auto, FullModel, QuasiStaticModel
 from ..model.base import AbstractAnkleModel
-from ..model.falls import DEFAULT_FALLS, AbstractFallCriterion
+from ..model.falls import DEFAULT_FALLS, AbstractFallCriterion, check_standing
 from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
 from ..progress import progress_bar
 from ..simulate import check_sampling, sample_times, solve
 from ..solver import AbstractIntegrator
 from . import evaluate, store
-from .grid import Plan, SweepError
+from .grid import GEOMETRY_BLOCK, Plan, SweepError
 
 CHECK_POINTS = 4
 """How many grid points a quasi-static sweep is checked at (:func:`check_points`)."""
@@ -140,6 +140,44 @@ def _choose_model(
     reason += "; quasi-static model requested, kept"
     warnings.warn(f"quasi-static sweep: {reason}", ModelCheckWarning, stacklevel=3)
     return quasistatic, record | {"used": "quasistatic", "reason": reason}
+
+
+# -------------------------------------------------------------------------------- the start
+
+
+@eqx.filter_jit
+def _start_margins(falls, alpha0, params):
+    return jax.vmap(lambda p: falls.margin(alpha0, p))(params)
+
+
+def check_start(plan: Plan, base: Params, alpha0: float, falls) -> None:
+    """:class:`SweepError` if ``alpha0`` starts a point of ``plan`` already fallen by ``falls``
+    (:func:`~stance_jax.model.falls.check_standing`): for the base parameters, or where parameters
+    are swept for each distinct row of them (their fall margin, and a lean within pi/2: upside
+    down the margin sees ``sin(alpha0)``), naming the first such point in grid order."""
+    if falls is None:
+        return
+    if not plan.names:
+        try:
+            check_standing(falls, float(alpha0), base)
+        except ValueError as error:
+            raise SweepError(str(error)) from None
+        return
+    first = np.sort(np.unique(plan.values, axis=0, return_index=True)[1])
+    start = jnp.asarray(alpha0, dtype=jnp.float64)
+    for k in range(0, len(first), GEOMETRY_BLOCK):
+        index = first[k : k + GEOMETRY_BLOCK]
+        margins = np.asarray(_start_margins(falls, start, plan.parameters(base, index)))
+        fallen = ~(margins > 0) | (not abs(float(alpha0)) < math.pi / 2)
+        if fallen.any():
+            point = int(index[np.argmax(fallen)])
+            params = jax.tree.map(lambda x: x[0], plan.parameters(base, np.asarray([point])))
+            try:
+                check_standing(falls, float(alpha0), params)
+                message = f"alpha0 = {alpha0!r} rad starts the body fallen ({falls!r})"
+            except ValueError as error:
+                message = str(error)
+            raise SweepError(f"sweep point {plan.label(point)}: {message}")
 
 
 # -------------------------------------------------------------------------------- sweeping
@@ -287,6 +325,7 @@ def sweep(
     )
     duration, sample_rate = float(duration), float(sample_rate)
     plan = Plan.from_axes(axes, base, int(seed))
+    check_start(plan, base, alpha0, falls)
     distributed = jax.process_count() > 1
     if distributed and (process_index, process_count) not in ((None, None), processes.layout()):
         raise SweepError(
