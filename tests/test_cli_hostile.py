@@ -4,6 +4,7 @@ line naming the option and the range, before anything is computed; a failed comp
 the one line of stderr that begins ``stance ``, progress or not."""
 
 import json
+import re
 
 import pytest
 
@@ -78,15 +79,21 @@ def _status(capsys, argv):
             "--noise-corner-hz 1e+300: expected at most half --sample-rate (50 Hz); above it the "
             "noise is white at the output's sampling (leave --noise-corner-hz out)",
         ),
+        (
+            ["linearise", "--d-pole=-1e300"],
+            "--d-pole: -1e+300 is outside -10000..-0.001 rad/s (a stable root of D - d)",
+        ),
     ],
 )
 def test_numbers_outside_their_range_are_bad_input(capsys, argv, line):
     """Before: --max-steps 1e20 ended 'internal error: OverflowError', --noise-corner-hz 1e300
     'internal error: TypeError' (both exit 1); --rtol 1e300 reported a 5-step run, --fall-angle 10
     simulated a body started upside down (exit 0); K_p 1e300 ran 57 s to the step limit; K_d 1e5
-    was called stable by an exact-delay analysis that did not see its crossover."""
-    code, out, err = _status(capsys, [*argv, "--duration", "1", "--quiet"])
+    was called stable by an exact-delay analysis that did not see its crossover; --d-pole -1e300
+    overflowed (3.21)'s factors into margins of 0 dB and 0 deg."""
     command = argv[0]
+    duration = ["--duration", "1"] if command == "simulate" else []
+    code, out, err = _status(capsys, [*argv, *duration, "--quiet"])
     assert (code, out) == (2, "")
     assert err == [f"stance {command}: error: {line}"]
 
@@ -133,3 +140,18 @@ def test_the_step_limit_names_the_option_to_change(capsys):
         "stance simulate: error: solver exprk4 failed after 50 steps (--max-steps 50): "
     )
     assert "Try increasing --max-steps." in err[0] and "max_steps" not in err[0]
+
+
+def test_a_reduction_beyond_the_resolved_states_says_which_order_to_choose(capsys):
+    """``--order 16`` (1..17 accepted): only 13-14 of the thesis set's 18 Hankel singular values
+    are above 0 (the count at rounding level varies), and balancing divides by the rest; the failure
+    (exit 1) says to lower ``--order``, not only "the reduced model is not finite"."""
+    code, out, err = _status(capsys, ["linearise", "--order", "16", "--quiet"])
+    assert (code, out, len(err)) == (1, "", 1)
+    match = re.fullmatch(
+        r"stance linearise: error: the balanced reduction to order 16 is not finite: (\d+) of the "
+        r"18 Hankel singular values are above 0 \(balancing divides by their square roots\); "
+        r"choose a lower --order",
+        err[0],
+    )
+    assert match and 2 <= int(match.group(1)) < 16, err

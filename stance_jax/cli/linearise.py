@@ -30,6 +30,9 @@ from ._controller import add_controller_arguments, controller_from_args, pade_di
 FILES = ("bode.png", "nyquist.png", "poles.png")
 OMEGA = np.logspace(-2, 4, 1200)
 """Frequencies of the figures (rad/s)."""
+D_POLE_RANGE = (-1e4, -1e-3)
+"""``--d-pole`` (rad/s): within the frequencies the margins of (3.21) are searched over; at -1e300
+the factors overflowed and the margins came out 0 dB and 0 deg."""
 
 
 def add_arguments(parser) -> None:
@@ -46,8 +49,8 @@ def add_arguments(parser) -> None:
         type=finite_float,
         default=-1.0,
         metavar="P",
-        help="root (negative, rad/s) given to every factor of D - d in (3.21) "
-        "(default -1: Table 5.2's s^2 + 2 s + 1)",
+        help="root (negative, rad/s) given to every factor of D - d in (3.21), "
+        f"{D_POLE_RANGE[0]:g}..{D_POLE_RANGE[1]:g} (default -1: Table 5.2's s^2 + 2 s + 1)",
     )
     add_controller_arguments(parser)
     add_output_arguments(parser)
@@ -118,6 +121,20 @@ def _check_finite(name, *arrays):
             raise CommandError(f"{name} is not finite", status=1)
 
 
+def _check_reduced(hsv, order: int, *arrays) -> None:
+    """Refuse (status 1) a balanced reduction that is not finite, saying how many Hankel singular
+    values are above 0 (balancing divides by their square roots): the order to choose below."""
+    if all(np.all(np.isfinite(np.asarray(a))) for a in arrays):
+        return
+    hsv = np.asarray(hsv)
+    raise CommandError(
+        f"the balanced reduction to order {order} is not finite: {int(np.sum(hsv > 0))} of the "
+        f"{hsv.size} Hankel singular values are above 0 (balancing divides by their square "
+        "roots); choose a lower --order",
+        status=1,
+    )
+
+
 RESOLUTION = 1e3
 """The sway eigenvalue must exceed the state matrix's rounding error (eps x ||A||) this many
 times."""
@@ -160,8 +177,11 @@ def _frequency_warnings(stable: bool, frequency_hz: float) -> list[str]:
 def run(args) -> int:
     if not 1 <= args.order < N_STATES:
         raise CommandError(f"--order: {args.order} is out of range; expected 1..{N_STATES - 1}")
-    if not args.d_pole < 0:
-        raise CommandError(f"--d-pole: {args.d_pole:g} must be negative (a stable root of D - d)")
+    low, high = D_POLE_RANGE
+    if not low <= args.d_pole <= high:
+        raise CommandError(
+            f"--d-pole: {args.d_pole:g} is outside {low:g}..{high:g} rad/s (a stable root of D - d)"
+        )
     controller = controller_from_args(args)  # CommandError (status 2) for bad input
     params = model_parameters(args)
     with output_folder(args, FILES) as staging:
@@ -219,7 +239,7 @@ def run(args) -> int:
         if stable:
             progress(f"balanced reduction to order {args.order} and margins of (3.21) ...")
             hsv, reduced, num, den, pseudo = _reduced_jit(ss, args.order, poles)
-            _check_finite("the reduced model", reduced.A, num, den)
+            _check_reduced(hsv, args.order, reduced.A, num, den)
             result.update(
                 {
                     "hankel_singular_values": np.asarray(hsv).tolist(),
