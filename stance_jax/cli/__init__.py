@@ -31,6 +31,7 @@ SUBCOMMANDS = {
     "sweep": "Simulate and linearise a grid of conditions and parameters (vmap, sharded).",
     "sensitivity": "Elasticities of sway and stability metrics w.r.t. every parameter (gradients).",
     "fit": "Fit stiffness and damping groups to a recorded sway trace.",
+    "design": "Design the perturbation that measures a target best (Fisher information).",
 }
 
 
