@@ -52,6 +52,40 @@ def _no_config_leaks():
     assert not changed, f"test changed global JAX configuration: {changed}"
 
 
+MAP_BUDGET = 30_000
+"""Memory mappings a test process may hold at the end of a module before its compiled programs
+are released: every XLA CPU executable keeps its code and data in mappings of their own (a module
+of tests/test_design.py leaves about 12,000), and a process that reaches the kernel's
+``vm.max_map_count`` (65,530 by default) dies inside XLA's compiler with a segmentation fault
+(docs/troubleshooting.md)."""
+
+
+def memory_maps() -> int:
+    """The memory mappings of this process (the lines of ``/proc/self/maps``; 0 where absent)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            return sum(1 for _ in maps)
+    except OSError:
+        return 0
+
+
+def release_compiled_programs(budget: int = MAP_BUDGET) -> bool:
+    """Drop JAX's compiled programs where this process holds more than ``budget`` mappings;
+    whether it did."""
+    if memory_maps() <= budget:
+        return False
+    jax.clear_caches()
+    return True
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """After each module, :func:`release_compiled_programs` (programs shared across modules are
+    kept until the budget is reached)."""
+    yield
+    release_compiled_programs()
+
+
 @pytest.fixture(scope="session")
 def thesis():
     return stance_jax.thesis_parameters()
