@@ -37,6 +37,7 @@ import scipy.linalg
 
 import fit
 from fit.active import ACTIVE_RATE_HZ, STIMULUS_RATE_HZ
+from fit.design.time_domain import quiet_sway
 from fit.kalman import LinearSDE
 from fit.perturbed import KnownInput, input_matrix, response
 from fit.stochastic import StochasticObjective
@@ -46,7 +47,7 @@ from stance_jax.model.control import DelayedPD
 from stance_jax.stimulus import PRTS, SurfaceTilt
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from stimulus_identifiability import SETTING, quiet_sway, setting  # noqa: E402
+from stimulus_identifiability import SETTING, setting  # noqa: E402
 
 DURATION_S = 180.0
 RECORDING_HZ = 100.0

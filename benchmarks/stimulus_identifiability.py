@@ -42,9 +42,9 @@ import scipy.linalg
 import stance_jax
 from fit.active import STIMULUS_RATE_HZ
 from fit.derived import gravitational_stiffness, passive_elastic_stiffness
-from fit.free import ControlGain, Scale
+from fit.design.experiment import FREE as DESIGN_FREE
+from fit.design.time_domain import information_terms, quiet_sway
 from fit.groups import ParameterSpace
-from fit.kalman import LinearSDE, discretise
 from fit.perturbed import KnownInput, input_matrix, response
 from fit.stochastic import StochasticData, StochasticObjective, WhiteNoise
 from stance_jax.analysis.linear import state_space
@@ -69,17 +69,11 @@ SETTING = {
 elastic and neural stiffness in m g h, K_d (N m s/rad), tau (s), Peterka's sensory weights at a
 small stimulus, the rms of the quiet sway (white torque noise) and of the forced sway (deg), white
 measurement noise (rad)."""
-FREE = [
-    Scale("stiffness"),
-    ControlGain("stiffness"),
-    ControlGain("damping"),
-    ControlGain("delay"),
-    ControlGain("proprioceptive_weight"),
-    ControlGain("visual_weight"),
-]
-"""Free quantities (noise_torque and measurement_noise are added); a weight that does not enter
-under a stimulus kind (both in quiet stance and under a torque, W_V under a surface tilt, W_P under
-a visual tilt) has no information and is left out of that row's covariance (held known)."""
+FREE = list(DESIGN_FREE)
+"""Free quantities, those of ``fit.design.experiment.FREE`` (noise_torque and measurement_noise
+are added); a weight that does not enter under a stimulus kind (both in quiet stance and under a
+torque, W_V under a surface tilt, W_P under a visual tilt) has no information and is left out of
+that row's covariance (held known)."""
 SENSITIVITY_MEASUREMENT_NOISE = 1e-6
 """The torque rows at 180 s are repeated at this measurement noise (rad): how much of the
 information the 1e-4 rad noise floor costs at the highest excited frequencies."""
@@ -141,33 +135,6 @@ def setting():
         "control_visual_weight": float(controller.visual_weight),
     }
     return base, ClosedLoop(QuasiStaticModel(), controller), truth, mgh, per_scale, J0
-
-
-@eqx.filter_jit
-def information_terms(objective, u):
-    """``sum w de' de / S`` and ``sum w dS' dS / (2 S^2)`` of the objective's innovations at
-    ``u`` (the two parts of :meth:`StochasticObjective.linearise`'s information)."""
-    (de, dS), (e, S) = jax.jacfwd(
-        lambda x: (lambda es: (es, es))(objective.innovations(x)), has_aux=True
-    )(u)
-    w = objective.weights()
-    return (de * (w / S)[:, None]).T @ de, (dS * (w * 0.5 / S**2)[:, None]).T @ dS
-
-
-def quiet_sway(sde: LinearSDE, noise, meas, dt, n, key):
-    """Exact samples of the stable linear SDE, started in its stationary distribution."""
-    Ad, Qd = discretise(sde, noise, dt)
-    m = Ad.shape[0]
-    P = scipy.linalg.solve_discrete_lyapunov(np.asarray(Ad), np.asarray(Qd))
-    L0 = jnp.linalg.cholesky(jnp.asarray(P) + 1e-30 * jnp.eye(m))
-    Lq = jnp.linalg.cholesky(Qd + 1e-30 * jnp.eye(m))
-    k0, k1, k2 = jax.random.split(key, 3)
-
-    def step(x, e):
-        return Ad @ x + Lq @ e, x[0]
-
-    _, alpha = jax.lax.scan(step, L0 @ jax.random.normal(k0, (m,)), jax.random.normal(k1, (n, m)))
-    return alpha + meas * jax.random.normal(k2, (n,))
 
 
 def main() -> dict:

@@ -142,6 +142,7 @@ def test_the_bayesian_design_is_best_on_average_over_its_prior():
         (dict(band_hz=(0.05, 6.0)), "Nyquist"),
         (dict(band_hz=(0.051, 0.052)), "no odd harmonic"),
         (dict(criterion="E"), "criterion"),
+        (dict(targets=("visual_weight",)), "does not reach"),
     ],
 )
 def test_impossible_designs_are_refused(kwargs, words):

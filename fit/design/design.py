@@ -178,6 +178,11 @@ def design(
     frequencies = template.frequencies()
     info = line_information(experiment, kind, frequencies, duration_s)
     chosen = info.only(targets)
+    blind = [t for t, g in zip(targets, np.asarray(chosen.targets)) if np.abs(g) @ info.held > 0]
+    if blind:
+        raise DesignError(
+            f"target(s) {blind}: a {kind.name} stimulus does not reach that sensory channel"
+        )
     if prior is not None:
         prior = jax.vmap(lambda e: line_information(e, kind, frequencies, duration_s))(prior)
         prior = prior.only(targets)

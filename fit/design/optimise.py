@@ -33,6 +33,19 @@ TOLERANCE = 1e-3
 """Convergence: the largest relative spread of the starts' final criteria."""
 
 
+def _adam(loss, start: Float[Array, " k"], steps: int, learning_rate) -> Float[Array, " k"]:
+    """``steps`` Adam updates of ``start`` on ``loss`` (one ``jax.lax.scan``; ``learning_rate``
+    a number or an optax schedule)."""
+    optimiser = optax.adam(learning_rate)
+
+    def step(carry, _):
+        x, state = carry
+        updates, state = optimiser.update(jax.grad(loss)(x), state)
+        return (optax.apply_updates(x, updates), state), None
+
+    return jax.lax.scan(step, (start, optimiser.init(start)), None, steps)[0][0]
+
+
 @final
 class AmplitudeSolution(eqx.Module):
     """The best start's amplitudes, every start's final criterion, and whether they agree."""
@@ -63,21 +76,10 @@ def optimise_amplitudes(
             return jnp.log(criterion(info, a, kind))
         return jnp.log(jnp.mean(jax.vmap(lambda i: criterion(i, a, kind))(prior)))
 
-    optimiser = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=1e-3))
-
-    @jax.jit
-    def run(theta):
-        def step(carry, _):
-            theta, state = carry
-            updates, state = optimiser.update(jax.grad(loss)(theta), state)
-            return (optax.apply_updates(theta, updates), state), None
-
-        (theta, _), _ = jax.lax.scan(step, (theta, optimiser.init(theta)), None, steps)
-        return theta, loss(theta)
-
+    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=1e-3)
     starts = jnp.stack([slope * jnp.log(f / f[0]) for slope in START_SLOPES])
-    thetas, final = jax.vmap(run)(starts)
-    final = np.asarray(final)
+    thetas = jax.vmap(jax.jit(lambda theta: _adam(loss, theta, steps, schedule)))(starts)
+    final = np.asarray(jax.vmap(loss)(thetas))
     best = int(np.nanargmin(final))
     spread = float(np.nanmax(final) - np.nanmin(final))  # log criterion: relative
     a = jnp.exp(thetas[best])
@@ -117,18 +119,9 @@ def low_crest_phases(
         x = waveform(a, phi, m, points) / jnp.sqrt(jnp.sum(a**2) / 2)
         return jnp.log(jnp.mean(x**p)) / p
 
-    optimiser = optax.adam(learning_rate)
-
-    @jax.jit
-    def run(phi):
-        def step(carry, _):
-            phi, state = carry
-            updates, state = optimiser.update(jax.grad(loss)(phi), state)
-            return (optax.apply_updates(phi, updates), state), None
-
-        return jax.lax.scan(step, (phi, optimiser.init(phi)), None, steps)[0][0]
-
-    phi = np.mod(np.asarray(run(start)), 2 * math.pi)
+    phi = np.mod(
+        np.asarray(jax.jit(lambda x: _adam(loss, x, steps, learning_rate))(start)), 2 * math.pi
+    )
 
     def peak(phases):
         return Multisine(1.0, harmonics, np.asarray(a), phases).peak()

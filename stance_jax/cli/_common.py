@@ -79,6 +79,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def fall_angle(text: str) -> float:
+    """A ``--fall-angle`` above 0 and below pi/2: within it a start is a lean, not upside down."""
+    value = positive_float(text)
+    if not value < math.pi / 2:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not below pi/2 = 1.5708 rad (the body horizontal: a start beyond it "
+            "is upside down)"
+        )
+    return value
+
+
 def integer(text: str) -> int:
     try:
         return int(text)

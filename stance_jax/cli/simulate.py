@@ -36,6 +36,7 @@ from ._common import (
     bounded,
     cache_directory,
     emit,
+    fall_angle,
     finite_float,
     max_steps,
     model_parameters,
@@ -62,17 +63,6 @@ solution (at 1e300 a run took 5 steps and reported its samples)."""
 NOISE_LIMIT = 1000.0
 """``--noise-torque`` at most this (N m s^0.5): at 1000 the thesis body falls within 0.1 s (at
 1e300 the solve overflowed to the step limit)."""
-
-
-def fall_angle(text: str) -> float:
-    """A ``--fall-angle`` above 0 and below pi/2: within it a start is a lean, not upside down."""
-    value = positive_float(text)
-    if not value < math.pi / 2:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not below pi/2 = 1.5708 rad (the body horizontal: a start beyond it "
-            "is upside down)"
-        )
-    return value
 
 
 def add_arguments(parser) -> None:

@@ -1,6 +1,5 @@
 """``stance sweep``: simulate and linearise a grid of conditions and parameters in one vmap."""
 
-import argparse
 import contextlib
 import math
 import pathlib
@@ -31,6 +30,7 @@ from ._common import (
     MODELS,
     CommandError,
     emit,
+    fall_angle,
     finite_float,
     positive_float,
     progress,
@@ -145,17 +145,6 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
-
-
-def fall_angle(text: str) -> float:
-    """A ``--fall-angle`` above 0 and below pi/2 (as ``stance simulate`` takes it)."""
-    value = positive_float(text)
-    if not value < math.pi / 2:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not below pi/2 = 1.5708 rad (the body horizontal: a start beyond it "
-            "is upside down)"
-        )
-    return value
 
 
 def _axes(args) -> dict:
