@@ -58,7 +58,7 @@ from stance_jax.io.trace import StimulusRecord, Trace  # noqa: E402
 from stance_jax.model import FullModel, QuasiStaticModel  # noqa: E402
 from stance_jax.model.control import ClosedLoop, DelayedPD  # noqa: E402
 from stance_jax.model.inputs import SummedInputs  # noqa: E402
-from stance_jax.model.perturbation import lowpass_torque_noise  # noqa: E402
+from stance_jax.model.perturbation import lowpass_torque_noise, white_torque_noise  # noqa: E402
 from stance_jax.simulate import sample_times, solve  # noqa: E402
 from stance_jax.solver.settings import SolverSettings  # noqa: E402
 from stance_jax.stimulus import ExternalTorque, Multisine, SurfaceTilt, VisualTilt  # noqa: E402
@@ -103,21 +103,21 @@ PASSIVE_MARGIN_MGH = 0.15
 """The passive share counts as recovered within this many m g h of the truth."""
 
 
-def truth_params():
+def truth_params(truth: dict = TRUTH):
     """The thesis set at the true stiffness scale, its m g h and its passive elastic stiffness in
     m g h."""
-    params = stance_jax.thesis_parameters().scaled(TRUTH["stiffness_scale"], 1.0)
+    params = stance_jax.thesis_parameters().scaled(truth["stiffness_scale"], 1.0)
     mgh = float(gravitational_stiffness(params))
     return params, mgh, float(passive_elastic_stiffness(params)) / mgh
 
 
-def true_controller() -> DelayedPD:
+def true_controller(truth: dict = TRUTH) -> DelayedPD:
     return DelayedPD(
-        TRUTH["control_stiffness"],
-        TRUTH["control_damping"],
-        TRUTH["control_delay"],
-        proprioceptive_weight=TRUTH["control_proprioceptive_weight"],
-        visual_weight=TRUTH["control_visual_weight"],
+        truth["control_stiffness"],
+        truth["control_damping"],
+        truth["control_delay"],
+        proprioceptive_weight=truth["control_proprioceptive_weight"],
+        visual_weight=truth["control_visual_weight"],
     )
 
 
@@ -168,23 +168,45 @@ def _solve_seeds(model, params, z0, ts, knots, stimulus, torques, rtol, atol, ma
     return sol.state[:, :, 0], sol.num_steps, sol.ok
 
 
-def simulate_traces(kind_name, seeds, duration: float, rtol: float = 1e-4, atol: float = 1e-8):
-    """Sway angles (rad) of the full model under ``DelayedPD`` at the truth under the kind's
-    stimulus plus low-pass torque noise, one per seed, from one vmapped solve, plus white
-    measurement noise (numpy, seeded); each trace carries its stimulus, sampled on its grid."""
-    params, _, _ = truth_params()
-    stimulus, rms = stimulus_of(kind_name, params)
-    model = ClosedLoop(FullModel(), true_controller())
+def noise_torques(truth: dict, seeds, duration: float):
+    """One torque noise per seed on a ``NOISE_RATE_HZ`` grid: low-pass of intensity
+    ``truth["noise_torque"]`` and corner ``truth["noise_corner_hz"]`` (``lowpass_torque_noise``),
+    white of that intensity where the corner is None (``white_torque_noise``)."""
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(list(seeds)))
-    torques = jax.vmap(
+    if truth["noise_corner_hz"] is None:
+        return jax.vmap(
+            lambda k: white_torque_noise(
+                k, duration, intensity=truth["noise_torque"], sample_rate=NOISE_RATE_HZ
+            )
+        )(keys)
+    return jax.vmap(
         lambda k: lowpass_torque_noise(
             k,
             duration,
-            intensity=TRUTH["noise_torque"],
-            corner_hz=TRUTH["noise_corner_hz"],
+            intensity=truth["noise_torque"],
+            corner_hz=truth["noise_corner_hz"],
             sample_rate=NOISE_RATE_HZ,
         )
     )(keys)
+
+
+def simulate_traces(
+    stimulus,
+    truth: dict,
+    seeds,
+    duration: float,
+    label: str,
+    rtol: float = 1e-4,
+    atol: float = 1e-8,
+):
+    """Sway angles (rad) of the full model under ``DelayedPD`` at ``truth`` (a dict as
+    :data:`TRUTH`) under ``stimulus`` (a stimulus kind holding its signal) plus the truth's torque
+    noise (:func:`noise_torques`), one per seed, from one vmapped solve, plus white measurement
+    noise (numpy, seeded); each trace carries its stimulus, sampled on its grid, and ``label``
+    in its source.  Returns the traces and every seed's solver steps."""
+    params, _, _ = truth_params(truth)
+    model = ClosedLoop(FullModel(), true_controller(truth))
+    torques = noise_torques(truth, seeds, duration)
     ts = sample_times(duration, TRACE_RATE_HZ)
     knots = jnp.arange(torques.values.shape[-1], dtype=jnp.float64) / NOISE_RATE_HZ
     alpha, steps, ok = _solve_seeds(
@@ -203,43 +225,44 @@ def simulate_traces(kind_name, seeds, duration: float, rtol: float = 1e-4, atol:
         raise RuntimeError(
             f"the full-model solve failed for seeds {np.asarray(seeds)[~np.asarray(ok)]}"
         )
+    kind_name = type(stimulus).name
     record = StimulusRecord(kind_name, np.asarray(stimulus.signal(ts)), f"{kind_name} stimulus")
     traces = [
         Trace(
             np.asarray(ts),
             np.asarray(a)
-            + TRUTH["measurement_noise"] * np.random.default_rng(seed).normal(size=len(ts)),
-            f"full model under DelayedPD and a {STIMULI[kind_name][2]}, seed {seed}",
+            + truth["measurement_noise"] * np.random.default_rng(seed).normal(size=len(ts)),
+            f"full model under DelayedPD and a {label}, seed {seed}",
             {},
             record,
         )
         for seed, a in zip(seeds, alpha)
     ]
-    return traces, np.asarray(steps), rms
+    return traces, np.asarray(steps)
 
 
-def fit_traces(kind_name, traces, method: str = "fisher"):
-    """One vmapped known-input fit of all traces; returns the names of the free quantities (the
-    nuisances included) and the results."""
-    free = free_of(kind_name)
+def fit_traces(traces, free, truth: dict, method: str = "fisher"):
+    """One vmapped known-input fit of all traces with the quantities ``free`` free (the noise
+    corner, if any, known at ``truth["noise_corner_hz"]``; None: white torque noise); returns
+    the names of the free quantities (the nuisances included) and the results."""
     results = fit_batch(
         traces,
         free,
         "stochastic",
         controller=START,
         base=stance_jax.thesis_parameters(),  # stiffness_scale multiplies the base's stiffness
-        noise_corner_hz=TRUTH["noise_corner_hz"],
+        noise_corner_hz=truth["noise_corner_hz"],
         method=FisherScoring() if method == "fisher" else None,
     )
     return [q.name for q in free] + ["noise_torque", "measurement_noise"], results
 
 
-def seed_row(seed, result, names, passive_truth_mgh) -> dict:
+def seed_row(seed, result, names, passive_truth_mgh, truth: dict = TRUTH) -> dict:
     """Estimates, standard errors, 2-sigma coverage and the passive share of one fit."""
     covered = {}
     for n in names:  # a fit that did not converge counts as a miss
         lo, hi = result.interval(n)
-        covered[n] = bool(result.converged and lo <= TRUTH[n] <= hi)
+        covered[n] = bool(result.converged and lo <= truth[n] <= hi)
     passive = result.derived["passive_elastic"]
     return {
         "seed": int(seed),
@@ -254,7 +277,7 @@ def seed_row(seed, result, names, passive_truth_mgh) -> dict:
     }
 
 
-def summary(rows, names) -> dict:
+def summary(rows, names, truth: dict = TRUTH) -> dict:
     est = {n: np.array([r["estimates"][n] for r in rows]) for n in names}
     se = {n: np.array([r["std_errors"][n] for r in rows]) for n in names}
     err = np.array([r["passive_error_mgh"] for r in rows])
@@ -266,7 +289,7 @@ def summary(rows, names) -> dict:
         "mean": {n: float(est[n].mean()) for n in names},
         "sd": {n: float(est[n].std(ddof=1)) for n in names},
         "median_se": {n: float(np.median(se[n])) for n in names},
-        "mean_z": {n: float(np.mean((est[n] - TRUTH[n]) / se[n])) for n in names},
+        "mean_z": {n: float(np.mean((est[n] - truth[n]) / se[n])) for n in names},
         "passive_within_margin": int(np.sum(converged & (np.abs(err) < PASSIVE_MARGIN_MGH))),
         "passive_mean_error_mgh": float(err.mean()),
         "passive_max_abs_error_mgh": float(np.abs(err).max()),
@@ -376,10 +399,13 @@ def main(argv=None) -> int:
     }
     for kind_name in kinds:
         t0 = time.perf_counter()
-        traces, steps, rms = simulate_traces(kind_name, seeds, args.duration)
+        stimulus, rms = stimulus_of(kind_name, truth_params()[0])
+        traces, steps = simulate_traces(
+            stimulus, TRUTH, seeds, args.duration, STIMULI[kind_name][2]
+        )
         wall = {"simulation": time.perf_counter() - t0}
         t0 = time.perf_counter()
-        names, results = fit_traces(kind_name, traces, args.method)
+        names, results = fit_traces(traces, free_of(kind_name), TRUTH, args.method)
         wall["fit"] = time.perf_counter() - t0
         rows = [seed_row(s, r, names, passive_truth) for s, r in zip(seeds, results)]
         s = summary(rows, names)
