@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import concurrent.futures
 import datetime
-import json
 import math
 import multiprocessing
 import os
@@ -423,7 +422,7 @@ def main(argv=None) -> int:
                 print(f"\n{kind_name}, {args.duration:g} s, {len(seeds)} seeds:")
                 print(table(kind_name, document["kinds"][kind_name]), flush=True)
                 finished = [k for k in kinds if done[k] == set(STIMULI)]
-                _write(  # the kinds done so far: an interrupted run keeps them
+                pr._write(  # the kinds done so far: an interrupted run keeps them
                     args.json,
                     document
                     | {
@@ -433,13 +432,6 @@ def main(argv=None) -> int:
                     },
                 )
     return 0
-
-
-def _write(path: pathlib.Path, document: dict) -> None:
-    """Write the JSON whole or not at all (a temporary file renamed over the target)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(document, indent=1) + "\n")
-    os.replace(tmp, path)
 
 
 if __name__ == "__main__":
