@@ -18,6 +18,8 @@ from ..free import FitError
 from .information import LineInformation
 
 CRITERIA = ("A", "D")
+LIMITS = ("sway_rms", "sway_peak", "stimulus_rms", "stimulus_peak")
+"""The fields of :class:`Constraints`."""
 
 
 def criterion(
@@ -42,13 +44,12 @@ class Constraints(eqx.Module):
     stimulus_peak: float | None = None
 
     def __check_init__(self):
-        for name in ("sway_rms", "sway_peak", "stimulus_rms", "stimulus_peak"):
+        for name in LIMITS:
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0):
                 raise FitError(f"constraint {name} = {value!r}; expected a positive finite limit")
-        if self.sway_rms is None and self.sway_peak is None and self.stimulus_rms is None:
-            if self.stimulus_peak is None:
-                raise FitError("no constraint: give a limit of the sway or of the stimulus")
+        if all(getattr(self, n) is None for n in LIMITS):
+            raise FitError("no constraint: give a limit of the sway or of the stimulus")
 
     def rms_limits(
         self, sway_crest: float = math.sqrt(2), stimulus_crest: float = math.sqrt(2)
@@ -68,10 +69,10 @@ class Constraints(eqx.Module):
 def feasible_scale(
     info: LineInformation,
     amplitudes: Float[Array, " k"],
-    limits: tuple[float, float],
+    limits: tuple[float, float] | Float[Array, "2"],
 ) -> Float[Array, ""]:
     """The largest factor on ``amplitudes`` whose forced sway and stimulus rms meet ``limits``
-    (both rms values are linear in the factor)."""
+    (sway rad, stimulus; both rms values are linear in the factor)."""
     sway, stimulus = limits
     stimulus_rms = jnp.sqrt(jnp.sum(amplitudes**2) / 2)
     return jnp.minimum(sway / info.sway_rms(amplitudes), stimulus / stimulus_rms)

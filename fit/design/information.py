@@ -150,10 +150,10 @@ def line_information(
     kind: type[AbstractStimulus],
     frequencies_hz: Float[Array, " k"],
     duration_s: float,
-    targets: tuple[str, ...] = tuple(TARGETS),
 ) -> LineInformation:
     """The :class:`LineInformation` of stimuli of ``kind`` on the lines ``frequencies_hz`` over
-    ``duration_s`` (``N = duration_s / dt`` samples) at the experiment's truth
+    ``duration_s`` (``N = duration_s / dt`` samples) at the experiment's truth, every target of
+    :data:`TARGETS` in its order
     (``jax.jacfwd`` of :func:`transfer` and :func:`noise_spectrum`; vmappable over
     experiments)."""
     v = experiment.values
@@ -162,19 +162,21 @@ def line_information(
     omega = 2 * jnp.pi * jnp.asarray(frequencies_hz, dtype=jnp.float64)
     grid = 2 * jnp.pi * jnp.arange(1, n) / (n * dt)
 
-    dh = jax.jacfwd(lambda x: transfer(experiment, x, kind, omega))(v)  # (k, p)
+    dh, h = jax.jacfwd(
+        lambda x: (lambda h: (h, h))(transfer(experiment, x, kind, omega)), has_aux=True
+    )(v)  # (k, p) and (k,)
     S_lines = noise_spectrum(experiment, v, omega)
     lines = n * jnp.real(dh[:, :, None] * jnp.conj(dh[:, None, :])) / (2 * S_lines)[:, None, None]
     dlogS = jax.jacfwd(lambda x: jnp.log(noise_spectrum(experiment, x, grid)))(v)  # (n-1, p)
     noise = 0.5 * dlogS.T @ dlogS
-    T = jnp.stack([jax.grad(lambda x, f=TARGETS[t][1]: f(experiment, x))(v) for t in targets])
-    values = jnp.stack([TARGETS[t][1](experiment, v) for t in targets])
+    T = jnp.stack([jax.grad(lambda x, f=f: f(experiment, x))(v) for _, f in TARGETS.values()])
+    values = jnp.stack([f(experiment, v) for _, f in TARGETS.values()])
     F = noise + jnp.sum(lines, axis=0)
     return LineInformation(
         jnp.asarray(frequencies_hz, dtype=jnp.float64),
         noise,
         lines,
-        transfer(experiment, v, kind, omega),
+        h,
         T,
         values,
         jnp.where(jnp.diagonal(F) == 0, 1.0, 0.0),

@@ -55,6 +55,32 @@ class AmplitudeSolution(eqx.Module):
     converged: bool = eqx.field(static=True)
 
 
+def _feasible(
+    info: LineInformation,
+    theta: Float[Array, " k"],
+    limits: tuple[float, float] | Float[Array, "2"],
+) -> Float[Array, " k"]:
+    """``exp(theta)`` scaled onto the limits' boundary."""
+    a = jnp.exp(theta)
+    return a * feasible_scale(info, a, limits)
+
+
+@eqx.filter_jit
+def _amplitude_runs(info, prior, limits, starts, kind: str, steps: int, learning_rate: float):
+    """Every start's Adam run and its final log criterion (one program for any truth and
+    limits: they are arguments, not constants)."""
+
+    def loss(theta):
+        a = _feasible(info, theta, limits)
+        if prior is None:
+            return jnp.log(criterion(info, a, kind))
+        return jnp.log(jnp.mean(jax.vmap(lambda i: criterion(i, a, kind))(prior)))
+
+    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=1e-3)
+    thetas = jax.vmap(lambda theta: _adam(loss, theta, steps, schedule))(starts)
+    return thetas, jax.vmap(loss)(thetas)
+
+
 def optimise_amplitudes(
     info: LineInformation,
     limits: tuple[float, float],
@@ -68,22 +94,14 @@ def optimise_amplitudes(
     ``limits`` (sway rad, stimulus); with ``prior`` (a :class:`LineInformation` batched over
     draws of the truth) the criterion is the mean over the draws, the limits at ``info``'s truth."""
     f = info.frequencies_hz
-
-    def loss(theta):
-        a = jnp.exp(theta)
-        a = a * feasible_scale(info, a, limits)
-        if prior is None:
-            return jnp.log(criterion(info, a, kind))
-        return jnp.log(jnp.mean(jax.vmap(lambda i: criterion(i, a, kind))(prior)))
-
-    schedule = optax.cosine_decay_schedule(learning_rate, steps, alpha=1e-3)
     starts = jnp.stack([slope * jnp.log(f / f[0]) for slope in START_SLOPES])
-    thetas = jax.vmap(jax.jit(lambda theta: _adam(loss, theta, steps, schedule)))(starts)
-    final = np.asarray(jax.vmap(loss)(thetas))
+    thetas, final = _amplitude_runs(
+        info, prior, jnp.asarray(limits), starts, kind, steps, learning_rate
+    )
+    final = np.asarray(final)
     best = int(np.nanargmin(final))
     spread = float(np.nanmax(final) - np.nanmin(final))  # log criterion: relative
-    a = jnp.exp(thetas[best])
-    a = a * feasible_scale(info, a, limits)
+    a = _feasible(info, thetas[best], limits)
     converged = bool(np.all(np.isfinite(final)) and spread < TOLERANCE)
     return AmplitudeSolution(a, jnp.exp(jnp.asarray(final)), converged)
 
@@ -99,6 +117,18 @@ def waveform(
     return jnp.cos(2 * jnp.pi * x[:, None] * harmonics + phases) @ amplitudes
 
 
+@eqx.filter_jit
+def _phase_run(a, start, harmonics, points: int, steps: int, learning_rate: float, p: int):
+    """Adam on the ``L_p`` norm of one period of the multisine relative to its rms, from
+    ``start`` (the amplitudes ``a`` an argument: one program for any design)."""
+
+    def loss(phi):
+        x = waveform(a, phi, harmonics, points) / jnp.sqrt(jnp.sum(a**2) / 2)
+        return jnp.log(jnp.mean(x**p)) / p
+
+    return _adam(loss, start, steps, learning_rate)
+
+
 def low_crest_phases(
     amplitudes: Float[ArrayLike, " k"],
     harmonics: tuple[int, ...],
@@ -111,17 +141,12 @@ def low_crest_phases(
     of one period from Schroeder's phases; Schroeder's where that does not lower the peak
     (measured as :meth:`Multisine.peak` does)."""
     a = jnp.asarray(amplitudes)
-    m = jnp.asarray(harmonics, dtype=jnp.float64)
-    points = max(1024, 16 * harmonics[-1])
     start = jnp.asarray(schroeder_phases(np.asarray(a)))
-
-    def loss(phi):
-        x = waveform(a, phi, m, points) / jnp.sqrt(jnp.sum(a**2) / 2)
-        return jnp.log(jnp.mean(x**p)) / p
-
-    phi = np.mod(
-        np.asarray(jax.jit(lambda x: _adam(loss, x, steps, learning_rate))(start)), 2 * math.pi
+    points = max(1024, 16 * harmonics[-1])
+    phi = _phase_run(
+        a, start, jnp.asarray(harmonics, dtype=jnp.float64), points, steps, learning_rate, p
     )
+    phi = np.mod(np.asarray(phi), 2 * math.pi)
 
     def peak(phases):
         return Multisine(1.0, harmonics, np.asarray(a), phases).peak()

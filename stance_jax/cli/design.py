@@ -13,6 +13,7 @@ import json
 import math
 import pathlib
 
+from ..io.trace import STIMULUS_KINDS
 from ._common import (
     CommandError,
     add_output_arguments,
@@ -25,12 +26,11 @@ from ._common import (
 )
 from ._stimulus import KIND_WORDS
 
-KINDS = ("torque", "surface", "visual")
 FILES = ("stimulus.csv", "spectrum.csv", "design.json", "design.png")
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--kind", choices=KINDS, required=True, help="the stimulus kind")
+    parser.add_argument("--kind", choices=STIMULUS_KINDS, required=True, help="the stimulus kind")
     parser.add_argument(
         "--target",
         default="passive_stiffness",
@@ -138,12 +138,12 @@ def run(args) -> int:
 
     from ..io.files import json_ready
     from ..plots._save import save
-    from ..stimulus import KINDS as STIMULUS_KINDS
-    from ..stimulus import PRTS, Multisine
+    from ..stimulus import KINDS, PRTS, Multisine
 
     constraints = _constraints(args)
     targets = tuple(t.strip() for t in args.target.split(",") if t.strip())
-    kind = STIMULUS_KINDS[args.kind]
+    kind = KINDS[args.kind]
+    unit = "N m" if args.kind == "torque" else "deg"
     truth, draws = _prior(args)
     try:
         lines_of(
@@ -187,7 +187,7 @@ def run(args) -> int:
         a = result.assessment
         out = {
             "kind": args.kind,
-            "stimulus_unit": "N m" if args.kind == "torque" else "deg",
+            "stimulus_unit": unit,
             "targets": list(targets),
             "criterion": args.criterion,
             "duration_s": args.duration,
@@ -236,7 +236,6 @@ def run(args) -> int:
             )
             save(design_figure(result, flat, prts), staging / "design.png", dpi=100)
     target = targets[0]
-    unit = "N m" if args.kind == "torque" else "deg"
     gain = flat.std_errors[target] / a.std_errors[target]
     emit(
         out,
