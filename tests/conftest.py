@@ -54,10 +54,9 @@ def _no_config_leaks():
 
 MAP_BUDGET = 30_000
 """Memory mappings a test process may hold at the end of a module before its compiled programs
-are released: every XLA CPU executable keeps its code and data in mappings of their own (a module
-of tests/test_design.py leaves about 12,000), and a process that reaches the kernel's
-``vm.max_map_count`` (65,530 by default) dies inside XLA's compiler with a segmentation fault
-(docs/troubleshooting.md)."""
+are released: every XLA CPU executable keeps its code and data in mappings of their own, and a
+process that reaches the kernel's ``vm.max_map_count`` (65,530 by default) dies inside XLA's
+compiler with a segmentation fault (docs/troubleshooting.md)."""
 
 
 def memory_maps() -> int:

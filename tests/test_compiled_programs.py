@@ -28,7 +28,7 @@ def test_each_compiled_program_holds_mappings_until_caches_are_cleared():
     before = memory_maps()
     _compile_programs(PROGRAMS)
     grown = memory_maps() - before
-    assert grown >= PROGRAMS  # at least one mapping per executable (about 4.5 here)
+    assert grown >= PROGRAMS  # at least one mapping per executable
     assert _program._cache_size() == PROGRAMS
     assert release_compiled_programs(budget=0)
     gc.collect()

@@ -86,7 +86,7 @@ def test_optimised_amplitudes_match_an_independent_constrained_solver():
 
 
 def test_the_design_cuts_the_passive_stiffness_error_threefold_against_a_flat_multisine():
-    """180 s of torque, 0.5 deg rms sway, 30 N m rms (issue 24, item 4): the limits hold as
+    """180 s of torque, 0.5 deg rms sway, 30 N m rms: the limits hold as
     realised, one of them exactly, and the designed multisine's standard error of the passive
     stiffness is at most a third of the flat 0.05-3 Hz multisine's under the same limits."""
     limits = Constraints(math.radians(0.5), stimulus_rms=30.0)

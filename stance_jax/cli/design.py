@@ -133,6 +133,7 @@ def run(args) -> int:
     from fit.design import assess, design, experiment
     from fit.design.design import lines_of
     from fit.design.figure import design_figure
+    from fit.design.optimise import TOLERANCE
     from fit.free import FitError
     from stance_jax.io.stimulus_columns import WRITTEN_COLUMNS
 
@@ -181,7 +182,7 @@ def run(args) -> int:
         if not result.converged:
             raise CommandError(
                 f"the design did not converge: its starts end at criteria {result.start_criteria} "
-                "(expected within 0.1 %); nothing written",
+                f"(expected within {TOLERANCE:.1%}); nothing written",
                 status=1,
             )
         a = result.assessment
