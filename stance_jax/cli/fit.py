@@ -266,6 +266,10 @@ def _public(result, trace) -> dict:
     report = {k: v for k, v in result.to_dict().items() if k != "curves"}
     if trace.stimulus is not None and "stimulus" not in report:
         report["stimulus"] = record_report(trace.stimulus, result.options)
+    if trace.legs:  # force plates: how the legs share the load and the torque (docs/legs.md)
+        from ..analysis.legs import leg_report
+
+        reader["legs"] = leg_report(trace)
     return json_ready(report | reader, nonfinite="string")
 
 
@@ -340,6 +344,8 @@ def run(args) -> int:
     from fit import FitError, fit_trace  # keeps `stance --help` light
     from fit.programs import stored_by
 
+    from ..analysis.legs import leg_lines
+
     if args.restarts < 1:
         raise CommandError(f"--restarts {args.restarts}: must be at least 1")
     _check_sample_rate(args.sample_rate)
@@ -413,5 +419,5 @@ def run(args) -> int:
     if "warning" in result.options:
         out["warning"] = result.options["warning"]
         warning("fit", result.options["warning"])
-    emit(out, args, result.summary())
+    emit(out, args, result.summary() + leg_lines(out.get("legs", {})))
     return 0

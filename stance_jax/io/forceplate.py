@@ -3,6 +3,7 @@ the horizontal force (Zatsiorsky & King 1998), then the sway angle about the ank
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 import re
 import warnings
@@ -14,7 +15,7 @@ from jaxtyping import Float
 from . import preprocess, stimulus_columns
 from .preprocess import MAX_ABS_ANGLE_RAD
 from .table import TraceError, Where, read_table, shown
-from .trace import Trace
+from .trace import LegRecord, Trace
 
 G = 9.81
 COM_FRACTION = 0.55
@@ -35,6 +36,9 @@ COM_DRIFT_TOLERANCE_M = 1e-3
 DEAD_PLATE_FRACTION = 0.05
 """A plate carrying less than this share of the median total vertical force is dead or unloaded
 (on the 30 recordings each plate carries at least 0.33 of it in every sample)."""
+LIFTED_LIMIT = 0.5
+"""A plate unloaded in more of the standing samples than this is dead (refused); in fewer, the leg
+was lifted for a while (a warning naming its samples; docs/legs.md)."""
 _PLATE = re.compile(r"^(.*?)\s*Fap \(N\)$")
 
 
@@ -131,8 +135,9 @@ def check_plates(
     where: Where,
 ) -> None:
     """``TraceError`` naming the first plate that carries less than :data:`DEAD_PLATE_FRACTION` of
-    the median total vertical force while the total is at least a fifth of it (lighter totals are
-    stepping off, refused later), with its samples."""
+    the median total vertical force in more than :data:`LIFTED_LIMIT` of the samples where the
+    total is at least a fifth of it (lighter totals are stepping off, refused later), with its
+    samples; a warning naming them where it does so in fewer (a leg lifted for a while)."""
     total = vertical.sum(axis=1)
     median = np.median(total)
     with np.errstate(invalid="ignore"):
@@ -140,13 +145,38 @@ def check_plates(
         light = standing[:, None] & ~(vertical >= DEAD_PLATE_FRACTION * median)
     for k in np.flatnonzero(light.any(axis=0)):
         i = np.flatnonzero(light[:, k])
-        raise TraceError(
+        what = (
             f"{where.source}: plate {plates[k]!r} (columns {shown(names[3 * k : 3 * k + 3])}) "
             f"carries under {DEAD_PLATE_FRACTION:.0%} of the median total vertical force "
-            f"({median:.4g} N) in {i.size} of {int(standing.sum())} samples, the first at "
-            f"{where.at(i[0])} (t = {time[i[0]]:.4g} s): a dead or unloaded plate; if the subject "
-            f"stood on the other plate(s) alone, remove its columns"
+            f"({median:.4g} N) in {i.size} of {int(standing.sum())} samples"
         )
+        if i.size > LIFTED_LIMIT * standing.sum():
+            raise TraceError(
+                f"{what}, the first at {where.at(i[0])} (t = {time[i[0]]:.4g} s): a dead or "
+                "unloaded plate; if the subject stood on the other plate(s) alone, remove its "
+                "columns"
+            )
+        warnings.warn(
+            f"{what}, from {where.at(i[0])} to {where.at(i[-1])} (t = {time[i[0]]:.4g} to "
+            f"{time[i[-1]]:.4g} s): the leg was lifted; the angle uses the summed plates, and "
+            "this leg's CoP is undefined there",
+            stacklevel=4,
+        )
+
+
+def ankle_torque(
+    vertical: Float[np.ndarray, "*n"],
+    cop: Float[np.ndarray, "*n"],
+    shear: Float[np.ndarray, "*n"],
+    ankle_ap: float,
+    ankle_height: float,
+) -> Float[np.ndarray, "*n"]:
+    """Torque of a plate's ground reaction on the shank about the ankle, positive toward forward
+    lean (``shared/DESIGN.md``): ``-(Fvert (cop - ankle_ap) + ankle_height F)``, ``F`` the AP force
+    on the body. The foot's own mass and acceleration are neglected (the foot passes the ground
+    reaction's moment to the shank), so it is linear in the plates: the legs' torques add up to
+    the summed plates' (docs/legs.md)."""
+    return -(vertical * (cop - ankle_ap) + ankle_height * shear)
 
 
 def height_from_file(path: pathlib.Path) -> float | None:
@@ -215,6 +245,10 @@ def read_forceplate(
        (defaults 0.55 x height and 0.039 x height). Without ``ankle_ap_m`` (the ankle's position
        on the plates' AP axis) the ankle is put under the mean CoM: the angle then has zero mean.
        Height: ``height_m``, else ``heights_m.tsv`` beside the file, else ``TraceError``.
+    6. ``Trace.legs``: each plate's vertical force, CoP and ankle torque (:func:`ankle_torque`,
+       about ``ankle_ap_m``, both ankles there) filtered, trimmed and resampled as the angle
+       (``detrend`` applies to the angle only); a plate unloaded in some samples warns, in most
+       of them is refused (:func:`check_plates`; docs/legs.md).
 
     Defaults: ``lowpass_hz=10`` (4th-order zero-phase Butterworth on forces and CoPs before
     integration), ``sample_rate=None`` (the file's rate), ``detrend=None``, ``max_gap_s=0``.
@@ -335,19 +369,34 @@ def read_forceplate(
             sd_cop_m=float(np.std(cop[keep])),
             force_cop_com_correlation=agreement if np.isfinite(agreement) else None,
         )
-        return t[keep], angle, extra
+        torque = ankle_torque(vertical, pressure, force_sign * shear, ankle, ankle_height)
+        return (
+            t[keep],
+            np.column_stack([angle, vertical[keep], pressure[keep], torque[keep]]),
+            extra,
+        )
 
-    time, angle, info = preprocess.condition(
+    time, values, info = preprocess.condition(
         time,
         signals,
         table.where,
         sample_rate=sample_rate,
         lowpass_hz=lowpass_hz,
-        detrend_mode=detrend,
+        detrend_mode=None,  # the angle's alone, below: the legs' forces keep their means
         max_gap_s=max_gap_s,
         column=time_column,
         before_resample=integrate,
     )
+    angle = preprocess.detrend(values[:, 0], detrend)
+    info["detrend"] = None if detrend in (None, "none") else detrend
+    legs = {
+        p: LegRecord(
+            p,
+            *(np.ascontiguousarray(values[:, 1 + j * len(plates) + k]) for j in range(3)),
+            columns=tuple(names[3 * k : 3 * k + 3]),
+        )
+        for k, p in enumerate(plates)
+    }
     metadata = {
         "format": "forceplate",
         "plates": plates,
@@ -366,5 +415,6 @@ def read_forceplate(
     trace = preprocess.finish(
         time, angle, table.source, metadata, max_abs_angle_rad, min_kept_fraction
     )
+    trace = dataclasses.replace(trace, legs=legs)
     samples = stimulus_columns.file_samples(stimulus, stimulus_kind, table.source)
     return stimulus_columns.attach(trace, samples, max_gap_s)
