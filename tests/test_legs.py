@@ -3,6 +3,7 @@ the formulas of a synthetic table and the raw columns of a real one, the torque 
 shares of a synthetic trace with known shares (and the honesty of their standard errors), a lifted
 leg, and the ``legs`` of ``stance fit``'s JSON and summary."""
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -119,6 +120,19 @@ def test_known_torque_shares_are_recovered_with_honest_standard_errors():
     ratio = np.sqrt(np.mean(se**2)) / share.std(ddof=1)
     assert 0.75 < ratio < 1.25, ratio
     assert runs[0]["a"]["band_hz"] == [0.05, 2.0]
+    still = _synthetic(0)
+    still = Trace(
+        still.time_s,
+        still.angle_rad,
+        "still",
+        still.metadata,
+        legs={
+            n: dataclasses.replace(leg, ankle_torque_nm=0 * leg.ankle_torque_nm)
+            for n, leg in still.legs.items()
+        },
+    )
+    with pytest.raises(ValueError, match=r"still: the legs' shares are not finite"):
+        leg_shares(still)
     for band in ("low", "high"):  # below and above 0.5 Hz: SE ratios measured 0.86 and 0.99
         share = np.array([r["a"]["by_band"][band]["torque_share"] for r in runs])
         se = np.array([r["a"]["by_band"][band]["torque_share_std_error"] for r in runs])

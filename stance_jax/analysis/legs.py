@@ -56,11 +56,11 @@ def regression_share(leg: np.ndarray, total: np.ndarray) -> tuple[float, float]:
     sandwich variance ``sum_f Re(T_f* e_f)^2 / (1 - h_f) / (sum |T|^2)^2``, ``e = L - b T``,
     ``h_f = |T_f|^2 / sum |T|^2`` (MacKinnon & White 1985; the leverage correction matters here,
     where a few low frequencies hold most of the sway's power)."""
-    power = float(np.sum(np.abs(total) ** 2))
+    power = np.sum(np.abs(total) ** 2)
     slope = float(np.sum(np.real(np.conj(total) * leg)) / power)
     score = np.real(np.conj(total) * (leg - slope * total))
     leverage = np.abs(total) ** 2 / power
-    return slope, float(np.sqrt(np.sum(score**2 / (1 - leverage)))) / power
+    return slope, float(np.sqrt(np.sum(score**2 / (1 - leverage))) / power)
 
 
 def _band(trace, band_hz) -> tuple[float, float]:
@@ -136,11 +136,20 @@ def leg_shares(trace, band_hz=SWAY_BAND_HZ, window_s: float = WINDOW_S) -> dict:
             except ValueError:
                 continue
     shares = {}
-    for name, (low, high) in bands.items():
-        spectra = _coefficients(np.column_stack([torque.sum(axis=1), torque]), rate, (low, high))
-        shares[name] = [
-            regression_share(spectra[:, 1 + k], spectra[:, 0]) for k in range(len(trace.legs))
-        ]
+    with np.errstate(all="ignore"):
+        for name, (low, high) in bands.items():
+            spectra = _coefficients(
+                np.column_stack([torque.sum(axis=1), torque]), rate, (low, high)
+            )
+            shares[name] = [
+                regression_share(spectra[:, 1 + k], spectra[:, 0]) for k in range(len(trace.legs))
+            ]
+    values = [x for pairs in shares.values() for pair in pairs for x in pair]
+    if not np.all(np.isfinite([*values, *weight, *weight_se])):
+        raise ValueError(
+            f"{trace.source}: the legs' shares are not finite (no variation of the total ankle "
+            f"torque in {band[0]:g}-{band[1]:g} Hz, or no vertical force?)"
+        )
     out = {}
     for k, name in enumerate(trace.legs):
         share, se = shares["sway"][k]
