@@ -20,6 +20,7 @@ import numpy as np
 from stance_jax import processes
 from stance_jax.model import AbstractAnkleModel, Auto, FullModel, QuasiStaticModel
 from stance_jax.model import params as P
+from stance_jax.model.anthropometry import SubjectBody, fit_body
 from stance_jax.model.control import ClosedLoop
 
 from .active import (
@@ -89,6 +90,7 @@ def fit_trace(
     method=None,
     restarts: int = 1,
     base: P.Params | None = None,
+    body: SubjectBody | None = None,
     torque=None,
     segments: int = 1,
     maxiter: int | None = None,
@@ -141,7 +143,7 @@ def fit_trace(
             f"model {model!r}; expected one of auto, full, quasistatic "
             "(Auto(), FullModel() or QuasiStaticModel() from stance_jax.model)"
         )
-    base = P.thesis_parameters() if base is None else base
+    base, described = fit_body(base, body, trace)
     P.validate(base, source="fit: base parameters")
     free = _values(free)
     if objective == "stochastic":
@@ -158,7 +160,7 @@ def fit_trace(
             start,
             seed,
             restarts=restarts,
-            base=base,
+            bases=[(base, described)],
             maxiter=maxiter,
             method=method,
             progress=progress,
@@ -194,8 +196,11 @@ def fit_trace(
 
     method = FisherScoring() if method is None else method
     if isinstance(model, FullModel):
-        return fit(objective_of(model), space.groups, method, **options)
-    return _auto(objective_of, space, method, model, options)
+        result = fit(objective_of(model), space.groups, method, **options)
+    else:
+        result = _auto(objective_of, space, method, model, options)
+    result.options["body"] = described
+    return result
 
 
 def _auto(objective_of, space, method, model, options) -> FitResult:
@@ -286,11 +291,12 @@ def fit_batch(
     optimisation (traces of unequal length are padded with zero-weight samples); trajectory fits
     run in turn, sharing one compiled solver.  Under ``jax.distributed`` each process fits every
     n-th trace and every process returns all the results, in order, with the numbers of one process
-    (:func:`stance_jax.processes.shared`; every process must pass the same traces)."""
+    (:func:`stance_jax.processes.shared`; every process must pass the same traces).  ``base``
+    None: each trace on its own body (:func:`fit_trace`)."""
     if not traces:
         raise FitError("fit_batch needs at least one trace")
-    base = P.thesis_parameters() if base is None else base
-    P.validate(base, source="fit: base parameters")
+    if base is not None:
+        P.validate(base, source="fit: base parameters")
     free = _values(free)
     if objective != "stochastic":
         maxiter = 50 if maxiter is None else maxiter
@@ -321,9 +327,11 @@ def fit_batch(
     pad = max(
         len(as_arrays(x)[1]) for x in traces
     )  # each process's share padded as the whole batch
+    bases = [fit_body(base, None, x) for x in traces]
+    for b, _ in bases:
+        P.validate(b, source="fit: base parameters")
     options = dict(
         restarts=restarts,
-        base=base,
         maxiter=maxiter,
         method=method,
         progress=progress,
@@ -338,6 +346,7 @@ def fit_batch(
             free,
             start,
             seed,
+            bases=[bases[i] for i in share],
             pad_to=pad,
             **options,
         ),
@@ -358,36 +367,31 @@ def _stimulus_kinds(traces) -> set[str]:
     return kinds - {None}
 
 
-def _fit_stochastic(
-    traces,
-    free,
-    start,
-    seed,
-    *,
-    restarts,
-    base,
-    maxiter,
-    method,
-    progress,
-    controller,
-    compare,
-    sample_rate,
-    noise_corner_hz,
-    pad_to,
-) -> list[FitResult]:
-    """Stochastic fits of ``traces`` as one vmapped optimisation (:func:`fit_batch`)."""
-    model, noise = feedback_model(free, controller, noise_corner_hz)
-    active = isinstance(model, ClosedLoop)
+def _fit_stochastic(traces, free, start, seed, *, bases, pad_to, **options) -> list[FitResult]:
+    """Stochastic fits of ``traces`` as one vmapped optimisation (:func:`fit_batch`), each on its
+    own ``bases`` entry ``(params, body description)``; ``options`` are :func:`fit_batch`'s
+    (``restarts``, ``maxiter``, ``method``, ``progress``, ``controller``, ``compare``,
+    ``sample_rate``, ``noise_corner_hz``).  Active fits whose bodies give ``stiffness_scale``
+    different priors (:func:`~fit.active.passive_stiffness_prior`): one optimisation per prior."""
+    model, noise = feedback_model(free, options["controller"], options["noise_corner_hz"])
+    active, compare = isinstance(model, ClosedLoop), options["compare"]
     if compare and not active:
         raise FitError(
             "compare=True compares a passive fit with an active one: give a controller or free "
             "control groups"
         )
     stiffness = [q for q in free if _is_total_stiffness(q)] if active else []
-    stiffness_prior = passive_stiffness_prior(base) if stiffness else None
-    given = {stiffness[0].name: stiffness_prior[0]} if stiffness else {}
+    priors = [passive_stiffness_prior(b) if stiffness else None for b, _ in bases]
+    if len(set(priors)) > 1:
+        results = {}
+        for prior in dict.fromkeys(priors):
+            g = [i for i, p in enumerate(priors) if p == prior]
+            group = dict(bases=[bases[i] for i in g], pad_to=pad_to, **options)
+            results |= zip(g, _fit_stochastic([traces[i] for i in g], free, start, seed, **group))
+        return [results[i] for i in range(len(traces))]
+    given = {stiffness[0].name: priors[0][0]} if stiffness else {}
     active_free = [
-        dataclasses.replace(q, prior=Normal(*stiffness_prior))
+        dataclasses.replace(q, prior=Normal(*priors[0]))
         if stiffness and q is stiffness[0] and q.prior is None
         else q
         for q in free
@@ -396,43 +400,44 @@ def _fit_stochastic(
     if stimuli and isinstance(model, FullModel):
         model = QuasiStaticModel()  # the full model's modal truncation has no stimulus entry
     auto_rate = STIMULUS_RATE_HZ if stimuli else ACTIVE_RATE_HZ if active or compare else None
-    rate = auto_rate if sample_rate == "auto" else sample_rate
+    rate = auto_rate if options["sample_rate"] == "auto" else options["sample_rate"]
     objectives = [
-        StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=base)
-        for x in traces
+        StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=b)
+        for x, (b, _) in zip(traces, bases)
     ]
     delay = [q for q in free if isinstance(q, ControlGain) and q.gain == "delay"] if active else []
     variants = [{delay[0].name: d} for d in DELAY_RESTARTS] if delay else []
     results = fit(  # the objective adds the noise nuisances free lacks
         objectives,
         active_free,
-        method,
+        options["method"],
         start=given | dict(start or {}),
         start_variants=variants,
-        restarts=restarts,
+        restarts=options["restarts"],
         seed=seed,
-        max_steps=maxiter,
-        progress=progress,
+        max_steps=options["maxiter"],
+        progress=options["progress"],
         pad_to=pad_to,
     )
+    for result, (_, body) in zip(results, bases):
+        result.options["body"] = body
     if compare:
         control = {q.name for q in free if _is_control(q)}
-        passive_start = {k: v for k, v in (start or {}).items() if k not in control}
         passive = _fit_stochastic(
             traces,
             [q for q in free if not _is_control(q)],
-            passive_start,
+            {k: v for k, v in (start or {}).items() if k not in control},
             seed,
-            restarts=restarts,
-            base=base,
-            maxiter=maxiter,
-            method=method,
-            progress=None,
-            controller=None,
-            compare=False,
-            sample_rate=rate,
-            noise_corner_hz=None,
+            bases=bases,
             pad_to=pad_to,
+            **options
+            | dict(
+                progress=None,
+                controller=None,
+                compare=False,
+                sample_rate=rate,
+                noise_corner_hz=None,
+            ),
         )  # passive: white torque noise
         results = [attach_comparison(a, p) for a, p in zip(results, passive)]
     return results

@@ -29,8 +29,9 @@ class FitResult:
     eigen-directions of the Fisher information (log units), least determined first;
     ``goodness`` holds RMSE and R^2 (trajectory) or the spectrum misfit (stochastic) and
     ``curves`` the measured and model trace or spectrum; ``options["model"]`` says which model
-    produced the estimates and why (``docs/fitting.md``).  ``converged`` is False, and
-    ``message`` says why, whenever the optimiser did not reach a stationary point.
+    produced the estimates and why (``docs/fitting.md``), ``options["body"]`` on which body
+    (:func:`stance_jax.model.anthropometry.describe`, ``docs/subjects.md``).  ``converged`` is
+    False, and ``message`` says why, whenever the optimiser did not reach a stationary point.
     Stochastic fits carry ``log_likelihood`` (at the estimate, without priors),
     ``aic = 2 k - 2 log L`` and ``bic = k log n - 2 log L`` (k free groups, nuisances included; n
     samples in the likelihood); ``comparison`` holds a passive-vs-active comparison
@@ -174,6 +175,12 @@ class FitResult:
                     f"  active - passive: dAIC {a['aic'] - p['aic']:.4g}, dBIC "
                     f"{a['bic'] - p['bic']:.4g}"
                 )
+        body = self.options.get("body")
+        if body:
+            lines.append(
+                "  body: {mass_kg:.4g} kg, {height_m:.3g} m, CoM {com_height_m:.3g} m above the "
+                "ankles, m g h {mgh_Nm_per_rad:.4g} N m/rad ({source})".format(**body)
+            )
         if "warning" in self.options:
             lines.append(f"  WARNING: {self.options['warning']}")
         model = self.options.get("model")

@@ -11,6 +11,7 @@ from ..io.files import json_ready
 from ..io.read import infer_format
 from ..progress import Heartbeat, Silent, on_terminal
 from . import _exported
+from ._body import add_body_arguments, body_options, body_report, subject_body
 from ._common import (
     MODELS,
     CommandError,
@@ -123,12 +124,7 @@ def add_arguments(parser) -> None:
         metavar="NAME,...",
         help="free groups (default stiffness_scale,damping_scale); see docs/fitting.md",
     )
-    parser.add_argument(
-        "--height", type=positive_float, metavar="M", help="subject height (force plates)"
-    )
-    parser.add_argument(
-        "--mass", type=positive_float, metavar="KG", help="subject mass (force plates)"
-    )
+    add_body_arguments(parser)
     parser.add_argument(
         "--sample-rate",
         type=positive_float,
@@ -361,6 +357,7 @@ def run(args) -> int:
                 mass_kg=args.mass,
                 sample_rate=args.sample_rate,
                 **_reader_options(args),
+                **body_options(args),
             )
     except FileNotFoundError:
         raise CommandError(f"{args.trace}: no such file") from None
@@ -372,6 +369,7 @@ def run(args) -> int:
         warning("fit", message)
     _announce_stimulus(args, trace)
     params = model_parameters(args)
+    body = subject_body(args, trace, params)
     controller = _controller(args)
     stochastic = {}
     if args.objective == "stochastic":
@@ -396,6 +394,7 @@ def run(args) -> int:
                     dict(args.start),
                     args.seed,
                     base=params,
+                    body=body,
                     restarts=args.restarts,
                     model=MODELS[args.model],
                     progress=update,
@@ -406,7 +405,7 @@ def run(args) -> int:
         finally:
             bar.close()
         if not result.converged:
-            emit(_public(result, trace) | {"files": []}, args, result.summary())
+            emit(_public(result, trace) | body_report(result, []), args, result.summary())
             raise CommandError(
                 f"fit did not converge: {result.message}; no files written", status=1
             )
@@ -415,7 +414,9 @@ def run(args) -> int:
 
             result.save(staging / FILES[0])
             fit_figure(result, staging / FILES[1])
-    out = _public(result, trace) | {"files": [str(args.out / f) for f in FILES] if args.out else []}
+    out = _public(result, trace) | body_report(
+        result, [str(args.out / f) for f in FILES] if args.out else []
+    )
     if "warning" in result.options:
         out["warning"] = result.options["warning"]
         warning("fit", result.options["warning"])
