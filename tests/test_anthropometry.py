@@ -101,3 +101,32 @@ def test_body_of_a_trace_says_where_it_came_from():
     assert markers.height_m == pytest.approx(0.92 / 0.511)
     assert markers.source == "given + CoM height from the markers"
     assert A.body_of(Trace(format="csv", mass_kg=None, height_m=1.7)) is None
+
+
+def test_the_body_proportions_are_the_models_and_the_reader_takes_them_from_it():
+    """The model owns the body's fractions and ranges; the force-plate reader imports them (the
+    same objects), and importing the model's anthropometry loads neither the reader nor scipy."""
+    import subprocess
+    import sys
+
+    for name in (
+        "COM_FRACTION",
+        "ANKLE_FRACTION",
+        "MASS_RANGE_KG",
+        "HEIGHT_RANGE_M",
+        "HEIGHTS_FILE",
+    ):
+        assert getattr(forceplate, name) is getattr(A, name), name
+    assert (A.ANKLE_FRACTION, A.MASS_RANGE_KG, A.HEIGHT_RANGE_M) == (0.039, (15.0, 300), (0.9, 2.5))
+    loaded = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys, stance_jax.model.anthropometry; "
+            "print(sorted(m for m in ('scipy', 'stance_jax.io.forceplate') if m in sys.modules))",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert loaded.stdout.split() == ["[]"], loaded.stderr

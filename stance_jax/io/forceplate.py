@@ -12,20 +12,19 @@ import numpy as np
 import scipy.integrate
 from jaxtyping import Float
 
+from ..model.anthropometry import (  # the body's proportions, the model's (importable here too)
+    ANKLE_FRACTION,
+    COM_FRACTION,
+    HEIGHT_RANGE_M,
+    HEIGHTS_FILE,
+    MASS_RANGE_KG,
+)
 from . import preprocess, stimulus_columns
 from .preprocess import MAX_ABS_ANGLE_RAD
 from .table import TraceError, Where, read_table, shown
 from .trace import LegRecord, Trace
 
 G = 9.81
-COM_FRACTION = 0.55
-"""Centre-of-mass height as a fraction of body height (standing adult)."""
-ANKLE_FRACTION = 0.039
-"""Ankle (lateral malleolus) height as a fraction of body height (Winter, *Biomechanics and
-Motor Control of Human Movement*, 4th ed., 2009, Fig. 4.1)."""
-MASS_RANGE_KG = (15.0, 300.0)
-HEIGHT_RANGE_M = (0.9, 2.5)
-HEIGHTS_FILE = "heights_m.tsv"
 FORCE_OFFSETS = ("auto", "mean", "linear", None)
 QUIET_SPEED_M_S = 0.05
 """Bound on the CoM speed in quiet stance (mean speeds are a few mm/s, peaks about 1-2 cm/s)."""

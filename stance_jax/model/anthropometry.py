@@ -5,8 +5,9 @@ kg m^2) to a :class:`SubjectBody` (``docs/subjects.md``):
 
 * ``m`` = the subject's mass;
 * ``h = (f_com - f_ankle) H``, the whole-body CoM height less the ankle height, as fractions of
-  the stature H (``f_com`` = 0.55, the force-plate reader's; ``f_ankle`` = 0.039, Winter 2009,
-  Fig. 4.1), or the CoM height the recording measured (markers; the reader's own);
+  the stature H (``f_com`` = :data:`COM_FRACTION` = 0.55, which the force-plate reader's angle
+  uses too; ``f_ankle`` = :data:`ANKLE_FRACTION` = 0.039, Winter 2009, Fig. 4.1), or the CoM
+  height the recording measured (markers; the reader's own);
 * ``I_zz`` scales as m H^2 from the base's own;
 * the unit attachment distances ``d``, ``r`` and ``foot_height`` scale as H (Winter's foot length
   0.152 H: lengths of one body scale together), ``friction_lever = h + foot_height``;
@@ -29,16 +30,18 @@ import math
 
 import jax.numpy as jnp
 
-from ..io.forceplate import (
-    ANKLE_FRACTION,
-    COM_FRACTION,
-    HEIGHT_RANGE_M,
-    HEIGHTS_FILE,
-    MASS_RANGE_KG,
-)
 from .names import ParameterError
 from .params import Params, thesis_parameters
 
+COM_FRACTION = 0.55
+"""Centre-of-mass height as a fraction of body height (standing adult)."""
+ANKLE_FRACTION = 0.039
+"""Ankle (lateral malleolus) height as a fraction of body height (Winter, *Biomechanics and
+Motor Control of Human Movement*, 4th ed., 2009, Fig. 4.1)."""
+MASS_RANGE_KG = (15.0, 300.0)
+HEIGHT_RANGE_M = (0.9, 2.5)
+HEIGHTS_FILE = "heights_m.tsv"
+"""The force-plate reader's table of subject heights beside the recordings (docs/io.md)."""
 SEXES = (None, "female", "male")
 HEIGHT_SOURCES = {HEIGHTS_FILE: HEIGHTS_FILE, "height_m": "given"}
 """The force-plate reader's ``height_source`` in the words of :attr:`SubjectBody.source`."""
