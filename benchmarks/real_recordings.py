@@ -127,6 +127,7 @@ def row(result) -> dict:
         "noise_torque_se": s["noise_torque"],
         "measurement_noise": e["measurement_noise"],
         "measurement_noise_se": s["measurement_noise"],
+        "measurement_model": result.options.get("measurement"),
         "delta_aic": c["delta_aic"],
         "delta_bic": c["delta_bic"],
         "misfit_active": c["active"]["spectrum_log10_rms_ratio_below_1Hz"],
@@ -223,6 +224,10 @@ def summary(rows: list[dict]) -> dict:
     return {
         "forceplate_trials": len(plates),
         "converged_no_bound": len(ok),
+        "measurement_noise_interior": sum(
+            "measurement_noise" not in r["at_bound"] and np.isfinite(r["measurement_noise_se"])
+            for r in plates
+        ),
         "active_wins_aic": sum(r["delta_aic"] < 0 for r in plates),
         "median_misfit_active": float(np.median([r["misfit_active"] for r in plates])),
         "median_misfit_passive": float(np.median([r["misfit_passive"] for r in plates])),

@@ -3,7 +3,9 @@ given, the default prior of the passive stiffness, the delay's extra starts, the
 sample rate."""
 
 import dataclasses
+import math
 
+import jax.numpy as jnp
 import numpy as np
 
 from stance_jax.model import FullModel, QuasiStaticModel
@@ -11,7 +13,7 @@ from stance_jax.model import params as P
 from stance_jax.model.control import DEFAULT_PD, ClosedLoop, DelayedPD, Passive
 
 from .derived import gravitational_stiffness, passive_elastic_stiffness
-from .free import CONTROL, ControlGain, FitError, NoiseCorner
+from .free import CONTROL, ControlGain, FitError, NoiseCorner, Normal
 from .stochastic import LowPassNoise, WhiteNoise
 
 ACTIVE_RATE_HZ = 5.0
@@ -21,21 +23,42 @@ STIMULUS_RATE_HZ = 10.0
 """Likelihood sample rate of fits of a trace that carries a known stimulus: its Nyquist frequency
 (5 Hz) lies above the 0.5-3 Hz band where the feedback delay's phase tells the passive from the
 neural stiffness (``docs/fitting.md``)."""
-PASSIVE_STIFFNESS_PRIOR_MGH = (0.6, 0.3)
+PASSIVE_STIFFNESS_PRIOR_MGH = (0.6, 0.45)
 """Default prior (mean, sd) of the passive elastic stiffness in active fits with
-``stiffness_scale`` free, in
-m g h: quiet stance does not separate passive from neural stiffness (docs/fitting.md), and the
-literature puts
-the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007, small rotations) and
-0.91 +/- 0.23
-m g h (Loram & Lakie 2002).  Also the start of ``stiffness_scale``."""
+``stiffness_scale`` free, in m g h, as a log-normal (:class:`LogNormal`: median 0.48, 95 % within
+0.13-1.78 m g h): quiet stance does not separate passive from neural stiffness (docs/fitting.md);
+the literature puts the passive share at 0.07-0.14 (Pasma et al. 2017), 0.67 (Loram et al. 2007,
+small rotations) and 0.91 +/- 0.23 m g h (Loram & Lakie 2002), all positive and spread over a
+factor of ten, so the prior is on the log scale: a fit whose data fix only the total keeps the
+passive share interior instead of running it to zero.  Also the start of ``stiffness_scale``."""
 DELAY_RESTARTS = (0.08, 0.25)
 """Extra starts of the delay (s) in active fits, besides the controller's own."""
 
 
+@dataclasses.dataclass(frozen=True)
+class LogNormal(Normal):
+    """A log-normal prior of the value of this ``mean`` and ``sd``: ``log value`` Gaussian,
+    ``-0.5 ((log value - mu) / s)^2`` with ``s^2 = log(1 + (sd / mean)^2)``,
+    ``mu = log mean - s^2 / 2``."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.mean > 0:
+            raise FitError(f"log-normal prior mean {self.mean!r} must be positive")
+
+    @property
+    def log_sd(self) -> float:
+        return math.sqrt(math.log1p((self.sd / self.mean) ** 2))
+
+    def log_density(self, value):
+        s = self.log_sd
+        mu = math.log(self.mean) - 0.5 * s**2
+        return -0.5 * ((jnp.log(value) - mu) / s) ** 2
+
+
 def passive_stiffness_prior(base: P.Params) -> tuple[float, float]:
-    """:data:`PASSIVE_STIFFNESS_PRIOR_MGH` as a prior (mean, sd) of ``stiffness_scale`` on
-    ``base``."""
+    """:data:`PASSIVE_STIFFNESS_PRIOR_MGH` as the (mean, sd) of ``stiffness_scale`` on ``base``
+    (of a :class:`LogNormal`)."""
     per_scale = float(passive_elastic_stiffness(base)) / float(gravitational_stiffness(base))
     mean, sd = PASSIVE_STIFFNESS_PRIOR_MGH
     return mean / per_scale, sd / per_scale

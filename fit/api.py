@@ -27,11 +27,12 @@ from .active import (
     ACTIVE_RATE_HZ,
     DELAY_RESTARTS,
     STIMULUS_RATE_HZ,
+    LogNormal,
     feedback_model,
     passive_stiffness_prior,
 )
 from .core import fit
-from .free import AbstractFree, ControlGain, FitError, NoiseCorner, Normal, Nuisance, Scale
+from .free import AbstractFree, ControlGain, FitError, NoiseCorner, Nuisance, Scale
 from .groups import ParameterSpace
 from .release import model_angle
 from .result import FitResult, attach_comparison
@@ -125,7 +126,8 @@ def fit_trace(
     :class:`~fit.free.NoiseCorner`) without a controller close the loop with ``DelayedPD`` at the
     default starts of :data:`fit.free.CONTROL`.  ``sample_rate`` (Hz) subsamples the trace for
     the likelihood (``"auto"``: :data:`STIMULUS_RATE_HZ` for a trace that carries a stimulus,
-    :data:`ACTIVE_RATE_HZ` for other active fits and comparisons, every sample for passive ones;
+    :data:`ACTIVE_RATE_HZ` for other active fits, comparisons and recordings a reader low-passed
+    (``metadata["lowpass_hz"]``), every sample for other passive ones;
     ``None``: every sample); ``compare=True`` also fits the passive
     model to the same samples and fills ``comparison``.  The torque noise is white unless
     ``NoiseCorner()`` is free or ``noise_corner_hz`` given (a fixed corner, Hz: low-pass noise).
@@ -391,7 +393,7 @@ def _fit_stochastic(traces, free, start, seed, *, bases, pad_to, **options) -> l
         return [results[i] for i in range(len(traces))]
     given = {stiffness[0].name: priors[0][0]} if stiffness else {}
     active_free = [
-        dataclasses.replace(q, prior=Normal(*priors[0]))
+        dataclasses.replace(q, prior=LogNormal(*priors[0]))
         if stiffness and q is stiffness[0] and q.prior is None
         else q
         for q in free
@@ -399,7 +401,10 @@ def _fit_stochastic(traces, free, start, seed, *, bases, pad_to, **options) -> l
     stimuli = _stimulus_kinds(traces)
     if stimuli and isinstance(model, FullModel):
         model = QuasiStaticModel()  # the full model's modal truncation has no stimulus entry
-    auto_rate = STIMULUS_RATE_HZ if stimuli else ACTIVE_RATE_HZ if active or compare else None
+    low_passed = all((getattr(x, "metadata", None) or {}).get("lowpass_hz") for x in traces)
+    auto_rate = (
+        STIMULUS_RATE_HZ if stimuli else ACTIVE_RATE_HZ if active or compare or low_passed else None
+    )
     rate = auto_rate if options["sample_rate"] == "auto" else options["sample_rate"]
     objectives = [
         StochasticObjective.from_trace(x, model=model, noise=noise, sample_rate=rate, base=b)

@@ -7,11 +7,11 @@ linear SDE of the same length and sampling.  The model traces are exact samples,
 ``x_{k+1} = Ad x_k + L z_k`` with ``Ad = expm(A dt)``, ``L L' = Qd`` (Van Loan,
 :func:`fit.kalman.discretise`) and ``z_k`` standard normal, started from the stationary
 distribution ``N(0, P)``, ``P = Ad P Ad' + Qd`` (the discrete Lyapunov equation), and observed
-as ``alpha + v`` with white measurement noise of the fitted SD at every sample.  The metrics
-of the latent ``alpha`` alone are reported too: the readers' 10 Hz low-pass makes the real
-measurement error smooth, so white measurement noise at the full rate overstates the mean
-velocity (``docs/fitting.md``).  An unstable model has no stationary distribution and its
-traces grow without bound: its metrics are reported as None with the reason.
+as ``alpha + v`` with the fitted measurement error (:mod:`fit.measurement`: white, or the
+readers' smooth error).  The metrics of the latent ``alpha`` alone are reported too: white
+measurement noise at the full rate overstates the mean velocity (``docs/fitting.md``).  An
+unstable model has no stationary distribution and its traces grow without bound: its metrics
+are reported as None with the reason.
 
 Noise floor of the spectral misfit.  A Welch estimate of a Gaussian process with spectrum
 ``S`` is, per frequency bin away from 0 and Nyquist, close to ``S chi^2_nu / nu`` with the
@@ -45,8 +45,8 @@ SEGMENT_S = 20.0
 """Welch segment length of the spectra (s): :func:`fit.spontaneous.welch_spectrum`, Hann, half
 overlap."""
 MEASUREMENT_NOTE = (
-    "model_*: simulated with the fitted white measurement noise (SD measurement_noise at every "
-    "sample of the recording's rate); latent_*: the sway angle alone, without it"
+    "model_*: simulated with the fitted measurement error (SD measurement_noise, the fit's "
+    "measurement model, at the recording's rate); latent_*: the sway angle alone, without it"
 )
 
 
@@ -101,9 +101,11 @@ def sway_comparison(
     *,
     replicates: int = REPLICATES,
     seed: int = 0,
+    measurement=None,
 ) -> dict:
     """The sway metrics of the recording ``angle_rad`` (rad, at ``fs`` Hz) and the mean and SD over
-    ``replicates`` model traces of the same length and sampling (module docstring), JSON-ready:
+    ``replicates`` model traces of the same length and sampling (module docstring; ``measurement``
+    a model of :mod:`fit.measurement`, None: white), JSON-ready:
     ``{recording, model_mean, model_sd, latent_mean, latent_sd, replicates, reason, ...}``."""
     y = np.asarray(angle_rad, dtype=np.float64)
     if not (math.isfinite(fs) and fs > 0):
@@ -142,7 +144,12 @@ def sway_comparison(
             "stationary sway, so its metrics cannot be simulated"
         )
         return out
-    observed = latent + meas * rng.standard_normal(latent.shape)
+    error = (
+        meas * rng.standard_normal(latent.shape)
+        if measurement is None
+        else measurement.samples(meas, 1.0 / fs, y.shape[0], replicates, rng)
+    )
+    observed = latent + error
     out["model_mean"], out["model_sd"] = _mean_sd([sway_metrics(r, fs) for r in observed])
     out["latent_mean"], out["latent_sd"] = _mean_sd([sway_metrics(r, fs) for r in latent])
     return out

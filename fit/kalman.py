@@ -1,7 +1,8 @@
 """Linear stochastic sway, sampled exactly, and its Kalman-filter likelihood.
 
 ``x' = A x + B sigma_w w`` with ``w`` white of unit intensity and ``alpha = x[0]`` observed with
-white measurement noise of SD ``sigma_v``.  Discretisation is exact (the matrix exponential and
+white measurement noise of SD ``sigma_v`` (or any ``c' x``: the error states of
+:mod:`fit.measurement`).  Discretisation is exact (the matrix exponential and
 the Van Loan integral of the noise); the filter (``jax.lax.scan``) gives the exact Gaussian
 likelihood for stable and unstable systems alike; a known input adds its exact drive
 (:mod:`fit.known_input`) to each prediction.
@@ -44,10 +45,10 @@ def sway_prior(data) -> tuple[Float[Array, "2"], Float[Array, "2 2"]]:
     )
 
 
-def kalman(Ad, Qd, R, x0, P0, y):
-    """Innovations ``e_k`` and variances ``S_k`` of ``y`` observed as ``x[0] + v`` (lax.scan):
+def kalman(Ad, Qd, R, x0, P0, y, c=None):
+    """Innovations ``e_k`` and variances ``S_k`` of ``y`` observed as ``c' x + v`` (lax.scan):
     :func:`kalman_with_input` with no input."""
-    return kalman_with_input(Ad, Qd, R, x0, P0, y, jnp.zeros((y.shape[0], Ad.shape[0])))
+    return kalman_with_input(Ad, Qd, R, x0, P0, y, jnp.zeros((y.shape[0], Ad.shape[0])), c)
 
 
 def kalman_with_input(
@@ -58,20 +59,23 @@ def kalman_with_input(
     P0: Float[Array, "n n"],
     y: Float[Array, " N"],
     drive: Float[Array, "N n"],
+    c: Float[Array, " n"] | None = None,
 ) -> tuple[Float[Array, " N"], Float[Array, " N"]]:
-    """Innovations ``e_k`` and variances ``S_k`` of ``y_k = x_k[0] + v_k``, ``v_k ~ N(0, R)``, with
-    ``x_{k+1} = Ad x_k + d_k + eta_k``, ``eta_k ~ N(0, Qd)`` and ``x_0 ~ N(x0, P0)``.  Row ``k`` of
-    ``drive`` is the known input's ``d_k`` (:func:`fit.known_input.drive`); its last row is not
-    used."""
+    """Innovations ``e_k`` and variances ``S_k`` of ``y_k = c' x_k + v_k`` (``c`` None:
+    ``x_k[0]``), ``v_k ~ N(0, R)``, with ``x_{k+1} = Ad x_k + d_k + eta_k``, ``eta_k ~ N(0, Qd)``
+    and ``x_0 ~ N(x0, P0)``.  Row ``k`` of ``drive`` is the known input's ``d_k``
+    (:func:`fit.known_input.drive`); its last row is not used."""
+    c = jnp.eye(Ad.shape[0])[0] if c is None else c
 
     def step(carry, data):
         x, P = carry
         yk, dk = data
-        S = P[0, 0] + R
-        e = yk - x[0]
-        K = P[:, 0] / S
+        Pc = P @ c
+        S = c @ Pc + R
+        e = yk - c @ x
+        K = Pc / S
         x = Ad @ (x + K * e) + dk
-        P = P - jnp.outer(K, P[0, :])
+        P = P - jnp.outer(K, Pc)
         P = Ad @ (0.5 * (P + P.T)) @ Ad.T + Qd
         return (x, P), (e, S)
 

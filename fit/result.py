@@ -169,6 +169,8 @@ class FitResult:
                         d["mgh_Nm_per_rad"],
                     )
                 )
+                if d.get("split"):
+                    lines.append(f"  {d['split']}")
             if self.comparison:
                 p, a = self.comparison["passive"], self.comparison["active"]
                 lines.append(

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .derived import stiffness_decomposition
-from .free import ControlGain
+from .free import ControlGain, Normal
 from .frf_report import frf_report
 from .goodness import spectrum_floor, sway_comparison
 from .kalman import LinearSDE, spectrum
@@ -70,6 +70,29 @@ def welch_spectrum(y, dt, segment_s: float = 20.0):
     return f[1:], p[1:]
 
 
+def _split(space, v, covariance) -> dict:
+    """``{split_data_share, split}``: the data's share ``1 - var_post / var_prior`` of the
+    information on ``log stiffness_scale`` (the passive share of the total) where it has a prior,
+    and where that is below one half, a note that the split is the prior's."""
+    if "stiffness_scale" not in space.names:
+        return {}
+    i = space.index("stiffness_scale")
+    prior = space.groups[i].prior
+    if not isinstance(prior, Normal) or not space.groups[i].positive:
+        return {}
+    log_sd = getattr(prior, "log_sd", None)  # a LogNormal's (fit.active); else the delta method
+    prior_sd = log_sd if log_sd is not None else prior.sd / float(v[i])
+    share = 1.0 - float(np.asarray(covariance)[i, i]) / prior_sd**2
+    note = None
+    if share < 0.5:
+        note = (
+            f"the split of the total stiffness into passive and neural is the prior's: the data "
+            f"carry {max(share, 0.0):.0%} of the information on the passive share; the total "
+            "is the data's"
+        )
+    return {"split_data_share": share, "split": note}
+
+
 def report(objective, u, lin, value: float, seed: int) -> Report:
     """The report of a :class:`~fit.stochastic.StochasticObjective` at the estimate ``u``."""
     space = objective.space
@@ -83,7 +106,8 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
     y = np.asarray(data.y)
     f, pxx = welch_spectrum(np.asarray(objective.sway(v, sde)), dt)
     noise, meas = float(v[space.index("noise_torque")]), float(v[space.index("measurement_noise")])
-    psd = np.asarray(spectrum(sde, noise, meas, dt, jnp.asarray(f)))
+    measurement = objective.measurement
+    psd = np.asarray(spectrum(sde, noise, 0.0, dt, jnp.asarray(f)) + measurement.psd(meas, dt, f))
     eig = np.linalg.eigvals(np.asarray(sde.A))
     ratio = np.log10(pxx / psd)
     recording = objective.recording
@@ -99,7 +123,13 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
         "measured_sd_rad": float(np.std(y)),
         "spectrum_log10_rms_floor_below_1Hz": spectrum_floor(len(y), dt),
         "sway_metrics": sway_comparison(
-            np.asarray(recording.y), 1.0 / float(recording.dt), sde, noise, meas, seed=seed
+            np.asarray(recording.y),
+            1.0 / float(recording.dt),
+            sde,
+            noise,
+            meas,
+            seed=seed,
+            measurement=measurement,
         ),
     }
     curves = {"frequency_Hz": f.tolist(), "measured_psd": pxx.tolist(), "model_psd": psd.tolist()}
@@ -108,6 +138,7 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
         "sample_interval_s": dt,
         "burn_in": objective.burn_in,
         "detrend": "mean removed",
+        "measurement": measurement.describe(),
         "model": {
             "used": "stochastic-linear",
             "reason": "linearised about upright, 2 slowest modes (modal truncation)",
@@ -137,7 +168,7 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
     if objective.feedback:
         extras["derived"] = stiffness_decomposition(
             objective, u, stats["covariance_internal"], stats["identifiability"]
-        )
+        ) | _split(space, v, stats["covariance_internal"])
     if objective.stimulus is not None:  # the spectrum above is of the angle less the response
         options["spectrum_of"] = "the angle less the model's response to the stimulus"
         options["stimulus"], extras["frf"] = frf_report(objective, u, stats["covariance_internal"])

@@ -3,8 +3,10 @@
 Model.  About the upright equilibrium the linearisation (3.18)-(3.19) ``z' = A z + B w`` of the
 objective's ``model`` is driven by a torque noise ``w`` about the ankles with intensity
 ``sigma_w`` (``E w(t) w(s) = sigma_w^2 delta(t - s)``, N m s^1/2; :class:`WhiteNoise`, or
-first-order low-pass, :class:`LowPassNoise`) and observed as ``y_k = alpha(t_k) + v_k`` with
-white measurement noise of standard deviation ``sigma_v`` (rad).
+first-order low-pass, :class:`LowPassNoise`) and observed as ``y_k = alpha(t_k) + epsilon_k``
+with a measurement error of standard deviation ``sigma_v`` (rad) that is the reader's
+(:mod:`fit.measurement`: white, or the smooth error of force plates and low-passed motion capture,
+its states appended to the filter's).
 
 Passive full model.  The 16 tendon states relax at 550-4700 rad/s, 2-3 orders of magnitude above
 the sway pair (~6.5 rad/s) and above the Nyquist rate of any sway recording.  We keep the two
@@ -48,6 +50,7 @@ from stance_jax.model.params import Params
 from .free import NOISE_NUISANCES, ControlGain, FitError, NoiseCorner, Nuisance
 from .groups import ParameterSpace
 from .kalman import LinearSDE, discretise, kalman, sway_prior
+from .measurement import SmoothMeasurement, WhiteMeasurement, for_trace
 from .objective import AbstractObjective, Linearisation
 from .perturbed import KnownInput, input_matrix, known_input, residual
 from .solvers import FisherScoring
@@ -164,6 +167,7 @@ class StochasticObjective(AbstractObjective):
     burn_in: int = eqx.field(static=True, default=2)
     model: AbstractAnkleModel = FullModel()
     noise: WhiteNoise | LowPassNoise = WhiteNoise()
+    measurement: WhiteMeasurement | SmoothMeasurement = WhiteMeasurement()
     recording: StochasticData | None = None
     stimulus: KnownInput | None = None
     source: str = eqx.field(static=True, default="trace")
@@ -271,7 +275,8 @@ class StochasticObjective(AbstractObjective):
         sde = self.sde(v)
         Ad, Qd = discretise(sde, noise, self.data.dt)
         x0, P0 = self._filter_start(v, noise, sde.A.shape[0])
-        return kalman(Ad, Qd, meas**2, x0, P0, self.sway(v, sde))
+        Ad, Qd, x0, P0, c, R = self.measurement.augment(Ad, Qd, x0, P0, meas, self.data.dt)
+        return kalman(Ad, Qd, R, x0, P0, self.sway(v, sde), c)
 
     def weights(self) -> Float[Array, " n"]:
         return self.data.weight * (jnp.arange(self.data.y.shape[0]) >= self.burn_in)
@@ -314,8 +319,9 @@ class StochasticObjective(AbstractObjective):
         base: Params | None = None,
     ) -> "StochasticObjective":
         """The objective of ``trace`` (``time_s``, ``angle_rad``, ``source``; a ``stimulus``
-        record, if it carries one, is its known input), its mean removed, every k-th sample with
-        ``k = round(fs / sample_rate)`` (None: every sample)."""
+        record, if it carries one, is its known input; ``metadata["format"]`` picks the
+        measurement model, :func:`fit.measurement.for_trace`), its mean removed, every k-th
+        sample with ``k = round(fs / sample_rate)`` (None: every sample)."""
         source = str(getattr(trace, "source", "trace"))
         t, y = as_arrays(trace)
         base = P.thesis_parameters() if base is None else base
@@ -327,6 +333,7 @@ class StochasticObjective(AbstractObjective):
             _data(ts, ys),
             model=model,
             noise=noise,
+            measurement=for_trace(trace),
             recording=_data(t, y),
             stimulus=known_input(
                 getattr(trace, "stimulus", None), t, round((ts[1] - ts[0]) / (t[1] - t[0]))
