@@ -31,6 +31,9 @@ import matplotlib.pyplot as plt
 from stance_jax.cli._common import setup_compilation_cache
 from stance_jax.io import read_trace
 from fit import Nuisance, Scale, fit_trace, fit_batch
+from fit.derived import passive_elastic_stiffness
+from stance_jax.model import thesis_parameters
+from stance_jax.model.anthropometry import body_of, subject_params
 
 setup_compilation_cache()
 QUICK = os.environ.get("STANCE_QUICK") == "1"
@@ -42,7 +45,11 @@ FREE = [Scale("stiffness"), Scale("damping")]
 # runs to zero; bound it (and the damping) so the fit ends at a stated bound, not at log(0)
 MEASUREMENT_NOISE = Nuisance("measurement_noise").bounded(1e-6, 1e-3)
 BOUNDED = [Scale("stiffness"), Scale("damping").bounded(0.01, 1000.0), Nuisance("noise_torque"),
-           MEASUREMENT_NOISE]"""),
+           MEASUREMENT_NOISE]
+
+
+def subject_stiffness(trace):  # passive elastic stiffness (N m/rad) at scale 1, the subject's body
+    return float(passive_elastic_stiffness(subject_params(thesis_parameters(), body_of(trace))))"""),
     nbf.v4.new_markdown_cell("""## Motion capture: both scales free
 
 The sagittal angle of the centre of mass about the mean ankle centre; its mean (4.2 deg
@@ -85,7 +92,9 @@ plt.show()"""),
 
 The angle is estimated from the horizontal force by zero-point-to-zero-point double
 integration (`stance_jax.io.read_forceplate`); all recordings are fitted in one vmapped
-optimisation."""),
+optimisation, each on its subject's own body (`docs/subjects.md`): the mass from the plates'
+vertical force, the height from `heights_m.tsv`, the CoM (0.55 - 0.039) H above the ankles.  The
+critical stiffness scale, m g h over the passive elastic stiffness at scale 1, is that body's."""),
     nbf.v4.new_code_cell("""files = sorted(glob.glob(str(DATA / "forceplate" / "control_*_trial_*.tsv")))
 if QUICK:
     files = files[:3]
@@ -100,12 +109,22 @@ for f, r in zip(files, batch):
           "model peak %.2f Hz  misfit %.2f" % rows[-1])
 assert all(r.converged or "ran off" in r.message or "cap" in r.message for r in batch)
 k = np.array([row[2] for row in rows if row[1]])
-assert len(k) >= 1 and np.all(k < 0.5)"""),
+assert len(k) >= 1 and np.all(k < 0.5)
+# each fit's body is its subject's: m g h by hand from the reader's mass and height
+for x, r in zip(traces, batch):
+    m, H, b = x.metadata["mass_kg"], x.metadata["height_m"], r.options["body"]
+    assert abs(b["mgh_Nm_per_rad"] - m * 9.81 * (0.55 - 0.039) * H) < 1e-9 * b["mgh_Nm_per_rad"]
+    critical = b["mgh_Nm_per_rad"] / subject_stiffness(x)
+    print("%-22s %.1f kg, %.2f m: m g h %.0f N m/rad, critical stiffness scale %.4f"
+          % (pathlib.Path(x.source).stem, m, H, b["mgh_Nm_per_rad"], critical))
+    # stationary sway needs a stable upright: the fitted stiffness above the critical one
+    assert not r.converged or r.estimates["stiffness_scale"] > critical"""),
     nbf.v4.new_markdown_cell("""## Reading the results
 
 * The thesis stiffness puts the sway resonance near 1 Hz; recorded sway has most of its power
   below 0.2 Hz.  The only way the passive model reaches that band is a stiffness barely above
-  the gravitational stiffness (about 21 % of the thesis value), i.e. a body that hardly resists
+  the gravitational stiffness (about 21 % of the thesis value on the thesis body; 15-22 % on the
+  force-plate subjects' own bodies, whose passive stiffness is 4.6-6.5 m g h), i.e. a body that hardly resists
   gravity, with almost no damping — and even then the spectrum is a single resonance, not the
   broad, roughly 1/f² decay the recordings show.
 * The small standard errors are conditional on the model being right; the spectrum misfit says

@@ -21,9 +21,12 @@ Free: `stiffness_scale` (passive tissue), `control_stiffness` K_p, `control_damp
 not separate passive from neural stiffness (their estimates are -0.999 correlated, *Identifiability*),
 so an active fit gives `stiffness_scale` its default prior: passive elastic stiffness 0.6 +/- 0.3 m g h
 (`fit.active.PASSIVE_STIFFNESS_PRIOR_MGH`, spanning the literature's 0.07-0.91 m g h).  The passive model
-(free `stiffness_scale`, no prior) is fitted to the same 5 Hz samples for the comparison.  m g h =
-640 N m/rad (the thesis body); the passive elastic stiffness is 3129 N m/rad x `stiffness_scale`
-(`FitResult.derived`, `fit.derived`).
+(free `stiffness_scale`, no prior) is fitted to the same 5 Hz samples for the comparison.  Every
+trace is fitted on the thesis body (`base=thesis_parameters()`): m g h = 640 N m/rad, the passive
+elastic stiffness 3129 N m/rad x `stiffness_scale` (`FitResult.derived`, `fit.derived`).  Without
+`base`, `fit_batch` would fit each force-plate subject on their own body (`docs/subjects.md`; m g h
+361-642 N m/rad); the prior, 0.6 m g h of each body, then differs between subjects, and the batch
+splits into one optimisation per subject.
 
 **Data (CC-BY 4.0, read from `../shared/data`, not part of this repository):**
 * motion capture: BMClab "BMC" teaching repository (Marcos Duarte, Federal University of ABC),
@@ -45,6 +48,7 @@ import matplotlib.pyplot as plt
 
 from stance_jax.cli._common import setup_compilation_cache
 from stance_jax.io import read_trace
+from stance_jax.model import thesis_parameters
 from stance_jax.model.control import DelayedPD
 from stance_jax.analysis.sway_metrics import sway_metrics
 import fit
@@ -55,7 +59,8 @@ DATA = pathlib.Path.cwd().resolve().parent.parent / "shared" / "data"
 assert DATA.is_dir(), f"real recordings not found at {DATA}: this notebook needs ../shared/data"
 FREE = [fit.Scale("stiffness"), fit.ControlGain("stiffness"), fit.ControlGain("damping"),
         fit.ControlGain("delay")]
-CONTROLLER = DelayedPD(600.0, 200.0, 0.15)   # the start values of K_p, K_d, tau"""),
+CONTROLLER = DelayedPD(600.0, 200.0, 0.15)   # the start values of K_p, K_d, tau
+THESIS = thesis_parameters()   # one body for every trace: one vmapped batch"""),
     nbf.v4.new_markdown_cell("""## The recordings
 
 The mocap angle is the sagittal angle of the centre of mass about the mean ankle centre; the
@@ -77,10 +82,12 @@ optimisation (three starts of the delay, 0.15, 0.08 and 0.25 s), then the passiv
 fit is repeated with the same arguments to get its spectra and sway metrics for the figures; it
 must reproduce the comparison's passive log-likelihood."""),
     nbf.v4.new_code_cell("""t0 = time.perf_counter()
-active = fit.fit_batch(traces, FREE, "stochastic", controller=CONTROLLER, compare=True)
+active = fit.fit_batch(traces, FREE, "stochastic", controller=CONTROLLER, compare=True, base=THESIS)
 print(f"active + passive batch fits of {len(traces)} traces: {time.perf_counter() - t0:.0f} s")
-passive = fit.fit_batch(traces, [fit.Scale("stiffness")], "stochastic", sample_rate=5.0)
+passive = fit.fit_batch(traces, [fit.Scale("stiffness")], "stochastic", sample_rate=5.0, base=THESIS)
+mgh = THESIS.body.m * THESIS.body.g * THESIS.body.h   # 75 kg x 9.81 m/s^2 x 0.87 m
 for a, p in zip(active, passive):
+    assert abs(a.options["body"]["mgh_Nm_per_rad"] - mgh) < 1e-9 * mgh and a.options["body"]["source"] == "given"
     assert abs(a.options["likelihood_sample_rate_Hz"] - 5.0) < 1e-6 and a.options["samples"] == p.options["samples"]
     assert abs(p.log_likelihood - a.comparison["passive"]["log_likelihood"]) < 1e-6 * abs(p.log_likelihood)
 for name, a in zip(names, active):
