@@ -31,6 +31,7 @@ SUBCOMMANDS = {
     "sweep": "Simulate and linearise a grid of conditions and parameters (vmap, sharded).",
     "sensitivity": "Elasticities of sway and stability metrics w.r.t. every parameter (gradients).",
     "fit": "Fit stiffness and damping groups to a recorded sway trace.",
+    "fit-group": "Compare groups of subjects: trials within subjects within groups (NUTS).",
     "design": "Design the perturbation that measures a target best (Fisher information).",
 }
 
@@ -83,7 +84,7 @@ def main(argv=None) -> int:
     chosen = next((a for a in argv if not a.startswith("-")), None)
     modules = {}
     for name in [chosen] if chosen in SUBCOMMANDS else SUBCOMMANDS:
-        module = importlib.import_module(f"{__name__}.{name}")
+        module = importlib.import_module(f"{__name__}.{name.replace('-', '_')}")
         help_text = SUBCOMMANDS[name]
         subparser = subparsers.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(subparser)
