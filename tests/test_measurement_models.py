@@ -171,3 +171,24 @@ def test_small_passive_stiffness_gives_the_total_and_says_the_split_is_the_prior
     assert abs(total["per_mgh"] - 1.15) < 2 * total["std_error_per_mgh"], total
     assert out["derived"]["passive_elastic"]["per_mgh"] > 0.05
     assert "the prior's" in out["derived"]["split"]
+
+
+def test_a_15_s_recording_is_fitted_or_says_which_groups_it_cannot_determine(
+    shared_data, tmp_path, capsys
+):
+    """The first 15 s of a shared force-plate trial, the default stochastic fit: exit 0 with
+    finite standard errors, or exit 1 naming the groups the data do not bound (no crash)."""
+    source = shared_data / "forceplate"
+    lines = (source / "control_0_trial_0.tsv").read_text().splitlines()
+    (tmp_path / "control_0_trial_0.tsv").write_text("\n".join(lines[:1501]) + "\n")
+    (tmp_path / "heights_m.tsv").write_text((source / "heights_m.tsv").read_text())
+    path = tmp_path / "control_0_trial_0.tsv"
+    code = main(["fit", str(path), "--format", "forceplate", "--objective", "stochastic"])
+    captured = capsys.readouterr()
+    groups = ("stiffness_scale", "damping_scale", "noise_torque", "measurement_noise")
+    if code == 0:
+        assert "+/- inf" not in captured.out and "NOT CONVERGED" not in captured.out
+    else:
+        assert code == 1 and "internal error" not in captured.err
+        named = [g for g in groups if g in captured.err.split("error:")[-1]]
+        assert named and "do not bound" in captured.err, captured.err
