@@ -56,6 +56,18 @@ class LogNormal(Normal):
         return -0.5 * ((jnp.log(value) - mu) / s) ** 2
 
 
+@dataclasses.dataclass(frozen=True)
+class PassivePrior(LogNormal):
+    """:class:`LogNormal` of the passive elastic stiffness in m g h of the fit's own body (``mean``
+    and ``sd`` in m g h), as the prior of ``stiffness_scale``: the scale ``v`` on ``base`` is
+    ``v * passive_elastic_stiffness(base) / gravitational_stiffness(base)`` m g h.  The body enters
+    traced, so one prior serves a vmapped batch of subjects, each on its own body."""
+
+    def log_density_on(self, value, base):
+        per_scale = passive_elastic_stiffness(base) / gravitational_stiffness(base)
+        return self.log_density(value * per_scale)
+
+
 def passive_stiffness_prior(base: P.Params) -> tuple[float, float]:
     """:data:`PASSIVE_STIFFNESS_PRIOR_MGH` as the (mean, sd) of ``stiffness_scale`` on ``base``
     (of a :class:`LogNormal`)."""

@@ -26,8 +26,9 @@ from stance_jax.model.control import ClosedLoop
 from .active import (
     ACTIVE_RATE_HZ,
     DELAY_RESTARTS,
+    PASSIVE_STIFFNESS_PRIOR_MGH,
     STIMULUS_RATE_HZ,
-    LogNormal,
+    PassivePrior,
     feedback_model,
     passive_stiffness_prior,
 )
@@ -373,8 +374,9 @@ def _fit_stochastic(traces, free, start, seed, *, bases, pad_to, **options) -> l
     """Stochastic fits of ``traces`` as one vmapped optimisation (:func:`fit_batch`), each on its
     own ``bases`` entry ``(params, body description)``; ``options`` are :func:`fit_batch`'s
     (``restarts``, ``maxiter``, ``method``, ``progress``, ``controller``, ``compare``,
-    ``sample_rate``, ``noise_corner_hz``).  Active fits whose bodies give ``stiffness_scale``
-    different priors (:func:`~fit.active.passive_stiffness_prior`): one optimisation per prior."""
+    ``sample_rate``, ``noise_corner_hz``).  The default prior of an active fit's
+    ``stiffness_scale`` is stated in each body's m g h (:class:`~fit.active.PassivePrior`); it
+    starts at the first body's prior mean."""
     model, noise = feedback_model(free, options["controller"], options["noise_corner_hz"])
     active, compare = isinstance(model, ClosedLoop), options["compare"]
     if compare and not active:
@@ -383,17 +385,9 @@ def _fit_stochastic(traces, free, start, seed, *, bases, pad_to, **options) -> l
             "control groups"
         )
     stiffness = [q for q in free if _is_total_stiffness(q)] if active else []
-    priors = [passive_stiffness_prior(b) if stiffness else None for b, _ in bases]
-    if len(set(priors)) > 1:
-        results = {}
-        for prior in dict.fromkeys(priors):
-            g = [i for i, p in enumerate(priors) if p == prior]
-            group = dict(bases=[bases[i] for i in g], pad_to=pad_to, **options)
-            results |= zip(g, _fit_stochastic([traces[i] for i in g], free, start, seed, **group))
-        return [results[i] for i in range(len(traces))]
-    given = {stiffness[0].name: priors[0][0]} if stiffness else {}
+    given = {stiffness[0].name: passive_stiffness_prior(bases[0][0])[0]} if stiffness else {}
     active_free = [
-        dataclasses.replace(q, prior=LogNormal(*priors[0]))
+        dataclasses.replace(q, prior=PassivePrior(*PASSIVE_STIFFNESS_PRIOR_MGH))
         if stiffness and q is stiffness[0] and q.prior is None
         else q
         for q in free

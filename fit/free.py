@@ -52,6 +52,10 @@ class Normal:
     def log_density(self, value):
         return -0.5 * ((value - self.mean) / self.sd) ** 2
 
+    def log_density_on(self, value, base):
+        """The log density of ``value`` in a fit on the parameters ``base`` (ignored here)."""
+        return self.log_density(value)
+
 
 @dataclasses.dataclass(frozen=True)
 class Flat:
@@ -60,6 +64,9 @@ class Flat:
 
     def log_density(self, value):
         return jnp.zeros_like(value)
+
+    def log_density_on(self, value, base):
+        return self.log_density(value)
 
 
 class AbstractTransform(abc.ABC):

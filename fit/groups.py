@@ -95,10 +95,13 @@ class ParameterSpace:
             params = self.groups[i].apply(params, v[i])
         return params
 
-    def log_prior(self, v: Float[Array, " p"]) -> Float[Array, ""]:
-        """Sum of the Gaussian prior terms -0.5 ((value - mean) / sd)^2 (0 without priors)."""
+    def log_prior(self, v: Float[Array, " p"], base: P.Params | None = None) -> Float[Array, ""]:
+        """Sum of the prior terms, e.g. Gaussian -0.5 ((value - mean) / sd)^2 (0 without priors), in
+        a fit on ``base`` (a prior stated per body reads it: :class:`fit.active.PassivePrior`)."""
         terms = [
-            g.prior.log_density(v[i]) for i, g in enumerate(self.groups) if g.prior is not None
+            g.prior.log_density_on(v[i], base)
+            for i, g in enumerate(self.groups)
+            if g.prior is not None
         ]
         return sum(terms, jnp.zeros(()))
 

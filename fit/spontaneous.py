@@ -158,7 +158,7 @@ def report(objective, u, lin, value: float, seed: int) -> Report:
                 "the closed loop is UNSTABLE at the estimate (an eigenvalue with Re >= 0)"
             )
     options["likelihood_sample_rate_Hz"] = 1.0 / dt if objective.subsampled else None
-    log_likelihood = -(value + float(space.log_prior(v)))  # the value less its prior term
+    log_likelihood = -(value + float(space.log_prior(v, objective.base)))  # less its prior term
     k, n_used = len(space), len(y) - objective.burn_in
     extras = {
         "log_likelihood": log_likelihood,

@@ -283,7 +283,7 @@ class StochasticObjective(AbstractObjective):
 
     def neg_log_prior(self, u: Float[Array, " p"]) -> Float[Array, ""]:
         """The free quantities' Gaussian negative log prior (0 without priors)."""
-        return -self.space.log_prior(self.space.to_values(u))
+        return -self.space.log_prior(self.space.to_values(u), self.base)
 
     def value(self, u: Float[Array, " p"]) -> Float[Array, ""]:
         e, S = self.innovations(u)

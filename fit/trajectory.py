@@ -119,7 +119,7 @@ class TrajectoryObjective(AbstractLeastSquaresObjective):
 
     def neg_log_prior(self, u: Float[Array, " q"]) -> Float[Array, ""]:
         """The free groups' Gaussian negative log prior (0 without priors)."""
-        return -self.space.log_prior(self.space.to_values(u[: len(self.space)]))
+        return -self.space.log_prior(self.space.to_values(u[: len(self.space)]), self.base)
 
     def value(self, u: Float[Array, " q"]) -> Float[Array, ""]:
         r, ok = self.residuals(u)

@@ -9,14 +9,13 @@ import io
 import json
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import fit.api
 from fit import ControlGain, ParameterSpace, Scale, StochasticObjective, fit_batch
-from fit.active import PASSIVE_STIFFNESS_PRIOR_MGH, passive_stiffness_prior
+from fit.active import PASSIVE_STIFFNESS_PRIOR_MGH, LogNormal, PassivePrior, passive_stiffness_prior
 from fit.derived import passive_elastic_stiffness, stiffness_decomposition
-from fit.result import FitResult
 from stance_jax.cli import main
 from stance_jax.io.trace import Trace
 from stance_jax.model import QuasiStaticModel
@@ -25,6 +24,7 @@ from stance_jax.model.control import ClosedLoop, DelayedPD
 from stance_jax.verification.noise_driven import simulate_noise_driven
 
 MGH = 55 * 9.81 * (0.55 - 0.039) * 1.60  # 441.1 N m/rad
+MGH_THESIS = 75 * 9.81 * 0.87  # 640.1 N m/rad
 SUBJECT = {"mass_kg": 55.0, "height_m": 1.60, "format": "csv"}
 
 
@@ -86,29 +86,22 @@ def test_per_mgh_values_and_the_prior_use_the_subjects_mgh(subject):
     assert (mean * per_scale, sd * per_scale) == pytest.approx(PASSIVE_STIFFNESS_PRIOR_MGH)
 
 
-def test_active_bodies_with_different_priors_are_fitted_apart(thesis, subject, monkeypatch):
-    """Active fits of two bodies: one optimisation per body, each with its own prior of
-    stiffness_scale (0.6 of its m g h), results back in the traces' order."""
-    calls = []
-
-    def recording_fit(objectives, free, method, **options):
-        prior = next(q.prior for q in free if q.name == "stiffness_scale")
-        calls.append(([float(o.base.body.m) for o in objectives], prior.mean, options["start"]))
-        results = [FitResult.__new__(FitResult) for _ in objectives]
-        for result, o in zip(results, objectives):
-            result.options, result.source = {}, o.source
-        return results
-
-    monkeypatch.setattr(fit.api, "fit", recording_fit)
-    traces = [_noise(n, m) for n, m in (("a", SUBJECT), ("b", {}), ("c", SUBJECT))]
-    free = [Scale("stiffness"), ControlGain("stiffness")]
-    results = fit_batch(traces, free, "stochastic", controller=DelayedPD(300.0, 100.0, 0.1))
-    assert [r.source for r in results] == ["a", "b", "c"]
-    assert [c[0] for c in calls] == [[55.0, 55.0], [75.0]]
-    for (masses, mean, start), params in zip(calls, (subject, thesis)):
-        ratio = float(passive_elastic_stiffness(params)) / (masses[0] * 9.81 * float(params.body.h))
-        assert mean * ratio == pytest.approx(0.6) and start["stiffness_scale"] == mean
-    assert [r.options["body"]["mass_kg"] for r in results] == [55.0, 75.0, 55.0]
+def test_the_passive_prior_follows_each_body_inside_one_batch(thesis, subject):
+    """``PassivePrior`` (0.6 +/- 0.45 m g h, log-normal) read on a body equals the log-normal of
+    ``stiffness_scale`` with that body's own mean and sd (``passive_stiffness_prior``), up to a
+    constant: one prior value serves a vmapped batch of bodies; the two bodies' priors differ."""
+    prior = PassivePrior(*PASSIVE_STIFFNESS_PRIOR_MGH)
+    scales = jnp.linspace(0.02, 0.5, 7)
+    for params in (thesis, subject):
+        own = LogNormal(*passive_stiffness_prior(params))
+        gap = jax.vmap(lambda v, p=params: prior.log_density_on(v, p) - own.log_density(v))(scales)
+        assert np.ptp(np.asarray(gap)) < 1e-12
+    medians = [passive_stiffness_prior(p)[0] for p in (thesis, subject)]
+    assert medians[1] / medians[0] == pytest.approx(
+        float(passive_elastic_stiffness(thesis))
+        / MGH_THESIS
+        / (float(passive_elastic_stiffness(subject)) / MGH)
+    )
 
 
 def test_the_command_lines_body_of_a_force_plate_trial(shared_data):

@@ -62,7 +62,7 @@ def test_active_fit_reports_total_stiffness_with_default_prior(thesis):
 
     unit, mgh = float(passive_elastic_stiffness(thesis)), float(gravitational_stiffness(thesis))
     prior = next(g["prior"] for g in r.groups if g["name"] == "stiffness_scale")
-    assert prior == pytest.approx([m * mgh / unit for m in PASSIVE_STIFFNESS_PRIOR_MGH])
+    assert prior == pytest.approx(PASSIVE_STIFFNESS_PRIOR_MGH)  # in m g h: fit.active.PassivePrior
 
     s, kp = r.estimates["stiffness_scale"], r.estimates["control_stiffness"]
     d = r.derived
