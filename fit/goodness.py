@@ -150,7 +150,16 @@ def sway_comparison(
         else measurement.samples(meas, 1.0 / fs, y.shape[0], replicates, rng)
     )
     observed = latent + error
+    if not np.all(np.ptp(observed, axis=1) > 0):
+        out["reason"] = "the fitted model's sway and measurement error are zero at the estimate"
+        return out
     out["model_mean"], out["model_sd"] = _mean_sd([sway_metrics(r, fs) for r in observed])
+    if not np.all(np.ptp(latent, axis=1) > 0):
+        out["reason"] = (
+            f"the torque noise ({noise:.3g}) leaves no latent sway at the estimate: all of the "
+            "recording is measurement error"
+        )
+        return out
     out["latent_mean"], out["latent_sd"] = _mean_sd([sway_metrics(r, fs) for r in latent])
     return out
 

@@ -225,9 +225,10 @@ def _sway_lines(sway: dict | None) -> list[str]:
         "median_frequency",
         "frequency_95",
     ):
-        lines.append(
-            f"    {k:>16s} {rec[k]:10.4g} | {mean[k]:10.4g} +/- {sd[k]:<8.2g} | {lat[k]:.4g}"
-        )
+        latent = f"{lat[k]:.4g}" if lat is not None else "-"
+        lines.append(f"    {k:>16s} {rec[k]:10.4g} | {mean[k]:10.4g} +/- {sd[k]:<8.2g} | {latent}")
+    if lat is None:
+        lines.append(f"    (without measurement noise: {sway['reason']})")
     return lines
 
 

@@ -19,7 +19,7 @@ low-pass makes the full-rate trace smoother than white measurement noise allows)
 Free: `stiffness_scale` (passive tissue), `control_stiffness` K_p, `control_damping` K_d,
 `control_delay` tau, plus the nuisances `noise_torque` and `measurement_noise`.  Quiet stance does
 not separate passive from neural stiffness (their estimates are -0.999 correlated, *Identifiability*),
-so an active fit gives `stiffness_scale` its default prior: passive elastic stiffness 0.6 +/- 0.3 m g h
+so an active fit gives `stiffness_scale` its default prior: passive elastic stiffness 0.6 +/- 0.45 m g h (log-normal)
 (`fit.active.PASSIVE_STIFFNESS_PRIOR_MGH`, spanning the literature's 0.07-0.91 m g h).  The passive model
 (free `stiffness_scale`, no prior) is fitted to the same 5 Hz samples for the comparison.  Every
 trace is fitted on the thesis body (`base=thesis_parameters()`): m g h = 640 N m/rad, the passive
@@ -160,8 +160,8 @@ Numbers of the full run (31 recordings; the quick run's are in its outputs):
 * The total stiffness is determined to 1-4 % and lies at 1.01-1.20 m g h (median 1.04): above m g h
   (the loop is stable) but at or below the low end of Peterka's 1.2-1.7 m g h — quiet stance without
   perturbations puts it just above the gravitational stiffness, as the passive fits of notebook 04 did.
-  Its split into K_p and passive tissue is the prior's: their standard errors (0.25-0.3 m g h) equal
-  the prior's SD (0.3 m g h)."""),
+  Its split into K_p and passive tissue is the prior's: their standard errors are those of the prior
+  (log-normal, 0.6 +/- 0.45 m g h)."""),
     nbf.v4.new_code_cell("""wins = int((num.dAIC < 0).sum())
 print(f"active preferred by AIC on {wins} of {len(num)} trials; dAIC {num.dAIC.min():.1f} to {num.dAIC.max():.1f}")
 print(f"median misfit below 1 Hz: active {num.misfit_active.median():.3f}, passive {num.misfit_passive.median():.3f}, "

@@ -330,6 +330,8 @@ def test_cli_active_compare_fit_writes_the_figure_and_metrics(tmp_path, thesis):
             ",".join(names[:4]),
             "--bounds",
             "measurement_noise=1e-6:1e-2",
+            "--prior",  # the passive share near its truth: without, the log-normal default prior
+            "stiffness_scale=0.15:0.03",  # leaves the 60 s fit at its iteration cap
             "--compare",
             "--out",
             str(out),

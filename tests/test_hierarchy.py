@@ -125,15 +125,33 @@ def test_a_known_group_difference_is_recovered():
 
 
 def test_sway_quantities_of_a_sine():
-    """A 0.25 Hz sine of amplitude A: rms A / sqrt 2, mean velocity 4 A f, median frequency f."""
+    """A 0.25 Hz sine of amplitude A: rms A / sqrt 2 and mean velocity 4 A f in every segment, so
+    their standard errors vanish."""
     from stance_jax.io.trace import Trace
 
     t = np.arange(0, 80, 0.01)
     amplitude = math.radians(0.4)
-    values = sway_values(Trace(t, amplitude * np.sin(2 * math.pi * 0.25 * t), "sine"))
+    values, errors = sway_values(Trace(t, amplitude * np.sin(2 * math.pi * 0.25 * t), "sine"))
     assert values["sway_rms_deg"] == pytest.approx(0.4 / math.sqrt(2), rel=1e-3)
     assert values["sway_mean_velocity_deg_s"] == pytest.approx(4 * 0.4 * 0.25, rel=1e-3)
-    assert values["sway_median_frequency_hz"] == pytest.approx(0.25, abs=0.05)
+    assert max(errors.values()) < 1e-3 * min(values.values())
+
+
+def test_sway_standard_errors_are_the_scatter_of_white_noise_segments():
+    """White noise of SD s: each 20 s segment's rms scatters by about s / sqrt(2 n); the standard
+    error of the mean of four is half that (within the scatter of 400 replicates' estimates)."""
+    from stance_jax.io.trace import Trace
+
+    rng = np.random.default_rng(0)
+    n = 2000
+    estimates = [
+        sway_values(Trace(np.arange(4 * n) * 0.01, rng.normal(size=4 * n), "noise"))[1][
+            "sway_rms_deg"
+        ]
+        for _ in range(400)
+    ]
+    expected = math.degrees(1.0) / math.sqrt(2 * n) / 2
+    assert np.mean(estimates) == pytest.approx(expected, rel=0.1)
 
 
 def test_leg_quantities_are_named_after_the_plates_and_the_first_leg():

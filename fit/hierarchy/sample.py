@@ -20,6 +20,9 @@ about its centre: weakly informative, the observed estimates lie within about on
 SPREAD_PRIOR_SD = 1.0
 """Half-normal prior scale of the between-subject and between-trial SDs, in the same units
 (Gelman 2006, Bayesian Analysis 1:515: a weakly informative scale for a few groups)."""
+TARGET_ACCEPT = 0.95
+"""NUTS' target acceptance (numpyro's default 0.8): smaller steps through the curved ridge
+between the spreads of quantities that one trial per subject computes exactly (sway metrics)."""
 R_HAT_LIMIT = 1.01
 """Largest split R-hat of a converged posterior (Vehtari et al. 2021, Bayesian Analysis 16:667)."""
 MIN_EFFECTIVE_DRAWS = 400
@@ -106,7 +109,7 @@ def sample(
         for i, (k, v) in enumerate(init.items())
     }
     mcmc = MCMC(
-        NUTS(potential_fn=minus_log_posterior),
+        NUTS(potential_fn=minus_log_posterior, target_accept_prob=TARGET_ACCEPT),
         num_warmup=warmup,
         num_samples=draws,
         num_chains=chains,

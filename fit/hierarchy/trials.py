@@ -27,9 +27,12 @@ The passive share is left out: quiet sway leaves it to its prior (docs/fitting.m
 SWAY_QUANTITIES = (
     Quantity("sway_rms_deg", "deg"),
     Quantity("sway_mean_velocity_deg_s", "deg/s"),
-    Quantity("sway_median_frequency_hz", "Hz"),
 )
-"""Sway metrics of the recording (``stance_jax.analysis.sway_metrics``), computed exactly."""
+"""Sway metrics of the recording (``stance_jax.analysis.sway_metrics``)."""
+SWAY_SEGMENTS = 4
+"""A trial's sway metric is the mean over this many equal segments, its standard error their SD
+over sqrt(4): the sampling error of a finite recording (without it, a metric computed exactly
+leaves the between-subject and between-trial spreads a curved ridge that NUTS diverges in)."""
 LEG_FIELDS = ("weight_share", "torque_share")
 
 
@@ -63,14 +66,18 @@ def fit_values(result) -> tuple[dict, dict]:
     return {k: v[0] for k, v in values.items()}, {k: v[1] for k, v in values.items()}
 
 
-def sway_values(trace) -> dict:
-    """:data:`SWAY_QUANTITIES` of a recording (degrees)."""
-    m = sway_metrics(trace.angle_rad, trace.sample_rate)
-    return {
-        "sway_rms_deg": math.degrees(m["rms"]),
-        "sway_mean_velocity_deg_s": math.degrees(m["mean_velocity"]),
-        "sway_median_frequency_hz": m["median_frequency"],
+def sway_values(trace) -> tuple[dict, dict]:
+    """``(values, std_errors)`` of :data:`SWAY_QUANTITIES` (degrees), over
+    :data:`SWAY_SEGMENTS` segments of the recording."""
+    segments = np.array_split(np.asarray(trace.angle_rad), SWAY_SEGMENTS)
+    metrics = [sway_metrics(x, trace.sample_rate) for x in segments]
+    out = {
+        "sway_rms_deg": [math.degrees(m["rms"]) for m in metrics],
+        "sway_mean_velocity_deg_s": [math.degrees(m["mean_velocity"]) for m in metrics],
     }
+    values = {k: float(np.mean(v)) for k, v in out.items()}
+    errors = {k: float(np.std(v, ddof=1) / math.sqrt(SWAY_SEGMENTS)) for k, v in out.items()}
+    return values, errors
 
 
 def leg_values(legs: dict) -> tuple[dict, dict]:
@@ -97,8 +104,8 @@ def leg_quantities(trials) -> tuple[Quantity, ...]:
 def trial(result, trace, subject: str, group: str, legs: dict | None = None) -> Trial:
     """One trial of a group comparison: the fit's quantities, the sway metrics and the legs."""
     values, errors = fit_values(result)
-    sway = sway_values(trace)
-    values, errors = values | sway, errors | dict.fromkeys(sway, 0.0)
+    sway, sway_errors = sway_values(trace)
+    values, errors = values | sway, errors | sway_errors
     if legs:
         leg_v, leg_e = leg_values(legs)
         values, errors = values | leg_v, errors | leg_e
