@@ -229,7 +229,8 @@ def test_fit_progress_reaches_a_pipe_and_quiet_silences_it(tmp_path, monkeypatch
     monkeypatch.setenv(INTERVAL_VARIABLE, "0.05")
     argv = ["fit", str(trace), "--objective", "stochastic", "--free", "stiffness_scale", "--json"]
     assert main(argv) == 0
-    err = capsys.readouterr().err.splitlines()
+    body, *err = capsys.readouterr().err.splitlines()
+    assert body.startswith("body: thesis (75 kg")  # the informational line of a trace without one
     assert err and all(
         line.startswith("fit: fitting") and line.endswith(" elapsed") for line in err
     ), err
