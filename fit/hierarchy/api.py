@@ -14,7 +14,7 @@ def compare_groups(
     trials: Sequence[Trial],
     quantities: Sequence[Quantity] | None = None,
     *,
-    draws: int = 1000,
+    draws: int = 2000,
     warmup: int = 1000,
     chains: int = 4,
     seed: int = 0,

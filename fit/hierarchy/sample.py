@@ -89,7 +89,7 @@ def potential(table: TrialTable):
 
 
 def sample(
-    table: TrialTable, *, draws: int = 1000, warmup: int = 1000, chains: int = 4, seed: int = 0
+    table: TrialTable, *, draws: int = 2000, warmup: int = 1000, chains: int = 4, seed: int = 0
 ) -> Posterior:
     """NUTS over the hyperparameters (``chains`` vectorised chains), then one draw of every
     subject's effect from :func:`~fit.hierarchy.model.subject_posterior` per draw."""
@@ -109,7 +109,7 @@ def sample(
         for i, (k, v) in enumerate(init.items())
     }
     mcmc = MCMC(
-        NUTS(potential_fn=minus_log_posterior, target_accept_prob=TARGET_ACCEPT),
+        NUTS(potential_fn=minus_log_posterior, target_accept_prob=TARGET_ACCEPT, dense_mass=True),
         num_warmup=warmup,
         num_samples=draws,
         num_chains=chains,

@@ -81,7 +81,7 @@ def add_arguments(parser) -> None:
         help="the subject of a file's stem (default: the stem up to _trial_<n>)",
     )
     sampler = parser.add_argument_group("sampler (NUTS, numpyro)")
-    sampler.add_argument("--draws", type=positive_int, default=1000, metavar="N")
+    sampler.add_argument("--draws", type=positive_int, default=2000, metavar="N")
     sampler.add_argument("--warmup", type=positive_int, default=1000, metavar="N")
     sampler.add_argument("--chains", type=positive_int, default=4, metavar="N")
     sampler.add_argument("--seed", type=seed, default=0)
