@@ -1,7 +1,6 @@
 """Free quantities of a fit as values: what moves, on which scale, under which prior.
 
-A fit moves a few free quantities and keeps every other parameter at its base value (thesis or
-user file):
+A fit moves a few free quantities; every other parameter keeps its base value (thesis or file):
 
 * :class:`Scale` multiplies every tissue stiffness or damping (the thesis' "% of K_o"), one
   sub-unit column (``tissue="tendon"``) or one unit row (``unit="CD"``) of the (4, 3) tables;
@@ -52,8 +51,7 @@ class Normal:
     def log_density(self, value):
         return -0.5 * ((value - self.mean) / self.sd) ** 2
 
-    def log_density_on(self, value, base):
-        """The log density of ``value`` in a fit on the parameters ``base`` (ignored here)."""
+    def log_density_on(self, value, base):  # base: read by a prior stated per body (fit.active)
         return self.log_density(value)
 
 
@@ -65,8 +63,7 @@ class Flat:
     def log_density(self, value):
         return jnp.zeros_like(value)
 
-    def log_density_on(self, value, base):
-        return self.log_density(value)
+    log_density_on = Normal.log_density_on
 
 
 class AbstractTransform(abc.ABC):
@@ -239,8 +236,7 @@ class AbstractFree(abc.ABC):
         return self.transform.to_value(u)
 
     def bounded(self, lo: float, hi: float) -> "AbstractFree":
-        """This quantity within ``(lo, hi)``: :class:`LogBounded` if positive, else
-        :class:`Bounded`."""
+        """This quantity within ``(lo, hi)``: :class:`LogBounded` if positive, else Bounded."""
         transform = LogBounded(lo, hi) if self.positive else Bounded(lo, hi)
         return dataclasses.replace(self, transform=transform)
 
