@@ -244,7 +244,7 @@ for name, a, p in zip(names, active, passive):
                        ("active", model_row(a))):
         side.append({"trial": name, "": label} | ({k: row[k] for k in SHOWN} if row else {k: np.nan for k in SHOWN}))
 side = pd.DataFrame(side).set_index(["trial", ""])
-print("recording vs models at their estimates (latent sway, mean of 20 simulations; NaN: unstable model):")
+print("recording vs models at their estimates (latent sway, mean of 20 simulations; NaN: unstable model, or torque noise fitted to zero):")
 print(side.to_string(float_format=lambda x: f"{x:.3f}"))
 ratio = {label: np.nanmedian([side.loc[(n, label), "median_frequency"] / side.loc[(n, "recording"), "median_frequency"]
                               for n in names]) for label in ("passive", "active")}
@@ -254,8 +254,8 @@ rms = {label: np.array([side.loc[(n, label), "rms"] / side.loc[(n, "recording"),
 print("model / recorded RMS: passive %.2f-%.2f, active %.2f-%.2f" % (*np.nanpercentile(rms["passive"], [0, 100]),
                                                                     *np.nanpercentile(rms["active"], [0, 100])))
 # the passive model matches the sway's short-term increments only: its stationary sway is several times too large
-assert (rms["passive"] > 4).all()
-assert ((rms["active"] > 0.5) & (rms["active"] < 2)).all()"""),
+assert np.nanmin(rms["passive"]) > 4  # NaN: no stationary latent sway to simulate (see the table)
+assert np.nanmin(rms["active"]) > 0.5 and np.nanmax(rms["active"]) < 2"""),
     nbf.v4.new_markdown_cell("""## Reading the results
 
 * Delayed PD feedback explains quiet stance far better than the passive ankle: the AIC prefers it on

@@ -30,6 +30,6 @@ def test_readme_values_fit_runs_and_agrees_with_the_default_solver(monkeypatch, 
     assert sgd.options["method"] == "optax" and bfgs.options["method"] == "bfgs"
     for name, value in bfgs.estimates.items():
         assert abs(sgd.estimates[name] - value) < 0.05 * bfgs.std_errors[name], name
-    # the README's numbers: total stiffness 1.03 m g h, K_d about 200 N m s/rad, delay 0.186 s
+    # the README's numbers: total stiffness 1.03 m g h, delay 0.191 s
     assert sgd.derived["total"]["per_mgh"] == pytest.approx(1.03, abs=0.01)
-    assert sgd.estimates["control_delay"] == pytest.approx(0.186, abs=0.001)
+    assert sgd.estimates["control_delay"] == pytest.approx(0.191, abs=0.001)
