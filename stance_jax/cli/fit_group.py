@@ -28,9 +28,6 @@ from ._common import (
 )
 
 FILES = ("group.json", "group.png")
-ACTIVE_FREE = ("stiffness_scale", "control_stiffness", "control_damping", "control_delay")
-"""The per-trial fit's free groups (with the noise and measurement noise): ``stance fit
---objective stochastic --controller pd --free`` these."""
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]*")
 
 
