@@ -92,10 +92,10 @@ def test_active_fit_reports_total_stiffness_with_default_prior(thesis):
 
 
 def test_prior_option(capsys):
-    from stance_jax.cli.fit import _prior
+    from stance_jax.cli._free_names import prior_spec
 
-    assert _prior("stiffness_scale=0.12:0.06") == ("stiffness_scale", (0.12, 0.06))
-    assert _prior("stiffness_scale=none") == ("stiffness_scale", None)
+    assert prior_spec("stiffness_scale=0.12:0.06") == ("stiffness_scale", (0.12, 0.06))
+    assert prior_spec("stiffness_scale=none") == ("stiffness_scale", None)
     for bad in ("stiffness_scale=0.12", "stiffness_scale=a:b", "=1:2"):
         with pytest.raises(SystemExit) as exit_info:
             main(["fit", "missing.csv", "--prior", bad])

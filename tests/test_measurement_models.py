@@ -177,7 +177,8 @@ def test_a_15_s_recording_is_fitted_or_says_which_groups_it_cannot_determine(
     shared_data, tmp_path, capsys
 ):
     """The first 15 s of a shared force-plate trial, the default stochastic fit: exit 0 with
-    finite standard errors, or exit 1 naming the groups the data do not bound (no crash)."""
+    finite standard errors or the passive model shown to be the wrong one (fit.model_check), or
+    exit 1 naming the groups the data do not bound (no crash)."""
     source = shared_data / "forceplate"
     lines = (source / "control_0_trial_0.tsv").read_text().splitlines()
     (tmp_path / "control_0_trial_0.tsv").write_text("\n".join(lines[:1501]) + "\n")
@@ -186,9 +187,12 @@ def test_a_15_s_recording_is_fitted_or_says_which_groups_it_cannot_determine(
     code = main(["fit", str(path), "--format", "forceplate", "--objective", "stochastic"])
     captured = capsys.readouterr()
     groups = ("stiffness_scale", "damping_scale", "noise_torque", "measurement_noise")
-    if code == 0:
+    if code == 0 and "does not describe this recording" in captured.out:
+        named = [g for g in groups if g in captured.out]
+        assert named and "delta AIC -" in captured.out, captured.out
+    elif code == 0:
         assert "+/- inf" not in captured.out and "NOT CONVERGED" not in captured.out
     else:
         assert code == 1 and "internal error" not in captured.err
         named = [g for g in groups if g in captured.err.split("error:")[-1]]
-        assert named and "do not bound" in captured.err, captured.err
+        assert named and "did not converge" in captured.err, captured.err

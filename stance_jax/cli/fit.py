@@ -2,7 +2,6 @@
 
 import argparse
 import functools
-import math
 import sys
 import warnings
 
@@ -30,70 +29,12 @@ from ._common import (
     warnings_as_lines,
 )
 from ._controller import add_controller_arguments, controller_from_args
+from ._free_names import assignment, bound_range, name_list, parse_free_list, prior_spec
 from ._stimulus import add_recorded_stimulus_arguments, record_report, record_words
 
 FILES = ("fit.json", "fit.png")
 FORCE_OFFSETS = {"auto": "auto", "mean": "mean", "linear": "linear", "none": None}
 """``--force-offset`` names and the force-plate reader's ``force_offset`` values (docs/io.md)."""
-
-
-def _names(text: str) -> list[str]:
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME[,NAME...]")
-    return names
-
-
-def _assignment(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
-    try:
-        number = float(value)
-    except ValueError:
-        number = None
-    if not sep or not name or number is None:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE, e.g. stiffness_scale=0.8")
-    if not math.isfinite(number):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a finite VALUE, e.g. stiffness_scale=0.8"
-        )
-    return name.strip(), number
-
-
-def _bound(text: str) -> tuple[str, tuple[float, float]]:
-    name, sep, rng = text.partition("=")
-    lo, colon, hi = rng.partition(":")
-    try:
-        bounds = (float(lo), float(hi))
-    except ValueError:
-        bounds = None
-    if not sep or not colon or not name or bounds is None:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected NAME=LO:HI, e.g. measurement_noise=1e-6:1e-3"
-        )
-    if not all(map(math.isfinite, bounds)):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a finite LO and HI, e.g. measurement_noise=1e-6:1e-3"
-        )
-    return name.strip(), bounds
-
-
-def _prior(text: str) -> tuple[str, tuple[float, float] | None]:
-    name, sep, rest = text.partition("=")
-    mean, colon, sd = rest.partition(":")
-    try:
-        prior = None if rest.strip().lower() == "none" else (float(mean), float(sd))
-    except ValueError:
-        prior = ()
-    if not sep or not name or prior == () or (prior is not None and not colon):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior) or NAME=none, "
-            "e.g. stiffness_scale=0.12:0.06"
-        )
-    if prior is not None and not all(map(math.isfinite, prior)):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"
-        )
-    return name.strip(), prior
 
 
 def _fraction(text: str) -> float:
@@ -119,7 +60,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--free",
-        type=_names,
+        type=name_list,
         default=["stiffness_scale", "damping_scale"],
         metavar="NAME,...",
         help="free groups (default stiffness_scale,damping_scale); see docs/fitting.md",
@@ -133,7 +74,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--start",
-        type=_assignment,
+        type=assignment,
         nargs="+",
         default=[],
         metavar="NAME=VALUE",
@@ -141,7 +82,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--bounds",
-        type=_bound,
+        type=bound_range,
         nargs="+",
         default=[],
         metavar="NAME=LO:HI",
@@ -149,7 +90,7 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument(
         "--prior",
-        type=_prior,
+        type=prior_spec,
         nargs="+",
         default=[],
         metavar="NAME=MEAN:SD",
@@ -326,8 +267,6 @@ def _free(args):
     from fit.api import INITIAL
     from fit.free import NOISE_NUISANCES
 
-    from ._free_names import parse_free_list
-
     implicit = (
         NOISE_NUISANCES
         if args.objective == "stochastic"
@@ -336,8 +275,46 @@ def _free(args):
     return parse_free_list(args.free, dict(args.bounds), dict(args.prior), implicit)
 
 
+class _WrongModel(Exception):
+    """A passive fit that did not converge on a recording the active model describes."""
+
+
+def _passive_check(args, trace, result, controller, params, body) -> dict:
+    """``{"model_check": ...}`` (:func:`fit.model_check.model_check`) for a passive stochastic fit
+    that did not converge, else ``{}``."""
+    from fit.model_check import is_passive, model_check
+
+    if args.objective != "stochastic" or not is_passive(_free(args), controller):
+        return {}
+    progress("the passive fit did not converge: fitting the active model to the same samples")
+    bar, update = _progress()
+    try:
+        return {
+            "model_check": model_check(
+                trace, result, seed=args.seed, progress=update, base=params, body=body
+            )
+        }
+    finally:
+        bar.close()
+
+
 def run(args) -> int:
+    """``stance fit``; exit 0 also for a passive fit that the active model shows to be the wrong
+    model (the JSON's ``model_check``; no files written)."""
+    from fit.model_check import verdict_line
+
+    try:
+        return _run(args)
+    except _WrongModel as rejected:
+        out = rejected.args[0]
+        emit(out, args, verdict_line(out["model_check"]))
+        progress("no files written (the passive fit did not converge)")
+        return 0
+
+
+def _run(args) -> int:
     from fit import FitError, fit_trace  # keeps `stance --help` light
+    from fit.model_check import verdict_line
     from fit.programs import stored_by
 
     from ..analysis.legs import leg_lines
@@ -405,10 +382,13 @@ def run(args) -> int:
         finally:
             bar.close()
         if not result.converged:
-            emit(_public(result, trace) | body_report(result, []), args, result.summary())
-            raise CommandError(
-                f"fit did not converge: {result.message}; no files written", status=1
-            )
+            check = _passive_check(args, trace, result, controller, params, body)
+            out = _public(result, trace) | body_report(result, []) | check
+            if check.get("model_check", {}).get("verdict") == "wrong model":
+                raise _WrongModel(out)
+            emit(out, args, result.summary())
+            reason = verdict_line(check["model_check"]) if check else result.message
+            raise CommandError(f"fit did not converge: {reason}; no files written", status=1)
         if staging is not None:
             from fit.plots import fit_figure  # matplotlib only when a figure is asked for
 
