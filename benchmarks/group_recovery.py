@@ -28,7 +28,6 @@ import json
 import math
 import pathlib
 import platform
-import sys
 import time
 
 import numpy as np
@@ -157,21 +156,19 @@ def full(subjects: int, trials: int, difference: float, seed: int) -> dict:
 def calibration(replicates: int) -> dict:
     """Coverage of the difference's 95 % interval: NUTS, and the plug-in normal interval at the
     posterior mode (optimistix BFGS on the same potential, the hyperparameters held there)."""
-    sys.path.insert(0, str(HERE.parent / "tests"))
     import jax
     import jax.flatten_util
     import jax.numpy as jnp
     import optimistix as optx
 
-    from fit.hierarchy import Quantity, TrialTable, sample
+    from fit.hierarchy import Quantity, TrialTable, sample, simulated_study
     from fit.hierarchy.sample import potential
-    from test_hierarchy import simulated_trials
 
     hits = {"nuts": 0, "plug_in": 0}
     widths = {"nuts": [], "plug_in": []}
     start = time.perf_counter()
     for r in range(replicates):
-        table = TrialTable.from_trials(simulated_trials(100 + r), [Quantity("tau", "s")])
+        table = TrialTable.from_trials(simulated_study(100 + r)[0], [Quantity("tau", "s")])
         post = sample(table, seed=r)
         diff = np.exp(post.mu[:, 0, 1]) - np.exp(post.mu[:, 0, 0])
         lo, hi = np.percentile(diff, [2.5, 97.5])

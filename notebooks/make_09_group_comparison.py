@@ -25,23 +25,17 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 import matplotlib.pyplot as plt
 
-from fit.hierarchy import Quantity, Trial, compare_groups
+from fit.hierarchy import Quantity, compare_groups, simulated_study
 
-T_START = time.perf_counter()
-rng = np.random.default_rng(1)  # one study: at this size about one in six leaves zero inside"""),
+T_START = time.perf_counter()"""),
     nbf.v4.new_markdown_cell("""## 1. A known difference
 
 Two groups of 20 subjects x 3 trials; the second group's delay is 0.03 s longer (0.18 s against
 0.21 s), subjects scatter by 15 % about their group, trials by 8 % about their subject, and each
 trial's estimate has the standard error of a 60 s trial (0.03 s)."""),
-    nbf.v4.new_code_cell("""trials, own = [], {}
-for group, mean in (("controls", 0.18), ("patients", 0.21)):
-    for s in range(20):
-        theta = math.log(mean) + 0.15 * rng.standard_normal()
-        own[f"{group}{s}"] = math.exp(theta)
-        for t in range(3):
-            tau = math.exp(theta + 0.08 * rng.standard_normal()) + 0.03 * rng.standard_normal()
-            trials.append(Trial(f"{group}{s}_trial_{t}", f"{group}{s}", group, {"tau": tau}, {"tau": 0.03}))
+    nbf.v4.new_code_cell("""# one study (fit.hierarchy.simulate: the model's second stage); at this size about one in six
+# leaves zero inside the interval
+trials, own = simulated_study(seed=1)
 report, table = compare_groups(trials, [Quantity("tau", "s")])
 d = report["difference"]["tau"]
 print(f"sampler converged {report['sampler']['converged']} (R-hat {report['sampler']['r_hat_max']:.4f})")

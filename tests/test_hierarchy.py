@@ -15,6 +15,7 @@ from fit.hierarchy import (
     Trial,
     TrialTable,
     compare_groups,
+    simulated_study,
     subject_log_density,
     subject_of,
     subject_posterior,
@@ -94,25 +95,24 @@ def test_subject_of_file_names(name, pattern, subject):
     assert subject_of(name, *([pattern] if pattern else [])) == subject
 
 
-def simulated_trials(seed, difference=0.03, subjects=20, trials=3):
-    """Per-trial delay estimates of two groups (0.18 s and 0.18 s + ``difference``; between
-    subjects 15 % on the log scale, between trials 8 %, each trial's standard error 0.03 s)."""
-    rng = np.random.default_rng(seed)
-    out = []
-    for group, mean in (("controls", 0.18), ("patients", 0.18 + difference)):
-        for s in range(subjects):
-            theta = math.log(mean) + 0.15 * rng.standard_normal()
-            for t in range(trials):
-                tau = math.exp(theta + 0.08 * rng.standard_normal())
-                estimate = tau + 0.03 * rng.standard_normal()
-                out.append(_trial(f"{group}{s}_trial_{t}", f"{group}{s}", group, estimate, 0.03))
-    return out
+def test_the_simulated_study_has_the_spreads_it_states():
+    """2000 subjects per group: the subjects' own delays scatter by 15 % (log) about 0.18 s and
+    0.21 s, and an estimate minus its trial's mean over many trials keeps the stated error."""
+    trials, own = simulated_study(0, subjects=2000, trials=2)
+    for group, mean in (("controls", 0.18), ("patients", 0.21)):
+        logs = np.log([v for k, v in own.items() if k.startswith(group)])
+        assert logs.mean() == pytest.approx(math.log(mean), abs=0.01)
+        assert logs.std(ddof=1) == pytest.approx(0.15, abs=0.01)
+    pairs = np.array([t.values["tau"] for t in trials]).reshape(-1, 2)
+    # two trials of one subject differ by trial scatter (8 % of ~0.19 s) and two errors of 0.03 s
+    expected = math.sqrt(2 * (0.08 * 0.19) ** 2 + 2 * 0.03**2)
+    assert np.std(pairs[:, 0] - pairs[:, 1]) == pytest.approx(expected, rel=0.05)
 
 
 def test_a_known_group_difference_is_recovered():
     """20 subjects x 3 trials per group, the delay 0.03 s longer in the second: the difference's
     95 % interval covers the truth and excludes zero; the spread's covers the 15 % simulated."""
-    report, table = compare_groups(simulated_trials(seed=4), [Quantity("tau", "s")])
+    report, table = compare_groups(simulated_study(seed=4)[0], [Quantity("tau", "s")])
     assert report["sampler"]["converged"], report["sampler"]["message"]
     lo, hi = report["difference"]["tau"]["interval_95"]
     assert lo < 0.03 < hi and lo > 0

@@ -7,6 +7,7 @@ from .model import subject_log_density as subject_log_density
 from .model import subject_posterior as subject_posterior
 from .sample import Posterior as Posterior
 from .sample import sample as sample
+from .simulate import simulated_study as simulated_study
 from .table import GroupError as GroupError
 from .table import Quantity as Quantity
 from .table import Trial as Trial
