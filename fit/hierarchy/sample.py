@@ -98,15 +98,11 @@ def sample(
 
     minus_log_posterior, (z, variance, observed, group), (centre, scale) = potential(table)
     q, g = len(table.quantities), len(table.groups)
+    offset = 0.1 * jax.random.normal(jax.random.key(seed + 1), (3, chains, 1, 1))  # per chain
     init = {
-        "mu": jnp.zeros((chains, q, g)),
-        "log_sigma": jnp.full((chains, q, g), math.log(0.5)),
-        "log_omega": jnp.full((chains, q), math.log(0.5)),
-    }
-    jitter = jax.random.normal(jax.random.key(seed + 1), (3, chains))
-    init = {
-        k: v + 0.1 * jitter[i].reshape((chains,) + (1,) * (v.ndim - 1))
-        for i, (k, v) in enumerate(init.items())
+        "mu": jnp.zeros((chains, q, g)) + offset[0],
+        "log_sigma": jnp.full((chains, q, g), math.log(0.5)) + offset[1],
+        "log_omega": jnp.full((chains, q), math.log(0.5)) + offset[2, :, :, 0],
     }
     mcmc = MCMC(
         NUTS(potential_fn=minus_log_posterior, target_accept_prob=TARGET_ACCEPT, dense_mass=True),
