@@ -431,7 +431,7 @@ def test_cli_refuses_a_recording_it_cannot_use_with_one_line(tmp_path, capsys):
 def test_cli_fit_reports_kept_fraction_removed_offset_and_reader_warnings(
     shared_data, tmp_path, capsys
 ):
-    """About 40 s (one stochastic fit of 15 s)."""
+    """About 40 s (one stochastic fit of 15 s, and the active check if it does not converge)."""
     from stance_jax.cli import main
 
     _, rows, header = _real_rows(shared_data, 1501)
@@ -456,7 +456,8 @@ def test_cli_fit_reports_kept_fraction_removed_offset_and_reader_warnings(
     )
     captured = capsys.readouterr()
     out = json.loads(captured.out)
-    assert code == (0 if out["converged"] else 1)
+    wrong_model = out.get("model_check", {}).get("verdict") == "wrong model"  # fit.model_check
+    assert code == (0 if out["converged"] or wrong_model else 1)
     assert (
         out["kept_fraction"] == pytest.approx(trace.metadata["kept_fraction"])
         and 0.9 < out["kept_fraction"] < 1
