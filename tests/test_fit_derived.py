@@ -92,7 +92,7 @@ def test_active_fit_reports_total_stiffness_with_default_prior(thesis):
 
 
 def test_prior_option(capsys):
-    from stance_jax.cli._free_names import prior_spec
+    from stance_jax.cli._fit_options import prior_spec
 
     assert prior_spec("stiffness_scale=0.12:0.06") == ("stiffness_scale", (0.12, 0.06))
     assert prior_spec("stiffness_scale=none") == ("stiffness_scale", None)

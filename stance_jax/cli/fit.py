@@ -29,7 +29,7 @@ from ._common import (
     warnings_as_lines,
 )
 from ._controller import add_controller_arguments, controller_from_args
-from ._free_names import assignment, bound_range, name_list, parse_free_list, prior_spec
+from ._fit_options import assignment, bound_range, name_list, prior_spec
 from ._stimulus import add_recorded_stimulus_arguments, record_report, record_words
 
 FILES = ("fit.json", "fit.png")
@@ -266,6 +266,8 @@ def _free(args):
     the stochastic noise), so that bounds and priors may name them."""
     from fit.api import INITIAL
     from fit.free import NOISE_NUISANCES
+
+    from ._free_names import parse_free_list
 
     implicit = (
         NOISE_NUISANCES
