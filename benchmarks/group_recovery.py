@@ -218,11 +218,11 @@ def main() -> None:
     out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores"
     if args.full:
         out["full"] = full(args.subjects, args.trials, args.difference, args.seed)
-        print(json.dumps(out["full"], indent=1))
+        print(json.dumps(out["full"], indent=1, default=lambda x: x.tolist()))
     if args.calibration:
         out["calibration"] = calibration(args.calibration)
-        print(json.dumps(out["calibration"], indent=1))
-    out_path.write_text(json.dumps(out, indent=1) + "\n")
+        print(json.dumps(out["calibration"], indent=1, default=lambda x: x.tolist()))
+    out_path.write_text(json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n")
 
 
 if __name__ == "__main__":

@@ -224,9 +224,11 @@ def summary(rows: list[dict]) -> dict:
     return {
         "forceplate_trials": len(plates),
         "converged_no_bound": len(ok),
-        "measurement_noise_interior": sum(
-            "measurement_noise" not in r["at_bound"] and np.isfinite(r["measurement_noise_se"])
-            for r in plates
+        "measurement_noise_interior": int(
+            sum(
+                "measurement_noise" not in r["at_bound"] and np.isfinite(r["measurement_noise_se"])
+                for r in plates
+            )
         ),
         "active_wins_aic": sum(r["delta_aic"] < 0 for r in plates),
         "median_misfit_active": float(np.median([r["misfit_active"] for r in plates])),
@@ -278,7 +280,7 @@ def main(argv=None) -> None:
         }
         name = "real_recordings" + ("_lowpass" if args.noise == "lowpass" else "") + ".json"
         if args.trials is None:
-            (HERE / name).write_text(json.dumps(out, indent=1) + "\n")
+            (HERE / name).write_text(json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n")
     print(markdown(rows, out["reproducibility"], out["noise"] == "lowpass"))
     print(json.dumps(out["summary"]))
 
