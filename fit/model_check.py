@@ -28,6 +28,12 @@ ACTIVE_CHECK_COMMAND = (
 )
 """The command-line options of that fit."""
 
+DECISIVE_DELTA_AIC = -10.0
+"""An active fit that did not converge still decides against the passive model below this delta
+AIC (Burnham & Anderson 2002: a difference above 10 leaves the worse model essentially no
+support): its log-likelihood where it stopped is a lower bound on its maximum, so the true
+difference is at least as large."""
+
 
 def is_passive(free, controller) -> bool:
     """A stochastic fit of ``free`` with ``controller`` is passive: no controller and no free
@@ -38,8 +44,10 @@ def is_passive(free, controller) -> bool:
 def model_check(trace, passive: FitResult, *, seed: int = 0, progress=None, **options) -> dict:
     """The verdict on ``passive`` (a stochastic fit of ``trace`` that did not converge): the
     active fit :data:`ACTIVE_CHECK_FREE` with the passive model refitted to the same samples.
-    ``verdict`` is ``"wrong model"`` when that active fit converges and the active model has the
-    lower AIC, else ``"undecided"``.  ``options`` (``base``, ``body``) go to :func:`fit_trace`."""
+    ``verdict`` is ``"wrong model"`` when the active model has the lower AIC and its fit converged,
+    or the difference is decisive (below :data:`DECISIVE_DELTA_AIC`) though the active fit stopped
+    short of its optimum; else ``"undecided"``.  ``options`` (``base``, ``body``) go to
+    :func:`fit_trace`."""
     active = fit_trace(
         trace,
         list(ACTIVE_CHECK_FREE),
@@ -56,7 +64,8 @@ def verdict(passive, active) -> dict:
     """The check of :func:`model_check` from its two :class:`FitResult` (``active`` with its
     ``comparison``), also of a batch: :func:`fit.fit_batch` with ``compare=True``."""
     comparison = active.comparison
-    wrong = bool(active.converged and comparison["delta_aic"] < 0)
+    delta = comparison["delta_aic"]
+    wrong = bool(delta < DECISIVE_DELTA_AIC or (active.converged and delta < 0))
     return {
         "verdict": "wrong model" if wrong else "undecided",
         "passive_message": passive.message,
@@ -75,10 +84,15 @@ def verdict(passive, active) -> dict:
 def verdict_line(check: dict) -> str:
     """One line for the command line: what the check found."""
     if check["verdict"] == "wrong model":
+        active = (
+            "converges on the same samples and"
+            if check["active_converged"]
+            else f"(its fit stopped short: {check['active_message'].split(' (')[0]}) still"
+        )
         return (
             f"the passive model does not describe this recording (its fit: {_first(check)}); "
-            f"the active model ({check['active_fit']}) converges on the same samples and is "
-            f"preferred by delta AIC {check['delta_aic']:.1f}: fit it with those options"
+            f"the active model ({check['active_fit']}) {active} is preferred by delta AIC "
+            f"{check['delta_aic']:.1f}: fit it with those options"
         )
     return (
         f"the passive fit did not converge ({_first(check)}) and the active check did "

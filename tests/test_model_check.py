@@ -29,17 +29,28 @@ def _fits(active_converged: bool, delta_aic: float):
 
 @pytest.mark.parametrize(
     "converged, delta_aic, expected",
-    [(True, -40.0, "wrong model"), (True, 3.0, "undecided"), (False, -40.0, "undecided")],
+    [
+        (True, -40.0, "wrong model"),
+        (True, -3.0, "wrong model"),
+        (True, 3.0, "undecided"),
+        (False, -40.0, "wrong model"),
+        (False, -9.0, "undecided"),
+        (False, float("nan"), "undecided"),
+    ],
 )
-def test_the_verdict_needs_a_converged_active_fit_that_the_aic_prefers(
+def test_the_verdict_needs_the_aic_to_prefer_a_converged_active_fit_or_decisively_any(
     converged, delta_aic, expected
 ):
+    """A converged active fit decides by the sign of delta AIC; one that stopped short (its
+    likelihood a lower bound on its maximum) only below -10; a non-finite one never."""
     check = verdict(*_fits(converged, delta_aic))
     assert check["verdict"] == expected
     line = verdict_line(check)
     assert "ran off by more than 1e5 from the start" in line
     assert "(the likelihood" not in line  # the passive fit's advice is in the JSON only
     assert ("does not describe this recording" in line) == (expected == "wrong model")
+    stopped_short = expected == "wrong model" and not converged
+    assert ("stopped short: max_steps reached" in line) == stopped_short
 
 
 def test_a_fit_is_passive_without_controller_or_control_quantities():
@@ -80,7 +91,7 @@ def test_the_default_passive_fit_of_an_actively_controlled_recording_is_the_wron
 
     import fit.model_check
 
-    undecided = verdict(*_fits(False, -40.0))
+    undecided = verdict(*_fits(False, -9.0))
     monkeypatch.setattr(fit.model_check, "model_check", lambda *a, **k: undecided)
     assert main(argv[:-1]) == 1  # without --json
     err = capsys.readouterr().err
