@@ -77,13 +77,11 @@ def recordings(trials: int | None = None):
 
 def fit_all(traces, lowpass: bool):
     import fit
-    from stance_jax.model.control import DelayedPD
+    from stance_jax.model.control import DEFAULT_PD
 
     free = active_free(lowpass)
     start = time.perf_counter()
-    results = fit.fit_batch(
-        traces, free, "stochastic", controller=DelayedPD(600.0, 200.0, 0.15), compare=True
-    )
+    results = fit.fit_batch(traces, free, "stochastic", controller=DEFAULT_PD, compare=True)
     return results, time.perf_counter() - start
 
 
@@ -272,7 +270,7 @@ def main(argv=None) -> None:
         out = {
             "noise": args.noise,
             "wall_s": wall,
-            "machine": f"{platform.machine()}, {platform.processor() or ''}",
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
             "free": FREE_NAMES,
             "summary": summary(rows),
             "reproducibility": reproducibility(rows),
