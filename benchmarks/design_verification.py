@@ -1,4 +1,4 @@
-"""The experiment design verified by simulation (issue 24, item 4): the standard errors that
+"""The experiment design verified by simulation: the standard errors that
 ``fit.design`` predicts for a designed and for a flat multisine, against the spread of fits to
 traces of the nonlinear FULL model.
 

@@ -1,4 +1,4 @@
-"""Hostile numeric input to ``stance simulate``, ``linearise`` and ``fit`` (issue 26's pass, and
+"""Hostile numeric input to ``stance simulate``, ``linearise`` and ``fit`` (a first pass and
 what a second pass found): every number outside its option's range is bad input, exit 2 and one
 line naming the option and the range, before anything is computed; a failed computation's error is
 the one line of stderr that begins ``stance ``, progress or not."""
