@@ -61,6 +61,30 @@ def test_newton_decrement_is_the_distance_in_standard_errors():
     np.testing.assert_allclose(got, expected, rtol=1e-10)
 
 
+class BrokenInformation(eqx.Module):
+    """A quadratic whose information is NaN where ``broken``: a batch member whose curvature
+    overflowed while its value stayed finite."""
+
+    broken: Float[Array, ""]
+    name = "broken"
+
+    def value(self, u):
+        return 0.5 * u @ u
+
+    def linearise(self, u):
+        information = jnp.where(self.broken > 0, jnp.nan, 1.0) * jnp.eye(u.shape[0])
+        return Linearisation(self.value(u), u, information, jnp.asarray(True))
+
+
+def test_a_member_with_non_finite_information_is_inf_and_leaves_the_others_alone():
+    """eigh raised LinAlgError on the NaN member and failed the whole batch (a 20-trace fit_batch
+    under a visual tilt ended in a traceback)."""
+    objective = BrokenInformation(jnp.asarray([0.0, 1.0, 0.0]))
+    U = np.zeros((3, 10))
+    U[:, :2] = [[3.0, 4.0], [1.0, 1.0], [0.6, 0.8]]
+    np.testing.assert_allclose(newton_decrement(objective, U), [5.0, np.inf, 1.0], rtol=1e-12)
+
+
 def test_bfgs_rounds_end_within_the_decrement_tolerance():
     starts = np.array([[-1.2, 1.0], [2.0, -1.0], [-0.5, 2.5]])
     objective = _batch(Rosenbrock(jnp.asarray(50.0)), len(starts))

@@ -84,11 +84,15 @@ class AbstractFitSolver(eqx.Module):
 
 
 def whitener(F, floor: float = 1e-10):
-    """``L`` with ``L' F L = I`` (eigenvalues of ``F`` taken in absolute value and floored)."""
-    lam, Q = np.linalg.eigh(0.5 * (F + np.swapaxes(F, -1, -2)))
+    """``L`` with ``L' F L = I`` (eigenvalues of ``F`` taken in absolute value and floored); NaN
+    for an ``F`` of a batch that is not finite (LAPACK's eigh fails on it, and would fail the
+    whole batch)."""
+    F = 0.5 * (F + np.swapaxes(F, -1, -2))
+    finite = np.isfinite(F).all(axis=(-2, -1))[..., None, None]
+    lam, Q = np.linalg.eigh(np.where(finite, F, np.eye(F.shape[-1])))
     top = np.max(np.abs(lam), axis=-1, keepdims=True)
     lam = np.maximum(np.abs(lam), floor * top + 1e-300)
-    return Q / np.sqrt(lam)[..., None, :]
+    return np.where(finite, Q / np.sqrt(lam)[..., None, :], np.nan)
 
 
 def whitened_gradient(F, g):
@@ -100,10 +104,11 @@ def whitened_gradient(F, g):
 
 def newton_decrement(objective, U) -> np.ndarray:
     """``sqrt(g' F^-1 g)`` at each row of ``U`` (the distance to the optimum in standard errors;
-    inf where the objective is not finite)."""
+    inf where the objective, its gradient or its information is not finite)."""
     lin = linearise(objective, jnp.asarray(U))
     _, g_v = whitened_gradient(np.asarray(lin.information), np.asarray(lin.grad))
-    return np.where(np.asarray(lin.ok), np.linalg.norm(g_v, axis=1), np.inf)
+    decrement = np.linalg.norm(g_v, axis=1)
+    return np.where(np.asarray(lin.ok) & np.isfinite(decrement), decrement, np.inf)
 
 
 class Linearised(NamedTuple):
