@@ -132,6 +132,9 @@ def full(subjects: int, trials: int, difference: float, seed: int) -> dict:
             shrunk.append(subject["control_delay_s"]["estimate"])
             own_delay.append(own[(g, name)])
     per_trial, shrunk, own_delay = map(np.asarray, (per_trial, shrunk, own_delay))
+    fitted = [(r, tau) for r, (_, _, tau) in zip(results, labels, strict=True) if r.converged]
+    error = np.array([r.estimates["control_delay"] - tau for r, tau in fitted])
+    se = np.array([r.std_errors["control_delay"] for r, _ in fitted])
     return {
         "subjects_per_group": subjects,
         "trials_per_subject": trials,
@@ -147,6 +150,26 @@ def full(subjects: int, trials: int, difference: float, seed: int) -> dict:
             "trial_mean": float(np.sqrt(np.mean((per_trial - own_delay) ** 2))),
             "shrunk": float(np.sqrt(np.mean((shrunk - own_delay) ** 2))),
         },
+        "trial_delay_fits": {
+            "rms_error_s": float(np.sqrt(np.mean(error**2))),
+            "mean_error_s": float(np.mean(error)),
+            "median_std_error_s": float(np.median(se)),
+            "sd_of_error_over_std_error": float(np.std(error / se)),
+        },
+        "spreads_truth_log": {
+            "between_subjects": BETWEEN_SUBJECTS,
+            "between_trials": BETWEEN_TRIALS,
+        },
+        "spreads_log": {
+            "between_subjects": {
+                g: report["groups"][g]["spread"]["control_delay_s"] for g in table.groups
+            },
+            "between_trials": report["within_subject_sd"]["control_delay_s"],
+        },
+        "subjects": [
+            {"own_s": o, "trial_mean_s": m, "shrunk_s": e}
+            for o, m, e in zip(own_delay, per_trial, shrunk, strict=True)
+        ],
         "sampler": report["sampler"],
         "fit_s": fit_s,
         "sample_s": sample_s,
@@ -187,11 +210,12 @@ def calibration(replicates: int) -> dict:
             return minus_log_posterior(unravel(u))
 
         mode = optx.minimise(f, optx.BFGS(rtol=1e-10, atol=1e-10), flat0).value
-        cov = jnp.linalg.inv(jax.hessian(lambda u: f(u, None))(mode))
+        cov = np.asarray(jnp.linalg.inv(jax.hessian(lambda u: f(u, None))(mode)))
+        at_mu = np.asarray(unravel(jnp.arange(flat0.size, dtype=flat0.dtype))["mu"][0], int)
         p = unravel(mode)
         mu = np.asarray(p["mu"][0]) * scale[0] + centre[0]
         grad = np.array([-np.exp(mu[0]), np.exp(mu[1])]) * scale[0]
-        var = float(grad @ np.asarray(cov[:2, :2]) @ grad)
+        var = float(grad @ cov[np.ix_(at_mu, at_mu)] @ grad)
         est = np.exp(mu[1]) - np.exp(mu[0])
         lo, hi = est - 1.96 * math.sqrt(var), est + 1.96 * math.sqrt(var)
         hits["plug_in"] += lo < 0.03 < hi
@@ -213,15 +237,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--calibration", type=int, default=0, metavar="N")
     args = parser.parse_args()
-    out_path = HERE / "group_recovery.json"
-    out = json.loads(out_path.read_text()) if out_path.exists() else {}
-    out["machine"] = f"{platform.machine()}, {os.cpu_count()} cores"
+    new = {}
     if args.full:
-        out["full"] = full(args.subjects, args.trials, args.difference, args.seed)
-        print(json.dumps(out["full"], indent=1, default=lambda x: x.tolist()))
+        new["full"] = full(args.subjects, args.trials, args.difference, args.seed)
     if args.calibration:
-        out["calibration"] = calibration(args.calibration)
-        print(json.dumps(out["calibration"], indent=1, default=lambda x: x.tolist()))
+        new["calibration"] = calibration(args.calibration)
+    print(json.dumps(new, indent=1, default=lambda x: x.tolist()))
+    out_path = HERE / "group_recovery.json"  # read when writing: another run may have written
+    out = json.loads(out_path.read_text()) if out_path.exists() else {}
+    out |= new | {"machine": f"{platform.machine()}, {os.cpu_count()} cores"}
     out_path.write_text(json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n")
 
 
