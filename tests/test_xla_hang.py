@@ -150,7 +150,8 @@ def test_the_console_configures_the_process_before_main(monkeypatch):
 def test_a_batched_lu_runs_off_the_pool_with_one_thread(nproc):
     """A batched LU big enough to fan out (4096 18x18 matrices): with PJRT_NPROC=1 the pool's
     thread does none of it (it runs on the calling thread, nothing waits on the pool); with JAX's
-    default pool its threads do part of it."""
+    default pool its threads do part of it (60 rounds, ~1 s: at 20 a loaded machine's pool did
+    0.10 s, too close to the 0.05 s that counts as none)."""
     flags = ["--pjrt-nproc", "1"] if nproc == "1" else []
     out = run_reproducer(
         "--variant",
@@ -162,7 +163,7 @@ def test_a_batched_lu_runs_off_the_pool_with_one_thread(nproc):
         "--size",
         "18",
         "--rounds",
-        "20",
+        "60",
         "--repeats",
         "1",
         *flags,
@@ -173,7 +174,7 @@ def test_a_batched_lu_runs_off_the_pool_with_one_thread(nproc):
     else:
         if len(os.sched_getaffinity(0)) < 2:
             pytest.skip("one core: the default pool has one thread too")
-        assert int(threads) >= 2 and float(cpu) > 0.1, out
+        assert int(threads) >= 2 and float(cpu) > 0.05, out
 
 
 # ------------------------------------------------------------------------ the reproducer
