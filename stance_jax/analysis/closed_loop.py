@@ -68,7 +68,12 @@ def linear_plant(
 ) -> LinearPlant:
     """The plant's jacfwd state space about its static equilibrium, with the rows that read alpha,
     alpha'."""
-    ss = lin.state_space(params, model=plant, throw=throw)
+    return plant_at(lin.state_space(params, model=plant, throw=throw), plant)
+
+
+def plant_at(ss: lin.StateSpace, plant: AbstractAnkleModel) -> LinearPlant:
+    """The :class:`LinearPlant` of ``plant``'s state space ``ss`` (the rows that read alpha,
+    alpha' at ``ss.z_eq``)."""
     rows = jax.jacfwd(lambda z: jnp.stack(plant.sway(z)))(ss.z_eq)
     return LinearPlant(A=ss.A, B=ss.B, alpha_row=rows[0], rate_row=rows[1])
 

@@ -1,4 +1,8 @@
-"""``stance sweep``: simulate and linearise a grid of conditions and parameters in one vmap."""
+"""``stance sweep``: simulate and linearise a grid of conditions and parameters in one vmap.
+
+With ``--controller pd`` every point runs under delayed feedback (:mod:`._controller`), whose gains
+``--param control_stiffness=...`` etc. sweep; ``--stimulus`` applies one known stimulus
+(:mod:`._stimulus`) at every point."""
 
 import contextlib
 import math
@@ -23,7 +27,7 @@ from ..sweep import (
     points,
     sweep,
 )
-from ..sweep.grid import BYTES_PER_POINT, Plan, check_size
+from ..sweep.grid import BYTES_PER_POINT, CONTROL_AXES, Plan, check_controller, check_size
 from ..sweep.run import check_start
 from ..sweep.store import check_path, partial_folder, writer
 from ._common import (
@@ -38,10 +42,11 @@ from ._common import (
     seed,
     warnings_as_lines,
 )
+from ._controller import add_controller_arguments, controller_from_args
+from ._stimulus import add_stimulus_arguments, stimulus_from_args, stimulus_words
 
 SAMPLE_RATE_HZ = 100.0
 """The output sampling of every point's trajectory (``sweep``'s default)."""
-JSON_METRICS = ("rms_sway_rad", "peak_internal_torque_Nm", "stable", "decay_rate_per_s")
 PERTURBATIONS = {"none": None, "thesis": ThesisPerturbation(), "noise": NoisePerturbation()}
 """The command line's perturbation names and the values they stand for."""
 SOLVERS = {"adaptive": None, "expab2": ExpAB2()}
@@ -67,7 +72,9 @@ def add_arguments(parser) -> None:
         action="append",
         default=[],
         metavar="NAME=START:STOP:N",
-        help="sweep one named parameter in SI units (repeatable), e.g. k_b_CD=1e5:3e5:5",
+        help="sweep one named parameter in SI units (repeatable), e.g. k_b_CD=1e5:3e5:5, or a "
+        "gain of --controller pd: control_stiffness, control_damping, control_delay, "
+        "control_integral, control_proprioceptive_weight, control_visual_weight",
     )
     parser.add_argument(
         "--condition",
@@ -145,6 +152,8 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_controller_arguments(parser)
+    add_stimulus_arguments(parser)
 
 
 def _axes(args) -> dict:
@@ -160,10 +169,10 @@ def _axes(args) -> dict:
             name, sep, span = text.partition("=")
             if not sep:
                 raise SweepError(f"--param {text!r}: expected NAME=START:STOP:N")
-            if name not in PARAMETER_NAMES:
+            if name not in PARAMETER_NAMES and name not in CONTROL_AXES:
                 raise SweepError(
-                    f"--param: unknown parameter {name!r}; expected one of: "
-                    f"{', '.join(PARAMETER_NAMES)}"
+                    f"--param: unknown parameter {name!r}; expected a controller gain "
+                    f"({', '.join(CONTROL_AXES)}) or one of: {', '.join(PARAMETER_NAMES)}"
                 )
             if name in axes:
                 raise SweepError(f"--param: {name!r} given twice")
@@ -203,10 +212,13 @@ def run(args) -> int:
     except ParameterError as error:
         raise CommandError(str(error)) from None
     falls = DEFAULT_FALLS if args.fall_angle is None else AngleLimit(args.fall_angle)
+    controller = controller_from_args(args)
+    stimulus = stimulus_from_args(args, args.duration)
     try:  # before any work: the grid, its memory, the start and the sampling (status 2)
         count = math.prod(len(v) for v in axes.values())
         check_size(count, BYTES_PER_POINT + RECORD_BYTES, "stance sweep")
         plan = Plan.from_axes(axes, base, args.seed)
+        check_controller(plan, controller)
         check_start(plan, base, args.alpha0, falls)
         size = plan.size
         check_sampling(args.duration, SAMPLE_RATE_HZ, trajectories=min(args.chunk_size, size))
@@ -221,7 +233,9 @@ def run(args) -> int:
                 progress(
                     f"sweeping {size} point(s) over {', '.join(axes)}: {args.duration:g} s "
                     f"each from alpha0 = {args.alpha0:g} rad, perturbation "
-                    f"{args.perturbation} ..."
+                    f"{args.perturbation}, controller {args.controller}"
+                    + ("" if stimulus is None else f", stimulus: {stimulus_words(stimulus)}")
+                    + " ..."
                 )
             warnings.simplefilter("ignore", ModelCheckWarning)  # its reason is printed below
             dataset = sweep(
@@ -235,6 +249,8 @@ def run(args) -> int:
                 model=MODELS[args.model],
                 settings=SOLVERS[args.solver],
                 falls=falls,
+                controller=controller,
+                stimulus=stimulus,
                 chunk_size=args.chunk_size,
                 path=args.out,
                 overwrite=args.overwrite,
@@ -260,6 +276,8 @@ def run(args) -> int:
         "model": check,
         "solver": solver,
         "falls": metadata(dataset)["falls"],
+        "controller": metadata(dataset).get("controller", controller.describe()),
+        "stimulus": metadata(dataset).get("stimulus"),
         "file": str(args.out) if args.out else None,
     }
     fixed = SOLVERS[args.solver]

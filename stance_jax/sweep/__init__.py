@@ -24,10 +24,10 @@ from .grid import SweepError as SweepError
 from .grid import linspace_axis as linspace_axis
 from .grid import point_parameters as point_parameters
 from .grid import validate_axes as validate_axes
-from .run import CHECK_POINTS as CHECK_POINTS
-from .run import QUASISTATIC_CHECK as QUASISTATIC_CHECK
-from .run import ModelCheckWarning as ModelCheckWarning
-from .run import check_points as check_points
+from .model_choice import CHECK_POINTS as CHECK_POINTS
+from .model_choice import QUASISTATIC_CHECK as QUASISTATIC_CHECK
+from .model_choice import ModelCheckWarning as ModelCheckWarning
+from .model_choice import check_points as check_points
 from .run import sweep as sweep
 from .store import FLAGS as FLAGS
 from .store import load as load

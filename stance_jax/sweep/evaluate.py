@@ -3,8 +3,12 @@
 Every point is evaluated by the same pure function (equilibrium, ``jax.jacfwd`` state space,
 diffrax solve from the thesis initial condition, :mod:`stance_jax.analysis.simulation_metrics`),
 ``vmap``-ed over a chunk of points; the trajectory comes from the model it is given, the
-linearisation always uses the full model.  Each chunk is padded to a multiple of the device count
-and sharded over the local devices along a 1-D mesh axis ``"points"``; every device runs the same
+linearisation always uses the full model.  Under a controller other than ``Passive()`` both are
+of the closed loop (:class:`~stance_jax.model.control.ClosedLoop`, each point its own gains) and
+the stability verdict is the exact delay's
+(:func:`~stance_jax.analysis.closed_loop.exact_unstable_roots`); a stimulus, shared by every
+point, adds to each point's torque.  Each chunk is padded to a multiple of the device count and
+sharded over the local devices along a 1-D mesh axis ``"points"``; every device runs the same
 jitted program on its shard (see :func:`_evaluate_chunk`), so the numbers do not depend on the
 device count.
 """
@@ -18,17 +22,20 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from jaxtyping import Array, Float
 
+from ..analysis import closed_loop as cl
 from ..analysis import simulation_metrics as mx
 from ..analysis.linear import StateSpace, state_space
 from ..model import FullModel
 from ..model.base import AbstractAnkleModel
+from ..model.control import AbstractController, ClosedLoop, Passive
 from ..model.equilibrium import equilibrium, static_residual
 from ..model.falls import DEFAULT_FALLS, AbstractFallCriterion
-from ..model.inputs import ZeroTorque
+from ..model.inputs import SummedInputs, ZeroTorque
 from ..model.params import Params
 from ..model.perturbation import AbstractPerturbation
 from ..simulate import solve
 from ..solver import AbstractIntegrator
+from ..stimulus.kinds import AbstractStimulus
 from .grid import Plan
 
 POINT_AXIS = "points"
@@ -54,17 +61,33 @@ def evaluate_point(
     model: AbstractAnkleModel,
     settings: AbstractIntegrator,
     falls: AbstractFallCriterion | None = DEFAULT_FALLS,
+    controller: AbstractController = Passive(),
+    stimulus: AbstractStimulus | None = None,
 ) -> dict[str, Array]:
     """Equilibrium, state space, solve and trajectory metrics of one point (pure; vmapped by
     sweeps).
 
     ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance), stopping at a fall
-    by ``falls``; the equilibrium and state space are the full model's.
+    by ``falls``; the equilibrium and state space are the full model's.  A ``controller`` other
+    than ``Passive()`` closes the loop of both (the state space is the Pade closed loop's at the
+    plant's equilibrium, ``unstable_roots`` the exact delay's); ``stimulus`` adds to ``torque``.
     """
     z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
-    ss = state_space(params, z_eq, model=FullModel(friction=model.friction))
+    plant = FullModel(friction=model.friction)
+    ss = state_space(params, z_eq, model=plant)
     residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
     linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
+    closed = {}
+    if not isinstance(controller, Passive):
+        model = ClosedLoop(model, controller)
+        loop = ClosedLoop(plant, controller)
+        roots = cl.exact_unstable_roots(cl.plant_at(ss, plant), controller)
+        ss = state_space(
+            params, jnp.concatenate([z_eq, controller.steady_state(z_eq[0], 0.0)]), model=loop
+        )
+        closed = {"unstable_roots": roots}
+    if stimulus is not None:
+        torque = SummedInputs((stimulus, torque))
     z0 = model.initial_state(alpha0, params)
     solution = solve(model, params, z0, ts, torque, settings=settings, falls=falls)
     out = mx.trajectory_metrics(solution, z_eq[0])
@@ -76,19 +99,30 @@ def evaluate_point(
         fall_time_s=jnp.where(solution.fell, solution.fall_time, jnp.nan),
         A=ss.A,
         B=ss.B,
-        z_eq=z_eq,
+        z_eq=ss.z_eq,
+        **closed,
     )
     return out
 
 
 @eqx.filter_jit
-def _evaluate_local(params, torques, alpha0, ts, model, settings, falls):
+def _evaluate_local(params, torques, controllers, stimulus, alpha0, ts, model, settings, falls):
     return jax.vmap(
-        lambda p, u: evaluate_point(p, u, alpha0, ts, model=model, settings=settings, falls=falls)
-    )(params, torques)
+        lambda p, u, c: evaluate_point(
+            p,
+            u,
+            alpha0,
+            ts,
+            model=model,
+            settings=settings,
+            falls=falls,
+            controller=c,
+            stimulus=stimulus,
+        )
+    )(params, torques, controllers)
 
 
-def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
+def _evaluate_chunk(params, torques, controllers, stimulus, alpha0, ts, model, settings, falls):
     """Evaluate a chunk sharded over the mesh ``"points"`` axis, one local program per device.
 
     Each addressable shard is ``vmap``-ed by the same jitted program on its own device; the
@@ -98,7 +132,7 @@ def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
     "Devices"), this gives a device the program of a one-device run with the same per-device
     batch: the numbers do not depend on the device count.
     """
-    leaves = jax.tree.leaves((params, torques))
+    leaves = jax.tree.leaves((params, torques, controllers))
     sharding = leaves[0].sharding
     devices = [shard.device for shard in leaves[0].addressable_shards]
 
@@ -111,6 +145,8 @@ def _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls):
         _evaluate_local(
             local(params, d),
             local(torques, d),
+            local(controllers, d),
+            jax.device_put(stimulus, d),
             jax.device_put(alpha0, d),
             jax.device_put(ts, d),
             model,
@@ -166,20 +202,33 @@ def run_chunk(
     model,
     settings,
     falls,
+    controller: AbstractController = Passive(),
+    stimulus: AbstractStimulus | None = None,
 ) -> dict[str, np.ndarray]:
     """The results of the points ``start:stop`` of ``plan``, evaluated as one chunk of ``chunk``
-    points (padded with the last point) sharded by ``sharding``; linear metrics on the CPU."""
+    points (padded with the last point) sharded by ``sharding``; linear metrics on the CPU, the
+    stability verdict the exact delay's under a controller."""
     index = np.minimum(np.arange(start, start + chunk), stop - 1)  # pad with the last point
-    params, torques = jax.device_put(
-        (plan.parameters(base, index), torques_of(plan.seeds[index])), sharding
+    params, torques, controllers = jax.device_put(
+        (
+            plan.parameters(base, index),
+            torques_of(plan.seeds[index]),
+            plan.controllers(controller, index),
+        ),
+        sharding,
     )
     alpha0 = jnp.asarray(alpha0, dtype=jnp.float64)
-    out = _evaluate_chunk(params, torques, alpha0, ts, model, settings, falls)
+    out = _evaluate_chunk(
+        params, torques, controllers, stimulus, alpha0, ts, model, settings, falls
+    )
     cpu = jax.local_devices(backend="cpu")[0]
     linear_out = _linear_chunk(
         *jax.device_put((out.pop("A"), out.pop("B"), out.pop("z_eq"), out["linear_ok"]), cpu)
     )
     out.update(linear_out)
     out = {k: np.asarray(v)[: stop - start] for k, v in out.items()}
+    if "unstable_roots" in out:  # the Pade loop's verdict kept beside the exact delay's
+        out["pade_stable"] = out["stable"]
+        out["stable"] = out["linear_ok"] & (out["unstable_roots"] == 0)
     out["ok"] = out["solve_ok"] & out["linear_ok"]
     return out

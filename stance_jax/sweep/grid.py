@@ -8,7 +8,11 @@ A sweep is the outer product of named axes, in the order given (row-major):
 * any name of :data:`stance_jax.model.names.PARAMETER_NAMES` (``"k_b_CD"``, ``"m"``, ``"d_AB"``,
   ...): the value replaces the base value, *before* the scales (so ``k_b_CD`` = 1e5 at stiffness
   scale 0.5 simulates 5e4);
-* ``"seed"``: integer seeds of the perturbation torque (``jax.random.PRNGKey(seed)``).
+* ``"seed"``: integer seeds of the perturbation torque (``jax.random.PRNGKey(seed)``);
+* ``"control_stiffness"``, ``"control_damping"``, ``"control_delay"``, ``"control_integral"``,
+  ``"control_proprioceptive_weight"``, ``"control_visual_weight"``: a gain of the sweep's
+  :class:`~stance_jax.model.control.DelayedPD` (K_p N m/rad, K_d N m s/rad, tau s, K_i
+  N m/(rad s), the sensory weights W_P and W_V), replacing the controller's value.
 
 Everything here runs on the host, before anything is compiled.
 """
@@ -27,6 +31,7 @@ from jaxtyping import Array, Float
 
 from ..memory import check_memory
 from ..model.conditions import CONDITIONS
+from ..model.control import AbstractController, DelayedPD
 from ..model.names import PARAMETER_NAMES, UNITS, ParameterError, split_name
 from ..model.params import ANGLE_SIGN, Params, thesis_parameters
 from ..model.params import set as set_parameter
@@ -34,6 +39,18 @@ from ..model.params import set as set_parameter
 SCALE_AXES = ("stiffness_scale", "damping_scale")
 CONDITION_AXIS = "condition"
 SEED_AXIS = "seed"
+CONTROL_AXES = {
+    f"control_{gain}": gain
+    for gain in (
+        "stiffness",
+        "damping",
+        "delay",
+        "integral",
+        "proprioceptive_weight",
+        "visual_weight",
+    )
+}
+"""Axis name -> the :class:`~stance_jax.model.control.DelayedPD` field it sets."""
 BYTES_PER_POINT = 1000
 """Host memory a sweep holds per point at its peak: the plan, the chunks' metrics and their
 concatenation, the Dataset, with room for writing its file (the measured shares: docs/sweeps.md)."""
@@ -61,7 +78,7 @@ def _axis_values(name: str, values) -> np.ndarray:
         if array.dtype.kind not in "iu" or np.any(array < 0) or np.any(array >= 2**32):
             raise SweepError(f"axis 'seed': expected integers in [0, 2**32), got {list(values)}")
         array = array.astype(np.int64)
-    elif name in SCALE_AXES or name in PARAMETER_NAMES:
+    elif name in SCALE_AXES or name in PARAMETER_NAMES or name in CONTROL_AXES:
         try:
             array = np.asarray(values, dtype=np.float64)
         except (TypeError, ValueError):
@@ -73,7 +90,8 @@ def _axis_values(name: str, values) -> np.ndarray:
     else:
         raise SweepError(
             f"unknown sweep axis {name!r}; expected 'stiffness_scale', 'damping_scale', "
-            f"'condition', 'seed' or a parameter name ({', '.join(PARAMETER_NAMES)})"
+            f"'condition', 'seed', a controller gain ({', '.join(CONTROL_AXES)}) or a parameter "
+            f"name ({', '.join(PARAMETER_NAMES)})"
         )
     if len(np.unique(array)) != len(array):
         raise SweepError(f"axis {name!r}: repeated values in {list(values)!r}")
@@ -115,6 +133,8 @@ class Plan:
     stiffness: np.ndarray  # (points,) stiffness scale, conditions included
     damping: np.ndarray  # (points,) damping scale, conditions included
     seeds: np.ndarray  # (points,)
+    control_names: tuple = ()  # the swept controller gains (axis names of CONTROL_AXES)
+    control_values: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0)))
 
     @classmethod
     def from_axes(cls, axes: Mapping[str, Sequence | np.ndarray], base: Params, seed: int) -> Plan:
@@ -141,7 +161,13 @@ class Plan:
         values = np.stack([flat[name] for name in names], axis=1) if names else np.zeros((n, 0))
         seeds = flat[SEED_AXIS] if SEED_AXIS in flat else np.full(n, seed, dtype=np.int64)
         _validate_points(base, names, values)
-        return cls(axes, names, values, stiffness, damping, seeds)
+        control_names = tuple(name for name in axes if name in CONTROL_AXES)
+        control_values = (
+            np.stack([flat[name] for name in control_names], axis=1)
+            if control_names
+            else np.zeros((n, 0))
+        )
+        return cls(axes, names, values, stiffness, damping, seeds, control_names, control_values)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -164,6 +190,61 @@ class Plan:
             jnp.asarray(self.values[index]),
             jnp.asarray(self.stiffness[index]),
             jnp.asarray(self.damping[index]),
+        )
+
+    def controllers(self, controller: AbstractController, index: np.ndarray):
+        """The batch of controllers of the points at ``index``: ``controller`` with its gains
+        broadcast along a leading points axis and the swept ones set (``Passive()`` as given)."""
+        if not isinstance(controller, DelayedPD):
+            return controller
+        fields = {
+            gain: jnp.broadcast_to(jnp.asarray(value, jnp.float64), (len(index),))
+            for gain in CONTROL_AXES.values()
+            if (value := getattr(controller, gain)) is not None
+        }
+        for j, name in enumerate(self.control_names):
+            fields[CONTROL_AXES[name]] = jnp.asarray(self.control_values[index, j])
+        # tree_at, not the constructor: its fields are annotated as one controller's scalars
+        return eqx.tree_at(
+            lambda c: [getattr(c, gain) for gain in fields], controller, list(fields.values())
+        )
+
+
+def check_controller(plan: Plan, controller: AbstractController) -> None:
+    """:class:`SweepError` unless every point of ``plan`` gives ``controller`` valid gains: swept
+    gains need a :class:`~stance_jax.model.control.DelayedPD` (``control_integral`` one with an
+    integral term), a positive delay, sensory weights in [0, 1] summing to at most 1."""
+    if not plan.control_names:
+        return
+    if not isinstance(controller, DelayedPD):
+        raise SweepError(
+            f"sweep axes {list(plan.control_names)} set controller gains; expected "
+            f"controller=DelayedPD(...), got {controller!r}"
+        )
+    if "control_integral" in plan.control_names and controller.integral is None:
+        raise SweepError(
+            "sweep axis 'control_integral': the controller has no integral term; give it one "
+            "(DelayedPD(..., integral=0.0))"
+        )
+    column = dict(zip(plan.control_names, plan.control_values.T))
+    if "control_delay" in column and np.any(column["control_delay"] <= 0):
+        raise SweepError(
+            f"sweep axis 'control_delay': {float(column['control_delay'].min())!r} s; expected "
+            "positive delays"
+        )
+    weights = ("control_proprioceptive_weight", "control_visual_weight")
+    for name in weights:
+        if name in column and np.any((column[name] < 0) | (column[name] > 1)):
+            raise SweepError(f"sweep axis {name!r}: expected sensory weights in [0, 1]")
+    total = column.get(weights[0], controller.proprioceptive_weight) + column.get(
+        weights[1], controller.visual_weight
+    )
+    if np.any(np.asarray(total) > 1):
+        point = int(np.argmax(np.asarray(total) > 1)) if np.ndim(total) else 0
+        raise SweepError(
+            f"sweep point {plan.label(point)}: proprioceptive + visual weight = "
+            f"{float(np.ravel(total)[point]):g}; expected at most 1 (the vestibular weight is 1 "
+            "minus their sum)"
         )
 
 

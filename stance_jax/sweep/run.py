@@ -1,11 +1,11 @@
-"""Running a sweep: the option checks, the model choice, and the loop over chunks.
+"""Running a sweep: the option checks, the start, and the loop over chunks.
 
 The points are evaluated chunk by chunk, sharded over the local devices, by
 :mod:`~stance_jax.sweep.evaluate`.  The trajectory metrics come from the model given as a value —
 :class:`~stance_jax.model.FullModel` (3.15), :class:`~stance_jax.model.QuasiStaticModel`, or
-:class:`~stance_jax.model.Auto` (quasi-static from ``min_points`` points on, checked against the
-full model at a few grid corners to ``tolerance`` rad); the linearisation always uses the full
-model.  The chunks are checkpointed, resumed, gathered and saved by :mod:`~stance_jax.sweep.store`.
+:class:`~stance_jax.model.Auto` (:mod:`~stance_jax.sweep.model_choice`); the linearisation always
+uses the full model.  The chunks are checkpointed, resumed, gathered and saved by
+:mod:`~stance_jax.sweep.store`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import math
 import os
 import shutil
 import typing
-import warnings
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
@@ -25,122 +24,17 @@ import numpy as np
 import xarray as xr
 
 from .. import processes
-from ..io.files import json_ready
 from ..model import Auto, FullModel, QuasiStaticModel
-from ..model.base import AbstractAnkleModel
+from ..model.control import DelayedPD, Passive
 from ..model.falls import DEFAULT_FALLS, AbstractFallCriterion, check_standing
 from ..model.params import Params, thesis_parameters
 from ..model.perturbation import AbstractPerturbation, NoisePerturbation
 from ..progress import progress_bar
-from ..simulate import check_sampling, sample_times, solve
+from ..simulate import check_sampling, sample_times
 from ..solver import AbstractIntegrator
-from . import evaluate, store
-from .grid import GEOMETRY_BLOCK, Plan, SweepError
-
-CHECK_POINTS = 4
-"""How many grid points a quasi-static sweep is checked at (:func:`check_points`)."""
-QUASISTATIC_CHECK = Auto()
-"""The check an explicitly requested ``QuasiStaticModel()`` is held to (``tolerance`` rad); above it
-the sweep warns (:class:`ModelCheckWarning`) and keeps the quasi-static model."""
-
-
-class ModelCheckWarning(UserWarning):
-    """An explicitly requested quasi-static sweep failed its full-model check."""
-
-
-# ------------------------------------------------------------------------------ the model choice
-
-
-def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
-    """Flat indices of the points a quasi-static sweep is checked at: the first and last point, then
-    those with the smallest and largest damping scale, stiffness scale and swept parameter
-    values."""
-    picks = [0, plan.size - 1]
-    for column in (plan.damping, plan.stiffness, *plan.values.T):
-        picks += [int(np.argmin(column)), int(np.argmax(column))]
-    return list(dict.fromkeys(picks))[:count]
-
-
-@eqx.filter_jit
-def _model_differences(params, torques, alpha0, ts, full, quasistatic, qs_settings, falls):
-    """max |alpha_full - alpha_quasistatic| per point over the samples before either fell by
-    ``falls`` (NaN where either solve failed, inf where only one fell)."""
-
-    def one(p, u):
-        a = solve(full, p, full.initial_state(alpha0, p), ts, u, falls=falls)
-        b = solve(
-            quasistatic,
-            p,
-            quasistatic.initial_state(alpha0, p),
-            ts,
-            u,
-            settings=qs_settings,
-            falls=falls,
-        )
-        both = a.standing & b.standing
-        diff = jnp.where(
-            a.fell == b.fell, jnp.max(jnp.where(both, jnp.abs(a.alpha - b.alpha), 0.0)), jnp.inf
-        )
-        return jnp.where(a.ok & b.ok, diff, jnp.nan)
-
-    return jax.vmap(one)(params, torques)
-
-
-def _choose_model(
-    model, plan: Plan, base: Params, torques_of, alpha0, ts, settings, falls
-) -> tuple[AbstractAnkleModel, dict]:
-    """Which model simulates the sweep, and the record of the full-model check behind a quasi-static
-    choice."""
-    auto = model if isinstance(model, Auto) else QUASISTATIC_CHECK
-    full, quasistatic = (
-        FullModel(friction=model.friction),
-        QuasiStaticModel(friction=model.friction),
-    )
-    record = {
-        "requested": "auto" if isinstance(model, Auto) else model.name,
-        "used": "full",
-        "points": [],
-        "max_abs_diff_rad": None,
-        "tolerance_rad": auto.tolerance,
-    }
-    if isinstance(model, FullModel):
-        return full, record | {"reason": "full model requested"}
-    if isinstance(model, Auto) and plan.size < model.min_points:
-        return full, record | {"reason": f"{plan.size} points < {model.min_points}: full model"}
-    index = np.asarray(check_points(plan))
-    qs_settings = quasistatic.default_settings if settings is None else settings
-    diffs = np.asarray(
-        _model_differences(
-            plan.parameters(base, index),
-            torques_of(plan.seeds[index]),
-            jnp.asarray(alpha0, dtype=jnp.float64),
-            ts,
-            full,
-            quasistatic,
-            qs_settings,
-            falls,
-        )
-    )
-    worst = float(np.max(diffs)) if np.all(np.isfinite(diffs)) else math.inf
-    labels = [
-        json_ready(plan.label(int(i)) | {"max_abs_diff_rad": d}, "string")
-        for i, d in zip(index, diffs)
-    ]
-    within = worst <= auto.tolerance
-    reason = (
-        f"checked {len(index)} point(s) against the full model: "
-        f"max |alpha_full - alpha_quasistatic| = {worst:.3g} rad "
-        f"{'<=' if within else '>'} {auto.tolerance:g} rad"
-    )
-    record |= {"points": labels, "max_abs_diff_rad": worst}
-    if within:
-        return quasistatic, record | {"used": "quasistatic", "reason": reason}
-    if isinstance(model, Auto):
-        return full, record | {"reason": reason + "; falling back to the full model"}
-    reason += "; quasi-static model requested, kept"
-    warnings.warn(f"quasi-static sweep: {reason}", ModelCheckWarning, stacklevel=3)
-    return quasistatic, record | {"used": "quasistatic", "reason": reason}
-
+from ..stimulus.kinds import AbstractStimulus
+from . import evaluate, model_choice, store
+from .grid import GEOMETRY_BLOCK, Plan, SweepError, check_controller
 
 # -------------------------------------------------------------------------------- the start
 
@@ -184,13 +78,33 @@ def check_start(plan: Plan, base: Params, alpha0: float, falls) -> None:
 
 
 def _check_options(
-    model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size, seed
+    model,
+    perturbation,
+    settings,
+    falls,
+    duration,
+    sample_rate,
+    alpha0,
+    chunk_size,
+    seed,
+    controller=Passive(),
+    stimulus=None,
 ) -> None:
     """Refuse wrong types and values with :class:`SweepError`, before anything is compiled."""
     if not isinstance(model, (Auto, FullModel, QuasiStaticModel)):
         raise SweepError(
             f"model {model!r}; expected Auto(), FullModel() or QuasiStaticModel() "
             f"(stance_jax.model)"
+        )
+    if not isinstance(controller, (Passive, DelayedPD)):
+        raise SweepError(
+            f"controller {controller!r}; expected Passive() or DelayedPD(...) "
+            "(stance_jax.model.control)"
+        )
+    if not (stimulus is None or isinstance(stimulus, AbstractStimulus)):
+        raise SweepError(
+            f"stimulus {stimulus!r}; expected None or ExternalTorque(...), SurfaceTilt(...) or "
+            "VisualTilt(...) of a signal (stance_jax.stimulus)"
         )
     if not (perturbation is None or isinstance(perturbation, AbstractPerturbation)):
         raise SweepError(
@@ -229,10 +143,22 @@ def _check_options(
 
 
 def _options(
-    perturbation, model, settings, falls, base, duration, alpha0, sample_rate, seed, chunk
+    perturbation,
+    model,
+    settings,
+    falls,
+    base,
+    duration,
+    alpha0,
+    sample_rate,
+    seed,
+    chunk,
+    controller=Passive(),
+    stimulus=None,
 ) -> dict:
     """The specification's options, as before perturbations and models were values: the noise
-    options are recorded (at :class:`NoisePerturbation`'s defaults) for every perturbation."""
+    options are recorded (at :class:`NoisePerturbation`'s defaults) for every perturbation; the
+    controller and the stimulus only where given (a passive sweep's record is as before them)."""
     noise = NoisePerturbation().describe() | (
         {} if perturbation is None else perturbation.describe()
     )
@@ -250,7 +176,10 @@ def _options(
         "base_parameters": base.to_dict(),
         "chunk_points": chunk,
         "falls": None if falls is None else falls.describe(base),
-    }
+    } | (
+        ({} if isinstance(controller, Passive) else {"controller": controller.describe()})
+        | ({} if stimulus is None else {"stimulus": stimulus.describe()})
+    )
 
 
 _point_torques = eqx.filter_jit(evaluate.point_torques)
@@ -271,6 +200,8 @@ def sweep(
     model: Auto | FullModel | QuasiStaticModel = Auto(),
     settings: AbstractIntegrator | None = None,
     falls: AbstractFallCriterion | None = DEFAULT_FALLS,
+    controller: Passive | DelayedPD = Passive(),
+    stimulus: AbstractStimulus | None = None,
     chunk_size: int = 64,
     devices=None,
     path: str | os.PathLike | None = None,
@@ -304,6 +235,14 @@ def sweep(
     ends a point's solve at a fall (:mod:`stance_jax.model.falls`; default ``BaseOfSupport()``
     from each point's geometry, ``None``: never), recorded as ``metadata(ds)["falls"]``.
 
+    ``controller`` closes the loop at every point (:class:`~stance_jax.model.control.DelayedPD`;
+    its gains are swept by the ``control_*`` axes of :mod:`~stance_jax.sweep.grid`): the
+    trajectory and the state space are the closed loop's (the Pade delay), ``stable`` is the
+    exact delay's verdict (``unstable_roots``), and ``pade_stable`` the Pade loop's.  ``stimulus``
+    (an :class:`~stance_jax.stimulus.ExternalTorque`, :class:`~stance_jax.stimulus.SurfaceTilt`
+    or :class:`~stance_jax.stimulus.VisualTilt` of a signal) is applied at every point, on top of
+    the perturbation; both are recorded in ``metadata(ds)``.
+
     Chunks of ``chunk_size`` points (rounded up to a multiple of the device count) are sharded
     over ``devices`` (default: every local device).  With ``path`` (``.nc`` or ``.csv``) the
     result is also saved there, chunks are checkpointed in ``<path>.partial/`` and a rerun
@@ -321,10 +260,21 @@ def sweep(
     """
     base = thesis_parameters() if base is None else base
     _check_options(
-        model, perturbation, settings, falls, duration, sample_rate, alpha0, chunk_size, seed
+        model,
+        perturbation,
+        settings,
+        falls,
+        duration,
+        sample_rate,
+        alpha0,
+        chunk_size,
+        seed,
+        controller,
+        stimulus,
     )
     duration, sample_rate = float(duration), float(sample_rate)
     plan = Plan.from_axes(axes, base, int(seed))
+    check_controller(plan, controller)
     check_start(plan, base, alpha0, falls)
     distributed = jax.process_count() > 1
     if distributed and (process_index, process_count) not in ((None, None), processes.layout()):
@@ -344,15 +294,28 @@ def sweep(
 
     ts = sample_times(duration, sample_rate)
     torques_of = functools.partial(_point_torques, perturbation, duration=duration)
-    used, check = _choose_model(model, plan, base, torques_of, alpha0, ts, settings, falls)
-    settings = used.default_settings if settings is None else settings
+    used, check = model_choice.choose_model(
+        model, plan, base, torques_of, alpha0, ts, settings, falls, controller, stimulus
+    )
+    settings = model_choice.default_settings(used, controller) if settings is None else settings
     sharding = evaluate.points_sharding(devices)
     n_devices = sharding.mesh.size
     chunk = min(chunk_size, plan.size)
     chunk = n_devices * math.ceil(chunk / n_devices)
     n_chunks = math.ceil(plan.size / chunk)
     options = _options(
-        perturbation, used, settings, falls, base, duration, alpha0, sample_rate, seed, chunk
+        perturbation,
+        used,
+        settings,
+        falls,
+        base,
+        duration,
+        alpha0,
+        sample_rate,
+        seed,
+        chunk,
+        controller,
+        stimulus,
     )
     spec = store.specification(plan, options)
     partial = None if path is None else store.partial_folder(path)
@@ -395,6 +358,8 @@ def sweep(
                 used,
                 settings,
                 falls,
+                controller,
+                stimulus,
             )
             if partial is not None:
                 store.write_chunk(partial, i, done[i])

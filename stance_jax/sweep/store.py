@@ -40,7 +40,12 @@ FLAGS = {
     ),
     "fall_time_s": "when the body fell (s; NaN if it did not)",
     "linear_ok": "the equilibrium solve converged (static accelerations < 1e-8) and A is finite",
-    "stable": "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN",
+    "stable": (
+        "every eigenvalue of A has Re < -metrics.STABILITY_MARGIN (under a controller: no "
+        "characteristic root of the exact-delay loop in the right half-plane)"
+    ),
+    "pade_stable": "under a controller: the Pade closed loop's A is stable, as 'stable' passive",
+    "unstable_roots": "under a controller: right-half-plane roots of the exact-delay loop",
 }
 
 
@@ -225,6 +230,7 @@ def dataset(plan: Plan, results: dict[str, np.ndarray], spec: dict) -> xr.Datase
     ok = results["ok"]
     data = {}
     descriptions = mx.TRAJECTORY_METRICS | mx.LINEAR_METRICS | mx.UNIT_METRICS | FLAGS
+    descriptions["num_steps"] = "solver steps"
     for name, values in results.items():
         if name in mx.UNIT_METRICS:
             data[name] = (
@@ -235,7 +241,7 @@ def dataset(plan: Plan, results: dict[str, np.ndarray], spec: dict) -> xr.Datase
             data[name] = (dims, values.reshape(shape))
         else:
             data[name] = (dims, np.where(ok, values, np.nan).reshape(shape))
-        data[name] += ({"description": descriptions.get(name, "solver steps")},)
+        data[name] += ({"description": descriptions[name]},)
     coords = {name: values for name, values in plan.axes.items()} | {"unit": list(UNITS)}
     failed = int(np.sum(~ok))
     return xr.Dataset(
