@@ -124,7 +124,7 @@ def test_the_quasistatic_closed_loop_is_checked_against_the_full_one():
         ({"control_integral": [1.0]}, PD, None, r"no integral term"),
         ({"control_delay": [0.0, 0.1]}, PD, None, r"'control_delay': 0.0 s; expected positive"),
         ({"control_proprioceptive_weight": [0.5, 0.9]}, PD, None, r"weight = 1.1"),
-        ({"control_visual_weight": [1.5]}, PD, None, r"in \[0, 1\]"),
+        ({"control_visual_weight": [0.5, 1.5]}, PD, None, r"1.5; expected weights in \[0, 1\]"),
         ({"stiffness_scale": [1.0]}, "pd", None, r"controller 'pd'; expected Passive\(\)"),
         ({"stiffness_scale": [1.0]}, None, "visual", r"stimulus 'visual'; expected None"),
     ],
@@ -168,7 +168,15 @@ def test_command_line_sweeps_a_gain_under_a_stimulus(capsys):
     assert point["unstable_roots"] == 10 and point["pade_stable"] and not point["stable"]
 
 
-def test_command_line_refuses_a_gain_axis_without_a_controller(capsys):
-    assert main(["sweep", "--param", "control_delay=0.1:0.2:2", "--quiet"]) == 2
+@pytest.mark.parametrize(
+    ("arguments", "match"),
+    [
+        (["--param", "control_delay=0.1:0.2:2"], "expected controller=DelayedPD"),
+        (["--controller", "pd", "--param", "control_damping=0:1e5:2"], "in 0..10000 N m s/rad"),
+        (["--controller", "pd", "--param", "control_gain=0:1:2"], "expected a controller gain"),
+    ],
+)
+def test_command_line_refuses_bad_gain_axes_in_one_line(capsys, arguments, match):
+    assert main(["sweep", *arguments, "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "expected controller=DelayedPD" in err[0]
+    assert len(err) == 1 and match in err[0]

@@ -38,6 +38,17 @@ DELAY_LIMIT = 10.0
 """``--control-delay`` at most 10 s (neural delays are 0.1-0.2 s; at 5 s the loop has 10 unstable
 roots)."""
 
+GAIN_RANGES = {
+    "control_stiffness": (0.0, GAIN_LIMIT, "N m/rad"),
+    "control_damping": (0.0, DAMPING_LIMIT, "N m s/rad"),
+    "control_delay": (0.0, DELAY_LIMIT, "s"),
+    "control_integral": (0.0, GAIN_LIMIT, "N m/(rad s)"),
+    "control_proprioceptive_weight": (0.0, 1.0, ""),
+    "control_visual_weight": (0.0, 1.0, ""),
+}
+"""The range of each gain on the command line (ends included; a delay must also be positive), as
+``--control-*`` options and as ``stance sweep --param control_*=...`` axes."""
+
 PADE_ORDERS = range(1, 13)
 """``--pade-order`` values: from order 13 on, the Pade coefficients span more than 1e16, beyond
 double precision."""

@@ -42,7 +42,7 @@ from ._common import (
     seed,
     warnings_as_lines,
 )
-from ._controller import add_controller_arguments, controller_from_args
+from ._controller import GAIN_RANGES, add_controller_arguments, controller_from_args
 from ._stimulus import add_stimulus_arguments, stimulus_from_args, stimulus_words
 
 SAMPLE_RATE_HZ = 100.0
@@ -177,6 +177,13 @@ def _axes(args) -> dict:
             if name in axes:
                 raise SweepError(f"--param: {name!r} given twice")
             axes[name] = linspace_axis(span, f"--param {name}")
+            if name in GAIN_RANGES:
+                low, high, unit = GAIN_RANGES[name]
+                if not (low <= axes[name].min() and axes[name].max() <= high):
+                    raise SweepError(
+                        f"--param {name}={span}: expected values in {low:g}..{high:g} {unit}"
+                        " (as the --controller pd options)".replace("  ", " ")
+                    )
     except SweepError as error:
         raise CommandError(str(error)) from None
     if not axes:

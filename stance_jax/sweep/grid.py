@@ -235,7 +235,8 @@ def check_controller(plan: Plan, controller: AbstractController) -> None:
     weights = ("control_proprioceptive_weight", "control_visual_weight")
     for name in weights:
         if name in column and np.any((column[name] < 0) | (column[name] > 1)):
-            raise SweepError(f"sweep axis {name!r}: expected sensory weights in [0, 1]")
+            bad = column[name][(column[name] < 0) | (column[name] > 1)][0]
+            raise SweepError(f"sweep axis {name!r}: {float(bad)!r}; expected weights in [0, 1]")
     total = column.get(weights[0], controller.proprioceptive_weight) + column.get(
         weights[1], controller.visual_weight
     )
