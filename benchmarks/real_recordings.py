@@ -11,6 +11,13 @@ noise.  Passive: stiffness_scale and the nuisances.  Prints the markdown tables 
     python benchmarks/real_recordings.py [--noise white|lowpass] [--trials N]
     python benchmarks/real_recordings.py --report benchmarks/real_recordings.json
                                                              # the tables again
+    python benchmarks/real_recordings.py --lab-prior benchmarks/real_recordings.json
+
+``--lab-prior FIRST.json`` fits the force-plate trials again with a log-normal prior on the
+measurement noise: the distribution of the estimates that FIRST.json's trials determined (interior,
+finite standard error), i.e. of the two plates and reader this laboratory used for all of them
+(:func:`lab_prior`); the motion-capture trial keeps its row.  It writes
+``benchmarks/real_recordings_lab_prior.json``.
 
 Data: CC-BY 4.0 -- BMClab "BMC" teaching repository (M. Duarte, UFABC), and dos Santos, Fukuchi,
 Fukuchi & Duarte (2017), PeerJ 5:e3626, as re-exported by rikasd/zIP_poststroke.
@@ -75,11 +82,43 @@ def recordings(trials: int | None = None):
     return traces + [read_trace(p, "forceplate") for p in paths]
 
 
-def fit_all(traces, lowpass: bool):
+def lab_prior(rows: list[dict]) -> dict:
+    """The log-normal distribution of the measurement noise over the force-plate trials of
+    ``rows`` that determine it (not at a bound, finite standard error): the geometric mean and
+    the SD of the logs, and the mean and SD of the value that :class:`fit.active.LogNormal`
+    takes."""
+    values = np.array(
+        [
+            r["measurement_noise"]
+            for r in rows
+            if r["trial"].startswith("control_")
+            and "measurement_noise" not in r["at_bound"]
+            and np.isfinite(r["measurement_noise_se"])
+        ]
+    )
+    mu, s = float(np.mean(np.log(values))), float(np.std(np.log(values), ddof=1))
+    mean = float(np.exp(mu + s**2 / 2))
+    return {
+        "trials": len(values),
+        "geometric_mean_rad": float(np.exp(mu)),
+        "log_sd": s,
+        "mean_rad": mean,
+        "sd_rad": mean * float(np.sqrt(np.expm1(s**2))),
+    }
+
+
+def fit_all(traces, lowpass: bool, prior: dict | None = None):
+    """One vmapped active fit of ``traces`` compared with the passive model; with ``prior`` (of
+    :func:`lab_prior`) the measurement noise under that log-normal prior."""
     import fit
+    from fit.active import LogNormal
     from stance_jax.model.control import DEFAULT_PD
 
     free = active_free(lowpass)
+    if prior is not None:
+        free.append(
+            fit.Nuisance("measurement_noise", prior=LogNormal(prior["mean_rad"], prior["sd_rad"]))
+        )
     start = time.perf_counter()
     results = fit.fit_batch(traces, free, "stochastic", controller=DEFAULT_PD, compare=True)
     return results, time.perf_counter() - start
@@ -257,8 +296,37 @@ def main(argv=None) -> None:
         default=None,
         help="print the tables of a JSON written before, without fitting",
     )
+    parser.add_argument(
+        "--lab-prior",
+        type=pathlib.Path,
+        default=None,
+        metavar="FIRST_JSON",
+        help="fit the force-plate trials again, the measurement noise under the log-normal "
+        "distribution of FIRST_JSON's determined estimates",
+    )
     args = parser.parse_args(argv)
-    if args.report is not None:
+    if args.lab_prior is not None:
+        jax.config.update("jax_enable_x64", True)
+        first = json.loads(args.lab_prior.read_text())
+        prior = lab_prior(first["trials"])
+        traces = recordings(args.trials)[1:]  # the force plates: the mocap trial keeps its row
+        results, wall = fit_all(traces, first["noise"] == "lowpass", prior)
+        rows = [r for r in first["trials"] if not r["trial"].startswith("control_")]
+        rows += [row(r) for r in results]
+        out = {
+            "noise": first["noise"],
+            "wall_s": wall,
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+            "free": FREE_NAMES + ["measurement_noise (log-normal lab prior)"],
+            "lab_prior": prior | {"from": str(args.lab_prior)},
+            "summary": summary(rows),
+            "reproducibility": reproducibility(rows),
+            "trials": rows,
+        }
+        if args.trials is None:
+            text = json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n"
+            (HERE / "real_recordings_lab_prior.json").write_text(text)
+    elif args.report is not None:
         out = json.loads(args.report.read_text())
         rows = out["trials"]
         out |= {"summary": summary(rows), "reproducibility": reproducibility(rows)}

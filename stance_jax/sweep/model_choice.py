@@ -40,10 +40,10 @@ class ModelCheckWarning(UserWarning):
 
 def check_points(plan: Plan, count: int = CHECK_POINTS) -> list[int]:
     """Flat indices of the points a quasi-static sweep is checked at: the first and last point, then
-    those with the smallest and largest damping scale, stiffness scale and swept parameter
-    values."""
+    those with the smallest and largest damping scale, stiffness scale, swept parameter values and
+    swept controller gains."""
     picks = [0, plan.size - 1]
-    for column in (plan.damping, plan.stiffness, *plan.values.T):
+    for column in (plan.damping, plan.stiffness, *plan.values.T, *plan.control_values.T):
         picks += [int(np.argmin(column)), int(np.argmax(column))]
     return list(dict.fromkeys(picks))[:count]
 
