@@ -85,7 +85,7 @@ def recordings(trials: int | None = None):
 def lab_prior(rows: list[dict]) -> dict:
     """The log-normal distribution of the measurement noise over the force-plate trials of
     ``rows`` that determine it (not at a bound, finite standard error): the geometric mean and
-    the SD of the logs, and the mean and SD of the value that :class:`fit.active.LogNormal`
+    the SD of the logs, and the mean and SD of the value that :class:`fit.LogNormal`
     takes."""
     values = np.array(
         [
@@ -111,7 +111,7 @@ def fit_all(traces, lowpass: bool, prior: dict | None = None):
     """One vmapped active fit of ``traces`` compared with the passive model; with ``prior`` (of
     :func:`lab_prior`) the measurement noise under that log-normal prior."""
     import fit
-    from fit.active import LogNormal
+    from fit import LogNormal
     from stance_jax.model.control import DEFAULT_PD
 
     free = active_free(lowpass)

@@ -22,6 +22,7 @@ from .free import Flat as Flat
 from .free import Identity as Identity
 from .free import Log as Log
 from .free import LogBounded as LogBounded
+from .free import LogNormal as LogNormal
 from .free import NoiseCorner as NoiseCorner
 from .free import Normal as Normal
 from .free import Nuisance as Nuisance

@@ -3,9 +3,7 @@ given, the default prior of the passive stiffness, the delay's extra starts, the
 sample rate."""
 
 import dataclasses
-import math
 
-import jax.numpy as jnp
 import numpy as np
 
 from stance_jax.model import FullModel, QuasiStaticModel
@@ -13,7 +11,7 @@ from stance_jax.model import params as P
 from stance_jax.model.control import DEFAULT_PD, ClosedLoop, DelayedPD, Passive
 
 from .derived import gravitational_stiffness, passive_elastic_stiffness
-from .free import CONTROL, ControlGain, FitError, NoiseCorner, Normal
+from .free import CONTROL, ControlGain, FitError, LogNormal, NoiseCorner
 from .stochastic import LowPassNoise, WhiteNoise
 
 ACTIVE_RATE_HZ = 5.0
@@ -33,27 +31,6 @@ factor of ten, so the prior is on the log scale: a fit whose data fix only the t
 passive share interior instead of running it to zero.  Also the start of ``stiffness_scale``."""
 DELAY_RESTARTS = (0.08, 0.25)
 """Extra starts of the delay (s) in active fits, besides the controller's own."""
-
-
-@dataclasses.dataclass(frozen=True)
-class LogNormal(Normal):
-    """A log-normal prior of the value of this ``mean`` and ``sd``: ``log value`` Gaussian,
-    ``-0.5 ((log value - mu) / s)^2`` with ``s^2 = log(1 + (sd / mean)^2)``,
-    ``mu = log mean - s^2 / 2``."""
-
-    def __post_init__(self):
-        super().__post_init__()
-        if not self.mean > 0:
-            raise FitError(f"log-normal prior mean {self.mean!r} must be positive")
-
-    @property
-    def log_sd(self) -> float:
-        return math.sqrt(math.log1p((self.sd / self.mean) ** 2))
-
-    def log_density(self, value):
-        s = self.log_sd
-        mu = math.log(self.mean) - 0.5 * s**2
-        return -0.5 * ((jnp.log(value) - mu) / s) ** 2
 
 
 @dataclasses.dataclass(frozen=True)

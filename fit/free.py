@@ -56,6 +56,27 @@ class Normal:
 
 
 @dataclasses.dataclass(frozen=True)
+class LogNormal(Normal):
+    """A log-normal prior of the value of this ``mean`` and ``sd``: ``log value`` Gaussian,
+    ``-0.5 ((log value - mu) / s)^2`` with ``s^2 = log(1 + (sd / mean)^2)``,
+    ``mu = log mean - s^2 / 2``."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.mean > 0:
+            raise FitError(f"log-normal prior mean {self.mean!r} must be positive")
+
+    @property
+    def log_sd(self) -> float:
+        return math.sqrt(math.log1p((self.sd / self.mean) ** 2))
+
+    def log_density(self, value):
+        s = self.log_sd
+        mu = math.log(self.mean) - 0.5 * s**2
+        return -0.5 * ((jnp.log(value) - mu) / s) ** 2
+
+
+@dataclasses.dataclass(frozen=True)
 class Flat:
     """No prior term; as a quantity's prior it also keeps off a default one (``fit_trace`` gives
     ``Scale("stiffness")`` of an active fit a prior unless the value carries one)."""

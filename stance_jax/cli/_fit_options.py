@@ -1,6 +1,6 @@
 """The argument types of ``stance fit``'s name options: ``--free NAME,...``, ``--start NAME=VALUE``,
-``--bounds NAME=LO:HI`` and ``--prior NAME=MEAN:SD``, in plain Python: parsing the command line
-imports no ``fit`` module.  The names become free quantities in :mod:`._free_names`."""
+``--bounds NAME=LO:HI`` and ``--prior NAME=[lognormal:]MEAN:SD``, in plain Python: parsing the
+command line imports no ``fit`` module.  The names become free quantities in :mod:`._free_names`."""
 
 import argparse
 import math
@@ -49,21 +49,29 @@ def bound_range(text: str) -> tuple[str, tuple[float, float]]:
     return name.strip(), bounds
 
 
-def prior_spec(text: str) -> tuple[str, tuple[float, float] | None]:
-    """``NAME=MEAN:SD`` or ``NAME=none`` (``--prior``)."""
+def prior_spec(text: str) -> tuple[str, tuple | None]:
+    """``NAME=MEAN:SD`` (Gaussian in the value), ``NAME=lognormal:MEAN:SD`` (log-normal of that
+    mean and SD of the value: Gaussian in its log, for a positive quantity) or ``NAME=none``
+    (``--prior``); the prior as ``(MEAN, SD)`` or ``("lognormal", MEAN, SD)``."""
     name, sep, rest = text.partition("=")
-    mean, colon, sd = rest.partition(":")
+    lognormal = rest.strip().lower().startswith("lognormal:")
+    mean, colon, sd = (rest.split(":", 1)[1] if lognormal else rest).partition(":")
     try:
         prior = None if rest.strip().lower() == "none" else (float(mean), float(sd))
     except ValueError:
         prior = ()
     if not sep or not name or prior == () or (prior is not None and not colon):
         raise argparse.ArgumentTypeError(
-            f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior) or NAME=none, "
-            "e.g. stiffness_scale=0.12:0.06"
+            f"{text!r}: expected NAME=MEAN:SD (a Gaussian prior), NAME=lognormal:MEAN:SD or "
+            "NAME=none, e.g. stiffness_scale=0.12:0.06"
         )
     if prior is not None and not all(map(math.isfinite, prior)):
         raise argparse.ArgumentTypeError(
             f"{text!r}: expected a finite MEAN and SD, e.g. stiffness_scale=0.12:0.06"
         )
-    return name.strip(), prior
+    if lognormal and not prior[0] > 0:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a log-normal prior needs a positive MEAN, e.g. "
+            "measurement_noise=lognormal:2e-4:1e-4"
+        )
+    return name.strip(), ("lognormal", *prior) if lognormal else prior

@@ -26,6 +26,7 @@ from fit.free import (
     FitError,
     Flat,
     LogBounded,
+    LogNormal,
     NoiseCorner,
     Normal,
     Nuisance,
@@ -50,14 +51,15 @@ def parse_free(name: str, *, bounds=None, prior=None) -> AbstractFree:
             raise FitError(f"bounds of {name}: ({lo!r}, {hi!r}) must satisfy lo < hi")
         bounds = (lo, hi)
     if prior is not None:
-        mean, sd = map(float, prior)
+        kind, *values = prior if len(prior) == 3 else ("normal", *prior)
+        mean, sd = map(float, values)
         if not (math.isfinite(mean) and math.isfinite(sd)):
             raise FitError(
                 f"prior of {name}: mean {mean!r} and standard deviation {sd!r} must be finite"
             )
         if not sd > 0:
             raise FitError(f"prior of {name}: standard deviation {sd!r} must be positive")
-        prior = Normal(mean, sd)
+        prior = (LogNormal if kind == "lognormal" else Normal)(mean, sd)
     free = _unconstrained(name)
     if bounds is not None:
         if free.positive and not bounds[0] > 0:

@@ -94,8 +94,9 @@ def add_arguments(parser) -> None:
         nargs="+",
         default=[],
         metavar="NAME=MEAN:SD",
-        help="Gaussian priors of free groups; NAME=none removes a default one (active fits give "
-        "stiffness_scale a passive stiffness of 0.6 +/- 0.3 m g h; docs/fitting.md)",
+        help="Gaussian priors of free groups (NAME=lognormal:MEAN:SD a log-normal of that mean "
+        "and SD); NAME=none removes a default one (active fits give stiffness_scale a passive "
+        "stiffness of 0.6 +/- 0.3 m g h; docs/fitting.md)",
     )
     parser.add_argument(
         "--initial",
