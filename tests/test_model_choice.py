@@ -275,7 +275,7 @@ def test_auto_threshold_and_fallback(sweeps, monkeypatch):
     assert fallback.attrs["model"] == "full" and "falling back to the full model" in check["reason"]
     assert check["max_abs_diff_rad"] > 1e-12
     np.testing.assert_array_equal(fallback.rms_sway_rad, sweeps["full"].rms_sway_rad)
-    monkeypatch.setattr(sw.run, "QUASISTATIC_CHECK", Auto(tolerance=1e-12))
+    monkeypatch.setattr(sw.model_choice, "QUASISTATIC_CHECK", Auto(tolerance=1e-12))
     with pytest.warns(sw.ModelCheckWarning, match="quasi-static model requested, kept"):
         kept = sw.sweep(GRID, model=QuasiStaticModel(), **SWEEP)
     assert kept.attrs["model"] == "quasistatic"
