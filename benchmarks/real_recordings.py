@@ -284,6 +284,23 @@ def summary(rows: list[dict]) -> dict:
     }
 
 
+def document(noise: str, wall: float, rows: list[dict], free: list[str]) -> dict:
+    """The JSON document of one run: its settings, summary, reproducibility and per-trial rows."""
+    return {
+        "noise": noise,
+        "wall_s": wall,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "free": free,
+        "summary": summary(rows),
+        "reproducibility": reproducibility(rows),
+        "trials": rows,
+    }
+
+
+def write(path: pathlib.Path, out: dict) -> None:
+    path.write_text(json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--noise", choices=["white", "lowpass"], default="white")
@@ -313,19 +330,12 @@ def main(argv=None) -> None:
         results, wall = fit_all(traces, first["noise"] == "lowpass", prior)
         rows = [r for r in first["trials"] if not r["trial"].startswith("control_")]
         rows += [row(r) for r in results]
-        out = {
-            "noise": first["noise"],
-            "wall_s": wall,
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-            "free": FREE_NAMES + ["measurement_noise (log-normal lab prior)"],
-            "lab_prior": prior | {"from": str(args.lab_prior)},
-            "summary": summary(rows),
-            "reproducibility": reproducibility(rows),
-            "trials": rows,
-        }
+        out = document(
+            first["noise"], wall, rows, FREE_NAMES + ["measurement_noise (log-normal lab prior)"]
+        )
+        out["lab_prior"] = prior | {"from": str(args.lab_prior)}
         if args.trials is None:
-            text = json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n"
-            (HERE / "real_recordings_lab_prior.json").write_text(text)
+            write(HERE / "real_recordings_lab_prior.json", out)
     elif args.report is not None:
         out = json.loads(args.report.read_text())
         rows = out["trials"]
@@ -335,18 +345,10 @@ def main(argv=None) -> None:
         traces = recordings(args.trials)
         results, wall = fit_all(traces, args.noise == "lowpass")
         rows = [row(r) for r in results]
-        out = {
-            "noise": args.noise,
-            "wall_s": wall,
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-            "free": FREE_NAMES,
-            "summary": summary(rows),
-            "reproducibility": reproducibility(rows),
-            "trials": rows,
-        }
+        out = document(args.noise, wall, rows, FREE_NAMES)
         name = "real_recordings" + ("_lowpass" if args.noise == "lowpass" else "") + ".json"
         if args.trials is None:
-            (HERE / name).write_text(json.dumps(out, indent=1, default=lambda x: x.tolist()) + "\n")
+            write(HERE / name, out)
     print(markdown(rows, out["reproducibility"], out["noise"] == "lowpass"))
     print(json.dumps(out["summary"]))
 
