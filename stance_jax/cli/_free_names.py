@@ -41,8 +41,9 @@ CONTROL_NAMES = tuple(f"control_{g}" for g in CONTROL) + ("noise_corner_hz",)
 
 
 def parse_free(name: str, *, bounds=None, prior=None) -> AbstractFree:
-    """The free quantity called ``name`` with optional ``bounds`` ``(lo, hi)`` and Gaussian
-    ``prior`` ``(mean, sd)``, or :class:`~fit.free.FitError` naming what is wrong."""
+    """The free quantity called ``name`` with optional ``bounds`` ``(lo, hi)`` and ``prior``
+    ``(mean, sd)`` (Gaussian) or ``("lognormal", mean, sd)``, or :class:`~fit.free.FitError` naming
+    what is wrong."""
     if bounds is not None:
         lo, hi = map(float, bounds)
         if not (math.isfinite(lo) and math.isfinite(hi)):
