@@ -181,8 +181,9 @@ def _axes(args) -> dict:
                 low, high, unit = GAIN_RANGES[name]
                 if not (low <= axes[name].min() and axes[name].max() <= high):
                     raise SweepError(
-                        f"--param {name}={span}: expected values in {low:g}..{high:g} {unit}"
-                        " (as the --controller pd options)".replace("  ", " ")
+                        f"--param {name}={span}: expected values in {low:g}..{high:g}"
+                        + (f" {unit}" if unit else "")
+                        + " (as the --controller pd options)"
                     )
     except SweepError as error:
         raise CommandError(str(error)) from None
@@ -283,8 +284,8 @@ def run(args) -> int:
         "model": check,
         "solver": solver,
         "falls": metadata(dataset)["falls"],
-        "controller": metadata(dataset).get("controller", controller.describe()),
-        "stimulus": metadata(dataset).get("stimulus"),
+        "controller": controller.describe(),
+        "stimulus": None if stimulus is None else stimulus.describe(),
         "file": str(args.out) if args.out else None,
     }
     fixed = SOLVERS[args.solver]

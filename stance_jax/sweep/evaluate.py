@@ -69,8 +69,9 @@ def evaluate_point(
 
     ``model`` simulates the trajectory from rest at ``alpha0`` (tendon balance), stopping at a fall
     by ``falls``; the equilibrium and state space are the full model's.  A ``controller`` other
-    than ``Passive()`` closes the loop of both (the state space is the Pade closed loop's at the
-    plant's equilibrium, ``unstable_roots`` the exact delay's); ``stimulus`` adds to ``torque``.
+    than ``Passive()`` closes the loop of both (the state space is the Pade closed loop assembled
+    from the plant's, :func:`~stance_jax.analysis.closed_loop.assemble`; ``unstable_roots`` the
+    exact delay's); ``stimulus`` adds to ``torque``.
     """
     z_eq = equilibrium(params, throw=False)  # NaN where Levenberg-Marquardt did not converge
     plant = FullModel(friction=model.friction)
@@ -78,14 +79,18 @@ def evaluate_point(
     residual = static_residual(z_eq[:9], (params, jnp.asarray(0.0)))
     linear_ok = (jnp.max(jnp.abs(residual)) < EQUILIBRIUM_TOLERANCE) & jnp.all(jnp.isfinite(ss.A))
     closed = {}
-    if not isinstance(controller, Passive):
+    if not isinstance(controller, Passive):  # the closed loop from the plant's linearisation
         model = ClosedLoop(model, controller)
-        loop = ClosedLoop(plant, controller)
-        roots = cl.exact_unstable_roots(cl.plant_at(ss, plant), controller)
-        ss = state_space(
-            params, jnp.concatenate([z_eq, controller.steady_state(z_eq[0], 0.0)]), model=loop
+        linear = cl.plant_at(ss, plant)
+        loop = cl.assemble(linear, controller)
+        ss = StateSpace(
+            A=loop.A,
+            B=loop.B,
+            C=loop.C,
+            D=loop.D,
+            z_eq=jnp.concatenate([z_eq, controller.steady_state(z_eq[0], 0.0)]),
         )
-        closed = {"unstable_roots": roots}
+        closed = {"unstable_roots": cl.exact_unstable_roots(linear, controller)}
     if stimulus is not None:
         torque = SummedInputs((stimulus, torque))
     z0 = model.initial_state(alpha0, params)

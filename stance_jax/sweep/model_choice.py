@@ -57,16 +57,14 @@ def _model_differences(
     and ``stimulus``."""
 
     def one(p, u, c):
-        if not isinstance(c, Passive):
-            full, quasistatic = ClosedLoop(plants[0], c), ClosedLoop(plants[1], c)
-        else:
-            full, quasistatic = plants
+        closed = (lambda m: m) if isinstance(c, Passive) else (lambda m: ClosedLoop(m, c))
+        first, second = closed(full), closed(quasistatic)
         u = u if stimulus is None else SummedInputs((stimulus, u))
-        a = solve(full, p, full.initial_state(alpha0, p), ts, u, falls=falls)
+        a = solve(first, p, first.initial_state(alpha0, p), ts, u, falls=falls)
         b = solve(
-            quasistatic,
+            second,
             p,
-            quasistatic.initial_state(alpha0, p),
+            second.initial_state(alpha0, p),
             ts,
             u,
             settings=qs_settings,
@@ -78,7 +76,6 @@ def _model_differences(
         )
         return jnp.where(a.ok & b.ok, diff, jnp.nan)
 
-    plants = (full, quasistatic)
     return jax.vmap(one)(params, torques, controllers)
 
 
