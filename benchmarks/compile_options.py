@@ -1,6 +1,6 @@
 """What XLA's compiler options buy a cold start, and what they cost a run (``cold_cli_s``).
 
-    python benchmarks/compile_options.py [--rounds 2]
+    python benchmarks/compile_options.py [--rounds 2] [--variants default,"loop emitters"]
 
 A cold ``stance simulate`` spends most of its time in XLA's CPU compiler (``docs/benchmarks.md``,
 "Start-up"), so each variant below sets ``XLA_FLAGS`` for a whole process and times, interleaved:
@@ -37,6 +37,7 @@ VARIANTS = {
     "no expensive LLVM passes": "--xla_llvm_disable_expensive_passes=true",
     "no algebraic simplifier": "--xla_disable_hlo_passes=algsimp",
     "parallel codegen in 2 parts": "--xla_cpu_parallel_codegen_split_count=2",
+    "loop emitters": "--xla_cpu_use_fusion_emitters=false",
 }
 
 PROBE = r"""
@@ -92,14 +93,14 @@ def _command_s(cmd: list[str], env: dict) -> float:
     return time.perf_counter() - start
 
 
-def measure(rounds: int) -> dict:
+def measure(rounds: int, variants: list[str]) -> dict:
     rows = {
-        name: {"xla_flags": flags, "cold_cli_s": [], "warm_cli_s": [], "probe": []}
-        for name, flags in VARIANTS.items()
+        name: {"xla_flags": VARIANTS[name], "cold_cli_s": [], "warm_cli_s": [], "probe": []}
+        for name in variants
     }
     simulate = _stance_command() + ["simulate", "--json"]
     for r in range(rounds):
-        names = list(VARIANTS)
+        names = list(rows)
         for name in names[r % len(names) :] + names[: r % len(names)]:
             with tempfile.TemporaryDirectory() as cache:
                 env = _environment(VARIANTS[name], cache)
@@ -134,9 +135,17 @@ def measure(rounds: int) -> dict:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument(
+        "--variants",
+        type=lambda text: text.split(","),
+        default=list(VARIANTS),
+        help=f"comma-separated, from: {', '.join(VARIANTS)} (default: all; 'default' first)",
+    )
     parser.add_argument("--out", type=pathlib.Path, default=HERE / "compile_options.json")
     args = parser.parse_args(argv)
-    rows = measure(args.rounds)
+    if args.variants[0] != "default" or not set(args.variants) <= set(VARIANTS):
+        parser.error(f"--variants: 'default' first, then any of {list(VARIANTS)}")
+    rows = measure(args.rounds, args.variants)
     result = {
         "when": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": cpu_model(),

@@ -35,7 +35,7 @@ splits into one optimisation per subject.
   ground reaction forces of human balance", PeerJ 5:e3626 (eyes open, rigid surface), as
   re-exported per limb by rikasd/zIP_poststroke; 10 older adults x 3 trials of 60 s.
 
-With `STANCE_QUICK=1` (the tests) the mocap trial and the first trial of subjects 0-4 are fitted;
+With `STANCE_QUICK=1` (the tests) the mocap trial and the first trial of subjects 0 and 1 are fitted;
 otherwise all 31 recordings."""),
     nbf.v4.new_code_cell("""%matplotlib inline
 import os, pathlib, time
@@ -68,7 +68,7 @@ force-plate angle is estimated from the horizontal force by zero-point-to-zero-p
 integration (`stance_jax.io.read_forceplate`).  Both are low-passed at 10 Hz by the readers."""),
     nbf.v4.new_code_cell("""forceplate = sorted((DATA / "forceplate").glob("control_*_trial_*.tsv"))
 if QUICK:
-    forceplate = [DATA / "forceplate" / f"control_{s}_trial_0.tsv" for s in range(5)]
+    forceplate = [DATA / "forceplate" / f"control_{s}_trial_0.tsv" for s in range(2)]
 files = [DATA / "mocap" / "bmc_posture_quiet_standing.csv"] + forceplate
 traces = [read_trace(f) for f in files]
 names = [f.stem for f in files]

@@ -12,10 +12,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 # One thread in XLA's CPU intra-op pool: jaxlib 0.10's batched LAPACK kernels then never fan out and
 # wait on the pool, which is what deadlocked (docs/troubleshooting.md).  Subprocesses inherit it.
 os.environ.setdefault("PJRT_NPROC", "1")
-if "--xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
-    ).strip()
+# XLA's loop emitters instead of its fusion emitters: the suite is mostly compilation, which they
+# cut by 31 % (docs/benchmarks.md, "The test suite's time"); results agree to round-off.
+for _flag in ("--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_fusion_emitters=false"):
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -20,6 +20,7 @@ def _status(argv) -> int:
         return exit_.code
 
 
+@pytest.mark.slow
 def test_a_designed_torque_is_simulated_and_fitted_back(tmp_path, capsys):
     design_dir, run_dir = tmp_path / "design", tmp_path / "run"
     assert main([*DESIGN, "--out", str(design_dir), "--json"]) == 0

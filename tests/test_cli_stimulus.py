@@ -111,6 +111,7 @@ def test_a_toppling_surface_tilt_is_reported_as_a_fall(tmp_path, capsys):
     assert _table(tmp_path / "run")["time_s"][-1] <= out["fall_time_s"]
 
 
+@pytest.mark.slow
 def test_a_perturbed_trial_fits_back_with_its_known_stimulus(tmp_path, capsys):
     stimulus = ["--stimulus", "prts", "--stimulus-kind", "surface", "--stimulus-amplitude", "2"]
     noise = ["--noise-torque", "2", "--seed", "3", "--alpha0", "0"]

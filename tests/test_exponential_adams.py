@@ -148,10 +148,14 @@ def test_each_point_keeps_the_solve_it_can_trust(thesis):
 
 
 def test_non_uniform_samples_are_the_fallbacks(thesis):
+    """The default solve itself, to round-off (bit for bit under XLA's default fusion emitters;
+    3e-16 rad apart under the loop emitters of tests/conftest.py)."""
     ts = jnp.concatenate([jnp.linspace(0.0, 1.0, 11), jnp.linspace(1.5, 5.0, 8)])
     z0 = MODEL.initial_state(0.01, thesis)
     fixed, adaptive = (solve(MODEL, thesis, z0, ts, settings=s) for s in (ExpAB2(), DEFAULT))
-    np.testing.assert_array_equal(np.asarray(fixed.alpha), np.asarray(adaptive.alpha))
+    np.testing.assert_allclose(
+        np.asarray(fixed.alpha), np.asarray(adaptive.alpha), rtol=0, atol=1e-14
+    )
     assert int(fixed.num_steps) == int(adaptive.num_steps)
 
 
@@ -210,6 +214,7 @@ def test_bad_options_are_refused(options, message):
         ExpAB2(**options)
 
 
+@pytest.mark.slow
 def test_gradients_pass_through_the_fixed_step(thesis):
     """d(sum alpha)/d(stiffness scale) through the kept fixed step equals central differences
     (7e-9 measured)."""

@@ -83,13 +83,18 @@ def test_a_stated_angle_limit_stops_at_that_angle(soft):
 
 
 def test_without_a_fall_the_event_changes_nothing(thesis):
+    """The same steps and the same states to round-off (bit for bit under XLA's default fusion
+    emitters; 3.5e-13 apart under the loop emitters the tests and ``stance`` compile with)."""
     with_falls = simulate(thesis, 0.01, 10.0)
     without = simulate(thesis, 0.01, 10.0, falls=None)
     assert not bool(with_falls.fell) and math.isinf(float(with_falls.fall_time))
-    np.testing.assert_array_equal(np.asarray(with_falls.state), np.asarray(without.state))
+    np.testing.assert_allclose(
+        np.asarray(with_falls.state), np.asarray(without.state), rtol=0, atol=1e-11
+    )
     assert int(with_falls.num_steps) == int(without.num_steps)
 
 
+@pytest.mark.slow
 def test_the_fall_time_is_differentiable(soft):
     """d(fall time)/d(stiffness scale) through the event's root find equals a central difference."""
     ts = sample_times(5.0, 10.0)

@@ -86,6 +86,7 @@ def test_linearise_condition_25_percent(capsys):
     )
 
 
+@pytest.mark.slow
 def test_notebook_02_runs():
     run_notebook("02_linear_stability.ipynb")
 

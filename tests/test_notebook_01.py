@@ -1,9 +1,12 @@
 """notebooks/01_chapter5_simulation.ipynb runs top to bottom (its cells assert chapter 5's
 numbers)."""
 
+import pytest
+
 from notebooks import run_notebook
 
 
+@pytest.mark.slow
 def test_chapter5_notebook_runs():
     notebook = run_notebook("01_chapter5_simulation.ipynb")
     outputs = [

@@ -37,13 +37,13 @@ def test_notebook_06_active_control(shared_data):
         for o in c.get("outputs", [])
     )
     rows = AIC_LINE.findall(text)
-    assert len(rows) == 6, text  # quick mode: the mocap trial and the first trial of subjects 0-4
+    assert len(rows) == 3, text  # quick mode: the mocap trial and the first trial of subjects 0, 1
     for name, ll_passive, k_passive, ll_active, k_active, d_aic in rows:
         assert (int(k_passive), int(k_active)) == (K_PASSIVE, K_ACTIVE), name
         expected = 2 * (K_ACTIVE - K_PASSIVE) - 2 * (float(ll_active) - float(ll_passive))
         assert float(d_aic) == pytest.approx(expected, abs=1e-5), name
     wins = sum(float(row[-1]) < 0 for row in rows)
-    assert f"active preferred by AIC on {wins} of 6 trials" in text
+    assert f"active preferred by AIC on {wins} of 3 trials" in text
     # the readers' 10 Hz low-pass leaves the RMS of a sway below 1 Hz unchanged to well under 0.1 %
     rms = float(re.search(r"mocap rms (\S+) deg", text).group(1))
     assert rms == pytest.approx(

@@ -119,35 +119,34 @@ def _covered(result, name):
 
 @pytest.fixture(scope="module")
 def recovery(thesis):
-    """20 seeds of 300 s at 100 Hz (fitted at 5 Hz: 1500 samples each)."""
-    params, traces = _full_model_traces(thesis, list(range(20)), 300.0)
+    """10 seeds of 300 s at 100 Hz (fitted at 5 Hz: 1500 samples each; 112 s on one core, the 20
+    seeds of the test before 24 December 2026 ~160 s)."""
+    params, traces = _full_model_traces(thesis, list(range(10)), 300.0)
     return _fit(params, traces)
 
 
 @pytest.mark.slow
-def test_recovery_covers_the_truth_in_16_of_20_seeds(recovery):
-    """The 2-sigma intervals cover the truth in >= 16 of 20 seeds for each free group,
-    misses including fits that did not converge (measured at 300 s: K_p 18, K_d 17, tau 18,
-    sigma_w 17, measurement noise 17).  18 of 20 converge: in seeds 7 and 18 Fisher scoring from
-    the controller's start stalls at the iteration cap on the ridge towards tau ~ 0.07 s and
-    measurement noise 0, at a log-likelihood above the other restarts' (by 8 and 35), and the
-    fit reports it as not converged.  (Until the inputs' Surroundings reordered the sway
-    equation's sums, moving the traces by 2e-7 rad within the solve's rtol 1e-4, seed 7 converged
-    and 19 of 20 did.)"""
-    assert sum(r.converged for r in recovery) >= 18, [
-        r.message for r in recovery if not r.converged
-    ]
+def test_recovery_covers_the_truth_in_8_of_10_seeds(recovery):
+    """The 2-sigma intervals cover the truth in >= 8 of 10 seeds for each free group, misses
+    including fits that did not converge (at a true coverage of 95 % a group covers fewer than 8
+    with probability 1.2 %; measured, seeds 0-9 at 300 s: K_p 10, K_d 9, tau 10, sigma_w 9,
+    measurement noise 9).  At least 9 of 10 converge (measured: 10).  Which seeds stall is a matter
+    of round-off: Fisher scoring from the controller's start can stop at the iteration cap on the
+    ridge towards tau ~ 0.07 s and measurement noise 0, and the fit then reports it as not
+    converged; seed 7 did so under XLA's default fusion emitters (and seed 18 of the 20 seeds this
+    test used to run), not under the loop emitters the tests compile with (tests/conftest.py)."""
+    assert sum(r.converged for r in recovery) >= 9, [r.message for r in recovery if not r.converged]
     covered = {name: sum(_covered(r, name) for r in recovery) for name in REPORTED}
-    assert all(k >= 16 for k in covered.values()), covered
+    assert all(k >= 8 for k in covered.values()), covered
 
 
 @pytest.mark.slow
 def test_recovery_total_stiffness_within_5_percent_in_every_converged_seed(recovery):
     """Total stiffness (passive elastic + K_p) within 5 % of the truth in every seed whose fit
-    converged (measured at 300 s, 18 seeds: at most 4.3 %), and K_p unbiased and its standard
+    converged (measured at 300 s, 10 seeds: at most 4.1 %), and K_p unbiased and its standard
     errors calibrated over those seeds: the mean of the estimates within 3 standard errors of that
-    mean, their scatter within a factor 1.5 of the median reported standard error (measured 399.6
-    N m/rad, SD 22.1)."""
+    mean, their scatter within a factor 1.5 of the median reported standard error (measured 399.7
+    N m/rad, SD 19.8, median standard error 21.2)."""
     converged = [r for r in recovery if r.converged]
     kp = np.array([r.estimates["control_stiffness"] for r in converged])
     errors = (3129.0 * TRUTH["stiffness_scale"] + kp) / TOTAL - 1

@@ -1,9 +1,12 @@
 """notebooks/05_sensitivity.ipynb runs top to bottom (quick settings); its cells assert the
 numbers."""
 
+import pytest
+
 from notebooks import run_notebook
 
 
+@pytest.mark.slow
 def test_sensitivity_notebook_runs():
     notebook = run_notebook("05_sensitivity.ipynb")
     text = "".join(

@@ -1,9 +1,12 @@
 """notebooks/03_sweeps_and_perturbation.ipynb runs top to bottom (quick settings) and its assertions
 hold."""
 
+import pytest
+
 from notebooks import run_notebook
 
 
+@pytest.mark.slow
 def test_sweeps_and_perturbation_notebook_runs():
     notebook = run_notebook("03_sweeps_and_perturbation.ipynb")
     errors = [

@@ -16,6 +16,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 
 from stance_jax import sweep as sw
 from sweep_cases import failing_sweep
@@ -36,11 +37,12 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_two_devices_give_the_numbers_of_one(tmp_path):
     path = tmp_path / "two_devices.nc"
-    env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
-    )
+    # this process' XLA flags as well (tests/conftest.py): the same compiler, the same round-off
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu")
     run = subprocess.run(
         [sys.executable, "-c", SCRIPT, str(path), str(TESTS)],
         env=env,
