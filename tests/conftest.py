@@ -35,7 +35,8 @@ _WATCHED = (
 
 # The test processes compile without JAX's persistent cache: twice on 18 December 2026 a worker died
 # inside it (an abort in executable.serialize(), a segfault in its read back;
-# docs/troubleshooting.md). The command-line subprocesses the tests start keep their own cache.
+# docs/troubleshooting.md), and one shared by the whole run saved 8 s of its 27 minutes (the tests'
+# programs are distinct; docs/benchmarks.md). The `stance` subprocesses the tests start keep theirs.
 jax.config.update("jax_enable_compilation_cache", False)
 # Run CPU computations inline: asynchronous dispatch plus callbacks in batched loops is a known
 # way to deadlock JAX's CPU runtime (jax-ml/jax#25861); set once for the session.

@@ -73,6 +73,7 @@ def test_a_log_normal_prior_on_the_command_line(capsys):
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_laboratory_prior_determines_a_trials_measurement_noise(shared_data, capsys):
     """control_6_trial_2 alone runs its measurement noise to zero (9e-9 rad, benchmarks/
     real_recordings.json); under the laboratory's log-normal it is interior, below the prior's

@@ -60,6 +60,7 @@ def test_a_fit_is_passive_without_controller_or_control_quantities():
     assert not is_passive([Scale("stiffness"), NoiseCorner()], None)
 
 
+@pytest.mark.slow
 def test_the_default_passive_fit_of_an_actively_controlled_recording_is_the_wrong_model(
     shared_data, tmp_path, capsys, monkeypatch
 ):
