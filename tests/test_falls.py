@@ -84,7 +84,7 @@ def test_a_stated_angle_limit_stops_at_that_angle(soft):
 
 def test_without_a_fall_the_event_changes_nothing(thesis):
     """The same steps and the same states to round-off (bit for bit under XLA's default fusion
-    emitters; 3.5e-13 apart under the loop emitters the tests and ``stance`` compile with)."""
+    emitters; 3.5e-13 apart under the loop emitters of tests/conftest.py)."""
     with_falls = simulate(thesis, 0.01, 10.0)
     without = simulate(thesis, 0.01, 10.0, falls=None)
     assert not bool(with_falls.fell) and math.isinf(float(with_falls.fall_time))
