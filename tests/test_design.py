@@ -113,6 +113,7 @@ def test_a_peak_limit_is_met_as_realised():
     assert a.stimulus_rms < 30.0 and a.sway_rms < math.radians(0.5)
 
 
+@pytest.mark.slow
 def test_the_bayesian_design_is_best_on_average_over_its_prior():
     """Over the prior's draws the prior-averaged design's mean criterion is no worse than that of
     the design for the nominal truth alone."""

@@ -114,6 +114,7 @@ def test_the_method_is_second_order(thesis, reference):
     assert 3.0 < errors[1] / errors[0] < 5.0
 
 
+@pytest.mark.slow
 def test_each_point_keeps_the_solve_it_can_trust(thesis):
     """Under vmap: a standing point keeps the fixed step; a falling one (stiffness x0.1, at 1.43 s)
     and one whose estimate exceeds its tolerance are the fallback's solves, fall time included."""

@@ -220,6 +220,7 @@ def test_the_fall_margin_is_positive_while_standing(thesis):
         BaseOfSupport(toe=-1.0)
 
 
+@pytest.mark.slow
 def test_the_quasistatic_check_compares_trajectories_up_to_the_fall(thesis):
     """A falling check point does not force the full model: both models fall, at the same time, and
     agree before it (within the tolerance of ``Auto``)."""

@@ -151,6 +151,7 @@ def _closed_loop_trace(base, passive_mgh, kp_mgh, seconds, seed):
     return Trace(np.arange(n) * 0.05, y, f"closed loop, passive {passive_mgh} m g h")
 
 
+@pytest.mark.slow
 def test_small_passive_stiffness_gives_the_total_and_says_the_split_is_the_priors(
     thesis, tmp_path, capsys
 ):
@@ -173,6 +174,7 @@ def test_small_passive_stiffness_gives_the_total_and_says_the_split_is_the_prior
     assert "the prior's" in out["derived"]["split"]
 
 
+@pytest.mark.slow
 def test_a_15_s_recording_is_fitted_or_says_which_groups_it_cannot_determine(
     shared_data, tmp_path, capsys
 ):

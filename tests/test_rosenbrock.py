@@ -164,6 +164,7 @@ def test_default_solver_gradients_match_finite_differences():
     np.testing.assert_allclose(reverse, fd, rtol=1e-6)  # measured 3e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["rodas5", "rodas5-lu"])
 def test_reverse_mode_matches_forward_mode_over_a_long_adaptive_solve(method):
     # With diffrax's default ~log(max_steps) checkpoints the backward pass recomputes steps whose
