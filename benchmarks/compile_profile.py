@@ -32,6 +32,7 @@ _running = ["<collection>"]
 _durations: dict[str, dict[str, float]] = collections.defaultdict(
     lambda: collections.defaultdict(float)
 )
+_started: dict[str, float] = {}
 _wall_s: dict[str, float] = {}
 
 
@@ -40,18 +41,18 @@ def _record(event: str, duration: float, **_) -> None:
 
 
 def pytest_configure(config):
-    from jax._src import monitoring
+    import jax.monitoring
 
-    monitoring.register_event_duration_secs_listener(_record)
+    jax.monitoring.register_event_duration_secs_listener(_record)
 
 
 def pytest_runtest_protocol(item, nextitem):
     _running[0] = item.nodeid
-    _wall_s[item.nodeid] = -time.perf_counter()
+    _started[item.nodeid] = time.perf_counter()
 
 
 def pytest_runtest_logfinish(nodeid, location):
-    _wall_s[nodeid] += time.perf_counter()
+    _wall_s[nodeid] = time.perf_counter() - _started[nodeid]
 
 
 def pytest_sessionfinish(session):

@@ -119,8 +119,7 @@ def _covered(result, name):
 
 @pytest.fixture(scope="module")
 def recovery(thesis):
-    """10 seeds of 300 s at 100 Hz (fitted at 5 Hz: 1500 samples each; 112 s on one core, the 20
-    seeds of the test before 24 December 2026 ~160 s)."""
+    """10 seeds of 300 s at 100 Hz (fitted at 5 Hz: 1500 samples each)."""
     params, traces = _full_model_traces(thesis, list(range(10)), 300.0)
     return _fit(params, traces)
 
@@ -133,8 +132,8 @@ def test_recovery_covers_the_truth_in_8_of_10_seeds(recovery):
     measurement noise 9).  At least 9 of 10 converge (measured: 10).  Which seeds stall is a matter
     of round-off: Fisher scoring from the controller's start can stop at the iteration cap on the
     ridge towards tau ~ 0.07 s and measurement noise 0, and the fit then reports it as not
-    converged; seed 7 did so under XLA's default fusion emitters (and seed 18 of the 20 seeds this
-    test used to run), not under the loop emitters the tests compile with (tests/conftest.py)."""
+    converged; seed 7 does so under XLA's default fusion emitters, not under the loop emitters the
+    tests compile with (tests/conftest.py)."""
     assert sum(r.converged for r in recovery) >= 9, [r.message for r in recovery if not r.converged]
     covered = {name: sum(_covered(r, name) for r in recovery) for name in REPORTED}
     assert all(k >= 8 for k in covered.values()), covered

@@ -57,8 +57,7 @@ def _model_differences(
     and ``stimulus``."""
 
     def one(p, u, c):
-        closed = (lambda m: m) if isinstance(c, Passive) else (lambda m: ClosedLoop(m, c))
-        first, second = closed(full), closed(quasistatic)
+        first, second = _closed(full, c), _closed(quasistatic, c)
         u = u if stimulus is None else SummedInputs((stimulus, u))
         a = solve(first, p, first.initial_state(alpha0, p), ts, u, falls=falls)
         b = solve(
@@ -146,8 +145,11 @@ def choose_model(
     return quasistatic, record | {"used": "quasistatic", "reason": reason}
 
 
+def _closed(plant: AbstractAnkleModel, controller) -> AbstractAnkleModel:
+    """``plant`` itself under ``Passive()``, else ``ClosedLoop(plant, controller)``."""
+    return plant if isinstance(controller, Passive) else ClosedLoop(plant, controller)
+
+
 def default_settings(plant: AbstractAnkleModel, controller) -> AbstractIntegrator:
     """The plant's default settings, the closed loop's under a controller other than Passive()."""
-    return (
-        plant if isinstance(controller, Passive) else ClosedLoop(plant, controller)
-    ).default_settings
+    return _closed(plant, controller).default_settings
